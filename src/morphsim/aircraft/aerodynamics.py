@@ -1,0 +1,87 @@
+"""Aerodynamic coefficients of the morphing aircraft, eq. (17) of the reference paper.
+
+The polynomials are DATCOM fits in the sweep ratio lambda and span ratio xi. Their slopes are per
+degree: alpha and the elevator deflection enter in degrees (a check of Table 3's first column gives a
+trimmed C_M of -0.0004 only with degrees).
+
+Each coefficient is a table of ``(lambda_power, xi_power): value`` terms.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+Polynomial = dict[tuple[int, int], float]
+
+CD_0: Polynomial = {(0, 0): 0.0257, (0, 1): -0.0069, (1, 0): -0.0036}
+CD_ALPHA: Polynomial = {(0, 0): 0.0014, (0, 1): -0.0002, (1, 0): -0.0008}
+CL_0: Polynomial = {
+    (0, 0): 0.1417, (0, 1): 0.0642, (1, 0): 0.0209, (0, 2): -0.0291, (1, 1): -0.0336,
+    (2, 0): -0.1527, (1, 2): 0.0159, (2, 1): -0.0025, (3, 0): 0.0565,
+}  # fmt: skip
+CL_ALPHA: Polynomial = {
+    (0, 0): 0.0979, (0, 1): 0.0051, (1, 0): -0.0148, (1, 1): 0.0342, (2, 0): -0.0632,
+    (2, 1): -0.1548, (3, 0): -0.1925, (3, 1): 0.1164, (4, 0): 0.0992,
+}  # fmt: skip
+CL_ELEVATOR: Polynomial = {(0, 0): 0.0038, (0, 1): -0.0027, (0, 2): 0.0012}
+CM_0: Polynomial = {
+    (0, 0): 0.0357, (0, 1): -0.0912, (1, 0): -0.1026, (0, 2): 0.0702, (1, 1): -0.2233,
+    (2, 0): 0.0674, (0, 3): -0.0264, (1, 2): -0.0192, (2, 1): 0.1672,
+}  # fmt: skip
+CM_ALPHA: Polynomial = {
+    (0, 0): -0.0293, (0, 1): -0.0024, (1, 0): -0.0245, (0, 2): 0.0083, (1, 1): -0.0649,
+    (2, 0): -0.0758, (1, 2): -0.0932, (2, 1): -0.1684, (3, 0): 0.2344, (2, 2): -0.3587,
+    (3, 1): 0.1852, (4, 0): -0.1849, (3, 2): -0.3052, (4, 1): 0.0346, (5, 0): 0.0401,
+}  # fmt: skip
+CM_ELEVATOR: Polynomial = {
+    (0, 0): -0.0142, (0, 1): 0.0083, (1, 0): 0.0032, (0, 2): -0.0028, (1, 1): -0.001,
+}  # fmt: skip
+
+
+def evaluate(poly: Polynomial, sweep_ratio, span_ratio):
+    """Value of a coefficient polynomial at (lambda, xi); works on scalars and arrays."""
+    return sum(c * sweep_ratio**i * span_ratio**j for (i, j), c in poly.items())
+
+
+@dataclass(frozen=True)
+class AeroDerivatives:
+    """The eq. (17) coefficients at one shape; slopes per degree."""
+
+    CD_0: float
+    CD_alpha: float
+    CL_0: float
+    CL_alpha: float
+    CL_elevator: float
+    CM_0: float
+    CM_alpha: float
+    CM_elevator: float
+
+
+def derivatives(sweep_ratio: float, span_ratio: float) -> AeroDerivatives:
+    """All eq. (17) coefficients at a shape (lambda, xi)."""
+    lam, xi = sweep_ratio, span_ratio
+    return AeroDerivatives(
+        CD_0=evaluate(CD_0, lam, xi),
+        CD_alpha=evaluate(CD_ALPHA, lam, xi),
+        CL_0=evaluate(CL_0, lam, xi),
+        CL_alpha=evaluate(CL_ALPHA, lam, xi),
+        CL_elevator=evaluate(CL_ELEVATOR, lam, xi),
+        CM_0=evaluate(CM_0, lam, xi),
+        CM_alpha=evaluate(CM_ALPHA, lam, xi),
+        CM_elevator=evaluate(CM_ELEVATOR, lam, xi),
+    )
+
+
+def coefficients(d: AeroDerivatives, alpha_deg, elevator_deg):
+    """Drag, lift and pitching-moment coefficients (C_D, C_L, C_M) for angles in degrees."""
+    cd = d.CD_0 + d.CD_alpha * alpha_deg
+    cl = d.CL_0 + d.CL_alpha * alpha_deg + d.CL_elevator * elevator_deg
+    cm = d.CM_0 + d.CM_alpha * alpha_deg + d.CM_elevator * elevator_deg
+    return cd, cl, cm
+
+
+def degrees(angle_rad):
+    """Radians to degrees; complex-step safe."""
+    return angle_rad * (180.0 / np.pi)
