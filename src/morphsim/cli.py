@@ -1,0 +1,232 @@
+"""The ``morphsim`` command line.
+
+Subcommands:
+
+* ``reproduce``: the main job; for now the paper's trims (Table 3) and nominal linearization
+  ((A.1)-(A.2)) beside the model's.
+* ``trim``, ``linearize``: one operating point, as text or JSON.
+* ``calibrate``: rerun the parameter fit and compare it with the shipped parameter file.
+* ``envelope``: trim and open-loop eigenvalue maps over the envelope, as PNG and JSON.
+
+Bad arguments exit with status 2 and one line on stderr that names the value and the valid range.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
+
+
+class _Parser(argparse.ArgumentParser):
+    """An argument parser whose errors are one line, without the usage block."""
+
+    def error(self, message: str) -> None:  # type: ignore[override]
+        self.exit(2, f"{self.prog}: error: {message}\n")
+
+
+def _ranged_float(name: str, low: float, high: float):
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} is not a number; valid range [{low:g}, {high:g}]"
+            ) from None
+        if not math.isfinite(value) or not (low <= value <= high):
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} is outside the valid range [{low:g}, {high:g}]"
+            )
+        return value
+
+    return parse
+
+
+def _grid_size(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if not 2 <= value <= 401:
+        raise argparse.ArgumentTypeError(f"grid size {text!r} is not an integer in [2, 401]")
+    return value
+
+
+def _add_point_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
+    p.add_argument("--sweep", type=_ranged_float("sweep ratio lambda", *SWEEP_RATIO_RANGE),
+                   required=required, metavar="LAMBDA", help="sweep ratio Lambda/45 deg, [0, 1]")  # fmt: skip
+    p.add_argument("--span", type=_ranged_float("span ratio xi", *SPAN_RATIO_RANGE),
+                   required=required, metavar="XI", help="span ratio Delta/l1, [0, 0.8]")  # fmt: skip
+    p.add_argument("--V", dest="V_mps", type=_ranged_float("airspeed V (m/s)", 50.0, 350.0),
+                   default=None, help="airspeed, m/s (default 170.15)")  # fmt: skip
+    p.add_argument("--h", dest="h_m", type=_ranged_float("altitude h (m)", 0.0, 20000.0),
+                   default=None, help="altitude, m (default 9144)")  # fmt: skip
+    p.add_argument("--params", default=None, help="parameter file (default: the shipped one)")
+
+
+def _flight(args) -> dict:
+    from morphsim.aircraft.trim import H0_M, V0_MPS
+
+    return {
+        "V_mps": V0_MPS if args.V_mps is None else args.V_mps,
+        "h_m": H0_M if args.h_m is None else args.h_m,
+    }
+
+
+def _params(args):
+    from morphsim.aircraft.parameters import load_parameters
+
+    return load_parameters(getattr(args, "params", None))
+
+
+def _cmd_trim(args) -> int:
+    from morphsim.aircraft.trim import trim
+
+    point = trim(_params(args), args.sweep, args.span, **_flight(args))
+    s = point.summary()
+    if args.json:
+        keys = ("alpha_deg", "theta_deg", "elevator_deg", "throttle_pct", "V_mps", "h_m",
+                "residual", "sweep_ratio", "span_ratio", "iterations", "converged")  # fmt: skip
+        print(json.dumps({k: s[k] for k in keys}))
+    else:
+        print(f"trim at (lambda, xi) = ({args.sweep:g}, {args.span:g}), "
+              f"V = {s['V_mps']:g} m/s, h = {s['h_m']:g} m")  # fmt: skip
+        print(f"  alpha = theta  {s['alpha_deg']:9.4f} deg")
+        print(f"  elevator       {s['elevator_deg']:9.4f} deg")
+        print(f"  throttle       {s['throttle_pct']:9.4f} %")
+        print(f"  residual       {s['residual']:9.2e} (max |xdot|, converged in "
+              f"{s['iterations']} Newton steps)")  # fmt: skip
+    return 0
+
+
+def _cmd_linearize(args) -> int:
+    from morphsim.aircraft.linearize import linearize
+
+    model = linearize(_params(args), args.sweep, args.span, **_flight(args))
+    if args.json:
+        print(json.dumps(model.to_json()))
+    else:
+        with np.printoptions(precision=5, suppress=True, linewidth=120):
+            print(f"x = {list(model.state)}, u = {list(model.input)} (SI, rad, throttle in %)")
+            print("A =")
+            print(model.A)
+            print("B =")
+            print(model.B)
+    return 0
+
+
+def _cmd_reproduce(args) -> int:
+    from morphsim.aircraft.calibration import comparison_table, consistency_report
+    from morphsim.reports import markdown_table
+
+    params = _params(args)
+    rows = comparison_table(params)
+    result = {"comparison": rows, "consistency": consistency_report(params)}
+    if args.json:
+        print(json.dumps(result, default=float))
+        return 0
+    print("Paper Table 3 and (A.1)-(A.2) against the model (docs/aircraft_model.md explains each row)")
+    print(markdown_table(rows))
+    print()
+    print("Why some published numbers cannot all hold:")
+    for key, value in result["consistency"].items():
+        print(f"  {key:40s} {value:.6g}" if isinstance(value, float) else f"  {key:40s} {value}")
+    return 0
+
+
+def _cmd_calibrate(args) -> int:
+    from morphsim.aircraft.calibration import calibrate, comparison_table, variables_of
+    from morphsim.aircraft.parameters import load_parameters, save_parameters
+    from morphsim.reports import markdown_table
+
+    fitted = calibrate()
+    shipped = load_parameters(args.params)
+    a, b = variables_of(fitted), variables_of(shipped)
+    worst = max(abs(a[k] - b[k]) / max(abs(b[k]), 1e-12) for k in a)
+    if args.out:
+        save_parameters(fitted, args.out)
+    if args.json:
+        print(json.dumps({"variables": a, "max_relative_change_vs_shipped": worst}))
+        return 0
+    for k in a:
+        print(f"  {k:28s} {a[k]:12.6g}   (shipped {b[k]:.6g})")
+    print(f"max relative difference from the shipped parameter file: {worst:.2e}")
+    print(markdown_table(comparison_table(fitted)))
+    return 0
+
+
+def _cmd_envelope(args) -> int:
+    from morphsim.analysis.envelope import envelope_maps, plot_eigenvalue_map, plot_trim_maps
+
+    maps = envelope_maps(_params(args), args.n_sweep, args.n_span)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    paths = [plot_trim_maps(maps, out / "trim_map.png"),
+             plot_eigenvalue_map(maps, out / "eigenvalue_map.png")]  # fmt: skip
+    summary = maps.summary()
+    (out / "envelope.json").write_text(json.dumps(summary, indent=2) + "\n")
+    if args.json:
+        print(json.dumps({**summary, "figures": [str(p) for p in paths]}))
+    else:
+        for key, value in summary.items():
+            print(f"  {key:34s} {value}")
+        for p in paths:
+            print(f"wrote {p}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = _Parser(prog="morphsim", description=__doc__.split("\n\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
+
+    p = sub.add_parser("reproduce", help="the paper's published numbers beside the model's")
+    p.add_argument("--json", action="store_true")
+    p.add_argument("--params", default=None)
+    p.set_defaults(func=_cmd_reproduce)
+
+    p = sub.add_parser("trim", help="trim steady level flight at a shape")
+    _add_point_arguments(p)
+    p.add_argument("--json", action="store_true", help="one JSON object")
+    p.set_defaults(func=_cmd_trim)
+
+    p = sub.add_parser("linearize", help="the 7-state LPV model (A, B) at a shape")
+    _add_point_arguments(p)
+    p.add_argument("--json", action="store_true", help="one JSON object")
+    p.set_defaults(func=_cmd_linearize)
+
+    p = sub.add_parser("calibrate", help="rerun the parameter fit; compare with the shipped file")
+    p.add_argument("--out", default=None, help="write the fitted parameter file here")
+    p.add_argument("--params", default=None, help="parameter file to compare with")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("envelope", help="trim and eigenvalue maps over the envelope (PNG, JSON)")
+    p.add_argument("--out", default="results/envelope", help="output folder")
+    p.add_argument("--n-sweep", type=_grid_size, default=21, help="grid points in lambda (21)")
+    p.add_argument("--n-span", type=_grid_size, default=17, help="grid points in xi (17)")
+    p.add_argument("--params", default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_envelope)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    from morphsim.aircraft.trim import TrimError
+
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (TrimError, ValueError, FileNotFoundError) as exc:
+        print(f"morphsim {args.command}: error: {exc}", file=sys.stderr)
+        return 1
+
+
+if __name__ == "__main__":
+    sys.exit(main())

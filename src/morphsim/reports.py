@@ -1,0 +1,31 @@
+"""Plain-text and Markdown renderings shared by the CLI and the docs."""
+
+from __future__ import annotations
+
+import math
+
+
+def _fmt(value) -> str:
+    if isinstance(value, bool) or value is None:
+        return "" if value is None else ("yes" if value else "no")
+    if isinstance(value, float):
+        if math.isnan(value):
+            return ""
+        return f"{value:.4g}"
+    return str(value)
+
+
+def markdown_table(rows: list[dict]) -> str:
+    """The calibration comparison rows as a Markdown table."""
+    head = ("| quantity | source | published | model | error | relative | in band | fitted | note |\n"
+            "|---|---|---:|---:|---:|---:|---|---|---|")  # fmt: skip
+    lines = [head]
+    for r in rows:
+        rel = r["relative_error"]
+        rel_text = "" if math.isnan(rel) else f"{100 * rel:+.2f} %"
+        lines.append(
+            f"| {r['key']} | {r['source']} | {_fmt(r['published'])} | {r['model']:.5g} | "
+            f"{r['error']:+.3g} | {rel_text} | {_fmt(r['within_tolerance'])} | "
+            f"{_fmt(r['fitted'])} | {r['note']} |"
+        )
+    return "\n".join(lines)
