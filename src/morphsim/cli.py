@@ -124,11 +124,13 @@ def _cmd_linearize(args) -> int:
 
 def _cmd_reproduce(args) -> int:
     from morphsim.aircraft.calibration import comparison_table, consistency_report
-    from morphsim.reports import markdown_table
+    from morphsim.reports import markdown_table, update_marked_block
 
     params = _params(args)
     rows = comparison_table(params)
     result = {"comparison": rows, "consistency": consistency_report(params)}
+    if args.update_doc:
+        update_marked_block(args.update_doc, "comparison", markdown_table(rows))
     if args.json:
         print(json.dumps(result, default=float))
         return 0
@@ -163,20 +165,38 @@ def _cmd_calibrate(args) -> int:
 
 
 def _cmd_envelope(args) -> int:
-    from morphsim.analysis.envelope import envelope_maps, plot_eigenvalue_map, plot_trim_maps
+    from morphsim.analysis.envelope import (
+        envelope_maps,
+        plot_eigenvalue_map,
+        plot_trim_maps,
+        singular_curve_report,
+    )
 
-    maps = envelope_maps(_params(args), args.n_sweep, args.n_span)
+    params = _params(args)
+    maps = envelope_maps(params, args.n_sweep, args.n_span)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     paths = [plot_trim_maps(maps, out / "trim_map.png"),
              plot_eigenvalue_map(maps, out / "eigenvalue_map.png")]  # fmt: skip
-    summary = maps.summary()
+    summary = {**maps.summary(), "singular_curve": singular_curve_report(params)}
     (out / "envelope.json").write_text(json.dumps(summary, indent=2) + "\n")
     if args.json:
         print(json.dumps({**summary, "figures": [str(p) for p in paths]}))
     else:
         for key, value in summary.items():
-            print(f"  {key:34s} {value}")
+            if key not in ("outside_limits", "singular_curve"):
+                print(f"  {key:34s} {value}")
+        print("  trim outside the actuator limits at (lambda, xi, elevator_deg):")
+        for row in summary["outside_limits"]:
+            print(f"    ({row[0]:.2f}, {row[1]:.2f})  {row[2]:10.1f}")
+        print("  on the curve C_La C_Mde = C_Lde C_Ma: C_M a bounded trim needs vs the model's")
+        for r in summary["singular_curve"]:
+            need = "impossible (C_M > 0)" if r["chord_needed_m"] is None else (
+                f"chord {r['chord_needed_m']:.2f} m")  # fmt: skip
+            print(f"    xi {r['span_ratio']:.2f} lambda {r['sweep_ratio']:.3f}: "
+                  f"{r['CM_needed_for_bounded_trim']:+.4f} vs {r['CM_from_masses_and_chord']:+.4f}"
+                  f" -> {need} (model {r['model_chord_m']:.2f} m), or area "
+                  f"{r['area_needed_m2']:.2f} m^2 (model {r['model_area_m2']:.2f})")  # fmt: skip
         for p in paths:
             print(f"wrote {p}")
     return 0
@@ -188,6 +208,8 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the paper's published numbers beside the model's")
     p.add_argument("--json", action="store_true")
+    p.add_argument("--update-doc", nargs="?", const="docs/aircraft_model.md", default=None,
+                   metavar="PATH", help="rewrite the comparison table in this Markdown file")  # fmt: skip
     p.add_argument("--params", default=None)
     p.set_defaults(func=_cmd_reproduce)
 

@@ -29,3 +29,18 @@ def markdown_table(rows: list[dict]) -> str:
             f"{_fmt(r['fitted'])} | {r['note']} |"
         )
     return "\n".join(lines)
+
+
+def update_marked_block(path, name: str, body: str) -> None:
+    """Replace the text between ``<!-- name:begin -->`` and ``<!-- name:end -->`` in a file."""
+    import re
+    from pathlib import Path
+
+    path = Path(path)
+    text = path.read_text()
+    pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(\n<!-- {name}:end -->)", re.S)
+    if not pattern.search(text):
+        raise ValueError(f"{path} has no <!-- {name}:begin --> ... <!-- {name}:end --> block")
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    tmp.write_text(pattern.sub(lambda m: m.group(1) + body + m.group(2), text))
+    tmp.replace(path)

@@ -21,6 +21,7 @@ from scipy.optimize import least_squares
 
 from morphsim.aircraft.aerodynamics import derivatives
 from morphsim.aircraft.atmosphere import dynamic_pressure
+from morphsim.aircraft.dynamics import MorphingState, state_derivative
 from morphsim.aircraft.linearize import augment, nonlinear_jacobians
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimError, trim
@@ -237,6 +238,16 @@ def consistency_report(params: AircraftParameters) -> dict:
     cd_10 = d10.CD_0 + d10.CD_alpha * -1.29
     cl_10 = d10.CL_0 + d10.CL_alpha * -1.29 + d10.CL_elevator * -2.00
     qs_lift_10 = m * g / cl_10
+    # Pitch balance F3 = 0 at the published (1, 0) trim: b (L cos a + D sin a) + M + g e cos a = 0
+    # gives the first moment e it needs; non-negative masses allow only e >= -m_t b.
+    # Q S from the lift balance, and the model's chord.
+    a10 = math.radians(-1.29)
+    lift, drag = qs_lift_10 * cl_10, qs_lift_10 * cd_10
+    moment = qs_lift_10 * params.mean_chord_m(1.0, 0.0) * cm_10
+    b = params.body_cg_offset_m
+    e_needed = -(b * (lift * math.cos(a10) + drag * math.sin(a10)) + moment) / (g * math.cos(a10))
+    state = np.array([V, a10, 0.0, a10, H0_M])
+    xdot = state_derivative(state, math.radians(-2.0), 12.65, params, MorphingState.frozen(1, 0))
     return {
         "dynamic_pressure_Pa": Q,
         "QS_00_from_A12_N": qs_a12,
@@ -248,4 +259,7 @@ def consistency_report(params: AircraftParameters) -> dict:
         "table3_b_QS_from_lift_N": qs_lift_10,
         "table3_b_throttle_from_drag_pct": qs_lift_10 * cd_10 / params.thrust_per_throttle_N,
         "table3_b_CM_sign_needed": "<= 0 (b L + g e > 0 when m_b, m_1, m_2 >= 0)",
+        "table3_b_first_moment_needed_kgm": e_needed,
+        "table3_b_first_moment_min_nonneg_masses_kgm": -m * b,
+        "table3_b_model_xdot_at_published_trim": xdot[:3].tolist(),
     }

@@ -191,3 +191,59 @@ def _save(plt, fig, path: str | Path) -> Path:
     plt.close(fig)
     tmp.replace(path)
     return path
+
+
+def control_determinant(sweep_ratio: float, span_ratio: float) -> float:
+    """C_L_alpha C_M_delta_e - C_L_delta_e C_M_alpha of eq. (17), per deg^2."""
+    d = aero.derivatives(sweep_ratio, span_ratio)
+    return d.CL_alpha * d.CM_elevator - d.CL_elevator * d.CM_alpha
+
+
+def singular_curve_report(params: AircraftParameters, n_points: int = 9) -> list[dict]:
+    """What trim would need on the curve where :func:`control_determinant` vanishes.
+
+    With q = 0 and theta = alpha the trim equations are, at small angles, lift = weight and the
+    pitch balance ``Q S cbar C_M = -g (b m_t + e)``. On the curve the alpha and elevator columns of
+    ``[C_L; C_M]`` are parallel, so a bounded trim exists only if ``C_M,req - C_M0 =
+    (C_M_de / C_L_de)(C_L,req - C_L0)``. For each xi this returns the curve's lambda, the moment
+    coefficient that compatibility needs, the one the model's masses and chord give, and the chord
+    that would make them equal (``None`` when it would need a positive C_M, which non-negative
+    masses cannot give), or the wing area that would, at the model's chord.
+    """
+    from scipy.optimize import brentq
+
+    from morphsim.aircraft.atmosphere import dynamic_pressure
+    from morphsim.aircraft.dynamics import MorphingState, _bodies
+    from morphsim.aircraft.dynamics import NOMINAL as nominal
+    from morphsim.aircraft.trim import H0_M, V0_MPS
+
+    Q = float(dynamic_pressure(V0_MPS, H0_M))
+    g, b = params.gravity_mps2, params.body_cg_offset_m
+    rows = []
+    for xi in np.linspace(*SPAN_RATIO_RANGE, n_points):
+        lo, hi = SWEEP_RATIO_RANGE
+        if control_determinant(lo, xi) * control_determinant(hi, xi) > 0:
+            continue
+        lam = brentq(control_determinant, lo, hi, args=(xi,), xtol=1e-12)
+        d = aero.derivatives(lam, xi)
+        S, cbar = params.wing_area_m2(lam, xi), params.mean_chord_m(lam, xi)
+        bodies = _bodies(params, MorphingState.frozen(lam, xi), nominal)
+        cl_req = bodies.m_t * g / (Q * S)
+        ratio = d.CM_elevator / d.CL_elevator
+        cm_compatible = d.CM_0 + ratio * (cl_req - d.CL_0)
+        moment_mass = g * (b * bodies.m_t + bodies.e)  # > 0 for non-negative masses
+        rows.append({
+            "span_ratio": float(xi),
+            "sweep_ratio": float(lam),
+            "CL_required": float(cl_req),
+            "CM_needed_for_bounded_trim": float(cm_compatible),
+            "CM_from_masses_and_chord": float(-moment_mass / (Q * S * cbar)),
+            "chord_needed_m": (float(-moment_mass / (Q * S * cm_compatible))
+                               if cm_compatible < 0 else None),  # fmt: skip
+            "model_chord_m": float(cbar),
+            # The same condition solved for the area instead, at the model's chord.
+            "area_needed_m2": float((-moment_mass / cbar - ratio * bodies.m_t * g)
+                                    / (Q * (d.CM_0 - ratio * d.CL_0))),  # fmt: skip
+            "model_area_m2": float(S),
+        })  # fmt: skip
+    return rows
