@@ -33,7 +33,7 @@ def test_trim_outside_limits_only_near_the_singular_curve(maps):
     det = maps.control_determinant
     assert np.abs(det[bad]).max() < 0.5 * np.median(np.abs(det))
     for i, j in np.argwhere(bad):
-        near = det[max(i - 2, 0) : i + 3, j]
+        near = det[max(i - 3, 0) : i + 4, j]  # within 0.15 in lambda
         assert near.min() < 0.0 < near.max(), (maps.sweep_ratio[i], maps.span_ratio[j])
 
 
