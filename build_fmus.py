@@ -11,8 +11,11 @@ import sys
 
 
 def main() -> int:
-    print("build_fmus.py: no FMU adapters exist yet (see fmus/aircraft/README.md and "
-          "fmus/controller/README.md); nothing was built", file=sys.stderr)  # fmt: skip
+    print(
+        "build_fmus.py: no FMU adapters exist yet (see fmus/aircraft/README.md and "
+        "fmus/controller/README.md); nothing was built",
+        file=sys.stderr,
+    )
     return 1
 
 

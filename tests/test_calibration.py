@@ -46,8 +46,10 @@ def test_consistency_report_shows_the_contradictions(fitted):
     report = calibration.consistency_report(fitted)
     assert report["QS_00_from_A12_N"] < 0.9 * report["QS_00_from_A22_N"]
     assert report["table3_b_CM_at_published_trim"] > 0.0
-    assert (report["table3_b_first_moment_needed_kgm"]
-            < report["table3_b_first_moment_min_nonneg_masses_kgm"])  # fmt: skip
+    assert (
+        report["table3_b_first_moment_needed_kgm"]
+        < report["table3_b_first_moment_min_nonneg_masses_kgm"]
+    )
 
 
 def test_parameter_file_round_trip(tmp_path, fitted):

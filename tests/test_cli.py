@@ -16,16 +16,24 @@ PAPER_A00 = {"A11": -0.0229, "A22": -2.5832, "A32": -24.3367}
 
 def run(*args: str) -> subprocess.CompletedProcess:
     """Run the installed console entry point as a user would."""
-    return subprocess.run([sys.executable, "-m", "morphsim.cli", *args], capture_output=True,
-                          text=True, timeout=120)  # fmt: skip
+    return subprocess.run(
+        [sys.executable, "-m", "morphsim.cli", *args], capture_output=True, text=True, timeout=120
+    )
 
 
 def test_trim_json_contract():
     out = run("trim", "--sweep", "0", "--span", "0.8", "--json")
     assert out.returncode == 0, out.stderr
     data = json.loads(out.stdout)
-    for key in ("alpha_deg", "theta_deg", "elevator_deg", "throttle_pct", "V_mps", "h_m",
-                "residual"):  # fmt: skip
+    for key in (
+        "alpha_deg",
+        "theta_deg",
+        "elevator_deg",
+        "throttle_pct",
+        "V_mps",
+        "h_m",
+        "residual",
+    ):
         assert key in data and math.isfinite(data[key])
     assert data["alpha_deg"] == pytest.approx(-0.99, abs=0.1)
     assert data["elevator_deg"] == pytest.approx(2.16, abs=0.3)
@@ -95,5 +103,7 @@ def test_reproduce_lists_every_published_number(capsys):
     assert {"table3_a.alpha_deg", "table3_b.throttle_pct", "A12", "B31", "A21"} <= keys
     consistency = data["consistency"]
     # Table 3's (1, 0) column needs a CG ahead of what non-negative masses allow.
-    assert (consistency["table3_b_first_moment_needed_kgm"]
-            < consistency["table3_b_first_moment_min_nonneg_masses_kgm"])  # fmt: skip
+    assert (
+        consistency["table3_b_first_moment_needed_kgm"]
+        < consistency["table3_b_first_moment_min_nonneg_masses_kgm"]
+    )

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from morphsim.aircraft.parameters import load_parameters
 from morphsim.analysis.envelope import (
     control_determinant,
     envelope_maps,
@@ -12,7 +13,6 @@ from morphsim.analysis.envelope import (
     plot_trim_maps,
     singular_curve_report,
 )
-from morphsim.aircraft.parameters import load_parameters
 
 
 @pytest.fixture(scope="module")

@@ -60,14 +60,34 @@ def _grid_size(text: str) -> int:
 
 
 def _add_point_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
-    p.add_argument("--sweep", type=_ranged_float("sweep ratio lambda", *SWEEP_RATIO_RANGE),
-                   required=required, metavar="LAMBDA", help="sweep ratio Lambda/45 deg, [0, 1]")  # fmt: skip
-    p.add_argument("--span", type=_ranged_float("span ratio xi", *SPAN_RATIO_RANGE),
-                   required=required, metavar="XI", help="span ratio Delta/l1, [0, 0.8]")  # fmt: skip
-    p.add_argument("--V", dest="V_mps", type=_ranged_float("airspeed V (m/s)", 50.0, 350.0),
-                   default=None, help="airspeed, m/s (default 170.15)")  # fmt: skip
-    p.add_argument("--h", dest="h_m", type=_ranged_float("altitude h (m)", 0.0, 20000.0),
-                   default=None, help="altitude, m (default 9144)")  # fmt: skip
+    p.add_argument(
+        "--sweep",
+        type=_ranged_float("sweep ratio lambda", *SWEEP_RATIO_RANGE),
+        required=required,
+        metavar="LAMBDA",
+        help="sweep ratio Lambda/45 deg, [0, 1]",
+    )
+    p.add_argument(
+        "--span",
+        type=_ranged_float("span ratio xi", *SPAN_RATIO_RANGE),
+        required=required,
+        metavar="XI",
+        help="span ratio Delta/l1, [0, 0.8]",
+    )
+    p.add_argument(
+        "--V",
+        dest="V_mps",
+        type=_ranged_float("airspeed V (m/s)", 50.0, 350.0),
+        default=None,
+        help="airspeed, m/s (default 170.15)",
+    )
+    p.add_argument(
+        "--h",
+        dest="h_m",
+        type=_ranged_float("altitude h (m)", 0.0, 20000.0),
+        default=None,
+        help="altitude, m (default 9144)",
+    )
     p.add_argument("--params", default=None, help="parameter file (default: the shipped one)")
 
 
@@ -92,17 +112,32 @@ def _cmd_trim(args) -> int:
     point = trim(_params(args), args.sweep, args.span, **_flight(args))
     s = point.summary()
     if args.json:
-        keys = ("alpha_deg", "theta_deg", "elevator_deg", "throttle_pct", "V_mps", "h_m",
-                "residual", "sweep_ratio", "span_ratio", "iterations", "converged")  # fmt: skip
+        keys = (
+            "alpha_deg",
+            "theta_deg",
+            "elevator_deg",
+            "throttle_pct",
+            "V_mps",
+            "h_m",
+            "residual",
+            "sweep_ratio",
+            "span_ratio",
+            "iterations",
+            "converged",
+        )
         print(json.dumps({k: s[k] for k in keys}))
     else:
-        print(f"trim at (lambda, xi) = ({args.sweep:g}, {args.span:g}), "
-              f"V = {s['V_mps']:g} m/s, h = {s['h_m']:g} m")  # fmt: skip
+        print(
+            f"trim at (lambda, xi) = ({args.sweep:g}, {args.span:g}), "
+            f"V = {s['V_mps']:g} m/s, h = {s['h_m']:g} m"
+        )
         print(f"  alpha = theta  {s['alpha_deg']:9.4f} deg")
         print(f"  elevator       {s['elevator_deg']:9.4f} deg")
         print(f"  throttle       {s['throttle_pct']:9.4f} %")
-        print(f"  residual       {s['residual']:9.2e} (max |xdot|, converged in "
-              f"{s['iterations']} Newton steps)")  # fmt: skip
+        print(
+            f"  residual       {s['residual']:9.2e} (max |xdot|, converged in "
+            f"{s['iterations']} Newton steps)"
+        )
     return 0
 
 
@@ -134,7 +169,9 @@ def _cmd_reproduce(args) -> int:
     if args.json:
         print(json.dumps(result, default=float))
         return 0
-    print("Paper Table 3 and (A.1)-(A.2) against the model (docs/aircraft_model.md explains each row)")
+    print(
+        "Paper Table 3 and (A.1)-(A.2) against the model (docs/aircraft_model.md explains each row)"
+    )
     print(markdown_table(rows))
     print()
     print("Why some published numbers cannot all hold:")
@@ -176,8 +213,10 @@ def _cmd_envelope(args) -> int:
     maps = envelope_maps(params, args.n_sweep, args.n_span)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    paths = [plot_trim_maps(maps, out / "trim_map.png"),
-             plot_eigenvalue_map(maps, out / "eigenvalue_map.png")]  # fmt: skip
+    paths = [
+        plot_trim_maps(maps, out / "trim_map.png"),
+        plot_eigenvalue_map(maps, out / "eigenvalue_map.png"),
+    ]
     summary = {**maps.summary(), "singular_curve": singular_curve_report(params)}
     (out / "envelope.json").write_text(json.dumps(summary, indent=2) + "\n")
     if args.json:
@@ -191,12 +230,17 @@ def _cmd_envelope(args) -> int:
             print(f"    ({row[0]:.2f}, {row[1]:.2f})  {row[2]:10.1f}")
         print("  on the curve C_La C_Mde = C_Lde C_Ma: C_M a bounded trim needs vs the model's")
         for r in summary["singular_curve"]:
-            need = "impossible (C_M > 0)" if r["chord_needed_m"] is None else (
-                f"chord {r['chord_needed_m']:.2f} m")  # fmt: skip
-            print(f"    xi {r['span_ratio']:.2f} lambda {r['sweep_ratio']:.3f}: "
-                  f"{r['CM_needed_for_bounded_trim']:+.4f} vs {r['CM_from_masses_and_chord']:+.4f}"
-                  f" -> {need} (model {r['model_chord_m']:.2f} m), or area "
-                  f"{r['area_needed_m2']:.2f} m^2 (model {r['model_area_m2']:.2f})")  # fmt: skip
+            need = (
+                "impossible (C_M > 0)"
+                if r["chord_needed_m"] is None
+                else (f"chord {r['chord_needed_m']:.2f} m")
+            )
+            print(
+                f"    xi {r['span_ratio']:.2f} lambda {r['sweep_ratio']:.3f}: "
+                f"{r['CM_needed_for_bounded_trim']:+.4f} vs {r['CM_from_masses_and_chord']:+.4f}"
+                f" -> {need} (model {r['model_chord_m']:.2f} m), or area "
+                f"{r['area_needed_m2']:.2f} m^2 (model {r['model_area_m2']:.2f})"
+            )
         for p in paths:
             print(f"wrote {p}")
     return 0
@@ -208,8 +252,14 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("reproduce", help="the paper's published numbers beside the model's")
     p.add_argument("--json", action="store_true")
-    p.add_argument("--update-doc", nargs="?", const="docs/aircraft_model.md", default=None,
-                   metavar="PATH", help="rewrite the comparison table in this Markdown file")  # fmt: skip
+    p.add_argument(
+        "--update-doc",
+        nargs="?",
+        const="docs/aircraft_model.md",
+        default=None,
+        metavar="PATH",
+        help="rewrite the comparison table in this Markdown file",
+    )
     p.add_argument("--params", default=None)
     p.set_defaults(func=_cmd_reproduce)
 

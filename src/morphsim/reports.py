@@ -17,8 +17,10 @@ def _fmt(value) -> str:
 
 def markdown_table(rows: list[dict]) -> str:
     """The calibration comparison rows as a Markdown table."""
-    head = ("| quantity | source | published | model | error | relative | in band | fitted | note |\n"
-            "|---|---|---:|---:|---:|---:|---|---|---|")  # fmt: skip
+    head = (
+        "| quantity | source | published | model | error | relative | in band | fitted | note |\n"
+        "|---|---|---:|---:|---:|---:|---|---|---|"
+    )
     lines = [head]
     for r in rows:
         rel = r["relative_error"]

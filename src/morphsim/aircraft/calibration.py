@@ -54,22 +54,35 @@ TARGETS: tuple[Target, ...] = (
     Target("table3_b.elevator_deg", -2.00, 0.3, "Table 3, (1, 0)", stage=2),
     Target("table3_b.throttle_pct", 12.65, 0.5, "Table 3, (1, 0)", stage=2),
     Target("A11", -0.0229, 0.02 * 0.0229, "(A.1)"),
-    Target("A12", 4.5881, 0.02 * 4.5881, "(A.1)", stage=0,
-           note="needs Q S = 5.9e4 N through C_D_alpha; A11, A22 and B21 need 7e4 N"),
+    Target(
+        "A12",
+        4.5881,
+        0.02 * 4.5881,
+        "(A.1)",
+        stage=0,
+        note="needs Q S = 5.9e4 N through C_D_alpha; A11, A22 and B21 need 7e4 N",
+    ),
     Target("A22", -2.5832, 0.02 * 2.5832, "(A.1)"),
     Target("A32", -24.3367, 0.02 * 24.3367, "(A.1)"),
     Target("B11", 0.0191, 0.02 * 0.0191, "(A.2)"),
     Target("B21", -0.1189, 0.02 * 0.1189, "(A.2)"),
     Target("B31", -14.3633, 0.02 * 14.3633, "(A.2)"),
     Target("B12", 0.1425, 0.0005, "(A.2) and T_dT / m_t"),
-)  # fmt: skip
+)
 
-#: Structural entries of (A.1): exact for any parameters. Published value and the model's exact form.
+#: Structural entries of (A.1), exact for any parameters: published value, the model's exact form.
 STRUCTURAL = {
-    "A13": (0.0, "0"), "A14": (-9.8, "-g"), "A21": (0.0, "-2 g / V0^2 (paper prints 0)"),
-    "A23": (1.0, "1"), "A33": (0.0, "0 (no pitch damping in eq. 17)"), "A43": (1.0, "1"),
-    "A52": (-170.0, "-V0"), "A54": (170.0, "V0"), "A61": (1.0, "1"), "A75": (1.0, "1"),
-}  # fmt: skip
+    "A13": (0.0, "0"),
+    "A14": (-9.8, "-g"),
+    "A21": (0.0, "-2 g / V0^2 (paper prints 0)"),
+    "A23": (1.0, "1"),
+    "A33": (0.0, "0 (no pitch damping in eq. 17)"),
+    "A43": (1.0, "1"),
+    "A52": (-170.0, "-V0"),
+    "A54": (170.0, "V0"),
+    "A61": (1.0, "1"),
+    "A75": (1.0, "1"),
+}
 
 #: Fit variables: (start, lower bound, upper bound, stage). Stage 1 sets what the consistent
 #: targets constrain; stage 2 then uses only what they leave free for Table 3's (1, 0) column.
@@ -112,11 +125,19 @@ def plate_inertias(params: AircraftParameters) -> dict[str, float]:
     constrains, so they follow from the masses and the geometry instead of being fitted.
     """
     return {
-        "inner_wing_inertia_kgm2": max(0.0, params.inner_wing_mass_kg
-            * (params.inner_wing_length_m**2 - params.inner_chord_m**2) / 12.0),
-        "outer_wing_inertia_kgm2": max(0.0, params.outer_wing_mass_kg
-            * (params.outer_wing_length_m**2 - params.outer_chord_m**2) / 12.0),
-    }  # fmt: skip
+        "inner_wing_inertia_kgm2": max(
+            0.0,
+            params.inner_wing_mass_kg
+            * (params.inner_wing_length_m**2 - params.inner_chord_m**2)
+            / 12.0,
+        ),
+        "outer_wing_inertia_kgm2": max(
+            0.0,
+            params.outer_wing_mass_kg
+            * (params.outer_wing_length_m**2 - params.outer_chord_m**2)
+            / 12.0,
+        ),
+    }
 
 
 def with_values(base: AircraftParameters, variables: dict[str, float]) -> AircraftParameters:
@@ -143,8 +164,9 @@ def model_values(params: AircraftParameters) -> dict[str, float]:
 def residuals(params: AircraftParameters, stages: tuple[int, ...] = (1,)) -> np.ndarray:
     """Weighted residuals of the targets of the given stages."""
     values = model_values(params)
-    return np.array([(values[t.key] - t.published) / t.tolerance
-                     for t in TARGETS if t.stage in stages])  # fmt: skip
+    return np.array(
+        [(values[t.key] - t.published) / t.tolerance for t in TARGETS if t.stage in stages]
+    )
 
 
 def _fit_stage(base: AircraftParameters, stage: int) -> tuple[AircraftParameters, dict]:
@@ -164,8 +186,9 @@ def _fit_stage(base: AircraftParameters, stage: int) -> tuple[AircraftParameters
         except (TrimError, ValueError, np.linalg.LinAlgError):
             return np.full(n_targets, 1e6)
 
-    result = least_squares(fun, z0, bounds=(0.0, 1.0), xtol=1e-12, ftol=1e-12, gtol=1e-12,
-                           max_nfev=2000)  # fmt: skip
+    result = least_squares(
+        fun, z0, bounds=(0.0, 1.0), xtol=1e-12, ftol=1e-12, gtol=1e-12, max_nfev=2000
+    )
     values = lower + result.x * scale
     return params_of(result.x), {
         "variables": dict(zip(names, values.tolist(), strict=True)),
@@ -185,8 +208,10 @@ def calibrate(base: AircraftParameters | None = None) -> AircraftParameters:
     parameters stage 1 leaves free, so that its compromise cannot spoil the consistent fit.
     """
     params = with_values(base or AircraftParameters(), {n: s[0] for n, s in FREE.items()})
-    report = {"method": "scipy.optimize.least_squares (trf), bounded; "
-                        "residual = (model - published) / tolerance"}  # fmt: skip
+    report = {
+        "method": "scipy.optimize.least_squares (trf), bounded; "
+        "residual = (model - published) / tolerance"
+    }
     for stage in (1, 2):
         params, report[f"stage_{stage}"] = _fit_stage(params, stage)
     return params.replace(provenance=report)
@@ -198,21 +223,34 @@ def comparison_table(params: AircraftParameters) -> list[dict]:
     rows = []
     for t in TARGETS:
         v = values[t.key]
-        rows.append({
-            "key": t.key, "source": t.source, "published": t.published, "model": v,
-            "error": v - t.published,
-            "relative_error": (v - t.published) / t.published if t.published else math.nan,
-            "within_tolerance": abs(v - t.published) <= t.tolerance, "fitted": t.fitted,
-            "note": t.note,
-        })  # fmt: skip
+        rows.append(
+            {
+                "key": t.key,
+                "source": t.source,
+                "published": t.published,
+                "model": v,
+                "error": v - t.published,
+                "relative_error": (v - t.published) / t.published if t.published else math.nan,
+                "within_tolerance": abs(v - t.published) <= t.tolerance,
+                "fitted": t.fitted,
+                "note": t.note,
+            }
+        )
     for key, (published, form) in STRUCTURAL.items():
         v = values[key]
-        rows.append({
-            "key": key, "source": "(A.1), structural", "published": published, "model": v,
-            "error": v - published,
-            "relative_error": (v - published) / published if published else math.nan,
-            "within_tolerance": None, "fitted": False, "note": f"exact: {form}",
-        })  # fmt: skip
+        rows.append(
+            {
+                "key": key,
+                "source": "(A.1), structural",
+                "published": published,
+                "model": v,
+                "error": v - published,
+                "relative_error": (v - published) / published if published else math.nan,
+                "within_tolerance": None,
+                "fitted": False,
+                "note": f"exact: {form}",
+            }
+        )
     return rows
 
 

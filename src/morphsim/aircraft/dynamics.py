@@ -93,7 +93,9 @@ class _Bodies:
     E33: object
 
 
-def _bodies(params: AircraftParameters, morph: MorphingState, perturbation: Perturbation) -> _Bodies:
+def _bodies(
+    params: AircraftParameters, morph: MorphingState, perturbation: Perturbation
+) -> _Bodies:
     k = 1.0 + perturbation.mass
     m_1, m_2 = k * params.inner_wing_mass_kg, k * params.outer_wing_mass_kg
     m_b = k * params.body_mass_kg
@@ -105,11 +107,14 @@ def _bodies(params: AircraftParameters, morph: MorphingState, perturbation: Pert
     s = np.sin(sweep)
     e = (l_1 * m_1 + 2.0 * m_2 * l_delta) * s - m_b * b
     E33 = m_b * b**2 + s**2 * (0.5 * l_1**2 * m_1 + 2.0 * m_2 * l_delta**2 + 2.0 * J_wings) + J_y
-    return _Bodies(k * params.mass_total_kg, m_b, m_1, m_2, J_wings, J_y, b, l_1, l_delta, sweep, e, E33)
+    return _Bodies(
+        k * params.mass_total_kg, m_b, m_1, m_2, J_wings, J_y, b, l_1, l_delta, sweep, e, E33
+    )
 
 
-def mass_matrix(alpha, V, params: AircraftParameters, morph: MorphingState,
-                perturbation: Perturbation = NOMINAL) -> np.ndarray:  # fmt: skip
+def mass_matrix(
+    alpha, V, params: AircraftParameters, morph: MorphingState, perturbation: Perturbation = NOMINAL
+) -> np.ndarray:
     """E(alpha, lambda, xi) of eq. (12), 5x5, as printed (row 2 divided by V)."""
     bodies = _bodies(params, morph, perturbation)
     return _mass_matrix(alpha, V, bodies)
@@ -129,16 +134,23 @@ def _mass_matrix(alpha, V, bodies: _Bodies) -> np.ndarray:
     return E
 
 
-def generalized_mass_matrix(alpha, V, params: AircraftParameters, morph: MorphingState,
-                            perturbation: Perturbation = NOMINAL) -> np.ndarray:  # fmt: skip
+def generalized_mass_matrix(
+    alpha, V, params: AircraftParameters, morph: MorphingState, perturbation: Perturbation = NOMINAL
+) -> np.ndarray:
     """The symmetric generalized mass matrix diag(1, V, 1, 1, 1) E of the Kane equations."""
     E = mass_matrix(alpha, V, params, morph, perturbation)
     E[1, :] *= V
     return E
 
 
-def morphing_terms(alpha, q, bodies: _Bodies, params: AircraftParameters, morph: MorphingState,
-                   form: MorphingTerms = "derived"):  # fmt: skip
+def morphing_terms(
+    alpha,
+    q,
+    bodies: _Bodies,
+    params: AircraftParameters,
+    morph: MorphingState,
+    form: MorphingTerms = "derived",
+):
     """W_1, W_2, W_3 of eq. (14): inertial loads of the moving wings.
 
     ``form="derived"`` (default) is the three-body Kane derivation; ``form="printed"`` is eq. (14)
@@ -170,13 +182,23 @@ def morphing_terms(alpha, q, bodies: _Bodies, params: AircraftParameters, morph:
     else:
         raise ValueError(f"morphing-terms form {form!r} is not one of 'derived', 'printed'")
     outer_rate = 4.0 * q * dD * sL + 4.0 * q * l_d * dL * cL
-    W1 = (-m_1 * l_1 * ca * inner - 2.0 * m_2 * ca * outer
-          - 2.0 * q * m_1 * l_1 * coriolis_1 * sa * cL - m_2 * sa * outer_rate)  # fmt: skip
-    W2 = (m_1 * l_1 * sa * inner + 2.0 * m_2 * sa * outer
-          - 2.0 * q * m_1 * l_1 * dL * ca * cL - m_2 * ca * outer_rate)  # fmt: skip
-    W3 = (-q * m_1 * l_1**2 * dL * sL * cL
-          - 2.0 * m_2 * l_d * sL * (2.0 * q * dD * sL + 2.0 * q * l_d * dL * cL)
-          - j_factor * q * dL * bodies.J_wings * sL * cL)  # fmt: skip
+    W1 = (
+        -m_1 * l_1 * ca * inner
+        - 2.0 * m_2 * ca * outer
+        - 2.0 * q * m_1 * l_1 * coriolis_1 * sa * cL
+        - m_2 * sa * outer_rate
+    )
+    W2 = (
+        m_1 * l_1 * sa * inner
+        + 2.0 * m_2 * sa * outer
+        - 2.0 * q * m_1 * l_1 * dL * ca * cL
+        - m_2 * ca * outer_rate
+    )
+    W3 = (
+        -q * m_1 * l_1**2 * dL * sL * cL
+        - 2.0 * m_2 * l_d * sL * (2.0 * q * dD * sL + 2.0 * q * l_d * dL * cL)
+        - j_factor * q * dL * bodies.J_wings * sL * cL
+    )
     return W1, W2, W3
 
 
@@ -191,8 +213,16 @@ class AeroLoads:
     dynamic_pressure: object
 
 
-def aero_loads(V, alpha, h, elevator_rad, throttle_pct, params: AircraftParameters,
-               morph: MorphingState, perturbation: Perturbation = NOMINAL) -> AeroLoads:  # fmt: skip
+def aero_loads(
+    V,
+    alpha,
+    h,
+    elevator_rad,
+    throttle_pct,
+    params: AircraftParameters,
+    morph: MorphingState,
+    perturbation: Perturbation = NOMINAL,
+) -> AeroLoads:
     """Eq. (16)-(17) with the ISA dynamic pressure and the perturbations of eq. (72)."""
     lam, xi = morph.sweep_ratio, morph.span_ratio
     Q = 0.5 * density(h) * V**2 * (1.0 + perturbation.Q)
@@ -210,12 +240,26 @@ def aero_loads(V, alpha, h, elevator_rad, throttle_pct, params: AircraftParamete
     )
 
 
-def generalized_forces(state, elevator_rad, throttle_pct, params: AircraftParameters,
-                       morph: MorphingState, perturbation: Perturbation = NOMINAL,
-                       form: MorphingTerms = "derived") -> np.ndarray:  # fmt: skip
+def generalized_forces(
+    state,
+    elevator_rad,
+    throttle_pct,
+    params: AircraftParameters,
+    morph: MorphingState,
+    perturbation: Perturbation = NOMINAL,
+    form: MorphingTerms = "derived",
+) -> np.ndarray:
     """Right-hand side F + W of eq. (11), eq. (13)-(14)."""
-    return _forces(state, elevator_rad, throttle_pct, params, morph, perturbation, form,
-                   _bodies(params, morph, perturbation))  # fmt: skip
+    return _forces(
+        state,
+        elevator_rad,
+        throttle_pct,
+        params,
+        morph,
+        perturbation,
+        form,
+        _bodies(params, morph, perturbation),
+    )
 
 
 def _forces(state, elevator_rad, throttle_pct, params, morph, perturbation, form, bodies):
@@ -232,9 +276,15 @@ def _forces(state, elevator_rad, throttle_pct, params, morph, perturbation, form
     return np.array([F1 + W1, F2 + W2, F3 + W3, q, V * np.sin(gamma)])
 
 
-def state_derivative(state, elevator_rad, throttle_pct, params: AircraftParameters,
-                     morph: MorphingState, perturbation: Perturbation = NOMINAL,
-                     form: MorphingTerms = "derived") -> np.ndarray:  # fmt: skip
+def state_derivative(
+    state,
+    elevator_rad,
+    throttle_pct,
+    params: AircraftParameters,
+    morph: MorphingState,
+    perturbation: Perturbation = NOMINAL,
+    form: MorphingTerms = "derived",
+) -> np.ndarray:
     """xdot = E^-1 (F + W), eq. (11). Raises ``ValueError`` on a non-finite result."""
     bodies = _bodies(params, morph, perturbation)
     V, alpha = state[0], state[1]

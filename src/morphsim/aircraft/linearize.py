@@ -20,9 +20,17 @@ from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, trim
 STATE = ("dV", "dalpha", "dq", "dtheta", "dh", "int_eV", "int_eh")
 INPUT = ("elevator", "throttle")
 UNITS = {
-    "dV": "m/s", "dalpha": "rad", "dq": "rad/s", "dtheta": "rad", "dh": "m",
-    "int_eV": "m", "int_eh": "m s", "elevator": "rad", "throttle": "%", "time": "s",
-}  # fmt: skip
+    "dV": "m/s",
+    "dalpha": "rad",
+    "dq": "rad/s",
+    "dtheta": "rad",
+    "dh": "m",
+    "int_eV": "m",
+    "int_eh": "m s",
+    "elevator": "rad",
+    "throttle": "%",
+    "time": "s",
+}
 _STEP = 1e-30
 
 
@@ -47,8 +55,9 @@ class LinearModel:
         }
 
 
-def nonlinear_jacobians(point: TrimPoint, params: AircraftParameters,
-                        perturbation: Perturbation = NOMINAL) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+def nonlinear_jacobians(
+    point: TrimPoint, params: AircraftParameters, perturbation: Perturbation = NOMINAL
+) -> tuple[np.ndarray, np.ndarray]:
     """5x5 and 5x2 Jacobians of the nonlinear state derivative at a trim, by complex step."""
     x0 = point.state
     u0 = np.array([point.elevator_rad, point.throttle_pct])
@@ -81,9 +90,14 @@ def augment(A5: np.ndarray, B5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return A, B
 
 
-def linearize(params: AircraftParameters, sweep_ratio: float, span_ratio: float,
-              V_mps: float = V0_MPS, h_m: float = H0_M,
-              perturbation: Perturbation = NOMINAL) -> LinearModel:  # fmt: skip
+def linearize(
+    params: AircraftParameters,
+    sweep_ratio: float,
+    span_ratio: float,
+    V_mps: float = V0_MPS,
+    h_m: float = H0_M,
+    perturbation: Perturbation = NOMINAL,
+) -> LinearModel:
     """The LPV model (A, B)(lambda, xi) of eq. (18) about the level-flight trim."""
     point = trim(params, sweep_ratio, span_ratio, V_mps, h_m, perturbation)
     A, B = augment(*nonlinear_jacobians(point, params, perturbation))

@@ -113,7 +113,9 @@ class AircraftParameters:
         The outer panel (length l_2) slides out of the inner one: retracted, it spans
         [l_1 - l_2, l_1]; extended by Delta its centroid is at l_1 - l_2/2 + Delta.
         """
-        return self.inner_wing_length_m - 0.5 * self.outer_wing_length_m + self.extension_m(span_ratio)
+        return (
+            self.inner_wing_length_m - 0.5 * self.outer_wing_length_m + self.extension_m(span_ratio)
+        )
 
     def wing_area_m2(self, sweep_ratio, span_ratio):
         """Reference area S_w: two panels' planform area, times cos(Lambda)^p for sweep."""

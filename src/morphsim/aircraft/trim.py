@@ -74,8 +74,14 @@ class TrimPoint:
         return asdict(self)
 
 
-def trim_residual(unknowns, params: AircraftParameters, morph: MorphingState, V: float, h: float,
-                  perturbation: Perturbation = NOMINAL) -> np.ndarray:  # fmt: skip
+def trim_residual(
+    unknowns,
+    params: AircraftParameters,
+    morph: MorphingState,
+    V: float,
+    h: float,
+    perturbation: Perturbation = NOMINAL,
+) -> np.ndarray:
     """[Vdot, alphadot, qdot] of level flight for unknowns [alpha, elevator_rad, throttle_pct]."""
     alpha, elevator, throttle = unknowns
     state = np.array([V, alpha, 0.0, alpha, h], dtype=np.result_type(alpha, elevator, throttle))
@@ -91,9 +97,17 @@ def _complex_step_jacobian(fun, x: np.ndarray, step: float = 1e-30) -> np.ndarra
     return np.column_stack(columns)
 
 
-def trim(params: AircraftParameters, sweep_ratio: float, span_ratio: float, V_mps: float = V0_MPS,
-         h_m: float = H0_M, perturbation: Perturbation = NOMINAL, tol: float = 1e-11,
-         max_iterations: int = 50, check_limits: bool = True) -> TrimPoint:  # fmt: skip
+def trim(
+    params: AircraftParameters,
+    sweep_ratio: float,
+    span_ratio: float,
+    V_mps: float = V0_MPS,
+    h_m: float = H0_M,
+    perturbation: Perturbation = NOMINAL,
+    tol: float = 1e-11,
+    max_iterations: int = 50,
+    check_limits: bool = True,
+) -> TrimPoint:
     """Trim steady level flight at shape (lambda, xi), airspeed ``V_mps`` and altitude ``h_m``.
 
     Raises ``ValueError`` for a shape outside the envelope or a bad flight condition, and
@@ -133,17 +147,29 @@ def trim(params: AircraftParameters, sweep_ratio: float, span_ratio: float, V_mp
     if not converged:
         raise TrimError(
             f"trim did not converge at (lambda, xi) = ({sweep_ratio:g}, {span_ratio:g}), "
-            f"V = {V_mps:g} m/s, h = {h_m:g} m: residual {residual:.3g} after {iterations} iterations"
+            f"V = {V_mps:g} m/s, h = {h_m:g} m: residual {residual:.3g} after {iterations} "
+            "iterations"
         )
-    point = TrimPoint(sweep_ratio, span_ratio, V_mps, h_m, float(x[0]), float(x[1]), float(x[2]),
-                      residual, iterations, converged)  # fmt: skip
+    point = TrimPoint(
+        sweep_ratio,
+        span_ratio,
+        V_mps,
+        h_m,
+        float(x[0]),
+        float(x[1]),
+        float(x[2]),
+        residual,
+        iterations,
+        converged,
+    )
     if check_limits:
         _check_limits(point, params)
     return point
 
 
-def _initial_guess(params: AircraftParameters, morph: MorphingState, V: float, h: float,
-                   perturbation: Perturbation) -> np.ndarray:  # fmt: skip
+def _initial_guess(
+    params: AircraftParameters, morph: MorphingState, V: float, h: float, perturbation: Perturbation
+) -> np.ndarray:
     """Alpha, elevator and throttle from the lift, moment and drag balances at small angles.
 
     With q = 0 and theta = alpha, trim needs F1 = F2 = F3 = 0: lift = weight, the aero moment
@@ -160,7 +186,8 @@ def _initial_guess(params: AircraftParameters, morph: MorphingState, V: float, h
     weight = bodies.m_t * params.gravity_mps2
     cl_req = weight / (Q * S * (1.0 + perturbation.CL))
     cm_req = -(params.body_cg_offset_m * weight + params.gravity_mps2 * bodies.e) / (
-        Q * S * cbar * (1.0 + perturbation.CM))  # fmt: skip
+        Q * S * cbar * (1.0 + perturbation.CM)
+    )
     M = np.array([[d.CL_alpha, d.CL_elevator], [d.CM_alpha, d.CM_elevator]])
     try:
         alpha_deg, elevator_deg = np.linalg.solve(M, [cl_req - d.CL_0, cm_req - d.CM_0])
@@ -169,8 +196,9 @@ def _initial_guess(params: AircraftParameters, morph: MorphingState, V: float, h
     # Keep the start where the small-angle model holds; Newton does the rest.
     alpha_deg, elevator_deg = np.clip([alpha_deg, elevator_deg], -15.0, 15.0)
     drag = Q * S * (d.CD_0 + d.CD_alpha * alpha_deg) * (1.0 + perturbation.CD)
-    return np.array([math.radians(alpha_deg), math.radians(elevator_deg),
-                     drag / params.thrust_per_throttle_N])  # fmt: skip
+    return np.array(
+        [math.radians(alpha_deg), math.radians(elevator_deg), drag / params.thrust_per_throttle_N]
+    )
 
 
 def _check_limits(point: TrimPoint, params: AircraftParameters) -> None:

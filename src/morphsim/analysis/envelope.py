@@ -64,8 +64,14 @@ class EnvelopeMaps:
             "trim_converged": int(self.converged.sum()),
             "max_residual": float(np.nanmax(self.residual)),
             "within_actuator_limits": int(ok.sum()),
-            "outside_limits": [[float(self.sweep_ratio[i]), float(self.span_ratio[j]),
-                                round(float(self.elevator_deg[i, j]), 3)] for i, j in bad],  # fmt: skip
+            "outside_limits": [
+                [
+                    float(self.sweep_ratio[i]),
+                    float(self.span_ratio[j]),
+                    round(float(self.elevator_deg[i, j]), 3),
+                ]
+                for i, j in bad
+            ],
             "elevator_limits_deg": list(self.elevator_limits_deg),
             "alpha_deg_range_in_limits": _range(self.alpha_deg[ok]),
             "elevator_deg_range_in_limits": _range(self.elevator_deg[ok]),
@@ -114,10 +120,16 @@ def envelope_maps(params: AircraftParameters, n_sweep: int = 21, n_span: int = 1
             residual[i, j] = point.residual
             eig[i, j] = np.linalg.eigvals(nonlinear_jacobians(point, params)[0])
     limits = (params.elevator_min_deg, params.elevator_max_deg)
-    within = (converged & (elevator >= limits[0]) & (elevator <= limits[1])
-              & (throttle >= params.throttle_min_pct) & (throttle <= params.throttle_max_pct))  # fmt: skip
-    return EnvelopeMaps(lam, xi, alpha, elevator, throttle, residual, converged, within, eig, det,
-                        limits)  # fmt: skip
+    within = (
+        converged
+        & (elevator >= limits[0])
+        & (elevator <= limits[1])
+        & (throttle >= params.throttle_min_pct)
+        & (throttle <= params.throttle_max_pct)
+    )
+    return EnvelopeMaps(
+        lam, xi, alpha, elevator, throttle, residual, converged, within, eig, det, limits
+    )
 
 
 def _axes_grid(ncols: int, width: float = 4.6):
@@ -131,8 +143,15 @@ def _axes_grid(ncols: int, width: float = 4.6):
 
 
 def _mark_singular_curve(ax, maps: EnvelopeMaps) -> None:
-    ax.contour(maps.span_ratio, maps.sweep_ratio, maps.control_determinant, levels=[0.0],
-               colors="k", linestyles="--", linewidths=1.0)  # fmt: skip
+    ax.contour(
+        maps.span_ratio,
+        maps.sweep_ratio,
+        maps.control_determinant,
+        levels=[0.0],
+        colors="k",
+        linestyles="--",
+        linewidths=1.0,
+    )
     bad = ~maps.within_limits
     X, L = np.meshgrid(maps.span_ratio, maps.sweep_ratio)
     ax.plot(X[bad], L[bad], "x", color="red", ms=5, label="trim outside limits")
@@ -156,8 +175,11 @@ def plot_trim_maps(maps: EnvelopeMaps, path: str | Path) -> Path:
         _mark_singular_curve(ax, maps)
         ax.set_title(title)
     axes[0].legend(loc="lower left", fontsize=7)
-    fig.suptitle("Level-flight trim at V0 = 170.15 m/s, h0 = 9144 m; dashed: "
-                 "C_La C_Mde = C_Lde C_Ma (eq. 17)", fontsize=9)  # fmt: skip
+    fig.suptitle(
+        "Level-flight trim at V0 = 170.15 m/s, h0 = 9144 m; dashed: "
+        "C_La C_Mde = C_Lde C_Ma (eq. 17)",
+        fontsize=9,
+    )
     return _save(plt, fig, path)
 
 
@@ -167,8 +189,15 @@ def plot_eigenvalue_map(maps: EnvelopeMaps, path: str | Path) -> Path:
     ok = maps.within_limits
     top = np.where(ok, maps.short_period_real, np.nan)
     bound = np.nanmax(np.abs(top))
-    mesh = axes[0].pcolormesh(maps.span_ratio, maps.sweep_ratio, top, shading="nearest",
-                              cmap="coolwarm", vmin=-bound, vmax=bound)  # fmt: skip
+    mesh = axes[0].pcolormesh(
+        maps.span_ratio,
+        maps.sweep_ratio,
+        top,
+        shading="nearest",
+        cmap="coolwarm",
+        vmin=-bound,
+        vmax=bound,
+    )
     fig.colorbar(mesh, ax=axes[0])
     axes[0].contour(maps.span_ratio, maps.sweep_ratio, top, levels=[0.0], colors="g")
     _mark_singular_curve(axes[0], maps)
@@ -213,8 +242,7 @@ def singular_curve_report(params: AircraftParameters, n_points: int = 9) -> list
     from scipy.optimize import brentq
 
     from morphsim.aircraft.atmosphere import dynamic_pressure
-    from morphsim.aircraft.dynamics import MorphingState, _bodies
-    from morphsim.aircraft.dynamics import NOMINAL as nominal
+    from morphsim.aircraft.dynamics import NOMINAL, MorphingState, _bodies
     from morphsim.aircraft.trim import H0_M, V0_MPS
 
     Q = float(dynamic_pressure(V0_MPS, H0_M))
@@ -227,23 +255,27 @@ def singular_curve_report(params: AircraftParameters, n_points: int = 9) -> list
         lam = brentq(control_determinant, lo, hi, args=(xi,), xtol=1e-12)
         d = aero.derivatives(lam, xi)
         S, cbar = params.wing_area_m2(lam, xi), params.mean_chord_m(lam, xi)
-        bodies = _bodies(params, MorphingState.frozen(lam, xi), nominal)
+        bodies = _bodies(params, MorphingState.frozen(lam, xi), NOMINAL)
         cl_req = bodies.m_t * g / (Q * S)
         ratio = d.CM_elevator / d.CL_elevator
         cm_compatible = d.CM_0 + ratio * (cl_req - d.CL_0)
         moment_mass = g * (b * bodies.m_t + bodies.e)  # > 0 for non-negative masses
-        rows.append({
-            "span_ratio": float(xi),
-            "sweep_ratio": float(lam),
-            "CL_required": float(cl_req),
-            "CM_needed_for_bounded_trim": float(cm_compatible),
-            "CM_from_masses_and_chord": float(-moment_mass / (Q * S * cbar)),
-            "chord_needed_m": (float(-moment_mass / (Q * S * cm_compatible))
-                               if cm_compatible < 0 else None),  # fmt: skip
-            "model_chord_m": float(cbar),
-            # The same condition solved for the area instead, at the model's chord.
-            "area_needed_m2": float((-moment_mass / cbar - ratio * bodies.m_t * g)
-                                    / (Q * (d.CM_0 - ratio * d.CL_0))),  # fmt: skip
-            "model_area_m2": float(S),
-        })  # fmt: skip
+        rows.append(
+            {
+                "span_ratio": float(xi),
+                "sweep_ratio": float(lam),
+                "CL_required": float(cl_req),
+                "CM_needed_for_bounded_trim": float(cm_compatible),
+                "CM_from_masses_and_chord": float(-moment_mass / (Q * S * cbar)),
+                "chord_needed_m": (
+                    float(-moment_mass / (Q * S * cm_compatible)) if cm_compatible < 0 else None
+                ),
+                "model_chord_m": float(cbar),
+                # The same condition solved for the area instead, at the model's chord.
+                "area_needed_m2": float(
+                    (-moment_mass / cbar - ratio * bodies.m_t * g) / (Q * (d.CM_0 - ratio * d.CL_0))
+                ),
+                "model_area_m2": float(S),
+            }
+        )
     return rows
