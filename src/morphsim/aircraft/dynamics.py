@@ -18,6 +18,8 @@ All functions are complex-step safe: they use only analytic operations on the st
 
 from __future__ import annotations
 
+import math
+import numbers
 from dataclasses import dataclass, fields
 from typing import Literal
 
@@ -65,9 +67,11 @@ class Perturbation:
     def __post_init__(self) -> None:
         for f in fields(self):
             value = getattr(self, f.name)
-            if not isinstance(value, (int, float)) or not np.isfinite(value) or value <= -1.0:
+            ok = isinstance(value, numbers.Real) and math.isfinite(value) and value > -1.0
+            if not ok:
+                shown = float(value) if isinstance(value, numbers.Real) else value
                 raise ValueError(
-                    f"perturbation Delta {f.name} = {value!r} must be a finite fraction > -1 "
+                    f"perturbation Delta {f.name} = {shown!r} must be a finite fraction > -1 "
                     "(the perturbed quantity must stay positive)"
                 )
 
@@ -286,8 +290,12 @@ def state_derivative(
     form: MorphingTerms = "derived",
 ) -> np.ndarray:
     """xdot = E^-1 (F + W), eq. (11). Raises ``ValueError`` on a non-finite result."""
-    bodies = _bodies(params, morph, perturbation)
     V, alpha = state[0], state[1]
+    if not np.real(V) > 0.0:
+        raise ValueError(
+            f"airspeed V = {float(np.real(V))!r} m/s must be > 0 (eq. 12 divides by V)"
+        )
+    bodies = _bodies(params, morph, perturbation)
     rhs = _forces(state, elevator_rad, throttle_pct, params, morph, perturbation, form, bodies)
     xdot = np.linalg.solve(_mass_matrix(alpha, V, bodies), rhs)
     if not np.all(np.isfinite(xdot)):
