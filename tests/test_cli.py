@@ -107,3 +107,13 @@ def test_reproduce_lists_every_published_number(capsys):
         consistency["table3_b_first_moment_needed_kgm"]
         < consistency["table3_b_first_moment_min_nonneg_masses_kgm"]
     )
+
+
+def test_openloop_json(capsys, tmp_path):
+    assert main(["openloop", "--json", "--out", str(tmp_path)]) == 0
+    data = json.loads(capsys.readouterr().out)
+    assert len(data["cases"]) == 5
+    for case in data["cases"]:
+        bound = 0.025 if case["horizon_s"] > 5 and case["sweep_ratio"] == 0 else 0.08
+        assert max(case["relative_error"].values()) < bound, case
+    assert (tmp_path / "openloop.png").stat().st_size > 10_000

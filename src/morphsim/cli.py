@@ -246,6 +246,34 @@ def _cmd_envelope(args) -> int:
     return 0
 
 
+def _cmd_openloop(args) -> int:
+    from morphsim.analysis import openloop
+
+    checks = openloop.run_cases(_params(args), args.dt)
+    rows = openloop.summary(checks)
+    figure = None
+    if args.out:
+        Path(args.out).mkdir(parents=True, exist_ok=True)
+        figure = str(openloop.plot(checks, Path(args.out) / "openloop.png"))
+    if args.json:
+        print(json.dumps({"deviation": "dV = 1 m/s, dalpha = 0.5 deg", "cases": rows,
+                          "figure": figure}))  # fmt: skip
+        return 0
+    print("open loop from dV = 1 m/s, dalpha = 0.5 deg, trim controls held: nonlinear vs linear")
+    print("max |error| / max |deviation| per state (and max |error| in m/s, deg, deg/s, deg, m)")
+    print(
+        f"{'(lambda, xi)':>13s} {'horizon':>8s} "
+        + " ".join(f"{s:>17s}" for s in openloop.STATE_LABELS)
+    )
+    for r in rows:
+        cells = " ".join(f"{100 * r['relative_error'][s]:6.2f}% ({r['max_abs_error'][s]:7.1e})"
+                         for s in openloop.STATE_LABELS)  # fmt: skip
+        print(f"({r['sweep_ratio']:4.2f}, {r['span_ratio']:4.2f}) {r['horizon_s']:7.1f}s {cells}")
+    if figure:
+        print(f"wrote {figure}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="morphsim", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -278,6 +306,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default=None, help="parameter file to compare with")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_calibrate)
+
+    p = sub.add_parser("openloop", help="nonlinear vs linearized open-loop responses")
+    p.add_argument("--dt", type=_ranged_float("step dt (s)", 1e-4, 0.05), default=0.01)
+    p.add_argument("--out", default=None, help="write openloop.png here")
+    p.add_argument("--params", default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_openloop)
 
     p = sub.add_parser("envelope", help="trim and eigenvalue maps over the envelope (PNG, JSON)")
     p.add_argument("--out", default="results/envelope", help="output folder")
