@@ -111,7 +111,7 @@ def test_complex_step_equals_central_difference(params, form, index):
 
 
 def test_morphing_terms_vanish_for_a_frozen_shape(params):
-    bodies = dyn._bodies(params, MorphingState.frozen(0.4, 0.3), dyn.NOMINAL)
+    bodies = dyn.mass_properties(params, MorphingState.frozen(0.4, 0.3), dyn.NOMINAL)
     assert dyn.morphing_terms(0.1, 0.2, bodies, params, MorphingState.frozen(0.4, 0.3)) == (
         0.0, 0.0, 0.0)  # fmt: skip
 

@@ -333,6 +333,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     except (TrimError, ValueError, FileNotFoundError) as exc:
         print(f"morphsim {args.command}: error: {exc}", file=sys.stderr)
         return 1
+    except BrokenPipeError:
+        # The reader (``| head``) closed early; that is not an error of ours.
+        sys.stderr.close()
+        return 0
 
 
 if __name__ == "__main__":

@@ -80,8 +80,8 @@ NOMINAL = Perturbation()
 
 
 @dataclass(frozen=True)
-class _Bodies:
-    """Mass properties at one shape (after the mass perturbation)."""
+class MassProperties:
+    """Mass properties at one shape (after the mass perturbation); kg, m, kg m^2."""
 
     m_t: float
     m_b: float
@@ -97,9 +97,9 @@ class _Bodies:
     E33: object
 
 
-def _bodies(
+def mass_properties(
     params: AircraftParameters, morph: MorphingState, perturbation: Perturbation
-) -> _Bodies:
+) -> MassProperties:
     k = 1.0 + perturbation.mass
     m_1, m_2 = k * params.inner_wing_mass_kg, k * params.outer_wing_mass_kg
     m_b = k * params.body_mass_kg
@@ -111,7 +111,7 @@ def _bodies(
     s = np.sin(sweep)
     e = (l_1 * m_1 + 2.0 * m_2 * l_delta) * s - m_b * b
     E33 = m_b * b**2 + s**2 * (0.5 * l_1**2 * m_1 + 2.0 * m_2 * l_delta**2 + 2.0 * J_wings) + J_y
-    return _Bodies(
+    return MassProperties(
         k * params.mass_total_kg, m_b, m_1, m_2, J_wings, J_y, b, l_1, l_delta, sweep, e, E33
     )
 
@@ -120,11 +120,11 @@ def mass_matrix(
     alpha, V, params: AircraftParameters, morph: MorphingState, perturbation: Perturbation = NOMINAL
 ) -> np.ndarray:
     """E(alpha, lambda, xi) of eq. (12), 5x5, as printed (row 2 divided by V)."""
-    bodies = _bodies(params, morph, perturbation)
+    bodies = mass_properties(params, morph, perturbation)
     return _mass_matrix(alpha, V, bodies)
 
 
-def _mass_matrix(alpha, V, bodies: _Bodies) -> np.ndarray:
+def _mass_matrix(alpha, V, bodies: MassProperties) -> np.ndarray:
     sa, ca, e = np.sin(alpha), np.cos(alpha), bodies.e
     dtype = np.result_type(alpha, V, e, float)
     E = np.zeros((5, 5), dtype=dtype)
@@ -150,7 +150,7 @@ def generalized_mass_matrix(
 def morphing_terms(
     alpha,
     q,
-    bodies: _Bodies,
+    bodies: MassProperties,
     params: AircraftParameters,
     morph: MorphingState,
     form: MorphingTerms = "derived",
@@ -262,7 +262,7 @@ def generalized_forces(
         morph,
         perturbation,
         form,
-        _bodies(params, morph, perturbation),
+        mass_properties(params, morph, perturbation),
     )
 
 
@@ -295,7 +295,7 @@ def state_derivative(
         raise ValueError(
             f"airspeed V = {float(np.real(V))!r} m/s must be > 0 (eq. 12 divides by V)"
         )
-    bodies = _bodies(params, morph, perturbation)
+    bodies = mass_properties(params, morph, perturbation)
     rhs = _forces(state, elevator_rad, throttle_pct, params, morph, perturbation, form, bodies)
     xdot = np.linalg.solve(_mass_matrix(alpha, V, bodies), rhs)
     if not np.all(np.isfinite(xdot)):

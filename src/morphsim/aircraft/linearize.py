@@ -13,6 +13,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from morphsim.aircraft.differentiation import complex_step_jacobian
 from morphsim.aircraft.dynamics import NOMINAL, Perturbation, state_derivative
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, trim
@@ -31,7 +32,6 @@ UNITS = {
     "throttle": "%",
     "time": "s",
 }
-_STEP = 1e-30
 
 
 @dataclass(frozen=True)
@@ -66,16 +66,8 @@ def nonlinear_jacobians(
     def f(x, u):
         return state_derivative(x, u[0], u[1], params, morph, perturbation)
 
-    A = np.empty((5, 5))
-    for j in range(5):
-        x = x0.astype(complex)
-        x[j] += 1j * _STEP
-        A[:, j] = np.imag(f(x, u0)) / _STEP
-    B = np.empty((5, 2))
-    for j in range(2):
-        u = u0.astype(complex)
-        u[j] += 1j * _STEP
-        B[:, j] = np.imag(f(x0, u)) / _STEP
+    A = complex_step_jacobian(lambda x: f(x, u0), x0)
+    B = complex_step_jacobian(lambda u: f(x0, u), u0)
     return A, B
 
 

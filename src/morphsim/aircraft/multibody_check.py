@@ -374,7 +374,7 @@ def _arguments(
     # Numeric values in the order of lambdified_kane_model's arguments. Only the external loads come
     # from dynamics.py (aero_loads), so the two models see the same T, D, L, M_y.
     V, alpha, q, theta, h = (float(x) for x in state)
-    k = 1.0 + perturbation.mass  # scales every mass and inertia, as dynamics._bodies does
+    k = 1.0 + perturbation.mass  # scales every mass and inertia, as dynamics.mass_properties does
     sweep_max = np.radians(params.max_sweep_deg)
     l_1 = params.inner_wing_length_m
     shape = [

@@ -13,8 +13,16 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from morphsim.aircraft import aerodynamics as aero
 from morphsim.aircraft.atmosphere import check_altitude, dynamic_pressure
-from morphsim.aircraft.dynamics import NOMINAL, MorphingState, Perturbation, state_derivative
+from morphsim.aircraft.differentiation import complex_step_jacobian
+from morphsim.aircraft.dynamics import (
+    NOMINAL,
+    MorphingState,
+    Perturbation,
+    mass_properties,
+    state_derivative,
+)
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
 
 #: The paper's operating point (Section III): h0 = 9144 m, V0 = 170.15 m/s.
@@ -88,15 +96,6 @@ def trim_residual(
     return state_derivative(state, elevator, throttle, params, morph, perturbation)[:3]
 
 
-def _complex_step_jacobian(fun, x: np.ndarray, step: float = 1e-30) -> np.ndarray:
-    columns = []
-    for j in range(x.size):
-        xc = x.astype(complex)
-        xc[j] += 1j * step
-        columns.append(np.imag(fun(xc)) / step)
-    return np.column_stack(columns)
-
-
 def trim(
     params: AircraftParameters,
     sweep_ratio: float,
@@ -129,7 +128,7 @@ def trim(
     iterations = 0
     while residual >= tol and iterations < max_iterations and np.all(np.isfinite(x)):
         iterations += 1
-        step = np.linalg.solve(_complex_step_jacobian(fun, x), -f)
+        step = np.linalg.solve(complex_step_jacobian(fun, x), -f)
         # Backtrack until the residual norm decreases: the Newton direction is a descent
         # direction of |f|^2, and full steps overshoot where the aero moment is nearly singular.
         norm0 = float(np.linalg.norm(f))
@@ -175,11 +174,9 @@ def _initial_guess(
     With q = 0 and theta = alpha, trim needs F1 = F2 = F3 = 0: lift = weight, the aero moment
     balances b L + g e, and thrust balances drag. Linear in alpha and the elevator (in degrees).
     """
-    from morphsim.aircraft import aerodynamics as aero
-    from morphsim.aircraft.dynamics import _bodies
 
     lam, xi = morph.sweep_ratio, morph.span_ratio
-    bodies = _bodies(params, morph, perturbation)
+    bodies = mass_properties(params, morph, perturbation)
     Q = float(dynamic_pressure(V, h)) * (1.0 + perturbation.Q)
     S, cbar = params.wing_area_m2(lam, xi), params.mean_chord_m(lam, xi)
     d = aero.derivatives(lam, xi)

@@ -20,6 +20,7 @@ from morphsim.aircraft import aerodynamics as aero
 from morphsim.aircraft.linearize import nonlinear_jacobians
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
+from morphsim.analysis.figures import save_png, subplots
 
 
 @dataclass(frozen=True)
@@ -133,13 +134,8 @@ def envelope_maps(params: AircraftParameters, n_sweep: int = 21, n_span: int = 1
 
 
 def _axes_grid(ncols: int, width: float = 4.6):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, ncols, figsize=(width * ncols, 4.0), constrained_layout=True)
-    return plt, fig, np.atleast_1d(axes)
+    plt, fig, axes = subplots(1, ncols, width, 4.0)
+    return plt, fig, axes[0]
 
 
 def _mark_singular_curve(ax, maps: EnvelopeMaps) -> None:
@@ -180,7 +176,7 @@ def plot_trim_maps(maps: EnvelopeMaps, path: str | Path) -> Path:
         "C_La C_Mde = C_Lde C_Ma (eq. 17)",
         fontsize=9,
     )
-    return _save(plt, fig, path)
+    return save_png(plt, fig, path)
 
 
 def plot_eigenvalue_map(maps: EnvelopeMaps, path: str | Path) -> Path:
@@ -210,16 +206,7 @@ def plot_eigenvalue_map(maps: EnvelopeMaps, path: str | Path) -> Path:
     axes[1].set_xlabel("Re (1/s)")
     axes[1].set_ylabel("Im (rad/s)")
     axes[1].set_title("open-loop eigenvalues (5-state), trims within limits")
-    return _save(plt, fig, path)
-
-
-def _save(plt, fig, path: str | Path) -> Path:
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=130)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_png(plt, fig, path)
 
 
 def control_determinant(sweep_ratio: float, span_ratio: float) -> float:
@@ -242,7 +229,7 @@ def singular_curve_report(params: AircraftParameters, n_points: int = 9) -> list
     from scipy.optimize import brentq
 
     from morphsim.aircraft.atmosphere import dynamic_pressure
-    from morphsim.aircraft.dynamics import NOMINAL, MorphingState, _bodies
+    from morphsim.aircraft.dynamics import NOMINAL, MorphingState, mass_properties
     from morphsim.aircraft.trim import H0_M, V0_MPS
 
     Q = float(dynamic_pressure(V0_MPS, H0_M))
@@ -255,7 +242,7 @@ def singular_curve_report(params: AircraftParameters, n_points: int = 9) -> list
         lam = brentq(control_determinant, lo, hi, args=(xi,), xtol=1e-12)
         d = aero.derivatives(lam, xi)
         S, cbar = params.wing_area_m2(lam, xi), params.mean_chord_m(lam, xi)
-        bodies = _bodies(params, MorphingState.frozen(lam, xi), NOMINAL)
+        bodies = mass_properties(params, MorphingState.frozen(lam, xi), NOMINAL)
         cl_req = bodies.m_t * g / (Q * S)
         ratio = d.CM_elevator / d.CL_elevator
         cm_compatible = d.CM_0 + ratio * (cl_req - d.CL_0)

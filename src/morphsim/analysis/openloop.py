@@ -9,6 +9,7 @@ import numpy as np
 
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.simulate import OpenLoopCheck, open_loop_check
+from morphsim.analysis.figures import save_png, subplots
 
 #: Shapes and horizons (s): 10 s where the short period is stable, 1 s where it diverges.
 CASES: tuple[tuple[float, float, float], ...] = (
@@ -48,13 +49,7 @@ def summary(checks: list[OpenLoopCheck]) -> list[dict]:
 
 def plot(checks: list[OpenLoopCheck], path: str | Path) -> Path:
     """Alpha and V deviations, nonlinear (solid) against linear (dashed), per case (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(2, len(checks), figsize=(3.2 * len(checks), 5.0),
-                             constrained_layout=True, squeeze=False)  # fmt: skip
+    plt, fig, axes = subplots(2, len(checks), 3.2, 2.5)
     for k, check in enumerate(checks):
         p = check.trim_point
         for row, (index, scale, label) in enumerate(((1, 180 / math.pi, "dalpha (deg)"),
@@ -66,9 +61,4 @@ def plot(checks: list[OpenLoopCheck], path: str | Path) -> Path:
             ax.set_xlabel("t (s)")
         axes[0, k].set_title(f"(lambda, xi) = ({p.sweep_ratio:g}, {p.span_ratio:g})", fontsize=9)
     axes[0, 0].legend(fontsize=7)
-    path = Path(path)
-    tmp = path.with_name(path.stem + ".tmp.png")
-    fig.savefig(tmp, dpi=120)
-    plt.close(fig)
-    tmp.replace(path)
-    return path
+    return save_png(plt, fig, path, dpi=120)
