@@ -100,6 +100,7 @@ class MassProperties:
 def mass_properties(
     params: AircraftParameters, morph: MorphingState, perturbation: Perturbation
 ) -> MassProperties:
+    """Masses, first moment e and pitch inertia E33 (eq. 15) at a shape, perturbed by Delta m_t."""
     k = 1.0 + perturbation.mass
     m_1, m_2 = k * params.inner_wing_mass_kg, k * params.outer_wing_mass_kg
     m_b = k * params.body_mass_kg
