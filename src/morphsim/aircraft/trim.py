@@ -122,26 +122,9 @@ def trim(
     def fun(x):
         return trim_residual(x, params, morph, V_mps, h_m, perturbation)
 
-    x = _initial_guess(params, morph, V_mps, h_m, perturbation)
-    f = fun(x)
-    residual = float(np.max(np.abs(f)))
-    iterations = 0
-    while residual >= tol and iterations < max_iterations and np.all(np.isfinite(x)):
-        iterations += 1
-        step = np.linalg.solve(complex_step_jacobian(fun, x), -f)
-        # Backtrack until the residual norm decreases: the Newton direction is a descent
-        # direction of |f|^2, and full steps overshoot where the aero moment is nearly singular.
-        norm0 = float(np.linalg.norm(f))
-        for _ in range(30):
-            x_new = x + step
-            f_new = fun(x_new)
-            if np.all(np.isfinite(f_new)) and np.linalg.norm(f_new) < norm0:
-                break
-            step *= 0.5
-        else:
-            break
-        x, f = x_new, f_new
-        residual = float(np.max(np.abs(f)))
+    x, residual, iterations = _newton(
+        fun, _initial_guess(params, morph, V_mps, h_m, perturbation), tol, max_iterations
+    )
     converged = bool(np.all(np.isfinite(x)) and residual < max(tol, 1e-9))
     if not converged:
         raise TrimError(
@@ -164,6 +147,96 @@ def trim(
     if check_limits:
         _check_limits(point, params)
     return point
+
+
+def _newton(fun, x, tol: float, max_iterations: int) -> tuple[np.ndarray, float, int]:
+    """Damped Newton iteration on a square system; returns x, max |f| and the iteration count."""
+    f = fun(x)
+    residual = float(np.max(np.abs(f)))
+    iterations = 0
+    while residual >= tol and iterations < max_iterations and np.all(np.isfinite(x)):
+        iterations += 1
+        try:
+            step = np.linalg.solve(complex_step_jacobian(fun, x), -f)
+        except np.linalg.LinAlgError:
+            break
+        # Backtrack until the residual norm decreases: the Newton direction is a descent
+        # direction of |f|^2, and full steps overshoot where the aero moment is nearly singular.
+        norm0 = float(np.linalg.norm(f))
+        for _ in range(30):
+            x_new = x + step
+            f_new = fun(x_new)
+            if np.all(np.isfinite(f_new)) and np.linalg.norm(f_new) < norm0:
+                break
+            step *= 0.5
+        else:
+            break
+        x, f = x_new, f_new
+        residual = float(np.max(np.abs(f)))
+    return x, residual, iterations
+
+
+def elevator_saturated_point(
+    params: AircraftParameters,
+    sweep_ratio: float,
+    span_ratio: float,
+    V_mps: float = V0_MPS,
+    h_m: float = H0_M,
+    perturbation: Perturbation = NOMINAL,
+    tol: float = 1e-11,
+) -> TrimPoint:
+    """The closest to level-flight trim with the elevator at a limit.
+
+    Where no trim exists within the actuator limits, this balances lift and thrust (Vdot =
+    alphadot = 0) with the elevator at whichever limit leaves the smaller pitch acceleration;
+    ``residual`` is that |qdot| (rad/s^2), so the point is not an equilibrium.
+    """
+    check_shape(sweep_ratio, span_ratio)
+    morph = MorphingState.frozen(sweep_ratio, span_ratio)
+    guess = _initial_guess(params, morph, V_mps, h_m, perturbation)
+    best: TrimPoint | None = None
+    for elevator_deg in (params.elevator_min_deg, params.elevator_max_deg):
+        elevator = math.radians(elevator_deg)
+
+        def fun(z, elevator=elevator):
+            unknowns = np.array([z[0], elevator + 0.0 * z[0], z[1]])
+            return trim_residual(unknowns, params, morph, V_mps, h_m, perturbation)[:2]
+
+        z, residual, iterations = _newton(fun, guess[[0, 2]], tol, 50)
+        if residual >= max(tol, 1e-9):
+            continue
+        qdot = float(abs(trim_residual([z[0], elevator, z[1]], params, morph, V_mps, h_m,
+                                       perturbation)[2]))  # fmt: skip
+        point = TrimPoint(sweep_ratio, span_ratio, V_mps, h_m, float(z[0]), elevator,
+                          float(z[1]), qdot, iterations, False)  # fmt: skip
+        if best is None or qdot < best.residual:
+            best = point
+    if best is None:
+        raise TrimError(
+            f"no lift and thrust balance with the elevator at a limit at (lambda, xi) = "
+            f"({sweep_ratio:g}, {span_ratio:g})"
+        )
+    return best
+
+
+def operating_point(
+    params: AircraftParameters,
+    sweep_ratio: float,
+    span_ratio: float,
+    V_mps: float = V0_MPS,
+    h_m: float = H0_M,
+    perturbation: Perturbation = NOMINAL,
+) -> TrimPoint:
+    """The design operating point: the trim where it exists within the actuator limits.
+
+    Elsewhere (the band around the curve where eq. 17's alpha and elevator columns are parallel)
+    it is :func:`elevator_saturated_point`, with ``converged`` false. The LPV design model is
+    linearized about these points, so that it is defined, and bounded, over the whole envelope.
+    """
+    try:
+        return trim(params, sweep_ratio, span_ratio, V_mps, h_m, perturbation)
+    except TrimError:
+        return elevator_saturated_point(params, sweep_ratio, span_ratio, V_mps, h_m, perturbation)
 
 
 def _initial_guess(
