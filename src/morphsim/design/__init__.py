@@ -1,0 +1,1 @@
+"""The control-design pipeline: LPV data, TP polytope, LFR, synthesis."""
