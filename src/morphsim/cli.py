@@ -274,6 +274,50 @@ def _cmd_openloop(args) -> int:
     return 0
 
 
+def _pair(name: str, low: int, high: int):
+    def parse(text: str) -> tuple[int, int]:
+        parts = text.replace("x", ",").split(",")
+        try:
+            values = tuple(int(v) for v in parts)
+        except ValueError:
+            values = ()
+        if len(values) != 2 or not all(low <= v <= high for v in values):
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} must be two integers in [{low}, {high}], like 4,3"
+            )
+        return values
+
+    return parse
+
+
+def _cmd_design_model(args) -> int:
+    from morphsim.analysis.weights import plot_weights
+    from morphsim.design.model import DesignConfig, build_design_model, save_design_model
+
+    config = DesignConfig(n_sweep=args.grid[0], n_span=args.grid[1], keep=args.keep,
+                          hull=args.hull, fit_degrees=args.degrees)  # fmt: skip
+    cache = None if not args.no_cache else Path(args.out) / ".nocache"
+    model = build_design_model(_params(args), config, cache_dir=cache)
+    npz, summary_path = save_design_model(model, args.out)
+    figure = plot_weights(model.tp.grids, model.tp.weights, Path(args.out) / "tp_weights.png",
+                          hull=config.hull)  # fmt: skip
+    summary = {**model.summary, "artefact": str(npz), "summary_file": str(summary_path),
+               "weights_figure": str(figure)}  # fmt: skip
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    for key in ("grid", "vertices", "tp_error_max", "tp_error_mean",
+                "tp_error_max_trimmed_points", "fit_degrees", "fit_error_max",
+                "fit_error_max_trimmed_points", "lfr_sizes", "lfr_sizes_horner", "lfr_sizes_naive",
+                "lfr_sizes_paper", "lfr_error_max", "lfr_well_posed", "controllable",
+                "controllability_min_pbh_margin", "grid_elevator_saturated_points"):  # fmt: skip
+        print(f"  {key:32s} {summary[key]}")
+    for name, values in summary["singular_values"].items():
+        print(f"  singular values ({name:6s})       " + " ".join(f"{v:.3g}" for v in values[:8]))
+    print(f"wrote {npz}, {summary_path}, {figure}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="morphsim", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -313,6 +357,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default=None)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_openloop)
+
+    p = sub.add_parser("design-model", help="LPV grid, TP polytope and LFR (artefact + summary)")
+    p.add_argument("--out", default="results/design-model", help="output folder")
+    p.add_argument("--grid", type=_pair("grid", 2, 401), default=(41, 33),
+                   help="LPV grid points in lambda and xi (default 41,33)")  # fmt: skip
+    p.add_argument("--keep", type=_pair("keep", 1, 50), default=(4, 3),
+                   help="singular values kept per parameter (4,3: 12 vertices)")  # fmt: skip
+    p.add_argument("--hull", default="minvol", help="convex hull: snnn, minvol or cno")
+    p.add_argument("--degrees", type=_pair("fit degrees", 0, 12), default=(4, 4),
+                   help="polynomial degrees in lambda and xi of the LFR fit (4,4)")  # fmt: skip
+    p.add_argument("--no-cache", action="store_true", help="recompute the LPV samples")
+    p.add_argument("--params", default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_design_model)
 
     p = sub.add_parser("envelope", help="trim and eigenvalue maps over the envelope (PNG, JSON)")
     p.add_argument("--out", default="results/envelope", help="output folder")

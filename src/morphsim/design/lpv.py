@@ -71,10 +71,11 @@ def sample_point(params: AircraftParameters, sweep_ratio: float, span_ratio: flo
     return S, point
 
 
-def sample_points(params: AircraftParameters, points) -> np.ndarray:
-    """S = [A B] at arbitrary shapes, ``points`` of shape (n, 2); returns (n, 7, 9)."""
+def sample_points(params: AircraftParameters, points) -> tuple[np.ndarray, np.ndarray]:
+    """S = [A B] at arbitrary shapes ``points`` (n, 2): (n, 7, 9), and the trimmed flags (n,)."""
     points = np.asarray(points, dtype=float)
-    return np.array([sample_point(params, lam, xi)[0] for lam, xi in points])
+    pairs = [sample_point(params, lam, xi) for lam, xi in points]
+    return np.array([S for S, _ in pairs]), np.array([p.converged for _, p in pairs])
 
 
 def model_key(params: AircraftParameters, n_sweep: int, n_span: int) -> str:
