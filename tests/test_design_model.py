@@ -80,7 +80,7 @@ def test_controllable_everywhere(design):
 
 
 def test_artefact_round_trip(design, tmp_path):
-    npz, js = save_design_model(design, tmp_path)
+    _npz, js = save_design_model(design, tmp_path)
     art = load_design_model(tmp_path)
     assert json.loads(js.read_text())["vertices"] == 12
     for lam, xi in [(0.0, 0.0), (0.37, 0.61), (1.0, 0.8)]:
