@@ -58,7 +58,8 @@ def test_errors_within_reported_bounds(design, params):
 def test_lfr_is_small_and_well_posed(design):
     s = design.summary
     sizes = s["lfr_sizes"]
-    assert sizes["lambda"] <= 13
+    # The paper's LFR has (13, 10).
+    assert sizes["lambda"] <= 13 and sizes["xi"] <= 10
     assert (
         sizes["lambda"] + sizes["xi"]
         <= s["lfr_sizes_horner"]["lambda"] + s["lfr_sizes_horner"]["xi"]

@@ -361,3 +361,27 @@ def test_lfr_validates_shapes():
     assert lfr.upper_block(np.zeros((4, 2))).shape == (4, 5, 5)
     with pytest.raises(ValueError, match="shape"):
         lfr.evaluate(np.zeros(3))
+
+
+def test_per_entry_degrees_shrink_the_lfr_without_losing_accuracy():
+    from morphsim.design.lfr import fit_polynomial_per_entry
+
+    rng = np.random.default_rng(3)
+    pts = np.column_stack([rng.uniform(0, 1, 300), rng.uniform(0, 0.8, 300)])
+    lam, xi = pts[:, 0], pts[:, 1]
+    samples = np.zeros((300, 3, 3))
+    samples[:, 0, 0] = 2.0 + 0.5 * lam  # affine in lambda
+    samples[:, 1, 1] = lam**3 * xi**2 - xi  # needs (3, 2)
+    samples[:, 2, 0] = 1.0 + xi**2  # needs (0, 2)
+    samples[:, 2, 2] = -9.8  # constant
+    fit, degrees = fit_polynomial_per_entry(pts, samples, (4, 4), bounds=[(0, 1), (0, 0.8)])
+    assert degrees[0, 0].tolist() == [1, 0]
+    assert degrees[1, 1].tolist() == [3, 2]
+    assert degrees[2, 0].tolist() == [0, 2]
+    assert degrees[2, 2].tolist() == [0, 0]
+    np.testing.assert_allclose(fit.evaluate(pts), samples, atol=1e-11)
+    full = fit_polynomial(pts, samples, (4, 4), bounds=[(0, 1), (0, 0.8)])
+    small = reduce_lfr(lfr_from_polynomial(fit))
+    large = reduce_lfr(lfr_from_polynomial(full))
+    assert sum(small.block_sizes) <= sum(large.block_sizes)
+    np.testing.assert_allclose(small.evaluate(pts), samples, atol=1e-10)

@@ -331,6 +331,62 @@ def fit_polynomial(
     return PolynomialFit(monomials, coef, center, scale, parameter_names)
 
 
+def fit_polynomial_per_entry(
+    points,
+    samples,
+    max_degrees: Sequence[int],
+    *,
+    slack: float = 0.1,
+    abs_tol: float = 1e-6,
+    bounds=None,
+    parameter_names: Sequence[str] | None = None,
+) -> tuple[PolynomialFit, np.ndarray]:
+    """Fit each entry with the lowest tensor degrees that fit it as well as ``max_degrees``.
+
+    LFR block sizes grow with the degrees *and* with how many rows and columns carry them, so an
+    entry that is nearly affine should not be fitted with quartics only because another entry
+    needs them. For each non-constant entry this tries every ``(d_1, ..., d_N) <= max_degrees``,
+    in order of increasing ``sum(d)`` (then ``prod(d + 1)``), and keeps the first whose max
+    residual on the samples is within ``(1 + slack)`` of the residual at ``max_degrees``, or below
+    ``abs_tol`` times the median Frobenius norm of the samples. The result uses the monomials
+    of ``max_degrees``, with zero coefficients where an entry's degrees are lower.
+
+    Returns
+    -------
+    fit : PolynomialFit
+    degrees : numpy.ndarray
+        ``(rows, cols, N)`` chosen degrees per entry (zeros for constant entries).
+    """
+    p, s = _check_samples(points, samples)
+    max_degrees = tuple(int(d) for d in max_degrees)
+    full = fit_polynomial(p, s, max_degrees, bounds=bounds, parameter_names=parameter_names)
+    bounds_used = np.column_stack([full.center - full.scale, full.center + full.scale])
+    index = {tuple(m): k for k, m in enumerate(full.monomials.tolist())}
+    coef = np.array(full.coefficients)
+    rows, cols = s.shape[1:]
+    chosen = np.zeros((rows, cols, len(max_degrees)), dtype=np.int64)
+    scale = float(np.median(np.linalg.norm(s, axis=(1, 2))))
+    candidates = sorted(
+        itertools.product(*(range(d + 1) for d in max_degrees)),
+        key=lambda d: (sum(d), int(np.prod(np.add(d, 1)))),
+    )
+    full_values = full.evaluate(p)
+    for i, j in zip(*np.nonzero(~np.all(s == s[0], axis=0)), strict=True):
+        entry = s[:, i : i + 1, j : j + 1]
+        best = float(np.max(np.abs(full_values[:, i, j] - entry[:, 0, 0])))
+        limit = max((1.0 + slack) * best, abs_tol * scale)
+        for degrees in candidates:
+            fit = fit_polynomial(p, entry, degrees, bounds=bounds_used)
+            if float(np.max(np.abs(fit.evaluate(p)[:, 0, 0] - entry[:, 0, 0]))) <= limit:
+                break
+        coef[:, i, j] = 0.0
+        for m, exponents in enumerate(fit.monomials.tolist()):
+            coef[index[tuple(exponents)], i, j] = fit.coefficients[m, 0, 0]
+        chosen[i, j] = degrees
+    result = PolynomialFit(full.monomials, coef, full.center, full.scale, full.parameter_names)
+    return result, chosen
+
+
 def fit_errors(fit: PolynomialFit, points, samples) -> FitErrors:
     """Max and mean relative Frobenius error of ``fit`` on ``(points, samples)``."""
     p, s = _check_samples(points, samples)

@@ -35,6 +35,9 @@ SUMMARY = "design_model.json"
 class DesignConfig:
     """Choices of the design model; the defaults give the paper's 4 x 3 = 12 vertices.
 
+    ``fit_degrees`` are the polynomial degrees in (lambda, xi) of the LFR fit; with
+    ``per_entry_degrees`` each entry gets the lowest degrees that fit it as well
+    (:func:`morphsim.design.lfr.fit_polynomial_per_entry`), which keeps the LFR small.
     ``constant_tol``: entries of [A B] whose range over the envelope is below this fraction of
     max |[A B]| (the density-gradient entries A15, A25, A35 and A21, about 1e-4 and less) are
     fitted as constants, so they do not cost LFR blocks.
@@ -45,6 +48,7 @@ class DesignConfig:
     keep: tuple[int, int] = (4, 3)
     hull: str = "minvol"
     fit_degrees: tuple[int, int] = (4, 4)
+    per_entry_degrees: bool = True
     constant_tol: float = 1e-6
     n_random: int = 2000
     seed: int = 0
@@ -117,8 +121,15 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
     L, X = np.meshgrid(samples.sweep_ratio, samples.span_ratio, indexing="ij")
     grid_points = np.column_stack([L.ravel(), X.ravel()])
     flat, constant = _constant_entries(system.reshape(-1, 7, 9), config.constant_tol)
-    fit = lfr_mod.fit_polynomial(grid_points, _with_output_rows(flat), config.fit_degrees,
-                                 bounds=BOUNDS, parameter_names=PARAMETER_NAMES)  # fmt: skip
+    if config.per_entry_degrees:
+        fit, entry_degrees = lfr_mod.fit_polynomial_per_entry(
+            grid_points, _with_output_rows(flat), config.fit_degrees, bounds=BOUNDS,
+            parameter_names=PARAMETER_NAMES)  # fmt: skip
+    else:
+        fit = lfr_mod.fit_polynomial(grid_points, _with_output_rows(flat), config.fit_degrees,
+                                     bounds=BOUNDS, parameter_names=PARAMETER_NAMES)  # fmt: skip
+        entry_degrees = np.zeros((9, 9, 2), int)
+        entry_degrees[~np.all(flat == flat[0], axis=0)] = config.fit_degrees
     fit_err = lfr_mod.fit_errors(fit, points, _with_output_rows(reference))
     fit_max_trimmed = float(fit_err.per_sample[trimmed].max())
     naive = lfr_mod.lfr_from_polynomial(fit, "naive")
@@ -154,6 +165,10 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
         "fit_error_mean": fit_err.mean,
         "fit_error_max_trimmed_points": fit_max_trimmed,
         "constant_entries": int(constant.sum()),
+        "fit_entry_degrees": {
+            _entry_name(i, j): entry_degrees[i, j].tolist()
+            for i, j in zip(*np.nonzero(entry_degrees.sum(-1)), strict=True)
+        },
         "lfr_sizes": dict(zip(PARAMETER_NAMES, reduced.block_sizes, strict=True)),
         "lfr_sizes_horner": dict(zip(PARAMETER_NAMES, horner.block_sizes, strict=True)),
         "lfr_sizes_naive": dict(zip(PARAMETER_NAMES, naive.block_sizes, strict=True)),
@@ -175,6 +190,11 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
         "timings": timings,
     }
     return DesignModel(config, samples, model, fit, reduced, normalized, summary)
+
+
+def _entry_name(i: int, j: int) -> str:
+    """Paper-style name of an entry of [A B; C D]: A12, B31, ... (1-based)."""
+    return f"A{i + 1}{j + 1}" if j < 7 else f"B{i + 1}{j - 6}"
 
 
 def _relative_errors(values: np.ndarray, reference: np.ndarray) -> np.ndarray:
