@@ -80,3 +80,15 @@ def test_aircraft_is_controllable_on_a_coarse_grid(params, tmp_path):
     for i in range(6):
         for j in range(5):
             assert controllability(samples.A[i, j], samples.B[i, j]).controllable
+
+
+def test_non_finite_jacobian_is_reported(params, monkeypatch):
+    def broken(point, params, perturbation=None):
+        A = np.full((5, 5), np.nan)
+        return A, np.zeros((5, 2))
+
+    monkeypatch.setattr(lpv, "nonlinear_jacobians", broken)
+    with pytest.raises(
+        ValueError, match=r"non-finite Jacobian sample at \(lambda, xi\) = \(0.2, 0.3\)"
+    ):
+        lpv.sample_point(params, 0.2, 0.3)
