@@ -1,0 +1,651 @@
+"""LMI H-infinity state-feedback synthesis for the LPV model (paper Section IV.A), with cvxpy.
+
+Performance channel (eqs. 20-21): ``xdot = A(p) x + B(p) u + B2 w``, ``z = C x`` (the two error
+integrals), D = 0. Three routes, each in two steps: minimize gamma, then fix
+``gamma_b = min((1 + margin) gamma*, gamma_max)`` and minimize a gain bound:
+
+``pdc``
+    Polytopic PDC on the TP vertices, as specified: one ``Q`` for all vertices, ``Y_i = K_i Q``,
+    ``Gamma_ii < 0`` and ``Gamma_ij + Gamma_ji < 0`` (i < j), since B depends on p.
+``lfr``
+    The LFR route of the paper's Theorem 1 / Lemma 3: a constant gain with scaled small-gain
+    (D-scaling) multipliers ``S = diag(S_lambda, S_xi)`` on the normalized LFR; robust for
+    arbitrarily fast parameter variation.
+``pdlf``
+    Both need one quadratic Lyapunov function for the whole envelope, which this plant does not
+    admit (:func:`common_lyapunov_feasible`). This route keeps the TP structure but lets the
+    Lyapunov matrix vary with the weights, ``X(p) = sum_i w_i(p) X_i``, ``Y(p) = sum_i w_i(p) Y_i``,
+    ``K(p) = Y(p) X(p)^-1``, and bounds the morphing rates, as the paper's own proof does with
+    ``Q(lambda, xi)`` (eqs. 56-60). Its LMIs are imposed on a grid of the TP model with the
+    ``-Xdot`` term at the rate-box vertices, and refined where the dense check fails.
+
+Every route scales the states (m/s, deg, deg/s, deg, m, m, m s) and the inputs (deg, %) before
+solving and unscales the gains after, confines the frozen closed-loop poles to
+``Re(s) <= -decay`` and ``|s| <= disk_radius`` (so a 2 ms controller sample period sees
+``|s| T <= 0.3``), and builds every LMI symmetric. cvxpy has no strict inequalities: each LMI
+gets a margin, and the solved LMIs' eigenvalues are checked afterwards with numpy.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import cvxpy as cp
+import numpy as np
+
+DEG = math.pi / 180.0
+
+
+class SynthesisError(RuntimeError):
+    """Infeasible or ill-posed synthesis; the message holds the solver status and a hint."""
+
+
+def default_B2() -> np.ndarray:
+    """Gust-like disturbance on dV/dt (1 m/s^2), dalpha/dt (1 deg/s) and dq/dt (1 deg/s^2)."""
+    B2 = np.zeros((7, 3))
+    B2[0, 0], B2[1, 1], B2[2, 2] = 1.0, DEG, DEG
+    return B2
+
+
+def default_C() -> np.ndarray:
+    """z = [int e_V, int e_h], eq. (21)."""
+    C = np.zeros((2, 7))
+    C[0, 5] = C[1, 6] = 1.0
+    return C
+
+
+@dataclass(frozen=True)
+class SynthesisSettings:
+    """Choices of the H-infinity synthesis; SI units unless named."""
+
+    B2: np.ndarray = field(default_factory=default_B2)
+    C: np.ndarray = field(default_factory=default_C)
+    state_scale: tuple[float, ...] = (1.0, DEG, DEG, DEG, 1.0, 1.0, 1.0)
+    input_scale: tuple[float, ...] = (DEG, 1.0)
+    gamma_max: float = 10.0  # the paper's value
+    margin: float = 0.2  # back-off: gamma <= (1 + margin) gamma*
+    decay: float = 0.05  # 1/s: Re(s) <= -decay
+    disk_radius: float = 150.0  # rad/s: |s| <= r
+    gain_cap: float = 1e4  # scaled gain bound during the gamma minimization
+    rate_bounds: tuple[float, float] = (0.2, 0.16)  # |dlambda/dt|, |dxi/dt| (1/s), pdlf only
+    lmi_margin: float = 1e-6  # strictness margin, relative to the LMI scale
+    solver: str = "CLARABEL"
+
+    def __post_init__(self) -> None:
+        if np.shape(self.B2)[0] != 7 or np.shape(self.C) != (2, 7):
+            raise SynthesisError(
+                f"B2 must be 7 x nw and C 2 x 7; got {np.shape(self.B2)} and {np.shape(self.C)}"
+            )
+        for name in ("gamma_max", "decay", "disk_radius", "gain_cap"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0):
+                raise SynthesisError(f"{name} = {value!r} must be a finite positive number")
+
+
+@dataclass(frozen=True)
+class Scaling:
+    Tx: np.ndarray
+    Tu: np.ndarray
+
+    @classmethod
+    def of(cls, settings: SynthesisSettings) -> Scaling:
+        return cls(np.diag(settings.state_scale), np.diag(settings.input_scale))
+
+    def plant(self, A, B):
+        """Scaled ``(Tx^-1 A Tx, Tx^-1 B Tu)``; works on stacks."""
+        Ti = np.diag(1.0 / np.diag(self.Tx))
+        return Ti @ A @ self.Tx, Ti @ B @ self.Tu
+
+    def gain(self, K_scaled):
+        """Physical gain ``Tu K_s Tx^-1``."""
+        return self.Tu @ K_scaled @ np.diag(1.0 / np.diag(self.Tx))
+
+
+@dataclass(frozen=True)
+class SynthesisResult:
+    """What a route produced. Gains are in physical units (rad, %, SI states)."""
+
+    route: str
+    gamma_min: float
+    gamma: float
+    gain_bound_scaled: float
+    max_gain_abs: float
+    vertex_K: np.ndarray | None  # (N, 2, 7) for pdc
+    K: np.ndarray | None  # (2, 7) for lfr
+    X_vertices: np.ndarray | None = None  # (N, 7, 7) scaled, pdlf
+    Y_vertices: np.ndarray | None = None  # (N, 2, 7) scaled, pdlf
+    lmi_min_margin: float = math.nan
+    statuses: dict = field(default_factory=dict)
+    solve_seconds: float = 0.0
+    design_points: int = 0
+    scaling: Scaling | None = None
+
+    def gain_at(self, weights: np.ndarray) -> np.ndarray:
+        """K(p) from the flat TP weights at p (physical units)."""
+        if self.K is not None:
+            return self.K
+        if self.vertex_K is not None:
+            return np.tensordot(weights, self.vertex_K, 1)
+        X = np.tensordot(weights, self.X_vertices, 1)
+        Y = np.tensordot(weights, self.Y_vertices, 1)
+        return self.scaling.gain(np.linalg.solve(X.T, Y.T).T)
+
+
+def _sym(M):
+    return (M + M.T) / 2
+
+
+def _he(M):
+    return M + M.T
+
+
+def _solve(problem: cp.Problem, settings: SynthesisSettings, what: str) -> str:
+    """Solve with the chosen solver, then SCS if it breaks down numerically."""
+    errors = []
+    for solver in dict.fromkeys((settings.solver, "SCS")):
+        try:
+            problem.solve(solver=solver)
+        except cp.error.SolverError as exc:
+            errors.append(f"{solver}: {exc}")
+            continue
+        if problem.status in ("optimal", "optimal_inaccurate"):
+            return f"{solver}:{problem.status}"
+        if problem.status in ("infeasible", "unbounded"):
+            break
+        errors.append(f"{solver}: status {problem.status}")
+    if problem.status in ("infeasible", "infeasible_inaccurate"):
+        raise SynthesisError(
+            f"{what}: solver status {problem.status!r}; hint: the LMIs have no solution for "
+            "these settings (gamma_max too small, pole region too tight, or no common "
+            "Lyapunov matrix: see common_lyapunov_feasible)"
+        )
+    raise SynthesisError(
+        f"{what}: no solver succeeded ({'; '.join(errors)}); hint: relax the pole region "
+        "(smaller decay, larger disk_radius) or the gain cap, or rescale the states"
+    )
+
+
+def _bounded_real(AQ_BY, B2s, CQ, gamma, nw: int, nz: int):
+    """Dual bounded-real LMI block for ``He(AQ + BY)``, symmetric by construction."""
+    return _sym(
+        cp.bmat(
+            [
+                [AQ_BY, B2s, CQ.T],
+                [B2s.T, -gamma * np.eye(nw), np.zeros((nw, nz))],
+                [CQ, np.zeros((nz, nw)), -gamma * np.eye(nz)],
+            ]
+        )
+    )
+
+
+def _region(M, Q, settings: SynthesisSettings, k: float = 1.0):
+    """Decay and disk LMIs for a closed-loop term M = A Q + B Y (k = 2 for a PDC pair)."""
+    n = Q.shape[0]
+    decay = _sym(_he(M) + 2 * k * settings.decay * Q)
+    disk = _sym(cp.bmat([[-k * settings.disk_radius * Q, M], [M.T, -k * settings.disk_radius * Q]]))
+    return [decay << -settings.lmi_margin * np.eye(n), disk << -settings.lmi_margin * np.eye(2 * n)]
+
+
+def _gain_bound(Y, kappa, m: int, n: int):
+    return _sym(cp.bmat([[kappa * np.eye(m), Y], [Y.T, kappa * np.eye(n)]])) >> 0
+
+
+def _two_step(build, settings: SynthesisSettings, route: str):
+    """Minimize gamma, then the gain bound at the backed-off gamma; returns the last build."""
+    statuses = {}
+    t0 = time.perf_counter()
+    gamma = cp.Variable()
+    variables, constraints, kappa = build(gamma)
+    p1 = cp.Problem(cp.Minimize(gamma), [*constraints, kappa <= settings.gain_cap])
+    statuses["min_gamma"] = _solve(p1, settings, f"{route}: gamma minimization")
+    gamma_min = float(gamma.value)
+    if gamma_min > settings.gamma_max:
+        raise SynthesisError(
+            f"{route}: the smallest achievable gamma is {gamma_min:.4g} > gamma_max = "
+            f"{settings.gamma_max:g}; hint: relax the pole region or the gain cap, or scale B2"
+        )
+    gamma_b = min((1.0 + settings.margin) * gamma_min, settings.gamma_max)
+    variables, constraints, kappa = build(gamma_b)
+    p2 = cp.Problem(cp.Minimize(kappa), constraints)
+    statuses["min_gain"] = _solve(p2, settings, f"{route}: gain minimization")
+    seconds = time.perf_counter() - t0
+    return variables, constraints, gamma_min, gamma_b, float(kappa.value), statuses, seconds
+
+
+def _lmi_margin(constraints) -> float:
+    """Smallest eigenvalue of the solved LMIs relative to their largest (>= 0: they hold)."""
+    worst = math.inf
+    for c in constraints:
+        if isinstance(c, cp.constraints.PSD):
+            eig = np.linalg.eigvalsh(_sym(np.asarray(c.expr.value)))
+            worst = min(worst, float(eig.min() / max(np.abs(eig).max(), 1e-300)))
+    return worst
+
+
+# Route 1: PDC with one Lyapunov matrix ---------------------------------------------------------
+def pdc_common(vertex_A, vertex_B, settings: SynthesisSettings | None = None) -> SynthesisResult:
+    """Polytopic PDC with a common Q: ``Gamma_ii < 0``, ``Gamma_ij + Gamma_ji < 0``."""
+    settings = settings or SynthesisSettings()
+    vertex_A, vertex_B = np.asarray(vertex_A, float), np.asarray(vertex_B, float)
+    if (
+        vertex_A.shape[1:] != (7, 7)
+        or vertex_B.shape[1:] != (7, 2)
+        or len(vertex_A) != len(vertex_B)
+    ):
+        raise SynthesisError(
+            f"vertex shapes {vertex_A.shape} and {vertex_B.shape} do not match (N,7,7), (N,7,2)"
+        )
+    scale = Scaling.of(settings)
+    As, Bs = scale.plant(vertex_A, vertex_B)
+    B2s = np.diag(1.0 / np.diag(scale.Tx)) @ settings.B2
+    Cs = settings.C @ scale.Tx
+    N, n, m = len(As), 7, 2
+    nw, nz = B2s.shape[1], 2
+
+    def build(gamma):
+        Q = cp.Variable((n, n), symmetric=True)
+        Y = [cp.Variable((m, n)) for _ in range(N)]
+        kappa = cp.Variable()
+        cons = [Q >> np.eye(n)]
+        for i in range(N):
+            for j in range(i, N):
+                if i == j:
+                    M, k = As[i] @ Q + Bs[i] @ Y[i], 1.0
+                else:
+                    M, k = As[i] @ Q + Bs[i] @ Y[j] + As[j] @ Q + Bs[j] @ Y[i], 2.0
+                CQ = k * (Cs @ Q)
+                L = _bounded_real(_he(M), k * B2s, CQ, k * gamma, nw, nz)
+                cons.append(L << -settings.lmi_margin * np.eye(n + nw + nz))
+                cons += _region(M, Q, settings, k)
+        cons += [_gain_bound(y, kappa, m, n) for y in Y]
+        return (Q, Y), cons, kappa
+
+    (Q, Y), cons, g_min, g, kappa, statuses, seconds = _two_step(build, settings, "pdc")
+    Qinv = np.linalg.inv(Q.value)
+    K = np.array([scale.gain(y.value @ Qinv) for y in Y])
+    return SynthesisResult(
+        "pdc",
+        g_min,
+        g,
+        kappa,
+        float(np.abs(K).max()),
+        K,
+        None,
+        lmi_min_margin=_lmi_margin(cons),
+        statuses=statuses,
+        solve_seconds=seconds,
+        design_points=N,
+        scaling=scale,
+    )
+
+
+def common_lyapunov_feasible(A_stack, B_stack, settings: SynthesisSettings | None = None) -> str:
+    """Whether one Q admits a stabilizing gain at every given (A, B), gains free per point.
+
+    This is necessary for ``pdc`` and ``lfr`` (and for any design with one quadratic
+    Lyapunov function). Returns the solver status: ``"optimal"`` (feasible) or
+    ``"infeasible"``.
+    """
+    settings = settings or SynthesisSettings()
+    scale = Scaling.of(settings)
+    As, Bs = scale.plant(np.asarray(A_stack, float), np.asarray(B_stack, float))
+    Q = cp.Variable((7, 7), symmetric=True)
+    cons = [Q >> np.eye(7)]
+    for A, B in zip(As, Bs, strict=True):
+        Y = cp.Variable((2, 7))
+        cons.append(_sym(_he(A @ Q + B @ Y)) << -np.eye(7))
+    problem = cp.Problem(cp.Minimize(0), cons)
+    try:
+        problem.solve(solver=settings.solver)
+    except cp.error.SolverError:
+        problem.solve(solver="SCS")
+    return str(problem.status)
+
+
+# Route 2: LFR, scaled small gain ---------------------------------------------------------------
+def lfr_small_gain(
+    M11,
+    M12,
+    M21,
+    M22,
+    block_sizes,
+    settings: SynthesisSettings | None = None,
+) -> SynthesisResult:
+    """Constant gain K for the normalized LFR of [A B; C D] (|delta_k| <= 1), D-scaled.
+
+    Plant: ``xdot = A0 x + B0 u + Bp p + B2 w``, ``q = Cq x + Dqu u + Dqp p``, ``p = Delta q``,
+    ``z = C x``. With ``X = P^-1``, ``Y = K X`` and ``S = diag(S_1, ..., S_N) > 0`` (full blocks,
+    commuting with the repeated scalars), the dual scaled bounded-real LMI is linear in
+    (X, Y, S, gamma).
+    """
+    settings = settings or SynthesisSettings()
+    n, m = 7, 2
+    M11, M12, M21, M22 = (np.asarray(a, float) for a in (M11, M12, M21, M22))
+    if M11.shape != (9, 9):
+        raise SynthesisError(f"the LFR must be of [A B; C D] (9 x 9); M11 is {M11.shape}")
+    scale = Scaling.of(settings)
+    Ti = np.diag(1.0 / np.diag(scale.Tx))
+    A0 = Ti @ M11[:n, :n] @ scale.Tx
+    B0 = Ti @ M11[:n, n:] @ scale.Tu
+    Bp = Ti @ M12[:n]
+    Cq = M21[:, :n] @ scale.Tx
+    Dqu = M21[:, n:] @ scale.Tu
+    Dqp = M22
+    B2s = Ti @ settings.B2
+    Cs = settings.C @ scale.Tx
+    nq, nw, nz = Dqp.shape[0], B2s.shape[1], 2
+
+    def build(gamma):
+        X = cp.Variable((n, n), symmetric=True)
+        Y = cp.Variable((m, n))
+        blocks = [cp.Variable((s, s), symmetric=True) for s in block_sizes]
+        S = cp.bmat(
+            [
+                [
+                    blocks[a] if a == b else np.zeros((block_sizes[a], block_sizes[b]))
+                    for b in range(len(blocks))
+                ]
+                for a in range(len(blocks))
+            ]
+        )
+        kappa = cp.Variable()
+        M = A0 @ X + B0 @ Y
+        Cqcl = Cq @ X + Dqu @ Y
+        L = _sym(
+            cp.bmat(
+                [
+                    [_he(M) + Bp @ S @ Bp.T, Cqcl.T + Bp @ S @ Dqp.T, B2s, X @ Cs.T],
+                    [
+                        Cqcl + Dqp @ S @ Bp.T,
+                        Dqp @ S @ Dqp.T - S,
+                        np.zeros((nq, nw)),
+                        np.zeros((nq, nz)),
+                    ],
+                    [B2s.T, np.zeros((nw, nq)), -gamma * np.eye(nw), np.zeros((nw, nz))],
+                    [Cs @ X, np.zeros((nz, nq)), np.zeros((nz, nw)), -gamma * np.eye(nz)],
+                ]
+            )
+        )
+        cons = [X >> np.eye(n), L << -settings.lmi_margin * np.eye(n + nq + nw + nz)]
+        cons += [blk >> settings.lmi_margin * np.eye(blk.shape[0]) for blk in blocks]
+        cons += _region(M, X, settings)
+        cons.append(_gain_bound(Y, kappa, m, n))
+        return (X, Y), cons, kappa
+
+    (X, Y), cons, g_min, g, kappa, statuses, seconds = _two_step(build, settings, "lfr")
+    K = scale.gain(Y.value @ np.linalg.inv(X.value))
+    return SynthesisResult(
+        "lfr",
+        g_min,
+        g,
+        kappa,
+        float(np.abs(K).max()),
+        None,
+        K,
+        lmi_min_margin=_lmi_margin(cons),
+        statuses=statuses,
+        solve_seconds=seconds,
+        design_points=1,
+        scaling=scale,
+    )
+
+
+# Route 1b: TP weights as a parameter-dependent Lyapunov function -------------------------------
+def pdlf(
+    weights_at,
+    vertex_A,
+    vertex_B,
+    design_points: np.ndarray,
+    weight_rates_at,
+    settings: SynthesisSettings | None = None,
+) -> SynthesisResult:
+    """``X(p) = sum w_i X_i``, ``Y(p) = sum w_i Y_i`` on a grid of the TP model, rate-bounded.
+
+    Parameters
+    ----------
+    weights_at : callable
+        ``p -> (N,)`` flat TP weights.
+    vertex_A, vertex_B : ndarray
+        TP vertex systems.
+    design_points : ndarray
+        ``(n, 2)`` points where the LMIs are imposed.
+    weight_rates_at : callable
+        ``p -> ((N,), (N,))``: dw/dlambda and dw/dxi at p.
+    """
+    settings = settings or SynthesisSettings()
+    scale = Scaling.of(settings)
+    As, Bs = scale.plant(np.asarray(vertex_A, float), np.asarray(vertex_B, float))
+    B2s = np.diag(1.0 / np.diag(scale.Tx)) @ settings.B2
+    Cs = settings.C @ scale.Tx
+    N, n, m = len(As), 7, 2
+    nw, nz = B2s.shape[1], 2
+    rho = settings.rate_bounds
+    points = np.asarray(design_points, float)
+
+    def build(gamma):
+        Xv = [cp.Variable((n, n), symmetric=True) for _ in range(N)]
+        Yv = [cp.Variable((m, n)) for _ in range(N)]
+        kappa = cp.Variable()
+        cons = [x >> np.eye(n) for x in Xv]
+        for p in points:
+            w = weights_at(p)
+            dw_l, dw_x = weight_rates_at(p)
+            A = np.tensordot(w, As, 1)
+            B = np.tensordot(w, Bs, 1)
+            X = sum(wi * x for wi, x in zip(w, Xv, strict=True) if wi > 1e-12)
+            Y = sum(wi * y for wi, y in zip(w, Yv, strict=True) if wi > 1e-12)
+            M = A @ X + B @ Y
+            for sl in (-1.0, 1.0):
+                for sx in (-1.0, 1.0):
+                    rate = sl * rho[0] * dw_l + sx * rho[1] * dw_x
+                    Xdot = sum(r * x for r, x in zip(rate, Xv, strict=True) if abs(r) > 1e-12)
+                    L = _bounded_real(_he(M) - Xdot, B2s, Cs @ X, gamma, nw, nz)
+                    cons.append(L << -settings.lmi_margin * np.eye(n + nw + nz))
+            cons += _region(M, X, settings)
+        cons += [_gain_bound(y, kappa, m, n) for y in Yv]
+        return (Xv, Yv), cons, kappa
+
+    (Xv, Yv), cons, g_min, g, kappa, statuses, seconds = _two_step(build, settings, "pdlf")
+    result = SynthesisResult(
+        "pdlf",
+        g_min,
+        g,
+        kappa,
+        math.nan,
+        None,
+        None,
+        X_vertices=np.array([x.value for x in Xv]),
+        Y_vertices=np.array([y.value for y in Yv]),
+        lmi_min_margin=_lmi_margin(cons),
+        statuses=statuses,
+        solve_seconds=seconds,
+        design_points=len(points),
+        scaling=scale,
+    )
+    return result
+
+
+# Frozen-point design: one LMI pair per grid point -----------------------------------------------
+class _FrozenProblem:
+    """The two-step LMI at one frozen (A, B), compiled once with cvxpy parameters (DPP)."""
+
+    def __init__(self, settings: SynthesisSettings) -> None:
+        self.settings = settings
+        self.scale = Scaling.of(settings)
+        n, m = 7, 2
+        B2s = np.diag(1.0 / np.diag(self.scale.Tx)) @ settings.B2
+        Cs = settings.C @ self.scale.Tx
+        nw, nz = B2s.shape[1], 2
+        self.A = cp.Parameter((n, n))
+        self.B = cp.Parameter((n, m))
+        self.gamma_fixed = cp.Parameter(nonneg=True)
+        self.Q = cp.Variable((n, n), symmetric=True)
+        self.Y = cp.Variable((m, n))
+        self.gamma = cp.Variable()
+        self.kappa = cp.Variable()
+        M = self.A @ self.Q + self.B @ self.Y
+
+        def constraints(gamma):
+            L = _bounded_real(_he(M), B2s, Cs @ self.Q, gamma, nw, nz)
+            return [
+                self.Q >> np.eye(n),
+                L << -settings.lmi_margin * np.eye(n + nw + nz),
+                *_region(M, self.Q, settings),
+                _gain_bound(self.Y, self.kappa, m, n),
+            ]
+
+        self.cap = cp.Parameter(nonneg=True)
+        self.step1 = cp.Problem(
+            cp.Minimize(self.gamma), [*constraints(self.gamma), self.kappa <= self.cap]
+        )
+        self.step2 = cp.Problem(cp.Minimize(self.kappa), constraints(self.gamma_fixed))
+
+    def solve(self, A, B) -> tuple[float, float, float, np.ndarray, float, bool]:
+        """``(gamma*, gamma_b, kappa, K, lmi_margin, gain_minimized)``; raises SynthesisError."""
+        As, Bs = self.scale.plant(A, B)
+        self.A.value, self.B.value = As, Bs
+        # Next to the singular trim curve the plant is nearly uncontrollable at s = 0 and needs
+        # larger gains for the same gamma: raise the cap tenfold, twice. If gamma_max is still
+        # out of reach, keep the smallest gamma found; the caller reports the point.
+        best = None
+        for cap in self.settings.gain_cap * np.array([1.0, 10.0, 100.0]):
+            self.cap.value = cap
+            try:
+                _solve(self.step1, self.settings, "frozen: gamma minimization")
+            except SynthesisError:
+                continue
+            gamma = float(self.gamma.value)
+            if best is None or gamma < best[0]:
+                best = (gamma, self.Q.value, self.Y.value, float(self.kappa.value))
+            if gamma <= self.settings.gamma_max:
+                break
+        if best is None:
+            raise SynthesisError("frozen: gamma minimization failed at every gain cap")
+        gamma_min = best[0]
+        self.Q.value, self.Y.value, self.kappa.value = best[1], best[2], best[3]
+        Q1, Y1, kappa1 = self.Q.value, self.Y.value, float(self.kappa.value)
+        gamma_b = min(
+            (1.0 + self.settings.margin) * gamma_min, max(self.settings.gamma_max, gamma_min)
+        )
+        self.gamma_fixed.value = gamma_b
+        try:
+            _solve(self.step2, self.settings, "frozen: gain minimization")
+            Q, Y, kappa = self.Q.value, self.Y.value, float(self.kappa.value)
+            constraints = self.step2.constraints
+            gain_minimized = True
+        except SynthesisError:
+            # Next to the singular trim curve the gains sit at the cap and the second solve
+            # breaks down numerically; the first step's solution satisfies every LMI too.
+            self.Q.value, self.Y.value, self.kappa.value = Q1, Y1, kappa1
+            Q, Y, kappa, gamma_b = Q1, Y1, kappa1, gamma_min
+            constraints = self.step1.constraints
+            gain_minimized = False
+        K = self.scale.gain(Y @ np.linalg.inv(Q))
+        return gamma_min, gamma_b, kappa, K, _lmi_margin(constraints), gain_minimized
+
+
+@dataclass(frozen=True)
+class FrozenDesign:
+    """Gains designed at every node of a (lambda, xi) grid; K(p) interpolates bilinearly."""
+
+    sweep_grid: np.ndarray
+    span_grid: np.ndarray
+    K: np.ndarray  # (n1, n2, 2, 7), physical units
+    gamma_min: np.ndarray  # (n1, n2)
+    gamma: np.ndarray  # (n1, n2), backed off
+    kappa: np.ndarray  # (n1, n2), scaled gain bounds
+    gain_minimized: np.ndarray  # (n1, n2) bool: False where step 2 broke down
+    lmi_margin: float
+    solve_seconds: float
+
+    def gain_at(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
+        return bilinear(self.sweep_grid, self.span_grid, self.K, sweep_ratio, span_ratio)
+
+
+def bilinear(x_grid, y_grid, table, x: float, y: float):
+    """Bilinear interpolation of ``table[i, j, ...]`` at (x, y), clamped to the grid."""
+    x = min(max(x, x_grid[0]), x_grid[-1])
+    y = min(max(y, y_grid[0]), y_grid[-1])
+    i = min(int(np.searchsorted(x_grid, x, side="right")) - 1, len(x_grid) - 2)
+    j = min(int(np.searchsorted(y_grid, y, side="right")) - 1, len(y_grid) - 2)
+    tx = (x - x_grid[i]) / (x_grid[i + 1] - x_grid[i])
+    ty = (y - y_grid[j]) / (y_grid[j + 1] - y_grid[j])
+    return (
+        (1 - tx) * (1 - ty) * table[i, j]
+        + tx * (1 - ty) * table[i + 1, j]
+        + (1 - tx) * ty * table[i, j + 1]
+        + tx * ty * table[i + 1, j + 1]
+    )
+
+
+_WORKER: _FrozenProblem | None = None
+
+
+def _init_worker(settings: SynthesisSettings) -> None:
+    global _WORKER
+    _WORKER = _FrozenProblem(settings)
+
+
+def _solve_points(args):
+    """Solve a batch of points in a worker; failures come back as messages, not exceptions."""
+    points = []
+    for index, A, B in args:
+        try:
+            points.append((index, _WORKER.solve(A, B), None))
+        except SynthesisError as exc:
+            points.append((index, None, str(exc)))
+    return points
+
+
+def frozen_design(
+    sweep_grid,
+    span_grid,
+    A_grid,
+    B_grid,
+    settings: SynthesisSettings | None = None,
+    workers: int | None = None,
+) -> FrozenDesign:
+    """Solve the two-step LMI at every grid node (A_grid (n1, n2, 7, 7), B_grid (n1, n2, 7, 2)).
+
+    The nodes are independent, so they are shared out over ``workers`` processes (default: the
+    machine's cores, at most 2 per the project's machines); each compiles the problem once.
+    """
+    import os
+    from concurrent.futures import ProcessPoolExecutor
+
+    settings = settings or SynthesisSettings()
+    n1, n2 = A_grid.shape[:2]
+    jobs = [((i, j), A_grid[i, j], B_grid[i, j]) for i in range(n1) for j in range(n2)]
+    workers = workers or min(os.cpu_count() or 1, 2)
+    batches = [jobs[k :: workers * 4] for k in range(workers * 4)]
+    t0 = time.perf_counter()
+    if workers == 1:
+        _init_worker(settings)
+        results = [r for batch in batches for r in _solve_points(batch)]
+    else:
+        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(settings,)) as pool:
+            results = [r for chunk in pool.map(_solve_points, batches) for r in chunk]
+    K = np.empty((n1, n2, 2, 7))
+    g_min, g, kap = (np.empty((n1, n2)) for _ in range(3))
+    minimized = np.zeros((n1, n2), bool)
+    margin = math.inf
+    for (i, j), value, error in results:
+        if error is not None:
+            raise SynthesisError(
+                f"at (lambda, xi) = ({sweep_grid[i]:g}, {span_grid[j]:g}): {error}"
+            )
+        g_min[i, j], g[i, j], kap[i, j], K[i, j], mrg, minimized[i, j] = value
+        margin = min(margin, mrg)
+    return FrozenDesign(
+        np.asarray(sweep_grid),
+        np.asarray(span_grid),
+        K,
+        g_min,
+        g,
+        kap,
+        minimized,
+        margin,
+        time.perf_counter() - t0,
+    )
