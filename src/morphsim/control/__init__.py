@@ -1,0 +1,1 @@
+"""Closed-loop control of the morphing aircraft: morphing schedule, control laws, simulation."""

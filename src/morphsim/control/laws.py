@@ -1,0 +1,831 @@
+"""Sampled control laws of the paper (Section IV) on the TP-scheduled LPV model.
+
+All four laws act on the 7-state deviation model of eqs. (18)-(21),
+``x = [dV, dalpha, dq, dtheta, dh, int e_V, int e_h]`` (SI, angles in rad), with
+``u = u_trim(lambda, xi) + du``, ``u = [delta_e (rad), delta_T (%)]``:
+
+* :class:`HInfLaw`: the gain-scheduled state feedback ``du = K(p) x`` (LFR-H-infinity, eq. 29).
+* :class:`ISMCLaw`: the integral sliding mode law of eq. (52) without adaptation.
+* :class:`AISMCLaw`: eq. (52) with the adaptive rates of eqs. (54)-(55).
+* :class:`SMCLaw`: a conventional (non-integral) sliding mode law, the paper's baseline of ref. [7].
+
+Scheduling. ``p = (lambda, xi)``; the TP weights are ``w(p) = w_lambda(lambda) (x) w_xi(xi)``
+(C order, xi fastest), piecewise linear between the grid nodes as in
+:meth:`morphsim.design.model.DesignArtefact.weights`, and ``A(p), B(p), K(p) = sum_i w_i (.)_i``.
+The trim (alpha, elevator, throttle) is bilinear in the grid tables; ``theta_trim = alpha_trim``
+and ``q_trim = 0`` (level flight).
+
+Discrete implementation. :meth:`ControlLaw.step` is called once per sample period ``dt``. It
+builds ``x`` from the measurements and the law's own integrators, computes ``du``, adds the trim,
+saturates to the actuator limits, then advances every internal integrator by forward Euler over
+``dt`` (the period that follows the sample).
+
+Anti-windup (conditional integration). While a channel is saturated, an integrator is frozen for
+the period if its increment would push that channel's command further beyond the limit. "Further"
+is judged with the law's linear gain on the integrator: ``K(p)[:, 5:7]`` for the error integrals
+under H-infinity, ISMC and AISMC (on the sliding surface they act through the equivalent control
+``u_eq = K x``), ``-(S B)^-1 diag(k2 + k1 slope) S[:, 5:7]`` under SMC, and ``g (E B)^-1 F`` for
+the integral of ``e`` inside the ISMC/AISMC sliding variable. The AISMC adaptation is also paused
+while any channel is saturated (by default), so the estimates do not learn the actuator limit as
+a model error.
+"""
+
+from __future__ import annotations
+
+import bisect
+import math
+from abc import ABC, abstractmethod
+from dataclasses import dataclass
+from typing import ClassVar, Literal
+
+import numpy as np
+
+from morphsim.aircraft.parameters import AircraftParameters, check_shape, load_parameters
+from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
+
+DEG = math.pi / 180.0
+N_STATES, N_INPUTS = 7, 2
+#: Default bound on the condition number of E B and S B.
+MAX_CONDITION = 1e8
+MEASUREMENT_NAMES = ("V", "alpha", "q", "theta", "h")
+#: Keys of operating-point tables a design artefact may carry (degrees / %), checked in order.
+_ARTEFACT_TRIM_KEYS = (
+    ("sample_alpha_deg", "sample_elevator_deg", "sample_throttle_pct"),
+    ("alpha_deg", "elevator_deg", "throttle_pct"),
+)
+
+
+class IllConditionedError(np.linalg.LinAlgError):
+    """E B (ISMC, AISMC) or S B (SMC) is singular or too badly conditioned to invert."""
+
+
+def _grid_position(grid: tuple[float, ...], value: float) -> tuple[int, float]:
+    """Cell index and fraction of ``value`` on an increasing grid, clamped like ``np.interp``."""
+    i = min(max(bisect.bisect_right(grid, value) - 1, 0), len(grid) - 2)
+    t = (value - grid[i]) / (grid[i + 1] - grid[i])
+    return i, min(max(t, 0.0), 1.0)
+
+
+def _array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
+    a = np.array(value, dtype=float)
+    ok = a.ndim == len(shape) and all(
+        s is None or s == n for s, n in zip(shape, a.shape, strict=False)
+    )
+    if not ok:
+        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
+        raise ValueError(f"{name} has shape {a.shape}; expected {want}")
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} must be finite")
+    a.setflags(write=False)
+    return a
+
+
+def _limits(name: str, value) -> tuple[float, float]:
+    lo, hi = (float(v) for v in value)
+    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
+        raise ValueError(f"{name} = {value!r} must be finite with lower < upper")
+    return lo, hi
+
+
+@dataclass(frozen=True, eq=False)
+class ControllerData:
+    """Everything a control law needs: TP model, vertex gains, sliding-mode data, trim tables.
+
+    Attributes
+    ----------
+    sweep_grid, span_grid
+        TP and trim grid in lambda (n1,) and xi (n2,), strictly increasing.
+    weights_lambda, weights_xi
+        TP weighting functions on the grid, (n1, r1) and (n2, r2); SN and NN.
+    vertex_A, vertex_B, vertex_K
+        Vertex systems and gains, (N, 7, 7), (N, 7, 2), (N, 2, 7), N = r1 r2, C order (the xi
+        index fastest).
+    B2
+        Disturbance input matrix (7, nw) of eq. (31); AISMC uses ``||E B2||``.
+    C, F
+        Output matrix (2, 7) (the two error integrals) and the sliding-surface weight (2, 2)
+        (full rank; F = I_2, notes.md on eq. 70).
+    smc_surface
+        S (2, 7) of the conventional SMC, ``sigma = S x``.
+    trim_alpha_rad, trim_elevator_rad, trim_throttle_pct
+        Design operating points on the grid (n1, n2); elevator-saturated points in the band where
+        no trim exists (:func:`morphsim.aircraft.trim.operating_point`).
+    V0_mps, h0_m
+        Reference airspeed and altitude.
+    elevator_limits_rad, throttle_limits_pct
+        Actuator limits (lower, upper).
+    """
+
+    sweep_grid: np.ndarray
+    span_grid: np.ndarray
+    weights_lambda: np.ndarray
+    weights_xi: np.ndarray
+    vertex_A: np.ndarray
+    vertex_B: np.ndarray
+    vertex_K: np.ndarray
+    B2: np.ndarray
+    C: np.ndarray
+    F: np.ndarray
+    smc_surface: np.ndarray
+    trim_alpha_rad: np.ndarray
+    trim_elevator_rad: np.ndarray
+    trim_throttle_pct: np.ndarray
+    V0_mps: float = V0_MPS
+    h0_m: float = H0_M
+    elevator_limits_rad: tuple[float, float] = (-25.0 * DEG, 25.0 * DEG)
+    throttle_limits_pct: tuple[float, float] = (0.0, 100.0)
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        for name in ("sweep_grid", "span_grid"):
+            g = _array(name, getattr(self, name), (None,))
+            if g.size < 2 or not np.all(np.diff(g) > 0.0):
+                raise ValueError(f"{name} must hold at least 2 strictly increasing values")
+            put(self, name, g)
+        n1, n2 = self.sweep_grid.size, self.span_grid.size
+        put(self, "weights_lambda", _array("weights_lambda", self.weights_lambda, (n1, None)))
+        put(self, "weights_xi", _array("weights_xi", self.weights_xi, (n2, None)))
+        r1, r2 = self.weights_lambda.shape[1], self.weights_xi.shape[1]
+        n = r1 * r2
+        for name, shape in (("vertex_A", (n, 7, 7)), ("vertex_B", (n, 7, 2)),
+                            ("vertex_K", (n, 2, 7)), ("B2", (7, None)), ("C", (2, 7)),
+                            ("F", (2, 2)), ("smc_surface", (2, 7)),
+                            ("trim_alpha_rad", (n1, n2)), ("trim_elevator_rad", (n1, n2)),
+                            ("trim_throttle_pct", (n1, n2))):  # fmt: skip
+            put(self, name, _array(name, getattr(self, name), shape))
+        if np.linalg.matrix_rank(self.F) < 2:
+            raise ValueError(f"F = {self.F.tolist()} must be full rank")
+        for name in ("V0_mps", "h0_m"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise ValueError(f"{name} = {v!r} must be finite")
+            put(self, name, v)
+        put(self, "elevator_limits_rad", _limits("elevator_limits_rad", self.elevator_limits_rad))
+        put(self, "throttle_limits_pct", _limits("throttle_limits_pct", self.throttle_limits_pct))
+        # One (N, 77) stack, so that A, B and K come out of a single dot product.
+        stack = np.concatenate(
+            [self.vertex_A.reshape(n, -1), self.vertex_B.reshape(n, -1),
+             self.vertex_K.reshape(n, -1)], axis=1)  # fmt: skip
+        put(self, "_stack", stack)
+        put(
+            self,
+            "_trim_stack",
+            np.stack(
+                [self.trim_alpha_rad, self.trim_elevator_rad, self.trim_throttle_pct], axis=-1
+            ),
+        )
+        put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
+        put(self, "_lower", np.array([self.elevator_limits_rad[0], self.throttle_limits_pct[0]]))
+        put(self, "_upper", np.array([self.elevator_limits_rad[1], self.throttle_limits_pct[1]]))
+
+    # Construction ------------------------------------------------------------------------------
+    @classmethod
+    def from_design(cls, artefact, vertex_K, B2, smc_surface, F=None,
+                    params: AircraftParameters | None = None, V0_mps: float = V0_MPS,
+                    h0_m: float = H0_M) -> ControllerData:  # fmt: skip
+        """Controller data from a design artefact and the synthesis results.
+
+        Parameters
+        ----------
+        artefact
+            :class:`morphsim.design.model.DesignArtefact` (grids, TP weights and vertices, C).
+        vertex_K, B2, smc_surface, F
+            Vertex gains (N, 2, 7), disturbance matrix (7, nw), SMC surface (2, 7) and the
+            sliding-surface weight (2, 2), default I_2.
+        params
+            Aircraft parameters for the actuator limits and, if the artefact has no
+            operating-point tables, for computing them; default the calibrated set.
+        V0_mps, h0_m
+            Flight condition of the tables.
+
+        Notes
+        -----
+        The artefact (format 1) stores ``sample_A``, ``sample_B`` and ``sample_trimmed`` but not
+        the operating points' alpha, elevator and throttle. If it holds tables under the keys
+        ``sample_alpha_deg, sample_elevator_deg, sample_throttle_pct`` (or the same without
+        ``sample_``) they are used; otherwise they are computed here with
+        :func:`morphsim.aircraft.trim.operating_point` on the grid (about 1 ms a point), the
+        points the LPV samples were linearized about.
+        """
+        params = params or load_parameters()
+        a = artefact.arrays
+        lam, xi = np.asarray(a["sweep_grid"], float), np.asarray(a["span_grid"], float)
+        tables = next(
+            ([np.asarray(a[k], float) for k in keys] for keys in _ARTEFACT_TRIM_KEYS
+             if all(k in a for k in keys)), None)  # fmt: skip
+        if tables is not None:
+            alpha, elevator = np.radians(tables[0]), np.radians(tables[1])
+            throttle = tables[2]
+        else:
+            alpha, elevator, throttle = (np.empty((lam.size, xi.size)) for _ in range(3))
+            for i, l_ in enumerate(lam):
+                for j, x_ in enumerate(xi):
+                    point = operating_point(params, float(l_), float(x_), V0_mps, h0_m)
+                    alpha[i, j] = point.alpha_rad
+                    elevator[i, j] = point.elevator_rad
+                    throttle[i, j] = point.throttle_pct
+        return cls(
+            sweep_grid=lam, span_grid=xi,
+            weights_lambda=a["weights_lambda"], weights_xi=a["weights_xi"],
+            vertex_A=a["vertex_A"], vertex_B=a["vertex_B"], vertex_K=vertex_K,
+            B2=B2, C=a["C"], F=np.eye(2) if F is None else F, smc_surface=smc_surface,
+            trim_alpha_rad=alpha, trim_elevator_rad=elevator, trim_throttle_pct=throttle,
+            V0_mps=V0_mps, h0_m=h0_m,
+            elevator_limits_rad=(params.elevator_min_deg * DEG, params.elevator_max_deg * DEG),
+            throttle_limits_pct=(params.throttle_min_pct, params.throttle_max_pct),
+        )  # fmt: skip
+
+    # Evaluation --------------------------------------------------------------------------------
+    @property
+    def n_vertices(self) -> int:
+        return self.vertex_A.shape[0]
+
+    @property
+    def lower_limits(self) -> np.ndarray:
+        """[elevator (rad), throttle (%)] lower limits."""
+        return self._lower.copy()
+
+    @property
+    def upper_limits(self) -> np.ndarray:
+        return self._upper.copy()
+
+    def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
+        """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
+        (i, s), (j, t) = (_grid_position(g, float(v)) for g, v in
+                          zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
+        wl, wx = self.weights_lambda, self.weights_xi
+        w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
+        w_x = (1.0 - t) * wx[j] + t * wx[j + 1]
+        return np.outer(w_l, w_x).ravel()
+
+    def scheduled(self, sweep_ratio: float, span_ratio: float):
+        """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices."""
+        m = self.weights(sweep_ratio, span_ratio) @ self._stack
+        return m[:49].reshape(7, 7), m[49:63].reshape(7, 2), m[63:].reshape(2, 7)
+
+    def trim(self, sweep_ratio: float, span_ratio: float) -> tuple[float, float, float]:
+        """Scheduled trim ``(alpha_rad, elevator_rad, throttle_pct)``, bilinear in the tables."""
+        (i, s), (j, t) = (_grid_position(g, float(v)) for g, v in
+                          zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
+        T = self._trim_stack
+        v = (1.0 - s) * ((1.0 - t) * T[i, j] + t * T[i, j + 1]) + s * (
+            (1.0 - t) * T[i + 1, j] + t * T[i + 1, j + 1]
+        )
+        return float(v[0]), float(v[1]), float(v[2])
+
+
+@dataclass(frozen=True)
+class Scheduled:
+    """The scheduled model and trim at one shape, plus the law's own matrices (``extra``)."""
+
+    sweep_ratio: float
+    span_ratio: float
+    A: np.ndarray
+    B: np.ndarray
+    K: np.ndarray
+    alpha_trim: float
+    u_trim: np.ndarray
+    extra: dict
+
+
+def _finite_scalar(name: str, value) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} must be a finite number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {v!r} must be a finite number")
+    return v
+
+
+def _singular_values_2(M: np.ndarray) -> tuple[float, float]:
+    """Largest and smallest singular value of a 2 x n (n >= 2) matrix, from its 2x2 Gram matrix.
+
+    Closed form, much cheaper per sample than an SVD.
+    """
+    G = M @ M.T
+    tr, det = float(G[0, 0] + G[1, 1]), float(G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0])
+    root = math.sqrt(max(0.25 * tr * tr - det, 0.0))
+    big = 0.5 * tr + root
+    return math.sqrt(big), math.sqrt(max(det, 0.0) / big) if big > 0.0 else 0.0
+
+
+def _checked_inverse(M: np.ndarray, what: str, p: tuple[float, float],
+                     max_condition: float) -> np.ndarray:  # fmt: skip
+    """Inverse of a 2x2 matrix, or :class:`IllConditionedError` naming it, p and cond."""
+    s_max, s_min = _singular_values_2(M)
+    cond = s_max / s_min if s_min > 0.0 else math.inf
+    if not cond <= max_condition:
+        raise IllConditionedError(
+            f"{what} = {M.tolist()} at (lambda, xi) = ({p[0]:g}, {p[1]:g}) has condition "
+            f"number {cond:.3g} > {max_condition:.3g}; the law cannot invert it"
+        )
+    a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
+    return np.array([[d, -b], [-c, a]]) / (a * d - b * c)
+
+
+class ControlLaw(ABC):
+    """Base class: measurement handling, trim scheduling, saturation and anti-windup.
+
+    Parameters
+    ----------
+    data
+        The scheduled model, gains and trim tables.
+    max_condition
+        Largest condition number accepted for E B / S B.
+
+    Subclasses implement :meth:`_control` (``du`` from ``x``) and may add per-shape matrices
+    (:meth:`_extra`), a sensitivity of ``du`` to the error integrals
+    (:meth:`_integral_sensitivity`) and a post-sample update of their own states (:meth:`_update`).
+    """
+
+    name: ClassVar[str] = "law"
+
+    def __init__(self, data: ControllerData, max_condition: float = MAX_CONDITION) -> None:
+        if not isinstance(data, ControllerData):
+            raise TypeError(f"data must be a ControllerData, not {type(data).__name__}")
+        self.data = data
+        self.max_condition = _finite_scalar("max_condition", max_condition)
+        self._key: tuple[float, float] | None = None
+        self._sched: Scheduled | None = None
+        self.reset()
+
+    # State -------------------------------------------------------------------------------------
+    def reset(self, integrals=None) -> None:
+        """Clear the law's states; ``integrals`` = initial (int e_V, int e_h), default zero."""
+        start = np.zeros(2) if integrals is None else np.array(integrals, dtype=float)
+        if start.shape != (2,) or not np.all(np.isfinite(start)):
+            raise ValueError(f"integrals = {integrals!r} must be two finite numbers")
+        self._integrals = start
+        self._reset_law()
+
+    def _reset_law(self) -> None:  # noqa: B027 (optional hook)
+        """Reset subclass states."""
+
+    @property
+    def integrals(self) -> np.ndarray:
+        """Current (int e_V (m), int e_h (m s))."""
+        return self._integrals.copy()
+
+    # Scheduling --------------------------------------------------------------------------------
+    def schedule(self, sweep_ratio: float, span_ratio: float) -> Scheduled:
+        """Scheduled model, trim and law matrices at (lambda, xi); the last shape is cached."""
+        key = (sweep_ratio, span_ratio)
+        if key != self._key:
+            d = self.data
+            A, B, K = d.scheduled(sweep_ratio, span_ratio)
+            alpha, elevator, throttle = d.trim(sweep_ratio, span_ratio)
+            sched = Scheduled(sweep_ratio, span_ratio, A, B, K, alpha,
+                              np.array([elevator, throttle]), {})  # fmt: skip
+            sched.extra.update(self._extra(sched))
+            self._key, self._sched = key, sched
+        return self._sched
+
+    def _extra(self, sched: Scheduled) -> dict:
+        return {}
+
+    # The sample --------------------------------------------------------------------------------
+    def step(self, t: float, dt: float, measurements, sweep_ratio: float, span_ratio: float,
+             V_ref: float | None = None,
+             h_ref: float | None = None) -> tuple[float, float, dict]:  # fmt: skip
+        """One sample of the law.
+
+        Parameters
+        ----------
+        t
+            Sample time, s (for the record; the laws are time invariant).
+        dt
+            Sample period, s (> 0): the integrators advance over it after this sample.
+        measurements
+            Aircraft state ``(V (m/s), alpha (rad), q (rad/s), theta (rad), h (m))``.
+        sweep_ratio, span_ratio
+            Current shape (lambda, xi), inside the envelope.
+        V_ref, h_ref
+            References; default ``data.V0_mps``, ``data.h0_m``.
+
+        Returns
+        -------
+        elevator_rad, throttle_pct, diagnostics
+            Saturated commands and a dict of per-sample values: ``x`` (7,), ``du`` (2,),
+            ``u_command`` (2,) before saturation, ``saturated`` (2,) bool,
+            ``integrators_frozen`` (2,) bool, plus the law's own entries.
+
+        Raises
+        ------
+        ValueError
+            Non-finite or misshapen inputs, dt <= 0, a shape outside the envelope.
+        IllConditionedError
+            E B or S B is too badly conditioned at this shape.
+        """
+        _finite_scalar("time t", t)
+        dt = _finite_scalar("sample period dt", dt)
+        if not dt > 0.0:
+            raise ValueError(f"sample period dt = {dt!r} s must be > 0")
+        try:
+            y = np.asarray(measurements, dtype=float)
+        except (TypeError, ValueError):
+            raise ValueError(f"measurements {measurements!r} must be 5 numbers") from None
+        if y.shape != (5,):
+            raise ValueError(
+                f"measurements have shape {y.shape}; expected (5,) = {MEASUREMENT_NAMES}"
+            )
+        if not np.all(np.isfinite(y)):
+            bad = int(np.flatnonzero(~np.isfinite(y))[0])
+            name, value = MEASUREMENT_NAMES[bad], float(y[bad])
+            raise ValueError(f"measurement {name} = {value!r} is not finite")
+        lam = _finite_scalar("sweep ratio lambda", sweep_ratio)
+        xi = _finite_scalar("span ratio xi", span_ratio)
+        check_shape(lam, xi)
+        d = self.data
+        V_ref = d.V0_mps if V_ref is None else _finite_scalar("V_ref", V_ref)
+        h_ref = d.h0_m if h_ref is None else _finite_scalar("h_ref", h_ref)
+
+        sched = self.schedule(lam, xi)
+        a = sched.alpha_trim
+        ints = self._integrals
+        x = np.array([y[0] - V_ref, y[1] - a, y[2], y[3] - a, y[4] - h_ref, ints[0], ints[1]])
+        du, diag = self._control(x, dt, sched)
+        u_cmd = sched.u_trim + du
+        u = np.minimum(np.maximum(u_cmd, d._lower), d._upper)
+        hi, lo = u_cmd > d._upper, u_cmd < d._lower
+
+        increment = dt * x[[0, 4]]
+        frozen = self._pushes_further(self._integral_sensitivity(x, sched), increment, hi, lo)
+        self._update(x, dt, sched, hi, lo)
+        self._integrals = ints + np.where(frozen, 0.0, increment)
+        diag.update(
+            x=x,
+            du=du,
+            u_command=u_cmd,
+            saturated=hi | lo,
+            integrators_frozen=frozen,
+            **self._late_diagnostics(),
+        )
+        return float(u[0]), float(u[1]), diag
+
+    @staticmethod
+    def _pushes_further(G: np.ndarray, increment: np.ndarray, hi: np.ndarray,
+                        lo: np.ndarray) -> np.ndarray:  # fmt: skip
+        """Per integrator: would its increment move a saturated channel further out?
+
+        ``G[j, i]`` is the gain from integrator i to channel j.
+        """
+        if not (hi[0] or hi[1] or lo[0] or lo[1]):
+            return np.zeros(2, bool)
+        effect = G * increment  # (channel, integrator)
+        return np.any((hi[:, None] & (effect > 0.0)) | (lo[:, None] & (effect < 0.0)), axis=0)
+
+    @abstractmethod
+    def _control(self, x: np.ndarray, dt: float, sched: Scheduled) -> tuple[np.ndarray, dict]:
+        """``du`` (2,) and the law's diagnostics for the deviation state ``x``."""
+
+    def _integral_sensitivity(self, x: np.ndarray, sched: Scheduled) -> np.ndarray:
+        """Gain (2, 2) from the error integrals to ``du``; the equivalent control's by default."""
+        return sched.K[:, 5:7]
+
+    def _update(  # noqa: B027 (optional hook)
+        self, x: np.ndarray, dt: float, sched: Scheduled, hi: np.ndarray, lo: np.ndarray
+    ) -> None:
+        """Advance the law's own states over ``dt`` after the sample (optional hook)."""
+
+    def _late_diagnostics(self) -> dict:
+        """Diagnostics known only after :meth:`_update`."""
+        return {}
+
+
+class HInfLaw(ControlLaw):
+    """Gain-scheduled state feedback ``du = K(p) x`` (the paper's LFR-H-infinity law)."""
+
+    name = "Hinf"
+
+    def _control(self, x, dt, sched):
+        return sched.K @ x, {}
+
+
+@dataclass(frozen=True)
+class AISMCGains:
+    """Gains of eqs. (52)-(55): mu, delta (1/s with sign(s) := delta s), eta, epsilon."""
+
+    mu: float
+    delta: float
+    eta: float
+    epsilon: float
+
+    def __post_init__(self) -> None:
+        for name in ("mu", "delta"):
+            if not _finite_scalar(name, getattr(self, name)) > 0.0:
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be > 0")
+        for name in ("eta", "epsilon"):
+            if not _finite_scalar(name, getattr(self, name)) >= 0.0:
+                raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 0")
+
+
+#: The paper's eq. (71).
+PAPER_AISMC = AISMCGains(mu=2.5, delta=200.0, eta=0.15, epsilon=0.10)
+Surface = Literal["incremental", "absolute"]
+
+
+class ISMCLaw(ControlLaw):
+    """Integral sliding mode control, eq. (52) without adaptation.
+
+    Sliding variable (eq. 26) with ``e = C x`` (y_ref = 0 in deviation coordinates)::
+
+        s = -E(p) (x - x(0)) + F int_0^t e dtau,    E(p) = F C (A(p) + B(p) K(p))^-1
+
+    E is eq. (50) corrected (notes.md, "Misprints"): from the matching condition (49),
+    ``E (A + B K) = F C``. Computed pointwise from the scheduled TP model, it satisfies the
+    condition exactly at every p, so the equivalent control is ``u_eq = K x``. The ``x(0)`` term
+    makes ``s(0) = 0``, the standard ISM initialization: the motion starts on the surface and
+    the reaching phase is removed.
+
+    Control, with ``sign(s) := delta s`` (eq. 54) and ``f = mu``::
+
+        du = (E B)^-1 [ -E A x + F e + g s ],   g = f delta
+
+    so that ``s' = -E (A x + B du) + F e = -g s`` on the model.
+
+    Parameters
+    ----------
+    data
+        Controller data.
+    mu, delta
+        Gains of eq. (71): 2.5 and 200 1/s, so g = 500 1/s.
+    surface
+        How ``-E(p)(x - x(0))`` is formed while p varies:
+
+        * ``"incremental"`` (default): ``int -E(p) dx``, accumulated per sample as
+          ``E(p_k-1) (x_k - x_k-1)``. Then ``s' = -E x' + F e`` exactly, as eq. (45) assumes,
+          also while morphing, and ``u = K x`` keeps ``s = 0``.
+        * ``"absolute"``: ``E(p(t)) (x - x(0))``, eq. (26) read literally. While p varies,
+          ``s' = -E' (x - x(0)) - E x' + F e``: the reaching term then reacts to the change of
+          E, and ISMC no longer reproduces H-infinity during morphing unless x = x(0).
+
+        Both are identical at a frozen shape.
+    max_gain_dt
+        Bound on ``g dt``. The sampled reaching dynamics are ``s_k+1 = (1 - g dt) s_k``: stable
+        for ``g dt < 2``, monotone for ``g dt <= 1`` and deadbeat at 1. With the paper's
+        g = 500 1/s that needs dt <= 2 ms (4 ms for bare stability). A larger product is
+        clipped, ``g = min(f delta, max_gain_dt / dt)`` (default 1: deadbeat, the fastest
+        non-oscillating reaching a sampled law can have), and ``gain_clipped`` is reported;
+        ``max_gain_dt`` must lie in (0, 2).
+    max_condition
+        Largest condition number of E B accepted.
+
+    Notes
+    -----
+    E exists only where A(p) + B(p) K(p) is nonsingular, which a Hurwitz closed loop guarantees;
+    where a real closed-loop eigenvalue approaches 0, ||E|| (diagnostic ``E_norm``) and hence
+    the law's sensitivity to model error grow without bound.
+
+    Sampling leaves a residual: over one period the plant moves with the held input, so
+    ``s_k+1 - (1 - g dt) s_k`` is O(dt^2) and the ISMC differs from the sampled H-infinity law
+    by O(dt) (tests/test_control.py measures it). On a plant integrated by forward Euler at the
+    sample period the residual is zero and the two laws coincide to rounding.
+    """
+
+    name = "ISMC"
+
+    def __init__(self, data: ControllerData, mu: float = PAPER_AISMC.mu,
+                 delta: float = PAPER_AISMC.delta, surface: Surface = "incremental",
+                 max_gain_dt: float = 1.0,
+                 max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
+        self.gains = AISMCGains(mu, delta, 0.0, 0.0)
+        if surface not in ("incremental", "absolute"):
+            raise ValueError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
+        self.surface = surface
+        g = _finite_scalar("max_gain_dt", max_gain_dt)
+        if not 0.0 < g < 2.0:
+            raise ValueError(f"max_gain_dt = {g!r} must lie in (0, 2) for a stable reaching law")
+        self.max_gain_dt = g
+        super().__init__(data, max_condition)
+
+    def _reset_law(self) -> None:
+        self._P = np.zeros(2)  # the -E dx part of s, accumulated
+        self._J = np.zeros(2)  # int e dtau
+        self._J_frozen = np.zeros(2, bool)
+        self._x_prev: np.ndarray | None = None
+        self._E_prev: np.ndarray | None = None
+        self._x0: np.ndarray | None = None
+        self._s = np.zeros(2)
+        self._g = 0.0
+
+    def _extra(self, sched: Scheduled) -> dict:
+        d = self.data
+        FC = d.F @ d.C
+        # E (A + B K) = F C, solved as (A + B K)^T E^T = (F C)^T.
+        try:
+            E = np.linalg.solve((sched.A + sched.B @ sched.K).T, FC.T).T
+        except np.linalg.LinAlgError:
+            raise IllConditionedError(
+                f"A + B K is singular at (lambda, xi) = ({sched.sweep_ratio:g}, "
+                f"{sched.span_ratio:g}): E = F C (A + B K)^-1 does not exist"
+            ) from None
+        EB = E @ sched.B
+        EB_inv = _checked_inverse(EB, "E B", (sched.sweep_ratio, sched.span_ratio),
+                                  self.max_condition)  # fmt: skip
+        E_B2 = E @ d.B2
+        EB2_norm = (
+            _singular_values_2(E_B2)[0] if E_B2.shape[1] >= 2 else float(np.linalg.norm(E_B2))
+        )
+        return {
+            "E": E,
+            "EB_inv": EB_inv,
+            "EA": E @ sched.A,
+            "EB2_norm": EB2_norm,
+            "E_norm": float(np.linalg.norm(E)),
+        }
+
+    def _switching_gain(self, x: np.ndarray, sched: Scheduled) -> float:
+        """``f`` of eq. (52)/(65); constant mu without adaptation."""
+        return self.gains.mu
+
+    def _control(self, x, dt, sched):
+        ex, d = sched.extra, self.data
+        if self._x_prev is None:
+            self._x0 = x.copy()
+            self._P = np.zeros(2)
+        elif self.surface == "incremental":
+            self._P = self._P + self._E_prev @ (x - self._x_prev)
+        else:
+            self._P = ex["E"] @ (x - self._x0)
+        s = d.F @ self._J - self._P
+        e = d.C @ x
+        f = self._switching_gain(x, sched)
+        g_raw = f * self.gains.delta
+        g = min(g_raw, self.max_gain_dt / dt)
+        du = ex["EB_inv"] @ (d.F @ e - ex["EA"] @ x + g * s)
+        self._s, self._g = s, g
+        return du, {"s": s, "s_norm": math.hypot(s[0], s[1]), "switching_gain": f,
+                    "reaching_gain": g, "gain_clipped": g < g_raw,
+                    "E_norm": ex["E_norm"]}  # fmt: skip
+
+    def _update(self, x, dt, sched, hi, lo):
+        d = self.data
+        increment = dt * (d.C @ x)
+        G_J = self._g * (sched.extra["EB_inv"] @ d.F)
+        self._J_frozen = self._pushes_further(G_J, increment, hi, lo)
+        self._J = self._J + np.where(self._J_frozen, 0.0, increment)
+        self._x_prev, self._E_prev = x, sched.extra["E"]
+
+    def _late_diagnostics(self) -> dict:
+        return {"surface_integral": self._J.copy(), "surface_integral_frozen": self._J_frozen}
+
+    @property
+    def sliding_variable(self) -> np.ndarray:
+        """s at the last sample."""
+        return self._s.copy()
+
+
+class AISMCLaw(ISMCLaw):
+    """Adaptive integral sliding mode control, eqs. (52), (54), (55).
+
+    As :class:`ISMCLaw` with the switching gain
+
+        f = mu + A_hat ||E x|| + w_hat ||E B2||,
+        A_hat' = eta ||s|| ||E x||,   w_hat' = epsilon ||s|| ||E B2||,   A_hat(0) = w_hat(0) = 0,
+
+    with ``||E x||`` (a vector norm) as in the proof, eqs. (65)-(67), not the printed
+    ``||E|| |x|`` (notes.md). Norms are Euclidean (spectral for E B2). The estimates advance by
+    forward Euler after each sample and are held while a channel is saturated unless
+    ``adapt_when_saturated``. They only grow (eq. 55 has no leakage), so under a persistent
+    disturbance they grow without bound; what limits their effect is the reaching-gain bound
+    ``g = min(f delta, max_gain_dt / dt)``. Note that with the paper's mu delta = 500 1/s and
+    dt = 2 ms the bound is already reached at ``A_hat = w_hat = 0``, so the adaptation can only
+    act at shorter sample periods.
+
+    Parameters
+    ----------
+    data
+        Controller data.
+    gains
+        mu, delta, eta, epsilon; default :data:`PAPER_AISMC` (eq. 71).
+    surface, max_gain_dt, max_condition
+        As :class:`ISMCLaw`.
+    adapt_when_saturated
+        Keep adapting while an actuator is saturated (default False).
+    """
+
+    name = "AISMC"
+
+    def __init__(self, data: ControllerData, gains: AISMCGains = PAPER_AISMC,
+                 surface: Surface = "incremental", max_gain_dt: float = 1.0,
+                 adapt_when_saturated: bool = False,
+                 max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
+        if not isinstance(gains, AISMCGains):
+            raise TypeError(f"gains must be an AISMCGains, not {type(gains).__name__}")
+        self.adapt_when_saturated = bool(adapt_when_saturated)
+        super().__init__(data, gains.mu, gains.delta, surface, max_gain_dt, max_condition)
+        self.gains = gains
+
+    def _reset_law(self) -> None:
+        super()._reset_law()
+        self.A_hat = 0.0
+        self.w_hat = 0.0
+        self._Ex_norm = 0.0
+
+    def _switching_gain(self, x, sched):
+        Ex = sched.extra["E"] @ x
+        self._Ex_norm = math.hypot(Ex[0], Ex[1])
+        return self.gains.mu + self.A_hat * self._Ex_norm + self.w_hat * sched.extra["EB2_norm"]
+
+    def _control(self, x, dt, sched):
+        du, diag = super()._control(x, dt, sched)
+        diag.update(A_hat=self.A_hat, w_hat=self.w_hat, Ex_norm=self._Ex_norm)
+        return du, diag
+
+    def _update(self, x, dt, sched, hi, lo):
+        super()._update(x, dt, sched, hi, lo)
+        if self.adapt_when_saturated or not (hi.any() or lo.any()):
+            s_norm = math.hypot(self._s[0], self._s[1])
+            self.A_hat += dt * self.gains.eta * s_norm * self._Ex_norm
+            self.w_hat += dt * self.gains.epsilon * s_norm * sched.extra["EB2_norm"]
+
+
+class SMCLaw(ControlLaw):
+    """Conventional sliding mode control with a finite-time reaching law (paper's ref. [7]).
+
+    ``sigma = S x`` with the constant surface ``S = data.smc_surface`` and, elementwise,
+
+        du = (S B)^-1 [ -S A x - k1 |sigma|^r sat(sigma / phi) - k2 sigma ],
+
+    so that ``sigma' = -k1 |sigma|^r sat(sigma / phi) - k2 sigma`` on the model: finite-time
+    reaching (r < 1) outside the boundary layer |sigma| < phi, linear inside it (no chattering).
+    The sliding motion on ``S x = 0`` is set by S alone; S must make it stable over the
+    envelope (the synthesis' job), and S B(p) must be invertible.
+
+    Parameters
+    ----------
+    data
+        Controller data.
+    k2
+        Linear reaching rate, 1/s (default 20).
+    phi
+        Boundary-layer width in units of ``S x`` (default 0.01). With S scaled so that
+        S B is about I, sigma is in input units (rad, %).
+    k1
+        Gain of the power term, units of sigma^(1-r) / s. Default ``k2 phi^(1-r) / (1 + r)``: its
+        slope at the layer edge, ``(1 + r) k1 phi^(r-1)``, then equals k2, so the fastest
+        linearized reaching rate is 2 k2 = 40 1/s, time constant 25 ms, about 12 samples at
+        2 ms: well resolved by the sample rate.
+    r
+        Exponent in (0, 1), default 0.5.
+    max_gain_dt
+        The law raises ``ValueError`` at a sample whose ``dt (k2 + (1 + r) k1 phi^(r-1))``
+        exceeds this (default 1), since the sampled reaching dynamics would overshoot.
+    max_condition
+        Largest condition number of S B accepted.
+    """
+
+    name = "SMC"
+
+    def __init__(self, data: ControllerData, k2: float = 20.0, phi: float = 0.01,
+                 k1: float | None = None, r: float = 0.5, max_gain_dt: float = 1.0,
+                 max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
+        self.r = _finite_scalar("r", r)
+        if not 0.0 < self.r < 1.0:
+            raise ValueError(f"r = {self.r!r} must lie in (0, 1)")
+        self.k2 = _finite_scalar("k2", k2)
+        self.phi = _finite_scalar("phi", phi)
+        if not (self.k2 > 0.0 and self.phi > 0.0):
+            raise ValueError(f"k2 = {k2!r} and phi = {phi!r} must be > 0")
+        self.k1 = (self.k2 * self.phi ** (1.0 - self.r) / (1.0 + self.r) if k1 is None
+                   else _finite_scalar("k1", k1))  # fmt: skip
+        if not self.k1 >= 0.0:
+            raise ValueError(f"k1 = {self.k1!r} must be >= 0")
+        self.max_gain_dt = _finite_scalar("max_gain_dt", max_gain_dt)
+        #: Largest linearized reaching rate, 1/s.
+        self.max_rate = self.k2 + (1.0 + self.r) * self.k1 * self.phi ** (self.r - 1.0)
+        super().__init__(data, max_condition)
+
+    def _extra(self, sched):
+        S = self.data.smc_surface
+        SB_inv = _checked_inverse(S @ sched.B, "S B", (sched.sweep_ratio, sched.span_ratio),
+                                  self.max_condition)  # fmt: skip
+        return {"SB_inv": SB_inv, "SA": S @ sched.A}
+
+    def _reaching(self, sigma: np.ndarray) -> np.ndarray:
+        sat = np.clip(sigma / self.phi, -1.0, 1.0)
+        return self.k1 * np.abs(sigma) ** self.r * sat + self.k2 * sigma
+
+    def _control(self, x, dt, sched):
+        if dt * self.max_rate > self.max_gain_dt:
+            raise ValueError(
+                f"SMC reaching rate {self.max_rate:.4g} 1/s times dt = {dt!r} s is "
+                f"{dt * self.max_rate:.3g} > max_gain_dt = {self.max_gain_dt:g}: the sampled "
+                "reaching law would overshoot; lower k1, k2 or dt"
+            )
+        ex = sched.extra
+        sigma = self.data.smc_surface @ x
+        du = ex["SB_inv"] @ (-ex["SA"] @ x - self._reaching(sigma))
+        return du, {"sigma": sigma, "sigma_norm": math.hypot(sigma[0], sigma[1])}
+
+    def _integral_sensitivity(self, x, sched):
+        S = self.data.smc_surface
+        a = np.abs(S @ x)
+        # d/dsigma of the reaching term, elementwise and >= 0.
+        slope = np.where(
+            a < self.phi,
+            (1.0 + self.r) * self.k1 * a**self.r / self.phi,
+            self.r * self.k1 * np.maximum(a, self.phi) ** (self.r - 1.0),
+        )
+        return -sched.extra["SB_inv"] @ ((self.k2 + slope)[:, None] * S[:, 5:7])

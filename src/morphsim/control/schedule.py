@@ -1,0 +1,140 @@
+"""The morphing manoeuvre: a shape (lambda, xi) moved along a straight line in a given time.
+
+The paper (Section V, Fig. 5) morphs from (lambda, xi) = (0, 0.8) to (1, 0) over 10 s, starting at
+t = 10 s, and does not print the profile. :class:`MorphingSchedule` moves both ratios along the
+straight line between the two shapes with a normalized progress ``s(tau)``, ``tau = (t - start) /
+duration`` in [0, 1]:
+
+* ``"quintic"`` (default): ``s = 10 tau^3 - 15 tau^4 + 6 tau^5``. Rate and acceleration vanish at
+  both ends, so the shape is C2 in time: the morphing loads of eq. (14), which involve the
+  accelerations, start and stop without a jump.
+* ``"cubic"``: ``s = 3 tau^2 - 2 tau^3``. Zero rate at both ends (C1); the acceleration jumps by
+  ``6 / duration^2`` (times the shape change) at the start and at the end.
+* ``"linear"``: ``s = tau``. Constant rate (C0): the rate jumps at both ends and the acceleration,
+  a Dirac impulse there, is reported as zero; for comparison only.
+
+Before the start and after the end the shape is held with zero rate and acceleration.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Literal
+
+from morphsim.aircraft.dynamics import MorphingState
+from morphsim.aircraft.parameters import check_shape
+
+Profile = Literal["quintic", "cubic", "linear"]
+PROFILES: tuple[str, ...] = ("quintic", "cubic", "linear")
+
+#: The paper's manoeuvre: (0, 0.8) -> (1, 0) over 10 s from t = 10 s.
+PAPER_START_S = 10.0
+PAPER_DURATION_S = 10.0
+PAPER_START_SHAPE = (0.0, 0.8)
+PAPER_END_SHAPE = (1.0, 0.0)
+
+
+def _progress(profile: str, tau: float) -> tuple[float, float, float]:
+    """``s(tau)`` and its first and second derivatives with respect to tau, for tau in [0, 1]."""
+    if profile == "quintic":
+        t2 = tau * tau
+        return (
+            t2 * tau * (10.0 + tau * (-15.0 + 6.0 * tau)),
+            30.0 * t2 * (1.0 - tau) ** 2,
+            60.0 * tau * (1.0 - tau) * (1.0 - 2.0 * tau),
+        )
+    if profile == "cubic":
+        return tau * tau * (3.0 - 2.0 * tau), 6.0 * tau * (1.0 - tau), 6.0 - 12.0 * tau
+    return tau, 1.0, 0.0  # linear
+
+
+def _finite(name: str, value: float) -> float:
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} must be a finite number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {v!r} must be a finite number")
+    return v
+
+
+def _shape(name: str, shape) -> tuple[float, float]:
+    try:
+        lam, xi = shape
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} shape {shape!r} must be a pair (lambda, xi)") from None
+    lam, xi = _finite(f"{name} lambda", lam), _finite(f"{name} xi", xi)
+    try:
+        check_shape(lam, xi)
+    except ValueError as exc:
+        raise ValueError(f"{name} shape: {exc}") from None
+    return lam, xi
+
+
+@dataclass(frozen=True)
+class MorphingSchedule:
+    """Straight-line morphing from ``start`` to ``end`` over [start_s, start_s + duration_s].
+
+    Parameters
+    ----------
+    start_s
+        Time the morphing begins, s (finite).
+    duration_s
+        Duration of the morphing, s (finite, > 0).
+    start, end
+        Shapes (lambda, xi) before and after; both inside the envelope lambda in [0, 1],
+        xi in [0, 0.8]. Every intermediate shape is too, since the envelope is a box.
+    profile
+        ``"quintic"`` (C2, default), ``"cubic"`` (C1) or ``"linear"`` (C0); see the module
+        docstring.
+
+    The defaults are the paper's manoeuvre (Section V).
+
+    Examples
+    --------
+    >>> m = MorphingSchedule()(15.0)
+    >>> round(m.sweep_ratio, 6), round(m.span_ratio, 6)
+    (0.5, 0.4)
+    """
+
+    start_s: float = PAPER_START_S
+    duration_s: float = PAPER_DURATION_S
+    start: tuple[float, float] = PAPER_START_SHAPE
+    end: tuple[float, float] = PAPER_END_SHAPE
+    profile: Profile = "quintic"
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "start_s", _finite("start_s", self.start_s))
+        duration = _finite("duration_s", self.duration_s)
+        if not duration > 0.0:
+            raise ValueError(f"duration_s = {duration!r} s must be > 0")
+        object.__setattr__(self, "duration_s", duration)
+        object.__setattr__(self, "start", _shape("start", self.start))
+        object.__setattr__(self, "end", _shape("end", self.end))
+        if self.profile not in PROFILES:
+            raise ValueError(
+                f"profile = {self.profile!r} is not one of {', '.join(map(repr, PROFILES))}"
+            )
+
+    @property
+    def end_s(self) -> float:
+        """Time the morphing ends, s."""
+        return self.start_s + self.duration_s
+
+    def __call__(self, t: float) -> MorphingState:
+        """The shape and its first and second time derivatives (1/s, 1/s^2) at time ``t`` (s)."""
+        t = _finite("time t", t)
+        tau = (t - self.start_s) / self.duration_s
+        (l0, x0), (l1, x1) = self.start, self.end
+        if tau <= 0.0:
+            return MorphingState(l0, x0)
+        if tau >= 1.0:
+            return MorphingState(l1, x1)
+        s, ds, dds = _progress(self.profile, tau)
+        dl, dx = l1 - l0, x1 - x0
+        r1, r2 = 1.0 / self.duration_s, 1.0 / self.duration_s**2
+        # Clip against rounding so the shape never leaves the envelope by an ulp.
+        lam = min(max(l0 + dl * s, min(l0, l1)), max(l0, l1))
+        xi = min(max(x0 + dx * s, min(x0, x1)), max(x0, x1))
+        return MorphingState(lam, xi, dl * ds * r1, dx * ds * r1, dl * dds * r2, dx * dds * r2)

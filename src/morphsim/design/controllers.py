@@ -1,0 +1,256 @@
+"""The controller design: H-infinity gains, integral sliding surfaces and the SMC surface.
+
+:func:`design_controllers` runs on the design model (:mod:`morphsim.design.model`) and produces
+the controller artefact the four control laws and their FMUs read. The deployed gains come from
+the frozen-point route (:func:`morphsim.design.synthesis.frozen_design`) on the nodes of the LPV
+grid, because the two single-Lyapunov routes cannot cover this plant (the route comparison
+below); :func:`compare_routes` runs all routes on the full envelope and on the sub-envelope
+lambda <= 0.4, where the single-Lyapunov routes are feasible.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.design import lfr as lfr_mod
+from morphsim.design import synthesis as sy
+from morphsim.design import tp
+from morphsim.design.model import DesignConfig, DesignModel, build_design_model, save_design_model
+from morphsim.design.sliding import integral_surface, sliding_dynamics_check, smc_surface
+from morphsim.design.verify import verify_closed_loops
+
+ARTEFACT = "controller_design.npz"
+SUMMARY = "controller_design.json"
+FORMAT_VERSION = 1
+#: Controller sample period the pole region is sized for (|s| T <= 0.3 with a 150 rad/s disk).
+SAMPLE_PERIOD_S = 0.002
+
+
+@dataclass(frozen=True)
+class ControllerConfig:
+    stride: int = 1  # design on every stride-th node of the LPV grid (1: all 41 x 33)
+    smc_decay: float = 0.3
+    compare: bool = False  # also run the route comparison (adds about a minute)
+    workers: int | None = None
+    settings: sy.SynthesisSettings = field(default_factory=sy.SynthesisSettings)
+
+
+@dataclass(frozen=True)
+class ControllerDesign:
+    model: DesignModel
+    frozen: sy.FrozenDesign
+    gain_table: np.ndarray  # (n1, n2, 2, 7) on the LPV grid
+    E_table: np.ndarray  # (n1, n2, 2, 7) integral surfaces on the LPV grid
+    smc: object
+    summary: dict
+
+
+def design_controllers(
+    params: AircraftParameters,
+    design: DesignConfig | None = None,
+    config: ControllerConfig | None = None,
+    cache_dir: str | Path | None = None,
+) -> ControllerDesign:
+    """Design model, frozen-point H-infinity gains, verification, surfaces."""
+    config = config or ControllerConfig()
+    settings = config.settings
+    t0 = time.perf_counter()
+    model = build_design_model(params, design, cache_dir)
+    samples = model.samples
+    lam, xi = samples.sweep_ratio, samples.span_ratio
+    k = config.stride
+    frozen = sy.frozen_design(
+        lam[::k],
+        xi[::k],
+        samples.A[::k, ::k],
+        samples.B[::k, ::k],
+        settings,
+        workers=config.workers,
+    )
+    gains = np.array([[frozen.gain_at(a, b) for b in xi] for a in lam])
+    region = {"decay": settings.decay, "radius": settings.disk_radius}
+    check = verify_closed_loops(
+        samples.A, samples.B, gains, settings.B2, settings.C, settings.gamma_max, region=region
+    )
+    F = np.eye(2)
+    E = integral_surface(samples.A, samples.B, gains, settings.C, F)
+    EB = E @ samples.B
+    sigma_EB = np.linalg.svd(EB, compute_uv=False)[..., -1]
+    vertices = model.tp.vertex_list()
+    smc = smc_surface(
+        vertices[:, :, :7], vertices[:, :, 7:], decay=config.smc_decay, states=(0, 1, 2, 3, 4)
+    )
+    sliding = sliding_dynamics_check(smc.S, samples.A, samples.B)
+    hinf = check["per_point"]["hinf"]
+    finite = np.isfinite(hinf)
+    summary = {
+        "route": "frozen",
+        "gamma_lmi": float(frozen.gamma.max()),
+        "gamma_lmi_min": float(frozen.gamma_min.max()),
+        "gamma_verified": float(np.max(hinf[finite])) if finite.any() else math.inf,
+        "gamma_verified_all_points": float(check["hinf_max"]),
+        "gamma_target": settings.gamma_max,
+        "points_above_target": int(check["n_above_gamma"]),
+        "design_points_above_target": [
+            [float(lam[::k][i]), float(xi[::k][j]), float(frozen.gamma[i, j])]
+            for i, j in np.argwhere(frozen.gamma > settings.gamma_max)
+        ],
+        "max_gain_abs": float(np.abs(gains).max()),
+        "median_gain_abs": float(np.median(np.abs(gains).max(axis=(2, 3)))),
+        "closed_loop_max_real_eig": float(check["max_real"]),
+        "closed_loop_not_hurwitz": int(check["n_not_hurwitz"]),
+        "closed_loop_max_radius": float(check["max_radius"]),
+        "pole_region": {
+            "decay_per_s": settings.decay,
+            "disk_radius_radps": settings.disk_radius,
+            "sample_period_s": SAMPLE_PERIOD_S,
+        },
+        "outside_pole_region": int(check["n_outside_region"]),
+        "min_sigma_EB": float(sigma_EB.min()),
+        "min_sigma_EB_at": _at(lam, xi, sigma_EB.argmin(), sigma_EB.shape),
+        "smc_worst_sliding_pole": float(sliding.worst_real),
+        "smc_unstable_points": int(sliding.n_unstable),
+        "smc_min_sigma_SB": float(sliding.min_sigma_SB),
+        "lmi_min_relative_margin": float(frozen.lmi_margin),
+        "gain_minimization_fallbacks": int((~frozen.gain_minimized).sum()),
+        "design_grid": [len(lam[::k]), len(xi[::k])],
+        "verification_grid": [len(lam), len(xi)],
+        "solve_seconds": frozen.solve_seconds,
+        "total_seconds": time.perf_counter() - t0,
+    }
+    return ControllerDesign(model, frozen, gains, E, smc, summary)
+
+
+def _at(lam, xi, flat_index, shape) -> list[float]:
+    i, j = np.unravel_index(flat_index, shape)
+    return [float(lam[i]), float(xi[j])]
+
+
+def compare_routes(model: DesignModel, settings: sy.SynthesisSettings | None = None) -> list[dict]:
+    """PDC (common Q), LFR (scaled small gain) and frozen, on the envelope and lambda <= 0.4."""
+    settings = settings or sy.SynthesisSettings()
+    samples = model.samples
+    rows = []
+    full = lfr_mod.LFR(
+        model.lfr.M11, model.lfr.M12, model.lfr.M21, model.lfr.M22, model.lfr.block_sizes
+    )
+    for name, upper in (("envelope", 1.0), ("lambda <= 0.4", 0.4)):
+        mask = samples.sweep_ratio <= upper + 1e-12
+        sub = tp.tp_model(
+            samples.system[mask],
+            [samples.sweep_ratio[mask], samples.span_ratio],
+            keep=model.config.keep,
+            hull=model.config.hull,
+        )
+        V = sub.vertex_list()
+        lfr = lfr_mod.normalize_lfr(full, np.array([(0.0, upper), (0.0, 0.8)]))
+        for route, run in (
+            ("pdc", lambda V=V: sy.pdc_common(V[:, :, :7], V[:, :, 7:], settings)),
+            (
+                "lfr",
+                lambda lfr=lfr: sy.lfr_small_gain(
+                    lfr.M11, lfr.M12, lfr.M21, lfr.M22, lfr.block_sizes, settings
+                ),
+            ),
+        ):
+            t = time.perf_counter()
+            row = {"region": name, "route": route}
+            try:
+                result = run()
+            except sy.SynthesisError as exc:
+                row.update(status="infeasible", error=str(exc), seconds=time.perf_counter() - t)
+                rows.append(row)
+                continue
+            A, B = samples.A[mask], samples.B[mask]
+            if result.K is not None:
+                K = np.broadcast_to(result.K, (*A.shape[:2], 2, 7))
+            else:
+                K = np.array(
+                    [
+                        [
+                            result.gain_at(sub.flat_weights_at(np.array([a, b])))
+                            for b in samples.span_ratio
+                        ]
+                        for a in samples.sweep_ratio[mask]
+                    ]
+                )
+            check = verify_closed_loops(A, B, K, settings.B2, settings.C, result.gamma)
+            row.update(
+                status="solved",
+                gamma_min=result.gamma_min,
+                gamma=result.gamma,
+                max_gain_abs=result.max_gain_abs,
+                gamma_verified=float(check["hinf_max"]),
+                not_hurwitz=int(check["n_not_hurwitz"]),
+                seconds=time.perf_counter() - t,
+            )
+            rows.append(row)
+    return rows
+
+
+def save_controller_design(
+    design: ControllerDesign, out_dir: str | Path, comparison: list[dict] | None = None
+) -> tuple[Path, Path]:
+    """Write the controller artefact (npz) and its summary (JSON) beside the design model."""
+    out = Path(out_dir)
+    save_design_model(design.model, out)
+    s = design.model.samples
+    settings = sy.SynthesisSettings()
+    arrays = {
+        "format_version": np.array(FORMAT_VERSION),
+        "sweep_grid": s.sweep_ratio,
+        "span_grid": s.span_ratio,
+        "weights_lambda": design.model.tp.weights[0],
+        "weights_xi": design.model.tp.weights[1],
+        "vertex_A": design.model.tp.vertex_list()[:, :, :7],
+        "vertex_B": design.model.tp.vertex_list()[:, :, 7:],
+        "gain_table": design.gain_table,
+        "E_table": design.E_table,
+        "design_sweep_grid": design.frozen.sweep_grid,
+        "design_span_grid": design.frozen.span_grid,
+        "design_gains": design.frozen.K,
+        "design_gamma": design.frozen.gamma,
+        "smc_surface": design.smc.S,
+        "B2": settings.B2,
+        "C": settings.C,
+        "F": np.eye(2),
+        "trim_alpha_rad": np.radians(s.alpha_deg),
+        "trim_theta_rad": np.radians(s.alpha_deg),
+        "trim_elevator_rad": np.radians(s.elevator_deg),
+        "trim_throttle_pct": s.throttle_pct,
+        "trimmed": s.trimmed,
+    }
+    summary = {
+        **design.summary,
+        "format_version": FORMAT_VERSION,
+        "settings": _jsonable(asdict(settings)),
+        "route_comparison": comparison or [],
+    }
+    npz, js = out / ARTEFACT, out / SUMMARY
+    for path, writer in (
+        (npz, lambda f: np.savez_compressed(f, **arrays)),
+        (js, lambda f: f.write(json.dumps(summary, indent=2).encode())),
+    ):
+        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
+        with open(tmp, "wb") as f:
+            writer(f)
+        tmp.replace(path)
+    return npz, js
+
+
+def _jsonable(value):
+    if isinstance(value, dict):
+        return {k: _jsonable(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_jsonable(v) for v in value]
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    return value
