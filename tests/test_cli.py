@@ -117,3 +117,16 @@ def test_openloop_json(capsys, tmp_path):
         bound = 0.025 if case["horizon_s"] > 5 and case["sweep_ratio"] == 0 else 0.08
         assert max(case["relative_error"].values()) < bound, case
     assert (tmp_path / "openloop.png").stat().st_size > 10_000
+
+
+def test_simulate_without_a_design_is_one_line_error(tmp_path):
+    out = run("simulate", "--controller", "hinf", "--design", str(tmp_path / "none"))
+    assert out.returncode == 1
+    lines = out.stderr.strip().splitlines()
+    assert len(lines) == 1 and "morphsim design" in lines[0]
+
+
+def test_simulate_rejects_unknown_controller():
+    out = run("simulate", "--controller", "pid")
+    assert out.returncode == 2
+    assert "pid" in out.stderr.strip().splitlines()[-1]

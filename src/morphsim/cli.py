@@ -49,14 +49,22 @@ def _ranged_float(name: str, low: float, high: float):
     return parse
 
 
-def _grid_size(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        value = -1
-    if not 2 <= value <= 401:
-        raise argparse.ArgumentTypeError(f"grid size {text!r} is not an integer in [2, 401]")
-    return value
+def _ranged_int(name: str, low: int, high: int):
+    def parse(text: str) -> int:
+        try:
+            value = int(text)
+        except ValueError:
+            value = low - 1
+        if not low <= value <= high:
+            raise argparse.ArgumentTypeError(
+                f"{name} {text!r} is not an integer in [{low}, {high}]"
+            )
+        return value
+
+    return parse
+
+
+_grid_size = _ranged_int("grid size", 2, 401)
 
 
 def _add_point_arguments(p: argparse.ArgumentParser, required: bool = True) -> None:
@@ -318,6 +326,67 @@ def _cmd_design_model(args) -> int:
     return 0
 
 
+LAWS = ("aismc", "ismc", "smc", "hinf")
+
+
+def _cmd_design(args) -> int:
+    from morphsim.design.controllers import (
+        ControllerConfig,
+        compare_routes,
+        design_controllers,
+        save_controller_design,
+    )
+
+    design = design_controllers(_params(args), config=ControllerConfig(stride=args.stride))
+    comparison = compare_routes(design.model) if args.compare else None
+    npz, js = save_controller_design(design, args.out, comparison)
+    summary = {**design.summary, "artefact": str(npz), "summary_file": str(js)}
+    if comparison is not None:
+        summary["route_comparison"] = comparison
+    if args.json:
+        print(json.dumps(summary, default=float))
+        return 0
+    for key in ("route", "gamma_lmi", "gamma_verified", "points_above_target", "max_gain_abs",
+                "median_gain_abs", "closed_loop_max_real_eig", "closed_loop_not_hurwitz",
+                "min_sigma_EB", "smc_worst_sliding_pole", "solve_seconds",
+                "total_seconds"):  # fmt: skip
+        print(f"  {key:30s} {summary[key]}")
+    for row in comparison or []:
+        print("  route", {k: v for k, v in row.items() if k != "error"})
+    print(f"wrote {npz}, {js}")
+    return 0
+
+
+def make_law(name: str, data):
+    """The control law called ``name`` (one of LAWS) on controller data."""
+    from morphsim.control import laws
+
+    return {"aismc": laws.AISMCLaw, "ismc": laws.ISMCLaw, "smc": laws.SMCLaw,
+            "hinf": laws.HInfLaw}[name](data)  # fmt: skip
+
+
+def _cmd_simulate(args) -> int:
+    from morphsim.control.closed_loop import run_closed_loop
+    from morphsim.control.laws import ControllerData
+    from morphsim.control.schedule import MorphingSchedule
+
+    path = Path(args.design) / "controller_design.npz"
+    if not path.exists():
+        raise FileNotFoundError(f"{path} does not exist; run `morphsim design --out {args.design}`")
+    data = ControllerData.from_controller_artefact(path)
+    law = make_law(args.controller, data)
+    result = run_closed_loop(_params(args), law, MorphingSchedule(), t_end_s=args.t_end,
+                             dt_s=args.dt, data=data)  # fmt: skip
+    metrics = {"controller": args.controller, **result.metrics,
+               "wall_time_s": result.wall_time_s}  # fmt: skip
+    if args.json:
+        print(json.dumps(metrics, default=float))
+    else:
+        for key, value in metrics.items():
+            print(f"  {key:30s} {value}")
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="morphsim", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -372,6 +441,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_design_model)
 
+    p = sub.add_parser("design", help="design model plus H-infinity, sliding surfaces, SMC")
+    p.add_argument("--out", default="results/design", help="output folder")
+    p.add_argument("--stride", type=_ranged_int("stride", 1, 8), default=1,
+                   help="design on every stride-th LPV grid node (1: all)")  # fmt: skip
+    p.add_argument("--compare", action="store_true", help="also compare the synthesis routes")
+    p.add_argument("--params", default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_design)
+
+    p = sub.add_parser("simulate", help="in-process nonlinear closed loop of the paper manoeuvre")
+    p.add_argument("--controller", choices=LAWS, required=True)
+    p.add_argument("--design", default="results/design", help="folder of `morphsim design`")
+    p.add_argument("--dt", type=_ranged_float("controller period dt (s)", 1e-4, 0.02),
+                   default=0.002)  # fmt: skip
+    p.add_argument("--t-end", type=_ranged_float("stop time (s)", 0.1, 600.0), default=40.0)
+    p.add_argument("--params", default=None)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_simulate)
+
     p = sub.add_parser("envelope", help="trim and eigenvalue maps over the envelope (PNG, JSON)")
     p.add_argument("--out", default="results/envelope", help="output folder")
     p.add_argument("--n-sweep", type=_grid_size, default=21, help="grid points in lambda (21)")
@@ -388,7 +476,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (TrimError, ValueError, FileNotFoundError) as exc:
+    except (TrimError, ValueError, FileNotFoundError, RuntimeError) as exc:
         print(f"morphsim {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:

@@ -134,6 +134,9 @@ class ControllerData:
     h0_m: float = H0_M
     elevator_limits_rad: tuple[float, float] = (-25.0 * DEG, 25.0 * DEG)
     throttle_limits_pct: tuple[float, float] = (0.0, 100.0)
+    #: Gains designed at the grid nodes, (n1, n2, 2, 7); when given, K(p) interpolates them
+    #: bilinearly instead of weighting ``vertex_K`` (the frozen-point route of the synthesis).
+    gain_table: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -175,6 +178,8 @@ class ControllerData:
             ),
         )
         put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
+        if self.gain_table is not None:
+            put(self, "gain_table", _array("gain_table", self.gain_table, (n1, n2, 2, 7)))
         put(self, "_lower", np.array([self.elevator_limits_rad[0], self.throttle_limits_pct[0]]))
         put(self, "_upper", np.array([self.elevator_limits_rad[1], self.throttle_limits_pct[1]]))
 
@@ -259,9 +264,40 @@ class ControllerData:
         return np.outer(w_l, w_x).ravel()
 
     def scheduled(self, sweep_ratio: float, span_ratio: float):
-        """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices."""
+        """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices.
+
+        With a ``gain_table``, K(p) is its bilinear interpolation instead.
+        """
         m = self.weights(sweep_ratio, span_ratio) @ self._stack
-        return m[:49].reshape(7, 7), m[49:63].reshape(7, 2), m[63:].reshape(2, 7)
+        A, B = m[:49].reshape(7, 7), m[49:63].reshape(7, 2)
+        if self.gain_table is None:
+            return A, B, m[63:].reshape(2, 7)
+        (i, s), (j, t) = (_grid_position(g, float(v)) for g, v in
+                          zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
+        G = self.gain_table
+        K = (1.0 - s) * ((1.0 - t) * G[i, j] + t * G[i, j + 1]) + s * (
+            (1.0 - t) * G[i + 1, j] + t * G[i + 1, j + 1]
+        )
+        return A, B, K
+
+    @classmethod
+    def from_controller_artefact(cls, path) -> ControllerData:
+        """Read ``controller_design.npz`` (a file, or the folder holding it)."""
+        from pathlib import Path
+
+        path = Path(path)
+        npz = path / "controller_design.npz" if path.is_dir() else path
+        with np.load(npz) as data:
+            a = {k: data[k] for k in data.files}
+        n = a["vertex_A"].shape[0]
+        return cls(
+            sweep_grid=a["sweep_grid"], span_grid=a["span_grid"],
+            weights_lambda=a["weights_lambda"], weights_xi=a["weights_xi"],
+            vertex_A=a["vertex_A"], vertex_B=a["vertex_B"], vertex_K=np.zeros((n, 2, 7)),
+            B2=a["B2"], C=a["C"], F=a["F"], smc_surface=a["smc_surface"],
+            trim_alpha_rad=a["trim_alpha_rad"], trim_elevator_rad=a["trim_elevator_rad"],
+            trim_throttle_pct=a["trim_throttle_pct"], gain_table=a["gain_table"],
+        )  # fmt: skip
 
     def trim(self, sweep_ratio: float, span_ratio: float) -> tuple[float, float, float]:
         """Scheduled trim ``(alpha_rad, elevator_rad, throttle_pct)``, bilinear in the tables."""
@@ -653,7 +689,11 @@ class ISMCLaw(ControlLaw):
         f = self._switching_gain(x, sched)
         g_raw = f * self.gains.delta
         g = min(g_raw, self.max_gain_dt / dt)
-        du = ex["EB_inv"] @ (d.F @ e - ex["EA"] @ x + g * s)
+        # Eq. (52), (E B)^-1 [-E A x + F e + g s], rewritten with E (A + B K) = F C, which E
+        # satisfies by construction: -E A x + F e = E B K x + F (e - C x). Identical in exact
+        # arithmetic, but near the singular trim curve ||E|| reaches 1e5-1e8 and the printed
+        # form subtracts two such terms; here only (E B)^-1 = K_I F^-1 (bounded) multiplies s.
+        du = sched.K @ x + ex["EB_inv"] @ (d.F @ (e - d.C @ x) + g * s)
         self._s, self._g = s, g
         return du, {"s": s, "s_norm": math.hypot(s[0], s[1]), "switching_gain": f,
                     "reaching_gain": g, "gain_clipped": g < g_raw,

@@ -1,0 +1,92 @@
+"""H-infinity synthesis routes, their failure modes, and the frozen-point design on the aircraft."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from morphsim.design import lpv
+from morphsim.design import synthesis as sy
+from morphsim.design.verify import hinf_norm, verify_closed_loops
+
+
+def _toy_vertices():
+    """Two stabilizable 7-state vertices with the aircraft's integrator structure."""
+    A = np.zeros((2, 7, 7))
+    B = np.zeros((2, 7, 2))
+    for k, (a22, a32) in enumerate(((-2.0, -20.0), (-3.0, -40.0))):
+        A[k, 0, 0], A[k, 0, 1], A[k, 0, 3] = -0.02, 4.0, -9.8
+        A[k, 1, 1], A[k, 1, 2], A[k, 2, 1] = a22, 1.0, a32
+        A[k, 3, 2] = 1.0
+        A[k, 4, 1], A[k, 4, 3] = -170.0, 170.0
+        A[k, 5, 0] = A[k, 6, 4] = 1.0
+        B[k, 0, 1], B[k, 1, 0], B[k, 2, 0] = 0.14, -0.12, -15.0 - 5 * k
+    return A, B
+
+
+def test_pdc_common_on_a_feasible_polytope():
+    A, B = _toy_vertices()
+    result = sy.pdc_common(A, B)
+    assert result.gamma <= min(1.2 * result.gamma_min, 10.0) + 1e-9
+    s = sy.SynthesisSettings()
+    for w in (0.0, 0.3, 1.0):
+        Ap = (1 - w) * A[0] + w * A[1]
+        Bp = (1 - w) * B[0] + w * B[1]
+        Kp = (1 - w) * result.vertex_K[0] + w * result.vertex_K[1]
+        Acl = Ap + Bp @ Kp
+        eig = np.linalg.eigvals(Acl)
+        assert eig.real.max() < -0.9 * s.decay
+        assert np.abs(eig).max() < s.disk_radius
+        norm, _ = hinf_norm(Acl, s.B2, s.C)
+        assert norm <= result.gamma * 1.01
+
+
+def test_bad_shapes_and_impossible_targets():
+    A, B = _toy_vertices()
+    with pytest.raises(sy.SynthesisError, match="do not match"):
+        sy.pdc_common(A, B[:, :, :1])
+    with pytest.raises(sy.SynthesisError, match="gamma"):
+        sy.pdc_common(A, B, sy.SynthesisSettings(gamma_max=1e-6))
+    with pytest.raises(sy.SynthesisError, match="B2 must be 7 x nw"):
+        sy.SynthesisSettings(B2=np.zeros((5, 3)))
+    with pytest.raises(sy.SynthesisError, match="decay"):
+        sy.SynthesisSettings(decay=-1.0)
+
+
+def test_no_common_lyapunov_matrix_across_the_singular_curve(params):
+    # Necessary for the pdc and lfr routes: one Q with free gains at every point. It fails once
+    # the points straddle the curve where eq. (17) makes trim singular.
+    s = lpv.sample_lpv(params, 11, 9)
+    low = s.sweep_ratio <= 0.4 + 1e-9
+    assert sy.common_lyapunov_feasible(s.A[low].reshape(-1, 7, 7), s.B[low].reshape(-1, 7, 2)) == (
+        "optimal"
+    )
+    status = sy.common_lyapunov_feasible(s.A.reshape(-1, 7, 7), s.B.reshape(-1, 7, 2))
+    assert status.startswith("infeasible")
+
+
+def test_frozen_design_on_aircraft_points(params):
+    s = lpv.sample_lpv(params, 3, 2)
+    settings = sy.SynthesisSettings()
+    design = sy.frozen_design(s.sweep_ratio, s.span_ratio, s.A, s.B, settings, workers=1)
+    check = verify_closed_loops(
+        s.A,
+        s.B,
+        design.K,
+        settings.B2,
+        settings.C,
+        10.0,
+        region={"decay": settings.decay, "radius": settings.disk_radius},
+    )
+    assert check["all_hurwitz"] and check["n_outside_region"] == 0
+    assert check["hinf_max"] <= 1.01 * design.gamma.max() <= 10.0
+    assert np.all(design.gamma <= 1.2 * design.gamma_min + 1e-9)
+    assert design.lmi_margin > -1e-3
+
+
+def test_bilinear_interpolation_is_exact_at_nodes_and_linear_between():
+    x, y = np.array([0.0, 1.0, 2.0]), np.array([0.0, 0.5])
+    table = np.add.outer(2 * x, 3 * y)[..., None]
+    assert sy.bilinear(x, y, table, 1.0, 0.5)[0] == pytest.approx(3.5)
+    assert sy.bilinear(x, y, table, 1.5, 0.25)[0] == pytest.approx(3.75)
+    assert sy.bilinear(x, y, table, 9.0, -1.0)[0] == pytest.approx(4.0)  # clamped
