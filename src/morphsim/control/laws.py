@@ -623,8 +623,9 @@ class ISMCLaw(ControlLaw):
 
     def __init__(self, data: ControllerData, mu: float = PAPER_AISMC.mu,
                  delta: float = PAPER_AISMC.delta, surface: Surface = "incremental",
-                 max_gain_dt: float = 1.0,
-                 max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
+                 max_gain_dt: float = 1.0, max_condition: float = MAX_CONDITION,
+                 reseat_when_saturated: bool = True) -> None:  # fmt: skip
+        self.reseat_when_saturated = bool(reseat_when_saturated)
         self.gains = AISMCGains(mu, delta, 0.0, 0.0)
         if surface not in ("incremental", "absolute"):
             raise ValueError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
@@ -644,6 +645,7 @@ class ISMCLaw(ControlLaw):
         self._x0: np.ndarray | None = None
         self._s = np.zeros(2)
         self._g = 0.0
+        self._reseat = False
 
     def _extra(self, sched: Scheduled) -> dict:
         d = self.data
@@ -684,6 +686,12 @@ class ISMCLaw(ControlLaw):
             self._P = self._P + self._E_prev @ (x - self._x_prev)
         else:
             self._P = ex["E"] @ (x - self._x0)
+        if self._reseat:
+            # Anti-windup of the surface: while an actuator is saturated the applied u differs
+            # from the law's, so s' = E B (K x - u) + ... winds up and the reaching term would
+            # drive the actuator further into the limit. Re-seat the surface through the
+            # current state instead (s = 0), as at t = 0.
+            self._J = np.linalg.solve(d.F, self._P)
         s = d.F @ self._J - self._P
         e = d.C @ x
         f = self._switching_gain(x, sched)
@@ -706,6 +714,7 @@ class ISMCLaw(ControlLaw):
         self._J_frozen = self._pushes_further(G_J, increment, hi, lo)
         self._J = self._J + np.where(self._J_frozen, 0.0, increment)
         self._x_prev, self._E_prev = x, sched.extra["E"]
+        self._reseat = self.reseat_when_saturated and bool(hi.any() or lo.any())
 
     def _late_diagnostics(self) -> dict:
         return {"surface_integral": self._J.copy(), "surface_integral_frozen": self._J_frozen}
