@@ -1,0 +1,90 @@
+"""The synthesized controllers end to end: design, artefact, and the four laws in closed loop."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from morphsim.cli import LAWS, make_law
+from morphsim.control.closed_loop import run_closed_loop
+from morphsim.control.laws import ControllerData
+from morphsim.control.schedule import MorphingSchedule
+from morphsim.design.controllers import ControllerConfig, design_controllers, save_controller_design
+from morphsim.design.model import DesignConfig
+
+
+@pytest.fixture(scope="module")
+def artefact(params, tmp_path_factory):
+    # A coarse LPV grid keeps the LMI solves to ~20 s; the default is 41 x 33.
+    design = design_controllers(
+        params, DesignConfig(n_sweep=11, n_span=9, n_random=0), ControllerConfig()
+    )
+    out = tmp_path_factory.mktemp("design")
+    save_controller_design(design, out)
+    return design, out
+
+
+def test_design_summary_and_artefact(artefact):
+    design, out = artefact
+    s = design.summary
+    assert s["route"] == "frozen"
+    assert s["closed_loop_not_hurwitz"] == 0
+    assert s["gamma_verified"] <= s["gamma_lmi"] * 1.01 <= 10.0
+    assert s["min_sigma_EB"] > 0.0
+    assert s["smc_unstable_points"] == 0 and s["smc_worst_sliding_pole"] < 0.0
+    summary = json.loads((out / "controller_design.json").read_text())
+    for key in (
+        "gamma_lmi",
+        "gamma_verified",
+        "max_gain_abs",
+        "closed_loop_max_real_eig",
+        "min_sigma_EB",
+        "route",
+        "solve_seconds",
+        "settings",
+    ):
+        assert key in summary, key
+    with np.load(out / "controller_design.npz") as a:
+        for key in (
+            "vertex_A",
+            "vertex_B",
+            "gain_table",
+            "E_table",
+            "smc_surface",
+            "weights_lambda",
+            "weights_xi",
+            "trim_alpha_rad",
+            "trim_elevator_rad",
+            "trim_throttle_pct",
+            "B2",
+            "C",
+            "F",
+        ):
+            assert key in a.files, key
+        assert int(a["format_version"]) == 1
+
+
+@pytest.mark.parametrize("name", LAWS)
+def test_law_flies_the_paper_manoeuvre(artefact, params, name):
+    _, out = artefact
+    data = ControllerData.from_controller_artefact(out)
+    result = run_closed_loop(
+        params, make_law(name, data), MorphingSchedule(), t_end_s=40.0, dt_s=0.002, data=data
+    )
+    m = result.metrics
+    assert m["max_abs_dH_m"] < 5.0 and m["max_abs_dV_mps"] < 10.0
+    assert m["final_abs_dH_m"] < 0.1 and m["final_abs_dV_mps"] < 0.1
+    assert np.all(np.isfinite(result.states))
+
+
+def test_ismc_equals_hinf_on_the_nominal_lpv_model(artefact, params):
+    _, out = artefact
+    data = ControllerData.from_controller_artefact(out)
+    runs = [run_closed_loop(params, make_law(name, data), MorphingSchedule(start_s=1.0,
+                            duration_s=4.0), t_end_s=8.0, dt_s=0.002, plant="lpv", data=data,
+                            initial_deviation=[1.0, 0.005, 0.0, 0.0, 2.0], lpv_method="euler")
+            for name in ("hinf", "ismc")]  # fmt: skip
+    a, b = runs[0].lpv_states, runs[1].lpv_states
+    assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
