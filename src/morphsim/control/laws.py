@@ -42,6 +42,7 @@ import numpy as np
 
 from morphsim.aircraft.parameters import AircraftParameters, check_shape, load_parameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
+from morphsim.checks import finite_number
 
 DEG = math.pi / 180.0
 N_STATES, N_INPUTS = 7, 2
@@ -324,16 +325,6 @@ class Scheduled:
     extra: dict
 
 
-def _finite_scalar(name: str, value) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} must be a finite number") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r} must be a finite number")
-    return v
-
-
 def _singular_values_2(M: np.ndarray) -> tuple[float, float]:
     """Largest and smallest singular value of a 2 x n (n >= 2) matrix, from its 2x2 Gram matrix.
 
@@ -381,7 +372,7 @@ class ControlLaw(ABC):
         if not isinstance(data, ControllerData):
             raise TypeError(f"data must be a ControllerData, not {type(data).__name__}")
         self.data = data
-        self.max_condition = _finite_scalar("max_condition", max_condition)
+        self.max_condition = finite_number("max_condition", max_condition)
         self._key: tuple[float, float] | None = None
         self._sched: Scheduled | None = None
         self.reset()
@@ -453,8 +444,8 @@ class ControlLaw(ABC):
         IllConditionedError
             E B or S B is too badly conditioned at this shape.
         """
-        _finite_scalar("time t", t)
-        dt = _finite_scalar("sample period dt", dt)
+        finite_number("time t", t)
+        dt = finite_number("sample period dt", dt)
         if not dt > 0.0:
             raise ValueError(f"sample period dt = {dt!r} s must be > 0")
         try:
@@ -469,12 +460,12 @@ class ControlLaw(ABC):
             bad = int(np.flatnonzero(~np.isfinite(y))[0])
             name, value = MEASUREMENT_NAMES[bad], float(y[bad])
             raise ValueError(f"measurement {name} = {value!r} is not finite")
-        lam = _finite_scalar("sweep ratio lambda", sweep_ratio)
-        xi = _finite_scalar("span ratio xi", span_ratio)
+        lam = finite_number("sweep ratio lambda", sweep_ratio)
+        xi = finite_number("span ratio xi", span_ratio)
         check_shape(lam, xi)
         d = self.data
-        V_ref = d.V0_mps if V_ref is None else _finite_scalar("V_ref", V_ref)
-        h_ref = d.h0_m if h_ref is None else _finite_scalar("h_ref", h_ref)
+        V_ref = d.V0_mps if V_ref is None else finite_number("V_ref", V_ref)
+        h_ref = d.h0_m if h_ref is None else finite_number("h_ref", h_ref)
 
         sched = self.schedule(lam, xi)
         a = sched.alpha_trim
@@ -549,10 +540,10 @@ class AISMCGains:
 
     def __post_init__(self) -> None:
         for name in ("mu", "delta"):
-            if not _finite_scalar(name, getattr(self, name)) > 0.0:
+            if not finite_number(name, getattr(self, name)) > 0.0:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be > 0")
         for name in ("eta", "epsilon"):
-            if not _finite_scalar(name, getattr(self, name)) >= 0.0:
+            if not finite_number(name, getattr(self, name)) >= 0.0:
                 raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 0")
 
 
@@ -630,7 +621,7 @@ class ISMCLaw(ControlLaw):
         if surface not in ("incremental", "absolute"):
             raise ValueError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
         self.surface = surface
-        g = _finite_scalar("max_gain_dt", max_gain_dt)
+        g = finite_number("max_gain_dt", max_gain_dt)
         if not 0.0 < g < 2.0:
             raise ValueError(f"max_gain_dt = {g!r} must lie in (0, 2) for a stable reaching law")
         self.max_gain_dt = g
@@ -830,18 +821,18 @@ class SMCLaw(ControlLaw):
     def __init__(self, data: ControllerData, k2: float = 20.0, phi: float = 0.01,
                  k1: float | None = None, r: float = 0.5, max_gain_dt: float = 1.0,
                  max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
-        self.r = _finite_scalar("r", r)
+        self.r = finite_number("r", r)
         if not 0.0 < self.r < 1.0:
             raise ValueError(f"r = {self.r!r} must lie in (0, 1)")
-        self.k2 = _finite_scalar("k2", k2)
-        self.phi = _finite_scalar("phi", phi)
+        self.k2 = finite_number("k2", k2)
+        self.phi = finite_number("phi", phi)
         if not (self.k2 > 0.0 and self.phi > 0.0):
             raise ValueError(f"k2 = {k2!r} and phi = {phi!r} must be > 0")
         self.k1 = (self.k2 * self.phi ** (1.0 - self.r) / (1.0 + self.r) if k1 is None
-                   else _finite_scalar("k1", k1))  # fmt: skip
+                   else finite_number("k1", k1))  # fmt: skip
         if not self.k1 >= 0.0:
             raise ValueError(f"k1 = {self.k1!r} must be >= 0")
-        self.max_gain_dt = _finite_scalar("max_gain_dt", max_gain_dt)
+        self.max_gain_dt = finite_number("max_gain_dt", max_gain_dt)
         #: Largest linearized reaching rate, 1/s.
         self.max_rate = self.k2 + (1.0 + self.r) * self.k1 * self.phi ** (self.r - 1.0)
         super().__init__(data, max_condition)

@@ -18,12 +18,12 @@ Before the start and after the end the shape is held with zero rate and accelera
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Literal
 
 from morphsim.aircraft.dynamics import MorphingState
 from morphsim.aircraft.parameters import check_shape
+from morphsim.checks import finite_number
 
 Profile = Literal["quintic", "cubic", "linear"]
 PROFILES: tuple[str, ...] = ("quintic", "cubic", "linear")
@@ -49,22 +49,12 @@ def _progress(profile: str, tau: float) -> tuple[float, float, float]:
     return tau, 1.0, 0.0  # linear
 
 
-def _finite(name: str, value: float) -> float:
-    try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} must be a finite number") from None
-    if not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r} must be a finite number")
-    return v
-
-
 def _shape(name: str, shape) -> tuple[float, float]:
     try:
         lam, xi = shape
     except (TypeError, ValueError):
         raise ValueError(f"{name} shape {shape!r} must be a pair (lambda, xi)") from None
-    lam, xi = _finite(f"{name} lambda", lam), _finite(f"{name} xi", xi)
+    lam, xi = finite_number(f"{name} lambda", lam), finite_number(f"{name} xi", xi)
     try:
         check_shape(lam, xi)
     except ValueError as exc:
@@ -105,8 +95,8 @@ class MorphingSchedule:
     profile: Profile = "quintic"
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "start_s", _finite("start_s", self.start_s))
-        duration = _finite("duration_s", self.duration_s)
+        object.__setattr__(self, "start_s", finite_number("start_s", self.start_s))
+        duration = finite_number("duration_s", self.duration_s)
         if not duration > 0.0:
             raise ValueError(f"duration_s = {duration!r} s must be > 0")
         object.__setattr__(self, "duration_s", duration)
@@ -124,7 +114,7 @@ class MorphingSchedule:
 
     def __call__(self, t: float) -> MorphingState:
         """The shape and its first and second time derivatives (1/s, 1/s^2) at time ``t`` (s)."""
-        t = _finite("time t", t)
+        t = finite_number("time t", t)
         tau = (t - self.start_s) / self.duration_s
         (l0, x0), (l1, x1) = self.start, self.end
         if tau <= 0.0:

@@ -1,0 +1,16 @@
+"""Input checks shared across the package: errors name the bad value."""
+
+from __future__ import annotations
+
+import math
+
+
+def finite_number(name: str, value) -> float:
+    """``float(value)``, or ``ValueError`` naming ``name`` if it is not a finite number."""
+    try:
+        v = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"{name} = {value!r} must be a finite number") from None
+    if not math.isfinite(v):
+        raise ValueError(f"{name} = {v!r} must be a finite number")
+    return v
