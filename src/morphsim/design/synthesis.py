@@ -559,6 +559,7 @@ class FrozenDesign:
     gain_minimized: np.ndarray  # (n1, n2) bool: False where step 2 broke down
     lmi_margin: float
     solve_seconds: float
+    verified_norm: np.ndarray | None = None  # (n1, n2) H-inf norm w -> z of each node's loop
 
     def gain_at(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         return bilinear(self.sweep_grid, self.span_grid, self.K, sweep_ratio, span_ratio)
@@ -580,22 +581,66 @@ def bilinear(x_grid, y_grid, table, x: float, y: float):
     )
 
 
-_WORKER: _FrozenProblem | None = None
+#: Rescalings of the error-integral states tried when a node's solution fails its check.
+#: Near the singular trim curve the integrals are nearly uncontrollable; a smaller scale lets
+#: the (scaled) gain bound and Q >= I admit the larger integral gains those nodes need.
+INTEGRAL_RESCALES = (1.0, 0.1, 0.01)
+_WORKERS: list[_FrozenProblem] = []
 
 
 def _init_worker(settings: SynthesisSettings) -> None:
-    global _WORKER
-    _WORKER = _FrozenProblem(settings)
+    from dataclasses import replace
+
+    _WORKERS.clear()
+    for factor in INTEGRAL_RESCALES:
+        scale = tuple(settings.state_scale[:5]) + tuple(
+            v * factor for v in settings.state_scale[5:]
+        )
+        _WORKERS.append(_FrozenProblem(replace(settings, state_scale=scale)))
+
+
+def _check(A, B, K, settings: SynthesisSettings) -> tuple[bool, float]:
+    """(closed loop Hurwitz and inside the pole region, H-inf norm w -> z) of one node."""
+    from morphsim.design.verify import hinf_norm
+
+    Acl = A + B @ K
+    eig = np.linalg.eigvals(Acl)
+    ok = bool(eig.real.max() < 0.0 and np.abs(eig).max() <= settings.disk_radius * 1.001)
+    if not eig.real.max() < 0.0:
+        return False, math.inf
+    try:
+        norm = float(hinf_norm(Acl, settings.B2, settings.C)[0])
+    except ValueError:
+        return False, math.inf
+    return ok, norm
 
 
 def _solve_points(args):
-    """Solve a batch of points in a worker; failures come back as messages, not exceptions."""
+    """Solve a batch of nodes in a worker, checking each solution independently of its LMIs.
+
+    A node whose solution is not Hurwitz, leaves the pole region or exceeds gamma_max is solved
+    again with the next integral rescaling; the best verified solution is kept. Failures come
+    back as messages, not exceptions.
+    """
     points = []
     for index, A, B in args:
-        try:
-            points.append((index, _WORKER.solve(A, B), None))
-        except SynthesisError as exc:
-            points.append((index, None, str(exc)))
+        best, errors = None, []
+        for worker in _WORKERS:
+            try:
+                value = worker.solve(A, B)
+            except SynthesisError as exc:
+                errors.append(str(exc))
+                continue
+            ok, norm = _check(A, B, value[3], worker.settings)
+            key = (not ok, norm)
+            if best is None or key < best[0]:
+                best = (key, value, norm)
+            if ok and norm <= worker.settings.gamma_max:
+                break
+        if best is None:
+            points.append((index, None, "; ".join(errors)))
+        else:
+            points.append((index, (*best[1], best[2]), None))
     return points
 
 
@@ -630,13 +675,14 @@ def frozen_design(
     K = np.empty((n1, n2, 2, 7))
     g_min, g, kap = (np.empty((n1, n2)) for _ in range(3))
     minimized = np.zeros((n1, n2), bool)
+    verified = np.empty((n1, n2))
     margin = math.inf
     for (i, j), value, error in results:
         if error is not None:
             raise SynthesisError(
                 f"at (lambda, xi) = ({sweep_grid[i]:g}, {span_grid[j]:g}): {error}"
             )
-        g_min[i, j], g[i, j], kap[i, j], K[i, j], mrg, minimized[i, j] = value
+        g_min[i, j], g[i, j], kap[i, j], K[i, j], mrg, minimized[i, j], verified[i, j] = value
         margin = min(margin, mrg)
     return FrozenDesign(
         np.asarray(sweep_grid),
