@@ -28,8 +28,12 @@ gets a margin, and the solved LMIs' eigenvalues are checked afterwards with nump
 
 from __future__ import annotations
 
+import contextlib
 import math
+import os
+import sys
 import time
+import warnings
 from dataclasses import dataclass, field
 
 import cvxpy as cp
@@ -141,12 +145,34 @@ def _he(M):
     return M + M.T
 
 
+@contextlib.contextmanager
+def _quiet_native_output():
+    """Silence what solver libraries print from C to the process's stdout (SCS does), so that a
+    ``--json`` command still prints one JSON object; Python-level warnings are untouched."""
+    try:
+        fd = sys.stdout.fileno()
+    except (AttributeError, OSError, ValueError):
+        yield
+        return
+    sys.stdout.flush()
+    saved = os.dup(fd)
+    try:
+        with open(os.devnull, "w") as devnull:
+            os.dup2(devnull.fileno(), fd)
+            yield
+    finally:
+        os.dup2(saved, fd)
+        os.close(saved)
+
+
 def _solve(problem: cp.Problem, settings: SynthesisSettings, what: str) -> str:
     """Solve with the chosen solver, then SCS if it breaks down numerically."""
     errors = []
     for solver in dict.fromkeys((settings.solver, "SCS")):
         try:
-            problem.solve(solver=solver)
+            with _quiet_native_output(), warnings.catch_warnings():
+                warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": we check
+                problem.solve(solver=solver)
         except cp.error.SolverError as exc:
             errors.append(f"{solver}: {exc}")
             continue
