@@ -199,6 +199,7 @@ def elevator_saturated_point(
         elevator = math.radians(elevator_deg)
 
         def fun(z, elevator=elevator):
+            # "+ 0 z[0]" keeps the array complex when Newton differentiates by complex step.
             unknowns = np.array([z[0], elevator + 0.0 * z[0], z[1]])
             return trim_residual(unknowns, params, morph, V_mps, h_m, perturbation)[:2]
 
