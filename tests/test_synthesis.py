@@ -90,3 +90,22 @@ def test_bilinear_interpolation_is_exact_at_nodes_and_linear_between():
     assert sy.bilinear(x, y, table, 1.0, 0.5)[0] == pytest.approx(3.5)
     assert sy.bilinear(x, y, table, 1.5, 0.25)[0] == pytest.approx(3.75)
     assert sy.bilinear(x, y, table, 9.0, -1.0)[0] == pytest.approx(4.0)  # clamped
+
+
+def test_pdlf_on_a_feasible_polytope():
+    A, B = _toy_vertices()
+
+    def weights_at(p):
+        return np.array([1.0 - p[0], p[0]])
+
+    def rates_at(p):
+        return np.array([-1.0, 1.0]), np.zeros(2)
+
+    points = np.array([[0.0, 0.0], [0.5, 0.0], [1.0, 0.0]])
+    result = sy.pdlf(weights_at, A, B, points, rates_at)
+    assert result.gamma <= 10.0
+    for w in (0.0, 0.25, 0.5, 1.0):
+        weights = weights_at([w])
+        K = result.gain_at(weights)
+        Acl = np.tensordot(weights, A, 1) + np.tensordot(weights, B, 1) @ K
+        assert np.linalg.eigvals(Acl).real.max() < 0.0

@@ -659,7 +659,6 @@ class ISMCLaw(ControlLaw):
         return {
             "E": E,
             "EB_inv": EB_inv,
-            "EA": E @ sched.A,
             "EB2_norm": EB2_norm,
             "E_norm": float(np.linalg.norm(E)),
         }

@@ -50,6 +50,7 @@ class ControllerDesign:
     gain_table: np.ndarray  # (n1, n2, 2, 7) on the LPV grid
     E_table: np.ndarray  # (n1, n2, 2, 7) integral surfaces on the LPV grid
     smc: object
+    settings: sy.SynthesisSettings
     summary: dict
 
 
@@ -126,7 +127,7 @@ def design_controllers(
         "solve_seconds": frozen.solve_seconds,
         "total_seconds": time.perf_counter() - t0,
     }
-    return ControllerDesign(model, frozen, gains, E, smc, summary)
+    return ControllerDesign(model, frozen, gains, E, smc, settings, summary)
 
 
 def _at(lam, xi, flat_index, shape) -> list[float]:
@@ -203,15 +204,16 @@ def save_controller_design(
     out = Path(out_dir)
     save_design_model(design.model, out)
     s = design.model.samples
-    settings = sy.SynthesisSettings()
+    settings = design.settings
+    vertices = design.model.tp.vertex_list()
     arrays = {
         "format_version": np.array(FORMAT_VERSION),
         "sweep_grid": s.sweep_ratio,
         "span_grid": s.span_ratio,
         "weights_lambda": design.model.tp.weights[0],
         "weights_xi": design.model.tp.weights[1],
-        "vertex_A": design.model.tp.vertex_list()[:, :, :7],
-        "vertex_B": design.model.tp.vertex_list()[:, :, 7:],
+        "vertex_A": vertices[:, :, :7],
+        "vertex_B": vertices[:, :, 7:],
         "gain_table": design.gain_table,
         "E_table": design.E_table,
         "design_sweep_grid": design.frozen.sweep_grid,

@@ -106,6 +106,10 @@ class Scaling:
         """Physical gain ``Tu K_s Tx^-1``."""
         return self.Tu @ K_scaled @ np.diag(1.0 / np.diag(self.Tx))
 
+    def performance(self, settings: SynthesisSettings) -> tuple[np.ndarray, np.ndarray]:
+        """Scaled ``(Tx^-1 B2, C Tx)``: w and z keep their physical units."""
+        return np.diag(1.0 / np.diag(self.Tx)) @ settings.B2, settings.C @ self.Tx
+
 
 @dataclass(frozen=True)
 class SynthesisResult:
@@ -265,8 +269,7 @@ def pdc_common(vertex_A, vertex_B, settings: SynthesisSettings | None = None) ->
         )
     scale = Scaling.of(settings)
     As, Bs = scale.plant(vertex_A, vertex_B)
-    B2s = np.diag(1.0 / np.diag(scale.Tx)) @ settings.B2
-    Cs = settings.C @ scale.Tx
+    B2s, Cs = scale.performance(settings)
     N, n, m = len(As), 7, 2
     nw, nz = B2s.shape[1], 2
 
@@ -359,8 +362,7 @@ def lfr_small_gain(
     Cq = M21[:, :n] @ scale.Tx
     Dqu = M21[:, n:] @ scale.Tu
     Dqp = M22
-    B2s = Ti @ settings.B2
-    Cs = settings.C @ scale.Tx
+    B2s, Cs = scale.performance(settings)
     nq, nw, nz = Dqp.shape[0], B2s.shape[1], 2
 
     def build(gamma):
@@ -443,8 +445,7 @@ def pdlf(
     settings = settings or SynthesisSettings()
     scale = Scaling.of(settings)
     As, Bs = scale.plant(np.asarray(vertex_A, float), np.asarray(vertex_B, float))
-    B2s = np.diag(1.0 / np.diag(scale.Tx)) @ settings.B2
-    Cs = settings.C @ scale.Tx
+    B2s, Cs = scale.performance(settings)
     N, n, m = len(As), 7, 2
     nw, nz = B2s.shape[1], 2
     rho = settings.rate_bounds
@@ -501,8 +502,7 @@ class _FrozenProblem:
         self.settings = settings
         self.scale = Scaling.of(settings)
         n, m = 7, 2
-        B2s = np.diag(1.0 / np.diag(self.scale.Tx)) @ settings.B2
-        Cs = settings.C @ self.scale.Tx
+        B2s, Cs = self.scale.performance(settings)
         nw, nz = B2s.shape[1], 2
         self.A = cp.Parameter((n, n))
         self.B = cp.Parameter((n, m))
