@@ -82,6 +82,24 @@ def test_frozen_design_on_aircraft_points(params):
     assert check["hinf_max"] <= 1.01 * design.gamma.max() <= 10.0
     assert np.all(design.gamma <= 1.2 * design.gamma_min + 1e-9)
     assert design.lmi_margin > -1e-3
+    np.testing.assert_allclose(design.verified_norm, check["per_point"]["hinf"], rtol=1e-6)
+
+
+def test_refine_gain_lowers_the_true_norm_inside_the_pole_region(params):
+    # Next to the singular trim curve the frozen LMI is conservative: its best gamma there is
+    # far above what a gain achieves. Start the refinement from a stabilizing but poor gain.
+    S, _ = lpv.sample_point(params, 0.625, 0.375)
+    A, B = S[:, :7], S[:, 7:]
+    settings = sy.SynthesisSettings(refine_evaluations=1500)
+    sy._init_worker(settings)
+    K0 = sy._WORKERS[0].solve(A, B)[3]
+    start = hinf_norm(A + B @ K0, settings.B2, settings.C)[0]
+    K, norm = sy.refine_gain(A, B, K0, settings)
+    assert norm < start
+    assert norm == pytest.approx(hinf_norm(A + B @ K, settings.B2, settings.C)[0], rel=1e-6)
+    poles = np.linalg.eigvals(A + B @ K)
+    assert poles.real.max() <= -settings.decay and np.abs(poles).max() <= settings.disk_radius
+    assert np.all(np.isfinite(K))
 
 
 def test_bilinear_interpolation_is_exact_at_nodes_and_linear_between():

@@ -92,17 +92,29 @@ def design_controllers(
     sliding = sliding_dynamics_check(smc.S, samples.A, samples.B)
     hinf = check["per_point"]["hinf"]
     finite = np.isfinite(hinf)
+    certified = ~frozen.refined
     summary = {
         "route": "frozen",
-        "gamma_lmi": float(frozen.gamma.max()),
-        "gamma_lmi_min": float(frozen.gamma_min.max()),
+        # The LMI bound certifies the nodes whose gain the LMI gave; refined nodes are listed
+        # with their LMI gamma and their verified norm.
+        "gamma_lmi": float(frozen.gamma[certified].max()) if certified.any() else math.nan,
+        "gamma_lmi_min": float(frozen.gamma_min[certified].max()) if certified.any() else math.nan,
         "gamma_verified": float(np.max(hinf[finite])) if finite.any() else math.inf,
         "gamma_verified_all_points": float(check["hinf_max"]),
         "gamma_target": settings.gamma_max,
         "points_above_target": int(check["n_above_gamma"]),
         "design_points_above_target": [
-            [float(lam[::k][i]), float(xi[::k][j]), float(frozen.gamma[i, j])]
-            for i, j in np.argwhere(frozen.gamma > settings.gamma_max)
+            [float(lam[::k][i]), float(xi[::k][j]), float(frozen.verified_norm[i, j])]
+            for i, j in np.argwhere(frozen.verified_norm > settings.gamma_max)
+        ],
+        "refined_nodes": [
+            {
+                "sweep_ratio": float(lam[::k][i]),
+                "span_ratio": float(xi[::k][j]),
+                "gamma_lmi": float(frozen.gamma[i, j]),
+                "gamma_verified": float(frozen.verified_norm[i, j]),
+            }
+            for i, j in np.argwhere(frozen.refined)
         ],
         "max_gain_abs": float(np.abs(gains).max()),
         "median_gain_abs": float(np.median(np.abs(gains).max(axis=(2, 3)))),
@@ -220,6 +232,8 @@ def save_controller_design(
         "design_span_grid": design.frozen.span_grid,
         "design_gains": design.frozen.K,
         "design_gamma": design.frozen.gamma,
+        "design_verified_norm": design.frozen.verified_norm,
+        "design_refined": design.frozen.refined,
         "smc_surface": design.smc.S,
         "B2": settings.B2,
         "C": settings.C,

@@ -76,13 +76,26 @@ class SynthesisSettings:
     rate_bounds: tuple[float, float] = (0.2, 0.16)  # |dlambda/dt|, |dxi/dt| (1/s), pdlf only
     lmi_margin: float = 1e-6  # strictness margin, relative to the LMI scale
     solver: str = "CLARABEL"
+    # Relative duality gaps. gamma* only sets the back-off level, and its infimum is approached
+    # with Q growing without bound, so an interior-point method creeps towards it for hundreds of
+    # iterations: 1e-4 is ample. The second step's solution is what gets deployed (and checked).
+    gamma_tolerance: float = 1e-4
+    solver_tolerance: float = 1e-6
+    refine_evaluations: int = 4000  # budget of the local H-inf refinement, per node
 
     def __post_init__(self) -> None:
         if np.shape(self.B2)[0] != 7 or np.shape(self.C) != (2, 7):
             raise SynthesisError(
                 f"B2 must be 7 x nw and C 2 x 7; got {np.shape(self.B2)} and {np.shape(self.C)}"
             )
-        for name in ("gamma_max", "decay", "disk_radius", "gain_cap"):
+        for name in (
+            "gamma_max",
+            "decay",
+            "disk_radius",
+            "gain_cap",
+            "gamma_tolerance",
+            "solver_tolerance",
+        ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise SynthesisError(f"{name} = {value!r} must be a finite positive number")
@@ -169,14 +182,34 @@ def _quiet_native_output():
         os.close(saved)
 
 
-def _solve(problem: cp.Problem, settings: SynthesisSettings, what: str) -> str:
-    """Solve with the chosen solver, then SCS if it breaks down numerically."""
+def _solver_options(solver: str, tolerance: float | None) -> dict:
+    if tolerance is None:
+        return {}
+    if solver == "CLARABEL":
+        return {"tol_gap_abs": tolerance, "tol_gap_rel": tolerance, "tol_feas": 1e-7}
+    if solver == "SCS":
+        return {"eps": tolerance}
+    return {}
+
+
+def _solve(
+    problem: cp.Problem,
+    settings: SynthesisSettings,
+    what: str,
+    tolerance: float | None = None,
+    fallback: bool = True,
+) -> str:
+    """Solve with the chosen solver, then (``fallback``) SCS if it breaks down numerically.
+
+    ``tolerance`` is the relative duality gap asked of the solver (its default when None).
+    """
     errors = []
-    for solver in dict.fromkeys((settings.solver, "SCS")):
+    solvers = (settings.solver, "SCS") if fallback else (settings.solver,)
+    for solver in dict.fromkeys(solvers):
         try:
             with _quiet_native_output(), warnings.catch_warnings():
                 warnings.simplefilter("ignore", UserWarning)  # "may be inaccurate": we check
-                problem.solve(solver=solver)
+                problem.solve(solver=solver, **_solver_options(solver, tolerance))
         except cp.error.SolverError as exc:
             errors.append(f"{solver}: {exc}")
             continue
@@ -229,7 +262,9 @@ def _two_step(build, settings: SynthesisSettings, route: str):
     gamma = cp.Variable()
     variables, constraints, kappa = build(gamma)
     p1 = cp.Problem(cp.Minimize(gamma), [*constraints, kappa <= settings.gain_cap])
-    statuses["min_gamma"] = _solve(p1, settings, f"{route}: gamma minimization")
+    statuses["min_gamma"] = _solve(
+        p1, settings, f"{route}: gamma minimization", settings.gamma_tolerance
+    )
     gamma_min = float(gamma.value)
     if gamma_min > settings.gamma_max:
         raise SynthesisError(
@@ -239,7 +274,9 @@ def _two_step(build, settings: SynthesisSettings, route: str):
     gamma_b = min((1.0 + settings.margin) * gamma_min, settings.gamma_max)
     variables, constraints, kappa = build(gamma_b)
     p2 = cp.Problem(cp.Minimize(kappa), constraints)
-    statuses["min_gain"] = _solve(p2, settings, f"{route}: gain minimization")
+    statuses["min_gain"] = _solve(
+        p2, settings, f"{route}: gain minimization", settings.solver_tolerance
+    )
     seconds = time.perf_counter() - t0
     return variables, constraints, gamma_min, gamma_b, float(kappa.value), statuses, seconds
 
@@ -539,7 +576,13 @@ class _FrozenProblem:
         for cap in self.settings.gain_cap * np.array([1.0, 10.0, 100.0]):
             self.cap.value = cap
             try:
-                _solve(self.step1, self.settings, "frozen: gamma minimization")
+                _solve(
+                    self.step1,
+                    self.settings,
+                    "frozen: gamma minimization",
+                    self.settings.gamma_tolerance,
+                    fallback=False,  # a node has its own recourse (caps, rescaling, refinement)
+                )
             except SynthesisError:
                 continue
             gamma = float(self.gamma.value)
@@ -557,7 +600,13 @@ class _FrozenProblem:
         )
         self.gamma_fixed.value = gamma_b
         try:
-            _solve(self.step2, self.settings, "frozen: gain minimization")
+            _solve(
+                self.step2,
+                self.settings,
+                "frozen: gain minimization",
+                self.settings.solver_tolerance,
+                fallback=False,
+            )
             Q, Y, kappa = self.Q.value, self.Y.value, float(self.kappa.value)
             constraints = self.step2.constraints
             gain_minimized = True
@@ -585,7 +634,8 @@ class FrozenDesign:
     gain_minimized: np.ndarray  # (n1, n2) bool: False where step 2 broke down
     lmi_margin: float
     solve_seconds: float
-    verified_norm: np.ndarray | None = None  # (n1, n2) H-inf norm w -> z of each node's loop
+    verified_norm: np.ndarray  # (n1, n2) H-inf norm w -> z of each node's loop
+    refined: np.ndarray  # (n1, n2) bool: the gain comes from refine_gain, not the LMI
 
     def gain_at(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         return bilinear(self.sweep_grid, self.span_grid, self.K, sweep_ratio, span_ratio)
@@ -641,13 +691,60 @@ def _check(A, B, K, settings: SynthesisSettings) -> tuple[bool, float]:
     return ok, norm
 
 
+def refine_gain(A, B, K, settings: SynthesisSettings) -> tuple[np.ndarray, float]:
+    """Lower the true H-infinity norm of ``A + B K`` by a local search on the gain entries.
+
+    The frozen LMI is only sufficient: one Q certifies both the bounded-real lemma and the pole
+    region, and next to the singular trim curve it is badly conditioned, so its gamma can be far
+    above what a gain achieves. Starting from the LMI gain, Nelder-Mead on the scaled entries
+    minimizes the norm from the Hamiltonian bisection (:func:`~morphsim.design.verify.hinf_norm`),
+    keeping the poles in the region and the scaled entries within 100 ``gain_cap`` (the largest
+    cap the LMI step may use). Returns ``(K, norm)``; the start if nothing better is found.
+    """
+    from scipy.optimize import minimize
+
+    from morphsim.design.verify import hinf_norm
+
+    scale = Scaling.of(settings)
+    Tu_inv = np.diag(1.0 / np.diag(scale.Tu))
+    limit = 100.0 * settings.gain_cap
+
+    def physical(x):
+        return scale.gain(x.reshape(K.shape))
+
+    def norm(x):
+        if np.abs(x).max() > limit:
+            return math.inf
+        Acl = A + B @ physical(x)
+        eig = np.linalg.eigvals(Acl)
+        if eig.real.max() > -settings.decay or np.abs(eig).max() > settings.disk_radius:
+            return math.inf
+        return float(hinf_norm(Acl, settings.B2, settings.C)[0])
+
+    x0 = (Tu_inv @ K @ scale.Tx).ravel()
+    start = norm(x0)
+    if not math.isfinite(start):
+        return K, start
+    result = minimize(
+        norm,
+        x0,
+        method="Nelder-Mead",
+        options={"maxfev": settings.refine_evaluations, "adaptive": True, "fatol": 1e-6},
+    )
+    if math.isfinite(result.fun) and result.fun < start:
+        return physical(result.x), float(result.fun)
+    return K, start
+
+
 def _solve_points(args):
     """Solve a batch of nodes in a worker, checking each solution independently of its LMIs.
 
     A node whose solution is not Hurwitz, leaves the pole region or exceeds gamma_max is solved
-    again with the next integral rescaling; the best verified solution is kept. Failures come
-    back as messages, not exceptions.
+    again with the next integral rescaling; the best verified solution is kept. If it still
+    exceeds gamma_max, :func:`refine_gain` lowers its true norm. Failures come back as
+    messages, not exceptions.
     """
+    settings = _WORKERS[0].settings
     points = []
     for index, A, B in args:
         best, errors = None, []
@@ -665,8 +762,13 @@ def _solve_points(args):
                 break
         if best is None:
             points.append((index, None, "; ".join(errors)))
-        else:
-            points.append((index, (*best[1], best[2]), None))
+            continue
+        value, norm, refined = best[1], best[2], False
+        if best[0][0] or norm > settings.gamma_max:
+            K, refined_norm = refine_gain(A, B, value[3], settings)
+            if refined_norm < norm:
+                value, norm, refined = (*value[:3], K, *value[4:]), refined_norm, True
+        points.append((index, (*value, norm, refined), None))
     return points
 
 
@@ -683,6 +785,7 @@ def frozen_design(
     The nodes are independent, so they are shared out over ``workers`` processes (default: the
     machine's cores, at most 2 per the project's machines); each compiles the problem once.
     """
+    import multiprocessing
     import os
     from concurrent.futures import ProcessPoolExecutor
 
@@ -696,11 +799,17 @@ def frozen_design(
         _init_worker(settings)
         results = [r for batch in batches for r in _solve_points(batch)]
     else:
-        with ProcessPoolExecutor(workers, initializer=_init_worker, initargs=(settings,)) as pool:
+        # spawn, not fork: a forked child inherits the solver's thread pools mid-state and can
+        # deadlock once this process has solved anything itself.
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
+        ) as pool:
             results = [r for chunk in pool.map(_solve_points, batches) for r in chunk]
     K = np.empty((n1, n2, 2, 7))
     g_min, g, kap = (np.empty((n1, n2)) for _ in range(3))
     minimized = np.zeros((n1, n2), bool)
+    refined = np.zeros((n1, n2), bool)
     verified = np.empty((n1, n2))
     margin = math.inf
     for (i, j), value, error in results:
@@ -708,7 +817,16 @@ def frozen_design(
             raise SynthesisError(
                 f"at (lambda, xi) = ({sweep_grid[i]:g}, {span_grid[j]:g}): {error}"
             )
-        g_min[i, j], g[i, j], kap[i, j], K[i, j], mrg, minimized[i, j], verified[i, j] = value
+        (
+            g_min[i, j],
+            g[i, j],
+            kap[i, j],
+            K[i, j],
+            mrg,
+            minimized[i, j],
+            verified[i, j],
+            refined[i, j],
+        ) = value
         margin = min(margin, mrg)
     return FrozenDesign(
         np.asarray(sweep_grid),
@@ -720,4 +838,6 @@ def frozen_design(
         minimized,
         margin,
         time.perf_counter() - t0,
+        verified,
+        refined,
     )
