@@ -1,7 +1,7 @@
 """Time-domain simulation of the nonlinear model and of its linearization.
 
-Pure numpy/scipy and no FMI: the co-simulation units reuse :func:`rk4_step` as their ``doStep``
-integrator, so this module stays small and allocation-light.
+Pure numpy/scipy and no FMI. :func:`rk4_step` lives in the numpy-only
+:mod:`morphsim.aircraft.stepper`, which the FMUs carry; it is re-exported here.
 
 * :func:`rk4_step` and :func:`simulate` integrate eq. (11), ``xdot = E^-1 (F + W)``, with the
   classic fourth-order Runge-Kutta method on a fixed step.
@@ -93,56 +93,6 @@ def _morphing(value: MorphingSignal) -> Callable[[float], MorphingState]:
     if callable(value):
         return value
     raise TypeError(f"morphing must be a MorphingState or a callable t -> MorphingState: {value!r}")
-
-
-def rk4_step(params: AircraftParameters, state, dt: float, elevator_rad: float,
-             throttle_pct: float, morph: MorphingState, perturbation: Perturbation = NOMINAL,
-             form: MorphingTerms = "derived") -> np.ndarray:  # fmt: skip
-    """One classic fourth-order Runge-Kutta step of :func:`dynamics.state_derivative`.
-
-    The controls and the morphing state ``morph`` (shape, rates and accelerations) are held
-    constant over the step: a zero-order hold, as a co-simulation step sees its inputs. A morphing
-    profile sampled at the stage times is :func:`simulate`'s job.
-
-    Parameters
-    ----------
-    params
-        Aircraft parameters.
-    state
-        ``[V, alpha, q, theta, h]`` at the start of the step.
-    dt
-        Step size, s (> 0).
-    elevator_rad, throttle_pct
-        Elevator deflection (rad) and throttle (%).
-    morph
-        Morphing state for the whole step; its shape must lie in the envelope.
-    perturbation, form
-        Passed to :func:`dynamics.state_derivative`.
-
-    Returns
-    -------
-    numpy.ndarray
-        The state at the end of the step (complex if ``state`` is, so that complex-step
-        derivatives pass through the step).
-
-    Raises
-    ------
-    ValueError
-        For a bad step size, a shape outside the envelope, or a non-finite state or derivative.
-    """
-    dt = _check_positive("dt", dt)
-    check_shape(morph.sweep_ratio, morph.span_ratio)
-    x = np.asarray(state)
-    x = x.astype(np.result_type(x, float), copy=False)  # complex passes, for complex steps
-
-    def f(y):
-        return state_derivative(y, elevator_rad, throttle_pct, params, morph, perturbation, form)
-
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
 def simulate(params: AircraftParameters, x0, t_end_s: float, dt_s: float, elevator_rad: Signal,

@@ -3,7 +3,7 @@
 :func:`run_closed_loop` calls the law once per controller period ``dt_s`` and holds its commands
 (zero-order hold) over the period, as the co-simulation does:
 
-* ``plant="nonlinear"``: eq. (11) integrated with :func:`morphsim.aircraft.simulate.rk4_step`,
+* ``plant="nonlinear"``: eq. (11) integrated with :func:`morphsim.aircraft.stepper.rk4_step`,
   ``substeps`` RK4 steps per period, starting at the level-flight trim of the schedule's initial
   shape (plus an optional deviation). The morphing state (shape, rates, accelerations) is sampled
   from the schedule at the start of each RK4 substep and held over it.
@@ -26,7 +26,7 @@ import numpy as np
 
 from morphsim.aircraft.dynamics import NOMINAL, MorphingState, Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
-from morphsim.aircraft.simulate import rk4_step
+from morphsim.aircraft.stepper import rk4_step
 from morphsim.aircraft.trim import trim
 from morphsim.control.laws import ControlLaw, ControllerData
 from morphsim.control.schedule import MorphingSchedule

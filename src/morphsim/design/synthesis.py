@@ -76,9 +76,11 @@ class SynthesisSettings:
     rate_bounds: tuple[float, float] = (0.2, 0.16)  # |dlambda/dt|, |dxi/dt| (1/s), pdlf only
     lmi_margin: float = 1e-6  # strictness margin, relative to the LMI scale
     solver: str = "CLARABEL"
-    # Relative duality gaps. gamma* only sets the back-off level, and its infimum is approached
-    # with Q growing without bound, so an interior-point method creeps towards it for hundreds of
-    # iterations: 1e-4 is ample. The second step's solution is what gets deployed (and checked).
+    # Relative duality gaps of the frozen-point solves (the one-LMI routes use the solver's
+    # defaults). gamma* only sets the back-off level, and its infimum is approached with Q
+    # growing without bound, so an interior-point method creeps towards it for hundreds of
+    # iterations at 1e-8; at 1e-4 a node takes 0.1 s instead of 0.4 s. The second step's
+    # solution is what gets deployed, and every node's gain is checked independently.
     gamma_tolerance: float = 1e-4
     solver_tolerance: float = 1e-6
     refine_evaluations: int = 4000  # budget of the local H-inf refinement, per node
@@ -262,9 +264,7 @@ def _two_step(build, settings: SynthesisSettings, route: str):
     gamma = cp.Variable()
     variables, constraints, kappa = build(gamma)
     p1 = cp.Problem(cp.Minimize(gamma), [*constraints, kappa <= settings.gain_cap])
-    statuses["min_gamma"] = _solve(
-        p1, settings, f"{route}: gamma minimization", settings.gamma_tolerance
-    )
+    statuses["min_gamma"] = _solve(p1, settings, f"{route}: gamma minimization")
     gamma_min = float(gamma.value)
     if gamma_min > settings.gamma_max:
         raise SynthesisError(
@@ -274,9 +274,7 @@ def _two_step(build, settings: SynthesisSettings, route: str):
     gamma_b = min((1.0 + settings.margin) * gamma_min, settings.gamma_max)
     variables, constraints, kappa = build(gamma_b)
     p2 = cp.Problem(cp.Minimize(kappa), constraints)
-    statuses["min_gain"] = _solve(
-        p2, settings, f"{route}: gain minimization", settings.solver_tolerance
-    )
+    statuses["min_gain"] = _solve(p2, settings, f"{route}: gain minimization")
     seconds = time.perf_counter() - t0
     return variables, constraints, gamma_min, gamma_b, float(kappa.value), statuses, seconds
 

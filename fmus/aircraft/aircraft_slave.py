@@ -1,0 +1,178 @@
+"""MorphingAircraft: the nonlinear longitudinal model of the morphing aircraft as an FMI 2.0
+co-simulation slave, over :class:`morphsim.aircraft.stepper.AircraftStepper`.
+
+Inputs are held over a communication step (the shape follows its Taylor expansion from the
+morphing inputs, see the stepper); outputs are the state at the end of the step, so no output
+depends directly on an input. The aircraft starts at the operating point of its initial shape,
+at the trim airspeed and altitude.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import astuple
+
+from morphsim.aircraft.dynamics import MorphingState, Perturbation
+from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
+from morphsim.aircraft.stepper import AircraftStepper
+from morphsim.aircraft.trim import H0_M, V0_MPS
+from morphsim.fmu_common import MorphsimSlave
+
+DEG = math.pi / 180.0
+
+
+class MorphingAircraftSlave(MorphsimSlave):
+    """The morphing aircraft (Firebee-like, sweep 0-45 deg, span extension) for co-simulation."""
+
+    description = (
+        "Longitudinal multibody model of a morphing aircraft (sweep ratio lambda, span ratio xi), "
+        "RK4 with sub-steps; starts trimmed at its initial shape"
+    )
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.params = load_parameters()
+        p = self.params
+        self._stepper: AircraftStepper | None = None
+        self._derived: dict | None = None
+        self._held = None
+        self.time_s = 0.0
+
+        def invalidate():
+            self._stepper = None
+
+        par = self.real
+        par("initial_sweep_ratio", "parameter", 0.0, "1", "Initial (and trim) sweep ratio lambda",
+            *SWEEP_RATIO_RANGE, on_set=invalidate)  # fmt: skip
+        par("initial_span_ratio", "parameter", 0.8, "1", "Initial (and trim) span ratio xi",
+            *SPAN_RATIO_RANGE, on_set=invalidate)  # fmt: skip
+        par("trim_V_mps", "parameter", V0_MPS, "m/s", "Airspeed of the initial trim", 100.0,
+            300.0, on_set=invalidate)  # fmt: skip
+        par("trim_h_m", "parameter", H0_M, "m", "Altitude of the initial trim", 0.0, 11000.0,
+            on_set=invalidate)  # fmt: skip
+        for name, what, low, high in (
+            ("delta_CL", "lift coefficient", -0.9, 1.0),
+            ("delta_CD", "drag coefficient", -0.9, 1.0),
+            ("delta_CM", "pitching-moment coefficient", -0.9, 1.0),
+            ("delta_Q", "dynamic pressure", -0.9, 1.0),
+            ("delta_mass", "masses and inertias", -0.5, 0.5),
+        ):
+            par(name, "parameter", 0.0, "1", f"Relative perturbation of the {what} (0.1 = +10 %)",
+                low, high, on_set=invalidate)  # fmt: skip
+        par("max_substep_s", "parameter", 0.002, "s", "Largest RK4 sub-step", 1e-5, 0.1,
+            on_set=invalidate)  # fmt: skip
+
+        self._trim()  # start values of the inputs and outputs are the trim's
+        point = self._point
+        inp = self.real
+        inp("elevator_deg", "input", point.elevator_rad / DEG, "deg", "Elevator deflection",
+            p.elevator_min_deg, p.elevator_max_deg)  # fmt: skip
+        inp("throttle_pct", "input", point.throttle_pct, "%", "Throttle setting",
+            p.throttle_min_pct, p.throttle_max_pct)  # fmt: skip
+        for coord, (low, high), start in (
+            ("sweep", SWEEP_RATIO_RANGE, 0.0),
+            ("span", SPAN_RATIO_RANGE, 0.8),
+        ):
+            label = "lambda" if coord == "sweep" else "xi"
+            inp(f"{coord}_ratio", "input", start, "1", f"{coord.capitalize()} ratio {label}",
+                low, high)  # fmt: skip
+            inp(f"{coord}_rate_per_s", "input", 0.0, "1/s", f"d{label}/dt")
+            inp(f"{coord}_accel_per_s2", "input", 0.0, "1/s2", f"d2{label}/dt2")
+
+        out = self.real
+        for name, unit, text, index, scale in (
+            ("V_mps", "m/s", "True airspeed V", 0, 1.0),
+            ("alpha_deg", "deg", "Angle of attack alpha", 1, 1 / DEG),
+            ("q_degps", "deg/s", "Pitch rate q", 2, 1 / DEG),
+            ("theta_deg", "deg", "Pitch angle theta", 3, 1 / DEG),
+            ("h_m", "m", "Altitude h", 4, 1.0),
+        ):
+            out(name, "output", None, unit, text,
+                getter=lambda i=index, k=scale: float(self.stepper.state[i]) * k)  # fmt: skip
+        for name, unit, text, key, scale in (
+            ("mach", "1", "Mach number", "mach", 1.0),
+            ("flight_path_angle_deg", "deg", "Flight-path angle gamma = theta - alpha",
+             "flight_path_angle_rad", 1 / DEG),
+            ("load_factor", "1", "Load factor normal to the flight path, V gamma'/g0 + cos gamma",
+             "load_factor", 1.0),
+        ):  # fmt: skip
+            out(name, "output", None, unit, text,
+                getter=lambda key=key, k=scale: self.derived[key] * k)  # fmt: skip
+
+    # The model ---------------------------------------------------------------------------------
+    def _trim(self) -> None:
+        v = self.values
+        perturbation = Perturbation(v["delta_CL"], v["delta_CD"], v["delta_CM"], v["delta_Q"],
+                                    v["delta_mass"])  # fmt: skip
+        self._stepper, self._point = AircraftStepper.trimmed(
+            self.params, v["initial_sweep_ratio"], v["initial_span_ratio"], v["trim_V_mps"],
+            v["trim_h_m"], perturbation, max_substep_s=v["max_substep_s"], time_s=self.time_s,
+        )  # fmt: skip
+        self._derived = None
+        self._held = None
+
+    @property
+    def stepper(self) -> AircraftStepper:
+        if self._stepper is None:
+            self._trim()
+        return self._stepper
+
+    def _inputs(self) -> tuple[float, float, MorphingState]:
+        v = self.values
+        morph = MorphingState(v["sweep_ratio"], v["span_ratio"], v["sweep_rate_per_s"],
+                              v["span_rate_per_s"], v["sweep_accel_per_s2"],
+                              v["span_accel_per_s2"])  # fmt: skip
+        return v["elevator_deg"] * DEG, v["throttle_pct"], morph
+
+    @property
+    def derived(self) -> dict:
+        # Evaluated with the inputs held over the last step (the trim's before the first), so
+        # outputs do not feed through from inputs set since.
+        if self._derived is None:
+            if self._held is None:
+                pt = self._point
+                v = self.values
+                self._held = (pt.elevator_rad, pt.throttle_pct,
+                              MorphingState(v["initial_sweep_ratio"], v["initial_span_ratio"]))  # fmt: skip
+            self._derived = self.stepper.derived_outputs(*self._held)
+        return self._derived
+
+    # FMI ---------------------------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self.time_s = float(start_time)
+        if self._stepper is not None:
+            self._stepper.time_s = self.time_s
+
+    def exit_initialization_mode(self):
+        try:
+            self.stepper.time_s = self.time_s
+        except Exception as exc:
+            self.fail(exc, "no initial trim for these parameters")
+            raise
+
+    def do_step(self, current_time, step_size):
+        try:
+            held = self._inputs()
+            self.stepper.advance(step_size, *held)
+        except Exception as exc:
+            self.fail(exc, f"doStep at t = {current_time:g} s rejected")
+            return False
+        self._held = held
+        self._derived = None
+        self.time_s = self.stepper.time_s
+        return True
+
+    # FMU state: the integrator state and time besides the variables -----------------------------
+    def whole_state(self) -> dict:
+        s = self.stepper
+        held = None if self._held is None else (*self._held[:2], astuple(self._held[2]))
+        return {**super().whole_state(), "x": s.state.copy(), "t": s.time_s, "held": held}
+
+    def restore_state(self, state: dict) -> None:
+        super().restore_state(state)
+        self._trim()
+        self._stepper.state = state["x"].copy()
+        self._stepper.time_s = self.time_s = float(state["t"])
+        held = state["held"]
+        self._held = None if held is None else (held[0], held[1], MorphingState(*held[2]))
+        self._derived = None

@@ -1,0 +1,218 @@
+"""Fixed-step integration of the nonlinear model, as a co-simulation step sees it (numpy only).
+
+The aircraft FMU is a thin adapter over :class:`AircraftStepper`; :func:`rk4_step` is also what
+the in-process closed loop (:mod:`morphsim.control.closed_loop`) integrates with, so the two
+agree step for step. This module imports numpy and the model alone (no scipy), because the FMUs
+carry it to hosts that have nothing but numpy.
+
+Within a communication step ``[t, t + h]`` the controls are held (zero-order hold) and the shape
+follows its second-order Taylor expansion from the morphing inputs at ``t``:
+``lambda(t + tau) = lambda + lambda' tau + lambda'' tau^2 / 2`` (and likewise xi), clamped to
+the envelope. For the C^2 schedules of :mod:`morphsim.control.schedule` that is exact to
+``O(h^3)``, so a 10 ms step and a 1 ms step give the same trajectory within the RK4 and
+shape-extrapolation errors (the FMU tests state the tolerance).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphsim.aircraft.atmosphere import mach_number
+from morphsim.aircraft.dynamics import (
+    NOMINAL,
+    MorphingState,
+    MorphingTerms,
+    Perturbation,
+    state_derivative,
+)
+from morphsim.aircraft.parameters import (
+    SPAN_RATIO_RANGE,
+    SWEEP_RATIO_RANGE,
+    AircraftParameters,
+    check_shape,
+)
+from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, operating_point
+
+G_MPS2 = 9.80665  # standard gravity for the load factor (the model's own g is params.g)
+STATE_NAMES = ("V", "alpha", "q", "theta", "h")
+
+
+def rk4_step(params: AircraftParameters, state, dt: float, elevator_rad: float,
+             throttle_pct: float, morph: MorphingState, perturbation: Perturbation = NOMINAL,
+             form: MorphingTerms = "derived") -> np.ndarray:  # fmt: skip
+    """One classic fourth-order Runge-Kutta step of :func:`dynamics.state_derivative`.
+
+    The controls and the morphing state ``morph`` (shape, rates and accelerations) are held
+    constant over the step: a zero-order hold, as a co-simulation step sees its inputs. A morphing
+    profile sampled at the stage times is :func:`morphsim.aircraft.simulate.simulate`'s job.
+
+    Parameters
+    ----------
+    params
+        Aircraft parameters.
+    state
+        ``[V, alpha, q, theta, h]`` at the start of the step.
+    dt
+        Step size, s (> 0).
+    elevator_rad, throttle_pct
+        Elevator deflection (rad) and throttle (%).
+    morph
+        Morphing state for the whole step; its shape must lie in the envelope.
+    perturbation, form
+        Passed to :func:`dynamics.state_derivative`.
+
+    Returns
+    -------
+    numpy.ndarray
+        The state at the end of the step (complex if ``state`` is, so that complex-step
+        derivatives pass through the step).
+
+    Raises
+    ------
+    ValueError
+        For a bad step size, a shape outside the envelope, or a non-finite state or derivative.
+    """
+    dt = float(dt)
+    if not (math.isfinite(dt) and dt > 0.0):
+        raise ValueError(f"dt = {dt!r} s must be a finite number > 0")
+    check_shape(morph.sweep_ratio, morph.span_ratio)
+    x = np.asarray(state)
+    x = x.astype(np.result_type(x, float), copy=False)  # complex passes, for complex steps
+
+    def f(y):
+        return state_derivative(y, elevator_rad, throttle_pct, params, morph, perturbation, form)
+
+    k1 = f(x)
+    k2 = f(x + 0.5 * dt * k1)
+    k3 = f(x + 0.5 * dt * k2)
+    k4 = f(x + dt * k3)
+    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
+    """The shape ``tau`` seconds on, by its second-order Taylor expansion, clamped to the envelope.
+
+    A clamped coordinate has its rate and acceleration set to zero: the wing is at its stop.
+    """
+    values = []
+    for x, rate, accel, (low, high) in (
+        (morph.sweep_ratio, morph.sweep_rate, morph.sweep_accel, SWEEP_RATIO_RANGE),
+        (morph.span_ratio, morph.span_rate, morph.span_accel, SPAN_RATIO_RANGE),
+    ):
+        y = x + tau * (rate + 0.5 * tau * accel)
+        if low <= y <= high:
+            values.append((y, rate + tau * accel, accel))
+        else:
+            values.append((min(max(y, low), high), 0.0, 0.0))
+    (lam, lam_d, lam_dd), (xi, xi_d, xi_dd) = values
+    return MorphingState(lam, xi, lam_d, xi_d, lam_dd, xi_dd)
+
+
+@dataclass
+class AircraftStepper:
+    """The nonlinear aircraft advanced over communication steps with RK4 sub-steps.
+
+    Parameters
+    ----------
+    params
+        Aircraft parameters.
+    state
+        ``[V (m/s), alpha (rad), q (rad/s), theta (rad), h (m)]``.
+    perturbation
+        Model perturbation of eq. (72).
+    max_substep_s
+        Largest RK4 step, s: a communication step ``h`` takes ``ceil(h / max_substep_s)`` equal
+        sub-steps.
+    time_s
+        Current time, s.
+    """
+
+    params: AircraftParameters
+    state: np.ndarray
+    perturbation: Perturbation = NOMINAL
+    max_substep_s: float = 0.002
+    time_s: float = 0.0
+    form: MorphingTerms = "derived"
+
+    def __post_init__(self) -> None:
+        self.state = np.array(self.state, dtype=float)
+        if self.state.shape != (5,) or not np.all(np.isfinite(self.state)):
+            raise ValueError(f"state {self.state!r} must be 5 finite numbers {STATE_NAMES}")
+        if not (math.isfinite(self.max_substep_s) and 0.0 < self.max_substep_s <= 0.1):
+            raise ValueError(f"max_substep_s = {self.max_substep_s!r} s must be in (0, 0.1] s")
+
+    @classmethod
+    def trimmed(cls, params: AircraftParameters, sweep_ratio: float, span_ratio: float,
+                V_mps: float = V0_MPS, h_m: float = H0_M, perturbation: Perturbation = NOMINAL,
+                **kwargs) -> tuple[AircraftStepper, TrimPoint]:  # fmt: skip
+        """A stepper at the operating point of a shape, and that point (with its controls).
+
+        Where eq. (17) has no trim within the actuator limits it is the elevator-saturated
+        balance of :func:`morphsim.aircraft.trim.operating_point` (``converged`` false).
+        """
+        point = operating_point(params, sweep_ratio, span_ratio, V_mps, h_m, perturbation)
+        return cls(params, point.state, perturbation, **kwargs), point
+
+    def check_controls(self, elevator_rad: float, throttle_pct: float) -> None:
+        """``ValueError`` naming the value unless both controls are finite and within limits."""
+        p = self.params
+        lo, hi = math.radians(p.elevator_min_deg), math.radians(p.elevator_max_deg)
+        if not (math.isfinite(elevator_rad) and lo - 1e-12 <= elevator_rad <= hi + 1e-12):
+            raise ValueError(
+                f"elevator = {math.degrees(elevator_rad)!r} deg is outside "
+                f"[{p.elevator_min_deg:g}, {p.elevator_max_deg:g}] deg"
+            )
+        if not (
+            math.isfinite(throttle_pct)
+            and p.throttle_min_pct - 1e-9 <= throttle_pct <= p.throttle_max_pct + 1e-9
+        ):
+            raise ValueError(
+                f"throttle = {throttle_pct!r} % is outside "
+                f"[{p.throttle_min_pct:g}, {p.throttle_max_pct:g}] %"
+            )
+
+    def advance(self, h: float, elevator_rad: float, throttle_pct: float,
+                morph: MorphingState) -> np.ndarray:  # fmt: skip
+        """Advance over ``h`` seconds with held controls; ``morph`` is the shape at the start.
+
+        The state is only replaced when the whole step succeeds, so a failed step leaves the
+        stepper where it was. Raises ``ValueError`` naming the bad value.
+        """
+        h = float(h)
+        if not (math.isfinite(h) and h > 0.0):
+            raise ValueError(f"communication step h = {h!r} s must be a finite number > 0")
+        self.check_controls(elevator_rad, throttle_pct)
+        check_shape(morph.sweep_ratio, morph.span_ratio)
+        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
+        dt = h / n
+        x = self.state
+        for k in range(n):
+            m = morph if k == 0 else extrapolate(morph, k * dt)
+            x = rk4_step(self.params, x, dt, elevator_rad, throttle_pct, m, self.perturbation,
+                         self.form)  # fmt: skip
+        if not np.all(np.isfinite(x)) or not x[0] > 0.0:
+            raise ValueError(f"the step from t = {self.time_s:g} s gave the state {x}")
+        self.state = x
+        self.time_s += h
+        return x
+
+    def derived_outputs(self, elevator_rad: float, throttle_pct: float,
+                        morph: MorphingState) -> dict[str, float]:  # fmt: skip
+        """Mach number, flight-path angle (rad) and normal load factor (g) at the current state.
+
+        ``n = V gamma' / g0 + cos(gamma)`` with ``gamma = theta - alpha`` and
+        ``gamma' = q - alpha'``: the load factor normal to the flight path.
+        """
+        V, alpha, q, theta, h = (float(v) for v in self.state)
+        gamma = theta - alpha
+        xdot = state_derivative(self.state, elevator_rad, throttle_pct, self.params, morph,
+                                self.perturbation, self.form)  # fmt: skip
+        load = V * (q - float(xdot[1])) / G_MPS2 + math.cos(gamma)
+        return {
+            "mach": float(mach_number(V, h)),
+            "flight_path_angle_rad": gamma,
+            "load_factor": load,
+        }
