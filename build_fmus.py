@@ -1,22 +1,325 @@
-"""Build the project's FMUs (aircraft, morphing schedule and the four controllers) with pythonfmu.
+"""Build the project's six FMI 2.0 co-simulation FMUs with pythonfmu.
 
-The FMU adapters are not written yet: ``fmus/aircraft`` and ``fmus/controller`` describe what each
-unit will hold. Until then this script says so and exits with status 1, so that no caller mistakes
-an empty build for a successful one.
+``python build_fmus.py [--out DIR] [--design DIR] [--force]`` builds
+
+========================  =====================================  ==========================
+FMU (model identifier)    adapter                                bundled package
+========================  =====================================  ==========================
+MorphingAircraft          fmus/aircraft/aircraft_slave.py         _morphsim_fmu_aircraft
+MorphingSchedule          fmus/schedule/schedule_slave.py         _morphsim_fmu_schedule
+AISMC, ISMC, SMC,         fmus/controller/controller_slave.py     _morphsim_fmu_<law>
+LFRHinf
+========================  =====================================  ==========================
+
+Each FMU is self-contained: its resources hold a copy of the numpy-only core modules it needs,
+under a package name of its own (``morphsim`` imports rewritten), because pythonfmu FMUs in one
+process share one interpreter and one ``sys.modules``; a controller FMU also holds the design
+artefact ``controller_design.npz``. After pythonfmu has written an FMU, the build
+
+* writes units (``UnitDefinitions`` and ``unit=``) and the ModelStructure dependencies into
+  ``modelDescription.xml`` (pythonfmu writes neither): aircraft and schedule outputs depend on no
+  input, controller commands depend on every input (direct feedthrough);
+* adds ``libpython`` as a needed library (with an rpath to it) to the binary, which pythonfmu
+  leaves unlinked, so that a native FMI host that does not embed Python can load it;
+* declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate`` true: the adapters save their
+  whole internal state (integrators, surfaces, adaptive estimates), not just the variables.
+
+The build is idempotent: an FMU whose inputs (sources, design artefact, Python) are unchanged is
+kept. The design artefact comes from ``--design DIR`` (default ``results/design``); when it is
+missing, the design pipeline runs and writes it there (its LPV samples are cached).
 """
 
 from __future__ import annotations
 
+import argparse
+import hashlib
+import json
+import os
+import re
+import shutil
+import subprocess
 import sys
+import sysconfig
+import tempfile
+import zipfile
+from pathlib import Path
+from xml.etree import ElementTree as ET
+
+ROOT = Path(__file__).resolve().parent
+SRC = ROOT / "src" / "morphsim"
+FMUS = ROOT / "fmus"
+
+#: Core modules the FMUs carry (numpy only; the build checks that no scipy/cvxpy is imported).
+CORE_MODULES = (
+    "__init__.py",
+    "checks.py",
+    "aircraft/__init__.py",
+    "aircraft/aerodynamics.py",
+    "aircraft/atmosphere.py",
+    "aircraft/differentiation.py",
+    "aircraft/dynamics.py",
+    "aircraft/parameters.py",
+    "aircraft/stepper.py",
+    "aircraft/trim.py",
+    "control/__init__.py",
+    "control/laws.py",
+    "control/schedule.py",
+    "data/__init__.py",
+    "data/aircraft_parameters.json",
+)
 
 
-def main() -> int:
-    print(
-        "build_fmus.py: no FMU adapters exist yet (see fmus/aircraft/README.md and "
-        "fmus/controller/README.md); nothing was built",
-        file=sys.stderr,
+class Unit:
+    """One FMU to build: its model identifier, adapter, slave class and resources."""
+
+    def __init__(self, key: str, model: str, adapter: str, base: str, body: str = "pass",
+                 design: bool = False) -> None:  # fmt: skip
+        self.key, self.model, self.adapter, self.base = key, model, adapter, base
+        self.body, self.design = body, design
+
+    @property
+    def package(self) -> str:
+        return f"_morphsim_fmu_{self.key}"
+
+    @property
+    def script(self) -> str:
+        return f"morphsim_{self.key}_fmu"
+
+
+UNITS = (
+    Unit("aircraft", "MorphingAircraft", "aircraft/aircraft_slave.py", "MorphingAircraftSlave"),
+    Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
+    Unit("aismc", "AISMC", "controller/controller_slave.py", "ControllerSlave",
+         'law = "aismc"', design=True),
+    Unit("ismc", "ISMC", "controller/controller_slave.py", "ControllerSlave",
+         'law = "ismc"', design=True),
+    Unit("smc", "SMC", "controller/controller_slave.py", "ControllerSlave",
+         'law = "smc"', design=True),
+    Unit("hinf", "LFRHinf", "controller/controller_slave.py", "ControllerSlave",
+         'law = "hinf"', design=True),
+)  # fmt: skip
+
+_IMPORT = re.compile(r"\bmorphsim\b")
+
+
+def _rewrite(text: str, package: str) -> str:
+    return _IMPORT.sub(package, text)
+
+
+def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
+    """Lay out the slave script, the renamed core package and resources; returns the script."""
+    pkg = where / unit.package
+    for rel in CORE_MODULES:
+        src, dst = SRC / rel, pkg / rel
+        dst.parent.mkdir(parents=True, exist_ok=True)
+        if rel.endswith(".py"):
+            dst.write_text(_rewrite(src.read_text(), unit.package))
+        else:
+            shutil.copy2(src, dst)
+    (pkg / "fmu_common.py").write_text(_rewrite((FMUS / "common.py").read_text(), unit.package))
+    adapter = Path(unit.adapter).name
+    (pkg / adapter).write_text(_rewrite((FMUS / unit.adapter).read_text(), unit.package))
+    module = f"{unit.package}.{adapter[:-3]}"
+    script = where / f"{unit.script}.py"
+    script.write_text(
+        f'"""FMU {unit.model}: see {module}."""\n\n'
+        f"from {module} import {unit.base}\n\n\n"
+        f"class {unit.model}({unit.base}):\n"
+        f"    {unit.body}\n"
     )
-    return 1
+    if unit.design:
+        shutil.copy2(design_file, where / "controller_design.npz")
+    return script
+
+
+def _fingerprint(unit: Unit, design_file: Path | None) -> str:
+    h = hashlib.sha256()
+    files = [SRC / r for r in CORE_MODULES] + [FMUS / "common.py", FMUS / unit.adapter,
+                                               Path(__file__)]  # fmt: skip
+    if unit.design:
+        files.append(design_file)
+    for f in files:
+        h.update(f.read_bytes())
+    h.update(f"{unit.key}|{sys.version}|{_libpython()}".encode())
+    return h.hexdigest()[:16]
+
+
+def _libpython() -> Path | None:
+    """The shared libpython of this interpreter, if it has one."""
+    name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
+    libdir = sysconfig.get_config_var("LIBDIR")
+    if not name or not libdir or not name.endswith((".so", ".so.1.0")) and ".so" not in name:
+        return None
+    path = Path(libdir) / name
+    return path if path.exists() else None
+
+
+def _patchelf() -> str:
+    exe = shutil.which("patchelf")
+    if exe:
+        return exe
+    try:
+        import patchelf  # the PyPI wheel ships the binary
+
+        candidate = Path(patchelf.__file__).parent / "patchelf"
+        if candidate.exists():
+            return str(candidate)
+    except ImportError:
+        pass
+    local = Path(sys.executable).parent / "patchelf"
+    if local.exists():
+        return str(local)
+    raise RuntimeError("patchelf is not installed (pip install patchelf)")
+
+
+def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
+    """Units, unit definitions and output dependencies in a pythonfmu modelDescription."""
+    root = ET.fromstring(xml)
+    variables = root.find("ModelVariables")
+    used: list[str] = []
+    index_of, inputs, outputs = {}, [], []
+    for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
+        name = sv.get("name")
+        index_of[name] = i
+        if sv.get("causality") == "input":
+            inputs.append(i)
+        if sv.get("causality") == "output":
+            outputs.append(i)
+        real = sv.find("Real")
+        unit = units.get(name, "")
+        if real is not None and unit:
+            real.set("unit", unit)
+            if unit not in used:
+                used.append(unit)
+    if used:
+        defs = ET.Element("UnitDefinitions")
+        for u in used:
+            ET.SubElement(defs, "Unit", name=u)
+        # UnitDefinitions precede TypeDefinitions/LogCategories/DefaultExperiment/ModelVariables.
+        position = list(root).index(root.find("CoSimulation")) + 1
+        root.insert(position, defs)
+    structure = root.find("ModelStructure")
+    outs = structure.find("Outputs")
+    if outs is not None:
+        depends = " ".join(map(str, inputs)) if feedthrough else ""
+        for unknown in outs.findall("Unknown"):
+            unknown.set("dependencies", depends)
+            if depends:
+                unknown.set("dependenciesKind", " ".join("dependent" for _ in inputs))
+    ET.indent(root)
+    return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
+
+
+def _postprocess(fmu: Path, unit: Unit, units: dict[str, str]) -> None:
+    """Rewrite the FMU archive: annotated modelDescription, libpython-linked binary."""
+    tmp = fmu.with_name(fmu.name + ".tmp")
+    with tempfile.TemporaryDirectory() as work, zipfile.ZipFile(fmu) as src, zipfile.ZipFile(
+        tmp, "w", zipfile.ZIP_DEFLATED
+    ) as dst:
+        for info in src.infolist():
+            data = src.read(info.filename)
+            if info.filename == "modelDescription.xml":
+                data = annotate(data, units, feedthrough=unit.design)
+            elif info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
+                lib = _libpython()
+                if lib is not None:
+                    path = Path(work) / Path(info.filename).name
+                    path.write_bytes(data)
+                    exe = _patchelf()
+                    subprocess.run([exe, "--add-needed", lib.name, str(path)], check=True)
+                    subprocess.run([exe, "--set-rpath", str(lib.parent), str(path)], check=True)
+                    data = path.read_bytes()
+            dst.writestr(info, data)
+    tmp.replace(fmu)
+
+
+def _check_isolated(script: Path, unit: Unit) -> dict[str, str]:
+    """Import the staged slave in a clean interpreter without the project on its path: it must
+    not reach for the host's morphsim, scipy or cvxpy. Returns the slave's variable units."""
+    code = (
+        "import json, sys\n"
+        f"sys.path.insert(0, {str(script.parent)!r})\n"
+        f"import {unit.script} as m\n"
+        f"s = m.{unit.model}(instance_name='check', resources={str(script.parent)!r})\n"
+        "bad = sorted(k for k in sys.modules if k.split('.')[0] in ('morphsim', 'scipy', 'cvxpy'))\n"
+        "print(json.dumps({'bad': bad, 'units': s.units}))\n"
+    )
+    env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+    done = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True,
+                          env=env, cwd=script.parent)  # fmt: skip
+    if done.returncode != 0:
+        raise RuntimeError(f"{unit.model}: the staged slave does not import:\n{done.stderr}")
+    report = json.loads(done.stdout.strip().splitlines()[-1])
+    if report["bad"]:
+        raise RuntimeError(f"{unit.model}: the staged slave imports {report['bad']}")
+    return report["units"]
+
+
+def ensure_design(design_dir: Path) -> Path:
+    """The controller artefact in ``design_dir``, designing it first if it is missing."""
+    path = design_dir / "controller_design.npz"
+    if path.exists():
+        return path
+    print(f"build_fmus.py: no design artefact in {design_dir}; running the design (~2 min)")
+    from morphsim.aircraft.parameters import load_parameters
+    from morphsim.design.controllers import design_controllers, save_controller_design
+
+    design_dir.mkdir(parents=True, exist_ok=True)
+    save_controller_design(design_controllers(load_parameters()), design_dir)
+    return path
+
+
+def build_all(out: Path, design_dir: Path, force: bool = False,
+              only: tuple[str, ...] | None = None) -> list[dict]:  # fmt: skip
+    """Build (or keep) every FMU in ``out``; returns one record per FMU."""
+    from pythonfmu.builder import FmuBuilder
+
+    out.mkdir(parents=True, exist_ok=True)
+    units = [u for u in UNITS if only is None or u.key in only]
+    design_file = ensure_design(design_dir) if any(u.design for u in units) else None
+    records = []
+    for unit in units:
+        fmu = out / f"{unit.model}.fmu"
+        stamp = out / f".{unit.model}.fingerprint"
+        fingerprint = _fingerprint(unit, design_file)
+        if not force and fmu.exists() and stamp.exists() and stamp.read_text() == fingerprint:
+            records.append({"fmu": str(fmu), "status": "up to date"})
+            continue
+        with tempfile.TemporaryDirectory(prefix=f"morphsim_{unit.key}_") as where:
+            script = stage(unit, Path(where), design_file)
+            units_of = _check_isolated(script, unit)
+            project = [Path(where) / unit.package]
+            if unit.design:
+                project.append(Path(where) / "controller_design.npz")
+            built = FmuBuilder.build_FMU(
+                script, dest=Path(where) / "out", project_files=project,
+                canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+            )  # fmt: skip
+            _postprocess(Path(built), unit, units_of)
+            tmp = fmu.with_name(fmu.name + ".part")
+            shutil.copy2(built, tmp)
+            tmp.replace(fmu)
+        stamp.write_text(fingerprint)
+        records.append({"fmu": str(fmu), "status": "built"})
+    return records
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--out", type=Path, default=ROOT / "results" / "fmus",
+                        help="folder for the FMUs (default results/fmus)")  # fmt: skip
+    parser.add_argument("--design", type=Path, default=ROOT / "results" / "design",
+                        help="folder of controller_design.npz (designed when missing)")  # fmt: skip
+    parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    args = parser.parse_args(argv)
+    try:
+        records = build_all(args.out, args.design, args.force)
+    except Exception as exc:
+        print(f"build_fmus.py: {exc}", file=sys.stderr)
+        return 1
+    for r in records:
+        print(f"{r['status']:>10}  {r['fmu']}")
+    return 0
 
 
 if __name__ == "__main__":

@@ -311,6 +311,21 @@ class ControllerData:
         return float(v[0]), float(v[1]), float(v[2])
 
 
+def _copied(value):
+    """A copy safe against later in-place changes; cheap for the scalars and small arrays a
+    law's state is made of (a sample must stay far cheaper than the law itself)."""
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    if isinstance(value, (float, int, bool, str, tuple, type(None))):
+        return value
+    params = getattr(type(value), "__dataclass_params__", None)
+    if params is not None and params.frozen:
+        return value
+    import copy
+
+    return copy.deepcopy(value)
+
+
 @dataclass(frozen=True)
 class Scheduled:
     """The scheduled model and trim at one shape, plus the law's own matrices (``extra``)."""
@@ -388,6 +403,26 @@ class ControlLaw(ABC):
 
     def _reset_law(self) -> None:  # noqa: B027 (optional hook)
         """Reset subclass states."""
+
+    #: Attributes that are configuration or caches, not state (see :meth:`get_state`).
+    _NOT_STATE: ClassVar[frozenset[str]] = frozenset({"data", "_key", "_sched"})
+
+    def get_state(self) -> dict:
+        """A deep copy of everything :meth:`step` changes: integrators, surfaces, estimates.
+
+        With :meth:`set_state` it lets a host roll the law back (FMI getFMUstate/setFMUstate,
+        or evaluating a sample tentatively). The scheduled-matrix cache is left out; it is
+        recomputed on demand.
+        """
+        return {k: _copied(v) for k, v in vars(self).items() if k not in self._NOT_STATE}
+
+    def set_state(self, state: dict) -> None:
+        """Restore a :meth:`get_state` snapshot (the snapshot itself is not aliased)."""
+        unknown = set(state) - set(vars(self))
+        if unknown:
+            raise ValueError(f"state has entries {sorted(unknown)} this {self.name} law lacks")
+        for k, v in state.items():
+            setattr(self, k, _copied(v))
 
     @property
     def integrals(self) -> np.ndarray:

@@ -1,0 +1,264 @@
+"""Controller slaves: the four control laws of :mod:`morphsim.control.laws` as FMI 2.0
+co-simulation units, each reading the controller design artefact from its resources.
+
+Sampling. The law samples at the communication points that reach its next sample instant
+``t0 + k T`` (``T = sample_period_s``); a communication step longer than T is rejected
+(fmi2Discard), since samples would be lost. A sample's commands are outputs at the same
+communication point, computed from the inputs set there (direct feedthrough, as the in-process
+closed loop does), so a Gauss-Seidel master that sets the measurements before reading the
+commands reproduces :func:`morphsim.control.closed_loop.run_closed_loop`. The sample is
+evaluated when an output is read (again if an input changes before doStep, from the law state
+before the sample) and committed by doStep; between samples the outputs hold.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.control import laws
+from morphsim.fmu_common import FmuInputError, MorphsimSlave
+
+DEG = math.pi / 180.0
+ARTEFACT = "controller_design.npz"
+MEASUREMENTS = (
+    ("V_mps", "m/s", "True airspeed V", 1.0),
+    ("alpha_deg", "deg", "Angle of attack alpha", DEG),
+    ("q_degps", "deg/s", "Pitch rate q", DEG),
+    ("theta_deg", "deg", "Pitch angle theta", DEG),
+    ("h_m", "m", "Altitude h", 1.0),
+)
+#: law -> its tuning parameters (name, start, unit, description, low, high).
+TUNING = {
+    "aismc": (
+        ("mu", laws.PAPER_AISMC.mu, "1", "Switching gain mu, eq. (52)", 0.0, 1e6),
+        ("delta", laws.PAPER_AISMC.delta, "1/s", "Reaching gain delta, eq. (52)", 0.0, 1e6),
+        ("eta", laws.PAPER_AISMC.eta, "1", "Adaptation gain eta, eq. (54)", 0.0, 1e6),
+        ("epsilon", laws.PAPER_AISMC.epsilon, "1", "Adaptation gain epsilon, eq. (55)", 0.0, 1e6),
+    ),
+    "ismc": (
+        ("mu", laws.PAPER_AISMC.mu, "1", "Switching gain mu, eq. (52)", 0.0, 1e6),
+        ("delta", laws.PAPER_AISMC.delta, "1/s", "Reaching gain delta, eq. (52)", 0.0, 1e6),
+    ),
+    "smc": (
+        ("k2", 20.0, "1/s", "Linear reaching gain k2", 1e-9, 1e6),
+        ("phi", 0.01, "1", "Boundary-layer width phi", 1e-9, 1e6),
+    ),
+    "hinf": (),
+}
+
+
+class ControllerSlave(MorphsimSlave):
+    """A control law of the morphing aircraft, sampled; subclasses set ``law``."""
+
+    law: str = "hinf"
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.description = (
+            f"{laws_name(self.law)} controller of the morphing aircraft (design artefact in "
+            "resources); direct feedthrough from the measurements to the commands"
+        )
+        self._data = self._load_design(self.resources)
+        d = self._data
+        self._law: laws.ControlLaw | None = None
+        self._pre_sample: dict | None = None
+        self._pending: tuple | None = None
+        self.time_s = 0.0
+        self._next_sample = 0.0
+
+        def invalidate():
+            self._law = None
+
+        par = self.real
+        par("sample_period_s", "parameter", 0.002, "s", "Controller sample period T", 1e-5, 1.0,
+            on_set=invalidate)  # fmt: skip
+        lo_e, hi_e = (v / DEG for v in d.elevator_limits_rad)
+        par("elevator_min_deg", "parameter", lo_e, "deg", "Lower elevator limit", -90.0, 0.0,
+            on_set=invalidate)  # fmt: skip
+        par("elevator_max_deg", "parameter", hi_e, "deg", "Upper elevator limit", 0.0, 90.0,
+            on_set=invalidate)  # fmt: skip
+        lo_t, hi_t = d.throttle_limits_pct
+        par("throttle_min_pct", "parameter", lo_t, "%", "Lower throttle limit", 0.0, 100.0,
+            on_set=invalidate)  # fmt: skip
+        par("throttle_max_pct", "parameter", hi_t, "%", "Upper throttle limit", 0.0, 100.0,
+            on_set=invalidate)  # fmt: skip
+        if self.law in ("aismc", "ismc"):
+            for i in range(2):
+                for j in range(2):
+                    par(f"F{i + 1}{j + 1}", "parameter", float(d.F[i, j]), "1",
+                        f"Sliding-surface weight F[{i + 1},{j + 1}] (full rank)", -1e6, 1e6,
+                        on_set=invalidate)  # fmt: skip
+        for name, start, unit, text, low, high in TUNING[self.law]:
+            par(name, "parameter", start, unit, text, low, high, on_set=invalidate)
+
+        alpha0, elevator0, throttle0 = d.trim(0.0, 0.8)
+        starts = {"V_mps": d.V0_mps, "alpha_deg": alpha0 / DEG, "q_degps": 0.0,
+                  "theta_deg": alpha0 / DEG, "h_m": d.h0_m}  # fmt: skip
+        for name, unit, text, _ in MEASUREMENTS:
+            self.real(name, "input", starts[name], unit, f"Measured {text}")
+        self.real("sweep_ratio", "input", 0.0, "1", "Current sweep ratio lambda", 0.0, 1.0)
+        self.real("span_ratio", "input", 0.8, "1", "Current span ratio xi", 0.0, 0.8)
+        self.real("V_ref_mps", "input", d.V0_mps, "m/s", "Commanded airspeed", 1.0, 1e3)
+        self.real("h_ref_m", "input", d.h0_m, "m", "Commanded altitude", -1e3, 3e4)
+
+        self._held = {"elevator_deg": elevator0 / DEG, "throttle_pct": throttle0, "s_norm": 0.0,
+                      "A_hat": 0.0, "w_hat": 0.0}  # fmt: skip
+        for name, unit, text in (
+            ("elevator_deg", "deg", "Elevator command (saturated)"),
+            ("throttle_pct", "%", "Throttle command (saturated)"),
+            ("s_norm", "1", "Norm of the sliding variable s (sigma for SMC; 0 for H-infinity)"),
+            ("A_hat", "1", "Adaptive estimate A_hat, eq. (54) (AISMC; else 0)"),
+            ("w_hat", "1", "Adaptive estimate w_hat, eq. (55) (AISMC; else 0)"),
+        ):
+            self.real(name, "output", None, unit, text, getter=lambda n=name: self._output(n))
+
+    # Design and law ----------------------------------------------------------------------------
+    @staticmethod
+    def _load_design(resources) -> laws.ControllerData:
+        path = Path(resources or ".") / ARTEFACT
+        if not path.is_file():
+            raise FileNotFoundError(
+                f"design resource {path} is missing; rebuild the FMU with build_fmus.py"
+            )
+        try:
+            return laws.ControllerData.from_controller_artefact(path)
+        except Exception as exc:
+            raise ValueError(f"design resource {path} is corrupt or incompatible: {exc}") from exc
+
+    def _build_law(self) -> laws.ControlLaw:
+        v = self.values
+        if v["elevator_min_deg"] >= v["elevator_max_deg"]:
+            raise FmuInputError(
+                f"elevator_min_deg = {v['elevator_min_deg']!r} must be below elevator_max_deg "
+                f"= {v['elevator_max_deg']!r}"
+            )
+        if v["throttle_min_pct"] >= v["throttle_max_pct"]:
+            raise FmuInputError(
+                f"throttle_min_pct = {v['throttle_min_pct']!r} must be below throttle_max_pct "
+                f"= {v['throttle_max_pct']!r}"
+            )
+        changes = {
+            "elevator_limits_rad": (v["elevator_min_deg"] * DEG, v["elevator_max_deg"] * DEG),
+            "throttle_limits_pct": (v["throttle_min_pct"], v["throttle_max_pct"]),
+        }
+        if self.law in ("aismc", "ismc"):
+            F = np.array([[v["F11"], v["F12"]], [v["F21"], v["F22"]]])
+            if abs(np.linalg.det(F)) < 1e-12 * max(1.0, np.abs(F).max() ** 2):
+                raise FmuInputError(f"F = {F.tolist()} must be nonsingular")
+            changes["F"] = F
+        data = replace(self._data, **changes)
+        if self.law == "aismc":
+            gains = laws.AISMCGains(v["mu"], v["delta"], v["eta"], v["epsilon"])
+            return laws.AISMCLaw(data, gains)
+        if self.law == "ismc":
+            return laws.ISMCLaw(data, v["mu"], v["delta"])
+        if self.law == "smc":
+            return laws.SMCLaw(data, k2=v["k2"], phi=v["phi"])
+        return laws.HInfLaw(data)
+
+    @property
+    def control_law(self) -> laws.ControlLaw:
+        if self._law is None:
+            self._law = self._build_law()
+            self._pre_sample = self._pending = None
+        return self._law
+
+    # Sampling ----------------------------------------------------------------------------------
+    def _due(self) -> bool:
+        return self.time_s >= self._next_sample - 1e-9 * self.values["sample_period_s"]
+
+    def _inputs(self) -> tuple:
+        v = self.values
+        return tuple(v[n] for n, *_ in MEASUREMENTS) + (
+            v["sweep_ratio"], v["span_ratio"], v["V_ref_mps"], v["h_ref_m"])  # fmt: skip
+
+    def _evaluate(self) -> dict:
+        """The sample at the current time from the current inputs (cached until they change)."""
+        inputs = self._inputs()
+        if self._pending is not None and self._pending[0] == inputs:
+            return self._pending[1]
+        law = self.control_law
+        if self._pre_sample is None:
+            self._pre_sample = law.get_state()
+        else:
+            law.set_state(self._pre_sample)
+        y = [inputs[i] * MEASUREMENTS[i][3] for i in range(5)]
+        de, dT, diag = law.step(self.time_s, self.values["sample_period_s"], y, inputs[5],
+                                inputs[6], inputs[7], inputs[8])  # fmt: skip
+        s = diag.get("s_norm", diag.get("sigma_norm", 0.0))
+        out = {"elevator_deg": de / DEG, "throttle_pct": dT, "s_norm": float(s),
+               "A_hat": float(diag.get("A_hat", 0.0)), "w_hat": float(diag.get("w_hat", 0.0))}  # fmt: skip
+        self._pending = (inputs, out)
+        return out
+
+    def _output(self, name: str) -> float:
+        if self._due():
+            try:
+                return self._evaluate()[name]
+            except Exception as exc:
+                self.fail(exc, f"sample at t = {self.time_s:g} s failed")
+                raise
+        return self._held[name]
+
+    # FMI ---------------------------------------------------------------------------------------
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self.time_s = self._next_sample = float(start_time)
+
+    def exit_initialization_mode(self):
+        try:
+            self.control_law  # noqa: B018 (builds and checks the law now)
+        except Exception as exc:
+            self.fail(exc, "parameters rejected")
+            raise
+
+    def do_step(self, current_time, step_size):
+        T = self.values["sample_period_s"]
+        if step_size > T * (1.0 + 1e-9):
+            self.log(
+                f"{self.instance_name}: communication step {step_size!r} s exceeds the sample "
+                f"period sample_period_s = {T!r} s; samples would be lost",
+                laws_status_discard(),
+            )
+            return False
+        try:
+            if self._due():
+                self._held = dict(self._evaluate())
+                self._pending = self._pre_sample = None
+                while self._next_sample <= self.time_s + 1e-9 * T:
+                    self._next_sample += T
+        except Exception as exc:
+            self.fail(exc, f"sample at t = {current_time:g} s failed")
+            return False
+        self.time_s = float(current_time) + float(step_size)
+        return True
+
+    # FMU state: the law's integrators, surface and adaptive estimates besides the variables ----
+    def whole_state(self) -> dict:
+        law = self.control_law
+        state = law.get_state() if self._pre_sample is None else self._pre_sample
+        # Configuration (gains dataclass, flags) comes back from the parameters on restore.
+        state = {k: v for k, v in state.items()
+                 if v is None or isinstance(v, (np.ndarray, float, int, bool))}  # fmt: skip
+        return {**super().whole_state(), "law": state, "held": dict(self._held),
+                "t": self.time_s, "next_sample": self._next_sample}  # fmt: skip
+
+    def restore_state(self, state: dict) -> None:
+        super().restore_state(state)
+        self._law = None
+        self.control_law.set_state(state["law"])
+        self._held = dict(state["held"])
+        self.time_s, self._next_sample = float(state["t"]), float(state["next_sample"])
+
+
+def laws_name(law: str) -> str:
+    return {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFR-H-infinity"}[law]
+
+
+def laws_status_discard():
+    from pythonfmu.enums import Fmi2Status
+
+    return Fmi2Status.discard

@@ -1,0 +1,89 @@
+"""MorphingSchedule: the straight-line morphing manoeuvre of
+:class:`morphsim.control.schedule.MorphingSchedule` as an FMI 2.0 co-simulation slave.
+
+Its outputs are the shape and its first two time derivatives at the current communication
+point; they depend on time only. The default is the paper's manoeuvre, (0, 0.8) -> (1, 0) over
+10 s from t = 10 s, with the C^2 quintic profile.
+"""
+
+from __future__ import annotations
+
+from pythonfmu import Fmi2Causality, Fmi2Variability, String
+
+from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
+from morphsim.control.schedule import PROFILES, MorphingSchedule
+from morphsim.fmu_common import FmuInputError, MorphsimSlave
+
+
+class MorphingScheduleSlave(MorphsimSlave):
+    """A smooth transition between two wing shapes."""
+
+    description = "Straight-line morphing between two shapes (lambda, xi); quintic (C2) default"
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self._schedule: MorphingSchedule | None = None
+        self.time_s = 0.0
+        self.profile = "quintic"
+
+        def invalidate():
+            self._schedule = None
+
+        par = self.real
+        par("start_time_s", "parameter", 10.0, "s", "Time the morphing begins", -1e9, 1e9,
+            on_set=invalidate)  # fmt: skip
+        par("duration_s", "parameter", 10.0, "s", "Duration of the morphing", 1e-3, 1e6,
+            on_set=invalidate)  # fmt: skip
+        for which, shape in (("from", (0.0, 0.8)), ("to", (1.0, 0.0))):
+            par(f"{which}_sweep_ratio", "parameter", shape[0], "1",
+                f"Sweep ratio lambda {which}", *SWEEP_RATIO_RANGE, on_set=invalidate)  # fmt: skip
+            par(f"{which}_span_ratio", "parameter", shape[1], "1",
+                f"Span ratio xi {which}", *SPAN_RATIO_RANGE, on_set=invalidate)  # fmt: skip
+
+        def set_profile(value):
+            if value not in PROFILES:
+                raise FmuInputError(f"profile = {value!r} is not one of {', '.join(PROFILES)}")
+            self.profile = value
+            invalidate()
+
+        self.register_variable(String(
+            "profile", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
+            description=f"Progress profile: {', '.join(PROFILES)} (C2, C1, C0)",
+            getter=lambda: self.profile, setter=set_profile,
+        ))  # fmt: skip
+        self.units["profile"] = ""
+
+        for name, unit, text, attr in (
+            ("sweep_ratio", "1", "Sweep ratio lambda", "sweep_ratio"),
+            ("sweep_rate_per_s", "1/s", "dlambda/dt", "sweep_rate"),
+            ("sweep_accel_per_s2", "1/s2", "d2lambda/dt2", "sweep_accel"),
+            ("span_ratio", "1", "Span ratio xi", "span_ratio"),
+            ("span_rate_per_s", "1/s", "dxi/dt", "span_rate"),
+            ("span_accel_per_s2", "1/s2", "d2xi/dt2", "span_accel"),
+        ):
+            self.real(name, "output", None, unit, text,
+                      getter=lambda a=attr: getattr(self.schedule(self.time_s), a))  # fmt: skip
+
+    @property
+    def schedule(self) -> MorphingSchedule:
+        if self._schedule is None:
+            v = self.values
+            self._schedule = MorphingSchedule(
+                v["start_time_s"], v["duration_s"], (v["from_sweep_ratio"], v["from_span_ratio"]),
+                (v["to_sweep_ratio"], v["to_span_ratio"]), self.profile,
+            )  # fmt: skip
+        return self._schedule
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self.time_s = float(start_time)
+
+    def do_step(self, current_time, step_size):
+        self.time_s = float(current_time) + float(step_size)
+        return True
+
+    def whole_state(self) -> dict:
+        return {**super().whole_state(), "t": self.time_s, "profile": self.profile}
+
+    def restore_state(self, state: dict) -> None:
+        super().restore_state(state)
+        self.time_s, self.profile, self._schedule = float(state["t"]), state["profile"], None
