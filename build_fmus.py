@@ -123,7 +123,12 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
     script = where / f"{unit.script}.py"
     script.write_text(
         f'"""FMU {unit.model}: see {module}."""\n\n'
-        f"from {module} import {unit.base}\n\n\n"
+        f"from {module} import {unit.base}\n\n"
+        "# pythonfmu 0.7's native fmi2Instantiate (findClass) runs this file again in this\n"
+        "# module's globals and then releases a *borrowed* reference to them. Each run adds the\n"
+        "# reference it will take away; otherwise the globals are freed after the first\n"
+        "# instance and a second instance of this FMU in the process fails or crashes.\n"
+        'globals().setdefault("_pythonfmu_refs", []).append(globals())\n\n\n'
         f"class {unit.model}({unit.base}):\n"
         f"    {unit.body}\n"
     )
@@ -148,7 +153,7 @@ def _libpython() -> Path | None:
     """The shared libpython of this interpreter, if it has one."""
     name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
     libdir = sysconfig.get_config_var("LIBDIR")
-    if not name or not libdir or not name.endswith((".so", ".so.1.0")) and ".so" not in name:
+    if not name or not libdir or (not name.endswith((".so", ".so.1.0")) and ".so" not in name):
         return None
     path = Path(libdir) / name
     return path if path.exists() else None
@@ -213,9 +218,11 @@ def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
 def _postprocess(fmu: Path, unit: Unit, units: dict[str, str]) -> None:
     """Rewrite the FMU archive: annotated modelDescription, libpython-linked binary."""
     tmp = fmu.with_name(fmu.name + ".tmp")
-    with tempfile.TemporaryDirectory() as work, zipfile.ZipFile(fmu) as src, zipfile.ZipFile(
-        tmp, "w", zipfile.ZIP_DEFLATED
-    ) as dst:
+    with (
+        tempfile.TemporaryDirectory() as work,
+        zipfile.ZipFile(fmu) as src,
+        zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst,
+    ):
         for info in src.infolist():
             data = src.read(info.filename)
             if info.filename == "modelDescription.xml":
@@ -241,7 +248,8 @@ def _check_isolated(script: Path, unit: Unit) -> dict[str, str]:
         f"sys.path.insert(0, {str(script.parent)!r})\n"
         f"import {unit.script} as m\n"
         f"s = m.{unit.model}(instance_name='check', resources={str(script.parent)!r})\n"
-        "bad = sorted(k for k in sys.modules if k.split('.')[0] in ('morphsim', 'scipy', 'cvxpy'))\n"
+        "top = {k.split('.')[0] for k in sys.modules}\n"
+        "bad = sorted(top & {'morphsim', 'scipy', 'cvxpy'})\n"
         "print(json.dumps({'bad': bad, 'units': s.units}))\n"
     )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
@@ -253,6 +261,17 @@ def _check_isolated(script: Path, unit: Unit) -> dict[str, str]:
     if report["bad"]:
         raise RuntimeError(f"{unit.model}: the staged slave imports {report['bad']}")
     return report["units"]
+
+
+def _forget(unit: Unit, where: str) -> None:
+    """Undo what pythonfmu's builder leaves in this process: the staged modules (imported from
+    a folder about to be deleted) and that folder on sys.path. Otherwise an FMU loaded later in
+    the same process would find the stale build-time modules instead of its own."""
+    for name in list(sys.modules):
+        if name == unit.script or name.split(".")[0] == unit.package:
+            del sys.modules[name]
+    while where in sys.path:
+        sys.path.remove(where)
 
 
 def ensure_design(design_dir: Path) -> Path:
@@ -291,10 +310,13 @@ def build_all(out: Path, design_dir: Path, force: bool = False,
             project = [Path(where) / unit.package]
             if unit.design:
                 project.append(Path(where) / "controller_design.npz")
-            built = FmuBuilder.build_FMU(
-                script, dest=Path(where) / "out", project_files=project,
-                canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-            )  # fmt: skip
+            try:
+                built = FmuBuilder.build_FMU(
+                    script, dest=Path(where) / "out", project_files=project,
+                    canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+                )  # fmt: skip
+            finally:
+                _forget(unit, where)
             _postprocess(Path(built), unit, units_of)
             tmp = fmu.with_name(fmu.name + ".part")
             shutil.copy2(built, tmp)

@@ -57,10 +57,17 @@ def decode_state(value):
 
 
 class MorphsimSlave(Fmi2Slave):
-    """Base adapter: registers checked real variables and turns exceptions into FMI errors.
+    """Base adapter: registers checked real variables and turns failures into FMI statuses.
 
     Subclasses keep their values in ``self.values`` (name -> float); :meth:`real` registers one
     with its unit and description, which ``build_fmus.py`` writes into the modelDescription.
+
+    No exception may reach pythonfmu: its native wrapper destroys the Python instance on any
+    exception (later calls then crash the host). So a bad value set on an input or parameter
+    is logged at fmi2Error naming the variable and its valid range, is *not* applied (the
+    variable keeps its last valid value), and every doStep returns fmi2Discard until a valid
+    value is set. A failure while computing an output is logged the same way; the output keeps
+    its last valid value (never NaN) and doStep returns fmi2Discard.
     """
 
     def __init__(self, **kwargs) -> None:
@@ -69,6 +76,9 @@ class MorphsimSlave(Fmi2Slave):
         self.units: dict[str, str] = {}
         self.values: dict[str, float] = {}
         self.limits: dict[str, tuple[float, float]] = {}
+        self.rejected: dict[str, str] = {}  # variable -> why its last value was refused
+        self.failure: str | None = None  # a computation that failed, until the next success
+        self._last_output: dict[str, float] = {}
 
     # Variables ---------------------------------------------------------------------------------
     def real(self, name: str, causality: str, start: float | None, unit: str, description: str,
@@ -89,9 +99,20 @@ class MorphsimSlave(Fmi2Slave):
 
         def set_value(value, name=name):
             lo, hi = self.limits[name]
-            self.values[name] = checked(name, value, lo, hi)
+            try:
+                self.values[name] = checked(name, value, lo, hi)
+            except FmuInputError as exc:
+                self.reject(name, str(exc))
+                return
+            self.rejected.pop(name, None)
             if on_set is not None:
                 on_set()
+
+        if causality == "output":
+            compute = getter
+
+            def getter(name=name):
+                return self.output(name, compute)
 
         self.register_variable(
             Real(
@@ -105,14 +126,48 @@ class MorphsimSlave(Fmi2Slave):
             )
         )
 
+    def reject(self, name: str, why: str) -> None:
+        """Refuse a value set on ``name``: log it at fmi2Error; doStep discards until fixed."""
+        self.rejected[name] = why
+        self.log(f"{self.instance_name}: rejected {why}; {name} keeps its last valid value",
+                 Fmi2Status.error)  # fmt: skip
+
+    def output(self, name: str, compute: Callable[[], float]) -> float:
+        """``compute()``, or the last valid value with the failure logged (never NaN)."""
+        try:
+            value = float(compute())
+            if not math.isfinite(value):
+                raise ValueError(f"output {name} = {value!r} is not finite")
+        except Exception as exc:
+            self.fail(exc, f"output {name}")
+            return self._last_output.get(name, 0.0)
+        self._last_output[name] = value
+        return value
+
+    def blocked(self) -> str | None:
+        """Why the next doStep must be discarded (a refused value or a failure), or None."""
+        if self.rejected:
+            return "; ".join(f"rejected {why}" for why in self.rejected.values())
+        return self.failure
+
     # Errors ------------------------------------------------------------------------------------
     def fail(self, exc: BaseException, what: str) -> None:
-        """Log ``exc`` as an FMI error naming ``what``; the caller then raises or returns False."""
+        """Log ``exc`` at fmi2Error naming ``what`` and block doStep until a step succeeds."""
         if isinstance(exc, (FmuInputError, ValueError)):
-            message = f"{self.instance_name}: {what}: {exc}"
+            message = f"{what}: {exc}"
         else:
-            message = f"{self.instance_name}: {what}: {traceback.format_exc(limit=3)}"
-        self.log(message, Fmi2Status.error)
+            message = f"{what}: {traceback.format_exc(limit=3)}"
+        self.failure = message
+        self.log(f"{self.instance_name}: {message}", Fmi2Status.error)
+
+    def discard(self, current_time: float) -> bool:
+        """Log why doStep at ``current_time`` is refused (fmi2Discard); True if it is."""
+        why = self.blocked()
+        if why is None:
+            return False
+        self.log(f"{self.instance_name}: doStep at t = {current_time:g} s discarded: {why}",
+                 Fmi2Status.discard)  # fmt: skip
+        return True
 
     # State -------------------------------------------------------------------------------------
     def whole_state(self) -> dict:

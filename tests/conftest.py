@@ -25,3 +25,37 @@ def _isolated_cache(tmp_path_factory):
         os.environ.pop("MORPHSIM_CACHE_DIR", None)
     else:
         os.environ["MORPHSIM_CACHE_DIR"] = previous
+
+
+@pytest.fixture(scope="session")
+def design_dir(params, tmp_path_factory):
+    """A controller artefact from a coarse 11 x 9 LPV grid (~20 s; the default is 41 x 33)."""
+    from morphsim.design.controllers import (
+        ControllerConfig,
+        design_controllers,
+        save_controller_design,
+    )
+    from morphsim.design.model import DesignConfig
+
+    design = design_controllers(
+        params, DesignConfig(n_sweep=11, n_span=9, n_random=0), ControllerConfig()
+    )
+    out = tmp_path_factory.mktemp("design")
+    save_controller_design(design, out)
+    return design, out
+
+
+@pytest.fixture(scope="session")
+def fmu_dir(design_dir, tmp_path_factory):
+    """The six FMUs, built once per session by build_fmus.py from the coarse design."""
+    import importlib.util
+    from pathlib import Path
+
+    path = Path(__file__).resolve().parents[1] / "build_fmus.py"
+    spec = importlib.util.spec_from_file_location("build_fmus", path)
+    build_fmus = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build_fmus)
+    out = tmp_path_factory.mktemp("fmus")
+    records = build_fmus.build_all(out, design_dir[1])
+    assert [r["status"] for r in records] == ["built"] * 6
+    return out

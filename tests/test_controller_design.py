@@ -11,19 +11,11 @@ from morphsim.cli import LAWS, make_law
 from morphsim.control.closed_loop import run_closed_loop
 from morphsim.control.laws import ControllerData
 from morphsim.control.schedule import MorphingSchedule
-from morphsim.design.controllers import ControllerConfig, design_controllers, save_controller_design
-from morphsim.design.model import DesignConfig
 
 
 @pytest.fixture(scope="module")
-def artefact(params, tmp_path_factory):
-    # A coarse LPV grid keeps the LMI solves to ~20 s; the default is 41 x 33.
-    design = design_controllers(
-        params, DesignConfig(n_sweep=11, n_span=9, n_random=0), ControllerConfig()
-    )
-    out = tmp_path_factory.mktemp("design")
-    save_controller_design(design, out)
-    return design, out
+def artefact(design_dir):
+    return design_dir
 
 
 def test_design_summary_and_artefact(artefact):

@@ -132,8 +132,8 @@ class MorphingAircraftSlave(MorphsimSlave):
             if self._held is None:
                 pt = self._point
                 v = self.values
-                self._held = (pt.elevator_rad, pt.throttle_pct,
-                              MorphingState(v["initial_sweep_ratio"], v["initial_span_ratio"]))  # fmt: skip
+                shape = MorphingState(v["initial_sweep_ratio"], v["initial_span_ratio"])
+                self._held = (pt.elevator_rad, pt.throttle_pct, shape)
             self._derived = self.stepper.derived_outputs(*self._held)
         return self._derived
 
@@ -148,14 +148,15 @@ class MorphingAircraftSlave(MorphsimSlave):
             self.stepper.time_s = self.time_s
         except Exception as exc:
             self.fail(exc, "no initial trim for these parameters")
-            raise
 
     def do_step(self, current_time, step_size):
+        if self.discard(current_time):
+            return False
         try:
             held = self._inputs()
             self.stepper.advance(step_size, *held)
         except Exception as exc:
-            self.fail(exc, f"doStep at t = {current_time:g} s rejected")
+            self.fail(exc, f"doStep at t = {current_time:g} s failed")
             return False
         self._held = held
         self._derived = None

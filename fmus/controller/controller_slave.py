@@ -18,6 +18,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from pythonfmu.enums import Fmi2Status
 
 from morphsim.control import laws
 from morphsim.fmu_common import FmuInputError, MorphsimSlave
@@ -173,8 +174,8 @@ class ControllerSlave(MorphsimSlave):
 
     def _inputs(self) -> tuple:
         v = self.values
-        return tuple(v[n] for n, *_ in MEASUREMENTS) + (
-            v["sweep_ratio"], v["span_ratio"], v["V_ref_mps"], v["h_ref_m"])  # fmt: skip
+        names = (*(m[0] for m in MEASUREMENTS), "sweep_ratio", "span_ratio", "V_ref_mps", "h_ref_m")
+        return tuple(v[n] for n in names)
 
     def _evaluate(self) -> dict:
         """The sample at the current time from the current inputs (cached until they change)."""
@@ -190,19 +191,18 @@ class ControllerSlave(MorphsimSlave):
         de, dT, diag = law.step(self.time_s, self.values["sample_period_s"], y, inputs[5],
                                 inputs[6], inputs[7], inputs[8])  # fmt: skip
         s = diag.get("s_norm", diag.get("sigma_norm", 0.0))
-        out = {"elevator_deg": de / DEG, "throttle_pct": dT, "s_norm": float(s),
-               "A_hat": float(diag.get("A_hat", 0.0)), "w_hat": float(diag.get("w_hat", 0.0))}  # fmt: skip
+        out = {
+            "elevator_deg": de / DEG,
+            "throttle_pct": dT,
+            "s_norm": float(s),
+            "A_hat": float(diag.get("A_hat", 0.0)),
+            "w_hat": float(diag.get("w_hat", 0.0)),
+        }
         self._pending = (inputs, out)
         return out
 
     def _output(self, name: str) -> float:
-        if self._due():
-            try:
-                return self._evaluate()[name]
-            except Exception as exc:
-                self.fail(exc, f"sample at t = {self.time_s:g} s failed")
-                raise
-        return self._held[name]
+        return self._evaluate()[name] if self._due() else self._held[name]
 
     # FMI ---------------------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time, tolerance):
@@ -213,15 +213,16 @@ class ControllerSlave(MorphsimSlave):
             self.control_law  # noqa: B018 (builds and checks the law now)
         except Exception as exc:
             self.fail(exc, "parameters rejected")
-            raise
 
     def do_step(self, current_time, step_size):
+        if self.discard(current_time):
+            return False
         T = self.values["sample_period_s"]
         if step_size > T * (1.0 + 1e-9):
             self.log(
                 f"{self.instance_name}: communication step {step_size!r} s exceeds the sample "
                 f"period sample_period_s = {T!r} s; samples would be lost",
-                laws_status_discard(),
+                Fmi2Status.discard,
             )
             return False
         try:
@@ -256,9 +257,3 @@ class ControllerSlave(MorphsimSlave):
 
 def laws_name(law: str) -> str:
     return {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFR-H-infinity"}[law]
-
-
-def laws_status_discard():
-    from pythonfmu.enums import Fmi2Status
-
-    return Fmi2Status.discard

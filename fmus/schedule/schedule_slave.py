@@ -12,7 +12,7 @@ from pythonfmu import Fmi2Causality, Fmi2Variability, String
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
 from morphsim.control.schedule import PROFILES, MorphingSchedule
-from morphsim.fmu_common import FmuInputError, MorphsimSlave
+from morphsim.fmu_common import MorphsimSlave
 
 
 class MorphingScheduleSlave(MorphsimSlave):
@@ -42,7 +42,9 @@ class MorphingScheduleSlave(MorphsimSlave):
 
         def set_profile(value):
             if value not in PROFILES:
-                raise FmuInputError(f"profile = {value!r} is not one of {', '.join(PROFILES)}")
+                self.reject("profile", f"profile = {value!r} is not one of {', '.join(PROFILES)}")
+                return
+            self.rejected.pop("profile", None)
             self.profile = value
             invalidate()
 
@@ -77,7 +79,15 @@ class MorphingScheduleSlave(MorphsimSlave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.time_s = float(start_time)
 
+    def exit_initialization_mode(self):
+        try:
+            self.schedule  # noqa: B018 (checks the parameters together now)
+        except Exception as exc:
+            self.fail(exc, "parameters rejected")
+
     def do_step(self, current_time, step_size):
+        if self.discard(current_time):
+            return False
         self.time_s = float(current_time) + float(step_size)
         return True
 
