@@ -20,7 +20,9 @@ artefact ``controller_design.npz``. After pythonfmu has written an FMU, the buil
   ``modelDescription.xml`` (pythonfmu writes neither): aircraft and schedule outputs depend on no
   input, controller commands depend on every input (direct feedthrough);
 * adds ``libpython`` as a needed library (with an rpath to it) to the binary, which pythonfmu
-  leaves unlinked, so that a native FMI host that does not embed Python can load it;
+  leaves unlinked, and a small shim (``fmus/native/pyglobal.c``, compiled with gcc) that
+  promotes libpython to the global symbol scope, so that a native FMI host that does not embed
+  Python can load the FMU with plain ``dlopen(RTLD_LOCAL)``;
 * declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate`` true: the adapters save their
   whole internal state (integrators, surfaces, adaptive estimates), not just the variables.
 
@@ -101,6 +103,37 @@ UNITS = (
 
 _IMPORT = re.compile(r"\bmorphsim\b")
 
+#: The slave script pythonfmu loads. pythonfmu 0.7's native fmi2Instantiate (findClass) runs it
+#: again at every instantiation, in the module's globals with separate locals, then reads the
+#: class from the module.
+SCRIPT = '''"""FMU {model}: see {module}."""
+
+import sys as _sys
+
+# findClass releases a *borrowed* reference to these globals after each run: each run adds the
+# reference it takes away, or the globals are freed after the first instance and a second
+# instance of this FMU in the process fails or crashes.
+globals().setdefault("_pythonfmu_refs", []).append(globals())
+
+# Loaded again from another folder in the same process (hosts unpack FMUs into fresh temporary
+# folders and delete them), the modules cached by the first load point to a folder that may be
+# gone: reload the bundled package from the folder being instantiated, which pythonfmu has just
+# put first on sys.path.
+_cached = _sys.modules.get("{package}")
+if _cached is not None and not str(_cached.__file__).startswith(_sys.path[0]):
+    for _name in [n for n in _sys.modules if n.split(".")[0] == "{package}"]:
+        del _sys.modules[_name]
+
+from {module} import {base}  # noqa: E402
+
+
+class {model}({base}):
+    {body}
+
+
+globals()["{model}"] = {model}  # the class findClass reads, from this run
+'''
+
 
 def _rewrite(text: str, package: str) -> str:
     return _IMPORT.sub(package, text)
@@ -121,17 +154,8 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
     (pkg / adapter).write_text(_rewrite((FMUS / unit.adapter).read_text(), unit.package))
     module = f"{unit.package}.{adapter[:-3]}"
     script = where / f"{unit.script}.py"
-    script.write_text(
-        f'"""FMU {unit.model}: see {module}."""\n\n'
-        f"from {module} import {unit.base}\n\n"
-        "# pythonfmu 0.7's native fmi2Instantiate (findClass) runs this file again in this\n"
-        "# module's globals and then releases a *borrowed* reference to them. Each run adds the\n"
-        "# reference it will take away; otherwise the globals are freed after the first\n"
-        "# instance and a second instance of this FMU in the process fails or crashes.\n"
-        'globals().setdefault("_pythonfmu_refs", []).append(globals())\n\n\n'
-        f"class {unit.model}({unit.base}):\n"
-        f"    {unit.body}\n"
-    )
+    script.write_text(SCRIPT.format(model=unit.model, module=module, base=unit.base,
+                                    package=unit.package, body=unit.body))  # fmt: skip
     if unit.design:
         shutil.copy2(design_file, where / "controller_design.npz")
     return script
@@ -140,6 +164,7 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
 def _fingerprint(unit: Unit, design_file: Path | None) -> str:
     h = hashlib.sha256()
     files = [SRC / r for r in CORE_MODULES] + [FMUS / "common.py", FMUS / unit.adapter,
+                                               FMUS / "native" / "pyglobal.c",
                                                Path(__file__)]  # fmt: skip
     if unit.design:
         files.append(design_file)
@@ -215,9 +240,27 @@ def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
+PYGLOBAL = "libmorphsim_pyglobal.so"
+
+
+def _pyglobal(lib: Path, where: Path) -> Path | None:
+    """Compile fmus/native/pyglobal.c for this libpython, or None (with a note) without gcc."""
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        print("build_fmus.py: no C compiler; the FMUs load in Python hosts, and in native hosts "
+              "only if they preload libpython with RTLD_GLOBAL", file=sys.stderr)  # fmt: skip
+        return None
+    out = where / PYGLOBAL
+    subprocess.run([gcc, "-shared", "-fPIC", "-O2", f'-DMORPHSIM_LIBPYTHON="{lib.name}"',
+                    "-o", str(out), str(FMUS / "native" / "pyglobal.c"), "-ldl"],
+                   check=True)  # fmt: skip
+    return out
+
+
 def _postprocess(fmu: Path, unit: Unit, units: dict[str, str]) -> None:
     """Rewrite the FMU archive: annotated modelDescription, libpython-linked binary."""
     tmp = fmu.with_name(fmu.name + ".tmp")
+    lib = _libpython()
     with (
         tempfile.TemporaryDirectory() as work,
         zipfile.ZipFile(fmu) as src,
@@ -228,14 +271,20 @@ def _postprocess(fmu: Path, unit: Unit, units: dict[str, str]) -> None:
             if info.filename == "modelDescription.xml":
                 data = annotate(data, units, feedthrough=unit.design)
             elif info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
-                lib = _libpython()
                 if lib is not None:
                     path = Path(work) / Path(info.filename).name
                     path.write_bytes(data)
                     exe = _patchelf()
-                    subprocess.run([exe, "--add-needed", lib.name, str(path)], check=True)
-                    subprocess.run([exe, "--set-rpath", str(lib.parent), str(path)], check=True)
+                    shim = _pyglobal(lib, Path(work))
+                    needed = [lib.name] + ([PYGLOBAL] if shim else [])
+                    for name in needed:
+                        subprocess.run([exe, "--add-needed", name, str(path)], check=True)
+                    # $ORIGIN finds the shim beside the binary; LIBDIR finds libpython.
+                    rpath = f"$ORIGIN:{lib.parent}"
+                    subprocess.run([exe, "--set-rpath", rpath, str(path)], check=True)
                     data = path.read_bytes()
+                    if shim:
+                        dst.write(shim, f"binaries/linux64/{PYGLOBAL}")
             dst.writestr(info, data)
     tmp.replace(fmu)
 

@@ -1,0 +1,109 @@
+"""The FMUs in hosts other than fmpy: a native C host (gcc-compiled here) and libcosim."""
+
+from __future__ import annotations
+
+import math
+import os
+import shutil
+import subprocess
+import sysconfig
+from pathlib import Path
+
+import numpy as np
+import pytest
+from fmpy import extract, read_model_description
+
+from fmu_helpers import CONTROLLERS, MEASUREMENTS, SHAPE
+from morphsim.cosim.ssp import Component, Connection, write_ssp
+
+MODELS = ("MorphingAircraft", "MorphingSchedule", *CONTROLLERS.values())
+HERE = Path(__file__).resolve().parent
+
+
+@pytest.fixture(scope="module")
+def c_host(tmp_path_factory):
+    gcc = shutil.which("gcc") or shutil.which("cc")
+    if gcc is None:
+        pytest.fail("gcc is required for the native-host test (apt-get install gcc)")
+    exe = tmp_path_factory.mktemp("host") / "fmi_host"
+    subprocess.run([gcc, "-Wall", "-O1", "-o", str(exe), str(HERE / "fmi_host.c"), "-ldl"],
+                   check=True)  # fmt: skip
+    return exe
+
+
+def _host_env() -> dict:
+    """The documented native-host set-up (docs/fmus.md): nothing preloaded, no LD_PRELOAD.
+
+    * The embedded interpreter finds its standard library from its build prefix; a virtual
+      environment's site-packages (numpy) are not on that interpreter's path: PYTHONPATH.
+    The host itself leaves with _exit() (see fmi_host.c for why).
+    """
+    env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
+    paths = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
+    env["PYTHONPATH"] = os.pathsep.join(sorted(paths))
+    return env
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmu_loads_and_steps_in_a_native_host(fmu_dir, c_host, tmp_path, model):
+    fmu = fmu_dir / f"{model}.fmu"
+    md = read_model_description(str(fmu))
+    where = Path(extract(str(fmu), str(tmp_path / model)))
+    binary = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
+    outputs = [v for v in md.modelVariables if v.causality == "output"][:4]
+    done = subprocess.run(
+        [str(c_host), str(binary), md.coSimulation.modelIdentifier, md.guid,
+         (where / "resources").as_uri(), "50", "0.002",
+         *(str(v.valueReference) for v in outputs)],
+        capture_output=True, text=True, env=_host_env(), timeout=120,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert "undefined symbol" not in done.stderr
+    words = done.stdout.split()
+    assert words[0] == "ok" and len(words) == 1 + len(outputs)
+    values = [float(w) for w in words[1:]]
+    assert all(math.isfinite(v) for v in values)
+    if model == "MorphingAircraft":  # 0.1 s from trim: still at V0, h0
+        V = values[[v.name for v in outputs].index("V_mps")]
+        assert abs(V - 170.15) < 0.01
+
+
+def _closed_loop_system(fmu_dir: Path, law: str) -> tuple[list, list]:
+    comps = [
+        Component("schedule", fmu_dir / "MorphingSchedule.fmu", {"duration_s": 10.0}),
+        Component("aircraft", fmu_dir / "MorphingAircraft.fmu"),
+        Component("controller", fmu_dir / f"{CONTROLLERS[law]}.fmu", {"sample_period_s": 0.002}),
+    ]
+    conns = [Connection("schedule", n, "aircraft", n) for n in SHAPE]
+    conns += [Connection("schedule", n, "controller", n) for n in ("sweep_ratio", "span_ratio")]
+    conns += [Connection("aircraft", n, "controller", n) for n in MEASUREMENTS]
+    conns += [Connection("controller", n, "aircraft", n) for n in ("elevator_deg", "throttle_pct")]
+    return comps, conns
+
+
+@pytest.mark.parametrize("archive", [False, True])
+def test_libcosim_runs_the_closed_loop_from_ssp(fmu_dir, tmp_path, params, design_dir, archive):
+    """Schedule, aircraft and AISMC from an SSP folder or archive, in libcosim (Jacobi, 2 ms)."""
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    comps, conns = _closed_loop_system(fmu_dir, "aismc")
+    ssp = write_ssp(tmp_path / ("loop.ssp" if archive else "loop"), "closed_loop", comps, conns,
+                    0.0, 30.0)  # fmt: skip
+    execution = CosimExecution.from_ssp_file(str(ssp), step_size=2_000_000)  # ns
+    aircraft = execution.slave_index_from_instance_name("aircraft")
+    refs = {v.name.decode(): v.reference for v in execution.slave_variables(aircraft)}
+    observer = CosimObserver.create_time_series(buffer_size=20_000)
+    execution.add_observer(observer)
+    for name in ("V_mps", "h_m"):
+        observer.start_time_series(aircraft, refs[name], CosimVariableType.REAL)
+    assert execution.simulate_until(30 * 10**9)
+    _, _, V = observer.time_series_real_samples(aircraft, refs["V_mps"], 1, 15_001)
+    _, _, h = observer.time_series_real_samples(aircraft, refs["h_m"], 1, 15_001)
+    V, h = np.array(V), np.array(h)
+    assert len(V) > 14_000 and np.all(np.isfinite(V))
+    assert np.abs(V - 170.15).max() < 0.5 and np.abs(h - 9144.0).max() < 0.5
+    assert abs(V[-1] - 170.15) < 0.1 and abs(h[-1] - 9144.0) < 0.1
