@@ -78,6 +78,7 @@ class MorphsimSlave(Fmi2Slave):
         self.limits: dict[str, tuple[float, float]] = {}
         self.rejected: dict[str, str] = {}  # variable -> why its last value was refused
         self.failure: str | None = None  # a computation that failed, until the next success
+        self.changed = True  # a value was set since the subclass last looked (cache key)
         self._last_output: dict[str, float] = {}
 
     # Variables ---------------------------------------------------------------------------------
@@ -104,7 +105,9 @@ class MorphsimSlave(Fmi2Slave):
             except FmuInputError as exc:
                 self.reject(name, str(exc))
                 return
-            self.rejected.pop(name, None)
+            if self.rejected:
+                self.rejected.pop(name, None)
+            self.changed = True
             if on_set is not None:
                 on_set()
 

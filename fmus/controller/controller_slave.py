@@ -179,7 +179,10 @@ class ControllerSlave(MorphsimSlave):
 
     def _evaluate(self) -> dict:
         """The sample at the current time from the current inputs (cached until they change)."""
+        if self._pending is not None and not self.changed:
+            return self._pending[1]
         inputs = self._inputs()
+        self.changed = False
         if self._pending is not None and self._pending[0] == inputs:
             return self._pending[1]
         law = self.control_law

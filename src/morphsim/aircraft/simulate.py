@@ -30,6 +30,7 @@ from morphsim.aircraft.dynamics import (
 )
 from morphsim.aircraft.linearize import linearize
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
+from morphsim.aircraft.stepper import rk4_step  # noqa: F401 (re-exported for callers)
 from morphsim.aircraft.trim import TrimPoint
 
 Signal = float | Callable[[float], float]

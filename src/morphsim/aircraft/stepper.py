@@ -77,7 +77,7 @@ def rk4_step(params: AircraftParameters, state, dt: float, elevator_rad: float,
     """
     dt = float(dt)
     if not (math.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt = {dt!r} s must be a finite number > 0")
+        raise ValueError(f"dt = {dt!r} s must be a finite number in (0, inf] s")
     check_shape(morph.sweep_ratio, morph.span_ratio)
     x = np.asarray(state)
     x = x.astype(np.result_type(x, float), copy=False)  # complex passes, for complex steps
