@@ -26,15 +26,17 @@ TARGET = 2.0
 H = 0.002
 
 
-def _timed(fn, n: int) -> float:
-    """Median over 5 repeats of the mean microseconds per call of ``fn(k)``, k = 0 .. n-1."""
-    runs = []
-    for _ in range(5):
-        t0 = time.perf_counter()
-        for k in range(n):
-            fn(k)
-        runs.append((time.perf_counter() - t0) / n * 1e6)
-    return float(np.median(runs))
+def _paired(core, fmu, n: int, repeats: int = 15) -> tuple[float, float]:
+    """Medians of the mean microseconds per call of ``core(k)`` and ``fmu(k)``, measured in
+    alternating blocks of ``n`` calls so that both see the same machine state."""
+    runs: dict = {core: [], fmu: []}
+    for _ in range(repeats):
+        for fn in (core, fmu):
+            t0 = time.perf_counter()
+            for k in range(n):
+                fn(k)
+            runs[fn].append((time.perf_counter() - t0) / n * 1e6)
+    return float(np.median(runs[core])), float(np.median(runs[fmu]))
 
 
 def _raw_io(inst, inputs: list[int], values: list[float], outputs: list[int] = ()):
@@ -86,8 +88,7 @@ def bench_aircraft(fmus: Path, n: int) -> tuple[float, float]:
         ac.fmu.fmi2DoStep(ac.fmu.component, t[0], H, 1)
         t[0] += H
 
-    core_us = _timed(core, n)
-    fmu_us = _timed(fmu, n)
+    core_us, fmu_us = _paired(core, fmu, n)
     stepper.state = x0
     ac.close()
     return core_us, fmu_us
@@ -125,8 +126,7 @@ def bench_controller(fmus: Path, design: Path, law_name: str, n: int) -> tuple[f
         ct.fmu.fmi2DoStep(ct.fmu.component, t[0], H, 1)
         t[0] += H
 
-    core_us = _timed(core, n)
-    fmu_us = _timed(fmu, n)
+    core_us, fmu_us = _paired(core, fmu, n)
     ct.close()
     return core_us, fmu_us
 
@@ -135,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmus", type=Path, help="folder of built FMUs (default: build now)")
     parser.add_argument("--design", type=Path, default=ROOT / "results" / "design")
-    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--steps", type=int, default=500, help="steps per timed block")
     args = parser.parse_args(argv)
     with tempfile.TemporaryDirectory() as tmp:
         fmus = args.fmus

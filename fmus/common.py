@@ -75,7 +75,6 @@ class MorphsimSlave(Fmi2Slave):
         #: name -> unit, read by build_fmus.py to annotate the modelDescription.
         self.units: dict[str, str] = {}
         self.values: dict[str, float] = {}
-        self.limits: dict[str, tuple[float, float]] = {}
         self.rejected: dict[str, str] = {}  # variable -> why its last value was refused
         self.failure: str | None = None  # a computation that failed, until the next success
         self.changed = True  # a value was set since the subclass last looked (cache key)
@@ -96,15 +95,18 @@ class MorphsimSlave(Fmi2Slave):
         self.units[name] = unit
         if start is not None:
             self.values[name] = float(start)
-        self.limits[name] = (low, high)
 
-        def set_value(value, name=name):
-            lo, hi = self.limits[name]
-            try:
-                self.values[name] = checked(name, value, lo, hi)
-            except FmuInputError as exc:
-                self.reject(name, str(exc))
-                return
+        def set_value(value, name=name, low=low, high=high):
+            # Fast path: a float within its range (NaN fails the comparison, inf the
+            # subtraction); anything else goes through checked() for the message.
+            if type(value) is float and low <= value <= high and value - value == 0.0:
+                self.values[name] = value
+            else:
+                try:
+                    self.values[name] = checked(name, value, low, high)
+                except FmuInputError as exc:
+                    self.reject(name, str(exc))
+                    return
             if self.rejected:
                 self.rejected.pop(name, None)
             self.changed = True
