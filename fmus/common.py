@@ -15,6 +15,8 @@ import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
+from morphsim.checks import finite_number
+
 
 class FmuInputError(ValueError):
     """A value set on the FMU is not acceptable; the message names it and the valid range."""
@@ -23,11 +25,9 @@ class FmuInputError(ValueError):
 def checked(name: str, value, low: float = -math.inf, high: float = math.inf) -> float:
     """``float(value)``, or :class:`FmuInputError` unless finite and within [low, high]."""
     try:
-        v = float(value)
-    except (TypeError, ValueError):
-        raise FmuInputError(f"{name} = {value!r} is not a number") from None
-    if not math.isfinite(v):
-        raise FmuInputError(f"{name} = {v!r} is not finite")
+        v = finite_number(name, value)
+    except ValueError as exc:
+        raise FmuInputError(str(exc)) from None
     if not low <= v <= high:
         raise FmuInputError(f"{name} = {v!r} is outside [{low:g}, {high:g}]")
     return v
@@ -141,7 +141,7 @@ class MorphsimSlave(Fmi2Slave):
         """``compute()``, or the last valid value with the failure logged (never NaN)."""
         try:
             value = float(compute())
-            if not math.isfinite(value):
+            if value - value != 0.0:  # NaN or inf
                 raise ValueError(f"output {name} = {value!r} is not finite")
         except Exception as exc:
             self.fail(exc, f"output {name}")

@@ -215,11 +215,11 @@ def test_fmu_state_round_trip_includes_integrators_and_estimates(fmu_dir, params
 @pytest.mark.parametrize(
     ("model", "name", "value", "expected"),
     [
-        ("MorphingAircraft", "elevator_deg", math.nan, "elevator_deg = nan is not finite"),
+        ("MorphingAircraft", "elevator_deg", math.nan, "elevator_deg = nan must be a finite"),
         ("MorphingAircraft", "sweep_ratio", 1.5, "sweep_ratio = 1.5 is outside [0, 1]"),
         ("MorphingAircraft", "throttle_pct", 120.0, "throttle_pct = 120.0 is outside [0, 100]"),
         ("MorphingAircraft", "delta_mass", 0.9, "delta_mass = 0.9 is outside [-0.5, 0.5]"),
-        ("AISMC", "alpha_deg", math.inf, "alpha_deg = inf is not finite"),
+        ("AISMC", "alpha_deg", math.inf, "alpha_deg = inf must be a finite number"),
         ("AISMC", "span_ratio", -0.1, "span_ratio = -0.1 is outside [0, 0.8]"),
         ("AISMC", "sample_period_s", 0.0, "sample_period_s = 0.0 is outside"),
         ("MorphingSchedule", "duration_s", -1.0, "duration_s = -1.0 is outside"),

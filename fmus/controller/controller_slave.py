@@ -230,7 +230,7 @@ class ControllerSlave(MorphsimSlave):
             return False
         try:
             if self._due():
-                self._held = dict(self._evaluate())
+                self._held = self._evaluate()  # a fresh dict per sample, never mutated
                 self._pending = self._pre_sample = None
                 while self._next_sample <= self.time_s + 1e-9 * T:
                     self._next_sample += T
