@@ -365,6 +365,21 @@ def make_law(name: str, data):
             "hinf": laws.HInfLaw}[name](data)  # fmt: skip
 
 
+def _cmd_cosim(args) -> int:
+    from morphsim.cosim.master import run
+
+    result = run(args.ssp, stop_time=args.stop, step=args.step, out=args.out)
+    summary = {"status": result.status, "error": result.error,
+               "last_good_time": result.last_good_time, "samples": len(result.times),
+               "out": args.out, "wall_time_s": result.wall_time_s}  # fmt: skip
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        for key, value in summary.items():
+            print(f"{key}: {value}")
+    return 0 if result.status == "ok" else 1
+
+
 def _cmd_simulate(args) -> int:
     from morphsim.control.closed_loop import run_closed_loop
     from morphsim.control.laws import ControllerData
@@ -460,6 +475,16 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_simulate)
 
+    p = sub.add_parser("cosim", help="run any SSP 1.0 system of FMI 2.0 co-simulation FMUs")
+    p.add_argument("ssp", help="an .ssp archive or a folder holding SystemStructure.ssd")
+    p.add_argument("--stop", type=_ranged_float("stop time (s)", 1e-9, 1e9), default=None,
+                   help="stop time (default: the SSD's DefaultExperiment)")  # fmt: skip
+    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-9, 1e6),
+                   default=1e-3, help="communication step (s, default 1e-3)")  # fmt: skip
+    p.add_argument("--out", default="results/cosim.csv", help="CSV of the outputs (+ .json)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_cosim)
+
     p = sub.add_parser("envelope", help="trim and eigenvalue maps over the envelope (PNG, JSON)")
     p.add_argument("--out", default="results/envelope", help="output folder")
     p.add_argument("--n-sweep", type=_grid_size, default=21, help="grid points in lambda (21)")
@@ -476,7 +501,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (TrimError, ValueError, FileNotFoundError, RuntimeError) as exc:
+    except (TrimError, ValueError, FileNotFoundError, RuntimeError, OSError) as exc:
         print(f"morphsim {args.command}: error: {exc}", file=sys.stderr)
         return 1
     except BrokenPipeError:

@@ -1,0 +1,391 @@
+"""A fixed-step co-simulation master for SSP 1.0 systems of FMI 2.0 co-simulation FMUs (fmpy).
+
+Generic: nothing here knows what the FMUs model. The parts are kept apart, as in libcosim:
+
+* :func:`load` (the *system*): reads ``SystemStructure.ssd`` with fmpy's SSP reader, unpacks
+  and instantiates every component, applies its ParameterBindings and resolves every connection
+  to value references once;
+* :class:`GaussSeidel` (the *algorithm*): at each communication point the connections are
+  propagated in dependency order (an output is read only after the inputs it depends on, per the
+  FMU's ModelStructure, have been set), then every FMU steps from the same time. Outputs without
+  direct feedthrough break feedback loops; a loop of direct dependencies is an algebraic loop
+  and is refused;
+* :class:`Recorder` (the *observer*): every output of every component into preallocated arrays;
+* :func:`run` (the *execution*): the loop, fault handling and the written results.
+
+A failing FMU (an error status or an exception) stops the run; the error and the last good
+time are recorded and the results up to it are kept. Results are written atomically: CSV
+(``time`` then ``component.variable`` columns) and a metadata JSON beside it.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+import subprocess
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+
+class CosimError(RuntimeError):
+    """The system cannot be loaded or run as asked; the message names the part at fault."""
+
+
+@dataclass
+class Slave:
+    """One instantiated component: its FMU, model description and value references."""
+
+    name: str
+    fmu: object  # fmpy.fmi2.FMU2Slave
+    md: object  # fmpy.model_description.ModelDescription
+    vr: dict[str, int]
+    outputs: list[str]
+    inputs: list[str]
+    depends: dict[str, list[str]]  # output -> inputs it depends on directly
+
+
+@dataclass
+class System:
+    """A loaded SSP system ready to run; :meth:`close` frees the FMUs and the unpacked files."""
+
+    name: str
+    slaves: list[Slave]
+    connections: list[tuple[int, int, int, int]]  # (src slave, src vr, dst slave, dst vr)
+    start_time: float
+    stop_time: float | None
+    workdir: str
+    source: str
+    guids: dict[str, str] = field(default_factory=dict)
+    tools: dict[str, str] = field(default_factory=dict)
+
+    def close(self) -> None:
+        for s in self.slaves:
+            try:
+                s.fmu.terminate()
+            except Exception:
+                pass
+            try:
+                s.fmu.freeInstance()
+            except Exception:
+                pass
+        shutil.rmtree(self.workdir, ignore_errors=True)
+
+
+def _archive(path: Path, workdir: str) -> Path:
+    """The system as a ``.ssp`` archive (fmpy's reader reads archives): a folder is packed."""
+    if path.is_file():
+        return path
+    if not (path / "SystemStructure.ssd").is_file():
+        raise CosimError(f"{path} is neither an .ssp archive nor a folder with SystemStructure.ssd")
+    packed = Path(workdir) / f"{path.name}.ssp"
+    with zipfile.ZipFile(packed, "w") as z:
+        for f in sorted(path.rglob("*")):
+            if f.is_file():
+                z.write(f, f.relative_to(path).as_posix())
+    return packed
+
+
+def _default_experiment(archive: Path) -> dict[str, str]:
+    """The SSD's DefaultExperiment attributes (fmpy's reader skips them)."""
+    from xml.etree import ElementTree as ET
+
+    with zipfile.ZipFile(archive) as z:
+        root = ET.fromstring(z.read("SystemStructure.ssd"))
+    ns = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
+    element = root.find(f"{ns}DefaultExperiment")
+    return {} if element is None else dict(element.attrib)
+
+
+def _parameter_values(component) -> dict[str, object]:
+    values: dict[str, object] = {}
+    for binding in component.parameterBindings:
+        for parameter_set in binding.parameterValues:
+            for p in parameter_set.parameters:
+                values[p.name] = p.value if p.type != "Real" else float(p.value)
+    return values
+
+
+def _set_start(slave: Slave, name: str, value) -> None:
+    var = next((v for v in slave.md.modelVariables if v.name == name), None)
+    if var is None:
+        raise CosimError(f"component {slave.name!r} has no variable {name!r} (ParameterBinding)")
+    vr = [var.valueReference]
+    if var.type == "Real":
+        slave.fmu.setReal(vr, [float(value)])
+    elif var.type in ("Integer", "Enumeration"):
+        slave.fmu.setInteger(vr, [int(value)])
+    elif var.type == "Boolean":
+        slave.fmu.setBoolean(vr, [str(value).lower() in ("true", "1")])
+    else:
+        slave.fmu.setString(vr, [str(value)])
+
+
+def load(path: str | Path, start_time: float | None = None) -> System:
+    """Read, unpack and instantiate an SSP 1.0 system (a ``.ssp`` archive or a folder)."""
+    from fmpy import extract, read_model_description
+    from fmpy.fmi2 import FMU2Slave
+    from fmpy.ssp.ssd import read_ssd
+
+    path = Path(path)
+    workdir = tempfile.mkdtemp(prefix="morphsim_cosim_")
+    slaves: list[Slave] = []
+    try:
+        archive = _archive(path, workdir)
+        ssd = read_ssd(str(archive), validate=False)
+        system = ssd.system
+        experiment = _default_experiment(archive)
+        t0 = float(experiment.get("startTime", 0.0)) if start_time is None else start_time
+        stop = experiment.get("stopTime")
+        with zipfile.ZipFile(archive) as z:
+            z.extractall(Path(workdir) / "ssp")
+        index = {}
+        for component in system.elements:
+            if not hasattr(component, "source") or component.source is None:
+                raise CosimError(f"element {component.name!r} is not an FMU component")
+            fmu_path = Path(workdir) / "ssp" / component.source
+            md = read_model_description(str(fmu_path))
+            if md.coSimulation is None:
+                raise CosimError(f"{component.source} has no co-simulation interface")
+            unzip = extract(str(fmu_path), str(Path(workdir) / component.name))
+            fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                            modelIdentifier=md.coSimulation.modelIdentifier,
+                            instanceName=component.name)  # fmt: skip
+            fmu.instantiate()
+            vr = {v.name: v.valueReference for v in md.modelVariables}
+            inputs = [v.name for v in md.modelVariables if v.causality == "input"]
+            outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+            depends = {}
+            for unknown in md.outputs:
+                deps = unknown.dependencies
+                # No dependencies attribute: the output may depend on every input (FMI 2.0).
+                depends[unknown.variable.name] = (
+                    inputs if deps is None else [d.name for d in deps if d.causality == "input"]
+                )
+            slave = Slave(component.name, fmu, md, vr, outputs, inputs, depends)
+            for name, value in _parameter_values(component).items():
+                _set_start(slave, name, value)
+            index[component.name] = len(slaves)
+            slaves.append(slave)
+        connections = []
+        for c in system.connections:
+            try:
+                a, b = slaves[index[c.startElement]], slaves[index[c.endElement]]
+            except KeyError as exc:
+                where = f"{c.startElement}.{c.startConnector} -> {c.endElement}.{c.endConnector}"
+                raise CosimError(f"connection {where}: no component {exc}") from None
+            if c.startConnector not in a.outputs or c.endConnector not in b.inputs:
+                raise CosimError(
+                    f"connection {c.startElement}.{c.startConnector} -> {c.endElement}."
+                    f"{c.endConnector} does not join an output to an input"
+                )
+            connections.append((index[a.name], a.vr[c.startConnector], index[b.name],
+                                b.vr[c.endConnector]))  # fmt: skip
+        return System(
+            system.name, slaves, connections, float(t0),
+            None if stop is None else float(stop), workdir, str(path),
+            {s.name: s.md.guid for s in slaves},
+            {s.name: str(s.md.generationTool) for s in slaves},
+        )  # fmt: skip
+    except Exception:
+        for s in slaves:
+            try:
+                s.fmu.freeInstance()
+            except Exception:
+                pass
+        shutil.rmtree(workdir, ignore_errors=True)
+        raise
+
+
+class GaussSeidel:
+    """Exchange in dependency order at each communication point, then step every FMU.
+
+    The order is computed once: nodes are connections; a connection into component C's input
+    must precede every connection out of an output of C that depends on that input.
+    """
+
+    def __init__(self, system: System) -> None:
+        self.system = system
+        slaves = system.slaves
+        conns = system.connections
+        name_of = [{vr: n for n, vr in s.vr.items()} for s in slaves]
+        # edges: i -> j if connection i feeds an input that an output carried by j depends on
+        after: list[set[int]] = [set() for _ in conns]
+        for i, (_, _, dst, dvr) in enumerate(conns):
+            dst_input = name_of[dst][dvr]
+            for j, (src, svr, _, _) in enumerate(conns):
+                if src == dst and dst_input in slaves[src].depends.get(name_of[src][svr], []):
+                    after[i].add(j)
+        order, state = [], [0] * len(conns)  # 0 new, 1 visiting, 2 done
+
+        def visit(i: int) -> None:
+            if state[i] == 1:
+                a = conns[i]
+                raise CosimError(
+                    f"algebraic loop through {slaves[a[0]].name}.{name_of[a[0]][a[1]]} -> "
+                    f"{slaves[a[2]].name}.{name_of[a[2]][a[3]]}: every output on it depends "
+                    "directly on its inputs"
+                )
+            if state[i] == 2:
+                return
+            state[i] = 1
+            # j must come after i: visit successors first, then prepend i (reverse post-order)
+            for j in after[i]:
+                visit(j)
+            state[i] = 2
+            order.append(i)
+
+        for i in range(len(conns)):
+            visit(i)
+        order.reverse()
+        self.order = [conns[i] for i in order]
+
+    def exchange(self) -> None:
+        slaves = self.system.slaves
+        for src, svr, dst, dvr in self.order:
+            value = slaves[src].fmu.getReal([svr])
+            slaves[dst].fmu.setReal([dvr], value)
+
+    def step(self, t: float, h: float) -> None:
+        for s in self.system.slaves:
+            s.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+class Recorder:
+    """Every Real output of every component at every communication point, in arrays."""
+
+    def __init__(self, system: System, n: int) -> None:
+        self.system = system
+        self.columns = [f"{s.name}.{o}" for s in system.slaves for o in s.outputs
+                        if _is_real(s, o)]  # fmt: skip
+        self._refs = [(s, [s.vr[o] for o in s.outputs if _is_real(s, o)]) for s in system.slaves]
+        self.times = np.full(n, math.nan)
+        self.values = np.full((n, len(self.columns)), math.nan)
+        self.count = 0
+
+    def record(self, t: float) -> None:
+        k = self.count
+        self.times[k] = t
+        col = 0
+        for slave, vrs in self._refs:
+            if vrs:
+                self.values[k, col : col + len(vrs)] = slave.fmu.getReal(vrs)
+                col += len(vrs)
+        self.count += 1
+
+
+def _is_real(slave: Slave, name: str) -> bool:
+    return next(v.type for v in slave.md.modelVariables if v.name == name) == "Real"
+
+
+@dataclass
+class RunResult:
+    status: str  # "ok" or "failed"
+    error: str | None
+    last_good_time: float
+    times: np.ndarray
+    columns: list[str]
+    values: np.ndarray
+    wall_time_s: float
+    metadata: dict
+
+    def column(self, name: str) -> np.ndarray:
+        return self.values[:, self.columns.index(name)]
+
+
+def _git_revision() -> str | None:
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=5)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def run(path: str | Path, stop_time: float | None = None, step: float | None = None,
+        out: str | Path | None = None) -> RunResult:  # fmt: skip
+    """Run an SSP system with :class:`GaussSeidel` from its DefaultExperiment (or the arguments).
+
+    ``step`` is the communication step (s; required unless the SSD's experiment names one via
+    ``stopTime`` and this default of 1 ms is acceptable). Writes ``out`` (CSV) and
+    ``out.json`` (metadata) when given.
+    """
+    wall = time.perf_counter()
+    system = load(path)
+    try:
+        t0 = system.start_time
+        t_end = stop_time if stop_time is not None else system.stop_time
+        if t_end is None or not math.isfinite(t_end) or t_end <= t0:
+            raise CosimError(f"stop time {t_end!r} must be a finite time after the start {t0:g}")
+        h = 1e-3 if step is None else float(step)
+        if not (math.isfinite(h) and h > 0):
+            raise CosimError(f"communication step {step!r} s must be a finite number > 0")
+        n = math.ceil((t_end - t0) / h - 1e-9)
+        algorithm = GaussSeidel(system)
+        recorder = Recorder(system, n + 1)
+        status, error, last_good = "ok", None, t0
+        t = t0
+        try:
+            for s in system.slaves:
+                s.fmu.setupExperiment(startTime=t0, stopTime=t_end)
+                s.fmu.enterInitializationMode()
+            algorithm.exchange()
+            for s in system.slaves:
+                s.fmu.exitInitializationMode()
+            for k in range(n + 1):
+                t = t0 + k * h
+                algorithm.exchange()
+                recorder.record(t)
+                last_good = t
+                if k < n:
+                    algorithm.step(t, min(h, t_end - t))
+        except Exception as exc:  # an FMU error status or an exception: stop, keep results
+            status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
+        metadata = {
+            "system": system.name,
+            "source": system.source,
+            "start_time": t0,
+            "stop_time": t_end,
+            "step": h,
+            "algorithm": "Gauss-Seidel in dependency order",
+            "fmu_guids": system.guids,
+            "generation_tools": system.tools,
+            "git_revision": _git_revision(),
+            "status": status,
+            "error": error,
+            "last_good_time": last_good,
+        }
+        k = recorder.count
+        result = RunResult(status, error, last_good, recorder.times[:k], recorder.columns,
+                           recorder.values[:k], time.perf_counter() - wall, metadata)  # fmt: skip
+    finally:
+        system.close()
+    if out is not None:
+        write_results(result, out)
+    return result
+
+
+def _atomic_write(path: Path, text: str) -> None:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(text)
+    tmp.replace(path)
+
+
+def write_results(result: RunResult, out: str | Path) -> tuple[Path, Path]:
+    """CSV of the recorded outputs and a metadata JSON beside it, each written atomically."""
+    out = Path(out)
+    lines = [",".join(["time", *result.columns])]
+    for t, row in zip(result.times, result.values, strict=True):
+        lines.append(",".join([repr(float(t)), *(repr(float(v)) for v in row)]))
+    _atomic_write(out, "\n".join(lines) + "\n")
+    meta = out.with_suffix(".json")
+    _atomic_write(meta, json.dumps({**result.metadata, "wall_time_s": result.wall_time_s},
+                                   indent=2))  # fmt: skip
+    return out, meta

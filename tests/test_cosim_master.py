@@ -1,0 +1,165 @@
+"""The generic master on FMUs that have nothing to do with the aircraft (built here with
+pythonfmu), whose coupled solution is known in closed form; and its failure handling."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+import sys
+import textwrap
+import zipfile
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from morphsim.cosim.master import CosimError, GaussSeidel, load, run
+from morphsim.cosim.ssp import Component, Connection, write_ssp
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Each script re-adds the reference pythonfmu 0.7's findClass takes away (see build_fmus.py).
+HEADER = (
+    "from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real\n"
+    "from pythonfmu.enums import Fmi2Initial\n"
+    'globals().setdefault("_pythonfmu_refs", []).append(globals())\n'
+)
+
+INTEGRATOR = HEADER + textwrap.dedent('''
+    class Integrator(Fmi2Slave):
+        """x' = u with u held over a step: x(t + h) = x(t) + h u (exact)."""
+        description = "integrator"
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.x0, self.u, self.x = 1.0, 0.0, 1.0
+            fixed = Fmi2Variability.fixed
+            self.register_variable(Real("x0", causality=Fmi2Causality.parameter,
+                                        variability=fixed, description="initial state"))
+            self.register_variable(Real("u", causality=Fmi2Causality.input, description="rate"))
+            self.register_variable(Real("x", causality=Fmi2Causality.output,
+                                        initial=Fmi2Initial.exact, description="state"))
+        def exit_initialization_mode(self):
+            self.x = self.x0
+        def do_step(self, t, h):
+            self.x += h * self.u
+            return True
+''')
+
+GAIN = HEADER + textwrap.dedent('''
+    class Gain(Fmi2Slave):
+        """y = -k v, direct feedthrough; with k > 10 it refuses doStep from t = k / 4."""
+        description = "gain"
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.k, self.v = 2.0, 0.0
+            fixed = Fmi2Variability.fixed
+            self.register_variable(Real("k", causality=Fmi2Causality.parameter,
+                                        variability=fixed, description="gain"))
+            self.register_variable(Real("v", causality=Fmi2Causality.input, description="in"))
+            self.register_variable(Real("y", causality=Fmi2Causality.output,
+                                        initial=Fmi2Initial.exact, description="out",
+                                        getter=lambda: -self.k * self.v))
+        def do_step(self, t, h):
+            return t < self.k * 0.25 - 1e-9 if self.k > 10 else True
+''')
+
+
+def _build_fmus(out: Path) -> dict[str, Path]:
+    from pythonfmu.builder import FmuBuilder
+
+    spec = importlib.util.spec_from_file_location("build_fmus_for_master", ROOT / "build_fmus.py")
+    build_fmus = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(build_fmus)
+    fmus = {}
+    for name, code, feedthrough in (("mtest_integrator", INTEGRATOR, False),
+                                    ("mtest_gain", GAIN, True)):  # fmt: skip
+        src = out / "src" / name
+        src.mkdir(parents=True)
+        script = src / f"{name}.py"
+        script.write_text(code)
+        fmu = Path(FmuBuilder.build_FMU(script, dest=out))
+        sys.modules.pop(name, None)
+        while str(src) in sys.path:
+            sys.path.remove(str(src))
+        # Declare the integrator's output free of direct feedthrough (pythonfmu cannot).
+        tmp = fmu.with_suffix(".tmp")
+        with zipfile.ZipFile(fmu) as a, zipfile.ZipFile(tmp, "w") as b:
+            for info in a.infolist():
+                data = a.read(info.filename)
+                if info.filename == "modelDescription.xml":
+                    data = build_fmus.annotate(data, {}, feedthrough=feedthrough)
+                b.writestr(info, data)
+        tmp.replace(fmu)
+        fmus[name] = fmu
+    return fmus
+
+
+@pytest.fixture(scope="module")
+def toy_fmus(tmp_path_factory):
+    return _build_fmus(tmp_path_factory.mktemp("toy"))
+
+
+def _loop(toy_fmus, tmp_path, k: float, archive: bool = True) -> Path:
+    comps = [Component("integrator", toy_fmus["mtest_integrator"], {"x0": 2.0}),
+             Component("gain", toy_fmus["mtest_gain"], {"k": k})]  # fmt: skip
+    conns = [Connection("integrator", "x", "gain", "v"), Connection("gain", "y", "integrator", "u")]
+    name = f"loop_{k:g}" + (".ssp" if archive else "")
+    return write_ssp(tmp_path / name, "loop", comps, conns, 0.0, 1.0)
+
+
+@pytest.mark.parametrize("archive", [True, False])
+def test_feedback_loop_matches_its_closed_form(toy_fmus, tmp_path, archive):
+    """x' = -k x, Gauss-Seidel with a held input: x_n = x0 (1 - k h)^n, to rounding.
+
+    x0 = 2 and k = 3 come from the SSP's parameter sets (the FMUs' defaults are 1 and 2)."""
+    ssp = _loop(toy_fmus, tmp_path, 3.0, archive)
+    result = run(ssp, step=0.01, out=tmp_path / "loop.csv")
+    assert result.status == "ok" and result.error is None
+    n = np.arange(len(result.times))
+    np.testing.assert_allclose(result.times, n * 0.01, atol=1e-12)
+    np.testing.assert_allclose(result.column("integrator.x"), 2.0 * 0.97**n, rtol=1e-12)
+    np.testing.assert_allclose(result.column("gain.y"), -6.0 * 0.97**n, rtol=1e-12)
+    csv = (tmp_path / "loop.csv").read_text().splitlines()
+    assert csv[0] == "time,integrator.x,gain.y" and len(csv) == 102
+    meta = json.loads((tmp_path / "loop.json").read_text())
+    assert meta["status"] == "ok" and set(meta["fmu_guids"]) == {"integrator", "gain"}
+    assert meta["step"] == 0.01 and meta["algorithm"].startswith("Gauss-Seidel")
+
+
+def test_exchange_order_puts_the_feedthrough_after_its_input(toy_fmus, tmp_path):
+    system = load(_loop(toy_fmus, tmp_path, 2.0))
+    try:
+        order = GaussSeidel(system).order
+        names = [system.slaves[src].name for src, *_ in order]
+        assert names == ["integrator", "gain"]  # x -> v first, then y -> u
+    finally:
+        system.close()
+
+
+def test_a_failing_fmu_stops_the_run_and_keeps_the_results(toy_fmus, tmp_path):
+    """The toy gain with k = 11 refuses doStep from t = 2.75 s (fmi2Discard)."""
+    comps = [
+        Component("integrator", toy_fmus["mtest_integrator"], {"x0": 1.0}),
+        Component("gain", toy_fmus["mtest_gain"], {"k": 11.0}),
+    ]  # refuses from 2.75 s
+    conns = [Connection("integrator", "x", "gain", "v"), Connection("gain", "y", "integrator", "u")]
+    ssp = write_ssp(tmp_path / "fail.ssp", "fail", comps, conns, 0.0, 4.0)
+    result = run(ssp, step=0.05, out=tmp_path / "fail.csv")
+    assert result.status == "failed" and "t = 2.75" in result.error
+    assert result.last_good_time == pytest.approx(2.75)
+    assert len(result.times) == 56 and np.all(np.isfinite(result.values))
+    assert json.loads((tmp_path / "fail.json").read_text())["status"] == "failed"
+    assert len((tmp_path / "fail.csv").read_text().splitlines()) == 57
+
+
+def test_bad_systems_are_refused_with_the_part_named(toy_fmus, tmp_path):
+    with pytest.raises(CosimError, match=r"neither an \.ssp archive nor a folder"):
+        run(tmp_path / "missing")
+    comps = [Component("integrator", toy_fmus["mtest_integrator"]),
+             Component("gain", toy_fmus["mtest_gain"])]  # fmt: skip
+    bad = write_ssp(tmp_path / "bad.ssp", "bad", comps,
+                    [Connection("gain", "v", "integrator", "u")], 0.0, 1.0)  # fmt: skip
+    with pytest.raises(CosimError, match="does not join an output to an input"):
+        run(bad, step=0.1)
+    assert math.isfinite(run(_loop(toy_fmus, tmp_path, 2.0), step=0.5).times[-1])
