@@ -365,6 +365,40 @@ def make_law(name: str, data):
             "hinf": laws.HInfLaw}[name](data)  # fmt: skip
 
 
+def _cmd_export_ssp(args) -> int:
+    from morphsim.scenario import export_ssp, load_scenario
+
+    pairs = export_ssp(load_scenario(args.scenario), args.fmus, args.out)
+    listing = [{"run": run.name, "ssp": str(path)} for run, path in pairs]
+    if args.json:
+        print(json.dumps({"ssp": listing}))
+    else:
+        for item in listing:
+            print(f"{item['run']}: {item['ssp']}")
+    return 0
+
+
+def _cmd_run(args) -> int:
+    from morphsim.runner import run_scenario
+    from morphsim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.out or f"results/{scenario.name}"
+    runs = run_scenario(scenario, args.fmus, out, workers=args.workers, step=args.step)
+    keys = ("name", "controller", "status", "error", "metrics")
+    if args.json:
+        print(json.dumps({"runs": [{k: r.get(k) for k in keys} for r in runs]}))
+    else:
+        nan = float("nan")
+        for r in runs:
+            m = r["metrics"] or {}
+            dV, dH = m.get("max_abs_dV_mps", nan), m.get("max_abs_dH_m", nan)
+            ts = m.get("settling_time_s", nan)
+            print(f"{r['name']:<16} {r['status']:<7} |dV| {dV:.4g} m/s  |dH| {dH:.4g} m  "
+                  f"t_s {ts:.3g} s  {r['error'] or ''}")  # fmt: skip
+    return 0 if all(r["status"] == "ok" for r in runs) else 1
+
+
 def _cmd_cosim(args) -> int:
     from morphsim.cosim.master import run
 
@@ -474,6 +508,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default=None)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("export-ssp", help="write each run of a scenario as an SSP 1.0 archive")
+    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
+    p.add_argument("--out", default="results/ssp", help="output folder")
+    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_export_ssp)
+
+    p = sub.add_parser("run", help="run a scenario's runs as co-simulations, with metrics")
+    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
+    p.add_argument("--out", default=None, help="output folder (default results/<scenario>)")
+    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
+    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
+                   default=None, help="override the scenario's step")  # fmt: skip
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("cosim", help="run any SSP 1.0 system of FMI 2.0 co-simulation FMUs")
     p.add_argument("ssp", help="an .ssp archive or a folder holding SystemStructure.ssd")

@@ -49,6 +49,8 @@ class Slave:
     outputs: list[str]
     inputs: list[str]
     depends: dict[str, list[str]]  # output -> inputs it depends on directly
+    messages: list[tuple[int, str]] = field(default_factory=list)  # (status, text) it logged
+    callbacks: object = None  # kept alive as long as the FMU
 
 
 @dataclass
@@ -157,7 +159,16 @@ def load(path: str | Path, start_time: float | None = None) -> System:
             fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
                             modelIdentifier=md.coSimulation.modelIdentifier,
                             instanceName=component.name)  # fmt: skip
-            fmu.instantiate()
+            messages: list[tuple[int, str]] = []
+            callbacks = _callbacks(messages)
+            try:
+                fmu.instantiate(callbacks=callbacks, loggingOn=True)
+            except Exception as exc:
+                why = _last_errors(messages) or exc
+                raise CosimError(
+                    f"component {component.name!r} ({component.source}) failed to instantiate: "
+                    f"{why}"
+                ) from None
             vr = {v.name: v.valueReference for v in md.modelVariables}
             inputs = [v.name for v in md.modelVariables if v.causality == "input"]
             outputs = [v.name for v in md.modelVariables if v.causality == "output"]
@@ -168,7 +179,8 @@ def load(path: str | Path, start_time: float | None = None) -> System:
                 depends[unknown.variable.name] = (
                     inputs if deps is None else [d.name for d in deps if d.causality == "input"]
                 )
-            slave = Slave(component.name, fmu, md, vr, outputs, inputs, depends)
+            slave = Slave(component.name, fmu, md, vr, outputs, inputs, depends, messages,
+                          callbacks)  # fmt: skip
             for name, value in _parameter_values(component).items():
                 _set_start(slave, name, value)
             index[component.name] = len(slaves)
@@ -201,6 +213,27 @@ def load(path: str | Path, start_time: float | None = None) -> System:
                 pass
         shutil.rmtree(workdir, ignore_errors=True)
         raise
+
+
+def _callbacks(messages: list):
+    """FMI callbacks whose logger keeps (status, message) in ``messages``."""
+    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+
+    def logger(env, instance, status, category, message):
+        messages.append((int(status), message.decode("utf-8", errors="replace")))
+        del messages[:-50]  # a bounded tail is what an error report needs
+
+    cb = fmi2CallbackFunctions()
+    cb.logger = fmi2CallbackLoggerTYPE(logger)
+    cb.allocateMemory = defaultCallbacks.allocateMemory
+    cb.freeMemory = defaultCallbacks.freeMemory
+    return cb
+
+
+def _last_errors(messages: list, limit: int = 3) -> str:
+    """The last messages logged at fmi2Discard or worse, joined."""
+    bad = [text for status, text in messages if status >= 2]
+    return " | ".join(bad[-limit:])
 
 
 class GaussSeidel:
@@ -347,6 +380,10 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
                     algorithm.step(t, min(h, t_end - t))
         except Exception as exc:  # an FMU error status or an exception: stop, keep results
             status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
+            logged = "; ".join(f"{s.name}: {_last_errors(s.messages)}" for s in system.slaves
+                               if _last_errors(s.messages))  # fmt: skip
+            if logged:
+                error += f" (logged: {logged})"
         metadata = {
             "system": system.name,
             "source": system.source,

@@ -1,0 +1,74 @@
+"""Run metrics of a morphing closed loop, from sampled trajectories (docs/scenarios.md).
+
+Definitions, with samples ``t_k`` at the communication points:
+
+* ``max_abs_dV_mps``, ``max_abs_dH_m``: largest ``|V - V_ref|`` and ``|h - h_ref|`` over the run
+  (the commanded airspeed and altitude, V0 = 170.15 m/s and h0 = 9144 m by default);
+* ``max_abs_dalpha_deg``: largest ``|alpha - alpha_trim(lambda, xi)|``, the trim scheduled on the
+  current shape (the nominal design tables, as the controllers use);
+* ``max_abs_dq_degps``: largest ``|q|`` (the trim has q = 0);
+* ``settling_time_s``: after the morphing starts, the last time ``|dV| > band_V`` or
+  ``|dH| > band_H`` (default bands 0.01 m/s and 0.01 m), measured from the morphing's end; 0 if
+  the loop never leaves the bands after the end, and the whole remaining run if it never settles
+  (then ``settled`` is false);
+* ``control_effort``: ``int ((de - de_trim) / 25 deg)^2 + ((dT - dT_trim) / 100 %)^2 dt``;
+* ``chattering_index``: total variation of the elevator command, ``sum |de_{k+1} - de_k|`` (deg);
+* ``saturation_time_s``: time with either command at a limit (within 1e-9).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+METRIC_KEYS = (
+    "max_abs_dV_mps",
+    "max_abs_dH_m",
+    "max_abs_dalpha_deg",
+    "max_abs_dq_degps",
+    "settling_time_s",
+    "control_effort",
+    "chattering_index",
+    "saturation_time_s",
+)
+
+
+def run_metrics(times, V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pct,
+                alpha_trim_deg, elevator_trim_deg, throttle_trim_pct, *, V_ref_mps: float,
+                h_ref_m: float, morph_start_s: float, morph_end_s: float,
+                elevator_limits_deg=(-25.0, 25.0), throttle_limits_pct=(0.0, 100.0),
+                band_V_mps: float = 0.01, band_h_m: float = 0.01) -> dict:  # fmt: skip
+    """The metrics of one run (all arrays of the same length, sampled at ``times``)."""
+    t = np.asarray(times, float)
+    if t.size < 2:
+        raise ValueError(f"a run needs at least 2 samples to be measured; got {t.size}")
+    arrays = [np.asarray(a, float) for a in (V_mps, h_m, alpha_deg, q_degps, elevator_deg,
+                                             throttle_pct, alpha_trim_deg, elevator_trim_deg,
+                                             throttle_trim_pct)]  # fmt: skip
+    for a in arrays:
+        if a.shape != t.shape:
+            raise ValueError(f"every series must have the shape of times {t.shape}; got {a.shape}")
+        if not np.all(np.isfinite(a)):
+            raise ValueError("a series has non-finite samples; the run did not complete cleanly")
+    V, h, alpha, q, de, dT, a_trim, de_trim, dT_trim = arrays
+    dV, dH = V - V_ref_mps, h - h_ref_m
+    dt = np.diff(t)
+    outside = (np.abs(dV) > band_V_mps) | (np.abs(dH) > band_h_m)
+    after = t >= morph_start_s
+    late = np.flatnonzero(outside & after)
+    settled = not (late.size and late[-1] == t.size - 1)
+    settling = float(max(0.0, t[late[-1]] - morph_end_s)) if late.size else 0.0
+    effort = ((de - de_trim) / 25.0) ** 2 + ((dT - dT_trim) / 100.0) ** 2
+    (e_lo, e_hi), (t_lo, t_hi) = elevator_limits_deg, throttle_limits_pct
+    saturated = ((de <= e_lo + 1e-9) | (de >= e_hi - 1e-9) | (dT <= t_lo + 1e-9)
+                 | (dT >= t_hi - 1e-9))[:-1]  # fmt: skip
+    return {
+        "max_abs_dV_mps": float(np.abs(dV).max()),
+        "max_abs_dH_m": float(np.abs(dH).max()),
+        "max_abs_dalpha_deg": float(np.abs(alpha - a_trim).max()),
+        "max_abs_dq_degps": float(np.abs(q).max()),
+        "settling_time_s": settling,
+        "settled": bool(settled),
+        "control_effort": float(np.sum(0.5 * (effort[1:] + effort[:-1]) * dt)),
+        "chattering_index": float(np.abs(np.diff(de)).sum()),
+        "saturation_time_s": float(dt[saturated].sum()),
+    }

@@ -1,0 +1,127 @@
+"""Run a scenario: export each run as SSP, co-simulate it with :mod:`morphsim.cosim.master` in
+worker processes, and measure it (:mod:`morphsim.analysis.metrics`).
+
+pythonfmu FMUs serialize on the GIL within one process, so runs go to separate processes
+(spawned, so that each worker starts clean). A failed run is recorded with its error and its
+partial results; the others go on. The metrics use the trim tables of the design artefact that
+the controller FMU itself carries, so the measure and the controller agree.
+"""
+
+from __future__ import annotations
+
+import json
+import multiprocessing
+import os
+import sys
+import tempfile
+import time
+import zipfile
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.analysis.metrics import run_metrics
+from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
+
+
+def _design_of(controller_fmu: Path):
+    """The controller design the FMU carries (its resources/controller_design.npz)."""
+    from morphsim.control.laws import ControllerData
+
+    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(controller_fmu) as z:
+        z.extract("resources/controller_design.npz", tmp)
+        return ControllerData.from_controller_artefact(Path(tmp) / "resources")
+
+
+def _measure(result, scenario: Scenario, run, data) -> dict:
+    c = result.column
+    lam, xi = c("schedule.sweep_ratio"), c("schedule.span_ratio")
+    trims = np.array([data.trim(a, b) for a, b in zip(lam, xi, strict=True)])
+    deg = 180.0 / np.pi
+    sched = run.parameters["schedule"]
+    start = float(sched.get("start_time_s", 10.0))
+    end = start + float(sched.get("duration_s", 10.0))
+    ctl = run.parameters["controller"]
+    return run_metrics(
+        result.times, c("aircraft.V_mps"), c("aircraft.h_m"), c("aircraft.alpha_deg"),
+        c("aircraft.q_degps"), c("controller.elevator_deg"), c("controller.throttle_pct"),
+        trims[:, 0] * deg, trims[:, 1] * deg, trims[:, 2],
+        V_ref_mps=data.V0_mps, h_ref_m=data.h0_m, morph_start_s=start, morph_end_s=end,
+        elevator_limits_deg=(ctl.get("elevator_min_deg", -25.0), ctl.get("elevator_max_deg", 25.0)),
+        throttle_limits_pct=(ctl.get("throttle_min_pct", 0.0), ctl.get("throttle_max_pct", 100.0)),
+    )  # fmt: skip
+
+
+def _execute(ssp: str, csv: str, step: float, scenario: Scenario, run, controller_fmu: str):
+    """One run in a worker: co-simulate, write its CSV and metadata, measure."""
+    from morphsim.cosim.master import run as cosim_run
+
+    try:
+        result = cosim_run(ssp, step=step, out=csv)
+    except Exception as exc:
+        return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "metrics": None}
+    record = {"status": result.status, "error": result.error, "metrics": None,
+              "wall_time_s": result.wall_time_s, "csv": csv}  # fmt: skip
+    if result.status == "ok":
+        try:
+            record["metrics"] = _measure(result, scenario, run, _design_of(Path(controller_fmu)))
+        except Exception as exc:
+            record.update(status="failed", error=f"metrics: {exc}")
+    return record
+
+
+def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
+                 workers: int = 1, step: float | None = None,
+                 progress: bool | None = None) -> list[dict]:  # fmt: skip
+    """Every run of ``scenario``; returns one record per run, in the scenario's order.
+
+    Writes ``out_dir/ssp/*.ssp`` (the systems), ``out_dir/runs/*.csv`` (+ .json) and
+    ``out_dir/results.json`` (all records), each atomically.
+    """
+    out_dir = Path(out_dir)
+    step = step or scenario.step_s
+    pairs = export_ssp(scenario, fmu_dir, out_dir / "ssp", step_s=step)
+    (out_dir / "runs").mkdir(parents=True, exist_ok=True)
+    jobs = []
+    for run, ssp in pairs:
+        fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
+        jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.csv"), step, scenario, run,
+                     str(fmu)))  # fmt: skip
+    progress = sys.stderr.isatty() if progress is None else progress
+    records: list[dict | None] = [None] * len(jobs)
+    t0 = time.perf_counter()
+    if workers <= 1:
+        for i, job in enumerate(jobs):
+            records[i] = _execute(*job)
+            _progress(progress, i + 1, len(jobs), t0)
+    else:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            futures = {pool.submit(_execute, *job): i for i, job in enumerate(jobs)}
+            for done, future in enumerate(as_completed(futures), start=1):
+                i = futures[future]
+                try:
+                    records[i] = future.result()
+                except Exception as exc:
+                    records[i] = {"status": "failed", "error": f"worker: {exc}", "metrics": None}
+                _progress(progress, done, len(jobs), t0)
+    out = []
+    for (run, _), record in zip(pairs, records, strict=True):
+        out.append({"name": run.name, "controller": run.controller, "variation": run.variation,
+                    **record})  # fmt: skip
+    path = out_dir / "results.json"
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({"scenario": scenario.name, "step_s": step, "runs": out}, indent=2))
+    tmp.replace(path)
+    return out
+
+
+def _progress(show: bool, done: int, total: int, t0: float) -> None:
+    if not show:
+        return
+    elapsed = time.perf_counter() - t0
+    eta = elapsed / done * (total - done)
+    bar = "#" * int(30 * done / total)
+    print(f"\r[{bar:<30}] {done}/{total} runs, {elapsed:.0f} s, ETA {eta:.0f} s",
+          end="" if done < total else "\n", file=sys.stderr, flush=True)  # fmt: skip

@@ -1,0 +1,121 @@
+"""Scenario files, SSP export and the scenario runner (real FMUs, real SSP, worker processes)."""
+
+from __future__ import annotations
+
+import json
+import zipfile
+from pathlib import Path
+
+import pytest
+
+from morphsim.analysis.metrics import METRIC_KEYS
+from morphsim.cli import main
+from morphsim.runner import run_scenario
+from morphsim.scenario import ScenarioError, export_ssp, load_scenario
+
+ROOT = Path(__file__).resolve().parents[1]
+
+SHORT = """
+name = "short"
+[system]
+controllers = ["aismc", "hinf"]
+[system.schedule]
+start_time_s = 1.0
+duration_s = 2.0
+from = [0.0, 0.8]
+to = [0.3, 0.6]
+[experiment]
+stop_time_s = 4.0
+step_s = 0.002
+[[variations]]
+name = "nominal"
+[[variations]]
+name = "impossible"
+aircraft = { delta_mass = 0.9 }
+"""
+
+
+def test_paper_scenarios_expand_to_the_papers_runs():
+    case1 = load_scenario(ROOT / "scenarios" / "case1.toml")
+    assert [r.name for r in case1.runs()] == [
+        "aismc-nominal", "ismc-nominal", "smc-nominal", "hinf-nominal"]  # fmt: skip
+    assert case1.stop_time_s == 40.0 and case1.morph_start_s == 10.0
+    case2 = load_scenario(ROOT / "scenarios" / "case2.toml")
+    assert len(case2.variations) == 17 and case2.controllers == ("aismc", "hinf")
+    changes = [v.get("aircraft", {}) for v in case2.variations]
+    assert sum(set(c) == {"delta_CL", "delta_CD", "delta_CM"} for c in changes) == 10
+    assert sum(set(c) == {"delta_Q"} for c in changes) == 4
+    assert sum(set(c) == {"delta_mass"} for c in changes) == 2
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ('[system]\ncontrollers = ["pid"]', "'pid' is not one of"),
+        ("[experiment]\nstep_s = -1.0", "experiment.step_s = -1.0 must be in"),
+        ('[[variations]]\nname = "a"\n[[variations]]\nname = "a"', "appears twice"),
+        ('[[variations]]\nname = "a"\naircraft = { delta_CL = "x" }', "delta_CL = 'x' must be"),
+        ("[system.schedule]\nspeed = 1.0", "unknown keys ['speed']"),
+    ],
+)
+def test_bad_scenarios_name_the_key(tmp_path, text, message):
+    path = tmp_path / "bad.toml"
+    path.write_text(text)
+    with pytest.raises(ScenarioError, match=None) as info:
+        load_scenario(path)
+    assert message in str(info.value)
+
+
+def test_export_writes_standard_ssp_archives(fmu_dir, tmp_path):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    pairs = export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp")
+    assert len(pairs) == 4
+    with zipfile.ZipFile(pairs[0][1]) as z:
+        names = set(z.namelist())
+        assert {"SystemStructure.ssd", "resources/MorphingAircraft.fmu",
+                "resources/AISMC.fmu", "resources/schedule.ssv"} <= names  # fmt: skip
+        ssv = z.read("resources/schedule.ssv").decode()
+        assert 'name="to_sweep_ratio"' in ssv and 'value="0.3"' in ssv
+    from fmpy.ssp.ssd import read_ssd
+
+    ssd = read_ssd(str(pairs[0][1]), validate=True)  # against the SSP 1.0 schema
+    assert {e.name for e in ssd.system.elements} == {"schedule", "aircraft", "controller"}
+
+
+def test_runner_isolates_a_failed_run_and_reports_every_metric(fmu_dir, tmp_path, capsys):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT)
+    assert main(["run", str(path), "--fmus", str(fmu_dir), "--out", str(tmp_path / "out"),
+                 "--workers", "2", "--json"]) == 1  # fmt: skip
+    runs = json.loads(capsys.readouterr().out)["runs"]
+    assert [r["name"] for r in runs] == [
+        "aismc-nominal", "aismc-impossible", "hinf-nominal", "hinf-impossible"]  # fmt: skip
+    by = {r["name"]: r for r in runs}
+    for name in ("aismc-nominal", "hinf-nominal"):
+        assert by[name]["status"] == "ok" and by[name]["error"] is None
+        assert set(METRIC_KEYS) <= set(by[name]["metrics"])
+        assert by[name]["metrics"]["max_abs_dV_mps"] < 1.0
+    for name in ("aismc-impossible", "hinf-impossible"):
+        assert by[name]["status"] == "failed" and "delta_mass" in by[name]["error"]
+    saved = json.loads((tmp_path / "out" / "results.json").read_text())
+    assert [r["status"] for r in saved["runs"]] == ["ok", "failed", "ok", "failed"]
+
+
+def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp_path):
+    from morphsim.cli import make_law
+    from morphsim.control.closed_loop import run_closed_loop
+    from morphsim.control.laws import ControllerData
+    from morphsim.control.schedule import MorphingSchedule
+
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.split('[[variations]]\nname = "impossible"')[0])
+    scenario = load_scenario(path)
+    runs = run_scenario(scenario, fmu_dir, tmp_path / "out", workers=1)
+    data = ControllerData.from_controller_artefact(design_dir[1])
+    for r in runs:
+        ref = run_closed_loop(params, make_law(r["controller"], data),
+                              MorphingSchedule(1.0, 2.0, (0.0, 0.8), (0.3, 0.6)), t_end_s=4.0,
+                              dt_s=0.002, data=data)  # fmt: skip
+        for key in ("max_abs_dV_mps", "max_abs_dH_m"):
+            assert r["metrics"][key] == pytest.approx(ref.metrics[key], rel=1e-3, abs=1e-6)
