@@ -100,6 +100,8 @@ def test_runner_isolates_a_failed_run_and_reports_every_metric(fmu_dir, tmp_path
         assert by[name]["status"] == "failed" and "delta_mass" in by[name]["error"]
     saved = json.loads((tmp_path / "out" / "results.json").read_text())
     assert [r["status"] for r in saved["runs"]] == ["ok", "failed", "ok", "failed"]
+    for name in ("states", "controls", "envelopes"):
+        assert (tmp_path / "out" / "figures" / f"{name}.png").stat().st_size > 10_000
 
 
 def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp_path):

@@ -73,11 +73,12 @@ def _execute(ssp: str, csv: str, step: float, scenario: Scenario, run, controlle
 
 def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
                  workers: int = 1, step: float | None = None,
-                 progress: bool | None = None) -> list[dict]:  # fmt: skip
+                 progress: bool | None = None, figures: bool = True) -> list[dict]:  # fmt: skip
     """Every run of ``scenario``; returns one record per run, in the scenario's order.
 
     Writes ``out_dir/ssp/*.ssp`` (the systems), ``out_dir/runs/*.csv`` (+ .json) and
-    ``out_dir/results.json`` (all records), each atomically.
+    ``out_dir/results.json`` (all records), each atomically, then (``figures``) the states,
+    controls and envelope figures into ``out_dir/figures``.
     """
     out_dir = Path(out_dir)
     step = step or scenario.step_s
@@ -114,6 +115,10 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps({"scenario": scenario.name, "step_s": step, "runs": out}, indent=2))
     tmp.replace(path)
+    if figures:
+        from morphsim.analysis.run_figures import scenario_figures
+
+        scenario_figures(out, out_dir / "figures")
     return out
 
 

@@ -781,7 +781,9 @@ def frozen_design(
     """Solve the two-step LMI at every grid node (A_grid (n1, n2, 7, 7), B_grid (n1, n2, 7, 2)).
 
     The nodes are independent, so they are shared out over ``workers`` processes (default: the
-    machine's cores, at most 2 per the project's machines); each compiles the problem once.
+    machine's cores, at most 2 per the project's machines); each compiles the problem once. The
+    workers are spawned, so a script that calls this with ``workers != 1`` must do so under
+    ``if __name__ == "__main__":`` (Python's rule for spawned processes).
     """
     import multiprocessing
     import os
