@@ -388,8 +388,11 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:
         print(f"build_fmus.py: {exc}", file=sys.stderr)
         return 1
-    for r in records:
-        print(f"{r['status']:>10}  {r['fmu']}")
+    try:
+        for r in records:
+            print(f"{r['status']:>10}  {r['fmu']}")
+    except BrokenPipeError:  # the reader (| head) left early
+        sys.stderr.close()
     return 0
 
 

@@ -79,7 +79,12 @@ def test_frozen_design_on_aircraft_points(params):
         region={"decay": settings.decay, "radius": settings.disk_radius},
     )
     assert check["all_hurwitz"] and check["n_outside_region"] == 0
-    assert check["hinf_max"] <= 1.01 * design.gamma.max() <= 10.0
+    assert check["hinf_max"] <= 10.0
+    # Where the LMI's own gain is deployed, its bound holds; elsewhere refine_gain took over.
+    lmi = ~design.refined
+    hinf = check["per_point"]["hinf"]
+    assert np.all(hinf[lmi] <= 1.01 * design.gamma[lmi]) and np.all(design.gamma[lmi] <= 10.0)
+    assert np.all(design.verified_norm[design.refined] <= 10.0)
     assert np.all(design.gamma <= 1.2 * design.gamma_min + 1e-9)
     assert design.lmi_margin > -1e-3
     np.testing.assert_allclose(design.verified_norm, check["per_point"]["hinf"], rtol=1e-6)

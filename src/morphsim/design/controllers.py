@@ -147,9 +147,25 @@ def _at(lam, xi, flat_index, shape) -> list[float]:
     return [float(lam[i]), float(xi[j])]
 
 
+#: Decay rates the route comparison runs at besides the deployed one: the one-Lyapunov routes are
+#: feasible on lambda <= 0.4 only with a slow decay bound.
+COMPARISON_DECAYS = (0.05,)
+
+
 def compare_routes(model: DesignModel, settings: sy.SynthesisSettings | None = None) -> list[dict]:
-    """PDC (common Q), LFR (scaled small gain) and frozen, on the envelope and lambda <= 0.4."""
+    """PDC (common Q) and LFR (scaled small gain) on the envelope and on lambda <= 0.4, at the
+    deployed decay bound and at those of COMPARISON_DECAYS (a ``decay_per_s`` column)."""
+    from dataclasses import replace
+
     settings = settings or sy.SynthesisSettings()
+    rows = []
+    for decay in sorted({*COMPARISON_DECAYS, settings.decay}):
+        for row in _compare_at(model, replace(settings, decay=decay)):
+            rows.append({"decay_per_s": decay, **row})
+    return rows
+
+
+def _compare_at(model: DesignModel, settings: sy.SynthesisSettings) -> list[dict]:
     samples = model.samples
     rows = []
     full = lfr_mod.LFR(

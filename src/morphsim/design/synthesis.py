@@ -70,7 +70,10 @@ class SynthesisSettings:
     input_scale: tuple[float, ...] = (DEG, 1.0)
     gamma_max: float = 10.0  # the paper's value
     margin: float = 0.2  # back-off: gamma <= (1 + margin) gamma*
-    decay: float = 0.05  # 1/s: Re(s) <= -decay
+    # 1/s: Re(s) <= -decay. At 0.05 the LMIs parked a 13.8 rad/s pair at Re = -0.05 near
+    # (1, 0): it rang for 20 s after the morph and +-10 % aerodynamic perturbations made it
+    # unstable (docs/controller_design.md); 0.5 gives every mode a 2 s time constant at most.
+    decay: float = 0.5
     disk_radius: float = 150.0  # rad/s: |s| <= r
     gain_cap: float = 1e4  # scaled gain bound during the gamma minimization
     rate_bounds: tuple[float, float] = (0.2, 0.16)  # |dlambda/dt|, |dxi/dt| (1/s), pdlf only
