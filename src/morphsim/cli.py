@@ -16,6 +16,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -551,7 +552,17 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
-        return args.func(args)
+        code = args.func(args)
+        if argv is None and sys.modules.get("morphsim.cosim.master") is not None:
+            from morphsim.cosim import master
+
+            if master.FMUS_LOADED:
+                # Done, results written: skip the exit-time destructors of the FMU binaries,
+                # which race numpy's and can abort the process (docs/fmus.md).
+                sys.stdout.flush()
+                sys.stderr.flush()
+                os._exit(code)
+        return code
     except (TrimError, ValueError, FileNotFoundError, RuntimeError, OSError) as exc:
         print(f"morphsim {args.command}: error: {exc}", file=sys.stderr)
         return 1

@@ -71,6 +71,19 @@ def _execute(ssp: str, csv: str, step: float, scenario: Scenario, run, controlle
     return record
 
 
+def _worker_init() -> None:
+    """Workers leave with os._exit once the pool stops them: their results are sent by then,
+    and the exit-time destructors of the FMU binaries race numpy's (docs/fmus.md)."""
+    import atexit
+
+    def leave() -> None:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(0)
+
+    atexit.register(leave)
+
+
 def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
                  workers: int = 1, step: float | None = None,
                  progress: bool | None = None, figures: bool = True) -> list[dict]:  # fmt: skip
@@ -98,7 +111,7 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
             _progress(progress, i + 1, len(jobs), t0)
     else:
         context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init) as pool:
             futures = {pool.submit(_execute, *job): i for i, job in enumerate(jobs)}
             for done, future in enumerate(as_completed(futures), start=1):
                 i = futures[future]

@@ -33,6 +33,11 @@ from pathlib import Path
 
 import numpy as np
 
+#: True once this process has loaded an FMU: pythonfmu's binaries then race numpy's libgfortran
+#: in their exit-time destructors (docs/fmus.md), so a command-line process that is done leaves
+#: with os._exit (see :func:`morphsim.cli.main` and the runner's workers).
+FMUS_LOADED = False
+
 
 class CosimError(RuntimeError):
     """The system cannot be loaded or run as asked; the message names the part at fault."""
@@ -161,6 +166,8 @@ def load(path: str | Path, start_time: float | None = None) -> System:
                             instanceName=component.name)  # fmt: skip
             messages: list[tuple[int, str]] = []
             callbacks = _callbacks(messages)
+            global FMUS_LOADED
+            FMUS_LOADED = True
             try:
                 fmu.instantiate(callbacks=callbacks, loggingOn=True)
             except Exception as exc:
