@@ -121,3 +121,24 @@ def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp
                               dt_s=0.002, data=data)  # fmt: skip
         for key in ("max_abs_dV_mps", "max_abs_dH_m"):
             assert r["metrics"][key] == pytest.approx(ref.metrics[key], rel=1e-3, abs=1e-6)
+
+
+def test_paper_report_puts_the_published_values_beside_ours(tmp_path):
+    from morphsim.paper import write_report
+
+    metrics = {k: 0.1 for k in METRIC_KEYS}
+    case1 = [{"name": f"{c}-nominal", "controller": c, "status": "ok", "error": None,
+              "metrics": metrics} for c in ("aismc", "ismc", "smc", "hinf")]  # fmt: skip
+    case2 = [
+        {"name": "aismc-nominal", "controller": "aismc", "status": "ok", "error": None,
+         "metrics": {**metrics, "max_abs_dV_mps": 0.3}},
+        {"name": "aismc-C+50", "controller": "aismc", "status": "failed",
+         "error": "at t = 22 s: V < 0", "metrics": None},
+        {"name": "hinf-nominal", "controller": "hinf", "status": "ok", "error": None,
+         "metrics": metrics},
+    ]  # fmt: skip
+    text = write_report(tmp_path, case1, case2, {"design": 1.0}).read_text()
+    assert "| paper AISMC |  | < 0.0004 | < 0.014 |" in text
+    assert "| aismc | 1 of 2 | 0.3 |" in text
+    assert "| paper hinf |  | 0.2 | 0.15 | 4.5 | 0.13 | 3.8 |" in text
+    assert "- aismc-C+50: at t = 22 s: V < 0" in text

@@ -366,6 +366,22 @@ def make_law(name: str, data):
             "hinf": laws.HInfLaw}[name](data)  # fmt: skip
 
 
+def _cmd_paper(args) -> int:
+    from morphsim.paper import run_paper
+
+    summary = run_paper(args.out, workers=args.workers)
+    if args.json:
+        keys = ("name", "controller", "status", "error", "metrics")
+        print(json.dumps({"report": summary["report"], "timings": summary["timings"],
+                          "runs": [{k: r.get(k) for k in keys}
+                                   for r in summary["case1"] + summary["case2"]]}))  # fmt: skip
+    else:
+        print(f"report: {summary['report']}")
+        for key, value in summary["timings"].items():
+            print(f"  {key}: {value:.1f} s")
+    return 0
+
+
 def _cmd_export_ssp(args) -> int:
     from morphsim.scenario import export_ssp, load_scenario
 
@@ -509,6 +525,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--params", default=None)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_simulate)
+
+    p = sub.add_parser("paper", help="main job: design, FMUs, case 1, case 2 and the report")
+    p.add_argument("--out", default="results", help="output folder (report.md there)")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=2)
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("export-ssp", help="write each run of a scenario as an SSP 1.0 archive")
     p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")

@@ -46,3 +46,10 @@ def update_marked_block(path, name: str, body: str) -> None:
     tmp = path.with_suffix(path.suffix + ".tmp")
     tmp.write_text(pattern.sub(lambda m: m.group(1) + body + m.group(2), text))
     tmp.replace(path)
+
+
+def table(headers: list[str], rows: list[list[str]]) -> str:
+    """A generic Markdown table of already formatted cells."""
+    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
+    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    return "\n".join(lines)
