@@ -343,7 +343,7 @@ _BAND = ("the LQR stand-in K / S cannot carry this law through the band near (0.
 
 @pytest.mark.parametrize(
     "index",
-    [0, 1, 2, pytest.param(3, marks=pytest.mark.xfail(raises=ClosedLoopError, reason=(
+    [0, 1, 2, pytest.param(3, marks=pytest.mark.xfail(raises=ClosedLoopError, strict=True, reason=(
         "SMC: " + _BAND + ". The constant surface S (LQR at (0, 0.8)) makes the sliding motion "
         "unstable for lambda > ~0.55 on the path (+4.6 1/s at (1, 0)): |dV| < 0.02 m/s and "
         "|dH| < 0.6 m up to t = 16 s, then divergence, elevator/throttle saturated from "
