@@ -44,6 +44,7 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
+from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
@@ -178,7 +179,7 @@ def _libpython() -> Path | None:
     """The shared libpython of this interpreter, if it has one."""
     name = sysconfig.get_config_var("INSTSONAME") or sysconfig.get_config_var("LDLIBRARY")
     libdir = sysconfig.get_config_var("LIBDIR")
-    if not name or not libdir or (not name.endswith((".so", ".so.1.0")) and ".so" not in name):
+    if not name or not libdir or ".so" not in name:  # a static build has no libpython.so
         return None
     path = Path(libdir) / name
     return path if path.exists() else None
@@ -207,10 +208,9 @@ def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
     root = ET.fromstring(xml)
     variables = root.find("ModelVariables")
     used: list[str] = []
-    index_of, inputs, outputs = {}, [], []
+    inputs, outputs = [], []
     for i, sv in enumerate(variables.findall("ScalarVariable"), start=1):
         name = sv.get("name")
-        index_of[name] = i
         if sv.get("causality") == "input":
             inputs.append(i)
         if sv.get("causality") == "output":
@@ -257,10 +257,25 @@ def _pyglobal(lib: Path, where: Path) -> Path | None:
     return out
 
 
-def _postprocess(fmu: Path, unit: Unit, units: dict[str, str]) -> None:
+@dataclass(frozen=True)
+class NativeLink:
+    """What every binary of one build is linked with: libpython, patchelf and the shim."""
+
+    libpython: Path
+    patchelf: str
+    shim: Path | None
+
+    @classmethod
+    def prepare(cls, where: Path) -> NativeLink | None:
+        """Find libpython and patchelf and compile the shim into ``where`` (None: no
+        libpython to link, a static interpreter)."""
+        lib = _libpython()
+        return None if lib is None else cls(lib, _patchelf(), _pyglobal(lib, where))
+
+
+def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], native: NativeLink | None) -> None:
     """Rewrite the FMU archive: annotated modelDescription, libpython-linked binary."""
     tmp = fmu.with_name(fmu.name + ".tmp")
-    lib = _libpython()
     with (
         tempfile.TemporaryDirectory() as work,
         zipfile.ZipFile(fmu) as src,
@@ -271,20 +286,19 @@ def _postprocess(fmu: Path, unit: Unit, units: dict[str, str]) -> None:
             if info.filename == "modelDescription.xml":
                 data = annotate(data, units, feedthrough=unit.design)
             elif info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
-                if lib is not None:
+                if native is not None:
                     path = Path(work) / Path(info.filename).name
                     path.write_bytes(data)
-                    exe = _patchelf()
-                    shim = _pyglobal(lib, Path(work))
-                    needed = [lib.name] + ([PYGLOBAL] if shim else [])
+                    exe, lib = native.patchelf, native.libpython
+                    needed = [lib.name] + ([PYGLOBAL] if native.shim else [])
                     for name in needed:
                         subprocess.run([exe, "--add-needed", name, str(path)], check=True)
                     # $ORIGIN finds the shim beside the binary; LIBDIR finds libpython.
                     rpath = f"$ORIGIN:{lib.parent}"
                     subprocess.run([exe, "--set-rpath", rpath, str(path)], check=True)
                     data = path.read_bytes()
-                    if shim:
-                        dst.write(shim, f"binaries/linux64/{PYGLOBAL}")
+                    if native.shim:
+                        dst.write(native.shim, f"binaries/linux64/{PYGLOBAL}")
             dst.writestr(info, data)
     tmp.replace(fmu)
 
@@ -345,34 +359,44 @@ def build_all(out: Path, design_dir: Path, force: bool = False,
     out.mkdir(parents=True, exist_ok=True)
     units = [u for u in UNITS if only is None or u.key in only]
     design_file = ensure_design(design_dir) if any(u.design for u in units) else None
-    records = []
-    for unit in units:
-        fmu = out / f"{unit.model}.fmu"
-        stamp = out / f".{unit.model}.fingerprint"
-        fingerprint = _fingerprint(unit, design_file)
-        if not force and fmu.exists() and stamp.exists() and stamp.read_text() == fingerprint:
-            records.append({"fmu": str(fmu), "status": "up to date"})
-            continue
-        with tempfile.TemporaryDirectory(prefix=f"morphsim_{unit.key}_") as where:
-            script = stage(unit, Path(where), design_file)
-            units_of = _check_isolated(script, unit)
-            project = [Path(where) / unit.package]
-            if unit.design:
-                project.append(Path(where) / "controller_design.npz")
-            try:
-                built = FmuBuilder.build_FMU(
-                    script, dest=Path(where) / "out", project_files=project,
-                    canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-                )  # fmt: skip
-            finally:
-                _forget(unit, where)
-            _postprocess(Path(built), unit, units_of)
-            tmp = fmu.with_name(fmu.name + ".part")
-            shutil.copy2(built, tmp)
-            tmp.replace(fmu)
-        stamp.write_text(fingerprint)
-        records.append({"fmu": str(fmu), "status": "built"})
-    return records
+    stale = [u for u in units if force or not _up_to_date(u, out, design_file)]
+    if stale:
+        with tempfile.TemporaryDirectory(prefix="morphsim_native_") as shared:
+            native = NativeLink.prepare(Path(shared))  # once for the whole build
+            for unit in stale:
+                _build_one(unit, out, design_file, native, FmuBuilder)
+    return [{"fmu": str(out / f"{u.model}.fmu"), "status": "built" if u in stale else "up to date"}
+            for u in units]  # fmt: skip
+
+
+def _up_to_date(unit: Unit, out: Path, design_file: Path | None) -> bool:
+    """Whether the FMU in ``out`` was built from these very inputs."""
+    fmu, stamp = out / f"{unit.model}.fmu", out / f".{unit.model}.fingerprint"
+    return fmu.exists() and stamp.exists() and stamp.read_text() == _fingerprint(unit, design_file)
+
+
+def _build_one(unit: Unit, out: Path, design_file: Path | None, native: NativeLink | None,
+               builder) -> None:  # fmt: skip
+    """Stage, check, build and post-process one FMU; it replaces ``out``'s copy atomically."""
+    fmu = out / f"{unit.model}.fmu"
+    with tempfile.TemporaryDirectory(prefix=f"morphsim_{unit.key}_") as where:
+        script = stage(unit, Path(where), design_file)
+        units_of = _check_isolated(script, unit)
+        project = [Path(where) / unit.package]
+        if unit.design:
+            project.append(Path(where) / "controller_design.npz")
+        try:
+            built = builder.build_FMU(
+                script, dest=Path(where) / "out", project_files=project,
+                canGetAndSetFMUstate=True, canSerializeFMUstate=True,
+            )  # fmt: skip
+        finally:
+            _forget(unit, where)
+        _postprocess(Path(built), unit, units_of, native)
+        tmp = fmu.with_name(fmu.name + ".part")
+        shutil.copy2(built, tmp)
+        tmp.replace(fmu)
+    (out / f".{unit.model}.fingerprint").write_text(_fingerprint(unit, design_file))
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -11,7 +11,6 @@ in one process, and the ratios are printed side by side against the 2x target.
 from __future__ import annotations
 
 import argparse
-import importlib.util
 import math
 import sys
 import tempfile
@@ -140,11 +139,10 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         fmus = args.fmus
         if fmus is None:
-            spec = importlib.util.spec_from_file_location("build_fmus", ROOT / "build_fmus.py")
-            build = importlib.util.module_from_spec(spec)
-            spec.loader.exec_module(build)
+            from morphsim.paper import load_build_fmus
+
             fmus = Path(tmp)
-            build.build_all(fmus, args.design)
+            load_build_fmus().build_all(fmus, args.design)
         rows = [("MorphingAircraft", *bench_aircraft(fmus, args.steps))]
         for law in ("aismc", "ismc", "smc", "hinf"):
             rows.append((law, *bench_controller(fmus, args.design, law, args.steps)))

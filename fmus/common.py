@@ -6,7 +6,6 @@ This file is bundled into every FMU under the FMU's own package name (``build_fm
 
 from __future__ import annotations
 
-import json
 import math
 import traceback
 from collections.abc import Callable
@@ -188,10 +187,4 @@ class MorphsimSlave(Fmi2Slave):
     def _set_fmu_state(self, state: dict) -> None:
         self.restore_state(decode_state(state))
 
-    @staticmethod
-    def _fmu_state_to_bytes(state: dict) -> bytes:
-        return json.dumps(state).encode("utf-8")
-
-    @staticmethod
-    def _fmu_state_from_bytes(state: bytes) -> dict:
-        return json.loads(state.decode("utf-8"))
+    # Serialization is pythonfmu's (JSON): encode_state keeps the state JSON-able.

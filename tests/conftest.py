@@ -48,14 +48,9 @@ def design_dir(params, tmp_path_factory):
 @pytest.fixture(scope="session")
 def fmu_dir(design_dir, tmp_path_factory):
     """The six FMUs, built once per session by build_fmus.py from the coarse design."""
-    import importlib.util
-    from pathlib import Path
+    from morphsim.paper import load_build_fmus
 
-    path = Path(__file__).resolve().parents[1] / "build_fmus.py"
-    spec = importlib.util.spec_from_file_location("build_fmus", path)
-    build_fmus = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build_fmus)
     out = tmp_path_factory.mktemp("fmus")
-    records = build_fmus.build_all(out, design_dir[1])
+    records = load_build_fmus().build_all(out, design_dir[1])
     assert [r["status"] for r in records] == ["built"] * 6
     return out

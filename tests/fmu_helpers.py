@@ -13,10 +13,7 @@ from fmpy.fmi2 import (
     fmi2CallbackLoggerTYPE,
 )
 
-SHAPE = ("sweep_ratio", "sweep_rate_per_s", "sweep_accel_per_s2", "span_ratio",
-         "span_rate_per_s", "span_accel_per_s2")  # fmt: skip
-MEASUREMENTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
-CONTROLLERS = {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFRHinf"}
+from morphsim.scenario import MEASUREMENTS, SHAPE
 
 
 class Instance:

@@ -3,7 +3,6 @@ pythonfmu), whose coupled solution is known in closed form; and its failure hand
 
 from __future__ import annotations
 
-import importlib.util
 import json
 import math
 import sys
@@ -16,8 +15,6 @@ import pytest
 
 from morphsim.cosim.master import CosimError, GaussSeidel, load, run
 from morphsim.cosim.ssp import Component, Connection, write_ssp
-
-ROOT = Path(__file__).resolve().parents[1]
 
 # Each script re-adds the reference pythonfmu 0.7's findClass takes away (see build_fmus.py).
 HEADER = (
@@ -68,9 +65,9 @@ GAIN = HEADER + textwrap.dedent('''
 def _build_fmus(out: Path) -> dict[str, Path]:
     from pythonfmu.builder import FmuBuilder
 
-    spec = importlib.util.spec_from_file_location("build_fmus_for_master", ROOT / "build_fmus.py")
-    build_fmus = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build_fmus)
+    from morphsim.paper import load_build_fmus
+
+    build_fmus = load_build_fmus()
     fmus = {}
     for name, code, feedthrough in (("mtest_integrator", INTEGRATOR, False),
                                     ("mtest_gain", GAIN, True)):  # fmt: skip

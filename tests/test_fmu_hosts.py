@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 from fmpy import extract, read_model_description
 
-from fmu_helpers import CONTROLLERS, MEASUREMENTS, SHAPE
-from morphsim.cosim.ssp import Component, Connection, write_ssp
+from morphsim.cosim.ssp import Component, write_ssp
+from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
+from morphsim.scenario import connections
 
 MODELS = ("MorphingAircraft", "MorphingSchedule", *CONTROLLERS.values())
 HERE = Path(__file__).resolve().parent
@@ -74,11 +75,7 @@ def _closed_loop_system(fmu_dir: Path, law: str) -> tuple[list, list]:
         Component("aircraft", fmu_dir / "MorphingAircraft.fmu"),
         Component("controller", fmu_dir / f"{CONTROLLERS[law]}.fmu", {"sample_period_s": 0.002}),
     ]
-    conns = [Connection("schedule", n, "aircraft", n) for n in SHAPE]
-    conns += [Connection("schedule", n, "controller", n) for n in ("sweep_ratio", "span_ratio")]
-    conns += [Connection("aircraft", n, "controller", n) for n in MEASUREMENTS]
-    conns += [Connection("controller", n, "aircraft", n) for n in ("elevator_deg", "throttle_pct")]
-    return comps, conns
+    return comps, connections()
 
 
 @pytest.mark.parametrize("archive", [False, True])

@@ -15,11 +15,13 @@ from fmpy import extract, read_model_description
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
-from fmu_helpers import CONTROLLERS, MEASUREMENTS, SHAPE, Instance, closed_loop
+from fmu_helpers import Instance, closed_loop
 from morphsim.aircraft.trim import trim
 from morphsim.control.closed_loop import run_closed_loop
 from morphsim.control.laws import ControllerData
 from morphsim.control.schedule import MorphingSchedule
+from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
+from morphsim.scenario import MEASUREMENTS, SHAPE
 
 MODELS = ("MorphingAircraft", "MorphingSchedule", *CONTROLLERS.values())
 
@@ -285,12 +287,9 @@ def test_controller_with_a_corrupt_design_fails_at_instantiation(fmu_dir, tmp_pa
 
 
 def test_build_is_idempotent(fmu_dir, design_dir):
-    import importlib.util
+    from morphsim.paper import load_build_fmus
 
-    path = Path(__file__).resolve().parents[1] / "build_fmus.py"
-    spec = importlib.util.spec_from_file_location("build_fmus_again", path)
-    build_fmus = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(build_fmus)
+    build_fmus = load_build_fmus()
     before = {p.name: p.stat().st_mtime_ns for p in fmu_dir.glob("*.fmu")}
     records = build_fmus.build_all(fmu_dir, design_dir[1])
     assert {r["status"] for r in records} == {"up to date"}

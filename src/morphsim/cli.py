@@ -453,6 +453,11 @@ def _cmd_simulate(args) -> int:
     return 0
 
 
+def _scenario_arguments(p) -> None:
+    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
+    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="morphsim", description=__doc__.split("\n\n")[0])
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -533,16 +538,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("export-ssp", help="write each run of a scenario as an SSP 1.0 archive")
-    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
+    _scenario_arguments(p)
     p.add_argument("--out", default="results/ssp", help="output folder")
-    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_export_ssp)
 
     p = sub.add_parser("run", help="run a scenario's runs as co-simulations, with metrics")
-    p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
+    _scenario_arguments(p)
     p.add_argument("--out", default=None, help="output folder (default results/<scenario>)")
-    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
     p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
     p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
                    default=None, help="override the scenario's step")  # fmt: skip

@@ -26,16 +26,26 @@ KEYS = ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dalpha_deg", "max_abs_dq_degp
         "settling_time_s", "saturation_time_s", "chattering_index")  # fmt: skip
 
 
-def _build_fmus(out: Path, design: Path) -> list[dict]:
+def load_build_fmus():
+    """The repository's ``build_fmus.py`` as a module (it lives beside the package, not in it)."""
+    import sys
+
+    if "build_fmus" in sys.modules:
+        return sys.modules["build_fmus"]
     script = ROOT / "build_fmus.py"
     if not script.is_file():
         raise FileNotFoundError(
-            f"{script} not found: `morphsim paper` runs from a source checkout (pip install -e .)"
+            f"{script} not found: building FMUs needs a source checkout (pip install -e .)"
         )
     spec = importlib.util.spec_from_file_location("build_fmus", script)
     module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module.build_all(out, design)
+    sys.modules["build_fmus"] = module  # before executing it, as an import would (dataclasses)
+    try:
+        spec.loader.exec_module(module)
+    except BaseException:
+        del sys.modules["build_fmus"]
+        raise
+    return module
 
 
 def _fmt(v) -> str:
@@ -122,7 +132,7 @@ def run_paper(out: str | Path = "results", workers: int = 2) -> dict:
         save_controller_design(design_controllers(load_parameters()), design)
     timings["design"] = time.perf_counter() - t
     t = time.perf_counter()
-    _build_fmus(out / "fmus", design)
+    load_build_fmus().build_all(out / "fmus", design)
     timings["FMUs"] = time.perf_counter() - t
     results = {}
     for case in ("case1", "case2"):

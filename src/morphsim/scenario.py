@@ -40,7 +40,7 @@ from __future__ import annotations
 
 import math
 import sys
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 from morphsim.cosim.ssp import Component, Connection, write_ssp
@@ -83,7 +83,6 @@ class Scenario:
     controller: dict[str, float]
     variations: tuple[dict, ...]
     source: Path | None = None
-    extra: dict = field(default_factory=dict)
 
     @property
     def morph_start_s(self) -> float:
@@ -181,8 +180,6 @@ def load_scenario(path: str | Path) -> Scenario:
         controller=_numbers("system.controller", system.get("controller", {})),
         variations=tuple(variations),
         source=path,
-        extra={k: v for k, v in data.items() if k not in
-               ("name", "description", "system", "experiment", "variations")},
     )  # fmt: skip
 
 

@@ -285,12 +285,22 @@ class GaussSeidel:
             visit(i)
         order.reverse()
         self.order = [conns[i] for i in order]
+        # Consecutive connections between the same two components travel in one get/set pair:
+        # the exchange runs every step, and each FMI call costs far more than its payload. (A
+        # component feeding itself is not merged: its next output may depend on that input.)
+        self._batches: list[tuple[object, list[int], object, list[int]]] = []
+        for src, svr, dst, dvr in self.order:
+            last = self._batches[-1] if self._batches else None
+            same = last is not None and last[0] is slaves[src].fmu and last[2] is slaves[dst].fmu
+            if same and src != dst:
+                last[1].append(svr)
+                last[3].append(dvr)
+            else:
+                self._batches.append((slaves[src].fmu, [svr], slaves[dst].fmu, [dvr]))
 
     def exchange(self) -> None:
-        slaves = self.system.slaves
-        for src, svr, dst, dvr in self.order:
-            value = slaves[src].fmu.getReal([svr])
-            slaves[dst].fmu.setReal([dvr], value)
+        for src, svrs, dst, dvrs in self._batches:
+            dst.setReal(dvrs, src.getReal(svrs))
 
     def step(self, t: float, h: float) -> None:
         for s in self.system.slaves:

@@ -282,6 +282,20 @@ def _two_step(build, settings: SynthesisSettings, route: str):
     return variables, constraints, gamma_min, gamma_b, float(kappa.value), statuses, seconds
 
 
+def _result(route: str, solved, scale: Scaling, design_points: int, vertex_K=None, K=None,
+            X_vertices=None, Y_vertices=None) -> SynthesisResult:  # fmt: skip
+    """A route's result from its :func:`_two_step` outcome and its gains (physical units)."""
+    _, constraints, gamma_min, gamma, kappa, statuses, seconds = solved
+    gains = vertex_K if vertex_K is not None else K
+    return SynthesisResult(
+        route, gamma_min, gamma, kappa,
+        math.nan if gains is None else float(np.abs(gains).max()),
+        vertex_K, K, X_vertices=X_vertices, Y_vertices=Y_vertices,
+        lmi_min_margin=_lmi_margin(constraints), statuses=statuses, solve_seconds=seconds,
+        design_points=design_points, scaling=scale,
+    )  # fmt: skip
+
+
 def _lmi_margin(constraints) -> float:
     """Smallest eigenvalue of the solved LMIs relative to their largest (>= 0: they hold)."""
     worst = math.inf
@@ -329,23 +343,11 @@ def pdc_common(vertex_A, vertex_B, settings: SynthesisSettings | None = None) ->
         cons += [_gain_bound(y, kappa, m, n) for y in Y]
         return (Q, Y), cons, kappa
 
-    (Q, Y), cons, g_min, g, kappa, statuses, seconds = _two_step(build, settings, "pdc")
+    solved = _two_step(build, settings, "pdc")
+    Q, Y = solved[0]
     Qinv = np.linalg.inv(Q.value)
     K = np.array([scale.gain(y.value @ Qinv) for y in Y])
-    return SynthesisResult(
-        "pdc",
-        g_min,
-        g,
-        kappa,
-        float(np.abs(K).max()),
-        K,
-        None,
-        lmi_min_margin=_lmi_margin(cons),
-        statuses=statuses,
-        solve_seconds=seconds,
-        design_points=N,
-        scaling=scale,
-    )
+    return _result("pdc", solved, scale, N, vertex_K=K)
 
 
 def common_lyapunov_feasible(A_stack, B_stack, settings: SynthesisSettings | None = None) -> str:
@@ -440,22 +442,10 @@ def lfr_small_gain(
         cons.append(_gain_bound(Y, kappa, m, n))
         return (X, Y), cons, kappa
 
-    (X, Y), cons, g_min, g, kappa, statuses, seconds = _two_step(build, settings, "lfr")
+    solved = _two_step(build, settings, "lfr")
+    X, Y = solved[0]
     K = scale.gain(Y.value @ np.linalg.inv(X.value))
-    return SynthesisResult(
-        "lfr",
-        g_min,
-        g,
-        kappa,
-        float(np.abs(K).max()),
-        None,
-        K,
-        lmi_min_margin=_lmi_margin(cons),
-        statuses=statuses,
-        solve_seconds=seconds,
-        design_points=1,
-        scaling=scale,
-    )
+    return _result("lfr", solved, scale, 1, K=K)
 
 
 # Route 1b: TP weights as a parameter-dependent Lyapunov function -------------------------------
@@ -512,24 +502,11 @@ def pdlf(
         cons += [_gain_bound(y, kappa, m, n) for y in Yv]
         return (Xv, Yv), cons, kappa
 
-    (Xv, Yv), cons, g_min, g, kappa, statuses, seconds = _two_step(build, settings, "pdlf")
-    result = SynthesisResult(
-        "pdlf",
-        g_min,
-        g,
-        kappa,
-        math.nan,
-        None,
-        None,
-        X_vertices=np.array([x.value for x in Xv]),
-        Y_vertices=np.array([y.value for y in Yv]),
-        lmi_min_margin=_lmi_margin(cons),
-        statuses=statuses,
-        solve_seconds=seconds,
-        design_points=len(points),
-        scaling=scale,
-    )
-    return result
+    solved = _two_step(build, settings, "pdlf")
+    Xv, Yv = solved[0]
+    return _result("pdlf", solved, scale, len(points),
+                   X_vertices=np.array([x.value for x in Xv]),
+                   Y_vertices=np.array([y.value for y in Yv]))  # fmt: skip
 
 
 # Frozen-point design: one LMI pair per grid point -----------------------------------------------
