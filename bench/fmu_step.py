@@ -59,10 +59,11 @@ def _raw_io(inst, inputs: list[int], values: list[float], outputs: list[int] = (
 
 
 def bench_aircraft(fmus: Path, n: int) -> tuple[float, float]:
-    from fmu_helpers import SHAPE, Instance
+    from fmu_helpers import Instance
     from morphsim.aircraft.dynamics import MorphingState
     from morphsim.aircraft.parameters import load_parameters
     from morphsim.aircraft.stepper import AircraftStepper
+    from morphsim.scenario import SHAPE
 
     params = load_parameters()
     stepper, point = AircraftStepper.trimmed(params, 0.0, 0.8)
@@ -94,9 +95,11 @@ def bench_aircraft(fmus: Path, n: int) -> tuple[float, float]:
 
 
 def bench_controller(fmus: Path, design: Path, law_name: str, n: int) -> tuple[float, float]:
-    from fmu_helpers import CONTROLLERS, MEASUREMENTS, Instance
+    from fmu_helpers import Instance
     from morphsim.cli import make_law
     from morphsim.control.laws import ControllerData
+    from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
+    from morphsim.scenario import MEASUREMENTS
 
     data = ControllerData.from_controller_artefact(design)
     law = make_law(law_name, data)
