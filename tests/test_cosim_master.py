@@ -124,6 +124,21 @@ def test_feedback_loop_matches_its_closed_form(toy_fmus, tmp_path, archive):
     assert meta["step"] == 0.01 and meta["algorithm"].startswith("Gauss-Seidel")
 
 
+def test_jacobi_lags_the_feedthrough_by_one_step(toy_fmus, tmp_path):
+    """Jacobi reads y = -k v before v is set, so u_n = -k x_n-1: x_n+1 = x_n - k h x_n-1.
+
+    x_-1 is what the integrator showed during initialization: its default 1 (it takes x0 = 2
+    on leaving initialization mode)."""
+    result = run(_loop(toy_fmus, tmp_path, 3.0), step=0.01, algorithm="jacobi")
+    assert result.status == "ok" and result.metadata["algorithm"] == "Jacobi"
+    x = [2.0, 2.0 - 0.03 * 1.0]
+    while len(x) < len(result.times):
+        x.append(x[-1] - 0.03 * x[-2])
+    np.testing.assert_allclose(result.column("integrator.x"), x, rtol=1e-12)
+    with pytest.raises(CosimError, match="'euler' is not one of"):
+        run(_loop(toy_fmus, tmp_path, 3.0), step=0.01, algorithm="euler")
+
+
 def test_exchange_order_puts_the_feedthrough_after_its_input(toy_fmus, tmp_path):
     system = load(_loop(toy_fmus, tmp_path, 2.0))
     try:

@@ -104,3 +104,74 @@ def test_libcosim_runs_the_closed_loop_from_ssp(fmu_dir, tmp_path, params, desig
     assert len(V) > 14_000 and np.all(np.isfinite(V))
     assert np.abs(V - 170.15).max() < 0.5 and np.abs(h - 9144.0).max() < 0.5
     assert abs(V[-1] - 170.15) < 0.1 and abs(h[-1] - 9144.0) < 0.1
+
+
+SHORT_RUNS = """
+name = "short"
+[system]
+controllers = ["aismc", "hinf"]
+[system.schedule]
+start_time_s = 1.0
+duration_s = 3.0
+from = [0.0, 0.8]
+to = [0.3, 0.6]
+[experiment]
+stop_time_s = 6.0
+step_s = 0.002
+[[variations]]
+name = "C+20"
+aircraft = { delta_CL = 0.2, delta_CD = 0.2, delta_CM = 0.2 }
+"""
+
+
+def _libcosim_run(ssp: Path, names: list[str], stop_s: float, step_s: float) -> dict:
+    from libcosimpy.CosimEnums import CosimVariableType
+    from libcosimpy.CosimExecution import CosimExecution
+    from libcosimpy.CosimLogging import CosimLogLevel, log_output_level
+    from libcosimpy.CosimObserver import CosimObserver
+
+    log_output_level(CosimLogLevel.ERROR)
+    n = round(stop_s / step_s)
+    execution = CosimExecution.from_ssp_file(str(ssp), step_size=round(step_s * 1e9))
+    observer = CosimObserver.create_time_series(buffer_size=n + 10)
+    execution.add_observer(observer)
+    where = {}
+    for name in names:
+        component, variable = name.split(".")
+        index = execution.slave_index_from_instance_name(component)
+        refs = {v.name.decode(): v.reference for v in execution.slave_variables(index)}
+        where[name] = (index, refs[variable])
+        observer.start_time_series(index, refs[variable], CosimVariableType.REAL)
+    assert execution.simulate_until(round(stop_s * 1e9))
+    return {name: np.array(observer.time_series_real_samples(i, r, 0, n + 1)[2])
+            for name, (i, r) in where.items()}  # fmt: skip
+
+
+def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, tmp_path):
+    """An archive from `morphsim export-ssp`, unchanged, in libcosim and in our master.
+
+    libcosim's fixed-step algorithm exchanges Jacobi-style (every output read, then every input
+    set), so our master with ``algorithm="jacobi"`` must give the same trajectories, to
+    rounding. (Our default Gauss-Seidel coupling differs from both by the controllers' one-step
+    feedthrough lag; docs/scenarios.md gives the size of that difference.)
+    """
+    from morphsim.cosim.master import run
+    from morphsim.scenario import export_ssp, load_scenario
+
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT_RUNS)
+    # The aircraft's outputs, not the controllers' commands: libcosim's observer reads a
+    # direct-feedthrough output right after doStep, before the exchange gives it new inputs,
+    # while our recorder reads it after the exchange (identical loops, different sampling).
+    names = [f"aircraft.{m}" for m in ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")]
+    for _, ssp in export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp"):
+        theirs = _libcosim_run(ssp, names, 6.0, 0.002)
+        jacobi = run(ssp, step=0.002, algorithm="jacobi")
+        assert jacobi.status == "ok"
+        for name in names:
+            # libcosim's observer holds t = 0 .. 5.998 s: the last point is not sampled.
+            other = theirs[name]
+            assert len(other) == 3000 and len(jacobi.times) == 3001
+            ours = jacobi.column(name)[:3000]
+            scale = max(np.ptp(ours), 1e-3)
+            assert np.abs(ours - other).max() <= 1e-9 * scale + 1e-12, (ssp.name, name)

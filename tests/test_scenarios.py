@@ -123,6 +123,35 @@ def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp
             assert r["metrics"][key] == pytest.approx(ref.metrics[key], rel=1e-3, abs=1e-6)
 
 
+def test_halving_the_step_changes_no_metric_beyond_its_allowance(fmu_dir, tmp_path, capsys):
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT.split('[[variations]]\nname = "impossible"')[0])
+    assert main(["check-steps", str(path), "--fmus", str(fmu_dir), "--out", str(tmp_path / "c"),
+                 "--workers", "2", "--json"]) == 0  # fmt: skip
+    summary = json.loads(capsys.readouterr().out)
+    assert summary["step_s"] == 0.002 and summary["converged"]
+    assert [r["name"] for r in summary["runs"]] == ["aismc-nominal", "hinf-nominal"]
+    for r in summary["runs"]:
+        assert set(r["metrics"]) == set(METRIC_KEYS)
+        dV = r["metrics"]["max_abs_dV_mps"]
+        assert dV["change"] <= max(0.05 * dV["h"], dV["floor"])
+    saved = json.loads((tmp_path / "c" / "convergence.json").read_text())
+    assert saved["converged"] and (tmp_path / "c" / "h_half" / "results.json").is_file()
+    meta = json.loads((tmp_path / "c" / "h_half" / "runs" / "aismc-nominal.json").read_text())
+    assert meta["step"] == 0.001
+
+
+def test_convergence_verdict_uses_the_relative_tolerance_or_the_floor():
+    from morphsim.convergence import STEP_FLOORS, compare
+
+    a = {k: 1.0 for k in METRIC_KEYS}
+    floors = {**STEP_FLOORS, "settling_time_s": 0.3}
+    verdict = compare(a, {**a, "max_abs_dV_mps": 1.06, "settling_time_s": 1.25}, floors)
+    assert not verdict["max_abs_dV_mps"]["converged"]  # 6 % > 5 %, floor 1e-4
+    assert verdict["settling_time_s"]["converged"]  # 25 % but under the 0.3 s floor
+    assert verdict["max_abs_dH_m"]["converged"] and verdict["max_abs_dH_m"]["change"] == 0.0
+
+
 def test_paper_report_puts_the_published_values_beside_ours(tmp_path):
     from morphsim.paper import write_report
 

@@ -416,11 +416,36 @@ def _cmd_run(args) -> int:
     return 0 if all(r["status"] == "ok" for r in runs) else 1
 
 
+def _cmd_check_steps(args) -> int:
+    from morphsim.convergence import step_convergence
+    from morphsim.scenario import load_scenario
+
+    scenario = load_scenario(args.scenario)
+    out = args.out or f"results/{scenario.name}-steps"
+    summary = step_convergence(scenario, args.fmus, out, workers=args.workers, step=args.step)
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        h = summary["step_s"]
+        print(f"{scenario.name}: step {h:g} s against {h / 2:g} s")
+        for r in summary["runs"]:
+            if "metrics" not in r:
+                print(f"  {r['name']:<16} not comparable: {r['status']} {r.get('error') or ''}")
+                continue
+            for key, m in r["metrics"].items():
+                verdict = "ok" if m["converged"] else "NOT CONVERGED"
+                print(f"  {r['name']:<16} {key:<20} {m['h']:<12.6g} {m['h/2']:<12.6g} "
+                      f"change {m['relative_change']:7.2%} (floor {m['floor']:.3g})  {verdict}")
+    return 0 if summary["converged"] else 1
+
+
 def _cmd_cosim(args) -> int:
     from morphsim.cosim.master import run
 
-    result = run(args.ssp, stop_time=args.stop, step=args.step, out=args.out)
-    summary = {"status": result.status, "error": result.error,
+    result = run(args.ssp, stop_time=args.stop, step=args.step, out=args.out,
+                 algorithm=args.algorithm)
+    summary = {"status": result.status, "algorithm": result.metadata["algorithm"],
+               "error": result.error,
                "last_good_time": result.last_good_time, "samples": len(result.times),
                "out": args.out, "wall_time_s": result.wall_time_s}  # fmt: skip
     if args.json:
@@ -552,12 +577,23 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_run)
 
+    p = sub.add_parser("check-steps", help="run a scenario at its step and half of it; compare")
+    _scenario_arguments(p)
+    p.add_argument("--out", default=None, help="output folder (default results/<scenario>-steps)")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
+    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
+                   default=None, help="the coarse step (default the scenario's)")  # fmt: skip
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_check_steps)
+
     p = sub.add_parser("cosim", help="run any SSP 1.0 system of FMI 2.0 co-simulation FMUs")
     p.add_argument("ssp", help="an .ssp archive or a folder holding SystemStructure.ssd")
     p.add_argument("--stop", type=_ranged_float("stop time (s)", 1e-9, 1e9), default=None,
                    help="stop time (default: the SSD's DefaultExperiment)")  # fmt: skip
     p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-9, 1e6),
                    default=1e-3, help="communication step (s, default 1e-3)")  # fmt: skip
+    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
+                   help="coupling: dependency-ordered Gauss-Seidel (default) or Jacobi")
     p.add_argument("--out", default="results/cosim.csv", help="CSV of the outputs (+ .json)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_cosim)

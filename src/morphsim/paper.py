@@ -75,8 +75,60 @@ def case2_table(runs: list[dict]) -> str:
     return table(["controller (worst case)", "completed", *KEYS], rows)
 
 
-def write_report(out: Path, case1: list[dict], case2: list[dict], timings: dict) -> Path:
+def trim_feasibility(scenario, params=None) -> list[dict]:
+    """Per variation of ``scenario``: how long its morph has no trim within the limits."""
+    from morphsim.aircraft.parameters import load_parameters
+    from morphsim.analysis.path_trim import trim_along_schedule
+
+    params = params or load_parameters()
+    seen, rows = set(), []
+    for run in scenario.runs():
+        if run.variation in seen:
+            continue
+        seen.add(run.variation)
+        found = trim_along_schedule(params, run.schedule(), run.perturbation(), samples=1001)
+        rows.append({"variation": run.variation, **found.summary()})
+    return rows
+
+
+def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
+    status = {(r["controller"], r["variation"]): r for r in case2 if "variation" in r}
+
+    def outcome(law: str, variation: str) -> str:
+        r = status.get((law, variation))
+        if r is None:
+            return ""
+        if r["status"] == "ok":
+            return f"ok, dV {r['metrics']['max_abs_dV_mps']:.3g}"
+        return "departed" if "departed" in (r["error"] or "") else "failed"
+
+    body = []
+    for row in rows:
+        span = ("" if row["infeasible_from_s"] is None
+                else f"{row['infeasible_from_s']:.2f}-{row['infeasible_to_s']:.2f}")  # fmt: skip
+        body.append([row["variation"], f"{row['infeasible_time_s']:.2f}", span,
+                     outcome("aismc", row["variation"]), outcome("hinf", row["variation"])])  # fmt: skip
+    return table(["variation", "s without trim", "window (s)", "aismc", "hinf"], body)
+
+
+def write_report(out: Path, case1: list[dict], case2: list[dict], timings: dict,
+                 feasibility: list[dict] | None = None) -> Path:  # fmt: skip
     failed = [r for r in case2 if r["status"] != "ok"]
+    evidence = []
+    if feasibility:
+        evidence = [
+            "### Why case 2 cannot reach the paper's figures with eq. (17)",
+            "",
+            "A controller can hold V and h only where a level-flight trim exists with the",
+            "elevator within +-25 deg and the throttle within 0-100 %. Along the paper's morph,",
+            "eq. (17) crosses the singular trim curve (docs/aircraft_model.md) near",
+            "(0.65, 0.28). The nominal model nearly balances there; every perturbation breaks",
+            "the balance, and the morph then spends the time below at shapes where no trim",
+            "within the limits exists (`morphsim.analysis.path_trim`), whatever the controller:",
+            "",
+            feasibility_table(feasibility, case2),
+            "",
+        ]
     lines = [
         "# morphsim: the paper's Section V, reproduced through FMU co-simulation",
         "",
@@ -101,6 +153,7 @@ def write_report(out: Path, case1: list[dict], case2: list[dict], timings: dict)
         "",
         *(f"- {r['name']}: {r['error']}" for r in failed),
         "",
+        *evidence,
         "![envelopes](case2/figures/envelopes.png)",
         "",
         "## Timings",
@@ -140,8 +193,11 @@ def run_paper(out: str | Path = "results", workers: int = 2) -> dict:
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
         results[case] = run_scenario(scenario, out / "fmus", out / case, workers=workers)
         timings[f"{case} ({workers} workers)"] = time.perf_counter() - t
-    report = write_report(out, results["case1"], results["case2"], timings)
-    summary = {"report": str(report), "timings": timings,
+    t = time.perf_counter()
+    feasibility = trim_feasibility(load_scenario(ROOT / "scenarios" / "case2.toml"))
+    timings["trim along the case-2 morphs"] = time.perf_counter() - t
+    report = write_report(out, results["case1"], results["case2"], timings, feasibility)
+    summary = {"report": str(report), "timings": timings, "trim_feasibility": feasibility,
                "case1": results["case1"], "case2": results["case2"]}  # fmt: skip
     (out / "paper.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary

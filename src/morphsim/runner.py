@@ -21,7 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.analysis.metrics import run_metrics
+from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metrics
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
 
 
@@ -34,7 +34,26 @@ def _design_of(controller_fmu: Path):
         return ControllerData.from_controller_artefact(Path(tmp) / "resources")
 
 
-def _measure(result, scenario: Scenario, run, data) -> dict:
+class _Table:
+    """A run's CSV (written by the master) with the master's column access."""
+
+    def __init__(self, csv: str | Path) -> None:
+        with open(csv) as f:
+            self.columns = f.readline().strip().split(",")[1:]
+        values = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)
+        self.times, self.values = values[:, 0], values[:, 1:]
+
+    def column(self, name: str) -> np.ndarray:
+        return self.values[:, self.columns.index(name)]
+
+
+def measure_csv(csv: str | Path, scenario: Scenario, run, controller_fmu: str | Path,
+                band_scale: float = 1.0) -> dict:  # fmt: skip
+    """The metrics of a completed run from its CSV, with the settling bands scaled."""
+    return _measure(_Table(csv), scenario, run, _design_of(Path(controller_fmu)), band_scale)
+
+
+def _measure(result, scenario: Scenario, run, data, band_scale: float = 1.0) -> dict:
     c = result.column
     lam, xi = c("schedule.sweep_ratio"), c("schedule.span_ratio")
     trims = np.array([data.trim(a, b) for a, b in zip(lam, xi, strict=True)])
@@ -50,6 +69,7 @@ def _measure(result, scenario: Scenario, run, data) -> dict:
         V_ref_mps=data.V0_mps, h_ref_m=data.h0_m, morph_start_s=start, morph_end_s=end,
         elevator_limits_deg=(ctl.get("elevator_min_deg", -25.0), ctl.get("elevator_max_deg", 25.0)),
         throttle_limits_pct=(ctl.get("throttle_min_pct", 0.0), ctl.get("throttle_max_pct", 100.0)),
+        band_V_mps=BAND_V_MPS * band_scale, band_h_m=BAND_H_M * band_scale,
     )  # fmt: skip
 
 
@@ -68,6 +88,11 @@ def _execute(ssp: str, csv: str, step: float, scenario: Scenario, run, controlle
             record["metrics"] = _measure(result, scenario, run, _design_of(Path(controller_fmu)))
         except Exception as exc:
             record.update(status="failed", error=f"metrics: {exc}")
+        else:
+            # Completed but out of control: failed, with the metrics kept for inspection.
+            departed = departure(record["metrics"])
+            if departed:
+                record.update(status="failed", error=departed)
     return record
 
 

@@ -70,6 +70,26 @@ class Run:
     variation: str
     parameters: dict[str, dict[str, float | str]]  # component -> name -> value
 
+    def perturbation(self):
+        """The aircraft's model perturbation (eq. 72) as a core :class:`Perturbation`."""
+        from morphsim.aircraft.dynamics import Perturbation
+
+        a = self.parameters["aircraft"]
+        return Perturbation(*(float(a.get(f"delta_{k}", 0.0)) for k in ("CL", "CD", "CM", "Q")),
+                            mass=float(a.get("delta_mass", 0.0)))  # fmt: skip
+
+    def schedule(self):
+        """The morph as a core :class:`MorphingSchedule` (the schedule FMU's defaults filled)."""
+        from morphsim.control.schedule import MorphingSchedule
+
+        s, d = self.parameters["schedule"], MorphingSchedule()
+        return MorphingSchedule(
+            float(s.get("start_time_s", d.start_s)), float(s.get("duration_s", d.duration_s)),
+            (float(s.get("from_sweep_ratio", d.start[0])), float(s.get("from_span_ratio", d.start[1]))),
+            (float(s.get("to_sweep_ratio", d.end[0])), float(s.get("to_span_ratio", d.end[1]))),
+            str(s.get("profile", d.profile)),
+        )  # fmt: skip
+
 
 @dataclass(frozen=True)
 class Scenario:

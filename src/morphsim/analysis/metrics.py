@@ -14,6 +14,10 @@ Definitions, with samples ``t_k`` at the communication points:
 * ``control_effort``: ``int ((de - de_trim) / 25 deg)^2 + ((dT - dT_trim) / 100 %)^2 dt``;
 * ``chattering_index``: total variation of the elevator command, ``sum |de_{k+1} - de_k|`` (deg);
 * ``saturation_time_s``: time with either command at a limit (within 1e-9).
+
+A run that completes but leaves the flight envelope, ``max_abs_dV_mps`` above 50 m/s or
+``max_abs_dalpha_deg`` above 30 deg (:data:`DEPARTURE_LIMITS`), has *departed*: loss of control,
+not a result to rank (:func:`departure`).
 """
 
 from __future__ import annotations
@@ -31,12 +35,26 @@ METRIC_KEYS = (
     "saturation_time_s",
 )
 
+#: Settling bands on |dV| (m/s) and |dH| (m).
+BAND_V_MPS, BAND_H_M = 0.01, 0.01
+
+#: Bounds beyond which a completed run counts as a departure (loss of control): 30 % of V0 and
+#: an angle-of-attack excursion past any stall angle of the vehicle.
+DEPARTURE_LIMITS = {"max_abs_dV_mps": 50.0, "max_abs_dalpha_deg": 30.0}
+
+
+def departure(metrics: dict) -> str | None:
+    """Why a completed run counts as departed (see :data:`DEPARTURE_LIMITS`), or None."""
+    over = [f"{k} = {metrics[k]:.4g} > {limit:g}" for k, limit in DEPARTURE_LIMITS.items()
+            if metrics[k] > limit]  # fmt: skip
+    return f"departed from the flight envelope: {', '.join(over)}" if over else None
+
 
 def run_metrics(times, V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pct,
                 alpha_trim_deg, elevator_trim_deg, throttle_trim_pct, *, V_ref_mps: float,
                 h_ref_m: float, morph_start_s: float, morph_end_s: float,
                 elevator_limits_deg=(-25.0, 25.0), throttle_limits_pct=(0.0, 100.0),
-                band_V_mps: float = 0.01, band_h_m: float = 0.01) -> dict:  # fmt: skip
+                band_V_mps: float = BAND_V_MPS, band_h_m: float = BAND_H_M) -> dict:  # fmt: skip
     """The metrics of one run (all arrays of the same length, sampled at ``times``)."""
     t = np.asarray(times, float)
     if t.size < 2:

@@ -5,11 +5,13 @@ Generic: nothing here knows what the FMUs model. The parts are kept apart, as in
 * :func:`load` (the *system*): reads ``SystemStructure.ssd`` with fmpy's SSP reader, unpacks
   and instantiates every component, applies its ParameterBindings and resolves every connection
   to value references once;
-* :class:`GaussSeidel` (the *algorithm*): at each communication point the connections are
-  propagated in dependency order (an output is read only after the inputs it depends on, per the
-  FMU's ModelStructure, have been set), then every FMU steps from the same time. Outputs without
-  direct feedthrough break feedback loops; a loop of direct dependencies is an algebraic loop
-  and is refused;
+* the *algorithm*, :class:`GaussSeidel` (default): at each communication point the connections
+  are propagated in dependency order (an output is read only after the inputs it depends on, per
+  the FMU's ModelStructure, have been set), then every FMU steps from the same time. Outputs
+  without direct feedthrough break feedback loops; a loop of direct dependencies is an algebraic
+  loop and is refused. Or :class:`Jacobi`: every connected output is read first, then every
+  input set, so a direct-feedthrough output lags its inputs by one step (libcosim's fixed-step
+  algorithm exchanges this way);
 * :class:`Recorder` (the *observer*): every output of every component into preallocated arrays;
 * :func:`run` (the *execution*): the loop, fault handling and the written results.
 
@@ -298,6 +300,8 @@ class GaussSeidel:
             else:
                 self._batches.append((slaves[src].fmu, [svr], slaves[dst].fmu, [dvr]))
 
+    name = "Gauss-Seidel in dependency order"
+
     def exchange(self) -> None:
         for src, svrs, dst, dvrs in self._batches:
             dst.setReal(dvrs, src.getReal(svrs))
@@ -305,6 +309,35 @@ class GaussSeidel:
     def step(self, t: float, h: float) -> None:
         for s in self.system.slaves:
             s.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+
+
+class Jacobi(GaussSeidel):
+    """Read every connected output, then set every input: no ordering, one-step feedthrough lag.
+
+    Algebraic loops are not refused (each exchange reads values set at the previous one).
+    """
+
+    name = "Jacobi"
+
+    def __init__(self, system: System) -> None:  # noqa: D107 (no dependency order needed)
+        self.system = system
+        self._batches = []
+        slaves = system.slaves
+        for src, svr, dst, dvr in system.connections:
+            last = self._batches[-1] if self._batches else None
+            if last is not None and last[0] is slaves[src].fmu and last[2] is slaves[dst].fmu:
+                last[1].append(svr)
+                last[3].append(dvr)
+            else:
+                self._batches.append((slaves[src].fmu, [svr], slaves[dst].fmu, [dvr]))
+
+    def exchange(self) -> None:
+        values = [src.getReal(svrs) for src, svrs, _, _ in self._batches]
+        for (_, _, dst, dvrs), v in zip(self._batches, values, strict=True):
+            dst.setReal(dvrs, v)
+
+
+ALGORITHMS = {"gauss-seidel": GaussSeidel, "jacobi": Jacobi}
 
 
 class Recorder:
@@ -359,14 +392,16 @@ def _git_revision() -> str | None:
 
 
 def run(path: str | Path, stop_time: float | None = None, step: float | None = None,
-        out: str | Path | None = None) -> RunResult:  # fmt: skip
-    """Run an SSP system with :class:`GaussSeidel` from its DefaultExperiment (or the arguments).
+        out: str | Path | None = None, algorithm: str = "gauss-seidel") -> RunResult:  # fmt: skip
+    """Run an SSP system from its DefaultExperiment (or the arguments).
 
-    ``step`` is the communication step (s; required unless the SSD's experiment names one via
-    ``stopTime`` and this default of 1 ms is acceptable). Writes ``out`` (CSV) and
+    ``step`` is the communication step (s; default 1 ms). ``algorithm`` is ``"gauss-seidel"``
+    (:class:`GaussSeidel`) or ``"jacobi"`` (:class:`Jacobi`). Writes ``out`` (CSV) and
     ``out.json`` (metadata) when given.
     """
     wall = time.perf_counter()
+    if algorithm not in ALGORITHMS:
+        raise CosimError(f"algorithm {algorithm!r} is not one of {sorted(ALGORITHMS)}")
     system = load(path)
     try:
         t0 = system.start_time
@@ -377,7 +412,7 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
         if not (math.isfinite(h) and h > 0):
             raise CosimError(f"communication step {step!r} s must be a finite number > 0")
         n = math.ceil((t_end - t0) / h - 1e-9)
-        algorithm = GaussSeidel(system)
+        coupling = ALGORITHMS[algorithm](system)
         recorder = Recorder(system, n + 1)
         status, error, last_good = "ok", None, t0
         t = t0
@@ -385,16 +420,16 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
             for s in system.slaves:
                 s.fmu.setupExperiment(startTime=t0, stopTime=t_end)
                 s.fmu.enterInitializationMode()
-            algorithm.exchange()
+            coupling.exchange()
             for s in system.slaves:
                 s.fmu.exitInitializationMode()
             for k in range(n + 1):
                 t = t0 + k * h
-                algorithm.exchange()
+                coupling.exchange()
                 recorder.record(t)
                 last_good = t
                 if k < n:
-                    algorithm.step(t, min(h, t_end - t))
+                    coupling.step(t, min(h, t_end - t))
         except Exception as exc:  # an FMU error status or an exception: stop, keep results
             status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
             logged = "; ".join(f"{s.name}: {_last_errors(s.messages)}" for s in system.slaves
@@ -407,7 +442,7 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
             "start_time": t0,
             "stop_time": t_end,
             "step": h,
-            "algorithm": "Gauss-Seidel in dependency order",
+            "algorithm": coupling.name,
             "fmu_guids": system.guids,
             "generation_tools": system.tools,
             "git_revision": _git_revision(),
