@@ -434,16 +434,19 @@ def _cmd_check_steps(args) -> int:
                 continue
             for key, m in r["metrics"].items():
                 verdict = "ok" if m["converged"] else "NOT CONVERGED"
-                print(f"  {r['name']:<16} {key:<20} {m['h']:<12.6g} {m['h/2']:<12.6g} "
-                      f"change {m['relative_change']:7.2%} (floor {m['floor']:.3g})  {verdict}")
+                print(
+                    f"  {r['name']:<16} {key:<20} {m['h']:<12.6g} {m['h/2']:<12.6g} "
+                    f"change {m['relative_change']:7.2%} (floor {m['floor']:.3g})  {verdict}"
+                )
     return 0 if summary["converged"] else 1
 
 
 def _cmd_cosim(args) -> int:
     from morphsim.cosim.master import run
 
-    result = run(args.ssp, stop_time=args.stop, step=args.step, out=args.out,
-                 algorithm=args.algorithm)
+    result = run(
+        args.ssp, stop_time=args.stop, step=args.step, out=args.out, algorithm=args.algorithm
+    )
     summary = {"status": result.status, "algorithm": result.metadata["algorithm"],
                "error": result.error,
                "last_good_time": result.last_good_time, "samples": len(result.times),
@@ -592,8 +595,12 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop time (default: the SSD's DefaultExperiment)")  # fmt: skip
     p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-9, 1e6),
                    default=1e-3, help="communication step (s, default 1e-3)")  # fmt: skip
-    p.add_argument("--algorithm", choices=("gauss-seidel", "jacobi"), default="gauss-seidel",
-                   help="coupling: dependency-ordered Gauss-Seidel (default) or Jacobi")
+    p.add_argument(
+        "--algorithm",
+        choices=("gauss-seidel", "jacobi"),
+        default="gauss-seidel",
+        help="coupling: dependency-ordered Gauss-Seidel (default) or Jacobi",
+    )
     p.add_argument("--out", default="results/cosim.csv", help="CSV of the outputs (+ .json)")
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_cosim)

@@ -106,8 +106,9 @@ def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
     for row in rows:
         span = ("" if row["infeasible_from_s"] is None
                 else f"{row['infeasible_from_s']:.2f}-{row['infeasible_to_s']:.2f}")  # fmt: skip
-        body.append([row["variation"], f"{row['infeasible_time_s']:.2f}", span,
-                     outcome("aismc", row["variation"]), outcome("hinf", row["variation"])])  # fmt: skip
+        v = row["variation"]
+        body.append([v, f"{row['infeasible_time_s']:.2f}", span, outcome("aismc", v),
+                     outcome("hinf", v)])  # fmt: skip
     return table(["variation", "s without trim", "window (s)", "aismc", "hinf"], body)
 
 

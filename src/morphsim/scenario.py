@@ -83,10 +83,14 @@ class Run:
         from morphsim.control.schedule import MorphingSchedule
 
         s, d = self.parameters["schedule"], MorphingSchedule()
+
+        def get(key: str, default: float) -> float:
+            return float(s.get(key, default))
+
         return MorphingSchedule(
-            float(s.get("start_time_s", d.start_s)), float(s.get("duration_s", d.duration_s)),
-            (float(s.get("from_sweep_ratio", d.start[0])), float(s.get("from_span_ratio", d.start[1]))),
-            (float(s.get("to_sweep_ratio", d.end[0])), float(s.get("to_span_ratio", d.end[1]))),
+            get("start_time_s", d.start_s), get("duration_s", d.duration_s),
+            (get("from_sweep_ratio", d.start[0]), get("from_span_ratio", d.start[1])),
+            (get("to_sweep_ratio", d.end[0]), get("to_span_ratio", d.end[1])),
             str(s.get("profile", d.profile)),
         )  # fmt: skip
 

@@ -62,9 +62,14 @@ class PathTrim:
         }  # fmt: skip
 
 
-def trim_along_schedule(params: AircraftParameters, schedule: MorphingSchedule,
-                        perturbation: Perturbation = NOMINAL, samples: int = 2001,
-                        V_mps: float | None = None, h_m: float | None = None) -> PathTrim:  # fmt: skip
+def trim_along_schedule(
+    params: AircraftParameters,
+    schedule: MorphingSchedule,
+    perturbation: Perturbation = NOMINAL,
+    samples: int = 2001,
+    V_mps: float | None = None,
+    h_m: float | None = None,
+) -> PathTrim:
     """Trim the perturbed aircraft at ``samples`` instants of the morphing window.
 
     Parameters

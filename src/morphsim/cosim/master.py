@@ -319,7 +319,7 @@ class Jacobi(GaussSeidel):
 
     name = "Jacobi"
 
-    def __init__(self, system: System) -> None:  # noqa: D107 (no dependency order needed)
+    def __init__(self, system: System) -> None:
         self.system = system
         self._batches = []
         slaves = system.slaves
