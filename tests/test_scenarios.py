@@ -155,19 +155,22 @@ def test_convergence_verdict_uses_the_relative_tolerance_or_the_floor():
 def test_paper_report_puts_the_published_values_beside_ours(tmp_path):
     from morphsim.paper import write_report
 
-    metrics = {k: 0.1 for k in METRIC_KEYS}
-    case1 = [{"name": f"{c}-nominal", "controller": c, "status": "ok", "error": None,
-              "metrics": metrics} for c in ("aismc", "ismc", "smc", "hinf")]  # fmt: skip
-    case2 = [
-        {"name": "aismc-nominal", "controller": "aismc", "status": "ok", "error": None,
-         "metrics": {**metrics, "max_abs_dV_mps": 0.3}},
-        {"name": "aismc-C+50", "controller": "aismc", "status": "failed",
-         "error": "at t = 22 s: V < 0", "metrics": None},
-        {"name": "hinf-nominal", "controller": "hinf", "status": "ok", "error": None,
-         "metrics": metrics},
-    ]  # fmt: skip
-    text = write_report(tmp_path, case1, case2, {"design": 1.0}).read_text()
+    metrics = {k: 0.1 for k in METRIC_KEYS} | {"settled": True}
+
+    def record(law, variation, status="ok", **changes):
+        return {"name": f"{law}-{variation}", "controller": law, "variation": variation,
+                "status": status, "error": None if status == "ok" else "at t = 22 s: V < 0",
+                "metrics": {**metrics, **changes} if status == "ok" else None}  # fmt: skip
+
+    case1 = [record(c, "nominal") for c in ("aismc", "ismc", "smc", "hinf")]
+    case2 = [record("aismc", "nominal", max_abs_dV_mps=0.02), record("aismc", "C+50", "failed"),
+             record("hinf", "nominal", max_abs_dV_mps=0.2), record("hinf", "C+50")]  # fmt: skip
+    text = write_report(tmp_path, {"case1": case1, "case2": case2}, {"design": 1.0}).read_text()
     assert "| paper AISMC |  | < 0.0004 | < 0.014 |" in text
-    assert "| aismc | 1 of 2 | 0.3 |" in text
+    assert "| aismc | 1 of 2 | 0.02 |" in text
     assert "| paper hinf |  | 0.2 | 0.15 | 4.5 | 0.13 | 3.8 |" in text
     assert "- aismc-C+50: at t = 22 s: V < 0" in text
+    # Paired: only the nominal run completes with both laws; its ratio is the acceptance figure.
+    assert "| nominal | 0.02 / 0.2 | 0.1 / 0.1 | 0.1 / 0.1 | 0.1 | 1 |" in text
+    assert "dV 0.02 against 0.2 m/s (ratio 0.1), dH 0.1 against 0.1 m (ratio 1)" in text
+    assert "4 of 4 controllers end inside the settling bands" in text

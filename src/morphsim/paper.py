@@ -54,12 +54,13 @@ def _fmt(v) -> str:
     return f"{v:.4g}" if isinstance(v, float) else str(v)
 
 
-def case1_table(runs: list[dict]) -> str:
+def case1_table(runs: list[dict], paper_row: bool = True) -> str:
     rows = []
     for r in runs:
         m = r["metrics"] or {}
         rows.append([r["controller"], r["status"], *(_fmt(m.get(k)) for k in KEYS)])
-    rows.append(["paper AISMC", "", "< 0.0004", "< 0.014", "", "", "", "", ""])
+    if paper_row:
+        rows.append(["paper AISMC", "", "< 0.0004", "< 0.014", "", "", "", "", ""])
     return table(["controller", "status", *KEYS], rows)
 
 
@@ -112,8 +113,84 @@ def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
     return table(["variation", "s without trim", "window (s)", "aismc", "hinf"], body)
 
 
-def write_report(out: Path, case1: list[dict], case2: list[dict], timings: dict,
+def _ok(runs: list[dict]) -> dict[str, dict]:
+    return {r["name"]: r["metrics"] for r in runs if r["status"] == "ok" and r["metrics"]}
+
+
+def paired_table(case2: list[dict]) -> tuple[str, dict]:
+    """AISMC against H-infinity on the variations that both complete; returns the table and
+    the worst case of each over those runs."""
+    ok = _ok(case2)
+    variations = [r["variation"] for r in case2 if r["controller"] == "aismc"]
+    both = [v for v in variations if f"aismc-{v}" in ok and f"hinf-{v}" in ok]
+    rows, worst = [], {"aismc": {}, "hinf": {}}
+    keys = ("max_abs_dV_mps", "max_abs_dH_m", "settling_time_s")
+    for v in both:
+        a, h = ok[f"aismc-{v}"], ok[f"hinf-{v}"]
+        rows.append([v, *(f"{_fmt(a[k])} / {_fmt(h[k])}" for k in keys),
+                     *(_fmt(a[k] / h[k]) if h[k] else "" for k in keys[:2])])  # fmt: skip
+        for law, m in (("aismc", a), ("hinf", h)):
+            for k in keys:
+                worst[law][k] = max(worst[law].get(k, 0.0), m[k])
+    if both:
+        rows.append(["worst", *(f"{_fmt(worst['aismc'][k])} / {_fmt(worst['hinf'][k])}"
+                                for k in keys),
+                     *(_fmt(worst["aismc"][k] / worst["hinf"][k]) for k in keys[:2])])  # fmt: skip
+    text = table(["variation (both complete)", "dV aismc / hinf", "dH aismc / hinf",
+                  "settling aismc / hinf", "dV ratio", "dH ratio"], rows)  # fmt: skip
+    return text, worst
+
+
+def acceptance(results: dict[str, list[dict]]) -> list[str]:
+    """Issue 6's acceptance items, each with the figures that decide it."""
+    c1 = {r["controller"]: r for r in results["case1"]}
+    ok1 = {k: r["metrics"] for k, r in c1.items() if r["status"] == "ok"}
+    items = []
+    settled = [k for k, m in ok1.items() if m["settled"]]
+    items.append(
+        f"Case 1, bounded with no static error after morphing: {len(settled)} of "
+        f"{len(c1)} controllers end inside the settling bands ({', '.join(settled)})."
+    )
+    if "ismc" in ok1 and "hinf" in ok1:
+        i, h = ok1["ismc"], ok1["hinf"]
+        items.append(f"Case 1, ISMC against H-infinity: dV {_fmt(i['max_abs_dV_mps'])} against "
+                     f"{_fmt(h['max_abs_dV_mps'])} m/s, dH {_fmt(i['max_abs_dH_m'])} against "
+                     f"{_fmt(h['max_abs_dH_m'])} m (they coincide on the LPV model, to 1e-8 in "
+                     "tests/test_controller_design.py; on the nonlinear plant the sliding law "
+                     "also rejects the matched part of the model error).")  # fmt: skip
+    for key in ("max_abs_dV_mps", "max_abs_dH_m"):
+        if ok1:
+            best = min(ok1[k][key] for k in ok1)
+            leaders = [k for k in ok1 if ok1[k][key] <= best * (1 + 1e-9)]
+            items.append(f"Case 1, smallest {key}: {', '.join(leaders)} ({_fmt(best)}).")
+    fast = _ok(results.get("case1_1ms", []))
+    if fast:
+        ranked = sorted(fast, key=lambda n: fast[n]["max_abs_dV_mps"])
+        items.append("Case 1 at 1 ms sampling (scenarios/case1_1ms.toml), where the adaptation "
+                     "can raise the reaching gain above mu delta: dV " + ", ".join(
+                         f"{n.split('-')[0]} {_fmt(fast[n]['max_abs_dV_mps'])}" for n in ranked)
+                     + " m/s; dH " + ", ".join(f"{n.split('-')[0]} "
+                                               f"{_fmt(fast[n]['max_abs_dH_m'])}" for n in ranked)
+                     + " m.")  # fmt: skip
+    _, worst = paired_table(results["case2"])
+    if worst["aismc"]:
+        a, h = worst["aismc"], worst["hinf"]
+
+        def pair(key: str, unit: str, ratio: bool = True) -> str:
+            text = f"{_fmt(a[key])} against {_fmt(h[key])} {unit}"
+            return text + (f" (ratio {_fmt(a[key] / h[key])})" if ratio and h[key] else "")
+
+        items.append(f"Case 2, worst case over the runs both complete: dV "
+                     f"{pair('max_abs_dV_mps', 'm/s')}, dH {pair('max_abs_dH_m', 'm')} (target "
+                     f"ratio <= 0.2), settling {pair('settling_time_s', 's', False)}.")  # fmt: skip
+    return items
+
+
+def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
                  feasibility: list[dict] | None = None) -> Path:  # fmt: skip
+    """``out/report.md`` from the runs of ``results["case1"]``, ``["case2"]`` and (optional)
+    ``["case1_1ms"]``, with the trim-feasibility evidence when given."""
+    case1, case2 = results["case1"], results["case2"]
     failed = [r for r in case2 if r["status"] != "ok"]
     evidence = []
     if feasibility:
@@ -130,11 +207,28 @@ def write_report(out: Path, case1: list[dict], case2: list[dict], timings: dict,
             feasibility_table(feasibility, case2),
             "",
         ]
+    sampling = []
+    if results.get("case1_1ms"):
+        sampling = [
+            "### AISMC and ISMC at 1 ms sampling",
+            "",
+            "At 2 ms the paper's reaching gain mu delta = 500 1/s is already the deadbeat bound",
+            "1/dt of the sampled law, so AISMC's adaptive gain cannot raise it and AISMC equals",
+            "ISMC. With the controllers sampled at 1 ms (bound 1000 1/s):",
+            "",
+            case1_table(results["case1_1ms"], paper_row=False),
+            "",
+        ]
+    paired, _ = paired_table(case2)
     lines = [
         "# morphsim: the paper's Section V, reproduced through FMU co-simulation",
         "",
         "Generated by `morphsim paper`. Metrics are defined in docs/scenarios.md; each run is an",
         "SSP 1.0 system of the project's FMUs run by the Gauss-Seidel master at 2 ms.",
+        "",
+        "## Acceptance figures",
+        "",
+        *(f"- {item}" for item in acceptance(results)),
         "",
         "## Case 1: nominal plant, four controllers",
         "",
@@ -144,11 +238,16 @@ def write_report(out: Path, case1: list[dict], case2: list[dict], timings: dict,
         "",
         "![controls](case1/figures/controls.png)",
         "",
+        *sampling,
         "## Case 2: AISMC against LFR-H-infinity, 17 experiments",
         "",
         "Worst case over the completed runs; the paper's eqs. (73)-(75) beside.",
         "",
         case2_table(case2),
+        "",
+        "Run by run where both complete:",
+        "",
+        paired,
         "",
         f"Runs that did not complete ({len(failed)}):",
         "",
@@ -189,7 +288,7 @@ def run_paper(out: str | Path = "results", workers: int = 2) -> dict:
     load_build_fmus().build_all(out / "fmus", design)
     timings["FMUs"] = time.perf_counter() - t
     results = {}
-    for case in ("case1", "case2"):
+    for case in ("case1", "case1_1ms", "case2"):
         t = time.perf_counter()
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
         results[case] = run_scenario(scenario, out / "fmus", out / case, workers=workers)
@@ -197,8 +296,8 @@ def run_paper(out: str | Path = "results", workers: int = 2) -> dict:
     t = time.perf_counter()
     feasibility = trim_feasibility(load_scenario(ROOT / "scenarios" / "case2.toml"))
     timings["trim along the case-2 morphs"] = time.perf_counter() - t
-    report = write_report(out, results["case1"], results["case2"], timings, feasibility)
+    report = write_report(out, results, timings, feasibility)
     summary = {"report": str(report), "timings": timings, "trim_feasibility": feasibility,
-               "case1": results["case1"], "case2": results["case2"]}  # fmt: skip
+               **results}  # fmt: skip
     (out / "paper.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary
