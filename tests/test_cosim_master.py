@@ -13,7 +13,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphsim.cosim.master import CosimError, GaussSeidel, load, run
+from morphsim.cosim.master import CosimError, GaussSeidel, load, run, simulate
 from morphsim.cosim.ssp import Component, Connection, write_ssp
 
 # Each script re-adds the reference pythonfmu 0.7's findClass takes away (see build_fmus.py).
@@ -137,6 +137,25 @@ def test_jacobi_lags_the_feedthrough_by_one_step(toy_fmus, tmp_path):
     np.testing.assert_allclose(result.column("integrator.x"), x, rtol=1e-12)
     with pytest.raises(CosimError, match="'euler' is not one of"):
         run(_loop(toy_fmus, tmp_path, 3.0), step=0.01, algorithm="euler")
+
+
+def test_a_loaded_system_is_reset_for_the_next_run_with_new_parameters(toy_fmus, tmp_path):
+    """Load once, run three times (fmi2Reset between): each run is a fresh closed form."""
+    system = load(_loop(toy_fmus, tmp_path, 3.0))
+    try:
+        for k, x0 in ((3.0, 2.0), (5.0, 1.5), (3.0, 2.0)):
+            system.reset({"gain": {"k": k}, "integrator": {"x0": x0}})
+            result = simulate(system, step=0.01)
+            n = np.arange(len(result.times))
+            np.testing.assert_allclose(result.column("integrator.x"), x0 * (1 - 0.01 * k) ** n,
+                                       rtol=1e-12)  # fmt: skip
+        system.reset()  # the SSP's own parameter values again: k = 3, x0 = 2
+        x = simulate(system, step=0.01).column("integrator.x")
+        np.testing.assert_allclose(x, 2.0 * 0.97 ** np.arange(len(x)), rtol=1e-12)
+        with pytest.raises(CosimError, match=r"no component \['pump'\]"):
+            system.reset({"pump": {"k": 1.0}})
+    finally:
+        system.close()
 
 
 def test_exchange_order_puts_the_feedthrough_after_its_input(toy_fmus, tmp_path):

@@ -13,7 +13,9 @@ Generic: nothing here knows what the FMUs model. The parts are kept apart, as in
   input set, so a direct-feedthrough output lags its inputs by one step (libcosim's fixed-step
   algorithm exchanges this way);
 * :class:`Recorder` (the *observer*): every output of every component into preallocated arrays;
-* :func:`run` (the *execution*): the loop, fault handling and the written results.
+* :func:`simulate` (the *execution*): the loop and fault handling on a loaded system, which
+  :meth:`System.reset` (fmi2Reset and the parameters again) readies for the next run;
+  :func:`run` loads, simulates once, frees and writes the results.
 
 A failing FMU (an error status or an exception) stops the run; the error and the last good
 time are recorded and the results up to it are kept. Results are written atomically: CSV
@@ -22,6 +24,7 @@ time are recorded and the results up to it are kept. Results are written atomica
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 import os
@@ -58,6 +61,7 @@ class Slave:
     depends: dict[str, list[str]]  # output -> inputs it depends on directly
     messages: list[tuple[int, str]] = field(default_factory=list)  # (status, text) it logged
     callbacks: object = None  # kept alive as long as the FMU
+    bindings: dict[str, object] = field(default_factory=dict)  # the SSP's parameter values
 
 
 @dataclass
@@ -73,6 +77,19 @@ class System:
     source: str
     guids: dict[str, str] = field(default_factory=dict)
     tools: dict[str, str] = field(default_factory=dict)
+
+    def reset(self, parameters: dict[str, dict[str, object]] | None = None) -> None:
+        """Back to the state after loading, for another run: fmi2Reset on every FMU, then the
+        SSP's parameter values again and ``parameters`` (component -> name -> value) on top."""
+        parameters = parameters or {}
+        unknown = set(parameters) - {s.name for s in self.slaves}
+        if unknown:
+            raise CosimError(f"no component {sorted(unknown)} in system {self.name!r}")
+        for s in self.slaves:
+            s.messages.clear()
+            s.fmu.reset()
+            for name, value in {**s.bindings, **parameters.get(s.name, {})}.items():
+                _set_start(s, name, value)
 
     def close(self) -> None:
         for s in self.slaves:
@@ -189,8 +206,8 @@ def load(path: str | Path, start_time: float | None = None) -> System:
                     inputs if deps is None else [d.name for d in deps if d.causality == "input"]
                 )
             slave = Slave(component.name, fmu, md, vr, outputs, inputs, depends, messages,
-                          callbacks)  # fmt: skip
-            for name, value in _parameter_values(component).items():
+                          callbacks, _parameter_values(component))  # fmt: skip
+            for name, value in slave.bindings.items():
                 _set_start(slave, name, value)
             index[component.name] = len(slaves)
             slaves.append(slave)
@@ -382,6 +399,7 @@ class RunResult:
         return self.values[:, self.columns.index(name)]
 
 
+@functools.lru_cache(maxsize=1)
 def _git_revision() -> str | None:
     try:
         out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
@@ -393,7 +411,7 @@ def _git_revision() -> str | None:
 
 def run(path: str | Path, stop_time: float | None = None, step: float | None = None,
         out: str | Path | None = None, algorithm: str = "gauss-seidel") -> RunResult:  # fmt: skip
-    """Run an SSP system from its DefaultExperiment (or the arguments).
+    """Load an SSP system, :func:`simulate` it once and free it.
 
     ``step`` is the communication step (s; default 1 ms). ``algorithm`` is ``"gauss-seidel"``
     (:class:`GaussSeidel`) or ``"jacobi"`` (:class:`Jacobi`). Writes ``out`` (CSV) and
@@ -404,60 +422,71 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
         raise CosimError(f"algorithm {algorithm!r} is not one of {sorted(ALGORITHMS)}")
     system = load(path)
     try:
-        t0 = system.start_time
-        t_end = stop_time if stop_time is not None else system.stop_time
-        if t_end is None or not math.isfinite(t_end) or t_end <= t0:
-            raise CosimError(f"stop time {t_end!r} must be a finite time after the start {t0:g}")
-        h = 1e-3 if step is None else float(step)
-        if not (math.isfinite(h) and h > 0):
-            raise CosimError(f"communication step {step!r} s must be a finite number > 0")
-        n = math.ceil((t_end - t0) / h - 1e-9)
-        coupling = ALGORITHMS[algorithm](system)
-        recorder = Recorder(system, n + 1)
-        status, error, last_good = "ok", None, t0
-        t = t0
-        try:
-            for s in system.slaves:
-                s.fmu.setupExperiment(startTime=t0, stopTime=t_end)
-                s.fmu.enterInitializationMode()
-            coupling.exchange()
-            for s in system.slaves:
-                s.fmu.exitInitializationMode()
-            for k in range(n + 1):
-                t = t0 + k * h
-                coupling.exchange()
-                recorder.record(t)
-                last_good = t
-                if k < n:
-                    coupling.step(t, min(h, t_end - t))
-        except Exception as exc:  # an FMU error status or an exception: stop, keep results
-            status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
-            logged = "; ".join(f"{s.name}: {_last_errors(s.messages)}" for s in system.slaves
-                               if _last_errors(s.messages))  # fmt: skip
-            if logged:
-                error += f" (logged: {logged})"
-        metadata = {
-            "system": system.name,
-            "source": system.source,
-            "start_time": t0,
-            "stop_time": t_end,
-            "step": h,
-            "algorithm": coupling.name,
-            "fmu_guids": system.guids,
-            "generation_tools": system.tools,
-            "git_revision": _git_revision(),
-            "status": status,
-            "error": error,
-            "last_good_time": last_good,
-        }
-        k = recorder.count
-        result = RunResult(status, error, last_good, recorder.times[:k], recorder.columns,
-                           recorder.values[:k], time.perf_counter() - wall, metadata)  # fmt: skip
+        result = simulate(system, stop_time, step, algorithm)
     finally:
         system.close()
+    result.wall_time_s = time.perf_counter() - wall
     if out is not None:
         write_results(result, out)
     return result
+
+
+def simulate(system: System, stop_time: float | None = None, step: float | None = None,
+             algorithm: str = "gauss-seidel") -> RunResult:  # fmt: skip
+    """One run of a loaded system from its start time (the FMUs must be freshly loaded or
+    :meth:`System.reset`); see :func:`run`. The FMUs stay loaded."""
+    wall = time.perf_counter()
+    if algorithm not in ALGORITHMS:
+        raise CosimError(f"algorithm {algorithm!r} is not one of {sorted(ALGORITHMS)}")
+    t0 = system.start_time
+    t_end = stop_time if stop_time is not None else system.stop_time
+    if t_end is None or not math.isfinite(t_end) or t_end <= t0:
+        raise CosimError(f"stop time {t_end!r} must be a finite time after the start {t0:g}")
+    h = 1e-3 if step is None else float(step)
+    if not (math.isfinite(h) and h > 0):
+        raise CosimError(f"communication step {step!r} s must be a finite number > 0")
+    n = math.ceil((t_end - t0) / h - 1e-9)
+    coupling = ALGORITHMS[algorithm](system)
+    recorder = Recorder(system, n + 1)
+    status, error, last_good = "ok", None, t0
+    t = t0
+    try:
+        for s in system.slaves:
+            s.fmu.setupExperiment(startTime=t0, stopTime=t_end)
+            s.fmu.enterInitializationMode()
+        coupling.exchange()
+        for s in system.slaves:
+            s.fmu.exitInitializationMode()
+        for k in range(n + 1):
+            t = t0 + k * h
+            coupling.exchange()
+            recorder.record(t)
+            last_good = t
+            if k < n:
+                coupling.step(t, min(h, t_end - t))
+    except Exception as exc:  # an FMU error status or an exception: stop, keep results
+        status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
+        logged = "; ".join(f"{s.name}: {_last_errors(s.messages)}" for s in system.slaves
+                           if _last_errors(s.messages))  # fmt: skip
+        if logged:
+            error += f" (logged: {logged})"
+    metadata = {
+        "system": system.name,
+        "source": system.source,
+        "start_time": t0,
+        "stop_time": t_end,
+        "step": h,
+        "algorithm": coupling.name,
+        "fmu_guids": system.guids,
+        "generation_tools": system.tools,
+        "git_revision": _git_revision(),
+        "status": status,
+        "error": error,
+        "last_good_time": last_good,
+    }
+    k = recorder.count
+    return RunResult(status, error, last_good, recorder.times[:k], recorder.columns,
+                     recorder.values[:k], time.perf_counter() - wall, metadata)  # fmt: skip
 
 
 def _atomic_write(path: Path, text: str) -> None:
