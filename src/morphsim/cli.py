@@ -441,6 +441,33 @@ def _cmd_check_steps(args) -> int:
     return 0 if summary["converged"] else 1
 
 
+def _cmd_sweep(args) -> int:
+    from morphsim.sweep.runner import read_table, run_sweep
+    from morphsim.sweep.spec import load_sweep
+    from morphsim.sweep.summary import robustness_maps, summarize
+
+    spec = load_sweep(args.spec)
+    out = Path(args.out or f"results/sweeps/{spec.name}")
+    summary = run_sweep(spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler)
+    rows = read_table(out / "results.csv")
+    summary["controllers"] = summarize(spec, rows)
+    figure = robustness_maps(spec, rows, out / "robustness_maps.png")
+    summary["figure"] = None if figure is None else str(figure)
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print(f"{spec.name}: {summary['total']} samples, {summary['skipped']} already done, "
+              f"{summary['ran']} run ({summary['failed']} failed) in "
+              f"{summary['wall_time_s']:.1f} s; table {summary['table']}")  # fmt: skip
+        for law, c in summary["controllers"].items():
+            margins = ", ".join(f"|{k}| < {v:.3g}" for k, v in c["margins"].items()
+                                if not k.endswith("_failure") and v is not None)  # fmt: skip
+            print(f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
+                  f"{c['failed']} failed; margins {margins or '-'}")  # fmt: skip
+    return 130 if summary["interrupted"] else 0
+
+
 def _cmd_cosim(args) -> int:
     from morphsim.cosim.master import run
 
@@ -579,6 +606,16 @@ def build_parser() -> argparse.ArgumentParser:
                    default=None, help="override the scenario's step")  # fmt: skip
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_run)
+
+    p = sub.add_parser("sweep", help="Monte Carlo / grid sweep on Dask, resumable (docs/sweeps.md)")
+    p.add_argument("spec", help="sweep spec (TOML), e.g. scenarios/sweeps/robustness.toml")
+    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 256), default=None,
+                   help="local worker processes (default one per core)")  # fmt: skip
+    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    p.add_argument("--out", default=None, help="output folder (default results/sweeps/<name>)")
+    p.add_argument("--json", action="store_true")
+    p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("check-steps", help="run a scenario at its step and half of it; compare")
     _scenario_arguments(p)

@@ -74,7 +74,7 @@ def step_convergence(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Pat
         record = {"name": run.name, "status": (a["status"], b["status"])}
         if a["status"] == "ok" and b["status"] == "ok":
             fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
-            shifted = [measure_csv(a["csv"], scenario, run, fmu, 1.0 + s)["settling_time_s"]
+            shifted = [measure_csv(a["csv"], run, fmu, 1.0 + s)["settling_time_s"]
                        for s in (-BAND_SHIFT, BAND_SHIFT)]  # fmt: skip
             ts = a["metrics"]["settling_time_s"]
             floors = {**STEP_FLOORS, "settling_time_s": max(abs(x - ts) for x in shifted)}

@@ -25,7 +25,7 @@ from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metri
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
 
 
-def _design_of(controller_fmu: Path):
+def design_of(controller_fmu: Path):
     """The controller design the FMU carries (its resources/controller_design.npz)."""
     from morphsim.control.laws import ControllerData
 
@@ -47,13 +47,14 @@ class _Table:
         return self.values[:, self.columns.index(name)]
 
 
-def measure_csv(csv: str | Path, scenario: Scenario, run, controller_fmu: str | Path,
-                band_scale: float = 1.0) -> dict:  # fmt: skip
+def measure_csv(csv: str | Path, run, controller_fmu: str | Path, band_scale: float = 1.0) -> dict:
     """The metrics of a completed run from its CSV, with the settling bands scaled."""
-    return _measure(_Table(csv), scenario, run, _design_of(Path(controller_fmu)), band_scale)
+    return measure(_Table(csv), run, design_of(Path(controller_fmu)), band_scale)
 
 
-def _measure(result, scenario: Scenario, run, data, band_scale: float = 1.0) -> dict:
+def measure(result, run, data, band_scale: float = 1.0) -> dict:
+    """The metrics (:func:`~morphsim.analysis.metrics.run_metrics`) of a completed co-simulation
+    ``result`` of ``run``, with the trims of the controller data ``data``."""
     c = result.column
     lam, xi = c("schedule.sweep_ratio"), c("schedule.span_ratio")
     trims = np.array([data.trim(a, b) for a, b in zip(lam, xi, strict=True)])
@@ -73,7 +74,7 @@ def _measure(result, scenario: Scenario, run, data, band_scale: float = 1.0) -> 
     )  # fmt: skip
 
 
-def _execute(ssp: str, csv: str, step: float, scenario: Scenario, run, controller_fmu: str):
+def _execute(ssp: str, csv: str, step: float, run, controller_fmu: str):
     """One run in a worker: co-simulate, write its CSV and metadata, measure."""
     from morphsim.cosim.master import run as cosim_run
 
@@ -85,7 +86,7 @@ def _execute(ssp: str, csv: str, step: float, scenario: Scenario, run, controlle
               "wall_time_s": result.wall_time_s, "csv": csv}  # fmt: skip
     if result.status == "ok":
         try:
-            record["metrics"] = _measure(result, scenario, run, _design_of(Path(controller_fmu)))
+            record["metrics"] = measure(result, run, design_of(Path(controller_fmu)))
         except Exception as exc:
             record.update(status="failed", error=f"metrics: {exc}")
         else:
@@ -125,8 +126,7 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     jobs = []
     for run, ssp in pairs:
         fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
-        jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.csv"), step, scenario, run,
-                     str(fmu)))  # fmt: skip
+        jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.csv"), step, run, str(fmu)))
     progress = sys.stderr.isatty() if progress is None else progress
     records: list[dict | None] = [None] * len(jobs)
     t0 = time.perf_counter()

@@ -1,0 +1,163 @@
+"""Run a sweep on Dask, streaming one row per finished run into a resumable CSV table.
+
+By default a :class:`distributed.LocalCluster` of worker processes (one per core, one thread
+each: pythonfmu FMUs serialize on the GIL); ``scheduler="tcp://host:port"`` uses an existing
+cluster instead. The FMUs are scattered to every worker once as bytes; each worker process
+loads them once and resets them between runs (:mod:`morphsim.sweep.worker`).
+
+The table ``results.csv`` gets one line per finished run, written in one call and flushed, so
+that an interrupted sweep (Ctrl-C, a crash) leaves every completed row readable; a trailing
+partial line is dropped when the table is read again. Rerunning the same sweep into the same
+folder skips the samples already in the table.
+"""
+
+from __future__ import annotations
+
+import csv
+import hashlib
+import io
+import json
+import math
+import os
+import sys
+import time
+from pathlib import Path
+
+from morphsim.analysis.metrics import METRIC_KEYS
+from morphsim.scenario import CONTROLLER_FMUS
+from morphsim.sweep.spec import AXES, SweepSpec
+
+COLUMNS = ("id", "index", "controller", *AXES, "status", "error", *METRIC_KEYS, "settled",
+           "wall_time_s", "worker")  # fmt: skip
+
+
+def read_table(path: str | Path) -> list[dict]:
+    """The rows of a sweep table; a trailing partial line (an interrupted write) is dropped."""
+    path = Path(path)
+    if not path.is_file():
+        return []
+    text = path.read_text()
+    if text and not text.endswith("\n"):
+        text = text[: text.rfind("\n") + 1]
+    rows = list(csv.DictReader(io.StringIO(text)))
+    return [r for r in rows if r.get("worker") is not None]
+
+
+def _row(sample: dict, record: dict) -> str:
+    metrics = record.get("metrics") or {}
+    values = {**sample, "status": record["status"], "error": record.get("error") or "",
+              **{k: metrics.get(k, "") for k in (*METRIC_KEYS, "settled")},
+              "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
+              "worker": record.get("worker", "")}  # fmt: skip
+    buffer = io.StringIO()
+    csv.writer(buffer, lineterminator="\n").writerow([values.get(c, "") for c in COLUMNS])
+    return buffer.getvalue()
+
+
+def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], str]:
+    names = ["MorphingSchedule.fmu", "MorphingAircraft.fmu",
+             *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers)]  # fmt: skip
+    blobs = {}
+    for name in names:
+        path = fmu_dir / name
+        if not path.is_file():
+            raise FileNotFoundError(f"{path} not found; run build_fmus.py --out {fmu_dir}")
+        blobs[name] = path.read_bytes()
+    digest = hashlib.sha1(b"".join(blobs[n] for n in names)).hexdigest()[:16]
+    return blobs, digest
+
+
+def _client(workers: int | None, scheduler: str | None):
+    from distributed import Client, LocalCluster
+
+    if scheduler:
+        return Client(scheduler, timeout="30s"), None
+    n = workers or os.cpu_count() or 1
+    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                           dashboard_address=None, silence_logs=40)  # fmt: skip
+    return Client(cluster), cluster
+
+
+def _progress(show: bool, done: int, total: int, t0: float) -> None:
+    if not show or total == 0:
+        return
+    elapsed = time.perf_counter() - t0
+    eta = elapsed / max(done, 1) * (total - done)
+    bar = "#" * int(30 * done / total)
+    print(f"\r[{bar:<30}] {done}/{total} runs, {elapsed:.0f} s, ETA {eta:.0f} s",
+          end="" if done < total else "\n", file=sys.stderr, flush=True)  # fmt: skip
+
+
+def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
+              workers: int | None = None, scheduler: str | None = None,
+              progress: bool | None = None) -> dict:  # fmt: skip
+    """Run every sample of ``spec`` not yet in ``out_dir/results.csv``; returns a summary.
+
+    ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table"}``. Ctrl-C
+    cancels the pending runs and returns with ``interrupted`` true; the table stays valid.
+    """
+    from distributed import as_completed
+
+    fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    table = out_dir / "results.csv"
+    samples = spec.draw()
+    done_ids = {r["id"] for r in read_table(table)}
+    todo = [s for s in samples if s.id not in done_ids]
+    (out_dir / "samples.json").write_text(json.dumps([s.to_dict() for s in samples], indent=1))
+    summary = {"total": len(samples), "skipped": len(samples) - len(todo), "ran": 0,
+               "failed": 0, "interrupted": False, "table": str(table)}  # fmt: skip
+    t0 = time.perf_counter()
+    if todo:
+        blobs, digest = _blobs(spec, fmu_dir)
+        _repair(table)
+        progress = sys.stderr.isatty() if progress is None else progress
+        client, cluster = _client(workers, scheduler)
+        try:
+            shared = client.scatter(blobs, broadcast=True)
+            from morphsim.sweep.worker import run_sample
+
+            futures = {}
+            for s in todo:
+                future = client.submit(run_sample, s.to_dict(), spec.run_parameters(s), shared,
+                                       digest, spec.stop_time_s, spec.step_s, pure=False,
+                                       key=f"run-{s.id}-{digest}", retries=0)  # fmt: skip
+                futures[future] = s
+            new_file = not table.is_file() or table.stat().st_size == 0
+            with open(table, "a", newline="") as f:
+                if new_file:
+                    f.write(",".join(COLUMNS) + "\n")
+                try:
+                    for n, future in enumerate(as_completed(futures), start=1):
+                        s = futures[future]
+                        try:
+                            record = future.result()
+                        except Exception as exc:  # the worker died, or the task was lost
+                            record = {"status": "failed", "worker": "",
+                                      "error": f"worker: {type(exc).__name__}: {exc}"}  # fmt: skip
+                        f.write(_row(s.to_dict(), record))
+                        f.flush()
+                        os.fsync(f.fileno())
+                        summary["ran"] += 1
+                        summary["failed"] += record["status"] != "ok"
+                        _progress(progress, n, len(todo), t0)
+                except KeyboardInterrupt:
+                    summary["interrupted"] = True
+                    client.cancel(list(futures))
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    summary["wall_time_s"] = time.perf_counter() - t0
+    return summary
+
+
+def _repair(table: Path) -> None:
+    """Drop a trailing partial line left by an interrupted write, so appends stay aligned."""
+    if not table.is_file():
+        return
+    data = table.read_bytes()
+    if data and not data.endswith(b"\n"):
+        tmp = table.with_name(f".{table.name}.{os.getpid()}.tmp")
+        tmp.write_bytes(data[: data.rfind(b"\n") + 1])
+        tmp.replace(table)

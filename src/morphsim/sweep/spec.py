@@ -1,0 +1,288 @@
+"""Sweep specifications (TOML) and their samples.
+
+A sweep is a set of runs of the closed loop (schedule, aircraft, one controller FMU) over axes
+of perturbations, manoeuvres and controller gains::
+
+    name = "robustness"
+    controllers = ["aismc", "hinf"]
+    seed = 7
+
+    [experiment]                 # optional; defaults 40 s, 2 ms
+    stop_time_s = 40.0
+    step_s = 0.002
+
+    [schedule]                   # the base manoeuvre; defaults the paper's
+    start_time_s = 10.0
+    duration_s = 10.0
+    from = [0.0, 0.8]
+    to = [1.0, 0.0]
+
+    [sampling]
+    method = "lhs"               # "grid", "random" or "lhs" (Latin hypercube)
+    samples = 200                # random and lhs: samples per controller
+
+    [axes]
+    delta_CL = { range = [-0.3, 0.3] }          # grid: add points = N (default 5)
+    delta_CM = { range = [-0.3, 0.3] }
+    duration_s = { range = [2.0, 20.0] }
+    direction = { values = ["forward", "reverse"] }
+    mu = { values = [1.0, 2.5] }
+
+Axes (:data:`AXES`): the aircraft's ``delta_CL``, ``delta_CD``, ``delta_CM``, ``delta_Q``,
+``delta_mass`` (fractions); the schedule's ``duration_s`` (2-20 s), ``direction``
+(``forward`` from -> to, ``reverse`` to -> from) and ``extent`` (the fraction of the way from
+``from`` to ``to`` that the morph goes, a partial shape); the controllers' ``mu``, ``delta``,
+``eta``, ``epsilon`` (the SMC and H-infinity FMUs have none of them; such samples are refused).
+
+The same spec and seed give the same samples; each sample's id is a digest of its controller
+and values, so a rerun recognises the runs it has done.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import itertools
+import json
+import math
+import sys
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.scenario import CONTROLLER_FMUS
+
+if sys.version_info >= (3, 11):
+    import tomllib
+else:  # pragma: no cover
+    import tomli as tomllib
+
+#: axis -> (component, valid range or choices)
+AXES: dict[str, tuple[str, tuple]] = {
+    "delta_CL": ("aircraft", (-0.9, 1.0)),
+    "delta_CD": ("aircraft", (-0.9, 1.0)),
+    "delta_CM": ("aircraft", (-0.9, 1.0)),
+    "delta_Q": ("aircraft", (-0.9, 1.0)),
+    "delta_mass": ("aircraft", (-0.5, 0.5)),
+    "duration_s": ("schedule", (2.0, 20.0)),
+    "direction": ("schedule", ("forward", "reverse")),
+    "extent": ("schedule", (0.0, 1.0)),
+    "mu": ("controller", (1e-6, 1e4)),
+    "delta": ("controller", (1e-6, 1e4)),
+    "eta": ("controller", (0.0, 1e4)),
+    "epsilon": ("controller", (0.0, 1e4)),
+}
+ADAPTIVE_GAINS = {"aismc": {"mu", "delta", "eta", "epsilon"}, "ismc": {"mu", "delta"}}
+METHODS = ("grid", "random", "lhs")
+
+
+class SweepError(ValueError):
+    """A sweep spec that does not follow the schema; the message names the key."""
+
+
+@dataclass(frozen=True)
+class Axis:
+    name: str
+    low: float | None = None
+    high: float | None = None
+    values: tuple | None = None
+    points: int = 5
+
+    def grid(self) -> list:
+        if self.values is not None:
+            return list(self.values)
+        return list(np.linspace(self.low, self.high, self.points))
+
+    def at(self, u: float):
+        """The axis value at the unit coordinate ``u`` in [0, 1)."""
+        if self.values is not None:
+            return self.values[min(int(u * len(self.values)), len(self.values) - 1)]
+        return float(self.low + u * (self.high - self.low))
+
+
+@dataclass(frozen=True)
+class Sample:
+    """One run of a sweep: a controller and a value per axis."""
+
+    id: str
+    index: int
+    controller: str
+    values: dict
+
+    def to_dict(self) -> dict:
+        return {"id": self.id, "index": self.index, "controller": self.controller, **self.values}
+
+
+@dataclass(frozen=True)
+class SweepSpec:
+    name: str
+    controllers: tuple[str, ...]
+    seed: int
+    method: str
+    samples: int
+    stop_time_s: float
+    step_s: float
+    schedule: dict
+    axes: tuple[Axis, ...]
+    source: Path | None = None
+
+    def draw(self) -> list[Sample]:
+        """Every sample, controller by controller, in a fixed order."""
+        out = []
+        for law in self.controllers:
+            for values in self._points(law):
+                key = json.dumps({"controller": law, **values}, sort_keys=True, default=float)
+                digest = hashlib.sha1(key.encode()).hexdigest()[:12]
+                out.append(Sample(f"{law}-{digest}", len(out), law, values))
+        return out
+
+    def _points(self, law: str) -> list[dict]:
+        if not self.axes:
+            return [{}]
+        if self.method == "grid":
+            grids = [a.grid() for a in self.axes]
+            return [self._values(combo) for combo in itertools.product(*grids)]
+        # One generator per controller, seeded from the spec's seed and the controller's name,
+        # so that adding a controller does not change another's samples.
+        salt = int(hashlib.sha1(law.encode()).hexdigest()[:8], 16)
+        rng = np.random.default_rng([self.seed, salt])
+        n, d = self.samples, len(self.axes)
+        if self.method == "random":
+            u = rng.random((n, d))
+        else:  # Latin hypercube: one sample in each of n strata per axis, strata shuffled
+            u = (np.argsort(rng.random((n, d)), axis=0) + rng.random((n, d))) / n
+        return [self._values([a.at(float(x)) for a, x in zip(self.axes, row, strict=True)])
+                for row in u]  # fmt: skip
+
+    def _values(self, combo) -> dict:
+        return {a.name: (v if isinstance(v, str) else float(v))
+                for a, v in zip(self.axes, combo, strict=True)}  # fmt: skip
+
+    def run_parameters(self, sample: Sample) -> dict[str, dict]:
+        """Component -> FMU parameter values for ``sample``."""
+        s = dict(self.schedule)
+        start, end = tuple(s.pop("from")), tuple(s.pop("to"))
+        params: dict[str, dict] = {"schedule": s, "aircraft": {}, "controller": {}}
+        extent, direction = 1.0, "forward"
+        for name, value in sample.values.items():
+            component = AXES[name][0]
+            if name == "extent":
+                extent = value
+            elif name == "direction":
+                direction = value
+            else:
+                params[component][name] = value
+        end = tuple(a + extent * (b - a) for a, b in zip(start, end, strict=True))
+        if direction == "reverse":
+            start, end = end, start
+        s.update(from_sweep_ratio=start[0], from_span_ratio=start[1], to_sweep_ratio=end[0],
+                 to_span_ratio=end[1])  # fmt: skip
+        params["controller"].setdefault("sample_period_s", self.step_s)
+        return params
+
+
+def _range(where: str, value, valid: tuple) -> tuple[float, float]:
+    numbers = isinstance(value, list) and all(
+        isinstance(v, (int, float)) and not isinstance(v, bool) for v in value
+    )
+    if not numbers or len(value) != 2:
+        raise SweepError(f"{where} = {value!r} must be [low, high]")
+    low, high = float(value[0]), float(value[1])
+    if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+        raise SweepError(f"{where} = {value!r} must be finite with low <= high")
+    if isinstance(valid[0], float) and not (valid[0] <= low and high <= valid[1]):
+        raise SweepError(f"{where} = {value!r} must lie in [{valid[0]:g}, {valid[1]:g}]")
+    return low, high
+
+
+def _axis(name: str, table) -> Axis:
+    where = f"axes.{name}"
+    if name not in AXES:
+        raise SweepError(f"{where}: unknown axis; the axes are {', '.join(AXES)}")
+    if not isinstance(table, dict) or set(table) - {"range", "values", "points"} or (
+            ("range" in table) == ("values" in table)):  # fmt: skip
+        raise SweepError(f"{where} = {table!r} must be {{ range = [low, high] }} (optionally "
+                         "points = N) or { values = [...] }")  # fmt: skip
+    valid = AXES[name][1]
+    if "values" in table:
+        values = table["values"]
+        if not isinstance(values, list) or not values:
+            raise SweepError(f"{where}.values = {values!r} must be a non-empty list")
+        for v in values:
+            if isinstance(valid[0], str):
+                if v not in valid:
+                    raise SweepError(f"{where}.values: {v!r} is not one of {list(valid)}")
+            else:
+                _range(f"{where}.values", [v, v], valid)
+        return Axis(name, values=tuple(v if isinstance(v, str) else float(v) for v in values))
+    if isinstance(valid[0], str):
+        raise SweepError(f"{where}: a choice axis takes values = {list(valid)}, not a range")
+    low, high = _range(f"{where}.range", table["range"], valid)
+    points = table.get("points", 5)
+    if isinstance(points, bool) or not isinstance(points, int) or points < 1:
+        raise SweepError(f"{where}.points = {points!r} must be an integer >= 1")
+    return Axis(name, low, high, points=points)
+
+
+def load_sweep(path: str | Path) -> SweepSpec:
+    """Read and check a sweep spec; raises :class:`SweepError` naming the bad key."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise SweepError(f"sweep spec {path} not found") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML: {exc}") from None
+    return parse_sweep(data, path)
+
+
+def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
+    known = {"name", "controllers", "seed", "experiment", "schedule", "sampling", "axes"}
+    if set(data) - known:
+        raise SweepError(f"unknown keys {sorted(set(data) - known)}; known: {sorted(known)}")
+    controllers = data.get("controllers", ["aismc"])
+    if not isinstance(controllers, list) or not controllers:
+        raise SweepError(f"controllers = {controllers!r} must be a non-empty list")
+    for c in controllers:
+        if c not in CONTROLLER_FMUS:
+            raise SweepError(f"controllers: {c!r} is not one of {list(CONTROLLER_FMUS)}")
+    seed = data.get("seed", 0)
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise SweepError(f"seed = {seed!r} must be an integer >= 0")
+    exp = data.get("experiment", {})
+    stop = exp.get("stop_time_s", 40.0)
+    step = exp.get("step_s", 0.002)
+    for key, value, low, high in (("stop_time_s", stop, 1e-3, 1e5), ("step_s", step, 1e-5, 1.0)):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
+                low <= value <= high):  # fmt: skip
+            raise SweepError(f"experiment.{key} = {value!r} must be in [{low:g}, {high:g}]")
+    sampling = data.get("sampling", {})
+    method = sampling.get("method", "lhs")
+    if method not in METHODS:
+        raise SweepError(f"sampling.method = {method!r} is not one of {list(METHODS)}")
+    n = sampling.get("samples", 20)
+    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
+        raise SweepError(f"sampling.samples = {n!r} must be an integer >= 1")
+    schedule = {"start_time_s": 10.0, "duration_s": 10.0, "from": [0.0, 0.8], "to": [1.0, 0.0],
+                "profile": "quintic", **data.get("schedule", {})}  # fmt: skip
+    unknown = set(schedule) - {"start_time_s", "duration_s", "from", "to", "profile"}
+    if unknown:
+        raise SweepError(f"schedule: unknown keys {sorted(unknown)}")
+    for key in ("from", "to"):
+        shape = schedule[key]
+        ok = isinstance(shape, list) and len(shape) == 2 and 0.0 <= shape[0] <= 1.0 and (
+            0.0 <= shape[1] <= 0.8)  # fmt: skip
+        if not ok:
+            raise SweepError(f"schedule.{key} = {shape!r} must be [lambda in [0, 1], xi in "
+                             "[0, 0.8]]")  # fmt: skip
+    axes = tuple(_axis(k, v) for k, v in data.get("axes", {}).items())
+    for a in axes:
+        if AXES[a.name][0] == "controller":
+            for law in controllers:
+                if a.name not in ADAPTIVE_GAINS.get(law, set()):
+                    raise SweepError(f"axes.{a.name}: controller {law!r} has no gain "
+                                     f"{a.name!r} (only {sorted(ADAPTIVE_GAINS)} do)")  # fmt: skip
+    if stop <= schedule["start_time_s"]:
+        raise SweepError(f"experiment.stop_time_s = {stop!r} ends before the morph starts")
+    return SweepSpec(str(data.get("name", source.stem if source else "sweep")), tuple(controllers),
+                     seed, method, n, float(stop), float(step), schedule, axes, source)  # fmt: skip

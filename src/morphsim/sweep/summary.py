@@ -1,0 +1,112 @@
+"""Per-controller robustness summary of a sweep table, and robustness maps.
+
+A run *holds* when it completes (status ``ok``) with ``max_abs_dV_mps < 1`` and
+``max_abs_dH_m < 1`` (:data:`BOUNDS`). For each perturbation axis of the sweep, the margin is the
+largest magnitude r such that every sampled run with ``|Delta| <= r`` on that axis holds: just
+below the smallest magnitude at which a run does not hold (whatever the other axes were), or the
+largest sampled magnitude if every run holds. Margins are therefore conservative and as fine as
+the sampling.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from morphsim.sweep.spec import AXES, SweepSpec
+
+BOUNDS = {"max_abs_dV_mps": 1.0, "max_abs_dH_m": 1.0}
+PERTURBATIONS = ("delta_CL", "delta_CD", "delta_CM", "delta_Q", "delta_mass")
+
+
+def _number(value) -> float:
+    try:
+        return float(value)
+    except (TypeError, ValueError):
+        return math.nan
+
+
+def holds(row: dict) -> bool:
+    if row["status"] != "ok":
+        return False
+    return all(_number(row[k]) < bound for k, bound in BOUNDS.items())
+
+
+def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
+    """``{controller: {"runs", "failed", "held", "margins", "worst"}}`` over the table's rows."""
+    axes = [a.name for a in spec.axes if a.name in PERTURBATIONS]
+    out = {}
+    for law in spec.controllers:
+        mine = [r for r in rows if r["controller"] == law]
+        margins = {}
+        for axis in axes:
+            sizes = [abs(_number(r[axis])) for r in mine if r.get(axis) not in (None, "")]
+            broken = [abs(_number(r[axis])) for r in mine if not holds(r)]
+            margins[axis] = min(broken) if broken else (max(sizes) if sizes else None)
+            margins[f"{axis}_bounded_by_failure"] = bool(broken)
+        completed = [r for r in mine if r["status"] == "ok"]
+        worst = sorted(completed, key=lambda r: -_number(r["max_abs_dH_m"]))[:3]
+        out[law] = {
+            "runs": len(mine),
+            "failed": sum(r["status"] != "ok" for r in mine),
+            "held": sum(holds(r) for r in mine),
+            "margins": margins,
+            "worst": [
+                {
+                    "id": r["id"],
+                    **{a.name: r[a.name] for a in spec.axes},
+                    "max_abs_dV_mps": _number(r["max_abs_dV_mps"]),
+                    "max_abs_dH_m": _number(r["max_abs_dH_m"]),
+                }
+                for r in worst
+            ],  # fmt: skip
+            "failures": [
+                {"id": r["id"], "error": r["error"][:200]} for r in mine if r["status"] != "ok"
+            ][:5],  # fmt: skip
+        }
+    return out
+
+
+def robustness_maps(spec: SweepSpec, rows: list[dict], path: str | Path,
+                    metric: str = "max_abs_dH_m") -> Path | None:  # fmt: skip
+    """``metric`` over the first two continuous axes, one panel per controller, side by side;
+    runs that did not complete are crosses. None when the sweep has fewer than two such axes."""
+    continuous = [a.name for a in spec.axes if a.values is None or not isinstance(
+        a.values[0], str)]  # fmt: skip
+    if len(continuous) < 2:
+        return None
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.colors import LogNorm
+
+    x_axis, y_axis = continuous[:2]
+    n = len(spec.controllers)
+    fig, axes = plt.subplots(1, n, figsize=(4.6 * n, 4.0), squeeze=False, sharey=True)
+    values = [_number(r[metric]) for r in rows if r["status"] == "ok"]
+    finite = [v for v in values if v > 0 and math.isfinite(v)]
+    norm = LogNorm(min(finite), max(finite)) if len(finite) > 1 else None
+    scatter = None
+    for ax, law in zip(axes[0], spec.controllers, strict=True):
+        ok = [r for r in rows if r["controller"] == law and r["status"] == "ok"]
+        bad = [r for r in rows if r["controller"] == law and r["status"] != "ok"]
+        if ok:
+            scatter = ax.scatter([_number(r[x_axis]) for r in ok], [_number(r[y_axis]) for r in ok],
+                                 c=[max(_number(r[metric]), 1e-12) for r in ok], norm=norm,
+                                 cmap="viridis", s=28)  # fmt: skip
+        if bad:
+            ax.scatter([_number(r[x_axis]) for r in bad], [_number(r[y_axis]) for r in bad],
+                       marker="x", color="crimson", s=36, label="failed")  # fmt: skip
+            ax.legend(loc="upper right", fontsize=8)
+        ax.set_title(f"{law}: {len(ok)} completed, {len(bad)} failed")
+        ax.set_xlabel(f"{x_axis} ({AXES[x_axis][0]})")
+        ax.grid(alpha=0.3)
+    axes[0][0].set_ylabel(f"{y_axis} ({AXES[y_axis][0]})")
+    if scatter is not None:
+        fig.colorbar(scatter, ax=axes[0].tolist(), label=metric)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path

@@ -1,0 +1,114 @@
+"""What runs inside a sweep worker process: one sample on FMUs loaded once per process.
+
+The FMUs travel with the tasks as bytes (a cluster's workers need not share our disk): the
+first task in a process writes them to a private folder, builds one SSP system per controller
+and loads it; later tasks only :meth:`~morphsim.cosim.master.System.reset` the loaded system
+(fmi2Reset and the sample's parameters) and simulate. A task never raises: every failure is a
+``failed`` record with its error, and a system that failed to reset is loaded afresh.
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import shutil
+import tempfile
+import traceback
+from pathlib import Path
+
+#: Fault injection for the tests: a worker process that picks up the sample with this id dies
+#: on the spot (os._exit), as a crashed worker would.
+CRASH_ENV = "MORPHSIM_SWEEP_CRASH_SAMPLE"
+
+_state: dict = {}  # digest -> {"dir": Path, "systems": {controller: System}, "data": {...}}
+
+
+def _leave_quietly() -> None:
+    # pythonfmu's exit-time teardown races numpy's (docs/fmus.md); results are sent by now.
+    os._exit(0)
+
+
+def _prepared(blobs: dict[str, bytes], digest: str) -> dict:
+    state = _state.get(digest)
+    if state is None:
+        for old in _state.values():
+            for system in old["systems"].values():
+                system.close()
+            shutil.rmtree(old["dir"], ignore_errors=True)
+        _state.clear()
+        folder = Path(tempfile.mkdtemp(prefix="morphsim_sweep_"))
+        for name, data in blobs.items():
+            (folder / name).write_bytes(data)
+        state = _state[digest] = {"dir": folder, "systems": {}, "data": {}}
+        atexit.register(_leave_quietly)
+    return state
+
+
+def _system(state: dict, controller: str):
+    from morphsim.cosim.master import load
+    from morphsim.cosim.ssp import Component, write_ssp
+    from morphsim.scenario import CONTROLLER_FMUS, connections
+
+    system = state["systems"].get(controller)
+    if system is None:
+        folder = state["dir"]
+        comps = [
+            Component("schedule", folder / "MorphingSchedule.fmu"),
+            Component("aircraft", folder / "MorphingAircraft.fmu"),
+            Component("controller", folder / f"{CONTROLLER_FMUS[controller]}.fmu"),
+        ]
+        ssp = write_ssp(folder / f"{controller}.ssp", f"sweep-{controller}", comps,
+                        connections(), 0.0, 40.0)  # fmt: skip
+        system = state["systems"][controller] = load(ssp)
+    return system
+
+
+def _design(state: dict, controller: str):
+    from morphsim.runner import design_of
+    from morphsim.scenario import CONTROLLER_FMUS
+
+    if controller not in state["data"]:
+        fmu = state["dir"] / f"{CONTROLLER_FMUS[controller]}.fmu"
+        state["data"][controller] = design_of(fmu)
+    return state["data"][controller]
+
+
+def run_sample(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: str,
+               stop_time_s: float, step_s: float) -> dict:  # fmt: skip
+    """Run one sample; returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
+    import time
+
+    from morphsim.analysis.metrics import departure
+    from morphsim.cosim.master import simulate
+    from morphsim.runner import measure
+    from morphsim.scenario import Run
+
+    if os.environ.get(CRASH_ENV) == sample["id"]:
+        os._exit(3)
+    wall = time.perf_counter()
+    record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
+    controller = sample["controller"]
+    try:
+        state = _prepared(blobs, digest)
+        system = _system(state, controller)
+        try:
+            system.reset(parameters)
+        except Exception:
+            # A system left broken by an earlier run: load it again once.
+            system.close()
+            state["systems"].pop(controller, None)
+            system = _system(state, controller)
+            system.reset(parameters)
+        result = simulate(system, stop_time_s, step_s)
+        record.update(status=result.status, error=result.error)
+        if result.status == "ok":
+            run = Run(sample["id"], controller, sample["id"], parameters)
+            record["metrics"] = measure(result, run, _design(state, controller))
+            departed = departure(record["metrics"])
+            if departed:
+                record.update(status="failed", error=departed)
+    except Exception as exc:
+        record["error"] = f"{type(exc).__name__}: {exc}"
+        record["traceback"] = traceback.format_exc(limit=5)
+    record["wall_time_s"] = time.perf_counter() - wall
+    return record
