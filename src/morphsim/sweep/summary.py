@@ -59,10 +59,10 @@ def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
                     "max_abs_dH_m": _number(r["max_abs_dH_m"]),
                 }
                 for r in worst
-            ],  # fmt: skip
+            ],
             "failures": [
                 {"id": r["id"], "error": r["error"][:200]} for r in mine if r["status"] != "ok"
-            ][:5],  # fmt: skip
+            ][:5],
         }
     return out
 
