@@ -461,8 +461,12 @@ def _cmd_sweep(args) -> int:
               f"{summary['ran']} run ({summary['failed']} failed) in "
               f"{summary['wall_time_s']:.1f} s; table {summary['table']}")  # fmt: skip
         for law, c in summary["controllers"].items():
-            margins = ", ".join(f"|{k}| < {v:.3g}" for k, v in c["margins"].items()
-                                if not k.endswith("_failure") and v is not None)  # fmt: skip
+            m = c["margins"]
+            margins = ", ".join(
+                (f"|{k}| < {v:.3g}" if m[f"{k}_bounded_by_failure"] else f"|{k}| >= {v:.3g} "
+                 "(every sample held)")
+                for k, v in m.items() if not k.endswith("_failure") and v is not None
+            )  # fmt: skip
             print(f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
                   f"{c['failed']} failed; margins {margins or '-'}")  # fmt: skip
     return 130 if summary["interrupted"] else 0

@@ -1,0 +1,153 @@
+"""Sweeps: specs and samples, and real runs on Dask (LocalCluster and a localhost cluster)."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import time
+
+import numpy as np
+import pytest
+
+from morphsim.sweep.runner import read_table, run_sweep
+from morphsim.sweep.spec import SweepError, parse_sweep
+
+SHORT = {
+    "name": "short",
+    "experiment": {"stop_time_s": 4.0},
+    "schedule": {"start_time_s": 1.0, "duration_s": 2.0, "from": [0.0, 0.8], "to": [0.3, 0.6]},
+}
+
+
+def _spec(**changes):
+    return parse_sweep({**SHORT, **changes})
+
+
+def test_the_same_seed_gives_the_same_samples_and_lhs_fills_every_stratum():
+    axes = {"delta_CL": {"range": [-0.3, 0.3]}, "duration_s": {"range": [2.0, 20.0]}}
+    a = _spec(controllers=["aismc", "hinf"], seed=4, sampling={"method": "lhs", "samples": 10},
+              axes=axes)  # fmt: skip
+    b = _spec(controllers=["aismc", "hinf"], seed=4, sampling={"method": "lhs", "samples": 10},
+              axes=axes)  # fmt: skip
+    c = _spec(controllers=["aismc", "hinf"], seed=5, sampling={"method": "lhs", "samples": 10},
+              axes=axes)  # fmt: skip
+    assert [s.to_dict() for s in a.draw()] == [s.to_dict() for s in b.draw()]
+    assert [s.id for s in a.draw()] != [s.id for s in c.draw()]
+    cl = np.array([s.values["delta_CL"] for s in a.draw() if s.controller == "aismc"])
+    strata = np.floor((cl + 0.3) / 0.6 * 10).astype(int)
+    assert sorted(strata) == list(range(10))  # one sample in each tenth of the range
+    # Another controller added: the first controller's samples do not move.
+    d = _spec(controllers=["aismc"], seed=4, sampling={"method": "lhs", "samples": 10}, axes=axes)
+    assert [s.id for s in d.draw()] == [s.id for s in a.draw() if s.controller == "aismc"]
+
+
+def test_grid_and_manoeuvre_axes_become_fmu_parameters():
+    spec = _spec(sampling={"method": "grid"}, axes={
+        "delta_Q": {"range": [-0.2, 0.2], "points": 3},
+        "direction": {"values": ["forward", "reverse"]},
+        "extent": {"values": [0.5]}, "mu": {"values": [1.0, 2.5]}})  # fmt: skip
+    samples = spec.draw()
+    assert len(samples) == 3 * 2 * 1 * 2
+    reverse = next(s for s in samples if s.values["direction"] == "reverse")
+    p = spec.run_parameters(reverse)
+    assert p["schedule"]["from_sweep_ratio"] == pytest.approx(0.15)  # half way to (0.3, 0.6)
+    assert p["schedule"]["from_span_ratio"] == pytest.approx(0.7)
+    assert (p["schedule"]["to_sweep_ratio"], p["schedule"]["to_span_ratio"]) == (0.0, 0.8)
+    assert p["aircraft"]["delta_Q"] == reverse.values["delta_Q"] and "mu" in p["controller"]
+
+
+@pytest.mark.parametrize(
+    ("changes", "message"),
+    [
+        ({"axes": {"delta_CX": {"range": [0, 1]}}}, "axes.delta_CX: unknown axis"),
+        ({"axes": {"delta_CL": {"range": [-2.0, 0.0]}}}, "must lie in [-0.9, 1]"),
+        ({"axes": {"duration_s": {"range": [1.0, 5.0]}}}, "must lie in [2, 20]"),
+        ({"axes": {"direction": {"values": ["sideways"]}}}, "'sideways' is not one of"),
+        ({"controllers": ["hinf"], "axes": {"mu": {"values": [1.0]}}}, "has no gain 'mu'"),
+        ({"sampling": {"method": "sobol"}}, "sampling.method = 'sobol' is not one of"),
+        ({"seed": -1}, "seed = -1 must be an integer >= 0"),
+    ],
+)
+def test_bad_specs_name_the_key_and_the_valid_range(changes, message):
+    with pytest.raises(SweepError) as info:
+        _spec(**changes)
+    assert message in str(info.value)
+
+
+def test_sweep_resumes_isolates_failures_and_is_deterministic(fmu_dir, tmp_path, monkeypatch):
+    """Six runs on a LocalCluster of two workers: one impossible perturbation (no trim with
+    90 % less lift), one worker killed mid-run; then resume, and the same metrics again."""
+    spec = _spec(controllers=["aismc"], sampling={"method": "grid"},
+                 axes={"delta_CL": {"values": [0.0, 0.1, -0.1, -0.9, 0.2, -0.2]}})  # fmt: skip
+    samples = spec.draw()
+    killed = next(s for s in samples if s.values["delta_CL"] == 0.2)
+    monkeypatch.setenv("MORPHSIM_SWEEP_CRASH_SAMPLE", killed.id)
+    monkeypatch.setenv("DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES", "0")
+    out = tmp_path / "sweep"
+    first = run_sweep(spec, fmu_dir, out, workers=2, progress=False)
+    assert (first["ran"], first["skipped"], first["failed"]) == (6, 0, 2)
+    rows = {r["id"]: r for r in read_table(out / "results.csv")}
+    assert set(rows) == {s.id for s in samples}
+    impossible = next(s for s in samples if s.values["delta_CL"] == -0.9)
+    assert rows[impossible.id]["status"] == "failed" and "trim" in rows[impossible.id]["error"]
+    assert rows[killed.id]["status"] == "failed" and "worker" in rows[killed.id]["error"]
+    assert sum(r["status"] == "ok" for r in rows.values()) == 4
+
+    # Resume: nothing to do; then an interrupted write (a partial last line, one row lost).
+    assert run_sweep(spec, fmu_dir, out, workers=1, progress=False)["ran"] == 0
+    text = (out / "results.csv").read_text().splitlines(keepends=True)
+    kept = [line for line in text if killed.id not in line and impossible.id not in line]
+    (out / "results.csv").write_text("".join(kept[:-1]) + kept[-1][:25])
+    lost = {s.id for s in samples} - {r["id"] for r in read_table(out / "results.csv")}
+    monkeypatch.delenv("MORPHSIM_SWEEP_CRASH_SAMPLE")
+    again = run_sweep(spec, fmu_dir, out, workers=2, progress=False)
+    assert again["ran"] == len(lost) == 3 and again["skipped"] == 3
+    final = {r["id"]: r for r in read_table(out / "results.csv")}
+    assert set(final) == {s.id for s in samples} and final[killed.id]["status"] == "ok"
+    for sid, row in rows.items():  # the same sample gives the same metrics, on any worker
+        if row["status"] == "ok":
+            assert final[sid]["max_abs_dV_mps"] == row["max_abs_dV_mps"]
+            assert final[sid]["max_abs_dH_m"] == row["max_abs_dH_m"]
+
+
+def test_sweep_runs_on_a_dask_cluster_started_on_localhost(fmu_dir, tmp_path):
+    """dask scheduler and two dask worker processes, as on a cluster; bounded in time."""
+    dask = shutil.which("dask") or pytest.fail("the dask command line (distributed) is missing")
+    scheduler_file = tmp_path / "scheduler.json"
+    env = {**os.environ, "PYTHONUNBUFFERED": "1"}
+    quiet = {"env": env, "stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
+    procs = [subprocess.Popen([dask, "scheduler", "--scheduler-file", str(scheduler_file),
+                               "--no-dashboard", "--host", "127.0.0.1", "--port", "0"],
+                              **quiet)]  # fmt: skip
+    try:
+        deadline = time.monotonic() + 60
+        while not scheduler_file.is_file() and time.monotonic() < deadline:
+            time.sleep(0.2)
+        import json
+
+        address = json.loads(scheduler_file.read_text())["address"]
+        for _ in range(2):
+            procs.append(subprocess.Popen(
+                [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
+                 "--no-dashboard", "--local-directory", str(tmp_path / "workers")], **quiet))  # fmt: skip
+        spec = _spec(controllers=["aismc", "hinf"], sampling={"method": "grid"},
+                     axes={"delta_CM": {"values": [-0.1, 0.1]}})  # fmt: skip
+        summary = run_sweep(spec, fmu_dir, tmp_path / "cluster", scheduler=address,
+                            progress=False)  # fmt: skip
+        assert summary["ran"] == 4 and summary["failed"] == 0
+        rows = read_table(tmp_path / "cluster" / "results.csv")
+        assert len({r["worker"] for r in rows}) >= 1 and all(r["status"] == "ok" for r in rows)
+        local = run_sweep(spec, fmu_dir, tmp_path / "local", workers=2, progress=False)
+        assert local["ran"] == 4
+        by_id = {r["id"]: r for r in read_table(tmp_path / "local" / "results.csv")}
+        for r in rows:  # the same results as on the LocalCluster
+            assert r["max_abs_dH_m"] == by_id[r["id"]]["max_abs_dH_m"]
+    finally:
+        for p in reversed(procs):
+            p.terminate()
+        for p in procs:
+            try:
+                p.wait(timeout=20)
+            except subprocess.TimeoutExpired:
+                p.kill()
