@@ -128,9 +128,9 @@ def test_sweep_runs_on_a_dask_cluster_started_on_localhost(fmu_dir, tmp_path):
 
         address = json.loads(scheduler_file.read_text())["address"]
         for _ in range(2):
-            procs.append(subprocess.Popen(
-                [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
-                 "--no-dashboard", "--local-directory", str(tmp_path / "workers")], **quiet))  # fmt: skip
+            worker = [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
+                      "--no-dashboard", "--local-directory", str(tmp_path / "workers")]  # fmt: skip
+            procs.append(subprocess.Popen(worker, **quiet))
         spec = _spec(controllers=["aismc", "hinf"], sampling={"method": "grid"},
                      axes={"delta_CM": {"values": [-0.1, 0.1]}})  # fmt: skip
         summary = run_sweep(spec, fmu_dir, tmp_path / "cluster", scheduler=address,
