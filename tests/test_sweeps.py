@@ -76,36 +76,42 @@ def test_bad_specs_name_the_key_and_the_valid_range(changes, message):
 
 
 def test_sweep_resumes_isolates_failures_and_is_deterministic(fmu_dir, tmp_path, monkeypatch):
-    """Six runs on a LocalCluster of two workers: one impossible perturbation (no trim with
-    90 % less lift), one worker killed mid-run; then resume, and the same metrics again."""
+    """Six runs on a LocalCluster of two workers: one impossible perturbation (1 % of the lift;
+    it leaves the envelope), one whose worker dies at every attempt; then resume
+    after an interrupted write, and the same metrics again."""
     spec = _spec(controllers=["aismc"], sampling={"method": "grid"},
-                 axes={"delta_CL": {"values": [0.0, 0.1, -0.1, -0.9, 0.2, -0.2]}})  # fmt: skip
+                 axes={"delta_CL": {"values": [0.0, 0.1, -0.9]},
+                       "delta_Q": {"values": [0.0, -0.9]}})  # fmt: skip
     samples = spec.draw()
-    killed = next(s for s in samples if s.values["delta_CL"] == 0.2)
+    pick = {(s.values["delta_CL"], s.values["delta_Q"]): s for s in samples}
+    impossible, killed = pick[(-0.9, -0.9)], pick[(0.1, 0.0)]
     monkeypatch.setenv("MORPHSIM_SWEEP_CRASH_SAMPLE", killed.id)
-    monkeypatch.setenv("DASK_DISTRIBUTED__SCHEDULER__ALLOWED_FAILURES", "0")
     out = tmp_path / "sweep"
     first = run_sweep(spec, fmu_dir, out, workers=2, progress=False)
-    assert (first["ran"], first["skipped"], first["failed"]) == (6, 0, 2)
+    assert (first["ran"], first["skipped"]) == (6, 0)
     rows = {r["id"]: r for r in read_table(out / "results.csv")}
     assert set(rows) == {s.id for s in samples}
-    impossible = next(s for s in samples if s.values["delta_CL"] == -0.9)
-    assert rows[impossible.id]["status"] == "failed" and "trim" in rows[impossible.id]["error"]
-    assert rows[killed.id]["status"] == "failed" and "worker" in rows[killed.id]["error"]
-    assert sum(r["status"] == "ok" for r in rows.values()) == 4
+    why = rows[impossible.id]["error"]
+    assert rows[impossible.id]["status"] == "failed" and ("trim" in why or "departed" in why)
+    assert rows[killed.id]["status"] == "failed" and "KilledWorker" in rows[killed.id]["error"]
+    for key in ((0.0, 0.0), (-0.9, 0.0), (0.0, -0.9)):  # the others complete, whatever died
+        assert rows[pick[key].id]["status"] in ("ok", "failed") and rows[pick[key].id]["worker"]
+    assert rows[pick[(0.0, 0.0)].id]["status"] == "ok"
 
-    # Resume: nothing to do; then an interrupted write (a partial last line, one row lost).
+    # Resume: nothing to do; then an interrupted write (a partial last line, rows lost).
     assert run_sweep(spec, fmu_dir, out, workers=1, progress=False)["ran"] == 0
-    text = (out / "results.csv").read_text().splitlines(keepends=True)
-    kept = [line for line in text if killed.id not in line and impossible.id not in line]
+    lines = (out / "results.csv").read_text().splitlines(keepends=True)
+    kept = [line for line in lines if killed.id not in line and impossible.id not in line]
     (out / "results.csv").write_text("".join(kept[:-1]) + kept[-1][:25])
     lost = {s.id for s in samples} - {r["id"] for r in read_table(out / "results.csv")}
+    assert len(lost) == 3
     monkeypatch.delenv("MORPHSIM_SWEEP_CRASH_SAMPLE")
     again = run_sweep(spec, fmu_dir, out, workers=2, progress=False)
-    assert again["ran"] == len(lost) == 3 and again["skipped"] == 3
+    assert again["ran"] == 3 and again["skipped"] == 3
     final = {r["id"]: r for r in read_table(out / "results.csv")}
     assert set(final) == {s.id for s in samples} and final[killed.id]["status"] == "ok"
     for sid, row in rows.items():  # the same sample gives the same metrics, on any worker
+        assert final[sid]["status"] == row["status"] or sid == killed.id
         if row["status"] == "ok":
             assert final[sid]["max_abs_dV_mps"] == row["max_abs_dV_mps"]
             assert final[sid]["max_abs_dH_m"] == row["max_abs_dH_m"]

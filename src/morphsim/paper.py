@@ -92,6 +92,23 @@ def trim_feasibility(scenario, params=None) -> list[dict]:
     return rows
 
 
+def _onsets(record: dict) -> str:
+    """When the run first saturated the elevator and first pitched faster than 50 deg/s."""
+    csv = record.get("csv")
+    if not csv or not Path(csv).is_file():
+        return ""
+    import numpy as np
+
+    from morphsim.runner import _Table
+
+    t = _Table(csv)
+    de, q = t.column("controller.elevator_deg"), t.column("aircraft.q_degps")
+    sat = np.flatnonzero(np.abs(de) >= 25.0 - 1e-9)
+    fast = np.flatnonzero(np.abs(q) > 50.0)
+    fmt = [f"{t.times[i[0]]:.2f}" if i.size else "-" for i in (sat, fast)]
+    return f"sat {fmt[0]}, q {fmt[1]}"
+
+
 def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
     status = {(r["controller"], r["variation"]): r for r in case2 if "variation" in r}
 
@@ -99,9 +116,11 @@ def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
         r = status.get((law, variation))
         if r is None:
             return ""
+        onsets = _onsets(r)
         if r["status"] == "ok":
-            return f"ok, dV {r['metrics']['max_abs_dV_mps']:.3g}"
-        return "departed" if "departed" in (r["error"] or "") else "failed"
+            return f"ok, dV {r['metrics']['max_abs_dV_mps']:.3g}; {onsets}"
+        ended = "departed" if "departed" in (r["error"] or "") else "failed"
+        return f"{ended}; {onsets}"
 
     body = []
     for row in rows:
@@ -202,9 +221,18 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
             "eq. (17) crosses the singular trim curve (docs/aircraft_model.md) near",
             "(0.65, 0.28). The nominal model nearly balances there; every perturbation breaks",
             "the balance, and the morph then spends the time below at shapes where no trim",
-            "within the limits exists (`morphsim.analysis.path_trim`), whatever the controller:",
+            "within the limits exists (`morphsim.analysis.path_trim`), whatever the controller.",
+            "Beside it, for each run, when the elevator first reached its limit and when the",
+            "pitch rate first exceeded 50 deg/s (s):",
             "",
             feasibility_table(feasibility, case2),
+            "",
+            "The mechanism: at the crossing the scheduled gains (up to 1.2e5) and the trim",
+            "demand more elevator than +-25 deg; the elevator saturates bang-bang and excites a",
+            "1 Hz pitch oscillation (q ~ +-100 deg/s) while V and h are still within about",
+            "0.5 m/s and 0.5 m. Where the oscillation has not died out when the morph reaches",
+            "(1, 0), whose open-loop short period is unstable (+0.98 1/s), the saturated loop",
+            "cannot damp it and the aircraft departs, 2 to 12 s after the morph ends.",
             "",
         ]
     sampling = []

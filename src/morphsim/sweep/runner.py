@@ -68,13 +68,17 @@ def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], str]:
 
 
 def _client(workers: int | None, scheduler: str | None):
+    import dask
     from distributed import Client, LocalCluster
 
     if scheduler:
         return Client(scheduler, timeout="30s"), None
     n = workers or os.cpu_count() or 1
-    cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                           dashboard_address=None, silence_logs=40)  # fmt: skip
+    # One task per worker at a time (runs are long, so nothing is lost by not queueing ahead):
+    # a worker that dies then takes only the run it was running with it.
+    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                               dashboard_address=None, silence_logs=40)  # fmt: skip
     return Client(cluster), cluster
 
 
