@@ -56,8 +56,9 @@ def _cluster(spec, fmus: Path, out: Path) -> tuple[float, list[dict]]:
     dask = shutil.which("dask")
     file = out.parent / "scheduler.json"
     quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.DEVNULL}
-    procs = [subprocess.Popen([dask, "scheduler", "--scheduler-file", str(file),
-                               "--no-dashboard", "--host", "127.0.0.1", "--port", "0"], **quiet)]  # fmt: skip
+    command = [dask, "scheduler", "--scheduler-file", str(file), "--no-dashboard", "--host",
+               "127.0.0.1", "--port", "0"]  # fmt: skip
+    procs = [subprocess.Popen(command, **quiet)]
     try:
         while not file.is_file():
             time.sleep(0.2)
@@ -101,9 +102,12 @@ def main(argv: list[str] | None = None) -> int:
     print(f"sweep: {args.samples} AISMC runs of {args.stop:g} s (2 ms)")
     print(f"{'':<28}{'wall s':>8}{'runs/min':>10}{'steady runs/min':>17}")
     rate = {}
-    for label, (wall, rows) in [("LocalCluster, 1 worker", results[1]),
-                                ("LocalCluster, 2 workers", results[2]),
-                                ("localhost cluster, 2 workers", (cluster_wall, cluster_rows))]:  # fmt: skip
+    cases = [
+        ("LocalCluster, 1 worker", results[1]),
+        ("LocalCluster, 2 workers", results[2]),
+        ("localhost cluster, 2 workers", (cluster_wall, cluster_rows)),
+    ]
+    for label, (wall, rows) in cases:
         rate[label] = 60.0 * len(rows) / wall
         print(f"{label:<28}{wall:>8.1f}{rate[label]:>10.1f}{_steady_rate(rows, wall):>17.1f}")
     speedup = rate["LocalCluster, 2 workers"] / rate["LocalCluster, 1 worker"]
