@@ -157,3 +157,69 @@ def test_sweep_runs_on_a_dask_cluster_started_on_localhost(fmu_dir, tmp_path):
                 p.wait(timeout=20)
             except subprocess.TimeoutExpired:
                 p.kill()
+
+
+HELD_OUT = {  # manoeuvres the design never saw, on the paper's 40 s experiment
+    "reverse": {"schedule": {"from": [1.0, 0.0], "to": [0.0, 0.8]}},
+    "fast": {"axes": {"duration_s": {"values": [3.0]}}},
+    "combined": {"axes": {"delta_CL": {"values": [0.3]}, "delta_CD": {"values": [0.3]},
+                          "delta_CM": {"values": [0.3]}, "delta_Q": {"values": [-0.15]},
+                          "delta_mass": {"values": [0.05]}}},
+}  # fmt: skip
+
+
+def test_held_out_manoeuvres_give_sane_results_for_all_four_controllers(fmu_dir, tmp_path):
+    """Reverse morph (1, 0) -> (0, 0.8), a 3 s morph, and Delta C = +30 %, Delta Q = -15 %,
+    Delta m = +5 % together. The integral laws hold V and h to < 1 m/s and < 1 m and end back
+    in the bands; SMC, whose surface has no integral action, stays bounded and settles on the
+    nominal plant but holds a steady offset under the combined perturbation."""
+    from morphsim.sweep.runner import local_cluster
+
+    laws = ["aismc", "ismc", "smc", "hinf"]
+    rows = {}
+    with local_cluster(2) as cluster:  # one cluster, three sweeps
+        for name, extra in HELD_OUT.items():
+            spec = parse_sweep({"name": name, "controllers": laws,
+                                "sampling": {"method": "grid"}, **extra})  # fmt: skip
+            summary = run_sweep(spec, fmu_dir, tmp_path / name, scheduler=cluster.scheduler_address,
+                                progress=False)  # fmt: skip
+            assert summary["ran"] == 4
+            for r in read_table(tmp_path / name / "results.csv"):
+                rows[name, r["controller"]] = r
+    for (name, law), r in rows.items():
+        where = f"{law} on the {name} manoeuvre: {r['error']}"
+        assert r["status"] == "ok", where
+        values = {k: float(r[k]) for k in ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dq_degps",
+                                           "final_abs_dV_mps", "final_abs_dH_m")}  # fmt: skip
+        assert all(np.isfinite(v) for v in values.values()), where
+        if law != "smc":
+            assert values["max_abs_dV_mps"] < 1.0 and values["max_abs_dH_m"] < 1.0, (where, values)
+            assert r["settled"] == "True" and values["final_abs_dV_mps"] < 0.01, (where, values)
+        elif name == "combined":  # bounded, calm, and off by the offset it cannot integrate away
+            assert values["max_abs_dV_mps"] < 10.0 and values["max_abs_dH_m"] < 5.0, values
+            assert values["max_abs_dq_degps"] < 10.0 and values["final_abs_dV_mps"] > 1.0, values
+            assert r["settled"] == "False"
+        else:
+            assert values["max_abs_dV_mps"] < 5.0 and values["max_abs_dH_m"] < 1.0, (where, values)
+            assert r["settled"] == "True", (where, values)
+
+
+def test_a_folder_of_another_experiment_is_refused(tmp_path):
+    """Sample ids name only the controller and the axis values: another stop time, or a table
+    of other columns, must not mix into the same folder."""
+    from morphsim.sweep.runner import COLUMNS
+
+    out = tmp_path / "sweep"
+    out.mkdir()
+    (out / "results.csv").write_text(",".join(COLUMNS) + "\n")
+    spec = _spec(controllers=["aismc"], sampling={"method": "grid"})
+    with pytest.raises(FileNotFoundError, match=r"run build_fmus\.py"):  # records the experiment first
+        run_sweep(spec, tmp_path / "no-fmus", out, progress=False)
+    assert (out / "experiment.json").is_file()
+    longer = _spec(controllers=["aismc"], sampling={"method": "grid"},
+                   experiment={"stop_time_s": 8.0})  # fmt: skip
+    with pytest.raises(SweepError, match="holds the results of another experiment"):
+        run_sweep(longer, tmp_path / "no-fmus", out, progress=False)
+    (out / "results.csv").write_text("id,status\n")
+    with pytest.raises(SweepError, match="has the columns of another version"):
+        run_sweep(spec, tmp_path / "no-fmus", out, progress=False)

@@ -10,7 +10,8 @@ Definitions, with samples ``t_k`` at the communication points:
 * ``settling_time_s``: after the morphing starts, the last time ``|dV| > band_V`` or
   ``|dH| > band_H`` (default bands 0.01 m/s and 0.01 m), measured from the morphing's end; 0 if
   the loop never leaves the bands after the end, and the whole remaining run if it never settles
-  (then ``settled`` is false);
+  (then ``settled`` is false); ``final_abs_dV_mps`` and ``final_abs_dH_m``, the deviations at
+  the last sample, tell a steady offset (a law without integral action) from a loop still moving;
 * ``control_effort``: ``int ((de - de_trim) / 25 deg)^2 + ((dT - dT_trim) / 100 %)^2 dt``;
 * ``chattering_index``: total variation of the elevator command, ``sum |de_{k+1} - de_k|`` (deg);
 * ``saturation_time_s``: time with either command at a limit (within 1e-9).
@@ -86,6 +87,8 @@ def run_metrics(times, V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pc
         "max_abs_dq_degps": float(np.abs(q).max()),
         "settling_time_s": settling,
         "settled": bool(settled),
+        "final_abs_dV_mps": float(abs(dV[-1])),
+        "final_abs_dH_m": float(abs(dH[-1])),
         "control_effort": float(np.sum(0.5 * (effort[1:] + effort[:-1]) * dt)),
         "chattering_index": float(np.abs(np.diff(de)).sum()),
         "saturation_time_s": float(dt[saturated].sum()),

@@ -25,10 +25,13 @@ from pathlib import Path
 
 from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.scenario import CONTROLLER_FMUS
-from morphsim.sweep.spec import AXES, SweepSpec
+from morphsim.sweep.spec import AXES, SweepError, SweepSpec
 
-COLUMNS = ("id", "index", "controller", *AXES, "status", "error", *METRIC_KEYS, "settled",
-           "wall_time_s", "worker")  # fmt: skip
+#: Per-run values beside the metrics: whether the run ended inside the settling bands, and its
+#: final deviations (a steady offset or a loop still moving).
+DIAGNOSTICS = ("settled", "final_abs_dV_mps", "final_abs_dH_m")
+COLUMNS = ("id", "index", "controller", *AXES, "status", "error", *METRIC_KEYS,
+           *DIAGNOSTICS, "wall_time_s", "worker")  # fmt: skip
 
 
 def read_table(path: str | Path) -> list[dict]:
@@ -46,12 +49,34 @@ def read_table(path: str | Path) -> list[dict]:
 def _row(sample: dict, record: dict) -> str:
     metrics = record.get("metrics") or {}
     values = {**sample, "status": record["status"], "error": record.get("error") or "",
-              **{k: metrics.get(k, "") for k in (*METRIC_KEYS, "settled")},
+              **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS)},
               "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
               "worker": record.get("worker", "")}  # fmt: skip
     buffer = io.StringIO()
     csv.writer(buffer, lineterminator="\n").writerow([values.get(c, "") for c in COLUMNS])
     return buffer.getvalue()
+
+
+def _check_experiment(spec: SweepSpec, out_dir: Path) -> None:
+    """Refuse to resume into a folder that holds another experiment (stop time, step, base
+    schedule): a sample's id names only its controller and axis values, so the rows would mix."""
+    experiment = {"stop_time_s": spec.stop_time_s, "step_s": spec.step_s,
+                  "schedule": spec.schedule}  # fmt: skip
+    path, table = out_dir / "experiment.json", out_dir / "results.csv"
+    if table.is_file() and table.stat().st_size:
+        with open(table, newline="") as f:
+            header = next(csv.reader(f), [])
+        if tuple(header) != COLUMNS:
+            raise SweepError(f"{table} has the columns of another version ({len(header)} "
+                             f"columns, not {len(COLUMNS)}): choose another --out")  # fmt: skip
+    if path.is_file() and table.is_file():
+        held = json.loads(path.read_text())
+        if held != json.loads(json.dumps(experiment)):
+            raise SweepError(f"{out_dir} holds the results of another experiment ({held}); this "
+                             f"sweep is {experiment}: choose another --out")  # fmt: skip
+    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps(experiment, indent=1))
+    tmp.replace(path)
 
 
 def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], str]:
@@ -68,18 +93,28 @@ def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], str]:
 
 
 def _client(workers: int | None, scheduler: str | None):
-    import dask
-    from distributed import Client, LocalCluster
+    from distributed import Client
 
     if scheduler:
         return Client(scheduler, timeout="30s"), None
+    cluster = local_cluster(workers)
+    return Client(cluster), cluster
+
+
+def local_cluster(workers: int | None = None):
+    """A :class:`distributed.LocalCluster` for sweeps: ``workers`` processes (default one per
+    core) of one thread each, no dashboard."""
+    import dask
+    from distributed import LocalCluster
+
     n = workers or os.cpu_count() or 1
     # One task per worker at a time (runs are long, so nothing is lost by not queueing ahead):
     # a worker that dies then takes only the run it was running with it.
     with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
-        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                               dashboard_address=None, silence_logs=40)  # fmt: skip
-    return Client(cluster), cluster
+        # The scheduler's HTTP server (health routes) on a free port, not 8787.
+        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
+                            dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
+                            silence_logs=40)  # fmt: skip
 
 
 def _progress(show: bool, done: int, total: int, t0: float) -> None:
@@ -105,6 +140,7 @@ def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
+    _check_experiment(spec, out_dir)
     samples = spec.draw()
     done_ids = {r["id"] for r in read_table(table)}
     todo = [s for s in samples if s.id not in done_ids]
