@@ -213,7 +213,7 @@ def test_a_folder_of_another_experiment_is_refused(tmp_path):
     out.mkdir()
     (out / "results.csv").write_text(",".join(COLUMNS) + "\n")
     spec = _spec(controllers=["aismc"], sampling={"method": "grid"})
-    with pytest.raises(FileNotFoundError, match=r"run build_fmus\.py"):  # records the experiment first
+    with pytest.raises(FileNotFoundError, match=r"run build_fmus\.py"):  # after recording
         run_sweep(spec, tmp_path / "no-fmus", out, progress=False)
     assert (out / "experiment.json").is_file()
     longer = _spec(controllers=["aismc"], sampling={"method": "grid"},
