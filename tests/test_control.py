@@ -348,7 +348,7 @@ _BAND = ("the LQR stand-in K / S cannot carry this law through the band near (0.
         "unstable for lambda > ~0.55 on the path (+4.6 1/s at (1, 0)): |dV| < 0.02 m/s and "
         "|dH| < 0.6 m up to t = 16 s, then divergence, elevator/throttle saturated from "
         "t = 17.4 s (lambda ~ 0.89) on, no recovery, V < 0 at t = 25.7 s. "
-        "Rerun with the synthesized S.")))],
+        "The synthesized S flies it (test_controller_design.py).")))],
     ids=["Hinf", "ISMC", "AISMC", "SMC"],
 )  # fmt: skip
 def test_paper_manoeuvre_on_the_nonlinear_plant(data, params, index):
