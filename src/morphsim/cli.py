@@ -469,6 +469,9 @@ def _cmd_sweep(args) -> int:
             )  # fmt: skip
             print(f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
                   f"{c['failed']} failed; margins {margins or '-'}")  # fmt: skip
+        if summary["interrupted"]:
+            print(f"interrupted: {summary['skipped'] + summary['ran']} of {summary['total']} "
+                  f"runs in the table; rerun the same command to resume")  # fmt: skip
     return 130 if summary["interrupted"] else 0
 
 
@@ -515,6 +518,14 @@ def _cmd_simulate(args) -> int:
 def _scenario_arguments(p) -> None:
     p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
     p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+
+
+def _run_options(p, out: str, step_help: str) -> None:
+    p.add_argument("--out", default=None, help=f"output folder (default {out})")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
+    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
+                   default=None, help=step_help)  # fmt: skip
+    p.add_argument("--json", action="store_true")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -604,11 +615,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run a scenario's runs as co-simulations, with metrics")
     _scenario_arguments(p)
-    p.add_argument("--out", default=None, help="output folder (default results/<scenario>)")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
-    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
-                   default=None, help="override the scenario's step")  # fmt: skip
-    p.add_argument("--json", action="store_true")
+    _run_options(p, "results/<scenario>", "override the scenario's step")
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("sweep", help="Monte Carlo / grid sweep on Dask, resumable (docs/sweeps.md)")
@@ -623,11 +630,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("check-steps", help="run a scenario at its step and half of it; compare")
     _scenario_arguments(p)
-    p.add_argument("--out", default=None, help="output folder (default results/<scenario>-steps)")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
-    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
-                   default=None, help="the coarse step (default the scenario's)")  # fmt: skip
-    p.add_argument("--json", action="store_true")
+    _run_options(p, "results/<scenario>-steps", "the coarse step (default the scenario's)")
     p.set_defaults(func=_cmd_check_steps)
 
     p = sub.add_parser("cosim", help="run any SSP 1.0 system of FMI 2.0 co-simulation FMUs")

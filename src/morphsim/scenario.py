@@ -159,15 +159,20 @@ def _numbers(where: str, table) -> dict[str, float]:
     return {k: _number(f"{where}.{k}", v) for k, v in table.items()}
 
 
+def read_toml(path: Path, error: type[ValueError], what: str) -> dict:
+    """The TOML table in ``path``; ``error`` names the file when it is missing or not TOML."""
+    try:
+        return tomllib.loads(path.read_text())
+    except FileNotFoundError:
+        raise error(f"{what} {path} does not exist") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise error(f"{path}: not valid TOML: {exc}") from None
+
+
 def load_scenario(path: str | Path) -> Scenario:
     """Read and check a scenario file; errors name the key and what it must be."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise ScenarioError(f"scenario file {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ScenarioError(f"{path}: not valid TOML: {exc}") from None
+    data = read_toml(path, ScenarioError, "scenario file")
     system = data.get("system", {})
     controllers = tuple(system.get("controllers", ["aismc"]))
     for c in controllers:

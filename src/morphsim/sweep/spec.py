@@ -44,18 +44,12 @@ import hashlib
 import itertools
 import json
 import math
-import sys
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from morphsim.scenario import CONTROLLER_FMUS
-
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
+from morphsim.scenario import CONTROLLER_FMUS, read_toml
 
 #: axis -> (component, valid range or choices)
 AXES: dict[str, tuple[str, tuple]] = {
@@ -227,13 +221,7 @@ def _axis(name: str, table) -> Axis:
 def load_sweep(path: str | Path) -> SweepSpec:
     """Read and check a sweep spec; raises :class:`SweepError` naming the bad key."""
     path = Path(path)
-    try:
-        data = tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise SweepError(f"sweep spec {path} not found") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise SweepError(f"{path}: not valid TOML: {exc}") from None
-    return parse_sweep(data, path)
+    return parse_sweep(read_toml(path, SweepError, "sweep spec"), path)
 
 
 def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
