@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import os
 import shutil
 import subprocess
@@ -130,8 +131,6 @@ def test_sweep_runs_on_a_dask_cluster_started_on_localhost(fmu_dir, tmp_path):
         deadline = time.monotonic() + 60
         while not scheduler_file.is_file() and time.monotonic() < deadline:
             time.sleep(0.2)
-        import json
-
         address = json.loads(scheduler_file.read_text())["address"]
         for _ in range(2):
             worker = [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
@@ -223,3 +222,69 @@ def test_a_folder_of_another_experiment_is_refused(tmp_path):
     (out / "results.csv").write_text("id,status\n")
     with pytest.raises(SweepError, match="has the columns of another version"):
         run_sweep(spec, tmp_path / "no-fmus", out, progress=False)
+
+
+def test_ctrl_c_leaves_a_readable_table_that_the_next_run_completes(fmu_dir, tmp_path):
+    """SIGINT to ``morphsim sweep`` once a row is in: exit 130, every row readable; a rerun
+    runs only what is missing."""
+    import signal
+    import sys
+
+    spec = tmp_path / "spec.toml"
+    spec.write_text('name = "interrupted"\ncontrollers = ["hinf"]\n'
+                    '[experiment]\nstop_time_s = 4.0\n'
+                    '[schedule]\nstart_time_s = 1.0\nduration_s = 2.0\n'
+                    '[sampling]\nmethod = "grid"\n'
+                    '[axes]\ndelta_CM = { range = [-0.1, 0.1], points = 12 }\n')  # fmt: skip
+    out = tmp_path / "out"
+    command = [sys.executable, "-m", "morphsim", "sweep", str(spec), "--fmus", str(fmu_dir),
+               "--out", str(out), "--workers", "1"]  # fmt: skip
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    deadline = time.monotonic() + 120
+    while len(read_table(out / "results.csv")) < 2 and time.monotonic() < deadline:
+        time.sleep(0.2)
+    proc.send_signal(signal.SIGINT)
+    output = proc.communicate(timeout=60)[0]
+    assert proc.returncode == 130, output
+    assert "rerun the same command to resume" in output
+    kept = read_table(out / "results.csv")
+    assert 2 <= len(kept) < 12 and all(r["status"] == "ok" for r in kept)
+    done = subprocess.run([*command, "--json"], capture_output=True, text=True, timeout=300)
+    summary = json.loads(done.stdout)
+    assert summary["skipped"] == len(kept) and summary["ran"] == 12 - len(kept)
+    assert len(read_table(out / "results.csv")) == 12
+
+
+def test_summary_margins_box_margin_worst_cases_and_maps(tmp_path):
+    """Synthetic table: runs at (CL, CM) = (0.05, 0.3) and (0.15, 0.0) exceed the bounds, one at
+    (-0.3, 0.0) fails; the others hold."""
+    from morphsim.sweep.summary import robustness_maps, summarize
+
+    axes = {"delta_CL": {"range": [-0.3, 0.3]}, "delta_CM": {"range": [-0.3, 0.3]}}
+    spec = _spec(controllers=["aismc"], sampling={"method": "grid"}, axes=axes)
+    table = [
+        (0.0, 0.0, "ok", 0.1),
+        (0.1, -0.1, "ok", 0.4),
+        (0.05, 0.3, "ok", 1.5),
+        (0.15, 0.0, "ok", 1.2),
+        (-0.3, 0.0, "failed", None),
+        (0.2, 0.15, "ok", 0.6),
+    ]
+    rows = [
+        {"id": f"{cl}/{cm}", "controller": "aismc", "delta_CL": str(cl), "delta_CM": str(cm),
+         "status": status, "error": "" if dH else "boom", "max_abs_dV_mps": "0.2" if dH else "",
+         "max_abs_dH_m": "" if dH is None else str(dH)}
+        for cl, cm, status, dH in table
+    ]  # fmt: skip
+    s = summarize(spec, rows)["aismc"]
+    assert (s["runs"], s["failed"], s["held"]) == (6, 1, 3)
+    # One-axis margins: CL is cut by the run at |CL| = 0.05 that broke the bounds through CM.
+    assert s["margins"]["delta_CL"] == pytest.approx(0.05)
+    assert s["margins"]["delta_CM"] == pytest.approx(0.0)  # the failures at CM = 0
+    # Box margin: the nearest run that does not hold, in box distance, is (0.15, 0) at 0.5.
+    assert s["box_margin"]["fraction"] == pytest.approx(0.5)
+    assert s["box_margin"]["bounds"] == pytest.approx({"delta_CL": 0.15, "delta_CM": 0.15})
+    assert [w["max_abs_dH_m"] for w in s["worst"]] == [1.5, 1.2, 0.6]
+    assert s["worst"][0]["delta_CM"] == 0.3 and s["failures"][0]["error"] == "boom"
+    figure = robustness_maps(spec, rows, tmp_path / "maps.png")
+    assert figure.is_file() and figure.stat().st_size > 10_000

@@ -469,6 +469,11 @@ def _cmd_sweep(args) -> int:
             )  # fmt: skip
             print(f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
                   f"{c['failed']} failed; margins {margins or '-'}")  # fmt: skip
+            box = c["box_margin"]
+            if box and len(box["bounds"]) > 1:
+                bounds = ", ".join(f"|{k}| <= {v:.3g}" for k, v in box["bounds"].items())
+                print(f"    box margin {box['fraction']:.2f} of the sampled extents: "
+                      f"every run with {bounds} holds")  # fmt: skip
         if summary["interrupted"]:
             print(f"interrupted: {summary['skipped'] + summary['ran']} of {summary['total']} "
                   f"runs in the table; rerun the same command to resume")  # fmt: skip

@@ -256,6 +256,11 @@ def _callbacks(messages: list):
     return cb
 
 
+def _named(name: str, text: str) -> str:
+    """``text`` prefixed with the slave's name, unless the FMU already put it there."""
+    return text if text.startswith(f"{name}: ") else f"{name}: {text}"
+
+
 def _last_errors(messages: list, limit: int = 3) -> str:
     """The last messages logged at fmi2Discard or worse, joined."""
     bad = [text for status, text in messages if status >= 2]
@@ -466,7 +471,7 @@ def simulate(system: System, stop_time: float | None = None, step: float | None 
                 coupling.step(t, min(h, t_end - t))
     except Exception as exc:  # an FMU error status or an exception: stop, keep results
         status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
-        logged = "; ".join(f"{s.name}: {_last_errors(s.messages)}" for s in system.slaves
+        logged = "; ".join(_named(s.name, _last_errors(s.messages)) for s in system.slaves
                            if _last_errors(s.messages))  # fmt: skip
         if logged:
             error += f" (logged: {logged})"

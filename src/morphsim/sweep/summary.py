@@ -6,6 +6,11 @@ largest magnitude r such that every sampled run with ``|Delta| <= r`` on that ax
 below the smallest magnitude at which a run does not hold (whatever the other axes were), or the
 largest sampled magnitude if every run holds. Margins are therefore conservative and as fine as
 the sampling.
+
+With several perturbation axes sampled together a one-axis margin is set by the worst of the
+other axes, so the summary also gives the *box margin*: the largest fraction r of each axis's
+sampled extent (its largest sampled magnitude) such that every run inside the box
+``|Delta_i| <= r * extent_i`` holds, i.e. the box distance of the nearest run that does not hold.
 """
 
 from __future__ import annotations
@@ -32,6 +37,26 @@ def holds(row: dict) -> bool:
     return all(_number(row[k]) < bound for k, bound in BOUNDS.items())
 
 
+def _value(text: str):
+    number = _number(text)
+    return text if math.isnan(number) else number
+
+
+def _box_margin(rows: list[dict], axes: list[str]) -> dict | None:
+    """``{"fraction", "bounds"}``: the box margin (module docstring) and its bound per axis."""
+    extent = {a: max((abs(_number(r[a])) for r in rows), default=0.0) for a in axes}
+    axes = [a for a in axes if extent[a] > 0]
+    if not axes or not rows:
+        return None
+
+    def distance(row: dict) -> float:
+        return max(abs(_number(row[a])) / extent[a] for a in axes)
+
+    fraction = min((distance(r) for r in rows if not holds(r)), default=1.0)
+    return {"fraction": fraction, "bounds": {a: fraction * extent[a] for a in axes},
+            "bounded_by_failure": fraction < 1.0 or not all(holds(r) for r in rows)}  # fmt: skip
+
+
 def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
     """``{controller: {"runs", "failed", "held", "margins", "worst"}}`` over the table's rows."""
     axes = [a.name for a in spec.axes if a.name in PERTURBATIONS]
@@ -44,6 +69,7 @@ def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
             broken = [abs(_number(r[axis])) for r in mine if not holds(r)]
             margins[axis] = min(broken) if broken else (max(sizes) if sizes else None)
             margins[f"{axis}_bounded_by_failure"] = bool(broken)
+        box = _box_margin(mine, axes)
         completed = [r for r in mine if r["status"] == "ok"]
         worst = sorted(completed, key=lambda r: -_number(r["max_abs_dH_m"]))[:3]
         out[law] = {
@@ -51,10 +77,11 @@ def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
             "failed": sum(r["status"] != "ok" for r in mine),
             "held": sum(holds(r) for r in mine),
             "margins": margins,
+            "box_margin": box,
             "worst": [
                 {
                     "id": r["id"],
-                    **{a.name: r[a.name] for a in spec.axes},
+                    **{a.name: _value(r[a.name]) for a in spec.axes},
                     "max_abs_dV_mps": _number(r["max_abs_dV_mps"]),
                     "max_abs_dH_m": _number(r["max_abs_dH_m"]),
                 }

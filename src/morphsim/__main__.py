@@ -1,0 +1,7 @@
+"""``python -m morphsim``: the command line."""
+
+import sys
+
+from morphsim.cli import main
+
+sys.exit(main())
