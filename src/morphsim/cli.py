@@ -471,7 +471,7 @@ def _cmd_sweep(args) -> int:
                   f"{c['failed']} failed; margins {margins or '-'}")  # fmt: skip
             box = c["box_margin"]
             if box and len(box["bounds"]) > 1:
-                bounds = ", ".join(f"|{k}| <= {v:.3g}" for k, v in box["bounds"].items())
+                bounds = ", ".join(f"|{k}| < {v:.3g}" for k, v in box["bounds"].items())
                 print(f"    box margin {box['fraction']:.2f} of the sampled extents: "
                       f"every run with {bounds} holds")  # fmt: skip
         if summary["interrupted"]:

@@ -10,7 +10,7 @@ the sampling.
 With several perturbation axes sampled together a one-axis margin is set by the worst of the
 other axes, so the summary also gives the *box margin*: the largest fraction r of each axis's
 sampled extent (its largest sampled magnitude) such that every run inside the box
-``|Delta_i| <= r * extent_i`` holds, i.e. the box distance of the nearest run that does not hold.
+``|Delta_i| < r * extent_i`` holds, i.e. the box distance of the nearest run that does not hold.
 """
 
 from __future__ import annotations
