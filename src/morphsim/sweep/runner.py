@@ -96,9 +96,37 @@ def _client(workers: int | None, scheduler: str | None):
     from distributed import Client
 
     if scheduler:
-        return Client(scheduler, timeout="30s"), None
+        client = Client(scheduler, timeout="30s")
+        try:
+            _check_workers(client, scheduler)
+        except BaseException:
+            client.close()
+            raise
+        return client, None
     cluster = local_cluster(workers)
     return Client(cluster), cluster
+
+
+def _check_workers(client, address: str) -> None:
+    """The FMUs travel to the workers, the task code does not: every worker must have the same
+    morphsim installed. Probed with a standard-library function, importable anywhere."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    ours = version("morphsim")
+    try:
+        client.wait_for_workers(1, timeout=60)
+    except TimeoutError:
+        raise RuntimeError(f"the Dask cluster at {address} has had no worker for 60 s") from None
+    try:
+        theirs = client.run(version, "morphsim")
+    except PackageNotFoundError:
+        raise RuntimeError(f"a worker of the Dask cluster at {address} does not have morphsim "
+                           f"installed; install morphsim {ours} in the workers' environment "
+                           "(python -m pip install <checkout or wheel>)") from None  # fmt: skip
+    other = {w: v for w, v in theirs.items() if v != ours}
+    if other:
+        raise RuntimeError(f"workers of the Dask cluster at {address} run another morphsim "
+                           f"({other}); this client has {ours}")  # fmt: skip
 
 
 def local_cluster(workers: int | None = None):
