@@ -3,9 +3,10 @@ sweep on a real localhost cluster (``dask scheduler`` + two ``dask worker`` proc
 
 Run: ``python bench/sweep_throughput.py [--fmus DIR] [--samples 12] [--stop 20]``. The sweep is
 AISMC over a Latin hypercube in Delta C_L and Delta C_M on the paper's morph (shortened to
-``--stop`` s). Wall times include starting the cluster; the steady rate counts from the first
-finished run to the last. The localhost cluster's table must equal the LocalCluster's, run by
-run. Target: 2 workers >= 1.8x the runs per minute of 1 on 2 cores.
+``--stop`` s). Wall times include starting the cluster (a few seconds); the rate per run is
+the sum of the runs' own wall times over the number of workers. The localhost cluster's table
+must equal the LocalCluster's, run by run. Target: 2 workers >= 1.8x the runs per minute of 1
+on 2 cores (wall time, start-up included).
 """
 
 from __future__ import annotations
@@ -36,11 +37,10 @@ def _spec(samples: int, stop: float):
     })  # fmt: skip
 
 
-def _steady_rate(rows: list[dict], wall: float) -> float:
-    """Runs per minute between the first and the last finished run (per-run wall times)."""
-    n = len(rows)
-    first = min(float(r["wall_time_s"]) for r in rows)
-    return 60.0 * (n - 1) / max(wall - first, 1e-9) if n > 1 else 0.0
+def _busy_rate(rows: list[dict], workers: int) -> float:
+    """Runs per minute from the runs' own wall times: the rate without cluster start-up."""
+    busy = sum(float(r["wall_time_s"]) for r in rows)
+    return 60.0 * len(rows) * workers / busy if busy > 0 else 0.0
 
 
 def _local(spec, fmus: Path, out: Path, workers: int) -> tuple[float, list[dict]]:
@@ -65,7 +65,8 @@ def _cluster(spec, fmus: Path, out: Path) -> tuple[float, list[dict]]:
         address = json.loads(file.read_text())["address"]
         for _ in range(2):
             procs.append(subprocess.Popen([dask, "worker", address, "--nthreads", "1",
-                                           "--no-dashboard"], **quiet))  # fmt: skip
+                                           "--no-dashboard", "--local-directory",
+                                           str(out.parent / "workers")], **quiet))  # fmt: skip
         from distributed import Client
 
         with Client(address) as client:
@@ -100,21 +101,22 @@ def main(argv: list[str] | None = None) -> int:
             results[workers] = _local(spec, fmus, tmp / f"local{workers}", workers)
         cluster_wall, cluster_rows = _cluster(spec, fmus, tmp / "cluster")
     print(f"sweep: {args.samples} AISMC runs of {args.stop:g} s (2 ms)")
-    print(f"{'':<28}{'wall s':>8}{'runs/min':>10}{'steady runs/min':>17}")
+    print(f"{'':<28}{'wall s':>8}{'runs/min':>10}{'runs/min w/o start-up':>23}")
     rate = {}
     cases = [
-        ("LocalCluster, 1 worker", results[1]),
-        ("LocalCluster, 2 workers", results[2]),
-        ("localhost cluster, 2 workers", (cluster_wall, cluster_rows)),
+        ("LocalCluster, 1 worker", 1, results[1]),
+        ("LocalCluster, 2 workers", 2, results[2]),
+        ("localhost cluster, 2 workers", 2, (cluster_wall, cluster_rows)),
     ]
-    for label, (wall, rows) in cases:
+    for label, n, (wall, rows) in cases:
         rate[label] = 60.0 * len(rows) / wall
-        print(f"{label:<28}{wall:>8.1f}{rate[label]:>10.1f}{_steady_rate(rows, wall):>17.1f}")
+        print(f"{label:<28}{wall:>8.1f}{rate[label]:>10.1f}{_busy_rate(rows, n):>23.1f}")
     speedup = rate["LocalCluster, 2 workers"] / rate["LocalCluster, 1 worker"]
     print(f"2 workers / 1 worker: {speedup:.2f}x (target >= {TARGET})")
     local = {r["id"]: r for r in results[2][1]}
-    same = all(local[r["id"]]["max_abs_dH_m"] == r["max_abs_dH_m"] and
-               local[r["id"]]["status"] == r["status"] for r in cluster_rows)  # fmt: skip
+    same = len(cluster_rows) == len(local) == args.samples and all(
+        r["id"] in local and local[r["id"]]["max_abs_dH_m"] == r["max_abs_dH_m"]
+        and local[r["id"]]["status"] == r["status"] for r in cluster_rows)  # fmt: skip
     print(f"localhost cluster table equals the LocalCluster's: {same} ({len(cluster_rows)} runs)")
     sys.stdout.flush()
     os._exit(0 if speedup >= TARGET and same else 1)

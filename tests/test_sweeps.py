@@ -27,19 +27,20 @@ def _spec(**changes):
 
 def test_the_same_seed_gives_the_same_samples_and_lhs_fills_every_stratum():
     axes = {"delta_CL": {"range": [-0.3, 0.3]}, "duration_s": {"range": [2.0, 20.0]}}
-    a = _spec(controllers=["aismc", "hinf"], seed=4, sampling={"method": "lhs", "samples": 10},
-              axes=axes)  # fmt: skip
-    b = _spec(controllers=["aismc", "hinf"], seed=4, sampling={"method": "lhs", "samples": 10},
-              axes=axes)  # fmt: skip
-    c = _spec(controllers=["aismc", "hinf"], seed=5, sampling={"method": "lhs", "samples": 10},
-              axes=axes)  # fmt: skip
+
+    def spec(seed: int, controllers=("aismc", "hinf")):
+        return _spec(controllers=list(controllers), seed=seed, axes=axes,
+                     sampling={"method": "lhs", "samples": 10},
+                     experiment={"stop_time_s": 25.0})  # fmt: skip
+
+    a, b, c = spec(4), spec(4), spec(5)
     assert [s.to_dict() for s in a.draw()] == [s.to_dict() for s in b.draw()]
     assert [s.id for s in a.draw()] != [s.id for s in c.draw()]
     cl = np.array([s.values["delta_CL"] for s in a.draw() if s.controller == "aismc"])
     strata = np.floor((cl + 0.3) / 0.6 * 10).astype(int)
     assert sorted(strata) == list(range(10))  # one sample in each tenth of the range
     # Another controller added: the first controller's samples do not move.
-    d = _spec(controllers=["aismc"], seed=4, sampling={"method": "lhs", "samples": 10}, axes=axes)
+    d = spec(4, ["aismc"])
     assert [s.id for s in d.draw()] == [s.id for s in a.draw() if s.controller == "aismc"]
 
 
@@ -68,12 +69,40 @@ def test_grid_and_manoeuvre_axes_become_fmu_parameters():
         ({"controllers": ["hinf"], "axes": {"mu": {"values": [1.0]}}}, "has no gain 'mu'"),
         ({"sampling": {"method": "sobol"}}, "sampling.method = 'sobol' is not one of"),
         ({"seed": -1}, "seed = -1 must be an integer >= 0"),
+        ({"controllers": ["aismc", "aismc"]}, "names a controller twice"),
+        ({"experiment": 5}, "experiment = 5 must be a table"),
+        ({"axes": 3}, "axes = 3 must be a table"),
+        ({"sampling": {"sample": 200}}, "sampling: unknown keys ['sample']"),
+        ({"schedule": {"start_time_s": "10"}}, "schedule.start_time_s = '10' must be a number"),
+        ({"schedule": {"duration_s": 0}}, "schedule.duration_s = 0 must be a number in [2, 20]"),
+        ({"schedule": {"from": [True, 0.5]}}, "schedule.from[0] (lambda) = True must be a number"),
+        ({"schedule": {"to": [0.5, 0.9]}}, "schedule.to[1] (xi) = 0.9 must be a number in"),
+        ({"schedule": {"profile": "sine"}}, "schedule.profile = 'sine' is not one of"),
+        (
+            {"axes": {"duration_s": {"values": [2.0, 5.0]}}},
+            "stop_time_s = 4 ends before the longest morph does (start 1 s + 5 s)",
+        ),
     ],
 )
 def test_bad_specs_name_the_key_and_the_valid_range(changes, message):
     with pytest.raises(SweepError) as info:
         _spec(**changes)
     assert message in str(info.value)
+
+
+def test_repeated_points_are_one_run():
+    grid = _spec(sampling={"method": "grid"}, axes={"delta_CM": {"values": [0.1, 0.1, 0.2]}})
+    assert [s.values["delta_CM"] for s in grid.draw()] == [0.1, 0.2]
+    lhs = _spec(sampling={"method": "lhs", "samples": 10},
+                axes={"direction": {"values": ["forward", "reverse"]}})  # fmt: skip
+    samples = lhs.draw()
+    assert sorted(s.values["direction"] for s in samples) == ["forward", "reverse"]
+    assert [s.index for s in samples] == [0, 1] and len({s.id for s in samples}) == 2
+
+
+def test_workers_and_a_scheduler_exclude_each_other(tmp_path):
+    with pytest.raises(ValueError, match="exclude each other"):
+        run_sweep(_spec(), tmp_path, tmp_path / "out", workers=2, scheduler="tcp://127.0.0.1:1")
 
 
 def test_sweep_resumes_isolates_failures_and_is_deterministic(fmu_dir, tmp_path, monkeypatch):
@@ -95,12 +124,17 @@ def test_sweep_resumes_isolates_failures_and_is_deterministic(fmu_dir, tmp_path,
     why = rows[impossible.id]["error"]
     assert rows[impossible.id]["status"] == "failed" and ("trim" in why or "departed" in why)
     assert rows[killed.id]["status"] == "failed" and "KilledWorker" in rows[killed.id]["error"]
-    for key in ((0.0, 0.0), (-0.9, 0.0), (0.0, -0.9)):  # the others complete, whatever died
-        assert rows[pick[key].id]["status"] in ("ok", "failed") and rows[pick[key].id]["worker"]
+    for key in ((0.0, 0.0), (-0.9, 0.0), (0.0, -0.9)):  # the others ran, whatever died
+        row = rows[pick[key].id]
+        assert row["worker"] and not row["error"].startswith("worker: "), row
     assert rows[pick[(0.0, 0.0)].id]["status"] == "ok"
 
-    # Resume: nothing to do; then an interrupted write (a partial last line, rows lost).
-    assert run_sweep(spec, fmu_dir, out, workers=1, progress=False)["ran"] == 0
+    # Resume: only the run lost to a dead worker is tried again (and dies again).
+    retried = run_sweep(spec, fmu_dir, out, workers=1, progress=False)
+    assert (retried["ran"], retried["skipped"], retried["failed"]) == (1, 5, 1)
+    latest = {r["id"]: r for r in read_table(out / "results.csv")}
+    assert len(latest) == 6 and latest[killed.id]["error"].startswith("worker: ")
+    # Then an interrupted write (a partial last line, rows lost).
     lines = (out / "results.csv").read_text().splitlines(keepends=True)
     kept = [line for line in lines if killed.id not in line and impossible.id not in line]
     (out / "results.csv").write_text("".join(kept[:-1]) + kept[-1][:25])
@@ -136,13 +170,17 @@ def test_sweep_runs_on_a_dask_cluster_started_on_localhost(fmu_dir, tmp_path):
             worker = [dask, "worker", address, "--nthreads", "1", "--nworkers", "1",
                       "--no-dashboard", "--local-directory", str(tmp_path / "workers")]  # fmt: skip
             procs.append(subprocess.Popen(worker, **quiet))
+        from distributed import Client
+
+        with Client(address) as client:
+            client.wait_for_workers(2, timeout=60)
         spec = _spec(controllers=["aismc", "hinf"], sampling={"method": "grid"},
                      axes={"delta_CM": {"values": [-0.1, 0.1]}})  # fmt: skip
         summary = run_sweep(spec, fmu_dir, tmp_path / "cluster", scheduler=address,
                             progress=False)  # fmt: skip
         assert summary["ran"] == 4 and summary["failed"] == 0
         rows = read_table(tmp_path / "cluster" / "results.csv")
-        assert len({r["worker"] for r in rows}) >= 1 and all(r["status"] == "ok" for r in rows)
+        assert len({r["worker"] for r in rows}) == 2 and all(r["status"] == "ok" for r in rows)
         local = run_sweep(spec, fmu_dir, tmp_path / "local", workers=2, progress=False)
         assert local["ran"] == 4
         by_id = {r["id"]: r for r in read_table(tmp_path / "local" / "results.csv")}
@@ -203,25 +241,35 @@ def test_held_out_manoeuvres_give_sane_results_for_all_four_controllers(fmu_dir,
             assert r["settled"] == "True", (where, values)
 
 
-def test_a_folder_of_another_experiment_is_refused(tmp_path):
-    """Sample ids name only the controller and the axis values: another stop time, or a table
-    of other columns, must not mix into the same folder."""
-    from morphsim.sweep.runner import COLUMNS
-
+def test_a_folder_of_another_experiment_is_refused(fmu_dir, tmp_path):
+    """Sample ids name only the controller and the axis values: another stop time, another
+    build of an FMU, or a table of other columns must not mix into the same folder; another
+    controller may join."""
     out = tmp_path / "sweep"
-    out.mkdir()
-    (out / "results.csv").write_text(",".join(COLUMNS) + "\n")
-    spec = _spec(controllers=["aismc"], sampling={"method": "grid"})
-    with pytest.raises(FileNotFoundError, match=r"run build_fmus\.py"):  # after recording
-        run_sweep(spec, tmp_path / "no-fmus", out, progress=False)
-    assert (out / "experiment.json").is_file()
-    longer = _spec(controllers=["aismc"], sampling={"method": "grid"},
+    spec = _spec(controllers=["hinf"], sampling={"method": "grid"})
+    assert run_sweep(spec, fmu_dir, out, workers=1, progress=False)["ran"] == 1
+    held = json.loads((out / "experiment.json").read_text())
+    assert held["stop_time_s"] == 4.0 and set(held["fmus"]) == {
+        "MorphingSchedule.fmu",
+        "MorphingAircraft.fmu",
+        "LFRHinf.fmu",
+    }
+    longer = _spec(controllers=["hinf"], sampling={"method": "grid"},
                    experiment={"stop_time_s": 8.0})  # fmt: skip
     with pytest.raises(SweepError, match="holds the results of another experiment"):
-        run_sweep(longer, tmp_path / "no-fmus", out, progress=False)
+        run_sweep(longer, fmu_dir, out, progress=False)
+    rebuilt = tmp_path / "rebuilt"
+    shutil.copytree(fmu_dir, rebuilt)
+    with open(rebuilt / "LFRHinf.fmu", "ab") as f:
+        f.write(b"\0")  # other bytes, as a rebuild gives
+    with pytest.raises(SweepError, match=r"other builds of LFRHinf\.fmu"):
+        run_sweep(spec, rebuilt, out, progress=False)
+    table = (out / "results.csv").read_text()
     (out / "results.csv").write_text("id,status\n")
     with pytest.raises(SweepError, match="has the columns of another version"):
-        run_sweep(spec, tmp_path / "no-fmus", out, progress=False)
+        run_sweep(spec, fmu_dir, out, progress=False)
+    (out / "results.csv").write_text(table)
+    assert run_sweep(spec, fmu_dir, out, progress=False)["skipped"] == 1
 
 
 def test_ctrl_c_leaves_a_readable_table_that_the_next_run_completes(fmu_dir, tmp_path):

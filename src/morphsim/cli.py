@@ -449,7 +449,8 @@ def _cmd_sweep(args) -> int:
     spec = load_sweep(args.spec)
     out = Path(args.out or f"results/sweeps/{spec.name}")
     summary = run_sweep(spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler)
-    rows = read_table(out / "results.csv")
+    ids = {s.id for s in spec.draw()}  # the table may hold runs of an earlier, wider spec
+    rows = [r for r in read_table(out / "results.csv") if r["id"] in ids]
     summary["controllers"] = summarize(spec, rows)
     figure = robustness_maps(spec, rows, out / "robustness_maps.png")
     summary["figure"] = None if figure is None else str(figure)

@@ -42,8 +42,17 @@ def read_table(path: str | Path) -> list[dict]:
     text = path.read_text()
     if text and not text.endswith("\n"):
         text = text[: text.rfind("\n") + 1]
-    rows = list(csv.DictReader(io.StringIO(text)))
-    return [r for r in rows if r.get("worker") is not None]
+    rows = [r for r in csv.DictReader(io.StringIO(text)) if r.get("worker") is not None]
+    latest = {r["id"]: r for r in rows}  # a retried run's newer row replaces the older
+    return list(latest.values())
+
+
+def _lost_to_a_worker(row: dict) -> bool:
+    """A run whose worker died or whose task was lost: retried when the sweep is resumed."""
+    return row["status"] != "ok" and row["error"].startswith(WORKER_ERROR)
+
+
+WORKER_ERROR = "worker: "
 
 
 def _row(sample: dict, record: dict) -> str:
@@ -52,14 +61,18 @@ def _row(sample: dict, record: dict) -> str:
               **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS)},
               "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
               "worker": record.get("worker", "")}  # fmt: skip
+    # One physical line per row, so that an interrupted write is a partial last line.
+    cells = [" | ".join(str(values.get(c, "")).splitlines()) for c in COLUMNS]
     buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\n").writerow([values.get(c, "") for c in COLUMNS])
+    csv.writer(buffer, lineterminator="\n").writerow(cells)
     return buffer.getvalue()
 
 
-def _check_experiment(spec: SweepSpec, out_dir: Path) -> None:
+def _check_experiment(spec: SweepSpec, out_dir: Path, blobs: dict[str, bytes]) -> None:
     """Refuse to resume into a folder that holds another experiment (stop time, step, base
-    schedule): a sample's id names only its controller and axis values, so the rows would mix."""
+    schedule, or other bytes for an FMU both use): a sample's id names only its controller and
+    axis values, so the rows would mix. A controller added to the sweep is fine."""
+    fmus = {name: hashlib.sha1(data).hexdigest()[:16] for name, data in blobs.items()}
     experiment = {"stop_time_s": spec.stop_time_s, "step_s": spec.step_s,
                   "schedule": spec.schedule}  # fmt: skip
     path, table = out_dir / "experiment.json", out_dir / "results.csv"
@@ -71,11 +84,17 @@ def _check_experiment(spec: SweepSpec, out_dir: Path) -> None:
                              f"columns, not {len(COLUMNS)}): choose another --out")  # fmt: skip
     if path.is_file() and table.is_file():
         held = json.loads(path.read_text())
+        held_fmus = held.pop("fmus", {})
         if held != json.loads(json.dumps(experiment)):
             raise SweepError(f"{out_dir} holds the results of another experiment ({held}); this "
                              f"sweep is {experiment}: choose another --out")  # fmt: skip
+        changed = sorted(n for n in fmus if n in held_fmus and held_fmus[n] != fmus[n])
+        if changed:
+            raise SweepError(f"{out_dir} holds results of other builds of {', '.join(changed)}: "
+                             "choose another --out, or rebuild nothing")  # fmt: skip
+        fmus = {**held_fmus, **fmus}
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(experiment, indent=1))
+    tmp.write_text(json.dumps({**experiment, "fmus": fmus}, indent=1))
     tmp.replace(path)
 
 
@@ -104,7 +123,11 @@ def _client(workers: int | None, scheduler: str | None):
             raise
         return client, None
     cluster = local_cluster(workers)
-    return Client(cluster), cluster
+    client = Client(cluster)
+    from morphsim.sweep.worker import ignore_interrupts
+
+    client.run(ignore_interrupts)  # the workers share our terminal: Ctrl-C is the client's
+    return client, cluster
 
 
 def _check_workers(client, address: str) -> None:
@@ -163,61 +186,77 @@ def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
     ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table"}``. Ctrl-C
     cancels the pending runs and returns with ``interrupted`` true; the table stays valid.
     """
-    from distributed import as_completed
-
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
+    if workers is not None and scheduler:
+        raise ValueError("workers and scheduler exclude each other: an existing cluster has "
+                         "its own workers")  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
-    _check_experiment(spec, out_dir)
+    blobs, digest = _blobs(spec, fmu_dir)
+    _check_experiment(spec, out_dir, blobs)
     samples = spec.draw()
-    done_ids = {r["id"] for r in read_table(table)}
+    done_ids = {r["id"] for r in read_table(table) if not _lost_to_a_worker(r)}
     todo = [s for s in samples if s.id not in done_ids]
     (out_dir / "samples.json").write_text(json.dumps([s.to_dict() for s in samples], indent=1))
     summary = {"total": len(samples), "skipped": len(samples) - len(todo), "ran": 0,
                "failed": 0, "interrupted": False, "table": str(table)}  # fmt: skip
     t0 = time.perf_counter()
     if todo:
-        blobs, digest = _blobs(spec, fmu_dir)
         _repair(table)
         progress = sys.stderr.isatty() if progress is None else progress
-        client, cluster = _client(workers, scheduler)
+        client = cluster = None
         try:
-            shared = client.scatter(blobs, broadcast=True)
-            from morphsim.sweep.worker import run_sample
-
-            futures = {}
-            for s in todo:
-                future = client.submit(run_sample, s.to_dict(), spec.run_parameters(s), shared,
-                                       digest, spec.stop_time_s, spec.step_s, pure=False,
-                                       key=f"run-{s.id}-{digest}", retries=0)  # fmt: skip
-                futures[future] = s
-            new_file = not table.is_file() or table.stat().st_size == 0
-            with open(table, "a", newline="") as f:
-                if new_file:
-                    f.write(",".join(COLUMNS) + "\n")
-                try:
-                    for n, future in enumerate(as_completed(futures), start=1):
-                        s = futures[future]
-                        try:
-                            record = future.result()
-                        except Exception as exc:  # the worker died, or the task was lost
-                            record = {"status": "failed", "worker": "",
-                                      "error": f"worker: {type(exc).__name__}: {exc}"}  # fmt: skip
-                        f.write(_row(s.to_dict(), record))
-                        f.flush()
-                        os.fsync(f.fileno())
-                        summary["ran"] += 1
-                        summary["failed"] += record["status"] != "ok"
-                        _progress(progress, n, len(todo), t0)
-                except KeyboardInterrupt:
-                    summary["interrupted"] = True
-                    client.cancel(list(futures))
+            client, cluster = _client(workers, scheduler)
+            _stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
+        except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
+            summary["interrupted"] = True
         finally:
-            client.close()
+            if client is not None:
+                client.close()
             if cluster is not None:
                 cluster.close()
     summary["wall_time_s"] = time.perf_counter() - t0
     return summary
+
+
+def _stream(client, spec: SweepSpec, todo: list, blobs: dict, digest: str, table: Path,
+            summary: dict, progress: bool, t0: float) -> None:  # fmt: skip
+    """Submit ``todo`` and append a row to ``table`` as each run finishes."""
+    from distributed import as_completed
+
+    from morphsim.sweep.worker import run_sample
+
+    futures = {}
+    try:
+        shared = client.scatter(blobs, broadcast=True)
+        for s in todo:
+            future = client.submit(run_sample, s.to_dict(), spec.run_parameters(s), shared,
+                                   digest, spec.stop_time_s, spec.step_s, pure=False,
+                                   key=f"run-{s.id}-{digest}", retries=0)  # fmt: skip
+            futures[future] = s
+        new_file = not table.is_file() or table.stat().st_size == 0
+        with open(table, "a", newline="") as f:
+            if new_file:
+                f.write(",".join(COLUMNS) + "\n")
+            for n, future in enumerate(as_completed(futures), start=1):
+                s = futures[future]
+                try:
+                    record = future.result()
+                except KeyboardInterrupt:
+                    raise
+                except BaseException as exc:  # the worker died, the task was lost or cancelled
+                    record = {"status": "failed", "worker": "",
+                              "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
+                f.write(_row(s.to_dict(), record))
+                f.flush()
+                os.fsync(f.fileno())
+                summary["ran"] += 1
+                summary["failed"] += record["status"] != "ok"
+                _progress(progress, n, len(todo), t0)
+    except KeyboardInterrupt:
+        if futures:
+            client.cancel(list(futures))
+        raise
 
 
 def _repair(table: Path) -> None:

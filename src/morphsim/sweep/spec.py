@@ -121,13 +121,19 @@ class SweepSpec:
     source: Path | None = None
 
     def draw(self) -> list[Sample]:
-        """Every sample, controller by controller, in a fixed order."""
-        out = []
+        """Every distinct sample, controller by controller, in a fixed order.
+
+        Points that repeat (a grid axis listing a value twice, random or Latin-hypercube
+        sampling over choice axes only) are one run: the first is kept.
+        """
+        out, seen = [], set()
         for law in self.controllers:
             for values in self._points(law):
                 key = json.dumps({"controller": law, **values}, sort_keys=True, default=float)
-                digest = hashlib.sha1(key.encode()).hexdigest()[:12]
-                out.append(Sample(f"{law}-{digest}", len(out), law, values))
+                sid = f"{law}-{hashlib.sha1(key.encode()).hexdigest()[:12]}"
+                if sid not in seen:
+                    seen.add(sid)
+                    out.append(Sample(sid, len(out), law, values))
         return out
 
     def _points(self, law: str) -> list[dict]:
@@ -224,7 +230,47 @@ def load_sweep(path: str | Path) -> SweepSpec:
     return parse_sweep(read_toml(path, SweepError, "sweep spec"), path)
 
 
+def _table(where: str, value, known: set[str]) -> dict:
+    if not isinstance(value, dict):
+        raise SweepError(f"{where} = {value!r} must be a table")
+    unknown = set(value) - known
+    if unknown:
+        raise SweepError(f"{where}: unknown keys {sorted(unknown)}; known: {sorted(known)}")
+    return value
+
+
+def _real(where: str, value, low: float, high: float) -> float:
+    ok = isinstance(value, (int, float)) and not isinstance(value, bool) and math.isfinite(value)
+    if not ok or not (low <= value <= high):
+        raise SweepError(f"{where} = {value!r} must be a number in [{low:g}, {high:g}]")
+    return float(value)
+
+
+def _schedule(table) -> dict:
+    from morphsim.control.schedule import PROFILES
+
+    table = _table("schedule", table, {"start_time_s", "duration_s", "from", "to", "profile"})
+    low, high = AXES["duration_s"][1]
+    out = {
+        "start_time_s": _real("schedule.start_time_s", table.get("start_time_s", 10.0), 0.0, 1e5),
+        "duration_s": _real("schedule.duration_s", table.get("duration_s", 10.0), low, high),
+    }
+    for key, default in (("from", [0.0, 0.8]), ("to", [1.0, 0.0])):
+        shape = table.get(key, default)
+        if not isinstance(shape, list) or len(shape) != 2:
+            raise SweepError(f"schedule.{key} = {shape!r} must be [lambda in [0, 1], xi in "
+                             "[0, 0.8]]")  # fmt: skip
+        out[key] = [_real(f"schedule.{key}[0] (lambda)", shape[0], 0.0, 1.0),
+                    _real(f"schedule.{key}[1] (xi)", shape[1], 0.0, 0.8)]  # fmt: skip
+    profile = table.get("profile", "quintic")
+    if profile not in PROFILES:
+        raise SweepError(f"schedule.profile = {profile!r} is not one of {list(PROFILES)}")
+    out["profile"] = profile
+    return out
+
+
 def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
+    """Check a sweep spec (the TOML as a dict); raises :class:`SweepError` naming the bad key."""
     known = {"name", "controllers", "seed", "experiment", "schedule", "sampling", "axes"}
     if set(data) - known:
         raise SweepError(f"unknown keys {sorted(set(data) - known)}; known: {sorted(known)}")
@@ -234,43 +280,39 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     for c in controllers:
         if c not in CONTROLLER_FMUS:
             raise SweepError(f"controllers: {c!r} is not one of {list(CONTROLLER_FMUS)}")
+    if len(set(controllers)) != len(controllers):
+        raise SweepError(f"controllers = {controllers!r} names a controller twice")
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SweepError(f"seed = {seed!r} must be an integer >= 0")
-    exp = data.get("experiment", {})
-    stop = exp.get("stop_time_s", 40.0)
-    step = exp.get("step_s", 0.002)
-    for key, value, low, high in (("stop_time_s", stop, 1e-3, 1e5), ("step_s", step, 1e-5, 1.0)):
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not (
-                low <= value <= high):  # fmt: skip
-            raise SweepError(f"experiment.{key} = {value!r} must be in [{low:g}, {high:g}]")
-    sampling = data.get("sampling", {})
+    exp = _table("experiment", data.get("experiment", {}), {"stop_time_s", "step_s"})
+    stop = _real("experiment.stop_time_s", exp.get("stop_time_s", 40.0), 1e-3, 1e5)
+    step = _real("experiment.step_s", exp.get("step_s", 0.002), 1e-5, 1.0)
+    sampling = _table("sampling", data.get("sampling", {}), {"method", "samples"})
     method = sampling.get("method", "lhs")
     if method not in METHODS:
         raise SweepError(f"sampling.method = {method!r} is not one of {list(METHODS)}")
     n = sampling.get("samples", 20)
     if isinstance(n, bool) or not isinstance(n, int) or n < 1:
         raise SweepError(f"sampling.samples = {n!r} must be an integer >= 1")
-    schedule = {"start_time_s": 10.0, "duration_s": 10.0, "from": [0.0, 0.8], "to": [1.0, 0.0],
-                "profile": "quintic", **data.get("schedule", {})}  # fmt: skip
-    unknown = set(schedule) - {"start_time_s", "duration_s", "from", "to", "profile"}
-    if unknown:
-        raise SweepError(f"schedule: unknown keys {sorted(unknown)}")
-    for key in ("from", "to"):
-        shape = schedule[key]
-        ok = isinstance(shape, list) and len(shape) == 2 and 0.0 <= shape[0] <= 1.0 and (
-            0.0 <= shape[1] <= 0.8)  # fmt: skip
-        if not ok:
-            raise SweepError(f"schedule.{key} = {shape!r} must be [lambda in [0, 1], xi in "
-                             "[0, 0.8]]")  # fmt: skip
-    axes = tuple(_axis(k, v) for k, v in data.get("axes", {}).items())
+    schedule = _schedule(data.get("schedule", {}))
+    axes_table = data.get("axes", {})
+    if not isinstance(axes_table, dict):
+        raise SweepError(f"axes = {axes_table!r} must be a table of axis = {{ ... }}")
+    axes = tuple(_axis(k, v) for k, v in axes_table.items())
     for a in axes:
         if AXES[a.name][0] == "controller":
             for law in controllers:
                 if a.name not in ADAPTIVE_GAINS.get(law, set()):
                     raise SweepError(f"axes.{a.name}: controller {law!r} has no gain "
                                      f"{a.name!r} (only {sorted(ADAPTIVE_GAINS)} do)")  # fmt: skip
-    if stop <= schedule["start_time_s"]:
-        raise SweepError(f"experiment.stop_time_s = {stop!r} ends before the morph starts")
+    longest = schedule["duration_s"]
+    for a in axes:
+        if a.name == "duration_s":
+            longest = max(a.grid()) if a.values is not None else a.high
+    start = schedule["start_time_s"]
+    if stop < start + longest:
+        raise SweepError(f"experiment.stop_time_s = {stop:g} ends before the longest morph does "
+                         f"(start {start:g} s + {longest:g} s)")  # fmt: skip
     return SweepSpec(str(data.get("name", source.stem if source else "sweep")), tuple(controllers),
-                     seed, method, n, float(stop), float(step), schedule, axes, source)  # fmt: skip
+                     seed, method, n, stop, step, schedule, axes, source)  # fmt: skip

@@ -13,6 +13,7 @@ import atexit
 import os
 import shutil
 import tempfile
+import threading
 import traceback
 from pathlib import Path
 
@@ -21,11 +22,27 @@ from pathlib import Path
 CRASH_ENV = "MORPHSIM_SWEEP_CRASH_SAMPLE"
 
 _state: dict = {}  # digest -> {"dir": Path, "systems": {controller: System}, "data": {...}}
+# One run at a time per process: the loaded systems are shared, and pythonfmu serializes on the
+# GIL anyway, so a worker with several threads gains nothing and must not interleave runs.
+_lock = threading.Lock()
 
 
 def _leave_quietly() -> None:
-    # pythonfmu's exit-time teardown races numpy's (docs/fmus.md); results are sent by now.
+    # pythonfmu's exit-time teardown races numpy's (docs/fmus.md), so skip it (os._exit), but
+    # remove the FMU folders first; results are sent by now.
+    for state in _state.values():
+        for system in state["systems"].values():
+            shutil.rmtree(system.workdir, ignore_errors=True)
+        shutil.rmtree(state["dir"], ignore_errors=True)
     os._exit(0)
+
+
+def ignore_interrupts() -> None:
+    """Let Ctrl-C reach only the client: a worker of a local cluster shares its terminal."""
+    import signal
+
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGINT, signal.SIG_IGN)
 
 
 def _prepared(blobs: dict[str, bytes], digest: str) -> dict:
@@ -78,14 +95,22 @@ def run_sample(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: 
     """Run one sample; returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
     import time
 
+    if os.environ.get(CRASH_ENV) == sample["id"]:
+        os._exit(3)
+    with _lock:
+        wall = time.perf_counter()
+        record = _run(sample, parameters, blobs, digest, stop_time_s, step_s)
+        record["wall_time_s"] = time.perf_counter() - wall
+    return record
+
+
+def _run(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: str,
+         stop_time_s: float, step_s: float) -> dict:  # fmt: skip
     from morphsim.analysis.metrics import departure
     from morphsim.cosim.master import simulate
     from morphsim.runner import measure
     from morphsim.scenario import Run
 
-    if os.environ.get(CRASH_ENV) == sample["id"]:
-        os._exit(3)
-    wall = time.perf_counter()
     record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
     controller = sample["controller"]
     try:
@@ -107,8 +132,7 @@ def run_sample(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: 
             departed = departure(record["metrics"])
             if departed:
                 record.update(status="failed", error=departed)
-    except Exception as exc:
-        record["error"] = f"{type(exc).__name__}: {exc}"
-        record["traceback"] = traceback.format_exc(limit=5)
-    record["wall_time_s"] = time.perf_counter() - wall
+    except Exception as exc:  # a metric that cannot be measured fails the run too
+        record.update(status="failed", error=f"{type(exc).__name__}: {exc}", metrics=None,
+                      traceback=traceback.format_exc(limit=5))  # fmt: skip
     return record
