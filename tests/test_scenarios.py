@@ -56,6 +56,9 @@ def test_paper_scenarios_expand_to_the_papers_runs():
         ('[[variations]]\nname = "a"\n[[variations]]\nname = "a"', "appears twice"),
         ('[[variations]]\nname = "a"\naircraft = { delta_CL = "x" }', "delta_CL = 'x' must be"),
         ("[system.schedule]\nspeed = 1.0", "unknown keys ['speed']"),
+        ("[system.schedule]\nfrom = [0.0, 0.9]", "xi = 0.9 is outside the envelope [0, 0.8]"),
+        ("[system.schedule]\nduration_s = 0", "duration_s = 0.0 s must be > 0"),
+        ('[system.schedule]\nprofile = "sine"', "profile = 'sine' is not one of"),
     ],
 )
 def test_bad_scenarios_name_the_key(tmp_path, text, message):

@@ -198,7 +198,7 @@ def load_scenario(path: str | Path) -> Scenario:
         unknown = set(var) - {"name", "aircraft", "controller"}
         if unknown:
             raise ScenarioError(f"variations[{i}] has unknown keys {sorted(unknown)}")
-    return Scenario(
+    scenario = Scenario(
         name=str(data.get("name", path.stem)),
         description=str(data.get("description", "")),
         controllers=controllers,
@@ -210,6 +210,11 @@ def load_scenario(path: str | Path) -> Scenario:
         variations=tuple(variations),
         source=path,
     )  # fmt: skip
+    try:  # the core schedule checks the shapes' ranges, the duration and the profile
+        scenario.runs()[0].schedule()
+    except ValueError as exc:
+        raise ScenarioError(f"system.schedule: {exc}") from None
+    return scenario
 
 
 def connections() -> list[Connection]:
