@@ -30,6 +30,8 @@ from morphsim.sweep.spec import AXES, SweepError, SweepSpec
 #: Per-run values beside the metrics: whether the run ended inside the settling bands, and its
 #: final deviations (a steady offset or a loop still moving).
 DIAGNOSTICS = ("settled", "final_abs_dV_mps", "final_abs_dH_m")
+#: The error of a run lost with its worker (it died, or the task was lost or cancelled).
+WORKER_ERROR = "worker: "
 COLUMNS = ("id", "index", "controller", *AXES, "status", "error", *METRIC_KEYS,
            *DIAGNOSTICS, "wall_time_s", "worker")  # fmt: skip
 
@@ -52,9 +54,6 @@ def _lost_to_a_worker(row: dict) -> bool:
     return row["status"] != "ok" and row["error"].startswith(WORKER_ERROR)
 
 
-WORKER_ERROR = "worker: "
-
-
 def _row(sample: dict, record: dict) -> str:
     metrics = record.get("metrics") or {}
     values = {**sample, "status": record["status"], "error": record.get("error") or "",
@@ -68,11 +67,11 @@ def _row(sample: dict, record: dict) -> str:
     return buffer.getvalue()
 
 
-def _check_experiment(spec: SweepSpec, out_dir: Path, blobs: dict[str, bytes]) -> None:
+def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> None:
     """Refuse to resume into a folder that holds another experiment (stop time, step, base
-    schedule, or other bytes for an FMU both use): a sample's id names only its controller and
-    axis values, so the rows would mix. A controller added to the sweep is fine."""
-    fmus = {name: hashlib.sha1(data).hexdigest()[:16] for name, data in blobs.items()}
+    schedule, or another build of an FMU both use; ``fmus`` maps names to digests): a sample's
+    id names only its controller and axis values, so the rows would mix. A controller added to
+    the sweep is fine."""
     experiment = {"stop_time_s": spec.stop_time_s, "step_s": spec.step_s,
                   "schedule": spec.schedule}  # fmt: skip
     path, table = out_dir / "experiment.json", out_dir / "results.csv"
@@ -98,7 +97,8 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, blobs: dict[str, bytes]) -
     tmp.replace(path)
 
 
-def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], str]:
+def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], dict[str, str]]:
+    """The FMUs the sweep needs, as bytes, and a digest of each."""
     names = ["MorphingSchedule.fmu", "MorphingAircraft.fmu",
              *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers)]  # fmt: skip
     blobs = {}
@@ -107,8 +107,7 @@ def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], str]:
         if not path.is_file():
             raise FileNotFoundError(f"{path} not found; run build_fmus.py --out {fmu_dir}")
         blobs[name] = path.read_bytes()
-    digest = hashlib.sha1(b"".join(blobs[n] for n in names)).hexdigest()[:16]
-    return blobs, digest
+    return blobs, {name: hashlib.sha1(data).hexdigest()[:16] for name, data in blobs.items()}
 
 
 def _client(workers: int | None, scheduler: str | None):
@@ -192,8 +191,9 @@ def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
                          "its own workers")  # fmt: skip
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
-    blobs, digest = _blobs(spec, fmu_dir)
-    _check_experiment(spec, out_dir, blobs)
+    blobs, fmus = _blobs(spec, fmu_dir)
+    _check_experiment(spec, out_dir, fmus)
+    digest = hashlib.sha1("".join(fmus[n] for n in sorted(fmus)).encode()).hexdigest()[:16]
     samples = spec.draw()
     done_ids = {r["id"] for r in read_table(table) if not _lost_to_a_worker(r)}
     todo = [s for s in samples if s.id not in done_ids]

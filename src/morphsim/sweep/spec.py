@@ -306,10 +306,8 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
                 if a.name not in ADAPTIVE_GAINS.get(law, set()):
                     raise SweepError(f"axes.{a.name}: controller {law!r} has no gain "
                                      f"{a.name!r} (only {sorted(ADAPTIVE_GAINS)} do)")  # fmt: skip
-    longest = schedule["duration_s"]
-    for a in axes:
-        if a.name == "duration_s":
-            longest = max(a.grid()) if a.values is not None else a.high
+    durations = [max(a.grid()) for a in axes if a.name == "duration_s"]
+    longest = durations[0] if durations else schedule["duration_s"]
     start = schedule["start_time_s"]
     if stop < start + longest:
         raise SweepError(f"experiment.stop_time_s = {stop:g} ends before the longest morph does "

@@ -52,9 +52,10 @@ def _box_margin(rows: list[dict], axes: list[str]) -> dict | None:
     def distance(row: dict) -> float:
         return max(abs(_number(row[a])) / extent[a] for a in axes)
 
-    fraction = min((distance(r) for r in rows if not holds(r)), default=1.0)
+    broken = [distance(r) for r in rows if not holds(r)]
+    fraction = min(broken, default=1.0)
     return {"fraction": fraction, "bounds": {a: fraction * extent[a] for a in axes},
-            "bounded_by_failure": fraction < 1.0 or not all(holds(r) for r in rows)}  # fmt: skip
+            "bounded_by_failure": bool(broken)}  # fmt: skip
 
 
 def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
