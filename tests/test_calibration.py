@@ -25,11 +25,51 @@ def test_calibration_reproduces_shipped_file(fitted):
         assert value == pytest.approx(shipped[name], rel=1e-5, abs=1e-9), name
 
 
+#: A fitted value within this fraction of its bound interval's width of a bound sits on that
+#: bound. The bounded least squares stops on a bound up to rounding (a few 1e-17 of the width
+#: with today's pinned dependencies; a value stored as m_2 = share * (m_1 + m_2) and read back
+#: as a share moves by one ulp), so 1e-9 separates "on the bound" from "near it" with room on
+#: both sides.
+BOUND_TOLERANCE = 1e-9
+#: The fit variables that end on a bound: a finding of the calibration (docs/aircraft_model.md,
+#: parameter table): Table 3's (1, 0) column pulls every stage-2 variable, and the extended
+#: shape's reference chord, as far as the plausible ranges allow.
+ON_BOUND = {
+    "outer_mass_share": "low",
+    "area_sweep_exponent": "low",
+    "chord_sweep_exponent": "high",
+    "extended_reference_chord_m": "high",
+}
+
+
+def _bound_side(value: float, low: float, high: float) -> str | None:
+    slack = BOUND_TOLERANCE * (high - low)
+    if abs(value - low) <= slack:
+        return "low"
+    if abs(value - high) <= slack:
+        return "high"
+    return None
+
+
 def test_fitted_values_inside_plausible_bounds(fitted):
     variables = calibration.variables_of(fitted)
     for name, (_, low, high, _) in calibration.FREE.items():
-        assert low <= variables[name] <= high, name
+        slack = BOUND_TOLERANCE * (high - low)
+        assert low - slack <= variables[name] <= high + slack, (name, variables[name], low, high)
     assert 0.07 <= 2 * (fitted.inner_wing_mass_kg + fitted.outer_wing_mass_kg) / 907 <= 0.2
+
+
+def test_the_fit_variables_on_a_bound_are_the_documented_ones(fitted):
+    variables = calibration.variables_of(fitted)
+    sides = {
+        name: _bound_side(variables[name], low, high)
+        for name, (_, low, high, _) in calibration.FREE.items()
+    }
+    assert {n: s for n, s in sides.items() if s} == ON_BOUND
+    table = DOC.read_text()
+    for label in ("m_2 / (m_1 + m_2)", "p_S", "cbar(0, 0), cbar(0, 0.8)", "p_c"):
+        row = next(line for line in table.splitlines() if line.startswith(f"| {label} |"))
+        assert "at bound" in row, label
 
 
 def test_consistent_targets_are_met(fitted):

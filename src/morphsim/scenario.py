@@ -39,16 +39,12 @@ the DefaultExperiment. The schema (docs/scenarios.md)::
 from __future__ import annotations
 
 import math
-import sys
+import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
 from morphsim.cosim.ssp import Component, Connection, write_ssp
 
-if sys.version_info >= (3, 11):
-    import tomllib
-else:  # pragma: no cover
-    import tomli as tomllib
 
 CONTROLLER_FMUS = {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFRHinf"}
 SHAPE = ("sweep_ratio", "sweep_rate_per_s", "sweep_accel_per_s2", "span_ratio",
