@@ -45,7 +45,6 @@ from pathlib import Path
 
 from morphsim.cosim.ssp import Component, Connection, write_ssp
 
-
 CONTROLLER_FMUS = {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFRHinf"}
 SHAPE = ("sweep_ratio", "sweep_rate_per_s", "sweep_accel_per_s2", "span_ratio",
          "span_rate_per_s", "span_accel_per_s2")  # fmt: skip
