@@ -24,12 +24,14 @@ from morphsim.aircraft.trim import operating_point
 from morphsim.control.closed_loop import ClosedLoopError, run_closed_loop
 from morphsim.control.laws import (
     PAPER_AISMC,
+    AISMCGains,
     AISMCLaw,
     ControllerData,
     HInfLaw,
     IllConditionedError,
     ISMCLaw,
     SMCLaw,
+    reaching_gain,
 )
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.design.model import (
@@ -256,13 +258,20 @@ def test_ill_conditioned_input_matrix_and_gain_bounds(data):
         SMCLaw(bad).step(0.0, 0.002, [170.15, 0.0, 0.0, 0.0, 9144.0], 0.0, 0.8)
     with pytest.raises(ValueError, match="overshoot"):
         SMCLaw(data, k2=600.0).step(0.0, 0.002, [170.15, 0.0, 0.0, 0.0, 9144.0], 0.0, 0.8)
-    # ISMC: mu delta dt = 2.5 at dt = 5 ms; the reaching gain is clipped to 1/dt.
-    _, _, diag = ISMCLaw(data).step(0.0, 0.005, [170.15, 0.0, 0.0, 0.0, 9144.0], 0.0, 0.8)
+    # ISMC: mu delta dt = 2.5 at dt = 5 ms. Exponential (default): g dt = 1 - exp(-2.5);
+    # the printed Euler form is clipped to 1/dt.
+    y = [170.15, 0.0, 0.0, 0.0, 9144.0]
+    _, _, diag = ISMCLaw(data).step(0.0, 0.005, y, 0.0, 0.8)
+    assert not diag["gain_clipped"]
+    assert diag["reaching_gain"] == pytest.approx(-math.expm1(-2.5) / 0.005, rel=1e-12)
+    _, _, diag = ISMCLaw(data, reaching="euler").step(0.0, 0.005, y, 0.0, 0.8)
     assert diag["gain_clipped"] and diag["reaching_gain"] == pytest.approx(200.0)
-    _, _, diag = ISMCLaw(data).step(0.0, 0.001, [170.15, 0.0, 0.0, 0.0, 9144.0], 0.0, 0.8)
+    _, _, diag = ISMCLaw(data, reaching="euler").step(0.0, 0.001, y, 0.0, 0.8)
     assert not diag["gain_clipped"] and diag["reaching_gain"] == pytest.approx(500.0)
     with pytest.raises(ValueError, match="max_gain_dt"):
         ISMCLaw(data, max_gain_dt=2.0)
+    with pytest.raises(ValueError, match="reaching = 'tustin'"):
+        ISMCLaw(data, reaching="tustin")
     assert (PAPER_AISMC.mu, PAPER_AISMC.delta, PAPER_AISMC.eta, PAPER_AISMC.epsilon) == (
         2.5, 200.0, 0.15, 0.10)  # fmt: skip
 
@@ -307,11 +316,43 @@ def test_aismc_adaptation_zero_on_the_nominal_model_and_grows_with_a_disturbance
         assert np.all(np.diff(disturbed[key]) >= 0.0)
         assert disturbed[key][-1] > 1.0
         assert nominal[key][-1] < 1e-6 * disturbed[key][-1]
-    # At dt = 2 ms, mu delta dt = 1 already: the adaptive gain is clipped, AISMC acts as ISMC.
-    assert disturbed["gain_clipped"].mean() > 0.99
-    assert disturbed["reaching_gain"].max() == pytest.approx(500.0, rel=1e-12)
-    ismc = _lpv(params, ISMCLaw(data), "euler", disturbance=[0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0])
-    np.testing.assert_allclose(disturbed["x"], ismc.diagnostics["x"], rtol=1e-9, atol=1e-12)
+    # At dt = 2 ms, mu delta dt = 1: ISMC's exponential reaching has g dt = 1 - 1/e; the
+    # adaptive f of AISMC raises it towards (never past) 1, so AISMC acts, unlike the clipped
+    # Euler form, where it equals ISMC.
+    dist = [0.0, 0.0, 0.01, 0.0, 0.0, 0.0, 0.0]
+    g_dt = disturbed["reaching_gain"] * 0.002
+    assert not disturbed["gain_clipped"].any()
+    assert g_dt[0] == pytest.approx(-math.expm1(-1.0), rel=1e-12)
+    assert g_dt.max() > 0.9 and g_dt.max() < 1.0 and np.all(np.diff(g_dt[1:]) > -1e-12)
+    ismc = _lpv(params, ISMCLaw(data), "euler", disturbance=dist).diagnostics
+    assert ismc["s_norm"][-1] > 1.5 * disturbed["s_norm"][-1]  # the adaptation acts
+    euler = _lpv(params, AISMCLaw(data, reaching="euler"), "euler", disturbance=dist)
+    euler_ismc = _lpv(params, ISMCLaw(data, reaching="euler"), "euler", disturbance=dist)
+    assert euler.diagnostics["gain_clipped"].mean() > 0.99
+    np.testing.assert_allclose(euler.diagnostics["x"], euler_ismc.diagnostics["x"], rtol=1e-9,
+                               atol=1e-12)  # fmt: skip
+
+
+@pytest.mark.parametrize("eta", [0.15, 1e3, 1e7])
+def test_exponential_reaching_never_overshoots_whatever_the_adaptive_gain(data, params, eta):
+    """On a plant that is the law's model (Euler LPV), a disturbance pushes s off the surface;
+    once it stops, s_k+1 = exp(-f delta dt) s_k exactly: each component decays monotonically
+    and never changes sign, however large the adaptation makes f."""
+    def push(t):
+        return np.array([0.0, 0.0, 0.05 if t < 0.5 else 0.0, 0.0, 0.0, 0.0, 0.0])
+
+    gains = AISMCGains(PAPER_AISMC.mu, PAPER_AISMC.delta, eta, eta)
+    d = _lpv(params, AISMCLaw(data, gains), "euler", disturbance=push, t_end=1.0).diagnostics
+    s, g = d["s"], d["reaching_gain"]
+    after = slice(int(0.5 / 0.002) + 2, None)
+    ratio = s[after][1:] / s[after][:-1]
+    expected = 1.0 - g[after][:-1] * 0.002
+    assert np.abs(s[after][0]).min() > 1e-9  # it was pushed off
+    assert np.all(ratio > 0.0) and np.all(ratio < 1.0)
+    np.testing.assert_allclose(ratio, expected[:, None] * np.ones(2), rtol=1e-6, atol=1e-9)
+    rates = np.logspace(-3, 9, 200)
+    g_dt = np.array([reaching_gain(r, 0.002)[0] * 0.002 for r in rates])
+    assert np.all((g_dt > 0) & (g_dt <= 1.0)) and np.all(np.diff(g_dt) >= 0.0)
 
 
 def test_closed_loop_error_names_the_time(data, params):

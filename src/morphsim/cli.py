@@ -338,24 +338,52 @@ def _cmd_design(args) -> int:
         save_controller_design,
     )
 
-    design = design_controllers(_params(args), config=ControllerConfig(stride=args.stride))
+    config = ControllerConfig(stride=args.stride, workers=args.workers,
+                              verify_factor=0 if args.stride > 1 else 4)  # fmt: skip
+    design = design_controllers(_params(args), config=config)
     comparison = compare_routes(design.model) if args.compare else None
     npz, js = save_controller_design(design, args.out, comparison)
     summary = {**design.summary, "artefact": str(npz), "summary_file": str(js)}
     if comparison is not None:
         summary["route_comparison"] = comparison
+    failures = summary.get("acceptance_failures", [])
     if args.json:
         print(json.dumps(summary, default=float))
-        return 0
-    for key in ("route", "gamma_lmi", "gamma_verified", "points_above_target", "max_gain_abs",
+    else:
+        _print_design(summary)
+        for row in comparison or []:
+            print("  route", {k: v for k, v in row.items() if k != "error"})
+        print(f"wrote {npz}, {js}")
+    for failure in failures:
+        print(f"morphsim design: acceptance not met: {failure}", file=sys.stderr)
+    return 1 if failures else 0
+
+
+def _print_design(summary: dict) -> None:
+    for key in ("route", "gamma_verified", "points_above_target", "max_gain_abs",
                 "median_gain_abs", "closed_loop_max_real_eig", "closed_loop_not_hurwitz",
-                "min_sigma_EB", "smc_worst_sliding_pole", "solve_seconds",
-                "total_seconds"):  # fmt: skip
-        print(f"  {key:30s} {summary[key]}")
-    for row in comparison or []:
-        print("  route", {k: v for k, v in row.items() if k != "error"})
-    print(f"wrote {npz}, {js}")
-    return 0
+                "outside_pole_region", "min_sigma_EB", "smc_worst_sliding_pole",
+                "solve_seconds", "total_seconds"):  # fmt: skip
+        print(f"  {key:34s} {summary[key]}")
+    ver = summary.get("verification")
+    if not ver:
+        print("  flown-loop verification            skipped (stride > 1)")
+        return
+    dense, band = ver["dense_grid"], ver["band"]
+    print(f"  flown loop, dense grid {dense['grid'][0]} x {dense['grid'][1]}: "
+          f"{dense['unstable_avoidable']} unstable where the plant allows stability "
+          f"({dense['unstable_forced_by_the_curve']} forced by the singular curve), "
+          f"min damping {dense['min_damping_stable']:.3f} (required "
+          f"{ver['damping_required']}), max Re {dense['max_real_eig_outside_forced']:.4f} 1/s")
+    print(f"  gamma: {band['gamma_max_outside_band']:.3f} outside the band, "
+          f"{band['gamma_max_in_band']:.4g} in the band (lambda {band['sweep_ratio_range']}, "
+          f"xi {band['span_ratio_range']}, {band['points']} points)")  # fmt: skip
+    print(f"  node decay bounds (1/s: nodes)     {ver['node_decays']}")
+    for name, path in ver["paths"].items():
+        print(f"  path, plant {name:8s}: {path['unstable_avoidable']} unstable where avoidable, "
+              f"{path['unstable_forced_by_the_curve']} forced, max Re "
+              f"{path['max_real_eig_outside_forced']:.4f} 1/s, min damping "
+              f"{path['min_damping_stable']:.3f}")  # fmt: skip
 
 
 def make_law(name: str, data):
@@ -593,6 +621,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stride", type=_ranged_int("stride", 1, 8), default=1,
                    help="design on every stride-th LPV grid node (1: all)")  # fmt: skip
     p.add_argument("--compare", action="store_true", help="also compare the synthesis routes")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=None,
+                   help="solver processes (default: the cores, at most 2)")  # fmt: skip
     p.add_argument("--params", default=None)
     p.add_argument("--json", action="store_true")
     p.set_defaults(func=_cmd_design)

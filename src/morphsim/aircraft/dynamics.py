@@ -79,6 +79,26 @@ class Perturbation:
 NOMINAL = Perturbation()
 
 
+def _paper_case2() -> dict[str, Perturbation]:
+    out = {"nominal": NOMINAL}
+    for pct in (10, 20, 30, 40, 50):
+        for sign in (1, -1):
+            f = sign * pct / 100
+            out[f"C{'+' if sign > 0 else '-'}{pct}"] = Perturbation(CL=f, CD=f, CM=f)
+    for pct in (15, 25):
+        for sign in (1, -1):
+            out[f"Q{'+' if sign > 0 else '-'}{pct}"] = Perturbation(Q=sign * pct / 100)
+    for sign in (1, -1):
+        out[f"m{'+' if sign > 0 else '-'}5"] = Perturbation(mass=sign * 0.05)
+    return out
+
+
+#: The paper's case 2 (Section V): the nominal plant and one perturbation at a time,
+#: Delta C_L = Delta C_D = Delta C_M in +-10 ... +-50 %, Delta Q +-15, +-25 %, Delta m_t +-5 %
+#: (17 runs; ``scenarios/case2.toml`` holds the same set, tested).
+PAPER_CASE2: dict[str, Perturbation] = _paper_case2()
+
+
 @dataclass(frozen=True)
 class MassProperties:
     """Mass properties at one shape (after the mass perturbation); kg, m, kg m^2."""

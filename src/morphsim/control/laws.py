@@ -585,6 +585,21 @@ class AISMCGains:
 #: The paper's eq. (71).
 PAPER_AISMC = AISMCGains(mu=2.5, delta=200.0, eta=0.15, epsilon=0.10)
 Surface = Literal["incremental", "absolute"]
+Reaching = Literal["exponential", "euler"]
+
+
+def reaching_gain(rate_per_s: float, dt: float, reaching: Reaching = "exponential",
+                  max_gain_dt: float = 1.0) -> tuple[float, bool]:  # fmt: skip
+    """Discrete reaching gain g (1/s) with ``s_k+1 = (1 - g dt) s_k`` and whether it was clipped.
+
+    ``"exponential"`` samples ``s' = -rate s`` exactly, ``g dt = 1 - exp(-rate dt)`` in (0, 1)
+    for every rate > 0 (never clipped); ``"euler"`` takes ``g = rate``, clipped at
+    ``max_gain_dt / dt``.
+    """
+    if reaching == "exponential":
+        return -math.expm1(-rate_per_s * dt) / dt, False
+    bound = max_gain_dt / dt
+    return (bound, True) if rate_per_s > bound else (rate_per_s, False)
 
 
 class ISMCLaw(ControlLaw):
@@ -623,13 +638,20 @@ class ISMCLaw(ControlLaw):
           E, and ISMC no longer reproduces H-infinity during morphing unless x = x(0).
 
         Both are identical at a frozen shape.
+    reaching
+        How the continuous reaching dynamics ``s' = -r s``, ``r = f delta`` (1/s), are sampled:
+
+        * ``"exponential"`` (default): exactly, as the zero-order-hold equivalent
+          ``s_k+1 = exp(-r dt) s_k``, i.e. ``g = (1 - exp(-r dt)) / dt``. For every r > 0,
+          ``0 < g dt < 1``: the sampled surface never overshoots, and a larger r (AISMC's
+          adaptive f) always reaches faster, approaching deadbeat.
+        * ``"euler"``: ``g = r`` as printed, ``s_k+1 = (1 - r dt) s_k``, clipped to
+          ``g = min(r, max_gain_dt / dt)`` (``gain_clipped`` is reported). With the paper's
+          r = 500 1/s and dt = 2 ms, ``r dt = 1`` is deadbeat already, so the adaptive part of
+          f cannot act at all at the paper's period.
     max_gain_dt
-        Bound on ``g dt``. The sampled reaching dynamics are ``s_k+1 = (1 - g dt) s_k``: stable
-        for ``g dt < 2``, monotone for ``g dt <= 1`` and deadbeat at 1. With the paper's
-        g = 500 1/s that needs dt <= 2 ms (4 ms for bare stability). A larger product is
-        clipped, ``g = min(f delta, max_gain_dt / dt)`` (default 1: deadbeat, the fastest
-        non-oscillating reaching a sampled law can have), and ``gain_clipped`` is reported;
-        ``max_gain_dt`` must lie in (0, 2).
+        Bound on ``g dt`` of the ``"euler"`` form, in (0, 2) (stable below 2, monotone up to 1;
+        default 1, deadbeat).
     max_condition
         Largest condition number of E B accepted.
 
@@ -650,12 +672,16 @@ class ISMCLaw(ControlLaw):
     def __init__(self, data: ControllerData, mu: float = PAPER_AISMC.mu,
                  delta: float = PAPER_AISMC.delta, surface: Surface = "incremental",
                  max_gain_dt: float = 1.0, max_condition: float = MAX_CONDITION,
-                 reseat_when_saturated: bool = True) -> None:  # fmt: skip
+                 reseat_when_saturated: bool = True,
+                 reaching: Reaching = "exponential") -> None:  # fmt: skip
         self.reseat_when_saturated = bool(reseat_when_saturated)
         self.gains = AISMCGains(mu, delta, 0.0, 0.0)
         if surface not in ("incremental", "absolute"):
             raise ValueError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
         self.surface = surface
+        if reaching not in ("exponential", "euler"):
+            raise ValueError(f"reaching = {reaching!r} is not 'exponential' or 'euler'")
+        self.reaching = reaching
         g = finite_number("max_gain_dt", max_gain_dt)
         if not 0.0 < g < 2.0:
             raise ValueError(f"max_gain_dt = {g!r} must lie in (0, 2) for a stable reaching law")
@@ -720,8 +746,8 @@ class ISMCLaw(ControlLaw):
         s = d.F @ self._J - self._P
         e = d.C @ x
         f = self._switching_gain(x, sched)
-        g_raw = f * self.gains.delta
-        g = min(g_raw, self.max_gain_dt / dt)
+        rate = f * self.gains.delta
+        g, clipped = reaching_gain(rate, dt, self.reaching, self.max_gain_dt)
         # Eq. (52), (E B)^-1 [-E A x + F e + g s], rewritten with E (A + B K) = F C, which E
         # satisfies by construction: -E A x + F e = E B K x + F (e - C x). Identical in exact
         # arithmetic, but near the singular trim curve ||E|| reaches 1e5-1e8 and the printed
@@ -729,7 +755,7 @@ class ISMCLaw(ControlLaw):
         du = sched.K @ x + ex["EB_inv"] @ (d.F @ (e - d.C @ x) + g * s)
         self._s, self._g = s, g
         return du, {"s": s, "s_norm": math.hypot(s[0], s[1]), "switching_gain": f,
-                    "reaching_gain": g, "gain_clipped": g < g_raw,
+                    "reaching_gain": g, "reaching_rate": rate, "gain_clipped": clipped,
                     "E_norm": ex["E_norm"]}  # fmt: skip
 
     def _update(self, x, dt, sched, hi, lo):
@@ -762,10 +788,12 @@ class AISMCLaw(ISMCLaw):
     ``||E|| |x|`` (notes.md). Norms are Euclidean (spectral for E B2). The estimates advance by
     forward Euler after each sample and are held while a channel is saturated unless
     ``adapt_when_saturated``. They only grow (eq. 55 has no leakage), so under a persistent
-    disturbance they grow without bound; what limits their effect is the reaching-gain bound
-    ``g = min(f delta, max_gain_dt / dt)``. Note that with the paper's mu delta = 500 1/s and
-    dt = 2 ms the bound is already reached at ``A_hat = w_hat = 0``, so the adaptation can only
-    act at shorter sample periods.
+    disturbance they grow without bound; what limits their effect is the sampled reaching law:
+    with the default exponential form ``g dt = 1 - exp(-f delta dt) < 1``, so a larger f
+    reaches faster but never overshoots (at the paper's mu delta dt = 1, ISMC has g dt = 0.63,
+    and AISMC's adaptation moves it towards 1). With ``reaching="euler"`` the printed gain is
+    clipped at ``max_gain_dt / dt``, which the paper's mu delta already reaches at 2 ms, so the
+    adaptation cannot act there.
 
     Parameters
     ----------
@@ -773,7 +801,7 @@ class AISMCLaw(ISMCLaw):
         Controller data.
     gains
         mu, delta, eta, epsilon; default :data:`PAPER_AISMC` (eq. 71).
-    surface, max_gain_dt, max_condition
+    surface, max_gain_dt, max_condition, reaching
         As :class:`ISMCLaw`.
     adapt_when_saturated
         Keep adapting while an actuator is saturated (default False).
@@ -784,11 +812,13 @@ class AISMCLaw(ISMCLaw):
     def __init__(self, data: ControllerData, gains: AISMCGains = PAPER_AISMC,
                  surface: Surface = "incremental", max_gain_dt: float = 1.0,
                  adapt_when_saturated: bool = False,
-                 max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
+                 max_condition: float = MAX_CONDITION,
+                 reaching: Reaching = "exponential") -> None:  # fmt: skip
         if not isinstance(gains, AISMCGains):
             raise TypeError(f"gains must be an AISMCGains, not {type(gains).__name__}")
         self.adapt_when_saturated = bool(adapt_when_saturated)
-        super().__init__(data, gains.mu, gains.delta, surface, max_gain_dt, max_condition)
+        super().__init__(data, gains.mu, gains.delta, surface, max_gain_dt, max_condition,
+                         reaching=reaching)  # fmt: skip
         self.gains = gains
 
     def _reset_law(self) -> None:

@@ -41,6 +41,13 @@ class ControllerConfig:
     compare: bool = False  # also run the route comparison (adds about a minute)
     workers: int | None = None
     settings: sy.SynthesisSettings = field(default_factory=sy.SynthesisSettings)
+    #: Check the flown loop (interpolated gains) on a grid this many times denser per axis
+    #: than the design grid and along the paper's morph for each case-2 plant (0: skip).
+    verify_factor: int = 4
+    #: Damping ratio the flown loop must keep on the dense grid (the nodes are designed with
+    #: ``settings.damping``; between them the interpolated gains may lose a little).
+    verify_damping: float = 0.3
+    path_knots: int = 1001
 
 
 @dataclass(frozen=True)
@@ -77,7 +84,7 @@ def design_controllers(
         workers=config.workers,
     )
     gains = np.array([[frozen.gain_at(a, b) for b in xi] for a in lam])
-    region = {"decay": settings.decay, "radius": settings.disk_radius}
+    region = {"radius": settings.disk_radius, "damping": settings.damping}
     check = verify_closed_loops(
         samples.A, samples.B, gains, settings.B2, settings.C, settings.gamma_max, region=region
     )
@@ -137,9 +144,107 @@ def design_controllers(
         "design_grid": [len(lam[::k]), len(xi[::k])],
         "verification_grid": [len(lam), len(xi)],
         "solve_seconds": frozen.solve_seconds,
-        "total_seconds": time.perf_counter() - t0,
+        "max_gain_abs_scaled_bound": settings.gain_cap,
     }
+    if config.verify_factor:
+        summary["verification"] = verify_flown(params, samples, frozen, gains, config)
+        summary["acceptance_failures"] = acceptance_failures(summary["verification"], config)
+    summary["versions"] = package_versions()
+    summary["total_seconds"] = time.perf_counter() - t0
     return ControllerDesign(model, frozen, gains, E, smc, settings, summary)
+
+
+def package_versions() -> dict[str, str]:
+    """Versions of the packages a design's numbers depend on, and the BLAS thread setting."""
+    from importlib.metadata import PackageNotFoundError, version
+
+    out = {}
+    for name in ("morphsim", "numpy", "scipy", "cvxpy", "clarabel"):
+        try:
+            out[name] = version(name)
+        except PackageNotFoundError:
+            out[name] = "not installed"
+    out["solver_threads"] = dict(sy.SOLVER_THREAD_ENV)
+    return out
+
+
+def _band(frozen: sy.FrozenDesign, lam_fine, xi_fine, settings) -> np.ndarray:
+    """Dense points in a design cell with a node whose decay the plant forced below the
+    setting (the band along the singular curve where the cap bounds what a gain can do)."""
+    from morphsim.design.flown import bilinear_weights
+
+    forced = frozen.decay < settings.decay
+    i, _ = bilinear_weights(frozen.sweep_grid, lam_fine)
+    j, _ = bilinear_weights(frozen.span_grid, xi_fine)
+    cell = forced[:-1, :-1] | forced[1:, :-1] | forced[:-1, 1:] | forced[1:, 1:]
+    return cell[i[:, None], j[None, :]].reshape(-1)
+
+
+def verify_flown(params, samples, frozen, gains, config: ControllerConfig) -> dict:
+    """The flown-loop checks of :mod:`morphsim.design.flown`, summarized."""
+    from morphsim.aircraft.dynamics import PAPER_CASE2
+    from morphsim.control.schedule import MorphingSchedule
+    from morphsim.design import flown
+
+    settings = config.settings
+    t0 = time.perf_counter()
+    checks = flown.flown_loops(
+        params, samples.sweep_ratio, samples.span_ratio, gains, settings.B2, settings.C,
+        MorphingSchedule(), SAMPLE_PERIOD_S, PAPER_CASE2, factor=config.verify_factor,
+        path_knots=config.path_knots, workers=config.workers or flown.default_workers(),
+    )  # fmt: skip
+    zeta, gmax = config.verify_damping, settings.gamma_max
+    dense = checks["dense_grid"]
+    lam_f, xi_f = flown.dense_points(samples.sweep_ratio, samples.span_ratio,
+                                     config.verify_factor)  # fmt: skip
+    band = _band(frozen, lam_f, xi_f, settings)
+    outside = ~band & np.isfinite(dense.hinf)
+    band_h = dense.hinf[band & np.isfinite(dense.hinf)]
+    out = {
+        "damping_required": zeta,
+        "dense_grid": dense.summary(zeta, gmax),
+        "band": {
+            "definition": "dense points in a design cell with a node whose decay bound fell "
+            f"back below {settings.decay} 1/s",
+            "points": int(band.sum()),
+            "sweep_ratio_range": _range(dense.points[band, 0]),
+            "span_ratio_range": _range(dense.points[band, 1]),
+            "gamma_max_in_band": float(band_h.max()) if band_h.size else math.nan,
+            "gamma_max_outside_band": float(dense.hinf[outside].max()) if outside.any() else 0.0,
+            "above_gamma_outside_band": int((dense.hinf[outside] > gmax).sum()),
+        },
+        "node_decays": {str(d): int((frozen.decay == d).sum()) for d in settings.decays},
+        "paths": {name[5:]: c.summary(zeta, gmax) for name, c in checks.items()
+                  if name.startswith("path:")},  # fmt: skip
+        "seconds": time.perf_counter() - t0,
+    }
+    return out
+
+
+def _range(values) -> list[float]:
+    return [float(values.min()), float(values.max())] if len(values) else []
+
+
+def acceptance_failures(verification: dict, config: ControllerConfig) -> list[str]:
+    """What the flown loop misses: avoidable instability, damping, gamma outside the band."""
+    failures = []
+    dense = verification["dense_grid"]
+    if dense["unstable_avoidable"]:
+        failures.append(f"dense grid: {dense['unstable_avoidable']} unstable points where the "
+                        f"plant allows stability, at {dense['unstable_avoidable_at']}")  # fmt: skip
+    if dense["below_damping"]:
+        failures.append(f"dense grid: {dense['below_damping']} stable points with damping below "
+                        f"{config.verify_damping}, at {dense['below_damping_at']}")  # fmt: skip
+    band = verification["band"]
+    if band["above_gamma_outside_band"]:
+        failures.append(f"dense grid: {band['above_gamma_outside_band']} points outside the band "
+                        f"with gamma > {config.settings.gamma_max:g}")  # fmt: skip
+    for name, path in verification["paths"].items():
+        if path["unstable_avoidable"]:
+            failures.append(f"path, plant {name}: {path['unstable_avoidable']} unstable samples "
+                            f"where the plant allows stability, at "
+                            f"{path['unstable_avoidable_at']}")  # fmt: skip
+    return failures
 
 
 def _at(lam, xi, flat_index, shape) -> list[float]:

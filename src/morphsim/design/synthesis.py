@@ -74,19 +74,33 @@ class SynthesisSettings:
     # (1, 0): it rang for 20 s after the morph and +-10 % aerodynamic perturbations made it
     # unstable (docs/controller_design.md); 0.5 gives every mode a 2 s time constant at most.
     decay: float = 0.5
+    #: Slower decay bounds a node falls back to, in order, where the plant does not allow
+    #: ``decay`` with the gain cap: next to the singular trim curve the error integrals are
+    #: nearly uncontrollable at s = 0, so a bounded gain leaves a slow real pole there.
+    decay_fallbacks: tuple[float, ...] = (0.2, 0.05, 0.01, 0.002)
     disk_radius: float = 150.0  # rad/s: |s| <= r
-    gain_cap: float = 1e4  # scaled gain bound during the gamma minimization
+    #: Conic sector: every closed-loop pole has damping ratio -Re(s)/|s| >= damping. The model
+    #: has no pitch damping (A33 = 0) and the norm to the error integrals does not ask for any;
+    #: without the sector the LMIs parked a 10-18 rad/s pitch pair at damping 0.03-0.05.
+    damping: float = 0.35
+    #: Bound on the scaled gain (deg per m/s, deg per deg, ... ; Q >= I makes ||K_s|| <= kappa),
+    #: one value for every node: next to the singular curve an unbounded LMI gives entries of
+    #: 1e5 that the saturated actuators turn into bang-bang limit cycles.
+    gain_cap: float = 3000.0
     rate_bounds: tuple[float, float] = (0.2, 0.16)  # |dlambda/dt|, |dxi/dt| (1/s), pdlf only
     lmi_margin: float = 1e-6  # strictness margin, relative to the LMI scale
     solver: str = "CLARABEL"
     # Relative duality gaps of the frozen-point solves (the one-LMI routes use the solver's
     # defaults). gamma* only sets the back-off level, and its infimum is approached with Q
     # growing without bound, so an interior-point method creeps towards it for hundreds of
-    # iterations at 1e-8; at 1e-4 a node takes 0.1 s instead of 0.4 s. The second step's
-    # solution is what gets deployed, and every node's gain is checked independently.
-    gamma_tolerance: float = 1e-4
-    solver_tolerance: float = 1e-6
-    refine_evaluations: int = 4000  # budget of the local H-inf refinement, per node
+    # iterations at 1e-8. gamma* to 1 % sets the back-off to 1 %; the second step's solution
+    # is what gets deployed, and every node's gain is checked independently of its LMIs.
+    gamma_tolerance: float = 1e-2
+    solver_tolerance: float = 1e-5
+    #: Budget of the local H-inf refinement per node whose verified norm exceeds gamma_max
+    #: (0: no refinement). Off by default: with the gain cap, the nodes above gamma_max are the
+    #: ones next to the singular curve, where the cap, not the LMI's conservatism, sets the norm.
+    refine_evaluations: int = 0
 
     def __post_init__(self) -> None:
         if np.shape(self.B2)[0] != 7 or np.shape(self.C) != (2, 7):
@@ -104,6 +118,21 @@ class SynthesisSettings:
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise SynthesisError(f"{name} = {value!r} must be a finite positive number")
+        if not (math.isfinite(self.damping) and 0.0 <= self.damping < 1.0):
+            raise SynthesisError(f"damping = {self.damping!r} must lie in [0, 1)")
+        fallbacks = tuple(self.decay_fallbacks)
+        if not all(math.isfinite(d) and 0 < d for d in fallbacks) or list(fallbacks) != sorted(
+            fallbacks, reverse=True
+        ) or (fallbacks and fallbacks[0] >= self.decay):
+            raise SynthesisError(
+                f"decay_fallbacks = {fallbacks!r} must be positive, decreasing and below "
+                f"decay = {self.decay!r}"
+            )
+
+    @property
+    def decays(self) -> tuple[float, ...]:
+        """The decay bound and its fallbacks, fastest first (1/s)."""
+        return (self.decay, *self.decay_fallbacks)
 
 
 @dataclass(frozen=True)
@@ -248,12 +277,32 @@ def _bounded_real(AQ_BY, B2s, CQ, gamma, nw: int, nz: int):
     )
 
 
-def _region(M, Q, settings: SynthesisSettings, k: float = 1.0):
-    """Decay and disk LMIs for a closed-loop term M = A Q + B Y (k = 2 for a PDC pair)."""
+def _region(M, Q, settings: SynthesisSettings, k: float = 1.0, decay=None, disk: bool = True):
+    """Decay, disk and damping-sector LMIs for a closed-loop term M = A Q + B Y (k = 2 for a
+    PDC pair); ``decay`` (a number or a cvxpy parameter) defaults to ``settings.decay``;
+    ``disk=False`` leaves the disk out (the caller checks it afterwards).
+
+    The sector is Chilali and Gahinet's: with ``theta = arccos(damping)``,
+    ``[[sin(theta) He(M), cos(theta) (M - M^T)], [cos(theta) (M^T - M), sin(theta) He(M)]] < 0``
+    puts every eigenvalue in ``|Im s| <= -Re(s) tan(theta)``, i.e. damping ratio >= damping.
+    """
     n = Q.shape[0]
-    decay = _sym(_he(M) + 2 * k * settings.decay * Q)
-    disk = _sym(cp.bmat([[-k * settings.disk_radius * Q, M], [M.T, -k * settings.disk_radius * Q]]))
-    return [decay << -settings.lmi_margin * np.eye(n), disk << -settings.lmi_margin * np.eye(2 * n)]
+    decay = settings.decay if decay is None else decay
+    margin = settings.lmi_margin
+    decay_lmi = _sym(_he(M) + 2 * k * decay * Q)
+    disk_lmi = _sym(
+        cp.bmat([[-k * settings.disk_radius * Q, M], [M.T, -k * settings.disk_radius * Q]])
+    )
+    out = [decay_lmi << -margin * np.eye(n)]
+    if disk:
+        out.append(disk_lmi << -margin * np.eye(2 * n))
+    if settings.damping > 0.0:
+        cos_t = settings.damping
+        sin_t = math.sqrt(1.0 - cos_t**2)
+        skew = M - M.T
+        sector = _sym(cp.bmat([[sin_t * _he(M), cos_t * skew], [-cos_t * skew, sin_t * _he(M)]]))
+        out.append(sector << -margin * np.eye(2 * n))
+    return out
 
 
 def _gain_bound(Y, kappa, m: int, n: int):
@@ -510,17 +559,39 @@ def pdlf(
 
 
 # Frozen-point design: one LMI pair per grid point -----------------------------------------------
+@dataclass(frozen=True)
+class NodeSolution:
+    """The gain of one frozen (A, B) and how it was found (physical units)."""
+
+    gamma_min: float  # step 1: the smallest gamma under the pole region and the gain cap
+    gamma: float  # step 2 ran at this gamma (backed off from gamma_min)
+    kappa: float  # scaled gain bound of the deployed solution
+    K: np.ndarray  # (2, 7)
+    lmi_margin: float  # smallest relative eigenvalue margin of the solved LMIs
+    gain_minimized: bool  # False where step 2 broke down and step 1's solution is kept
+    decay: float  # the decay bound (1/s) the node met: the setting or one of its fallbacks
+    verified_norm: float = math.nan  # H-inf norm w -> z of A + B K, independent of the LMIs
+    refined: bool = False  # K comes from refine_gain, not from the LMI
+
+    def replace(self, **changes) -> NodeSolution:
+        from dataclasses import replace
+
+        return replace(self, **changes)
+
+
 class _FrozenProblem:
     """The two-step LMI at one frozen (A, B), compiled once with cvxpy parameters (DPP)."""
 
-    def __init__(self, settings: SynthesisSettings) -> None:
+    def __init__(self, settings: SynthesisSettings, disk: bool = False) -> None:
         self.settings = settings
+        self.disk = disk
         self.scale = Scaling.of(settings)
         n, m = 7, 2
         B2s, Cs = self.scale.performance(settings)
         nw, nz = B2s.shape[1], 2
         self.A = cp.Parameter((n, n))
         self.B = cp.Parameter((n, m))
+        self.decay = cp.Parameter(nonneg=True)
         self.gamma_fixed = cp.Parameter(nonneg=True)
         self.Q = cp.Variable((n, n), symmetric=True)
         self.Y = cp.Variable((m, n))
@@ -533,70 +604,71 @@ class _FrozenProblem:
             return [
                 self.Q >> np.eye(n),
                 L << -settings.lmi_margin * np.eye(n + nw + nz),
-                *_region(M, self.Q, settings),
+                *_region(M, self.Q, settings, decay=self.decay, disk=disk),
                 _gain_bound(self.Y, self.kappa, m, n),
             ]
 
-        self.cap = cp.Parameter(nonneg=True)
         self.step1 = cp.Problem(
-            cp.Minimize(self.gamma), [*constraints(self.gamma), self.kappa <= self.cap]
+            cp.Minimize(self.gamma),
+            [*constraints(self.gamma), self.kappa <= settings.gain_cap],
         )
-        self.step2 = cp.Problem(cp.Minimize(self.kappa), constraints(self.gamma_fixed))
+        self.step2 = cp.Problem(
+            cp.Minimize(self.kappa),
+            [*constraints(self.gamma_fixed), self.kappa <= settings.gain_cap],
+        )
 
-    def solve(self, A, B) -> tuple[float, float, float, np.ndarray, float, bool]:
-        """``(gamma*, gamma_b, kappa, K, lmi_margin, gain_minimized)``; raises SynthesisError."""
-        As, Bs = self.scale.plant(A, B)
-        self.A.value, self.B.value = As, Bs
-        # Next to the singular trim curve the plant is nearly uncontrollable at s = 0 and needs
-        # larger gains for the same gamma: raise the cap tenfold, twice. If gamma_max is still
-        # out of reach, keep the smallest gamma found; the caller reports the point.
-        best = None
-        for cap in self.settings.gain_cap * np.array([1.0, 10.0, 100.0]):
-            self.cap.value = cap
-            try:
-                _solve(
-                    self.step1,
-                    self.settings,
-                    "frozen: gamma minimization",
-                    self.settings.gamma_tolerance,
-                    fallback=False,  # a node has its own recourse (caps, rescaling, refinement)
-                )
-            except SynthesisError:
-                continue
-            gamma = float(self.gamma.value)
-            if best is None or gamma < best[0]:
-                best = (gamma, self.Q.value, self.Y.value, float(self.kappa.value))
-            if gamma <= self.settings.gamma_max:
+    def _min_gamma(self) -> float | None:
+        try:
+            _solve(self.step1, self.settings, "frozen: gamma minimization",
+                   self.settings.gamma_tolerance, fallback=False)  # fmt: skip
+        except SynthesisError:
+            return None
+        return float(self.gamma.value)
+
+    def solve(self, A, B) -> NodeSolution:
+        """Both steps at the fastest decay bound of ``settings.decays`` that is feasible.
+
+        The LMI's gamma is only an upper bound (one Q certifies the bounded-real lemma and the
+        pole region together; next to the singular curve it is 10-100 times the true norm), so
+        a slower decay is taken only where the faster one is infeasible, not to lower gamma;
+        the caller verifies the true norm. Raises SynthesisError when no decay is feasible.
+        """
+        settings = self.settings
+        self.A.value, self.B.value = self.scale.plant(A, B)
+        chosen = None
+        for decay in settings.decays:
+            self.decay.value = decay
+            gamma = self._min_gamma()
+            if gamma is not None:
+                chosen = (decay, gamma, self.Q.value, self.Y.value, float(self.kappa.value))
                 break
-        if best is None:
-            raise SynthesisError("frozen: gamma minimization failed at every gain cap")
-        gamma_min = best[0]
-        self.Q.value, self.Y.value, self.kappa.value = best[1], best[2], best[3]
-        Q1, Y1, kappa1 = self.Q.value, self.Y.value, float(self.kappa.value)
-        gamma_b = min(
-            (1.0 + self.settings.margin) * gamma_min, max(self.settings.gamma_max, gamma_min)
-        )
+        if chosen is None:
+            raise SynthesisError(
+                f"frozen: no decay bound of {settings.decays} 1/s is feasible with the gain "
+                f"cap {settings.gain_cap:g} (scaled); hint: raise gain_cap or add a slower "
+                "decay fallback"
+            )
+        decay, gamma_min, Q1, Y1, kappa1 = chosen
+        self.decay.value = decay
+        # Back off from gamma*, but never above gamma_max unless the plant forces it.
+        gamma_b = min((1.0 + settings.margin) * gamma_min, max(settings.gamma_max, gamma_min))
         self.gamma_fixed.value = gamma_b
         try:
-            _solve(
-                self.step2,
-                self.settings,
-                "frozen: gain minimization",
-                self.settings.solver_tolerance,
-                fallback=False,
-            )
+            _solve(self.step2, settings, "frozen: gain minimization",
+                   settings.solver_tolerance, fallback=False)  # fmt: skip
             Q, Y, kappa = self.Q.value, self.Y.value, float(self.kappa.value)
-            constraints = self.step2.constraints
-            gain_minimized = True
+            margin = _lmi_margin(self.step2.constraints)
+            minimized = True
         except SynthesisError:
-            # Next to the singular trim curve the gains sit at the cap and the second solve
-            # breaks down numerically; the first step's solution satisfies every LMI too.
+            # Step 2 can break down numerically where gamma* is barely reachable; step 1's
+            # solution satisfies every LMI of step 2 at gamma = gamma*.
             self.Q.value, self.Y.value, self.kappa.value = Q1, Y1, kappa1
+            self.gamma.value = gamma_min
             Q, Y, kappa, gamma_b = Q1, Y1, kappa1, gamma_min
-            constraints = self.step1.constraints
-            gain_minimized = False
+            margin = _lmi_margin(self.step1.constraints)
+            minimized = False
         K = self.scale.gain(Y @ np.linalg.inv(Q))
-        return gamma_min, gamma_b, kappa, K, _lmi_margin(constraints), gain_minimized
+        return NodeSolution(gamma_min, gamma_b, kappa, K, margin, minimized, decay)
 
 
 @dataclass(frozen=True)
@@ -614,6 +686,7 @@ class FrozenDesign:
     solve_seconds: float
     verified_norm: np.ndarray  # (n1, n2) H-inf norm w -> z of each node's loop
     refined: np.ndarray  # (n1, n2) bool: the gain comes from refine_gain, not the LMI
+    decay: np.ndarray  # (n1, n2) the decay bound each node met (1/s)
 
     def gain_at(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         return bilinear(self.sweep_grid, self.span_grid, self.K, sweep_ratio, span_ratio)
@@ -635,67 +708,73 @@ def bilinear(x_grid, y_grid, table, x: float, y: float):
     )
 
 
-#: Rescalings of the error-integral states tried when a node's solution fails its check.
-#: Near the singular trim curve the integrals are nearly uncontrollable; a smaller scale lets
-#: the (scaled) gain bound and Q >= I admit the larger integral gains those nodes need.
-INTEGRAL_RESCALES = (1.0, 0.1, 0.01)
-_WORKERS: list[_FrozenProblem] = []
+#: The node problems of this process: without and with the disk LMI. The disk (|s| <= r, for
+#: the sample rate) is inactive at every node of the aircraft's design (largest modulus 26
+#: rad/s against 150), and leaving it out makes a node solve a third cheaper; a node whose
+#: loop leaves the disk is solved again with it.
+_WORKER: list[_FrozenProblem] = []
 
 
 def _init_worker(settings: SynthesisSettings) -> None:
-    from dataclasses import replace
-
-    _WORKERS.clear()
-    for factor in INTEGRAL_RESCALES:
-        scale = tuple(settings.state_scale[:5]) + tuple(
-            v * factor for v in settings.state_scale[5:]
-        )
-        _WORKERS.append(_FrozenProblem(replace(settings, state_scale=scale)))
+    _WORKER[:] = [_FrozenProblem(settings, disk=False), _FrozenProblem(settings, disk=True)]
 
 
-def _check(A, B, K, settings: SynthesisSettings) -> tuple[bool, float]:
-    """(closed loop Hurwitz and inside the pole region, H-inf norm w -> z) of one node."""
-    from morphsim.design.verify import hinf_norm
+def node_region(settings: SynthesisSettings, decay: float) -> dict[str, float]:
+    """The pole region a node's loop must lie in (the keys of ``verify_closed_loops``)."""
+    return {"decay": decay, "radius": settings.disk_radius, "damping": settings.damping}
 
-    Acl = A + B @ K
-    eig = np.linalg.eigvals(Acl)
-    ok = bool(eig.real.max() < 0.0 and np.abs(eig).max() <= settings.disk_radius * 1.001)
+
+def _check(A, B, K, settings: SynthesisSettings, decay: float) -> tuple[bool, float]:
+    """(closed loop inside the node's pole region, H-inf norm w -> z) of one node.
+
+    The region is checked with a relative slack of 1e-6: the LMIs' strictness margin is
+    relative to their scale, so an eigenvalue may sit on the boundary to rounding.
+    """
+    from morphsim.design.verify import hinf_norm, pole_region_flags
+
+    eig = np.linalg.eigvals(A + B @ K)
     if not eig.real.max() < 0.0:
         return False, math.inf
+    region = node_region(settings, decay * (1.0 - 1e-6))
+    region["damping"] = settings.damping * (1.0 - 1e-6)
+    region["radius"] = settings.disk_radius * (1.0 + 1e-6)
+    ok = bool(pole_region_flags(eig[None, :], region)[0])
     try:
-        norm = float(hinf_norm(Acl, settings.B2, settings.C)[0])
+        norm = float(hinf_norm(A + B @ K, settings.B2, settings.C)[0])
     except ValueError:
         return False, math.inf
     return ok, norm
 
 
-def refine_gain(A, B, K, settings: SynthesisSettings) -> tuple[np.ndarray, float]:
+def refine_gain(A, B, K, settings: SynthesisSettings,
+                decay: float | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
     """Lower the true H-infinity norm of ``A + B K`` by a local search on the gain entries.
 
     The frozen LMI is only sufficient: one Q certifies both the bounded-real lemma and the pole
     region, and next to the singular trim curve it is badly conditioned, so its gamma can be far
     above what a gain achieves. Starting from the LMI gain, Nelder-Mead on the scaled entries
     minimizes the norm from the Hamiltonian bisection (:func:`~morphsim.design.verify.hinf_norm`),
-    keeping the poles in the region and the scaled entries within 100 ``gain_cap`` (the largest
-    cap the LMI step may use). Returns ``(K, norm)``; the start if nothing better is found.
+    keeping the poles in the node's region (``decay``, default ``settings.decay``, the disk and
+    the damping sector) and the scaled entries within ``gain_cap``. Returns ``(K, norm)``; the
+    start if nothing better is found.
     """
     from scipy.optimize import minimize
 
-    from morphsim.design.verify import hinf_norm
+    from morphsim.design.verify import hinf_norm, pole_region_flags
 
     scale = Scaling.of(settings)
     Tu_inv = np.diag(1.0 / np.diag(scale.Tu))
-    limit = 100.0 * settings.gain_cap
+    region = node_region(settings, settings.decay if decay is None else decay)
 
     def physical(x):
         return scale.gain(x.reshape(K.shape))
 
     def norm(x):
-        if np.abs(x).max() > limit:
+        if np.abs(x).max() > settings.gain_cap:
             return math.inf
         Acl = A + B @ physical(x)
         eig = np.linalg.eigvals(Acl)
-        if eig.real.max() > -settings.decay or np.abs(eig).max() > settings.disk_radius:
+        if not pole_region_flags(eig[None, :], region)[0]:
             return math.inf
         return float(hinf_norm(Acl, settings.B2, settings.C)[0])
 
@@ -714,40 +793,55 @@ def refine_gain(A, B, K, settings: SynthesisSettings) -> tuple[np.ndarray, float
     return K, start
 
 
-def _solve_points(args):
-    """Solve a batch of nodes in a worker, checking each solution independently of its LMIs.
+def _solve_node(A, B) -> NodeSolution:
+    """One node: the LMI gain, checked independently of its LMIs, refined if it misses."""
+    settings = _WORKER[0].settings
+    node = _WORKER[0].solve(A, B)
+    if np.abs(np.linalg.eigvals(A + B @ node.K)).max() > settings.disk_radius:
+        node = _WORKER[1].solve(A, B)
+    ok, norm = _check(A, B, node.K, settings, node.decay)
+    node = node.replace(verified_norm=norm)
+    if settings.refine_evaluations and (not ok or norm > settings.gamma_max) and math.isfinite(norm):
+        K, refined_norm = refine_gain(A, B, node.K, settings, node.decay)
+        if refined_norm < norm:
+            node = node.replace(K=K, verified_norm=refined_norm, refined=True)
+    return node
 
-    A node whose solution is not Hurwitz, leaves the pole region or exceeds gamma_max is solved
-    again with the next integral rescaling; the best verified solution is kept. If it still
-    exceeds gamma_max, :func:`refine_gain` lowers its true norm. Failures come back as
-    messages, not exceptions.
-    """
-    settings = _WORKERS[0].settings
-    points = []
+
+def _solve_points(args):
+    """Solve a batch of nodes in a worker; failures come back as messages, not exceptions."""
+    out = []
     for index, A, B in args:
-        best, errors = None, []
-        for worker in _WORKERS:
-            try:
-                value = worker.solve(A, B)
-            except SynthesisError as exc:
-                errors.append(str(exc))
-                continue
-            ok, norm = _check(A, B, value[3], worker.settings)
-            key = (not ok, norm)
-            if best is None or key < best[0]:
-                best = (key, value, norm)
-            if ok and norm <= worker.settings.gamma_max:
-                break
-        if best is None:
-            points.append((index, None, "; ".join(errors)))
-            continue
-        value, norm, refined = best[1], best[2], False
-        if best[0][0] or norm > settings.gamma_max:
-            K, refined_norm = refine_gain(A, B, value[3], settings)
-            if refined_norm < norm:
-                value, norm, refined = (*value[:3], K, *value[4:]), refined_norm, True
-        points.append((index, (*value, norm, refined), None))
-    return points
+        try:
+            out.append((index, _solve_node(A, B), None))
+        except SynthesisError as exc:
+            out.append((index, None, str(exc)))
+    return out
+
+
+#: Environment of the solver processes: one BLAS and OpenMP thread each, so that a node's
+#: solution does not depend on how many workers share the machine (threaded reductions sum in
+#: another order) and two workers on two cores do not oversubscribe them.
+SOLVER_THREAD_ENV = {
+    "OMP_NUM_THREADS": "1",
+    "OPENBLAS_NUM_THREADS": "1",
+    "MKL_NUM_THREADS": "1",
+    "RAYON_NUM_THREADS": "1",
+}
+
+
+@contextlib.contextmanager
+def _solver_environment():
+    saved = {k: os.environ.get(k) for k in SOLVER_THREAD_ENV}
+    os.environ.update(SOLVER_THREAD_ENV)
+    try:
+        yield
+    finally:
+        for k, v in saved.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def frozen_design(
@@ -760,13 +854,14 @@ def frozen_design(
 ) -> FrozenDesign:
     """Solve the two-step LMI at every grid node (A_grid (n1, n2, 7, 7), B_grid (n1, n2, 7, 2)).
 
-    The nodes are independent, so they are shared out over ``workers`` processes (default: the
-    machine's cores, at most 2 per the project's machines); each compiles the problem once. The
-    workers are spawned, so a script that calls this with ``workers != 1`` must do so under
-    ``if __name__ == "__main__":`` (Python's rule for spawned processes).
+    The nodes are independent, so they are shared out over ``workers`` spawned processes
+    (default: the machine's cores, at most 2 per the project's machines), each with one BLAS
+    thread (:data:`SOLVER_THREAD_ENV`) and the problem compiled once. Every node is solved the
+    same way whatever the number of workers, so the gains do not depend on it. A script that
+    calls this must do so under ``if __name__ == "__main__":`` (Python's rule for spawned
+    processes).
     """
     import multiprocessing
-    import os
     from concurrent.futures import ProcessPoolExecutor
 
     settings = settings or SynthesisSettings()
@@ -775,49 +870,36 @@ def frozen_design(
     workers = workers or min(os.cpu_count() or 1, 2)
     batches = [jobs[k :: workers * 4] for k in range(workers * 4)]
     t0 = time.perf_counter()
-    if workers == 1:
-        _init_worker(settings)
-        results = [r for batch in batches for r in _solve_points(batch)]
-    else:
-        # spawn, not fork: a forked child inherits the solver's thread pools mid-state and can
-        # deadlock once this process has solved anything itself.
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
-        ) as pool:
-            results = [r for chunk in pool.map(_solve_points, batches) for r in chunk]
-    K = np.empty((n1, n2, 2, 7))
-    g_min, g, kap = (np.empty((n1, n2)) for _ in range(3))
-    minimized = np.zeros((n1, n2), bool)
-    refined = np.zeros((n1, n2), bool)
-    verified = np.empty((n1, n2))
-    margin = math.inf
-    for (i, j), value, error in results:
+    # spawn, not fork: a forked child inherits the solver's thread pools mid-state and can
+    # deadlock once this process has solved anything itself.
+    context = multiprocessing.get_context("spawn")
+    with _solver_environment(), ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
+    ) as pool:
+        results = [r for chunk in pool.map(_solve_points, batches) for r in chunk]
+    nodes: dict[tuple[int, int], NodeSolution] = {}
+    for (i, j), node, error in results:
         if error is not None:
             raise SynthesisError(
                 f"at (lambda, xi) = ({sweep_grid[i]:g}, {span_grid[j]:g}): {error}"
             )
-        (
-            g_min[i, j],
-            g[i, j],
-            kap[i, j],
-            K[i, j],
-            mrg,
-            minimized[i, j],
-            verified[i, j],
-            refined[i, j],
-        ) = value
-        margin = min(margin, mrg)
+        nodes[i, j] = node
+
+    def table(name, dtype=float):
+        return np.array([[getattr(nodes[i, j], name) for j in range(n2)] for i in range(n1)],
+                        dtype=dtype)  # fmt: skip
+
     return FrozenDesign(
-        np.asarray(sweep_grid),
-        np.asarray(span_grid),
-        K,
-        g_min,
-        g,
-        kap,
-        minimized,
-        margin,
-        time.perf_counter() - t0,
-        verified,
-        refined,
+        sweep_grid=np.asarray(sweep_grid),
+        span_grid=np.asarray(span_grid),
+        K=table("K"),
+        gamma_min=table("gamma_min"),
+        gamma=table("gamma"),
+        kappa=table("kappa"),
+        gain_minimized=table("gain_minimized", bool),
+        lmi_margin=float(min(n.lmi_margin for n in nodes.values())),
+        solve_seconds=time.perf_counter() - t0,
+        verified_norm=table("verified_norm"),
+        refined=table("refined", bool),
+        decay=table("decay"),
     )

@@ -259,7 +259,7 @@ def hinf_norm_sweep(
 
 
 # Closed-loop verification over a grid ------------------------------------------------------------
-def _region_flags(poles: np.ndarray, region: Mapping[str, float] | None) -> np.ndarray | None:
+def pole_region_flags(poles: np.ndarray, region: Mapping[str, float] | None) -> np.ndarray | None:
     """Per point: all poles in the region ``Re <= -decay``, ``|s| <= radius``, damping >= ...."""
     if region is None:
         return None
@@ -371,7 +371,7 @@ def verify_closed_loops(
     flat_h, flat_w = hinf.reshape(-1), peak.reshape(-1)
     for k in np.flatnonzero(hurwitz.reshape(-1)):
         flat_h[k], flat_w[k] = hinf_norm(flat_A[k], flat_B2[k], flat_C[k], tol=tol)
-    in_region = _region_flags(poles, region)
+    in_region = pole_region_flags(poles, region)
 
     k_real = int(np.argmax(max_real.reshape(-1)))
     k_rad = int(np.argmax(radius.reshape(-1)))
