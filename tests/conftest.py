@@ -38,7 +38,7 @@ def design_dir(params, tmp_path_factory):
     from morphsim.design.model import DesignConfig
 
     design = design_controllers(
-        params, DesignConfig(n_sweep=11, n_span=9, n_random=0), ControllerConfig()
+        params, DesignConfig(n_sweep=11, n_span=9, n_random=0), ControllerConfig(path_knots=201)
     )
     out = tmp_path_factory.mktemp("design")
     save_controller_design(design, out)

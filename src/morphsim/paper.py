@@ -205,6 +205,33 @@ def acceptance(results: dict[str, list[dict]]) -> list[str]:
     return items
 
 
+def mechanism(case2: list[dict]) -> list[str]:
+    """What the case-2 runs show about what limits them, from their own figures."""
+    ok = [r for r in case2 if r["status"] == "ok" and r["metrics"]]
+    if not ok:
+        return ["No case-2 run completed."]
+    worst = max(ok, key=lambda r: r["metrics"]["max_abs_dV_mps"])
+    m = worst["metrics"]
+    unsettled = [r["name"] for r in ok if not r["metrics"]["settled"]]
+    lines = [
+        f"{len(ok)} of {len(case2)} runs complete; "
+        + (f"{len(unsettled)} end outside the settling bands ({', '.join(unsettled)})."
+           if unsettled else "every one ends inside the settling bands."),
+        "The deviations are made in the window without trim: the elevator or the throttle",
+        "saturates there, since no input within the limits balances the perturbed aircraft.",
+        "The gains are bounded (one scaled gain cap for every node), every designed pole is",
+        "damped (a damping sector in the pole region) and the integrators and the sliding",
+        "integral are frozen while the input they drive is saturated, so the loop comes out",
+        "of the window without wind-up and recovers.",
+        f"The largest airspeed deviation is {worst['name']} ({_fmt(m['max_abs_dV_mps'])} m/s,",
+        f"{_fmt(m['max_abs_dH_m'])} m), with an input at a limit for "
+        f"{_fmt(m['saturation_time_s'])} s.",
+        "Where the throttle rests at idle after the window, the speed gained in it can only",
+        "bleed off by drag, which sets how long such a run takes to settle.",
+    ]
+    return lines
+
+
 def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
                  feasibility: list[dict] | None = None) -> Path:  # fmt: skip
     """``out/report.md`` from the runs of ``results["case1"]``, ``["case2"]`` and (optional)
@@ -214,7 +241,7 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
     evidence = []
     if feasibility:
         evidence = [
-            "### Why case 2 cannot reach the paper's figures with eq. (17)",
+            "### What limits case 2 with eq. (17)",
             "",
             "A controller can hold V and h only where a level-flight trim exists with the",
             "elevator within +-25 deg and the throttle within 0-100 %. Along the paper's morph,",
@@ -227,12 +254,7 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
             "",
             feasibility_table(feasibility, case2),
             "",
-            "The mechanism: at the crossing the scheduled gains (up to 1.2e5) and the trim",
-            "demand more elevator than +-25 deg; the elevator saturates bang-bang and excites a",
-            "1 Hz pitch oscillation (q ~ +-100 deg/s) while V and h are still within about",
-            "0.5 m/s and 0.5 m. Where the oscillation has not died out when the morph reaches",
-            "(1, 0), whose open-loop short period is unstable (+0.98 1/s), the saturated loop",
-            "cannot damp it and the aircraft departs, 2 to 12 s after the morph ends.",
+            *mechanism(case2),
             "",
         ]
     sampling = []
@@ -240,9 +262,9 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
         sampling = [
             "### AISMC and ISMC at 1 ms sampling",
             "",
-            "At 2 ms the paper's reaching gain mu delta = 500 1/s is already the deadbeat bound",
-            "1/dt of the sampled law, so AISMC's adaptive gain cannot raise it and AISMC equals",
-            "ISMC. With the controllers sampled at 1 ms (bound 1000 1/s):",
+            "The sliding laws sample their reaching dynamics exactly (g dt = 1 - exp(-f delta dt),",
+            "docs/controller_design.md), so AISMC's adaptive gain acts at the paper's 2 ms as at",
+            "any period. The same case with the controllers sampled at 1 ms:",
             "",
             case1_table(results["case1_1ms"], paper_row=False),
             "",

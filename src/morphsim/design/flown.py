@@ -19,11 +19,12 @@ Where the loop cannot be stable
 ``det(A + B K) = phi(p) det(K_I)`` with ``phi(p) = det [A[:, :5], B]``, zero on the singular trim
 curve. A Hurwitz 7 x 7 matrix has a negative determinant, so exactly on the curve no gain
 stabilizes the loop (an integral mode at s = 0 is uncontrollable), and a continuous schedule must
-change the sign of ``det K_I`` there. A perturbed plant's ``phi`` vanishes a little away from the
-nominal curve (up to 1e-3 of the path here), and between the two zeros no gain scheduled on p
-alone can have the sign the perturbed plant needs. Points where ``phi`` of the plant and
-``det K_I`` of the schedule have the wrong joint sign are counted apart (``forced``): they are
-unstable because of where the curve lies, not because of the gains.
+change the sign of ``det K_I`` where the nominal ``phi`` does. A perturbed plant's ``phi``
+vanishes a little away from the nominal curve (up to 1e-3 of the path here), and between the
+two zeros no gain scheduled on p alone can give ``det(A + B K)`` the sign the perturbed plant
+needs. Points where the plant's ``phi`` and the nominal plant's ``phi`` differ in sign are
+counted apart (``forced``): unstable there is where the curve lies, not what the gains do.
+Everywhere else an unstable point is a defect of the schedule (``unstable_avoidable``).
 """
 
 from __future__ import annotations
@@ -73,10 +74,17 @@ def _sample_chunk(args) -> tuple[np.ndarray, np.ndarray]:
     from morphsim.aircraft.linearize import augment, nonlinear_jacobians
     from morphsim.aircraft.trim import operating_point
 
+    from morphsim.aircraft.trim import TrimError
+
     A = np.empty((len(points), 7, 7))
     B = np.empty((len(points), 7, 2))
     for k, (lam, xi) in enumerate(points):
-        point = operating_point(params, float(lam), float(xi), perturbation=perturbation)
+        try:
+            point = operating_point(params, float(lam), float(xi), perturbation=perturbation)
+        except TrimError:
+            # A perturbed plant with no balance at all, not even with the elevator at a limit:
+            # linearized about the nominal operating point, which the laws schedule on.
+            point = operating_point(params, float(lam), float(xi))
         A[k], B[k] = augment(*nonlinear_jacobians(point, params, perturbation))
     return A, B
 
@@ -98,8 +106,9 @@ def plant_samples(
     cache_dir: str | Path | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Exact Jacobians ``A (P, n, 7, 7)``, ``B (P, n, 7, 2)`` of each perturbed plant at ``points``
-    (n, 2), about its own operating point (:func:`~morphsim.aircraft.trim.operating_point`),
-    shared out over ``workers`` spawned processes.
+    (n, 2), about its own operating point (:func:`~morphsim.aircraft.trim.operating_point`;
+    where a perturbed plant has none, about the nominal one), shared out over ``workers``
+    spawned processes.
 
     Cached on disk as the LPV samples are (:func:`morphsim.design.lpv.sample_lpv`), under a key
     of the parameter set, the model source, the points and the perturbations.
@@ -184,7 +193,7 @@ class LoopCheck:
     damping: np.ndarray  # (n,) smallest damping ratio of the poles
     radius: np.ndarray  # (n,) largest pole modulus, rad/s
     hinf: np.ndarray  # (n,) H-inf norm w -> z (inf where unstable; nan where not computed)
-    forced: np.ndarray  # (n,) bool: wrong sign of phi det K_I, unstable for any schedule on p
+    forced: np.ndarray  # (n,) bool: phi has the other sign than the nominal plant's there
     extra: dict = field(default_factory=dict)
 
     @property
@@ -240,22 +249,25 @@ def check_loops(
     K: np.ndarray,
     B2: np.ndarray | None = None,
     C: np.ndarray | None = None,
-    norms: bool = True,
+    norms: bool | np.ndarray = True,
     extra: dict | None = None,
+    phi_nominal: np.ndarray | None = None,
 ) -> LoopCheck:
-    """Poles, damping, H-inf norms and the curve-forced flags of ``A + B K`` at each point."""
+    """Poles, damping, H-inf norms and the curve-forced flags of ``A + B K`` at each point
+    (``phi_nominal``: the nominal plant's phi at the points; none forced when omitted)."""
     from morphsim.design.verify import hinf_norm
 
     Acl = A + B @ K
     poles = np.linalg.eigvals(Acl)
     max_real = poles.real.max(axis=-1)
     hinf = np.full(len(points), math.nan)
-    if norms:
-        for k in np.flatnonzero(max_real < 0.0):
-            hinf[k] = hinf_norm(Acl[k], B2, C)[0]
-        hinf[~(max_real < 0.0)] = math.inf
-    # A Hurwitz 7 x 7 matrix has det < 0 = phi det K_I: a positive product cannot be stable.
-    forced = phi(A, B) * np.linalg.det(K[..., 5:7]) >= 0.0
+    where = np.broadcast_to(np.asarray(norms, bool), hinf.shape)
+    for k in np.flatnonzero(where & (max_real < 0.0)):
+        hinf[k] = hinf_norm(Acl[k], B2, C)[0]
+    hinf[where & ~(max_real < 0.0)] = math.inf
+    forced = np.zeros(len(points), bool)
+    if phi_nominal is not None:
+        forced = np.sign(phi(A, B)) != np.sign(phi_nominal)
     return LoopCheck(name, np.asarray(points), max_real, _damping(poles),
                      np.abs(poles).max(axis=-1), hinf, forced, extra or {})  # fmt: skip
 
@@ -283,8 +295,8 @@ def flown_loops(
 ) -> dict[str, LoopCheck]:
     """The dense-grid check and one path check per plant (name -> :class:`LoopCheck`).
 
-    ``perturbations`` maps names to plants along the path (include ``"nominal"``); norms are
-    computed on the dense grid and on the nominal path, stability and damping everywhere.
+    ``perturbations`` maps names to plants along the path (with ``"nominal"``). Stability and
+    damping are checked everywhere, H-inf norms on the dense grid's every other line.
     """
     say = progress or (lambda _msg: None)
     lam, xi = dense_points(sweep_grid, span_grid, factor)
@@ -292,8 +304,15 @@ def flown_loops(
     say(f"verification: plant on the {lam.size} x {xi.size} dense grid ({len(grid)} points)")
     A, B = plant_samples(params, grid, (NOMINAL,), workers)
     K = interpolate_table(sweep_grid, span_grid, gain_table, grid[:, 0], grid[:, 1])
+    # Norms on every other dense line (the design nodes, the cells' and edges' midpoints):
+    # a norm costs ~3 ms, an eigenvalue check far less.
+    step = max(1, factor // 2)
+    on = np.zeros((lam.size, xi.size), bool)
+    on[::step, ::step] = True
+    extra = {"grid": [int(lam.size), int(xi.size)],
+             "norm_grid": [int(on[:, 0].sum()), int(on[0].sum())]}  # fmt: skip
     out = {"dense_grid": check_loops("dense_grid", grid, A[0], B[0], K, B2, C,
-                                     extra={"grid": [int(lam.size), int(xi.size)]})}  # fmt: skip
+                                     norms=on.reshape(-1), extra=extra)}  # fmt: skip
     shapes = path_shapes(schedule, sample_period_s)
     names = list(perturbations)
     say(f"verification: {len(names)} plants along the path ({len(shapes)} samples, "
@@ -301,9 +320,10 @@ def flown_loops(
     A, B = path_plants(params, schedule, shapes, [perturbations[n] for n in names], path_knots,
                        workers)  # fmt: skip
     K = interpolate_table(sweep_grid, span_grid, gain_table, shapes[:, 0], shapes[:, 1])
+    nominal = phi(A[names.index("nominal")], B[names.index("nominal")])
     for k, name in enumerate(names):
         out[f"path:{name}"] = check_loops(f"path:{name}", shapes, A[k], B[k], K, B2, C,
-                                          norms=name == "nominal")  # fmt: skip
+                                          norms=False, phi_nominal=nominal)  # fmt: skip
     return out
 
 
