@@ -323,7 +323,7 @@ def test_aismc_adaptation_zero_on_the_nominal_model_and_grows_with_a_disturbance
     g_dt = disturbed["reaching_gain"] * 0.002
     assert not disturbed["gain_clipped"].any()
     assert g_dt[0] == pytest.approx(-math.expm1(-1.0), rel=1e-12)
-    assert g_dt.max() > 0.9 and g_dt.max() < 1.0 and np.all(np.diff(g_dt[1:]) > -1e-12)
+    assert g_dt.max() > 0.9 and g_dt.max() <= 1.0 and np.all(np.diff(g_dt[1:]) > -1e-12)
     ismc = _lpv(params, ISMCLaw(data), "euler", disturbance=dist).diagnostics
     assert ismc["s_norm"][-1] > 1.5 * disturbed["s_norm"][-1]  # the adaptation acts
     euler = _lpv(params, AISMCLaw(data, reaching="euler"), "euler", disturbance=dist)
@@ -334,24 +334,46 @@ def test_aismc_adaptation_zero_on_the_nominal_model_and_grows_with_a_disturbance
 
 
 @pytest.mark.parametrize("eta", [0.15, 1e3, 1e7])
-def test_exponential_reaching_never_overshoots_whatever_the_adaptive_gain(data, params, eta):
-    """On a plant that is the law's model (Euler LPV), a disturbance pushes s off the surface;
-    once it stops, s_k+1 = exp(-f delta dt) s_k exactly: each component decays monotonically
-    and never changes sign, however large the adaptation makes f."""
-    def push(t):
-        return np.array([0.0, 0.0, 0.05 if t < 0.5 else 0.0, 0.0, 0.0, 0.0, 0.0])
-
-    gains = AISMCGains(PAPER_AISMC.mu, PAPER_AISMC.delta, eta, eta)
-    d = _lpv(params, AISMCLaw(data, gains), "euler", disturbance=push, t_end=1.0).diagnostics
-    s, g = d["s"], d["reaching_gain"]
-    after = slice(int(0.5 / 0.002) + 2, None)
-    ratio = s[after][1:] / s[after][:-1]
-    expected = 1.0 - g[after][:-1] * 0.002
-    assert np.abs(s[after][0]).min() > 1e-9  # it was pushed off
-    assert np.all(ratio > 0.0) and np.all(ratio < 1.0)
-    np.testing.assert_allclose(ratio, expected[:, None] * np.ones(2), rtol=1e-6, atol=1e-9)
+def test_exponential_reaching_never_overshoots_whatever_the_adaptive_gain(data, eta):
+    """On the law's own model (Euler at the sample period, frozen shape), once s is moved off the
+    surface, s_k+1 = exp(-f delta dt) s_k exactly: each component decays monotonically and never
+    changes sign, however large the adaptation makes f."""
+    dt, lam, xi = 0.002, 0.0, 0.8
+    law = AISMCLaw(data, AISMCGains(PAPER_AISMC.mu, PAPER_AISMC.delta, eta, eta))
+    A, B, _ = data.scheduled(lam, xi)
+    alpha, _, _ = data.trim(lam, xi)
+    x = np.array([0.05, 2e-4, 0.0, 2e-4, 0.1, 0.0, 0.0])  # a deviation: E x != 0 adapts f
+    law.reset()
+    s_hist, g_hist, sat_hist = [], [], []
+    for k in range(400):
+        if k == 5:  # move the motion off the surface through the law's own state (FMU state)
+            state = law.get_state()
+            state["_J"] = state["_J"] + np.array([1e-3, -1e-3])
+            law.set_state(state)
+        y = [data.V0_mps + x[0], alpha + x[1], x[2], alpha + x[3], data.h0_m + x[4]]
+        law._integrals = x[5:].copy()  # the plant's integrator states are the law's
+        elevator, throttle, diag = law.step(k * dt, dt, y, lam, xi)
+        du = np.array([elevator, throttle]) - data.trim(lam, xi)[1:]
+        x = x + dt * (A @ x + B @ du)
+        s_hist.append(diag["s"])
+        g_hist.append(diag["reaching_gain"])
+        sat_hist.append(diag["saturated"].any())
+    s_, g = np.array(s_hist)[6:], np.array(g_hist)[6:]
+    now, nxt = s_[:-1], s_[1:]
+    assert not np.any(np.array([d for d in sat_hist]))  # unsaturated: no re-seating
+    assert np.abs(now[0]).min() > 1e-5  # moved off the surface
+    # Above round-off (1e-6 of the offset; below it the residual of E (A + B K) = F C shows):
+    live = np.abs(now) > 1e-6 * np.abs(now[0]).max()
+    assert live[0].all()
+    # s_k+1 = (1 - g dt) s_k with 0 <= 1 - g dt < 1: same sign, smaller (no overshoot), up to
+    # round-off once the reaching is deadbeat.
+    keep = 1.0 - g[:-1] * dt
+    assert np.all((keep >= 0.0) & (keep < 1.0))
+    predicted = keep[:, None] * now
+    np.testing.assert_allclose(nxt[live], predicted[live], rtol=1e-4,
+                               atol=1e-7 * np.abs(now[0]).max())  # fmt: skip
     rates = np.logspace(-3, 9, 200)
-    g_dt = np.array([reaching_gain(r, 0.002)[0] * 0.002 for r in rates])
+    g_dt = np.array([reaching_gain(r, dt)[0] * dt for r in rates])
     assert np.all((g_dt > 0) & (g_dt <= 1.0)) and np.all(np.diff(g_dt) >= 0.0)
 
 

@@ -87,9 +87,9 @@ def test_node_gains_do_not_depend_on_the_number_of_workers(design_dir):
 
 @pytest.mark.parametrize("name", ["C-50", "Q+25"])
 def test_paper_case2_set_matches_the_scenario_file(name):
-    from morphsim.scenario import load_scenario
-
     from pathlib import Path
+
+    from morphsim.scenario import load_scenario
 
     scenario = load_scenario(Path(__file__).resolve().parents[1] / "scenarios" / "case2.toml")
     by_name = {v["name"]: v for v in scenario.variations}

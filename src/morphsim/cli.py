@@ -370,11 +370,13 @@ def _print_design(summary: dict) -> None:
         print("  flown-loop verification            skipped (stride > 1)")
         return
     dense, band = ver["dense_grid"], ver["band"]
-    print(f"  flown loop, dense grid {dense['grid'][0]} x {dense['grid'][1]}: "
-          f"{dense['unstable_avoidable']} unstable where the plant allows stability "
-          f"({dense['unstable_forced_by_the_curve']} forced by the singular curve), "
-          f"min damping {dense['min_damping_stable']:.3f} (required "
-          f"{ver['damping_required']}), max Re {dense['max_real_eig_outside_forced']:.4f} 1/s")
+    print(
+        f"  flown loop, dense grid {dense['grid'][0]} x {dense['grid'][1]}: "
+        f"{dense['unstable_avoidable']} unstable where the plant allows stability "
+        f"({dense['unstable_forced_by_the_curve']} forced by the singular curve), "
+        f"min damping {dense['min_damping_stable']:.3f} (required "
+        f"{ver['damping_required']}), max Re {dense['max_real_eig_outside_forced']:.4f} 1/s"
+    )
     print(f"  gamma: {band['gamma_max_outside_band']:.3f} outside the band, "
           f"{band['gamma_max_in_band']:.4g} in the band (lambda {band['sweep_ratio_range']}, "
           f"xi {band['span_ratio_range']}, {band['points']} points)")  # fmt: skip

@@ -215,8 +215,11 @@ def mechanism(case2: list[dict]) -> list[str]:
     unsettled = [r["name"] for r in ok if not r["metrics"]["settled"]]
     lines = [
         f"{len(ok)} of {len(case2)} runs complete; "
-        + (f"{len(unsettled)} end outside the settling bands ({', '.join(unsettled)})."
-           if unsettled else "every one ends inside the settling bands."),
+        + (
+            f"{len(unsettled)} end outside the settling bands ({', '.join(unsettled)})."
+            if unsettled
+            else "every one ends inside the settling bands."
+        ),
         "The deviations are made in the window without trim: the elevator or the throttle",
         "saturates there, since no input within the limits balances the perturbed aircraft.",
         "The gains are bounded (one scaled gain cap for every node), every designed pole is",

@@ -214,8 +214,11 @@ def verify_flown(params, samples, frozen, gains, config: ControllerConfig) -> di
             "above_gamma_outside_band": int((dense.hinf[outside] > gmax).sum()),
         },
         "node_decays": {str(d): int((frozen.decay == d).sum()) for d in settings.decays},
-        "paths": {name[5:]: c.summary(zeta, gmax) for name, c in checks.items()
-                  if name.startswith("path:")},  # fmt: skip
+        "paths": {
+            name[5:]: c.summary(zeta, gmax)
+            for name, c in checks.items()
+            if name.startswith("path:")
+        },
         "seconds": time.perf_counter() - t0,
     }
     return out
@@ -355,6 +358,7 @@ def save_controller_design(
         "design_gamma": design.frozen.gamma,
         "design_verified_norm": design.frozen.verified_norm,
         "design_refined": design.frozen.refined,
+        "design_decay_per_s": design.frozen.decay,
         "smc_surface": design.smc.S,
         "B2": settings.B2,
         "C": settings.C,

@@ -72,9 +72,7 @@ def interpolate_table(sweep_grid, span_grid, table, sweep_ratio, span_ratio) -> 
 def _sample_chunk(args) -> tuple[np.ndarray, np.ndarray]:
     params, points, perturbation = args
     from morphsim.aircraft.linearize import augment, nonlinear_jacobians
-    from morphsim.aircraft.trim import operating_point
-
-    from morphsim.aircraft.trim import TrimError
+    from morphsim.aircraft.trim import TrimError, operating_point
 
     A = np.empty((len(points), 7, 7))
     B = np.empty((len(points), 7, 2))

@@ -121,9 +121,11 @@ class SynthesisSettings:
         if not (math.isfinite(self.damping) and 0.0 <= self.damping < 1.0):
             raise SynthesisError(f"damping = {self.damping!r} must lie in [0, 1)")
         fallbacks = tuple(self.decay_fallbacks)
-        if not all(math.isfinite(d) and 0 < d for d in fallbacks) or list(fallbacks) != sorted(
-            fallbacks, reverse=True
-        ) or (fallbacks and fallbacks[0] >= self.decay):
+        if (
+            not all(math.isfinite(d) and 0 < d for d in fallbacks)
+            or list(fallbacks) != sorted(fallbacks, reverse=True)
+            or (fallbacks and fallbacks[0] >= self.decay)
+        ):
             raise SynthesisError(
                 f"decay_fallbacks = {fallbacks!r} must be positive, decreasing and below "
                 f"decay = {self.decay!r}"
@@ -801,7 +803,11 @@ def _solve_node(A, B) -> NodeSolution:
         node = _WORKER[1].solve(A, B)
     ok, norm = _check(A, B, node.K, settings, node.decay)
     node = node.replace(verified_norm=norm)
-    if settings.refine_evaluations and (not ok or norm > settings.gamma_max) and math.isfinite(norm):
+    if (
+        settings.refine_evaluations
+        and (not ok or norm > settings.gamma_max)
+        and math.isfinite(norm)
+    ):
         K, refined_norm = refine_gain(A, B, node.K, settings, node.decay)
         if refined_norm < norm:
             node = node.replace(K=K, verified_norm=refined_norm, refined=True)
@@ -873,9 +879,12 @@ def frozen_design(
     # spawn, not fork: a forked child inherits the solver's thread pools mid-state and can
     # deadlock once this process has solved anything itself.
     context = multiprocessing.get_context("spawn")
-    with _solver_environment(), ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
-    ) as pool:
+    with (
+        _solver_environment(),
+        ProcessPoolExecutor(
+            workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
+        ) as pool,
+    ):
         results = [r for chunk in pool.map(_solve_points, batches) for r in chunk]
     nodes: dict[tuple[int, int], NodeSolution] = {}
     for (i, j), node, error in results:
