@@ -185,8 +185,7 @@ def acceptance(results: dict[str, list[dict]]) -> list[str]:
     fast = _ok(results.get("case1_1ms", []))
     if fast:
         ranked = sorted(fast, key=lambda n: fast[n]["max_abs_dV_mps"])
-        items.append("Case 1 at 1 ms sampling (scenarios/case1_1ms.toml), where the adaptation "
-                     "can raise the reaching gain above mu delta: dV " + ", ".join(
+        items.append("Case 1 at 1 ms sampling (scenarios/case1_1ms.toml): dV " + ", ".join(
                          f"{n.split('-')[0]} {_fmt(fast[n]['max_abs_dV_mps'])}" for n in ranked)
                      + " m/s; dH " + ", ".join(f"{n.split('-')[0]} "
                                                f"{_fmt(fast[n]['max_abs_dH_m'])}" for n in ranked)
