@@ -359,6 +359,10 @@ def _cmd_design(args) -> int:
     return 1 if failures else 0
 
 
+def _num(value, digits: int = 3) -> str:
+    return "n/a" if value is None else f"{value:.{digits}f}"
+
+
 def _print_design(summary: dict) -> None:
     for key in ("route", "gamma_verified", "points_above_target", "max_gain_abs",
                 "median_gain_abs", "closed_loop_max_real_eig", "closed_loop_not_hurwitz",
@@ -374,7 +378,7 @@ def _print_design(summary: dict) -> None:
         f"  flown loop, dense grid {dense['grid'][0]} x {dense['grid'][1]}: "
         f"{dense['unstable_avoidable']} unstable where the plant allows stability "
         f"({dense['unstable_forced_by_the_curve']} forced by the singular curve), "
-        f"min damping {dense['min_damping_stable']:.3f} (required "
+        f"min damping {_num(dense['min_damping_stable'])} (required "
         f"{ver['damping_required']}), max Re {dense['max_real_eig_outside_forced']:.4f} 1/s"
     )
     print(f"  gamma: {band['gamma_max_outside_band']:.3f} outside the band, "
@@ -385,7 +389,7 @@ def _print_design(summary: dict) -> None:
         print(f"  path, plant {name:8s}: {path['unstable_avoidable']} unstable where avoidable, "
               f"{path['unstable_forced_by_the_curve']} forced, max Re "
               f"{path['max_real_eig_outside_forced']:.4f} 1/s, min damping "
-              f"{path['min_damping_stable']:.3f}")  # fmt: skip
+              f"{_num(path['min_damping_stable'])}")  # fmt: skip
 
 
 def make_law(name: str, data):

@@ -222,11 +222,12 @@ class LoopCheck:
             "max_real_eig_outside_forced": float(
                 self.max_real[~self.forced].max() if (~self.forced).any() else -math.inf
             ),
-            "min_damping_stable": float(self.damping[stable].min()) if stable.any() else math.nan,
+            "min_damping_stable": float(self.damping[stable].min()) if stable.any() else None,
             "below_damping": int(low_damping.sum()),
             "below_damping_at": where(low_damping),
             "max_radius": float(self.radius.max()),
-            "gamma_max_stable": float(self.hinf[finite].max()) if finite.any() else math.nan,
+            # None where no norm was computed (the paths): JSON has no NaN.
+            "gamma_max_stable": float(self.hinf[finite].max()) if finite.any() else None,
             "above_gamma": int(above.sum()),
             "above_gamma_at": where(above),
             **self.extra,
