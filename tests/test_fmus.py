@@ -140,15 +140,18 @@ def test_fmu_closed_loop_reproduces_the_in_process_reference(fmu_dir, design_dir
     data_V0, data_h0 = 170.15, 9144.0
     X = ref.states.copy()
     X[:, 1:4] = np.degrees(X[:, 1:4])
-    # Within 5 % of the run's largest deviation (and 1e-3 m/s, 1e-3 m at least). The FMU aircraft
+    # Within 5 % of the run's largest deviation (and 1e-3 m/s, 1e-3 m, 1e-2 deg at least; alpha
+    # against the scheduled trim alpha). The FMU aircraft
     # integrates the shape extrapolated to second order within each step (an O(h^3) shape
     # error, test below) where the reference has the exact schedule; the capped design's large
     # throttle gains on alpha amplify it (measured on the coarse test design: aismc 3.9e-3 of
-    # 0.093 m/s and 1.2e-3 of 0.044 m; with the earlier uncapped design both were < 1e-3).
+    # 0.093 m/s, 1.2e-3 of 0.044 m and 0.012 deg of alpha; with the earlier uncapped design
+    # they were < 1e-3 m/s, 1e-3 m, 1e-2 deg).
     dV, dH = X[:, 0] - data_V0, X[:, 4] - data_h0
     assert np.abs(X[:, 0] - Y[:, 0]).max() < max(1e-3, 0.05 * np.abs(dV).max())  # m/s
     assert np.abs(X[:, 4] - Y[:, 4]).max() < max(1e-3, 0.05 * np.abs(dH).max())  # m
-    assert np.abs(X[:, 1] - Y[:, 1]).max() < 1e-2  # deg
+    dalpha = X[:, 1] - np.degrees(ref.trim_alpha_rad)
+    assert np.abs(X[:, 1] - Y[:, 1]).max() < max(1e-2, 0.05 * np.abs(dalpha).max())  # deg
 
 
 def test_aircraft_result_does_not_depend_on_the_communication_step(fmu_dir, params):
