@@ -234,12 +234,6 @@ class LoopCheck:
         }
 
 
-def _damping(poles: np.ndarray) -> np.ndarray:
-    mag = np.abs(poles)
-    zeta = np.where(mag > 0, -poles.real / np.where(mag > 0, mag, 1.0), 1.0)
-    return zeta.min(axis=-1)
-
-
 def check_loops(
     name: str,
     points: np.ndarray,
@@ -254,7 +248,7 @@ def check_loops(
 ) -> LoopCheck:
     """Poles, damping, H-inf norms and the curve-forced flags of ``A + B K`` at each point
     (``phi_nominal``: the nominal plant's phi at the points; none forced when omitted)."""
-    from morphsim.design.verify import hinf_norm
+    from morphsim.design.verify import hinf_norm, min_damping
 
     Acl = A + B @ K
     poles = np.linalg.eigvals(Acl)
@@ -267,7 +261,7 @@ def check_loops(
     forced = np.zeros(len(points), bool)
     if phi_nominal is not None:
         forced = np.sign(phi(A, B)) != np.sign(phi_nominal)
-    return LoopCheck(name, np.asarray(points), max_real, _damping(poles),
+    return LoopCheck(name, np.asarray(points), max_real, min_damping(poles),
                      np.abs(poles).max(axis=-1), hinf, forced, extra or {})  # fmt: skip
 
 

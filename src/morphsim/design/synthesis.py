@@ -34,7 +34,7 @@ import os
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cvxpy as cp
 import numpy as np
@@ -575,18 +575,12 @@ class NodeSolution:
     verified_norm: float = math.nan  # H-inf norm w -> z of A + B K, independent of the LMIs
     refined: bool = False  # K comes from refine_gain, not from the LMI
 
-    def replace(self, **changes) -> NodeSolution:
-        from dataclasses import replace
-
-        return replace(self, **changes)
-
 
 class _FrozenProblem:
     """The two-step LMI at one frozen (A, B), compiled once with cvxpy parameters (DPP)."""
 
     def __init__(self, settings: SynthesisSettings, disk: bool = False) -> None:
         self.settings = settings
-        self.disk = disk
         self.scale = Scaling.of(settings)
         n, m = 7, 2
         B2s, Cs = self.scale.performance(settings)
@@ -802,7 +796,7 @@ def _solve_node(A, B) -> NodeSolution:
     if np.abs(np.linalg.eigvals(A + B @ node.K)).max() > settings.disk_radius:
         node = _WORKER[1].solve(A, B)
     ok, norm = _check(A, B, node.K, settings, node.decay)
-    node = node.replace(verified_norm=norm)
+    node = replace(node, verified_norm=norm)
     if (
         settings.refine_evaluations
         and (not ok or norm > settings.gamma_max)
@@ -810,7 +804,7 @@ def _solve_node(A, B) -> NodeSolution:
     ):
         K, refined_norm = refine_gain(A, B, node.K, settings, node.decay)
         if refined_norm < norm:
-            node = node.replace(K=K, verified_norm=refined_norm, refined=True)
+            node = replace(node, K=K, verified_norm=refined_norm, refined=True)
     return node
 
 

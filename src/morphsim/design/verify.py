@@ -259,6 +259,13 @@ def hinf_norm_sweep(
 
 
 # Closed-loop verification over a grid ------------------------------------------------------------
+def min_damping(poles: np.ndarray) -> np.ndarray:
+    """Smallest damping ratio ``-Re(s) / |s|`` over the last axis (1 for a pole at 0)."""
+    mag = np.abs(poles)
+    zeta = np.where(mag > 0, -poles.real / np.where(mag > 0, mag, 1.0), 1.0)
+    return zeta.min(axis=-1)
+
+
 def pole_region_flags(poles: np.ndarray, region: Mapping[str, float] | None) -> np.ndarray | None:
     """Per point: all poles in the region ``Re <= -decay``, ``|s| <= radius``, damping >= ...."""
     if region is None:
@@ -275,9 +282,7 @@ def pole_region_flags(poles: np.ndarray, region: Mapping[str, float] | None) -> 
     if "radius" in region:
         ok &= np.all(np.abs(poles) <= float(region["radius"]), axis=-1)
     if "damping" in region:
-        mag = np.abs(poles)
-        zeta = np.where(mag > 0, -poles.real / np.where(mag > 0, mag, 1.0), 1.0)
-        ok &= np.all(zeta >= float(region["damping"]), axis=-1)
+        ok &= min_damping(poles) >= float(region["damping"])
     return ok
 
 
