@@ -49,7 +49,11 @@ def update_marked_block(path, name: str, body: str) -> None:
 
 
 def table(headers: list[str], rows: list[list[str]]) -> str:
-    """A generic Markdown table of already formatted cells."""
-    lines = ["| " + " | ".join(headers) + " |", "|" + "---|" * len(headers)]
-    lines += ["| " + " | ".join(str(c) for c in row) + " |" for row in rows]
+    """A generic Markdown table of already formatted cells (a ``|`` in a cell is escaped)."""
+
+    def cells(values) -> str:
+        return "| " + " | ".join(str(c).replace("|", "\\|") for c in values) + " |"
+
+    lines = [cells(headers), "|" + "---|" * len(headers)]
+    lines += [cells(row) for row in rows]
     return "\n".join(lines)

@@ -14,7 +14,6 @@ import multiprocessing
 import os
 import sys
 import tempfile
-import time
 import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
@@ -112,8 +111,12 @@ def _worker_init() -> None:
 
 def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
                  workers: int = 1, step: float | None = None,
-                 progress: bool | None = None, figures: bool = True) -> list[dict]:  # fmt: skip
+                 progress=None, figures: bool = True) -> list[dict]:  # fmt: skip
     """Every run of ``scenario``; returns one record per run, in the scenario's order.
+
+    ``progress``: a report function ``(label, done, total)`` (:mod:`morphsim.progress`), True
+    for the default reporter on stderr (a bar in a terminal, log lines otherwise), False or
+    None for none.
 
     Writes ``out_dir/ssp/*.ssp`` (the systems), ``out_dir/runs/*.csv`` (+ .json) and
     ``out_dir/results.json`` (all records), each atomically, then (``figures``) the states,
@@ -127,13 +130,18 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     for run, ssp in pairs:
         fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
         jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.csv"), step, run, str(fmu)))
-    progress = sys.stderr.isatty() if progress is None else progress
+    if progress is True:
+        from morphsim.progress import Reporter
+
+        progress = Reporter()
+    report = progress or (lambda *_args: None)
+    label = f"{scenario.name}: runs ({workers} worker{'s' if workers > 1 else ''})"
     records: list[dict | None] = [None] * len(jobs)
-    t0 = time.perf_counter()
+    report(label, 0, len(jobs))
     if workers <= 1:
         for i, job in enumerate(jobs):
             records[i] = _execute(*job)
-            _progress(progress, i + 1, len(jobs), t0)
+            report(label, i + 1, len(jobs))
     else:
         context = multiprocessing.get_context("spawn")
         with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init) as pool:
@@ -144,7 +152,7 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
                     records[i] = future.result()
                 except Exception as exc:
                     records[i] = {"status": "failed", "error": f"worker: {exc}", "metrics": None}
-                _progress(progress, done, len(jobs), t0)
+                report(label, done, len(jobs))
     out = []
     for (run, _), record in zip(pairs, records, strict=True):
         out.append({"name": run.name, "controller": run.controller, "variation": run.variation,
@@ -158,13 +166,3 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
 
         scenario_figures(out, out_dir / "figures")
     return out
-
-
-def _progress(show: bool, done: int, total: int, t0: float) -> None:
-    if not show:
-        return
-    elapsed = time.perf_counter() - t0
-    eta = elapsed / done * (total - done)
-    bar = "#" * int(30 * done / total)
-    print(f"\r[{bar:<30}] {done}/{total} runs, {elapsed:.0f} s, ETA {eta:.0f} s",
-          end="" if done < total else "\n", file=sys.stderr, flush=True)  # fmt: skip

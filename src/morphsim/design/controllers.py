@@ -66,11 +66,18 @@ def design_controllers(
     design: DesignConfig | None = None,
     config: ControllerConfig | None = None,
     cache_dir: str | Path | None = None,
+    progress=None,
 ) -> ControllerDesign:
-    """Design model, frozen-point H-infinity gains, verification, surfaces."""
+    """Design model, frozen-point H-infinity gains, verification, surfaces.
+
+    ``progress(label, done=None, total=None)``, when given, hears each stage as it starts and
+    the count of solved nodes (see :mod:`morphsim.progress`).
+    """
     config = config or ControllerConfig()
     settings = config.settings
+    say = progress or (lambda *_args: None)
     t0 = time.perf_counter()
+    say("design model: LPV samples, TP polytope, LFR (cached on disk after the first run)")
     model = build_design_model(params, design, cache_dir)
     samples = model.samples
     lam, xi = samples.sweep_ratio, samples.span_ratio
@@ -82,7 +89,9 @@ def design_controllers(
         samples.B[::k, ::k],
         settings,
         workers=config.workers,
+        progress=progress,
     )
+    say("checking the gains at every LPV sample; sliding surfaces")
     gains = np.array([[frozen.gain_at(a, b) for b in xi] for a in lam])
     region = {"radius": settings.disk_radius, "damping": settings.damping}
     check = verify_closed_loops(
@@ -147,7 +156,7 @@ def design_controllers(
         "max_gain_abs_scaled_bound": settings.gain_cap,
     }
     if config.verify_factor:
-        summary["verification"] = verify_flown(params, samples, frozen, gains, config)
+        summary["verification"] = verify_flown(params, samples, frozen, gains, config, say)
         summary["acceptance_failures"] = acceptance_failures(summary["verification"], config)
     summary["versions"] = package_versions()
     summary["total_seconds"] = time.perf_counter() - t0
@@ -180,7 +189,8 @@ def _band(frozen: sy.FrozenDesign, lam_fine, xi_fine, settings) -> np.ndarray:
     return cell[i[:, None], j[None, :]].reshape(-1)
 
 
-def verify_flown(params, samples, frozen, gains, config: ControllerConfig) -> dict:
+def verify_flown(params, samples, frozen, gains, config: ControllerConfig,
+                 progress=None) -> dict:  # fmt: skip
     """The flown-loop checks of :mod:`morphsim.design.flown`, summarized."""
     from morphsim.aircraft.dynamics import PAPER_CASE2
     from morphsim.control.schedule import MorphingSchedule
@@ -192,6 +202,7 @@ def verify_flown(params, samples, frozen, gains, config: ControllerConfig) -> di
         params, samples.sweep_ratio, samples.span_ratio, gains, settings.B2, settings.C,
         MorphingSchedule(), SAMPLE_PERIOD_S, PAPER_CASE2, factor=config.verify_factor,
         path_knots=config.path_knots, workers=config.workers or flown.default_workers(),
+        progress=progress,
     )  # fmt: skip
     zeta, gmax = config.verify_damping, settings.gamma_max
     dense = checks["dense_grid"]

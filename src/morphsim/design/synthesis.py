@@ -851,6 +851,7 @@ def frozen_design(
     B_grid,
     settings: SynthesisSettings | None = None,
     workers: int | None = None,
+    progress=None,
 ) -> FrozenDesign:
     """Solve the two-step LMI at every grid node (A_grid (n1, n2, 7, 7), B_grid (n1, n2, 7, 2)).
 
@@ -859,16 +860,18 @@ def frozen_design(
     thread (:data:`SOLVER_THREAD_ENV`) and the problem compiled once. Every node is solved the
     same way whatever the number of workers, so the gains do not depend on it. A script that
     calls this must do so under ``if __name__ == "__main__":`` (Python's rule for spawned
-    processes).
+    processes). ``progress(label, done, total)`` is called as batches of nodes finish.
     """
     import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     settings = settings or SynthesisSettings()
     n1, n2 = A_grid.shape[:2]
     jobs = [((i, j), A_grid[i, j], B_grid[i, j]) for i in range(n1) for j in range(n2)]
     workers = workers or min(os.cpu_count() or 1, 2)
-    batches = [jobs[k :: workers * 4] for k in range(workers * 4)]
+    # Small batches so that progress moves; how nodes are batched does not change any node.
+    n_batches = min(len(jobs), workers * 16)
+    batches = [jobs[k::n_batches] for k in range(n_batches)]
     t0 = time.perf_counter()
     # spawn, not fork: a forked child inherits the solver's thread pools mid-state and can
     # deadlock once this process has solved anything itself.
@@ -879,7 +882,13 @@ def frozen_design(
             workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
         ) as pool,
     ):
-        results = [r for chunk in pool.map(_solve_points, batches) for r in chunk]
+        futures = [pool.submit(_solve_points, batch) for batch in batches]
+        solved = 0
+        for future in as_completed(futures):
+            solved += len(future.result())
+            if progress is not None:
+                progress("H-infinity nodes", solved, len(jobs))
+        results = [r for future in futures for r in future.result()]
     nodes: dict[tuple[int, int], NodeSolution] = {}
     for (i, j), node, error in results:
         if error is not None:
