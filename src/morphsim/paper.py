@@ -479,7 +479,8 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
     return path
 
 
-def run_paper(out: str | Path = "results", workers: int = 2, progress=None) -> dict:
+def run_paper(out: str | Path = "results", workers: int = 2, progress=None,
+              result_format: str = "csv") -> dict:  # fmt: skip
     """Design (reused if ``out/design`` holds one), FMUs, case 1, case 2 and the report.
 
     ``progress`` is a :class:`morphsim.progress.Reporter` (default: a silent one); every stage
@@ -520,7 +521,7 @@ def run_paper(out: str | Path = "results", workers: int = 2, progress=None) -> d
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
         with say.stage(f"{case}: {len(scenario.runs())} runs on {workers} workers"):
             results[case] = run_scenario(scenario, out / "fmus", out / case, workers=workers,
-                                         progress=say)  # fmt: skip
+                                         progress=say, result_format=result_format)  # fmt: skip
         timings[f"{case} ({workers} workers)"] = time.perf_counter() - t
     t = time.perf_counter()
     with say.stage("trim along the 17 case-2 morphs"):

@@ -33,17 +33,64 @@ def design_of(controller_fmu: Path):
         return ControllerData.from_controller_artefact(Path(tmp) / "resources")
 
 
-class _Table:
-    """A run's CSV (written by the master) with the master's column access."""
+#: How a run's recorded outputs are written: CSV (one row per macro step, every FMU output,
+#: 17 significant digits) or compressed npz (the same numbers, about a fifth of the size).
+RESULT_FORMATS = ("csv", "npz")
+#: Columns the runner adds to every table: the deviations the metrics are about.
+DEVIATION_COLUMNS = ("dV_mps", "dH_m")
 
-    def __init__(self, csv: str | Path) -> None:
-        with open(csv) as f:
+
+class _Table:
+    """A run's table (.csv or .npz, as :func:`write_run` writes it) with column access."""
+
+    def __init__(self, path: str | Path) -> None:
+        path = Path(path)
+        if path.suffix == ".npz":
+            with np.load(path) as z:
+                self.columns = [str(c) for c in z["columns"]]
+                self.times, self.values = z["time"], z["values"]
+            return
+        with open(path) as f:
             self.columns = f.readline().strip().split(",")[1:]
-        values = np.loadtxt(csv, delimiter=",", skiprows=1, ndmin=2)
+        values = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
         self.times, self.values = values[:, 0], values[:, 1:]
 
     def column(self, name: str) -> np.ndarray:
         return self.values[:, self.columns.index(name)]
+
+
+def with_deviations(result, V_ref_mps: float, h_ref_m: float):
+    """``result`` with ``dV_mps = V - V_ref`` and ``dH_m = h - h_ref`` appended (a new result)."""
+    from dataclasses import replace
+
+    if not {"aircraft.V_mps", "aircraft.h_m"} <= set(result.columns):
+        return result
+    extra = np.column_stack([result.column("aircraft.V_mps") - V_ref_mps,
+                             result.column("aircraft.h_m") - h_ref_m])  # fmt: skip
+    values = np.hstack([result.values.reshape(len(result.times), -1), extra])
+    return replace(result, columns=[*result.columns, *DEVIATION_COLUMNS], values=values)
+
+
+def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
+    """Write a run's table (``fmt`` in :data:`RESULT_FORMATS`) and its metadata JSON beside it,
+    each atomically; returns the table's path (``path`` with the format's suffix)."""
+    from morphsim.cosim.master import write_results
+
+    if fmt not in RESULT_FORMATS:
+        raise ValueError(f"result format {fmt!r} is not one of {', '.join(RESULT_FORMATS)}")
+    path = Path(path).with_suffix(f".{fmt}")
+    if fmt == "csv":
+        return write_results(result, path)[0]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
+    np.savez_compressed(tmp, time=result.times, values=result.values,
+                        columns=np.array(result.columns))  # fmt: skip
+    tmp.replace(path)
+    meta = path.with_suffix(".json")
+    tmp = meta.with_name(f".{meta.name}.{os.getpid()}.tmp")
+    tmp.write_text(json.dumps({**result.metadata, "wall_time_s": result.wall_time_s}, indent=2))
+    tmp.replace(meta)
+    return path
 
 
 def measure_csv(csv: str | Path, run, controller_fmu: str | Path, band_scale: float = 1.0) -> dict:
@@ -73,19 +120,24 @@ def measure(result, run, data, band_scale: float = 1.0) -> dict:
     )  # fmt: skip
 
 
-def _execute(ssp: str, csv: str, step: float, run, controller_fmu: str):
-    """One run in a worker: co-simulate, write its CSV and metadata, measure."""
+def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: str = "csv"):
+    """One run in a worker: co-simulate, write its table (with the deviation columns) and
+    metadata, measure. A failed run keeps its table up to the failure."""
     from morphsim.cosim.master import run as cosim_run
 
     try:
-        result = cosim_run(ssp, step=step, out=csv)
+        result = cosim_run(ssp, step=step)
+        data = design_of(Path(controller_fmu))
+        result = with_deviations(result, data.V0_mps, data.h0_m)
+        path = str(write_run(result, table, fmt))
     except Exception as exc:
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "metrics": None}
+    # "csv" is the table's path whatever its format (the key predates npz).
     record = {"status": result.status, "error": result.error, "metrics": None,
-              "wall_time_s": result.wall_time_s, "csv": csv}  # fmt: skip
+              "wall_time_s": result.wall_time_s, "csv": path}  # fmt: skip
     if result.status == "ok":
         try:
-            record["metrics"] = measure(result, run, design_of(Path(controller_fmu)))
+            record["metrics"] = measure(result, run, data)
         except Exception as exc:
             record.update(status="failed", error=f"metrics: {exc}")
         else:
@@ -111,17 +163,23 @@ def _worker_init() -> None:
 
 def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
                  workers: int = 1, step: float | None = None,
-                 progress=None, figures: bool = True) -> list[dict]:  # fmt: skip
+                 progress=None, figures: bool = True,
+                 result_format: str = "csv") -> list[dict]:  # fmt: skip
     """Every run of ``scenario``; returns one record per run, in the scenario's order.
 
     ``progress``: a report function ``(label, done, total)`` (:mod:`morphsim.progress`), True
     for the default reporter on stderr (a bar in a terminal, log lines otherwise), False or
     None for none.
 
-    Writes ``out_dir/ssp/*.ssp`` (the systems), ``out_dir/runs/*.csv`` (+ .json) and
+    Writes ``out_dir/ssp/*.ssp`` (the systems), ``out_dir/runs/*.csv`` or ``*.npz``
+    (``result_format``, :data:`RESULT_FORMATS`; every FMU output plus ``dV_mps`` and ``dH_m``)
+    with a ``.json`` of metadata beside each, and
     ``out_dir/results.json`` (all records), each atomically, then (``figures``) the states,
     controls and envelope figures into ``out_dir/figures``.
     """
+    if result_format not in RESULT_FORMATS:
+        raise ValueError(f"result format {result_format!r} is not one of "
+                         f"{', '.join(RESULT_FORMATS)}")  # fmt: skip
     out_dir = Path(out_dir)
     step = step or scenario.step_s
     pairs = export_ssp(scenario, fmu_dir, out_dir / "ssp", step_s=step)
@@ -129,7 +187,8 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     jobs = []
     for run, ssp in pairs:
         fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
-        jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.csv"), step, run, str(fmu)))
+        jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.{result_format}"), step, run,
+                     str(fmu), result_format))  # fmt: skip
     if progress is True:
         from morphsim.progress import Reporter
 
