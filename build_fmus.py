@@ -11,6 +11,9 @@ AISMC, ISMC, SMC,         fmus/controller/controller_slave.py     _morphsim_fmu_
 LFRHinf
 ========================  =====================================  ==========================
 
+A controller FMU's slave class sets ``law`` (the unit's ``body``), and the shared adapter
+registers that law's tuning parameters and only the outputs that law computes.
+
 Each FMU is self-contained: its resources hold a copy of the numpy-only core modules it needs,
 under a package name of its own (``morphsim`` imports rewritten), because pythonfmu FMUs in one
 process share one interpreter and one ``sys.modules``; a controller FMU also holds the design

@@ -2,6 +2,10 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import types
+
 import numpy as np
 import pytest
 
@@ -108,3 +112,53 @@ def test_to_json_contract(nominal):
     assert data["state"][0] == "dV" and data["input"] == ["elevator", "throttle"]
     assert data["units"]["elevator"] == "rad"
     assert data["trim"]["converged"] is True
+
+
+def test_measured_output_is_the_five_aircraft_states(models):
+    for model in models.values():
+        assert model.C.shape == (5, 7) and model.D.shape == (5, 2)
+        np.testing.assert_array_equal(model.C, np.hstack([np.eye(5), np.zeros((5, 2))]))
+        np.testing.assert_array_equal(model.D, 0.0)
+        assert model.output == ("dV", "dalpha", "dq", "dtheta", "dh")
+    first, second = (models[s] for s in SHAPES[:2])
+    assert first.C is not second.C  # each model owns its arrays
+    data = first.to_json()
+    assert np.array(data["C"]).shape == (5, 7) and np.array(data["D"]).shape == (5, 2)
+    assert data["output"] == list(first.output)
+    assert all(name in data["units"] for name in (*first.state, *first.input, *first.output))
+
+
+def test_to_control_round_trip(nominal):
+    control = pytest.importorskip("control", minversion="0.10")
+    ss = nominal.to_control()
+    assert isinstance(ss, control.StateSpace) and ss.name == "aircraft"
+    for mine, theirs in ((nominal.A, ss.A), (nominal.B, ss.B), (nominal.C, ss.C),
+                         (nominal.D, ss.D)):  # fmt: skip
+        np.testing.assert_array_equal(np.asarray(theirs), mine)
+    assert ss.state_labels == ["dV_mps", "dalpha_rad", "dq_radps", "dtheta_rad", "dh_m",
+                               "int_eV_m", "int_eh_m_s"]  # fmt: skip
+    assert ss.input_labels == ["elevator_rad", "throttle_pct"]
+    assert ss.output_labels == ["dV_mps", "dalpha_rad", "dq_radps", "dtheta_rad", "dh_m"]
+    # The model itself, not a balanced or reduced realization: the same poles (two integrators
+    # at 0, hence the absolute floor).
+    poles = np.sort_complex(ss.poles())
+    np.testing.assert_allclose(poles, np.sort_complex(np.linalg.eigvals(nominal.A)), atol=1e-9)
+
+
+def test_to_control_without_python_control_names_the_extra(nominal, monkeypatch):
+    monkeypatch.setitem(sys.modules, "control", None)  # `import control` raises ImportError
+    with pytest.raises(ImportError, match=r"pip install morphsim\[control\]") as info:
+        nominal.to_control()
+    assert "python-control >= 0.10" in str(info.value)
+
+
+def test_to_control_rejects_an_old_python_control(nominal, monkeypatch):
+    monkeypatch.setitem(sys.modules, "control", types.SimpleNamespace(__version__="0.9.4"))
+    with pytest.raises(ImportError, match=r"'0\.9\.4' is installed: pip install morphsim\[control"):
+        nominal.to_control()
+
+
+def test_importing_morphsim_does_not_import_python_control():
+    code = ("import sys; sys.modules['control'] = None\n"
+            "import morphsim, morphsim.aircraft.linearize, morphsim.cli\n")  # fmt: skip
+    subprocess.run([sys.executable, "-c", code], check=True)

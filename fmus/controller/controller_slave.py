@@ -50,6 +50,19 @@ TUNING = {
     ),
     "hinf": (),
 }
+#: law -> its diagnostic outputs (name, unit, description, key in the law's diagnostics). A law
+#: exports only what it computes: H-infinity has no sliding variable, only AISMC adapts, and
+#: SMC's sigma = S x is not the integral surface s, so it gets a name of its own.
+DIAGNOSTICS = {
+    "aismc": (
+        ("s_norm", "1", "Norm of the integral sliding variable s, eq. (26)", "s_norm"),
+        ("A_hat", "1", "Adaptive estimate A_hat, eq. (54)", "A_hat"),
+        ("w_hat", "1", "Adaptive estimate w_hat, eq. (55)", "w_hat"),
+    ),
+    "ismc": (("s_norm", "1", "Norm of the integral sliding variable s, eq. (26)", "s_norm"),),
+    "smc": (("sigma_norm", "1", "Norm of the sliding variable sigma = S x", "sigma_norm"),),
+    "hinf": (),
+}
 
 
 class ControllerSlave(MorphsimSlave):
@@ -106,14 +119,13 @@ class ControllerSlave(MorphsimSlave):
         self.real("V_ref_mps", "input", d.V0_mps, "m/s", "Commanded airspeed", 1.0, 1e3)
         self.real("h_ref_m", "input", d.h0_m, "m", "Commanded altitude", -1e3, 3e4)
 
-        self._held = {"elevator_deg": elevator0 / DEG, "throttle_pct": throttle0, "s_norm": 0.0,
-                      "A_hat": 0.0, "w_hat": 0.0}  # fmt: skip
-        for name, unit, text in (
+        # Before the first sample the surfaces and estimates are at their initial value, 0.
+        self._held = {"elevator_deg": elevator0 / DEG, "throttle_pct": throttle0,
+                      **{diag[0]: 0.0 for diag in DIAGNOSTICS[self.law]}}  # fmt: skip
+        for name, unit, text, *_ in (
             ("elevator_deg", "deg", "Elevator command (saturated)"),
             ("throttle_pct", "%", "Throttle command (saturated)"),
-            ("s_norm", "1", "Norm of the sliding variable s (sigma for SMC; 0 for H-infinity)"),
-            ("A_hat", "1", "Adaptive estimate A_hat, eq. (54) (AISMC; else 0)"),
-            ("w_hat", "1", "Adaptive estimate w_hat, eq. (55) (AISMC; else 0)"),
+            *DIAGNOSTICS[self.law],
         ):
             self.real(name, "output", None, unit, text, getter=lambda n=name: self._output(n))
 
@@ -193,14 +205,8 @@ class ControllerSlave(MorphsimSlave):
         y = [inputs[i] * MEASUREMENTS[i][3] for i in range(5)]
         de, dT, diag = law.step(self.time_s, self.values["sample_period_s"], y, inputs[5],
                                 inputs[6], inputs[7], inputs[8])  # fmt: skip
-        s = diag.get("s_norm", diag.get("sigma_norm", 0.0))
-        out = {
-            "elevator_deg": de / DEG,
-            "throttle_pct": dT,
-            "s_norm": float(s),
-            "A_hat": float(diag.get("A_hat", 0.0)),
-            "w_hat": float(diag.get("w_hat", 0.0)),
-        }
+        out = {"elevator_deg": de / DEG, "throttle_pct": dT,
+               **{name: float(diag[key]) for name, _, _, key in DIAGNOSTICS[self.law]}}  # fmt: skip
         self._pending = (inputs, out)
         return out
 

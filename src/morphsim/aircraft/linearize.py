@@ -5,11 +5,21 @@ with every angle in radians (states and the elevator) and the throttle in %, the
 paper's (A.1)-(A.2). The first five rows are complex-step derivatives of the nonlinear model
 (exact to rounding); rows 6-7 are the integrators of the speed and altitude errors,
 ``d/dt int e_V = dV`` and ``d/dt int e_h = dh``, which hold exactly.
+
+The output ``y = C x + D u`` is what the control laws measure: the five aircraft states (the FMU
+outputs ``V_mps`` ... ``h_m``, here as deviations from trim and in radians), ``C = [I_5 0]``,
+``D = 0``. The error integrals are the laws' own states, not measurements. This is not the
+performance output of eq. (21), ``z = [int e_V, int e_h]``, that the H-infinity synthesis
+weighs (:data:`morphsim.design.model.C_OUTPUT`).
+
+:meth:`LinearModel.to_control` converts to a python-control system, an optional dependency
+(``pip install morphsim[control]``) imported only there.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -18,8 +28,13 @@ from morphsim.aircraft.dynamics import NOMINAL, Perturbation, state_derivative
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, trim
 
+if TYPE_CHECKING:
+    import control
+
 STATE = ("dV", "dalpha", "dq", "dtheta", "dh", "int_eV", "int_eh")
 INPUT = ("elevator", "throttle")
+#: Measured outputs: the first five states (deviations from trim).
+OUTPUT = STATE[:5]
 UNITS = {
     "dV": "m/s",
     "dalpha": "rad",
@@ -32,27 +47,118 @@ UNITS = {
     "throttle": "%",
     "time": "s",
 }
+#: Signal names given to python-control: unit-suffixed, as the FMU variables are, since a
+#: python-control system carries names but no units.
+SIGNALS = {
+    "dV": "dV_mps",
+    "dalpha": "dalpha_rad",
+    "dq": "dq_radps",
+    "dtheta": "dtheta_rad",
+    "dh": "dh_m",
+    "int_eV": "int_eV_m",
+    "int_eh": "int_eh_m_s",
+    "elevator": "elevator_rad",
+    "throttle": "throttle_pct",
+}
+#: The python-control release the conversion needs (the ``control`` extra).
+CONTROL_MIN_VERSION = (0, 10)
+
+
+def measurement_matrices() -> tuple[np.ndarray, np.ndarray]:
+    """``C = [I_5 0]`` (5x7) and ``D = 0`` (5x2) of the measured output; fresh arrays."""
+    return np.eye(len(OUTPUT), len(STATE)), np.zeros((len(OUTPUT), len(INPUT)))
 
 
 @dataclass(frozen=True)
 class LinearModel:
-    """xdot = A x + B u about ``trim_point``."""
+    """``xdot = A x + B u``, ``y = C x + D u`` about ``trim_point``, in deviations from trim.
+
+    ============  ========  ======================================================
+    state         unit      meaning
+    ============  ========  ======================================================
+    ``dV``        m/s       true airspeed
+    ``dalpha``    rad       angle of attack
+    ``dq``        rad/s     pitch rate
+    ``dtheta``    rad       pitch angle
+    ``dh``        m         altitude
+    ``int_eV``    m         integral of the speed error ``V - V_ref``
+    ``int_eh``    m s       integral of the altitude error ``h - h_ref``
+    ============  ========  ======================================================
+
+    Inputs ``elevator`` (rad) and ``throttle`` (%); outputs the measured states ``dV`` ...
+    ``dh``, in the state's units (:data:`UNITS`).
+
+    Attributes
+    ----------
+    A, B
+        State and input matrices, (7, 7) and (7, 2), of eqs. (18)-(19).
+    trim_point
+        The operating point the deviations are taken from.
+    C, D
+        Output matrices of the measurements, (5, 7) ``[I_5 0]`` and (5, 2) zeros.
+    state, input, output
+        Names of the states, inputs and outputs, in the order of the matrices.
+    """
 
     A: np.ndarray
     B: np.ndarray
     trim_point: TrimPoint
     state: tuple[str, ...] = STATE
     input: tuple[str, ...] = INPUT
+    C: np.ndarray = field(default_factory=lambda: measurement_matrices()[0])
+    D: np.ndarray = field(default_factory=lambda: measurement_matrices()[1])
+    output: tuple[str, ...] = OUTPUT
 
     def to_json(self) -> dict:
         return {
             "A": self.A.tolist(),
             "B": self.B.tolist(),
+            "C": self.C.tolist(),
+            "D": self.D.tolist(),
             "state": list(self.state),
             "input": list(self.input),
+            "output": list(self.output),
             "units": dict(UNITS),
             "trim": self.trim_point.summary(),
         }
+
+    def to_control(self, name: str = "aircraft") -> control.StateSpace:
+        """The model as a python-control state-space system, ``control.ss(A, B, C, D)``.
+
+        Parameters
+        ----------
+        name
+            The system's name in python-control (for ``interconnect``).
+
+        Returns
+        -------
+        control.StateSpace
+            With the states, inputs and outputs named by :data:`SIGNALS` (unit-suffixed, e.g.
+            ``dq_radps``, ``throttle_pct``), in the order of the matrices.
+
+        Raises
+        ------
+        ImportError
+            If python-control >= 0.10 is not installed (the ``control`` extra).
+        """
+        try:
+            import control
+        except ImportError as exc:
+            raise ImportError(
+                "LinearModel.to_control needs python-control >= 0.10, which is not installed: "
+                "pip install morphsim[control]"
+            ) from exc
+        version = tuple(int(p) for p in control.__version__.split(".")[:2] if p.isdigit())
+        if version < CONTROL_MIN_VERSION:
+            raise ImportError(
+                f"LinearModel.to_control needs python-control >= 0.10; control.__version__ = "
+                f"{control.__version__!r} is installed: pip install morphsim[control]"
+            )
+        return control.ss(
+            self.A, self.B, self.C, self.D, name=name,
+            states=[SIGNALS[s] for s in self.state], inputs=[SIGNALS[u] for u in self.input],
+            outputs=[SIGNALS[y] for y in self.output],
+        )  # fmt: skip
 
 
 def nonlinear_jacobians(
@@ -90,7 +196,8 @@ def linearize(
     h_m: float = H0_M,
     perturbation: Perturbation = NOMINAL,
 ) -> LinearModel:
-    """The LPV model (A, B)(lambda, xi) of eq. (18) about the level-flight trim."""
+    """The LPV model (A, B)(lambda, xi) of eq. (18) about the level-flight trim, with the
+    measured output ``C = [I_5 0]``, ``D = 0`` (:class:`LinearModel`)."""
     point = trim(params, sweep_ratio, span_ratio, V_mps, h_m, perturbation)
     A, B = augment(*nonlinear_jacobians(point, params, perturbation))
     return LinearModel(A=A, B=B, trim_point=point)
