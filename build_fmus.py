@@ -149,7 +149,13 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
     for rel in CORE_MODULES:
         src, dst = SRC / rel, pkg / rel
         dst.parent.mkdir(parents=True, exist_ok=True)
-        if rel.endswith(".py"):
+        if rel == "__init__.py":
+            # The bundled copy is not an installed distribution: carry the builder's version.
+            from morphsim import __version__
+
+            dst.write_text(f'"""morphsim {__version__}, bundled in an FMU."""\n\n'
+                           f'__version__ = "{__version__}"\n')  # fmt: skip
+        elif rel.endswith(".py"):
             dst.write_text(_rewrite(src.read_text(), unit.package))
         else:
             shutil.copy2(src, dst)
@@ -368,8 +374,50 @@ def build_all(out: Path, design_dir: Path, force: bool = False,
             native = NativeLink.prepare(Path(shared))  # once for the whole build
             for unit in stale:
                 _build_one(unit, out, design_file, native, FmuBuilder)
+    if design_file is not None:
+        # Which design the folder's controllers carry, so a later check knows what "stale" means.
+        (out / BUILD_RECORD).write_text(json.dumps({"design": str(design_dir.resolve())}))
     return [{"fmu": str(out / f"{u.model}.fmu"), "status": "built" if u in stale else "up to date"}
             for u in units]  # fmt: skip
+
+
+#: Written beside the FMUs by :func:`build_all`: the design folder they were built from.
+BUILD_RECORD = ".build.json"
+
+
+def out_of_date(out: Path, design_dir: Path | None = None) -> tuple[list[str], Path]:
+    """The models in ``out`` that are missing or were built from other inputs, and the design
+    folder they are judged against (``design_dir``, else the one recorded at the last build,
+    else ``results/design``). An FMU without a fingerprint (built elsewhere) is left alone."""
+    if design_dir is None:
+        try:
+            design_dir = Path(json.loads((out / BUILD_RECORD).read_text())["design"])
+        except (OSError, ValueError, KeyError, TypeError):
+            design_dir = ROOT / "results" / "design"
+    artefact = design_dir / "controller_design.npz"
+    stale = []
+    for unit in UNITS:
+        fmu, stamp = out / f"{unit.model}.fmu", out / f".{unit.model}.fingerprint"
+        if not fmu.exists():
+            stale.append(unit.model)
+        elif not stamp.exists() or (unit.design and not artefact.exists()):
+            continue  # built elsewhere, or no design to judge it against
+        elif not _up_to_date(unit, out, artefact):
+            stale.append(unit.model)
+    return stale, design_dir
+
+
+def ensure_fmus(out: Path, design_dir: Path | None = None, say=print) -> list[str]:
+    """Build the FMUs in ``out`` that are missing or out of date (see :func:`out_of_date`),
+    saying so through ``say``; returns the models built."""
+    stale, design_dir = out_of_date(out, design_dir)
+    if not stale:
+        return []
+    say(f"FMUs missing or out of date in {out}: {', '.join(stale)}; building them from "
+        f"{design_dir} (about 10 s each)")  # fmt: skip
+    keys = tuple(u.key for u in UNITS if u.model in stale)
+    records = build_all(out, design_dir, only=keys)
+    return [Path(r["fmu"]).stem for r in records if r["status"] == "built"]
 
 
 def _up_to_date(unit: Unit, out: Path, design_file: Path | None) -> bool:

@@ -23,6 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
+from morphsim import __version__
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
 
 
@@ -340,7 +341,9 @@ def _cmd_design(args) -> int:
 
     config = ControllerConfig(stride=args.stride, workers=args.workers,
                               verify_factor=0 if args.stride > 1 else 4)  # fmt: skip
-    design = design_controllers(_params(args), config=config)
+    from morphsim.progress import Reporter
+
+    design = design_controllers(_params(args), config=config, progress=Reporter("design"))
     comparison = compare_routes(design.model) if args.compare else None
     npz, js = save_controller_design(design, args.out, comparison)
     summary = {**design.summary, "artefact": str(npz), "summary_file": str(js)}
@@ -402,8 +405,10 @@ def make_law(name: str, data):
 
 def _cmd_paper(args) -> int:
     from morphsim.paper import run_paper
+    from morphsim.progress import Reporter
 
-    summary = run_paper(args.out, workers=args.workers)
+    summary = run_paper(args.out, workers=args.workers, progress=Reporter("paper"),
+                        result_format=args.format)  # fmt: skip
     if args.json:
         keys = ("name", "controller", "status", "error", "metrics")
         print(json.dumps({"report": summary["report"], "timings": summary["timings"],
@@ -413,13 +418,42 @@ def _cmd_paper(args) -> int:
         print(f"report: {summary['report']}")
         for key, value in summary["timings"].items():
             print(f"  {key}: {value:.1f} s")
+        for key, value in summary["notes"].items():
+            print(f"  {key}: {value}")
+    return 0
+
+
+def _ensure_fmus(args) -> None:
+    """Build the FMUs in ``args.fmus`` that are missing or out of date, and say so on stderr
+    (FMUs built elsewhere, without our fingerprints, are used as they are)."""
+    from morphsim.paper import load_build_fmus
+
+    def say(message: str) -> None:
+        print(f"morphsim {args.command}: {message}", file=sys.stderr, flush=True)
+
+    built = load_build_fmus().ensure_fmus(Path(args.fmus), say=say)
+    if built:
+        say(f"built {', '.join(built)}")
+
+
+def _cmd_build_fmus(args) -> int:
+    from morphsim.paper import load_build_fmus
+
+    records = load_build_fmus().build_all(Path(args.out), Path(args.design), args.force)
+    if args.json:
+        print(json.dumps({"fmus": records}))
+    else:
+        for r in records:
+            print(f"{r['status']:>10}  {r['fmu']}")
     return 0
 
 
 def _cmd_export_ssp(args) -> int:
     from morphsim.scenario import export_ssp, load_scenario
 
-    pairs = export_ssp(load_scenario(args.scenario), args.fmus, args.out)
+    scenario = load_scenario(args.scenario)
+    _ensure_fmus(args)
+    pairs = export_ssp(scenario, args.fmus, args.out)
     listing = [{"run": run.name, "ssp": str(path)} for run, path in pairs]
     if args.json:
         print(json.dumps({"ssp": listing}))
@@ -435,7 +469,11 @@ def _cmd_run(args) -> int:
 
     scenario = load_scenario(args.scenario)
     out = args.out or f"results/{scenario.name}"
-    runs = run_scenario(scenario, args.fmus, out, workers=args.workers, step=args.step)
+    from morphsim.progress import Reporter
+
+    _ensure_fmus(args)
+    runs = run_scenario(scenario, args.fmus, out, workers=args.workers, step=args.step,
+                        progress=Reporter("run"), result_format=args.format)  # fmt: skip
     keys = ("name", "controller", "status", "error", "metrics")
     if args.json:
         print(json.dumps({"runs": [{k: r.get(k) for k in keys} for r in runs]}))
@@ -456,6 +494,7 @@ def _cmd_check_steps(args) -> int:
 
     scenario = load_scenario(args.scenario)
     out = args.out or f"results/{scenario.name}-steps"
+    _ensure_fmus(args)
     summary = step_convergence(scenario, args.fmus, out, workers=args.workers, step=args.step)
     if args.json:
         print(json.dumps(summary))
@@ -482,6 +521,7 @@ def _cmd_sweep(args) -> int:
 
     spec = load_sweep(args.spec)
     out = Path(args.out or f"results/sweeps/{spec.name}")
+    _ensure_fmus(args)
     summary = run_sweep(spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler)
     ids = {s.id for s in spec.draw()}  # the table may hold runs of an earlier, wider spec
     rows = [r for r in read_table(out / "results.csv") if r["id"] in ids]
@@ -522,7 +562,7 @@ def _cmd_cosim(args) -> int:
         args.ssp, stop_time=args.stop, step=args.step, out=args.out, algorithm=args.algorithm
     )
     summary = {"status": result.status, "algorithm": result.metadata["algorithm"],
-               "error": result.error,
+               "step": result.metadata["step"], "error": result.error,
                "last_good_time": result.last_good_time, "samples": len(result.times),
                "out": args.out, "wall_time_s": result.wall_time_s}  # fmt: skip
     if args.json:
@@ -557,23 +597,35 @@ def _cmd_simulate(args) -> int:
 
 def _scenario_arguments(p) -> None:
     p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
-    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+    p.add_argument(
+        "--fmus",
+        default="results/fmus",
+        help="folder of the FMUs, built there when missing or out of date (results/fmus)",
+    )
 
 
 def _run_options(p, out: str, step_help: str) -> None:
     p.add_argument("--out", default=None, help=f"output folder (default {out})")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1)
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1,
+                   help="runs in parallel, one process each (default 1)")  # fmt: skip
     p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
                    default=None, help=step_help)  # fmt: skip
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+
+def _format_option(p) -> None:
+    p.add_argument("--format", choices=("csv", "npz"), default="csv",
+                   help="per-run tables: csv (default) or compressed npz, about 5x smaller; "
+                        "both hold every FMU output plus dV_mps and dH_m")  # fmt: skip
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = _Parser(prog="morphsim", description=__doc__.split("\n\n")[0])
+    parser.add_argument("--version", action="version", version=f"morphsim {__version__}")
     sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("reproduce", help="the paper's published numbers beside the model's")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.add_argument(
         "--update-doc",
         nargs="?",
@@ -582,7 +634,8 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="rewrite the comparison table in this Markdown file",
     )
-    p.add_argument("--params", default=None)
+    p.add_argument("--params", default=None,
+                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("trim", help="trim steady level flight at a shape")
@@ -598,14 +651,16 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="rerun the parameter fit; compare with the shipped file")
     p.add_argument("--out", default=None, help="write the fitted parameter file here")
     p.add_argument("--params", default=None, help="parameter file to compare with")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("openloop", help="nonlinear vs linearized open-loop responses")
-    p.add_argument("--dt", type=_ranged_float("step dt (s)", 1e-4, 0.05), default=0.01)
+    p.add_argument("--dt", type=_ranged_float("step dt (s)", 1e-4, 0.05), default=0.01,
+                   help="integration step, s (default 0.01)")  # fmt: skip
     p.add_argument("--out", default=None, help="write openloop.png here")
-    p.add_argument("--params", default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--params", default=None,
+                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_openloop)
 
     p = sub.add_parser("design-model", help="LPV grid, TP polytope and LFR (artefact + summary)")
@@ -618,8 +673,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--degrees", type=_pair("fit degrees", 0, 12), default=(4, 4),
                    help="polynomial degrees in lambda and xi of the LFR fit (4,4)")  # fmt: skip
     p.add_argument("--no-cache", action="store_true", help="recompute the LPV samples")
-    p.add_argument("--params", default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--params", default=None,
+                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_design_model)
 
     p = sub.add_parser("design", help="design model plus H-infinity, sliding surfaces, SMC")
@@ -629,45 +685,64 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare", action="store_true", help="also compare the synthesis routes")
     p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=None,
                    help="solver processes (default: the cores, at most 2)")  # fmt: skip
-    p.add_argument("--params", default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--params", default=None,
+                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_design)
 
     p = sub.add_parser("simulate", help="in-process nonlinear closed loop of the paper manoeuvre")
-    p.add_argument("--controller", choices=LAWS, required=True)
+    p.add_argument("--controller", choices=LAWS, required=True, help="control law")
     p.add_argument("--design", default="results/design", help="folder of `morphsim design`")
     p.add_argument("--dt", type=_ranged_float("controller period dt (s)", 1e-4, 0.02),
-                   default=0.002)  # fmt: skip
-    p.add_argument("--t-end", type=_ranged_float("stop time (s)", 0.1, 600.0), default=40.0)
-    p.add_argument("--params", default=None)
-    p.add_argument("--json", action="store_true")
+                   default=0.002, help="controller sample period, s (default 0.002)")  # fmt: skip
+    p.add_argument("--t-end", type=_ranged_float("stop time (s)", 0.1, 600.0), default=40.0,
+                   help="stop time, s (default 40)")  # fmt: skip
+    p.add_argument("--params", default=None,
+                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("paper", help="main job: design, FMUs, case 1, case 2 and the report")
     p.add_argument("--out", default="results", help="output folder (report.md there)")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=2)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=2,
+                   help="runs in parallel, one process each (default 2)")  # fmt: skip
+    _format_option(p)
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_paper)
+
+    p = sub.add_parser("build-fmus", help="build the six FMUs (only those out of date)")
+    p.add_argument("--out", default="results/fmus", help="folder for the FMUs (results/fmus)")
+    p.add_argument("--design", default="results/design",
+                   help="folder of controller_design.npz, designed when missing "
+                        "(results/design)")  # fmt: skip
+    p.add_argument("--force", action="store_true", help="rebuild even if up to date")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.set_defaults(func=_cmd_build_fmus)
 
     p = sub.add_parser("export-ssp", help="write each run of a scenario as an SSP 1.0 archive")
     _scenario_arguments(p)
     p.add_argument("--out", default="results/ssp", help="output folder")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_export_ssp)
 
     p = sub.add_parser("run", help="run a scenario's runs as co-simulations, with metrics")
     _scenario_arguments(p)
     _run_options(p, "results/<scenario>", "override the scenario's step")
+    _format_option(p)
     p.set_defaults(func=_cmd_run)
 
     p = sub.add_parser("sweep", help="Monte Carlo / grid sweep on Dask, resumable (docs/sweeps.md)")
     p.add_argument("spec", help="sweep spec (TOML), e.g. scenarios/sweeps/robustness.toml")
-    p.add_argument("--fmus", default="results/fmus", help="folder of build_fmus.py's FMUs")
+    p.add_argument(
+        "--fmus",
+        default="results/fmus",
+        help="folder of the FMUs, built there when missing or out of date (results/fmus)",
+    )
     p.add_argument("--workers", type=_ranged_int("workers", 1, 256), default=None,
                    help="local worker processes (default one per core)")  # fmt: skip
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--out", default=None, help="output folder (default results/sweeps/<name>)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_sweep)
 
     p = sub.add_parser("check-steps", help="run a scenario at its step and half of it; compare")
@@ -680,7 +755,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--stop", type=_ranged_float("stop time (s)", 1e-9, 1e9), default=None,
                    help="stop time (default: the SSD's DefaultExperiment)")  # fmt: skip
     p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-9, 1e6),
-                   default=1e-3, help="communication step (s, default 1e-3)")  # fmt: skip
+                   default=None,
+                   help="communication step (s; default: the SSD's DefaultExperiment annotation "
+                        "osp:FixedStepAlgorithm baseStepSize, which `morphsim export-ssp` sets "
+                        "to the scenario's step; 1e-3 if the SSD has none)")  # fmt: skip
     p.add_argument(
         "--algorithm",
         choices=("gauss-seidel", "jacobi"),
@@ -688,15 +766,16 @@ def build_parser() -> argparse.ArgumentParser:
         help="coupling: dependency-ordered Gauss-Seidel (default) or Jacobi",
     )
     p.add_argument("--out", default="results/cosim.csv", help="CSV of the outputs (+ .json)")
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_cosim)
 
     p = sub.add_parser("envelope", help="trim and eigenvalue maps over the envelope (PNG, JSON)")
     p.add_argument("--out", default="results/envelope", help="output folder")
     p.add_argument("--n-sweep", type=_grid_size, default=21, help="grid points in lambda (21)")
     p.add_argument("--n-span", type=_grid_size, default=17, help="grid points in xi (17)")
-    p.add_argument("--params", default=None)
-    p.add_argument("--json", action="store_true")
+    p.add_argument("--params", default=None,
+                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_envelope)
     return parser
 
@@ -707,23 +786,33 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         code = args.func(args)
-        if argv is None and sys.modules.get("morphsim.cosim.master") is not None:
-            from morphsim.cosim import master
+        sys.stdout.flush()  # a reader that left early shows here, not in the exit-time flush
+    except BrokenPipeError:  # before OSError, its base class
+        # The reader (``| head``) closed early; that is not an error of ours. What is still
+        # buffered goes to devnull, or the interpreter's exit flush would report the pipe again.
+        try:
+            os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        except (OSError, ValueError):  # stdout is not a file (a test's capture)
+            pass
+        code = 0
+    except (TrimError, ValueError, RuntimeError, OSError) as exc:
+        # One line, even where a library's message (lxml, an FMU's log) spans several.
+        text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
+        print(f"morphsim {args.command}: error: {text or type(exc).__name__}", file=sys.stderr)
+        code = 1
+    if argv is None and sys.modules.get("morphsim.cosim.master") is not None:
+        from morphsim.cosim import master
 
-            if master.FMUS_LOADED:
-                # Done, results written: skip the exit-time destructors of the FMU binaries,
-                # which race numpy's and can abort the process (docs/fmus.md).
-                sys.stdout.flush()
-                sys.stderr.flush()
-                os._exit(code)
-        return code
-    except (TrimError, ValueError, FileNotFoundError, RuntimeError, OSError) as exc:
-        print(f"morphsim {args.command}: error: {exc}", file=sys.stderr)
-        return 1
-    except BrokenPipeError:
-        # The reader (``| head``) closed early; that is not an error of ours.
-        sys.stderr.close()
-        return 0
+        if master.FMUS_LOADED:
+            # Done, results written: skip the exit-time destructors of the FMU binaries,
+            # which race numpy's and can abort the process (docs/fmus.md).
+            for stream in (sys.stdout, sys.stderr):
+                try:
+                    stream.flush()
+                except OSError:
+                    pass
+            os._exit(code)
+    return code
 
 
 if __name__ == "__main__":
