@@ -180,3 +180,40 @@ def test_run_tables_carry_the_deviations_and_read_back_exactly(tmp_path, fmt):
 def test_an_unknown_result_format_names_the_valid_ones(tmp_path):
     with pytest.raises(ValueError, match="'parquet' is not one of csv, npz"):
         write_run(_Result(np.zeros(1), [], np.zeros((1, 0))), tmp_path / "x", "parquet")
+
+
+# FMU builds from the command line -----------------------------------------------------------------
+def test_fmus_missing_or_out_of_date_are_built_and_said(fmu_dir, design_dir, tmp_path, capsys):
+    import shutil
+
+    from morphsim.paper import ROOT, load_build_fmus
+
+    build = load_build_fmus()
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    assert build.out_of_date(fmus) == ([], design_dir[1].resolve())
+    (fmus / "MorphingSchedule.fmu").unlink()
+    # A controller whose fingerprint no longer matches (as after an edit of its sources).
+    (fmus / ".LFRHinf.fingerprint").write_text("0" * 16)
+    scenario = ROOT / "scenarios" / "case1.toml"
+    assert main(["export-ssp", str(scenario), "--fmus", str(fmus),
+                 "--out", str(tmp_path / "ssp")]) == 0  # fmt: skip
+    err = capsys.readouterr().err
+    assert "missing or out of date" in err and "MorphingSchedule, LFRHinf" in err
+    assert "built MorphingSchedule, LFRHinf" in err
+    assert build.out_of_date(fmus)[0] == []
+    # Up to date now: nothing is said, nothing is built.
+    assert main(["export-ssp", str(scenario), "--fmus", str(fmus),
+                 "--out", str(tmp_path / "ssp")]) == 0  # fmt: skip
+    assert "FMUs" not in capsys.readouterr().err
+
+
+def test_build_fmus_command_keeps_what_is_up_to_date(fmu_dir, design_dir, tmp_path, capsys):
+    import shutil
+
+    fmus = tmp_path / "fmus"
+    shutil.copytree(fmu_dir, fmus)
+    assert main(["build-fmus", "--out", str(fmus), "--design", str(design_dir[1]),
+                 "--json"]) == 0  # fmt: skip
+    records = json.loads(capsys.readouterr().out)["fmus"]
+    assert [r["status"] for r in records] == ["up to date"] * 6
