@@ -370,6 +370,21 @@ def mechanism(case2: list[dict]) -> list[str]:
     return lines
 
 
+def _figures(out: Path, case: str) -> list[str]:
+    """The figures the case's run drew (``figures.json``), each with its caption; none when
+    it drew none."""
+    from morphsim.analysis.run_figures import read_figures
+
+    lines = []
+    try:
+        drawn = read_figures(out / case / "figures")
+    except (OSError, ValueError):
+        return []
+    for f in drawn:
+        lines += [f"![{f.title}]({case}/figures/{f.file})", "", f"*{f.caption}*", ""]
+    return lines
+
+
 def _design_summary(out: Path) -> dict | None:
     path = out / "design" / "controller_design.json"
     try:
@@ -444,10 +459,7 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
         "",
         case1_table(case1),
         "",
-        "![states](case1/figures/states.png)",
-        "",
-        "![controls](case1/figures/controls.png)",
-        "",
+        *_figures(out, "case1"),
         *sampling,
         "## Case 2: AISMC against LFR-H-infinity, 17 experiments",
         "",
@@ -464,8 +476,7 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
         *(f"- {r['name']}: {r['error']}" for r in failed),
         "",
         *evidence,
-        "![envelopes](case2/figures/envelopes.png)",
-        "",
+        *_figures(out, "case2"),
         "## Timings",
         "",
         *(f"- {k}: {v:.1f} s" for k, v in timings.items()),

@@ -223,5 +223,7 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     if figures:
         from morphsim.analysis.run_figures import scenario_figures
 
-        scenario_figures(out, out_dir / "figures")
+        morph = scenario.runs()[0].schedule() if out else None
+        window = (morph.start_s, morph.start_s + morph.duration_s) if morph else None
+        scenario_figures(out, out_dir / "figures", scenario=scenario.name, window=window)
     return out
