@@ -34,22 +34,39 @@ the DefaultExperiment. The schema (docs/scenarios.md)::
     [[variations]]
     name = "CL+10"
     aircraft = { delta_CL = 0.10, delta_CD = 0.10, delta_CM = 0.10 }
+
+Every table (and the top level) refuses keys it does not know, and the stop time must not end
+before the morph does: a typo fails with the file, the table and the valid keys named, never a
+run on the defaults. The FMU parameter names are checked against the FMUs' modelDescription.xml
+when the FMUs are known (:func:`check_parameters`, which :func:`export_ssp` calls before it writes
+anything).
 """
 
 from __future__ import annotations
 
+import difflib
 import math
 import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
-from morphsim.cosim.ssp import Component, Connection, write_ssp
+from morphsim.cosim.ssp import Component, Connection, read_fmu_description, write_ssp
 
 CONTROLLER_FMUS = {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFRHinf"}
 SHAPE = ("sweep_ratio", "sweep_rate_per_s", "sweep_accel_per_s2", "span_ratio",
          "span_rate_per_s", "span_accel_per_s2")  # fmt: skip
 MEASUREMENTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
 COMMANDS = ("elevator_deg", "throttle_pct")
+#: component -> its FMU (the controller's is the run's law, CONTROLLER_FMUS)
+COMPONENT_FMUS = {"schedule": "MorphingSchedule", "aircraft": "MorphingAircraft"}
+#: table -> the keys it may hold
+KEYS = {
+    "the top level": {"name", "description", "system", "experiment", "variations"},
+    "[system]": {"controllers", "schedule", "aircraft", "controller"},
+    "[system.schedule]": {"start_time_s", "duration_s", "from", "to", "profile"},
+    "[experiment]": {"stop_time_s", "step_s"},
+    "[[variations]]": {"name", "aircraft", "controller"},
+}
 
 
 class ScenarioError(ValueError):
@@ -126,12 +143,23 @@ def _number(where: str, value) -> float:
     return float(value)
 
 
-def _schedule(table: dict) -> dict[str, float | str]:
-    known = {"start_time_s", "duration_s", "from", "to", "profile"}
-    unknown = set(table) - known
+def _table(where: str, value, kind: str | None = None) -> dict:
+    """``value`` checked to be a table holding only the keys of ``KEYS[kind or where]``."""
+    known = KEYS[kind or where]
+    if not isinstance(value, dict):
+        raise ScenarioError(f"{where} = {value!r} must be a table")
+    unknown = sorted(set(value) - known)
     if unknown:
-        raise ScenarioError(f"[system.schedule] has unknown keys {sorted(unknown)}; "
-                            f"known: {sorted(known)}")  # fmt: skip
+        hints = [f"{m[0]!r}" + (f" for {k!r}" if len(unknown) > 1 else "") for k in unknown
+                 if (m := difflib.get_close_matches(k, known, n=1))]  # fmt: skip
+        hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
+        raise ScenarioError(f"{where} has unknown keys {unknown}{hint}; valid keys: "
+                            f"{sorted(known)}")  # fmt: skip
+    return value
+
+
+def _schedule(table) -> dict[str, float | str]:
+    table = _table("[system.schedule]", table)
     out: dict[str, float | str] = {}
     for key in ("start_time_s", "duration_s"):
         if key in table:
@@ -164,52 +192,124 @@ def read_toml(path: Path, error: type[ValueError], what: str) -> dict:
         raise error(f"{path}: not valid TOML: {exc}") from None
 
 
-def load_scenario(path: str | Path) -> Scenario:
-    """Read and check a scenario file; errors name the key and what it must be."""
-    path = Path(path)
-    data = read_toml(path, ScenarioError, "scenario file")
-    system = data.get("system", {})
-    controllers = tuple(system.get("controllers", ["aismc"]))
-    for c in controllers:
+def _text(where: str, value) -> str:
+    if not isinstance(value, str) or not value.strip():
+        raise ScenarioError(f"{where} = {value!r} must be a non-empty string")
+    return value
+
+
+def _variations(value) -> tuple[dict, ...]:
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(f"variations = {value!r} must be one or more [[variations]] tables")
+    out, names = [], set()
+    for i, var in enumerate(value):
+        var = _table(f"variations[{i}]", var, "[[variations]]")
+        if "name" not in var:
+            raise ScenarioError(f"variations[{i}] has no name")
+        name = _text(f"variations[{i}].name", var["name"])
+        if name in names:
+            raise ScenarioError(f"variations: the name {name!r} appears twice")
+        names.add(name)
+        changes = {comp: _numbers(f"variations[{i}].{comp}", var[comp])
+                   for comp in ("aircraft", "controller") if comp in var}  # fmt: skip
+        out.append({"name": name, **changes})
+    return tuple(out)
+
+
+def _controllers(value) -> tuple[str, ...]:
+    if not isinstance(value, list) or not value:
+        raise ScenarioError(f"system.controllers = {value!r} must be a non-empty list of "
+                            f"{', '.join(CONTROLLER_FMUS)}")  # fmt: skip
+    for c in value:
         if c not in CONTROLLER_FMUS:
             raise ScenarioError(f"system.controllers: {c!r} is not one of "
                                 f"{', '.join(CONTROLLER_FMUS)}")  # fmt: skip
-    experiment = data.get("experiment", {})
+    if len(set(value)) != len(value):
+        raise ScenarioError(f"system.controllers = {value!r} names a controller twice")
+    return tuple(value)
+
+
+def load_scenario(path: str | Path) -> Scenario:
+    """Read and check a scenario file; errors name the file, the key and what it must be."""
+    path = Path(path)
+    data = read_toml(path, ScenarioError, "scenario file")
+    try:
+        return parse_scenario(data, path)
+    except ScenarioError as exc:
+        raise ScenarioError(f"scenario file {path}: {exc}") from None
+
+
+def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
+    """Check a scenario (the TOML as a dict); raises :class:`ScenarioError` naming the key."""
+    _table("the top level", data)
+    system = _table("[system]", data.get("system", {}))
+    experiment = _table("[experiment]", data.get("experiment", {}))
     stop = _number("experiment.stop_time_s", experiment.get("stop_time_s", 40.0))
     step = _number("experiment.step_s", experiment.get("step_s", 0.002))
     if not (0 < step <= stop):
         raise ScenarioError(f"experiment.step_s = {step!r} must be in (0, stop_time_s]")
-    variations = data.get("variations") or [{"name": "nominal"}]
-    names = set()
-    for i, var in enumerate(variations):
-        if "name" not in var:
-            raise ScenarioError(f"variations[{i}] has no name")
-        if var["name"] in names:
-            raise ScenarioError(f"variations: the name {var['name']!r} appears twice")
-        names.add(var["name"])
-        for comp in ("aircraft", "controller"):
-            if comp in var:
-                var[comp] = _numbers(f"variations[{i}].{comp}", var[comp])
-        unknown = set(var) - {"name", "aircraft", "controller"}
-        if unknown:
-            raise ScenarioError(f"variations[{i}] has unknown keys {sorted(unknown)}")
+    default_name = source.stem if source is not None else "scenario"
     scenario = Scenario(
-        name=str(data.get("name", path.stem)),
+        name=_text("name", data.get("name", default_name)),
         description=str(data.get("description", "")),
-        controllers=controllers,
+        controllers=_controllers(system.get("controllers", ["aismc"])),
         stop_time_s=stop,
         step_s=step,
         schedule=_schedule(system.get("schedule", {})),
         aircraft=_numbers("system.aircraft", system.get("aircraft", {})),
         controller=_numbers("system.controller", system.get("controller", {})),
-        variations=tuple(variations),
-        source=path,
+        variations=_variations(data.get("variations", [{"name": "nominal"}])),
+        source=source,
     )  # fmt: skip
     try:  # the core schedule checks the shapes' ranges, the duration and the profile
-        scenario.runs()[0].schedule()
+        morph = scenario.runs()[0].schedule()
     except ValueError as exc:
         raise ScenarioError(f"system.schedule: {exc}") from None
+    end = morph.start_s + morph.duration_s
+    if stop < end:
+        raise ScenarioError(f"experiment.stop_time_s = {stop:g} s ends before the morph does "
+                            f"(system.schedule: start {morph.start_s:g} s + duration "
+                            f"{morph.duration_s:g} s = {end:g} s)")  # fmt: skip
     return scenario
+
+
+def check_parameters(scenario: Scenario, fmu_dir: str | Path) -> None:
+    """Every FMU parameter the scenario sets must be a parameter in its FMU's modelDescription.
+
+    Raises :class:`ScenarioError` (one line: the scenario, the key, the FMU and its parameter
+    names) at the first that is not, so a typo fails once, before any run, not in every run.
+    """
+    fmu_dir = Path(fmu_dir)
+    known: dict[str, set[str]] = {}
+
+    def parameters_of(model: str) -> set[str]:
+        if model not in known:
+            try:
+                md = read_fmu_description(fmu_dir / f"{model}.fmu")
+            except ValueError as exc:
+                raise ScenarioError(str(exc)) from None
+            known[model] = {v.name for v in md.modelVariables if v.causality == "parameter"}
+        return known[model]
+
+    checks = [("system.schedule", COMPONENT_FMUS["schedule"], scenario.schedule),
+              ("system.aircraft", COMPONENT_FMUS["aircraft"], scenario.aircraft)]  # fmt: skip
+    for law in scenario.controllers:
+        checks.append(("system.controller", CONTROLLER_FMUS[law], scenario.controller))
+    for i, var in enumerate(scenario.variations):
+        where = f"variations[{i}] ({var['name']})"
+        checks.append((f"{where}.aircraft", COMPONENT_FMUS["aircraft"], var.get("aircraft", {})))
+        for law in scenario.controllers:
+            checks.append((f"{where}.controller", CONTROLLER_FMUS[law],
+                           var.get("controller", {})))  # fmt: skip
+    for where, model, values in checks:
+        valid = parameters_of(model)
+        for name in values:
+            if name not in valid:
+                raise ScenarioError(
+                    f"scenario {scenario.source or scenario.name}: {where}.{name} is not a "
+                    f"parameter of {model} ({fmu_dir / f'{model}.fmu'}); its parameters: "
+                    f"{', '.join(sorted(valid))}"
+                )
 
 
 def connections() -> list[Connection]:
@@ -223,7 +323,12 @@ def connections() -> list[Connection]:
 
 def export_ssp(scenario: Scenario, fmu_dir: str | Path, out: str | Path,
                step_s: float | None = None) -> list[tuple[Run, Path]]:  # fmt: skip
-    """Write one SSP archive per run into ``out``; returns (run, archive) pairs."""
+    """Write one SSP archive per run into ``out``; returns (run, archive) pairs.
+
+    ``step_s`` (default the scenario's) is the communication step each SSD records, so that a
+    host given no step (``morphsim cosim``) runs the archive as the scenario does. The FMU
+    parameter names are checked first (:func:`check_parameters`).
+    """
     fmu_dir, out = Path(fmu_dir), Path(out)
     needed = ["MorphingSchedule", "MorphingAircraft",
               *(CONTROLLER_FMUS[c] for c in scenario.controllers)]  # fmt: skip
@@ -231,10 +336,12 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out: str | Path,
     if missing:
         raise ScenarioError(f"{fmu_dir} lacks {', '.join(missing)}.fmu; run build_fmus.py "
                             f"--out {fmu_dir}")  # fmt: skip
+    check_parameters(scenario, fmu_dir)
+    step = step_s or scenario.step_s
     pairs = []
     for run in scenario.runs():
         params = {k: dict(v) for k, v in run.parameters.items()}
-        params["controller"].setdefault("sample_period_s", step_s or scenario.step_s)
+        params["controller"].setdefault("sample_period_s", step)
         comps = [
             Component("schedule", fmu_dir / "MorphingSchedule.fmu", params["schedule"]),
             Component("aircraft", fmu_dir / "MorphingAircraft.fmu", params["aircraft"]),
@@ -242,6 +349,6 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out: str | Path,
                       params["controller"]),
         ]  # fmt: skip
         path = write_ssp(out / f"{scenario.name}-{run.name}.ssp", f"{scenario.name}-{run.name}",
-                         comps, connections(), 0.0, scenario.stop_time_s)  # fmt: skip
+                         comps, connections(), 0.0, scenario.stop_time_s, step)  # fmt: skip
         pairs.append((run, path))
     return pairs

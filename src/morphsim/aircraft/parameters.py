@@ -164,12 +164,32 @@ def save_parameters(params: AircraftParameters, path: str | Path) -> None:
 
 
 def load_parameters(path: str | Path | None = None) -> AircraftParameters:
-    """Read a parameter set; by default the calibrated set shipped with the package."""
+    """Read a parameter set; by default the calibrated set shipped with the package.
+
+    Raises ``ValueError`` naming the file when it is missing, not UTF-8 JSON, not a parameter
+    set of format 1, or holds a bad value.
+    """
     if path is None:
+        where = f"the shipped parameter file {PARAMETER_FILE}"
         text = resources.files("morphsim.data").joinpath(PARAMETER_FILE).read_text()
     else:
-        text = Path(path).read_text()
-    data = json.loads(text)
+        where = f"parameter file {path}"
+        try:
+            text = Path(path).read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise ValueError(f"{where} does not exist") from None
+        except UnicodeDecodeError as exc:
+            raise ValueError(f"{where} is not JSON (not UTF-8 text: {exc})") from None
+    try:
+        data = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise ValueError(f"{where} is not JSON: {exc}") from None
+    if not isinstance(data, dict):
+        raise ValueError(f"{where} holds a JSON {type(data).__name__}, not a parameter object")
     if data.get("format_version") != 1:
-        raise ValueError(f"unsupported parameter file format {data.get('format_version')!r}")
-    return AircraftParameters.from_dict(data)
+        raise ValueError(f"{where}: format_version = {data.get('format_version')!r}; "
+                         "the supported format is 1")  # fmt: skip
+    try:
+        return AircraftParameters.from_dict(data)
+    except (TypeError, ValueError) as exc:
+        raise ValueError(f"{where}: {exc}") from None

@@ -2,9 +2,10 @@
 
 Generic: nothing here knows what the FMUs model. The parts are kept apart, as in libcosim:
 
-* :func:`load` (the *system*): reads ``SystemStructure.ssd`` with fmpy's SSP reader, unpacks
-  and instantiates every component, applies its ParameterBindings and resolves every connection
-  to value references once;
+* :func:`load` (the *system*): reads ``SystemStructure.ssd`` with fmpy's SSP reader (and the
+  DefaultExperiment with its communication step, the OSP annotation :mod:`morphsim.cosim.ssp`
+  writes), unpacks and instantiates every component, applies its ParameterBindings and resolves
+  every connection to value references once;
 * the *algorithm*, :class:`GaussSeidel` (default): at each communication point the connections
   are propagated in dependency order (an output is read only after the inputs it depends on, per
   the FMU's ModelStructure, have been set), then every FMU steps from the same time. Outputs
@@ -33,6 +34,7 @@ import subprocess
 import tempfile
 import time
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -42,6 +44,10 @@ import numpy as np
 #: in their exit-time destructors (docs/fmus.md), so a command-line process that is done leaves
 #: with os._exit (see :func:`morphsim.cli.main` and the runner's workers).
 FMUS_LOADED = False
+
+
+#: The communication step (s) of a system whose SSD gives none and whose caller names none.
+DEFAULT_STEP_S = 1e-3
 
 
 class CosimError(RuntimeError):
@@ -77,6 +83,7 @@ class System:
     source: str
     guids: dict[str, str] = field(default_factory=dict)
     tools: dict[str, str] = field(default_factory=dict)
+    step_size: float | None = None  # the SSD's communication step (OSP annotation), if any
 
     def reset(self, parameters: dict[str, dict[str, object]] | None = None) -> None:
         """Back to the state after loading, for another run: fmi2Reset on every FMU, then the
@@ -118,15 +125,57 @@ def _archive(path: Path, workdir: str) -> Path:
     return packed
 
 
-def _default_experiment(archive: Path) -> dict[str, str]:
-    """The SSD's DefaultExperiment attributes (fmpy's reader skips them)."""
+def _read_ssd(path: Path, archive: Path) -> bytes:
+    """The archive's ``SystemStructure.ssd``; :class:`CosimError` naming ``path`` (the file the
+    user gave) when the archive is not a zip file, or holds no SSD (an FMU, say)."""
+    try:
+        with zipfile.ZipFile(archive) as z:
+            names = set(z.namelist())
+            if "SystemStructure.ssd" in names:
+                return z.read("SystemStructure.ssd")
+    except (zipfile.BadZipFile, zlib.error, EOFError) as exc:
+        raise CosimError(f"{path} is not an SSP archive: not a readable zip file ({exc})") from None
+    if "modelDescription.xml" in names:
+        raise CosimError(f"{path} is an FMU, not an SSP archive (it has no SystemStructure.ssd); "
+                         "wrap it in an SSP, e.g. with `morphsim export-ssp`")  # fmt: skip
+    raise CosimError(f"{path} is not an SSP archive: it has no SystemStructure.ssd")
+
+
+def _seconds(where: str, text: str | None, positive: bool = False) -> float:
+    """An SSD time attribute as a finite float (> 0 if ``positive``); else :class:`CosimError`."""
+    try:
+        value = float(text)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        value = math.nan
+    if not math.isfinite(value) or (positive and value <= 0):
+        raise CosimError(f"{where} = {text!r} must be a finite number{' > 0' if positive else ''}")
+    return value
+
+
+def _default_experiment(path: Path, ssd: bytes) -> dict[str, float]:
+    """The SSD's DefaultExperiment (fmpy's reader skips it): ``startTime``, ``stopTime`` and
+    ``step``, the OSP fixed-step annotation's ``baseStepSize``; each only if present."""
     from xml.etree import ElementTree as ET
 
-    with zipfile.ZipFile(archive) as z:
-        root = ET.fromstring(z.read("SystemStructure.ssd"))
-    ns = "{http://ssp-standard.org/SSP1/SystemStructureDescription}"
-    element = root.find(f"{ns}DefaultExperiment")
-    return {} if element is None else dict(element.attrib)
+    from morphsim.cosim.ssp import OSP, OSP_ANNOTATION, SSC, SSD
+
+    try:
+        root = ET.fromstring(ssd)
+    except ET.ParseError as exc:
+        raise CosimError(f"{path}: SystemStructure.ssd is not well-formed XML ({exc})") from None
+    element = root.find(f"{{{SSD}}}DefaultExperiment")
+    if element is None:
+        return {}
+    where = f"{path}: DefaultExperiment"
+    out = {key: _seconds(f"{where} {key}", element.get(key)) for key in ("startTime", "stopTime")
+           if key in element.attrib}  # fmt: skip
+    for annotation in element.iterfind(f"{{{SSD}}}Annotations/{{{SSC}}}Annotation"):
+        if annotation.get("type") == OSP_ANNOTATION:
+            fixed = annotation.find(f"{{{OSP}}}Algorithm/{{{OSP}}}FixedStepAlgorithm")
+            if fixed is not None:
+                out["step"] = _seconds(f"{where} FixedStepAlgorithm baseStepSize",
+                                       fixed.get("baseStepSize"), positive=True)  # fmt: skip
+    return out
 
 
 def _parameter_values(component) -> dict[str, object]:
@@ -154,35 +203,55 @@ def _set_start(slave: Slave, name: str, value) -> None:
 
 
 def load(path: str | Path, start_time: float | None = None) -> System:
-    """Read, unpack and instantiate an SSP 1.0 system (a ``.ssp`` archive or a folder)."""
-    from fmpy import extract, read_model_description
+    """Read, unpack and instantiate an SSP 1.0 system (a ``.ssp`` archive or a folder).
+
+    A file that is not such a system (not a zip, an FMU, a malformed SSD, a component whose FMU
+    is not one) raises :class:`CosimError` naming ``path`` and what is wrong with it.
+    """
+    from fmpy import extract
     from fmpy.fmi2 import FMU2Slave
     from fmpy.ssp.ssd import read_ssd
+
+    from morphsim.cosim.ssp import read_fmu_description
 
     path = Path(path)
     workdir = tempfile.mkdtemp(prefix="morphsim_cosim_")
     slaves: list[Slave] = []
     try:
         archive = _archive(path, workdir)
-        ssd = read_ssd(str(archive), validate=False)
-        system = ssd.system
-        experiment = _default_experiment(archive)
-        t0 = float(experiment.get("startTime", 0.0)) if start_time is None else start_time
+        # Checked here first: fmpy's reader would name its own temporary copy, or raise KeyError.
+        experiment = _default_experiment(path, _read_ssd(path, archive))
+        try:
+            system = read_ssd(str(archive), validate=False).system
+            with zipfile.ZipFile(archive) as z:
+                z.extractall(Path(workdir) / "ssp")
+        except Exception as exc:  # lxml's errors on a bad .ssv, a damaged member, ...
+            raise CosimError(f"{path} is not a readable SSP 1.0 system: "
+                             f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+        t0 = experiment.get("startTime", 0.0) if start_time is None else start_time
         stop = experiment.get("stopTime")
-        with zipfile.ZipFile(archive) as z:
-            z.extractall(Path(workdir) / "ssp")
         index = {}
         for component in system.elements:
             if not hasattr(component, "source") or component.source is None:
-                raise CosimError(f"element {component.name!r} is not an FMU component")
+                raise CosimError(f"{path}: element {component.name!r} is not an FMU component")
             fmu_path = Path(workdir) / "ssp" / component.source
-            md = read_model_description(str(fmu_path))
+            where = f"{path}: component {component.name!r}"
+            if not fmu_path.is_file():
+                raise CosimError(f"{where}: its FMU {component.source} is not in the system")
+            try:
+                md = read_fmu_description(fmu_path, shown=component.source, validate=True)
+            except ValueError as exc:
+                raise CosimError(f"{where}: {exc}") from None
             if md.coSimulation is None:
-                raise CosimError(f"{component.source} has no co-simulation interface")
-            unzip = extract(str(fmu_path), str(Path(workdir) / component.name))
-            fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                            modelIdentifier=md.coSimulation.modelIdentifier,
-                            instanceName=component.name)  # fmt: skip
+                raise CosimError(f"{where}: {component.source} has no co-simulation interface")
+            try:
+                unzip = extract(str(fmu_path), str(Path(workdir) / component.name))
+                fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
+                                modelIdentifier=md.coSimulation.modelIdentifier,
+                                instanceName=component.name)  # fmt: skip
+            except Exception as exc:  # a damaged archive member, a binary that does not load
+                raise CosimError(f"{where}: {component.source} cannot be loaded: "
+                                 f"{type(exc).__name__}: {exc}") from None  # fmt: skip
             messages: list[tuple[int, str]] = []
             callbacks = _callbacks(messages)
             global FMUS_LOADED
@@ -230,6 +299,7 @@ def load(path: str | Path, start_time: float | None = None) -> System:
             None if stop is None else float(stop), workdir, str(path),
             {s.name: s.md.guid for s in slaves},
             {s.name: str(s.md.generationTool) for s in slaves},
+            experiment.get("step"),
         )  # fmt: skip
     except Exception:
         for s in slaves:
@@ -418,7 +488,8 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
         out: str | Path | None = None, algorithm: str = "gauss-seidel") -> RunResult:  # fmt: skip
     """Load an SSP system, :func:`simulate` it once and free it.
 
-    ``step`` is the communication step (s; default 1 ms). ``algorithm`` is ``"gauss-seidel"``
+    ``step`` is the communication step (s; default the SSD's, see :func:`simulate`).
+    ``algorithm`` is ``"gauss-seidel"``
     (:class:`GaussSeidel`) or ``"jacobi"`` (:class:`Jacobi`). Writes ``out`` (CSV) and
     ``out.json`` (metadata) when given.
     """
@@ -439,7 +510,11 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
 def simulate(system: System, stop_time: float | None = None, step: float | None = None,
              algorithm: str = "gauss-seidel") -> RunResult:  # fmt: skip
     """One run of a loaded system from its start time (the FMUs must be freshly loaded or
-    :meth:`System.reset`); see :func:`run`. The FMUs stay loaded."""
+    :meth:`System.reset`); see :func:`run`. The FMUs stay loaded.
+
+    Without ``step``, the communication step is the SSD's (the OSP fixed-step annotation that
+    :func:`morphsim.cosim.ssp.write_ssp` writes), else :data:`DEFAULT_STEP_S`.
+    """
     wall = time.perf_counter()
     if algorithm not in ALGORITHMS:
         raise CosimError(f"algorithm {algorithm!r} is not one of {sorted(ALGORITHMS)}")
@@ -447,7 +522,7 @@ def simulate(system: System, stop_time: float | None = None, step: float | None 
     t_end = stop_time if stop_time is not None else system.stop_time
     if t_end is None or not math.isfinite(t_end) or t_end <= t0:
         raise CosimError(f"stop time {t_end!r} must be a finite time after the start {t0:g}")
-    h = 1e-3 if step is None else float(step)
+    h = float(step) if step is not None else (system.step_size or DEFAULT_STEP_S)
     if not (math.isfinite(h) and h > 0):
         raise CosimError(f"communication step {step!r} s must be a finite number > 0")
     n = math.ceil((t_end - t0) / h - 1e-9)

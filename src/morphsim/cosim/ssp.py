@@ -3,10 +3,22 @@
 Generic: a system is a list of FMU components, their parameter values and the connections
 between their variables; nothing here knows what the FMUs model. :func:`write_ssp` writes a
 folder or a ``.ssp`` zip archive that SSP tools (libcosim, OMSimulator, FMPy's reader) open.
+
+SSP 1.0's DefaultExperiment has only a start and a stop time; the communication step travels in
+the annotation libcosim reads (:data:`OSP_ANNOTATION`)::
+
+    <ssd:DefaultExperiment startTime="0.0" stopTime="40.0">
+      <ssd:Annotations>
+        <ssc:Annotation type="com.opensimulationplatform">
+          <osp:Algorithm><osp:FixedStepAlgorithm baseStepSize="0.002"/></osp:Algorithm>
+        </ssc:Annotation>
+      </ssd:Annotations>
+    </ssd:DefaultExperiment>
 """
 
 from __future__ import annotations
 
+import math
 import os
 import shutil
 import tempfile
@@ -18,9 +30,14 @@ from xml.etree import ElementTree as ET
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"
+#: The Open Simulation Platform's annotations (libcosim's SSP parser reads the step from them).
+OSP = "http://opensimulationplatform.com/SSP/OSPAnnotations"
+OSP_ANNOTATION = "com.opensimulationplatform"
 ET.register_namespace("ssd", SSD)
 ET.register_namespace("ssc", SSC)
 ET.register_namespace("ssv", SSV)
+# libcosim matches the prefixes literally ("osp:Algorithm"), so the prefix is part of the format.
+ET.register_namespace("osp", OSP)
 
 
 @dataclass(frozen=True)
@@ -65,11 +82,31 @@ _TYPES = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": 
           "Enumeration": "Integer"}  # fmt: skip
 
 
-def _connectors(element: ET.Element, fmu: Path) -> None:
-    """Declare the FMU's inputs and outputs as connectors (some tools require them)."""
+def read_fmu_description(fmu: str | Path, shown: str | None = None, validate: bool = False):
+    """The model description of the FMU file ``fmu`` (fmpy's reader).
+
+    Raises ``ValueError`` naming the file (or ``shown``, how the caller knows it) when it is
+    missing, not a zip archive, has no ``modelDescription.xml`` or that cannot be read.
+    """
     from fmpy import read_model_description
 
-    md = read_model_description(str(fmu), validate=False)
+    shown = shown or str(fmu)
+    if not Path(fmu).is_file():
+        raise ValueError(f"FMU {shown} does not exist")
+    try:
+        return read_model_description(str(fmu), validate=validate)
+    except zipfile.BadZipFile as exc:
+        raise ValueError(f"{shown} is not an FMU: not a zip archive ({exc})") from None
+    except KeyError:
+        raise ValueError(f"{shown} is not an FMU: it has no modelDescription.xml") from None
+    except Exception as exc:  # lxml's syntax and schema errors, fmpy's own
+        raise ValueError(f"{shown}: modelDescription.xml cannot be read: "
+                         f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+
+
+def _connectors(element: ET.Element, fmu: Path) -> None:
+    """Declare the FMU's inputs and outputs as connectors (some tools require them)."""
+    md = read_fmu_description(fmu)
     connectors = ET.SubElement(element, f"{{{SSD}}}Connectors")
     for v in md.modelVariables:
         if v.causality in ("input", "output"):
@@ -78,8 +115,12 @@ def _connectors(element: ET.Element, fmu: Path) -> None:
 
 
 def system_structure(name: str, components: list[Component], connections: list[Connection],
-                     start_time: float = 0.0, stop_time: float | None = None) -> bytes:  # fmt: skip
-    """The ``SystemStructure.ssd`` of a flat system; FMUs live in ``resources/``."""
+                     start_time: float = 0.0, stop_time: float | None = None,
+                     step_size: float | None = None) -> bytes:  # fmt: skip
+    """The ``SystemStructure.ssd`` of a flat system; FMUs live in ``resources/``.
+
+    ``step_size`` (s), when given, is written as the DefaultExperiment's fixed-step annotation.
+    """
     names = [c.name for c in components]
     if len(set(names)) != len(names):
         raise ValueError(f"component names must be unique; got {names}")
@@ -107,21 +148,29 @@ def system_structure(name: str, components: list[Component], connections: list[C
     experiment = {"startTime": repr(float(start_time))}
     if stop_time is not None:
         experiment["stopTime"] = repr(float(stop_time))
-    ET.SubElement(root, f"{{{SSD}}}DefaultExperiment", experiment)
+    default = ET.SubElement(root, f"{{{SSD}}}DefaultExperiment", experiment)
+    if step_size is not None:
+        if not (math.isfinite(step_size) and step_size > 0):
+            raise ValueError(f"step size {step_size!r} s must be a finite number > 0")
+        annotations = ET.SubElement(default, f"{{{SSD}}}Annotations")
+        osp = ET.SubElement(annotations, f"{{{SSC}}}Annotation", type=OSP_ANNOTATION)
+        ET.SubElement(ET.SubElement(osp, f"{{{OSP}}}Algorithm"), f"{{{OSP}}}FixedStepAlgorithm",
+                      baseStepSize=repr(float(step_size)))  # fmt: skip
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
 def write_ssp(dest: str | Path, name: str, components: list[Component],
               connections: list[Connection], start_time: float = 0.0,
-              stop_time: float | None = None) -> Path:  # fmt: skip
+              stop_time: float | None = None, step_size: float | None = None) -> Path:  # fmt: skip
     """Write the system to ``dest``: a ``.ssp`` archive if the name ends so, else a folder.
 
-    The result appears atomically (written beside ``dest``, then renamed), so a failure never
-    leaves a half-written system behind.
+    ``step_size`` (s) is the communication step recorded for hosts that run the system without
+    being given one (:func:`system_structure`). The result appears atomically (written beside
+    ``dest``, then renamed), so a failure never leaves a half-written system behind.
     """
     dest = Path(dest)
-    ssd = system_structure(name, components, connections, start_time, stop_time)
+    ssd = system_structure(name, components, connections, start_time, stop_time, step_size)
     dest.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=dest.parent, prefix=f".{dest.name}.") as work:
         folder = Path(work) / "system"
