@@ -103,8 +103,13 @@ def test_runner_isolates_a_failed_run_and_reports_every_metric(fmu_dir, tmp_path
         assert by[name]["status"] == "failed" and "delta_mass" in by[name]["error"]
     saved = json.loads((tmp_path / "out" / "results.json").read_text())
     assert [r["status"] for r in saved["runs"]] == ["ok", "failed", "ok", "failed"]
-    for name in ("states", "controls", "envelopes"):
-        assert (tmp_path / "out" / "figures" / f"{name}.png").stat().st_size > 10_000
+    # One completed run per law: states and controls, no envelope (it needs several runs).
+    figures = tmp_path / "out" / "figures"
+    drawn = [f["file"] for f in json.loads((figures / "figures.json").read_text())["figures"]]
+    assert drawn == ["states.png", "controls.png"]
+    assert sorted(p.name for p in figures.glob("*.png")) == sorted(drawn)
+    for name in drawn:
+        assert (figures / name).stat().st_size > 10_000
 
 
 def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp_path):
@@ -175,5 +180,8 @@ def test_paper_report_puts_the_published_values_beside_ours(tmp_path):
     assert "- aismc-C+50: at t = 22 s: V < 0" in text
     # Paired: only the nominal run completes with both laws; its ratio is the acceptance figure.
     assert "| nominal | 0.02 / 0.2 | 0.1 / 0.1 | 0.1 / 0.1 | 0.1 | 1 |" in text
-    assert "dV 0.02 against 0.2 m/s (ratio 0.1), dH 0.1 against 0.1 m (ratio 1)" in text
-    assert "4 of 4 controllers end inside the settling bands" in text
+    assert ("| Case 2: AISMC's worst dV below H-infinity's | ratio AISMC / H-infinity < 1 "
+            "(the paper's: 0.05) | 0.02 / 0.2 m/s = 0.1 | pass |") in text
+    assert "| 0.1 / 0.1 m = 1 | **fail** |" in text
+    assert "| 4 of 4 (aismc, ismc, smc, hinf) | pass |" in text
+    assert "## Verdicts" in text and "claims hold" in text
