@@ -51,28 +51,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from morphsim.util import FMU_CORE
+
 ROOT = Path(__file__).resolve().parent
 SRC = ROOT / "src" / "morphsim"
 FMUS = ROOT / "fmus"
 
-#: Core modules the FMUs carry (numpy only; the build checks that no scipy/cvxpy is imported).
-CORE_MODULES = (
-    "__init__.py",
-    "checks.py",
-    "aircraft/__init__.py",
-    "aircraft/aerodynamics.py",
-    "aircraft/atmosphere.py",
-    "aircraft/differentiation.py",
-    "aircraft/dynamics.py",
-    "aircraft/parameters.py",
-    "aircraft/stepper.py",
-    "aircraft/trim.py",
-    "control/__init__.py",
-    "control/laws.py",
-    "control/schedule.py",
-    "data/__init__.py",
-    "data/aircraft_parameters.json",
-)
+#: Core modules the FMUs carry: the package's own list (numpy and the standard library only).
+CORE_MODULES = FMU_CORE
 
 
 class Unit:
