@@ -882,6 +882,8 @@ def frozen_design(
             workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
         ) as pool,
     ):
+        if progress is not None:
+            progress("H-infinity nodes", 0, len(jobs))  # the clock of the ETA starts here
         futures = [pool.submit(_solve_points, batch) for batch in batches]
         solved = 0
         for future in as_completed(futures):
