@@ -15,9 +15,10 @@ from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from morphsim.checks import finite_number
+from morphsim.errors import InputError
 
 
-class FmuInputError(ValueError):
+class FmuInputError(InputError):
     """A value set on the FMU is not acceptable; the message names it and the valid range."""
 
 

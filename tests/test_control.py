@@ -1,11 +1,12 @@
 """Morphing schedule, the four sampled control laws and the closed loops.
 
-The synthesis (vertex gains, S) is not ready, so the fixture builds stand-ins: per-vertex
-continuous LQR gains on the TP vertices of a coarse design model, and an SMC surface
-``S = B^T P`` from the LQR Riccati solution at (0, 0.8), normalized so that S B = I there. The real
-S and K come from :mod:`morphsim.design.synthesis`.
+The laws are tested here on their own, independent of the synthesis, so the fixture builds
+simple gains: per-vertex continuous LQR gains on the TP vertices of a coarse design model, and an
+SMC surface ``S = B^T P`` from the LQR Riccati solution at (0, 0.8), normalized so that S B = I
+there. The designed K and S (:mod:`morphsim.design`) are flown in tests/test_controller_design.py
+and tests/test_fmus.py.
 
-What the stand-ins give (asserted below): the scheduled closed loop A(p) + B(p) K(p) is Hurwitz
+What these gains give (asserted below): the scheduled closed loop A(p) + B(p) K(p) is Hurwitz
 for lambda <= 0.5 and lambda >= 0.875 but not in between, where a real eigenvalue crosses zero
 (max real part about +0.1 1/s); ISMC's E(p) = F C (A + B K)^-1 is then very large there. The
 constant S stabilizes the SMC's sliding motion only on the (0, 0.8) side of the band where eq.

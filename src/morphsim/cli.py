@@ -1,14 +1,15 @@
 """The ``morphsim`` command line.
 
-Subcommands:
+``morphsim paper`` is the main job (design, FMUs, the paper's case 1 and case 2, the report).
+The other subcommands expose its steps and tools: ``trim`` and ``linearize`` at one shape,
+``reproduce`` and ``calibrate`` for the published numbers, ``envelope`` and ``openloop`` maps,
+``design-model`` and ``design`` for the pipeline, ``simulate`` in process, ``build-fmus``,
+``export-ssp``, ``run``, ``check-steps`` and ``sweep`` for scenarios through the FMUs, and
+``cosim`` for any SSP system. ``morphsim COMMAND --help`` documents each option.
 
-* ``reproduce``: the main job; for now the paper's trims (Table 3) and nominal linearization
-  ((A.1)-(A.2)) beside the model's.
-* ``trim``, ``linearize``: one operating point, as text or JSON.
-* ``calibrate``: rerun the parameter fit and compare it with the shipped parameter file.
-* ``envelope``: trim and open-loop eigenvalue maps over the envelope, as PNG and JSON.
-
-Bad arguments exit with status 2 and one line on stderr that names the value and the valid range.
+Bad arguments exit with status 2 and bad files or failed computations with status 1, each with
+one line on stderr that names the value or the file and what is wrong. Progress goes to stderr
+(:mod:`morphsim.progress`), results and ``--json`` to stdout.
 """
 
 from __future__ import annotations
@@ -781,7 +782,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    from morphsim.aircraft.trim import TrimError
+    from morphsim.errors import MorphsimError
 
     args = build_parser().parse_args(argv)
     try:
@@ -795,7 +796,9 @@ def main(argv: Sequence[str] | None = None) -> int:
         except (OSError, ValueError):  # stdout is not a file (a test's capture)
             pass
         code = 0
-    except (TrimError, ValueError, RuntimeError, OSError) as exc:
+    # MorphsimError is ours; ValueError, RuntimeError and OSError also come from numpy, the
+    # solver, fmpy and the file system with messages that name what failed.
+    except (MorphsimError, ValueError, RuntimeError, OSError) as exc:
         # One line, even where a library's message (lxml, an FMU's log) spans several.
         text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
         print(f"morphsim {args.command}: error: {text or type(exc).__name__}", file=sys.stderr)

@@ -24,13 +24,14 @@ from morphsim.aircraft.dynamics import (
     state_derivative,
 )
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
+from morphsim.errors import ComputationError
 
 #: The paper's operating point (Section III): h0 = 9144 m, V0 = 170.15 m/s.
 V0_MPS = 170.15
 H0_M = 9144.0
 
 
-class TrimError(RuntimeError):
+class TrimError(ComputationError):
     """No trim exists, or the solver failed to find it."""
 
 

@@ -30,12 +30,13 @@ from morphsim.aircraft.stepper import rk4_step
 from morphsim.aircraft.trim import trim
 from morphsim.control.laws import ControlLaw, ControllerData
 from morphsim.control.schedule import MorphingSchedule
+from morphsim.errors import ComputationError
 
 Plant = Literal["nonlinear", "lpv"]
 DEG = math.pi / 180.0
 
 
-class ClosedLoopError(ValueError):
+class ClosedLoopError(ComputationError):
     """The closed loop failed (non-finite values, a state out of the model's domain, ...)."""
 
 

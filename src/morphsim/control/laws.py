@@ -32,7 +32,6 @@ a model error.
 
 from __future__ import annotations
 
-import bisect
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -43,6 +42,8 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters, check_shape, load_parameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
 from morphsim.checks import finite_number
+from morphsim.errors import ComputationError
+from morphsim.util import bilinear, grid_position
 
 DEG = math.pi / 180.0
 N_STATES, N_INPUTS = 7, 2
@@ -56,15 +57,8 @@ _ARTEFACT_TRIM_KEYS = (
 )
 
 
-class IllConditionedError(np.linalg.LinAlgError):
+class IllConditionedError(ComputationError, np.linalg.LinAlgError):
     """E B (ISMC, AISMC) or S B (SMC) is singular or too badly conditioned to invert."""
-
-
-def _grid_position(grid: tuple[float, ...], value: float) -> tuple[int, float]:
-    """Cell index and fraction of ``value`` on an increasing grid, clamped like ``np.interp``."""
-    i = min(max(bisect.bisect_right(grid, value) - 1, 0), len(grid) - 2)
-    t = (value - grid[i]) / (grid[i + 1] - grid[i])
-    return i, min(max(t, 0.0), 1.0)
 
 
 def _array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
@@ -257,7 +251,7 @@ class ControllerData:
 
     def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
-        (i, s), (j, t) = (_grid_position(g, float(v)) for g, v in
+        (i, s), (j, t) = (grid_position(g, float(v)) for g, v in
                           zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
         wl, wx = self.weights_lambda, self.weights_xi
         w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
@@ -273,13 +267,9 @@ class ControllerData:
         A, B = m[:49].reshape(7, 7), m[49:63].reshape(7, 2)
         if self.gain_table is None:
             return A, B, m[63:].reshape(2, 7)
-        (i, s), (j, t) = (_grid_position(g, float(v)) for g, v in
+        (i, s), (j, t) = (grid_position(g, float(v)) for g, v in
                           zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
-        G = self.gain_table
-        K = (1.0 - s) * ((1.0 - t) * G[i, j] + t * G[i, j + 1]) + s * (
-            (1.0 - t) * G[i + 1, j] + t * G[i + 1, j + 1]
-        )
-        return A, B, K
+        return A, B, bilinear(self.gain_table, i, s, j, t)
 
     @classmethod
     def from_controller_artefact(cls, path) -> ControllerData:
@@ -302,12 +292,9 @@ class ControllerData:
 
     def trim(self, sweep_ratio: float, span_ratio: float) -> tuple[float, float, float]:
         """Scheduled trim ``(alpha_rad, elevator_rad, throttle_pct)``, bilinear in the tables."""
-        (i, s), (j, t) = (_grid_position(g, float(v)) for g, v in
+        (i, s), (j, t) = (grid_position(g, float(v)) for g, v in
                           zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
-        T = self._trim_stack
-        v = (1.0 - s) * ((1.0 - t) * T[i, j] + t * T[i, j + 1]) + s * (
-            (1.0 - t) * T[i + 1, j] + t * T[i + 1, j + 1]
-        )
+        v = bilinear(self._trim_stack, i, s, j, t)
         return float(v[0]), float(v[1]), float(v[2])
 
 
