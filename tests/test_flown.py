@@ -9,15 +9,16 @@ from morphsim.aircraft.dynamics import PAPER_CASE2, Perturbation
 from morphsim.control.laws import ControllerData
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.design import flown
-from morphsim.design import synthesis as sy
+from morphsim.design.frozen import frozen_design
+from morphsim.util import interpolate_table
 
 
 def test_interpolation_is_the_laws_scheduling(design_dir):
     data = ControllerData.from_controller_artefact(design_dir[1])
     rng = np.random.default_rng(3)
     points = np.column_stack([rng.uniform(0, 1, 50), rng.uniform(0, 0.8, 50)])
-    K = flown.interpolate_table(data.sweep_grid, data.span_grid, data.gain_table,
-                                points[:, 0], points[:, 1])  # fmt: skip
+    K = interpolate_table(data.sweep_grid, data.span_grid, data.gain_table,
+                          points[:, 0], points[:, 1])  # fmt: skip
     for k, (lam, xi) in enumerate(points):
         np.testing.assert_allclose(K[k], data.scheduled(lam, xi)[2], rtol=1e-12, atol=1e-12)
 
@@ -46,8 +47,8 @@ def test_check_finds_an_unstable_schedule_and_tells_forced_from_avoidable(params
     shapes = flown.path_shapes(MorphingSchedule(), 0.01)
     plants = [Perturbation(), PAPER_CASE2["C-50"]]
     A, B = flown.path_plants(params, MorphingSchedule(), shapes, plants, knots=201)
-    K = flown.interpolate_table(data.sweep_grid, data.span_grid, data.gain_table,
-                                shapes[:, 0], shapes[:, 1])  # fmt: skip
+    K = interpolate_table(data.sweep_grid, data.span_grid, data.gain_table,
+                          shapes[:, 0], shapes[:, 1])  # fmt: skip
     nominal_phi = flown.phi(A[0], B[0])
     # The nominal phi changes sign once along the morph, at the singular trim curve.
     assert np.count_nonzero(np.diff(np.sign(nominal_phi))) == 1
@@ -80,7 +81,7 @@ def test_node_gains_do_not_depend_on_the_number_of_workers(design_dir):
     """The same gains with 1 and 2 solver processes (each node is solved alone, one thread)."""
     design = design_dir[0]
     s = design.model.samples
-    one = sy.frozen_design(s.sweep_ratio, s.span_ratio, s.A, s.B, design.settings, workers=1)
+    one = frozen_design(s.sweep_ratio, s.span_ratio, s.A, s.B, design.settings, workers=1)
     np.testing.assert_allclose(one.K, design.frozen.K, rtol=1e-6, atol=0.0)
     np.testing.assert_array_equal(one.decay, design.frozen.decay)
 

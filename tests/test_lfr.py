@@ -1,4 +1,5 @@
-"""LFR construction, reduction, normalization and well-posedness (morphsim.design.lfr)."""
+"""Polynomial fit, LFR construction, reduction, normalization and well-posedness
+(morphsim.design.polyfit, .lfr, .wellposed)."""
 
 from __future__ import annotations
 
@@ -7,17 +8,20 @@ import pytest
 
 from morphsim.design.lfr import (
     LFR,
-    PolynomialFit,
-    fit_errors,
-    fit_polynomial,
     lfr_from_polynomial,
     lfr_product,
     lfr_sum,
-    monomial_exponents,
     normalize_lfr,
     reduce_lfr,
-    well_posedness,
 )
+from morphsim.design.polyfit import (
+    PolynomialFit,
+    fit_errors,
+    fit_polynomial,
+    fit_polynomial_per_entry,
+    monomial_exponents,
+)
+from morphsim.design.wellposed import well_posedness
 
 LOW, HIGH = np.array([0.0, 0.5]), np.array([1.0, 1.5])
 BOX = np.c_[LOW, HIGH]
@@ -364,8 +368,6 @@ def test_lfr_validates_shapes():
 
 
 def test_per_entry_degrees_shrink_the_lfr_without_losing_accuracy():
-    from morphsim.design.lfr import fit_polynomial_per_entry
-
     rng = np.random.default_rng(3)
     pts = np.column_stack([rng.uniform(0, 1, 300), rng.uniform(0, 0.8, 300)])
     lam, xi = pts[:, 0], pts[:, 1]

@@ -5,9 +5,11 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
+from morphsim.design import frozen as fr
 from morphsim.design import lpv
 from morphsim.design import synthesis as sy
 from morphsim.design.verify import hinf_norm, verify_closed_loops
+from morphsim.errors import ComputationError, InputError
 
 
 def _toy_vertices():
@@ -42,14 +44,18 @@ def test_pdc_common_on_a_feasible_polytope():
 
 
 def test_bad_shapes_and_impossible_targets():
+    # Bad settings and shapes are input errors; a target the LMIs cannot meet is a failed
+    # computation (morphsim.errors).
+    assert issubclass(sy.SynthesisInputError, InputError)
+    assert issubclass(sy.SynthesisError, ComputationError)
     A, B = _toy_vertices()
-    with pytest.raises(sy.SynthesisError, match="do not match"):
+    with pytest.raises(sy.SynthesisInputError, match="do not match"):
         sy.pdc_common(A, B[:, :, :1])
     with pytest.raises(sy.SynthesisError, match="gamma"):
         sy.pdc_common(A, B, sy.SynthesisSettings(gamma_max=1e-6))
-    with pytest.raises(sy.SynthesisError, match="B2 must be 7 x nw"):
+    with pytest.raises(sy.SynthesisInputError, match="B2 must be 7 x nw"):
         sy.SynthesisSettings(B2=np.zeros((5, 3)))
-    with pytest.raises(sy.SynthesisError, match="decay"):
+    with pytest.raises(sy.SynthesisInputError, match="decay"):
         sy.SynthesisSettings(decay=-1.0)
 
 
@@ -68,7 +74,7 @@ def test_no_common_lyapunov_matrix_across_the_singular_curve(params):
 def test_frozen_design_on_aircraft_points(params):
     s = lpv.sample_lpv(params, 3, 2)
     settings = sy.SynthesisSettings()
-    design = sy.frozen_design(s.sweep_ratio, s.span_ratio, s.A, s.B, settings, workers=1)
+    design = fr.frozen_design(s.sweep_ratio, s.span_ratio, s.A, s.B, settings, workers=1)
     check = verify_closed_loops(
         s.A,
         s.B,
@@ -101,17 +107,17 @@ def test_the_damping_sector_lifts_the_lightly_damped_pitch_pair(params):
     A, B = S[:, :7], S[:, 7:]
     zeta = {}
     for damping in (0.0, 0.35):
-        sy._init_worker(replace(sy.SynthesisSettings(), damping=damping))
-        node = sy._solve_node(A, B)
+        fr._init_worker(replace(sy.SynthesisSettings(), damping=damping))
+        node = fr._solve_node(A, B)
         poles = np.linalg.eigvals(A + B @ node.K)
         zeta[damping] = float((-poles.real / np.abs(poles)).min())
     assert zeta[0.0] < 0.1 and zeta[0.35] >= 0.35 * (1 - 1e-6)
 
 
 def test_node_falls_back_to_a_slower_decay_only_next_to_the_singular_curve(params):
-    sy._init_worker(sy.SynthesisSettings())
-    far = sy._solve_node(*np.split(lpv.sample_point(params, 0.2, 0.4)[0], [7], axis=1))
-    near = sy._solve_node(*np.split(lpv.sample_point(params, 0.65, 0.275)[0], [7], axis=1))
+    fr._init_worker(sy.SynthesisSettings())
+    far = fr._solve_node(*np.split(lpv.sample_point(params, 0.2, 0.4)[0], [7], axis=1))
+    near = fr._solve_node(*np.split(lpv.sample_point(params, 0.65, 0.275)[0], [7], axis=1))
     assert far.decay == 0.5 and near.decay < 0.5
 
 
@@ -121,10 +127,10 @@ def test_refine_gain_lowers_the_true_norm_inside_the_pole_region(params):
     S, _ = lpv.sample_point(params, 0.625, 0.375)
     A, B = S[:, :7], S[:, 7:]
     settings = sy.SynthesisSettings(refine_evaluations=1500)
-    sy._init_worker(settings)
-    node = sy._WORKER[0].solve(A, B)
+    fr._init_worker(settings)
+    node = fr._WORKER[0].solve(A, B)
     start = hinf_norm(A + B @ node.K, settings.B2, settings.C)[0]
-    K, norm = sy.refine_gain(A, B, node.K, settings, node.decay)
+    K, norm = fr.refine_gain(A, B, node.K, settings, node.decay)
     assert norm < start
     assert norm == pytest.approx(hinf_norm(A + B @ K, settings.B2, settings.C)[0], rel=1e-6)
     poles = np.linalg.eigvals(A + B @ K)
@@ -133,12 +139,23 @@ def test_refine_gain_lowers_the_true_norm_inside_the_pole_region(params):
     assert np.all(np.isfinite(K))
 
 
-def test_bilinear_interpolation_is_exact_at_nodes_and_linear_between():
+def test_gain_interpolation_is_exact_at_nodes_linear_between_and_the_laws_arithmetic():
+    from morphsim.util import bilinear, grid_position
+
     x, y = np.array([0.0, 1.0, 2.0]), np.array([0.0, 0.5])
     table = np.add.outer(2 * x, 3 * y)[..., None]
-    assert sy.bilinear(x, y, table, 1.0, 0.5)[0] == pytest.approx(3.5)
-    assert sy.bilinear(x, y, table, 1.5, 0.25)[0] == pytest.approx(3.75)
-    assert sy.bilinear(x, y, table, 9.0, -1.0)[0] == pytest.approx(4.0)  # clamped
+    nodes = np.zeros(table.shape[:2])
+    design = fr.FrozenDesign(
+        sweep_grid=x, span_grid=y, K=table, gamma_min=nodes, gamma=nodes, kappa=nodes,
+        gain_minimized=nodes.astype(bool), lmi_margin=0.0, solve_seconds=0.0,
+        verified_norm=nodes, refined=nodes.astype(bool), decay=nodes,
+    )  # fmt: skip
+    assert design.gain_at(1.0, 0.5)[0] == 3.5
+    assert design.gain_at(1.5, 0.25)[0] == pytest.approx(3.75)
+    assert design.gain_at(9.0, -1.0)[0] == 4.0  # clamped
+    i, s = grid_position(x, 0.3)
+    j, t = grid_position(y, 0.1)
+    assert design.gain_at(0.3, 0.1)[0] == bilinear(table, i, s, j, t)[0]  # what the laws fly
 
 
 def test_pdlf_on_a_feasible_polytope():

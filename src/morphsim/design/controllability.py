@@ -12,6 +12,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = ["Controllability", "controllability"]
+
 
 @dataclass(frozen=True)
 class Controllability:

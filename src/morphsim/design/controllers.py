@@ -2,7 +2,7 @@
 
 :func:`design_controllers` runs on the design model (:mod:`morphsim.design.model`) and produces
 the controller artefact the four control laws and their FMUs read. The deployed gains come from
-the frozen-point route (:func:`morphsim.design.synthesis.frozen_design`) on the nodes of the LPV
+the frozen-point route (:func:`morphsim.design.frozen.frozen_design`) on the nodes of the LPV
 grid, because the two single-Lyapunov routes cannot cover this plant (the route comparison
 below); :func:`compare_routes` runs all routes on the full envelope and on the sub-envelope
 lambda <= 0.4, where the single-Lyapunov routes are feasible.
@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -23,9 +22,27 @@ from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.design import lfr as lfr_mod
 from morphsim.design import synthesis as sy
 from morphsim.design import tp
+from morphsim.design.frozen import SOLVER_THREAD_ENV, FrozenDesign, frozen_design
 from morphsim.design.model import DesignConfig, DesignModel, build_design_model, save_design_model
 from morphsim.design.sliding import integral_surface, sliding_dynamics_check, smc_surface
 from morphsim.design.verify import verify_closed_loops
+from morphsim.util import atomic_write, bilinear_weights
+
+__all__ = [
+    "ARTEFACT",
+    "COMPARISON_DECAYS",
+    "FORMAT_VERSION",
+    "SAMPLE_PERIOD_S",
+    "SUMMARY",
+    "ControllerConfig",
+    "ControllerDesign",
+    "acceptance_failures",
+    "compare_routes",
+    "design_controllers",
+    "package_versions",
+    "save_controller_design",
+    "verify_flown",
+]
 
 ARTEFACT = "controller_design.npz"
 SUMMARY = "controller_design.json"
@@ -53,7 +70,7 @@ class ControllerConfig:
 @dataclass(frozen=True)
 class ControllerDesign:
     model: DesignModel
-    frozen: sy.FrozenDesign
+    frozen: FrozenDesign
     gain_table: np.ndarray  # (n1, n2, 2, 7) on the LPV grid
     E_table: np.ndarray  # (n1, n2, 2, 7) integral surfaces on the LPV grid
     smc: object
@@ -82,7 +99,7 @@ def design_controllers(
     samples = model.samples
     lam, xi = samples.sweep_ratio, samples.span_ratio
     k = config.stride
-    frozen = sy.frozen_design(
+    frozen = frozen_design(
         lam[::k],
         xi[::k],
         samples.A[::k, ::k],
@@ -173,15 +190,13 @@ def package_versions() -> dict[str, str]:
             out[name] = version(name)
         except PackageNotFoundError:
             out[name] = "not installed"
-    out["solver_threads"] = dict(sy.SOLVER_THREAD_ENV)
+    out["solver_threads"] = dict(SOLVER_THREAD_ENV)
     return out
 
 
-def _band(frozen: sy.FrozenDesign, lam_fine, xi_fine, settings) -> np.ndarray:
+def _band(frozen: FrozenDesign, lam_fine, xi_fine, settings) -> np.ndarray:
     """Dense points in a design cell with a node whose decay the plant forced below the
     setting (the band along the singular curve where the cap bounds what a gain can do)."""
-    from morphsim.design.flown import bilinear_weights
-
     forced = frozen.decay < settings.decay
     i, _ = bilinear_weights(frozen.sweep_grid, lam_fine)
     j, _ = bilinear_weights(frozen.span_grid, xi_fine)
@@ -386,15 +401,8 @@ def save_controller_design(
         "settings": _jsonable(asdict(settings)),
         "route_comparison": comparison or [],
     }
-    npz, js = out / ARTEFACT, out / SUMMARY
-    for path, writer in (
-        (npz, lambda f: np.savez_compressed(f, **arrays)),
-        (js, lambda f: f.write(json.dumps(summary, indent=2).encode())),
-    ):
-        tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-        with open(tmp, "wb") as f:
-            writer(f)
-        tmp.replace(path)
+    npz = atomic_write(out / ARTEFACT, lambda f: np.savez_compressed(f, **arrays))
+    js = atomic_write(out / SUMMARY, json.dumps(summary, indent=2))
     return npz, js
 
 

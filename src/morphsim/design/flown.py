@@ -1,8 +1,9 @@
 """Verification of the loop the laws fly: interpolated gains between the nodes, along the paths.
 
-A frozen-point design is checked at its nodes by :mod:`morphsim.design.synthesis`. The laws fly
+A frozen-point design is checked at its nodes by :mod:`morphsim.design.frozen`. The laws fly
 something else: the gain K(p) interpolated bilinearly between the nodes (``gain_table`` of the
-controller artefact) on the real plant at p, which between the nodes is neither of the node
+controller artefact, with :func:`morphsim.util.interpolate_table`, the laws' arithmetic) on the
+real plant at p, which between the nodes is neither of the node
 plants, and under the perturbations of the paper's case 2 is not the nominal plant at all. This
 module checks that loop, ``A(p) + B(p) K(p)``, frozen at
 
@@ -41,31 +42,19 @@ import numpy as np
 
 from morphsim.aircraft.dynamics import NOMINAL, Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.util import atomic_write, bilinear_weights, interpolate_table
 
-
-# Interpolation ------------------------------------------------------------------------------------
-def bilinear_weights(grid: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Cell index ``i`` (clamped to ``[0, n - 2]``) and local coordinate ``t`` of each value."""
-    grid = np.asarray(grid, float)
-    v = np.clip(np.asarray(values, float), grid[0], grid[-1])
-    i = np.clip(np.searchsorted(grid, v, side="right") - 1, 0, grid.size - 2)
-    t = (v - grid[i]) / (grid[i + 1] - grid[i])
-    return i, t
-
-
-def interpolate_table(sweep_grid, span_grid, table, sweep_ratio, span_ratio) -> np.ndarray:
-    """Bilinear interpolation of ``table[i, j, ...]`` at arrays of (lambda, xi), clamped.
-
-    The same arithmetic as the laws' scheduling (:meth:`ControllerData.scheduled`).
-    """
-    table = np.asarray(table, float)
-    i, s = bilinear_weights(sweep_grid, sweep_ratio)
-    j, t = bilinear_weights(span_grid, span_ratio)
-    extra = (slice(None),) + (None,) * (table.ndim - 2)
-    s, t = s[extra], t[extra]
-    return (1.0 - s) * ((1.0 - t) * table[i, j] + t * table[i, j + 1]) + s * (
-        (1.0 - t) * table[i + 1, j] + t * table[i + 1, j + 1]
-    )
+__all__ = [
+    "LoopCheck",
+    "check_loops",
+    "default_workers",
+    "dense_points",
+    "flown_loops",
+    "path_plants",
+    "path_shapes",
+    "phi",
+    "plant_samples",
+]
 
 
 # Plants -----------------------------------------------------------------------------------------
@@ -119,11 +108,7 @@ def plant_samples(
     except (OSError, ValueError, KeyError):
         pass  # missing or damaged: computed and written again
     A, B = _plant_samples(params, points, perturbations, workers)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, A=A, B=B)
-    tmp.replace(path)
+    atomic_write(path, lambda f: np.savez(f, A=A, B=B))
     return A, B
 
 

@@ -22,6 +22,17 @@ from morphsim.aircraft import aerodynamics, atmosphere, dynamics, linearize, par
 from morphsim.aircraft.linearize import augment, nonlinear_jacobians
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.aircraft.trim import operating_point
+from morphsim.util import atomic_write
+
+__all__ = [
+    "LPVSamples",
+    "check_grid",
+    "default_cache_dir",
+    "model_key",
+    "sample_lpv",
+    "sample_point",
+    "sample_points",
+]
 
 #: Modules whose source defines the sampled model; editing any of them invalidates the cache.
 _MODEL_MODULES = (aerodynamics, atmosphere, dynamics, linearize, parameters, trim)
@@ -133,8 +144,5 @@ def sample_lpv(
 
 
 def _write_cache(path: Path, samples: LPVSamples) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        np.savez(f, **{k: getattr(samples, k) for k in samples.__dataclass_fields__})
-    tmp.replace(path)
+    fields = {k: getattr(samples, k) for k in samples.__dataclass_fields__}
+    atomic_write(path, lambda f: np.savez(f, **fields))

@@ -10,7 +10,6 @@ and the controller FMUs read back with :func:`load_design_model`, which needs on
 from __future__ import annotations
 
 import json
-import os
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -19,8 +18,25 @@ import numpy as np
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.design import lfr as lfr_mod
-from morphsim.design import lpv, tp
+from morphsim.design import lpv, polyfit, tp
 from morphsim.design.controllability import controllability
+from morphsim.design.wellposed import well_posedness
+from morphsim.util import atomic_write
+
+__all__ = [
+    "ARTEFACT",
+    "BOUNDS",
+    "C_OUTPUT",
+    "PARAMETER_NAMES",
+    "SUMMARY",
+    "DesignArtefact",
+    "DesignConfig",
+    "DesignModel",
+    "build_design_model",
+    "load_design_model",
+    "save_design_model",
+    "validation_points",
+]
 
 #: The paper's output matrix of eq. (21): the two error integrals; D = 0.
 C_OUTPUT = np.zeros((2, 7))
@@ -37,7 +53,7 @@ class DesignConfig:
 
     ``fit_degrees`` are the polynomial degrees in (lambda, xi) of the LFR fit; with
     ``per_entry_degrees`` each entry gets the lowest degrees that fit it as well
-    (:func:`morphsim.design.lfr.fit_polynomial_per_entry`), which keeps the LFR small.
+    (:func:`morphsim.design.polyfit.fit_polynomial_per_entry`), which keeps the LFR small.
     ``constant_tol``: entries of [A B] whose range over the envelope is below this fraction of
     max |[A B]| (the density-gradient entries A15, A25, A35 and A21, about 1e-4 and less) are
     fitted as constants, so they do not cost LFR blocks.
@@ -68,7 +84,7 @@ class DesignModel:
     config: DesignConfig
     samples: lpv.LPVSamples
     tp: tp.TPModel
-    fit: lfr_mod.PolynomialFit
+    fit: polyfit.PolynomialFit
     lfr: lfr_mod.LFR  # reduced, in (lambda, xi), of [A B; C D] (9 x 9)
     lfr_normalized: lfr_mod.LFR  # the same in delta in [-1, 1]^2
     summary: dict = field(repr=False)
@@ -122,15 +138,15 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
     grid_points = np.column_stack([L.ravel(), X.ravel()])
     flat, constant = _constant_entries(system.reshape(-1, 7, 9), config.constant_tol)
     if config.per_entry_degrees:
-        fit, entry_degrees = lfr_mod.fit_polynomial_per_entry(
+        fit, entry_degrees = polyfit.fit_polynomial_per_entry(
             grid_points, _with_output_rows(flat), config.fit_degrees, bounds=BOUNDS,
             parameter_names=PARAMETER_NAMES)  # fmt: skip
     else:
-        fit = lfr_mod.fit_polynomial(grid_points, _with_output_rows(flat), config.fit_degrees,
+        fit = polyfit.fit_polynomial(grid_points, _with_output_rows(flat), config.fit_degrees,
                                      bounds=BOUNDS, parameter_names=PARAMETER_NAMES)  # fmt: skip
         entry_degrees = np.zeros((9, 9, 2), int)
         entry_degrees[~np.all(flat == flat[0], axis=0)] = config.fit_degrees
-    fit_err = lfr_mod.fit_errors(fit, points, _with_output_rows(reference))
+    fit_err = polyfit.fit_errors(fit, points, _with_output_rows(reference))
     fit_max_trimmed = float(fit_err.per_sample[trimmed].max())
     naive = lfr_mod.lfr_from_polynomial(fit, "naive")
     horner = lfr_mod.lfr_from_polynomial(fit, "horner")
@@ -140,7 +156,7 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
     lfr_rel = _relative_errors(reduced.evaluate(points), fit_values)
     delta = (points - BOUNDS.mean(axis=1)) / (0.5 * np.ptp(BOUNDS, axis=1))
     normalized_rel = _relative_errors(normalized.evaluate(delta), fit_values)
-    posed = lfr_mod.well_posedness(reduced, BOUNDS)
+    posed = well_posedness(reduced, BOUNDS)
     timings["lfr_s"] = time.perf_counter() - t
 
     t = time.perf_counter()
@@ -226,16 +242,9 @@ def save_design_model(model: DesignModel, out_dir: str | Path) -> tuple[Path, Pa
         arrays[f"{prefix}_block_sizes"] = np.array(lfr.block_sizes)
     npz, js = out / ARTEFACT, out / SUMMARY
     summary = {**model.summary, "config": asdict(model.config), "format_version": 1}
-    _atomic_write(npz, lambda f: np.savez_compressed(f, **arrays))
-    _atomic_write(js, lambda f: f.write(json.dumps(summary, indent=2).encode() + b"\n"))
+    atomic_write(npz, lambda f: np.savez_compressed(f, **arrays))
+    atomic_write(js, json.dumps(summary, indent=2) + "\n")
     return npz, js
-
-
-def _atomic_write(path: Path, write) -> None:
-    tmp = path.with_name(path.name + f".{os.getpid()}.tmp")
-    with open(tmp, "wb") as f:
-        write(f)
-    tmp.replace(path)
 
 
 @dataclass(frozen=True)
@@ -255,6 +264,8 @@ class DesignArtefact:
 
     def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         """Flat vertex weights at (lambda, xi): piecewise linear in each parameter, SN and NN."""
+        # Per-parameter 1-D interpolation of each weight column (np.interp), not the bilinear
+        # table interpolation of morphsim.util: the flat weights are the outer product.
         a = self.arrays
         w_l = [np.interp(sweep_ratio, a["sweep_grid"], col) for col in a["weights_lambda"].T]
         w_x = [np.interp(span_ratio, a["span_grid"], col) for col in a["weights_xi"].T]

@@ -64,6 +64,22 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import null_space
 
+__all__ = [
+    "DEGREE_INPUT_SCALE",
+    "DEGREE_STATE_SCALE",
+    "INTEGRAL_STATES",
+    "PHYSICAL_STATES",
+    "SMCSurface",
+    "SlidingCheck",
+    "SurfaceChecks",
+    "equivalent_control",
+    "integral_determinant",
+    "integral_surface",
+    "sliding_dynamics_check",
+    "smc_surface",
+    "surface_checks",
+]
+
 #: The aircraft's physical states [dV, dalpha, dq, dtheta, dh]; 5 and 6 are the error integrals.
 PHYSICAL_STATES = (0, 1, 2, 3, 4)
 INTEGRAL_STATES = (5, 6)

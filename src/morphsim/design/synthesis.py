@@ -24,6 +24,9 @@ solving and unscales the gains after, confines the frozen closed-loop poles to
 ``Re(s) <= -decay`` and ``|s| <= disk_radius`` (so a 2 ms controller sample period sees
 ``|s| T <= 0.3``), and builds every LMI symmetric. cvxpy has no strict inequalities: each LMI
 gets a margin, and the solved LMIs' eigenvalues are checked afterwards with numpy.
+
+The deployed route, the two-step LMI at every node of the LPV grid, is in
+:mod:`morphsim.design.frozen`; it uses the settings and LMI building blocks of this module.
 """
 
 from __future__ import annotations
@@ -34,16 +37,38 @@ import os
 import sys
 import time
 import warnings
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 
 import cvxpy as cp
 import numpy as np
 
+from morphsim.errors import ComputationError, InputError
+
+__all__ = [
+    "DEG",
+    "LmiSolution",
+    "Scaling",
+    "SynthesisError",
+    "SynthesisInputError",
+    "SynthesisResult",
+    "SynthesisSettings",
+    "common_lyapunov_feasible",
+    "default_B2",
+    "default_C",
+    "lfr_small_gain",
+    "pdc_common",
+    "pdlf",
+]
+
 DEG = math.pi / 180.0
 
 
-class SynthesisError(RuntimeError):
-    """Infeasible or ill-posed synthesis; the message holds the solver status and a hint."""
+class SynthesisInputError(InputError):
+    """Bad synthesis settings or problem data (shapes); the message names the value."""
+
+
+class SynthesisError(ComputationError):
+    """Infeasible or failed synthesis; the message holds the solver status and a hint."""
 
 
 def default_B2() -> np.ndarray:
@@ -104,7 +129,7 @@ class SynthesisSettings:
 
     def __post_init__(self) -> None:
         if np.shape(self.B2)[0] != 7 or np.shape(self.C) != (2, 7):
-            raise SynthesisError(
+            raise SynthesisInputError(
                 f"B2 must be 7 x nw and C 2 x 7; got {np.shape(self.B2)} and {np.shape(self.C)}"
             )
         for name in (
@@ -117,16 +142,16 @@ class SynthesisSettings:
         ):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
-                raise SynthesisError(f"{name} = {value!r} must be a finite positive number")
+                raise SynthesisInputError(f"{name} = {value!r} must be a finite positive number")
         if not (math.isfinite(self.damping) and 0.0 <= self.damping < 1.0):
-            raise SynthesisError(f"damping = {self.damping!r} must lie in [0, 1)")
+            raise SynthesisInputError(f"damping = {self.damping!r} must lie in [0, 1)")
         fallbacks = tuple(self.decay_fallbacks)
         if (
             not all(math.isfinite(d) and 0 < d for d in fallbacks)
             or list(fallbacks) != sorted(fallbacks, reverse=True)
             or (fallbacks and fallbacks[0] >= self.decay)
         ):
-            raise SynthesisError(
+            raise SynthesisInputError(
                 f"decay_fallbacks = {fallbacks!r} must be positive, decreasing and below "
                 f"decay = {self.decay!r}"
             )
@@ -311,8 +336,25 @@ def _gain_bound(Y, kappa, m: int, n: int):
     return _sym(cp.bmat([[kappa * np.eye(m), Y], [Y.T, kappa * np.eye(n)]])) >> 0
 
 
-def _two_step(build, settings: SynthesisSettings, route: str):
-    """Minimize gamma, then the gain bound at the backed-off gamma; returns the last build."""
+@dataclass(frozen=True)
+class LmiSolution:
+    """The outcome of :func:`_two_step`: the solved build of step 2 and both steps' figures."""
+
+    variables: object  # what ``build`` returned as its variables (solved cvxpy objects)
+    constraints: list  # step 2's constraints, solved
+    gamma_min: float  # step 1: the smallest gamma
+    gamma: float  # step 2 ran at this gamma (backed off from gamma_min)
+    kappa: float  # step 2: the scaled gain bound
+    statuses: dict  # solver status per step
+    seconds: float  # wall time of both steps
+
+
+def _two_step(build, settings: SynthesisSettings, route: str) -> LmiSolution:
+    """Minimize gamma, then the gain bound at the backed-off gamma; returns step 2, solved.
+
+    ``build(gamma)`` returns ``(variables, constraints, kappa)`` for a gamma that is a number
+    or a cvxpy variable; it is called once per step.
+    """
     statuses = {}
     t0 = time.perf_counter()
     gamma = cp.Variable()
@@ -329,22 +371,45 @@ def _two_step(build, settings: SynthesisSettings, route: str):
     variables, constraints, kappa = build(gamma_b)
     p2 = cp.Problem(cp.Minimize(kappa), constraints)
     statuses["min_gain"] = _solve(p2, settings, f"{route}: gain minimization")
-    seconds = time.perf_counter() - t0
-    return variables, constraints, gamma_min, gamma_b, float(kappa.value), statuses, seconds
+    return LmiSolution(
+        variables=variables,
+        constraints=constraints,
+        gamma_min=gamma_min,
+        gamma=gamma_b,
+        kappa=float(kappa.value),
+        statuses=statuses,
+        seconds=time.perf_counter() - t0,
+    )
 
 
-def _result(route: str, solved, scale: Scaling, design_points: int, vertex_K=None, K=None,
-            X_vertices=None, Y_vertices=None) -> SynthesisResult:  # fmt: skip
+def _result(
+    route: str,
+    solved: LmiSolution,
+    scale: Scaling,
+    design_points: int,
+    vertex_K=None,
+    K=None,
+    X_vertices=None,
+    Y_vertices=None,
+) -> SynthesisResult:
     """A route's result from its :func:`_two_step` outcome and its gains (physical units)."""
-    _, constraints, gamma_min, gamma, kappa, statuses, seconds = solved
     gains = vertex_K if vertex_K is not None else K
     return SynthesisResult(
-        route, gamma_min, gamma, kappa,
-        math.nan if gains is None else float(np.abs(gains).max()),
-        vertex_K, K, X_vertices=X_vertices, Y_vertices=Y_vertices,
-        lmi_min_margin=_lmi_margin(constraints), statuses=statuses, solve_seconds=seconds,
-        design_points=design_points, scaling=scale,
-    )  # fmt: skip
+        route=route,
+        gamma_min=solved.gamma_min,
+        gamma=solved.gamma,
+        gain_bound_scaled=solved.kappa,
+        max_gain_abs=math.nan if gains is None else float(np.abs(gains).max()),
+        vertex_K=vertex_K,
+        K=K,
+        X_vertices=X_vertices,
+        Y_vertices=Y_vertices,
+        lmi_min_margin=_lmi_margin(solved.constraints),
+        statuses=solved.statuses,
+        solve_seconds=solved.seconds,
+        design_points=design_points,
+        scaling=scale,
+    )
 
 
 def _lmi_margin(constraints) -> float:
@@ -367,7 +432,7 @@ def pdc_common(vertex_A, vertex_B, settings: SynthesisSettings | None = None) ->
         or vertex_B.shape[1:] != (7, 2)
         or len(vertex_A) != len(vertex_B)
     ):
-        raise SynthesisError(
+        raise SynthesisInputError(
             f"vertex shapes {vertex_A.shape} and {vertex_B.shape} do not match (N,7,7), (N,7,2)"
         )
     scale = Scaling.of(settings)
@@ -395,7 +460,7 @@ def pdc_common(vertex_A, vertex_B, settings: SynthesisSettings | None = None) ->
         return (Q, Y), cons, kappa
 
     solved = _two_step(build, settings, "pdc")
-    Q, Y = solved[0]
+    Q, Y = solved.variables
     Qinv = np.linalg.inv(Q.value)
     K = np.array([scale.gain(y.value @ Qinv) for y in Y])
     return _result("pdc", solved, scale, N, vertex_K=K)
@@ -444,7 +509,7 @@ def lfr_small_gain(
     n, m = 7, 2
     M11, M12, M21, M22 = (np.asarray(a, float) for a in (M11, M12, M21, M22))
     if M11.shape != (9, 9):
-        raise SynthesisError(f"the LFR must be of [A B; C D] (9 x 9); M11 is {M11.shape}")
+        raise SynthesisInputError(f"the LFR must be of [A B; C D] (9 x 9); M11 is {M11.shape}")
     scale = Scaling.of(settings)
     Ti = np.diag(1.0 / np.diag(scale.Tx))
     A0 = Ti @ M11[:n, :n] @ scale.Tx
@@ -494,7 +559,7 @@ def lfr_small_gain(
         return (X, Y), cons, kappa
 
     solved = _two_step(build, settings, "lfr")
-    X, Y = solved[0]
+    X, Y = solved.variables
     K = scale.gain(Y.value @ np.linalg.inv(X.value))
     return _result("lfr", solved, scale, 1, K=K)
 
@@ -554,366 +619,7 @@ def pdlf(
         return (Xv, Yv), cons, kappa
 
     solved = _two_step(build, settings, "pdlf")
-    Xv, Yv = solved[0]
+    Xv, Yv = solved.variables
     return _result("pdlf", solved, scale, len(points),
                    X_vertices=np.array([x.value for x in Xv]),
                    Y_vertices=np.array([y.value for y in Yv]))  # fmt: skip
-
-
-# Frozen-point design: one LMI pair per grid point -----------------------------------------------
-@dataclass(frozen=True)
-class NodeSolution:
-    """The gain of one frozen (A, B) and how it was found (physical units)."""
-
-    gamma_min: float  # step 1: the smallest gamma under the pole region and the gain cap
-    gamma: float  # step 2 ran at this gamma (backed off from gamma_min)
-    kappa: float  # scaled gain bound of the deployed solution
-    K: np.ndarray  # (2, 7)
-    lmi_margin: float  # smallest relative eigenvalue margin of the solved LMIs
-    gain_minimized: bool  # False where step 2 broke down and step 1's solution is kept
-    decay: float  # the decay bound (1/s) the node met: the setting or one of its fallbacks
-    verified_norm: float = math.nan  # H-inf norm w -> z of A + B K, independent of the LMIs
-    refined: bool = False  # K comes from refine_gain, not from the LMI
-
-
-class _FrozenProblem:
-    """The two-step LMI at one frozen (A, B), compiled once with cvxpy parameters (DPP)."""
-
-    def __init__(self, settings: SynthesisSettings, disk: bool = False) -> None:
-        self.settings = settings
-        self.scale = Scaling.of(settings)
-        n, m = 7, 2
-        B2s, Cs = self.scale.performance(settings)
-        nw, nz = B2s.shape[1], 2
-        self.A = cp.Parameter((n, n))
-        self.B = cp.Parameter((n, m))
-        self.decay = cp.Parameter(nonneg=True)
-        self.gamma_fixed = cp.Parameter(nonneg=True)
-        self.Q = cp.Variable((n, n), symmetric=True)
-        self.Y = cp.Variable((m, n))
-        self.gamma = cp.Variable()
-        self.kappa = cp.Variable()
-        M = self.A @ self.Q + self.B @ self.Y
-
-        def constraints(gamma):
-            L = _bounded_real(_he(M), B2s, Cs @ self.Q, gamma, nw, nz)
-            return [
-                self.Q >> np.eye(n),
-                L << -settings.lmi_margin * np.eye(n + nw + nz),
-                *_region(M, self.Q, settings, decay=self.decay, disk=disk),
-                _gain_bound(self.Y, self.kappa, m, n),
-            ]
-
-        self.step1 = cp.Problem(
-            cp.Minimize(self.gamma),
-            [*constraints(self.gamma), self.kappa <= settings.gain_cap],
-        )
-        self.step2 = cp.Problem(
-            cp.Minimize(self.kappa),
-            [*constraints(self.gamma_fixed), self.kappa <= settings.gain_cap],
-        )
-
-    def _min_gamma(self) -> float | None:
-        try:
-            _solve(self.step1, self.settings, "frozen: gamma minimization",
-                   self.settings.gamma_tolerance, fallback=False)  # fmt: skip
-        except SynthesisError:
-            return None
-        return float(self.gamma.value)
-
-    def solve(self, A, B) -> NodeSolution:
-        """Both steps at the fastest decay bound of ``settings.decays`` that is feasible.
-
-        The LMI's gamma is only an upper bound (one Q certifies the bounded-real lemma and the
-        pole region together; next to the singular curve it is 10-100 times the true norm), so
-        a slower decay is taken only where the faster one is infeasible, not to lower gamma;
-        the caller verifies the true norm. Raises SynthesisError when no decay is feasible.
-        """
-        settings = self.settings
-        self.A.value, self.B.value = self.scale.plant(A, B)
-        chosen = None
-        for decay in settings.decays:
-            self.decay.value = decay
-            gamma = self._min_gamma()
-            if gamma is not None:
-                chosen = (decay, gamma, self.Q.value, self.Y.value, float(self.kappa.value))
-                break
-        if chosen is None:
-            raise SynthesisError(
-                f"frozen: no decay bound of {settings.decays} 1/s is feasible with the gain "
-                f"cap {settings.gain_cap:g} (scaled); hint: raise gain_cap or add a slower "
-                "decay fallback"
-            )
-        decay, gamma_min, Q1, Y1, kappa1 = chosen
-        self.decay.value = decay
-        # Back off from gamma*, but never above gamma_max unless the plant forces it.
-        gamma_b = min((1.0 + settings.margin) * gamma_min, max(settings.gamma_max, gamma_min))
-        self.gamma_fixed.value = gamma_b
-        try:
-            _solve(self.step2, settings, "frozen: gain minimization",
-                   settings.solver_tolerance, fallback=False)  # fmt: skip
-            Q, Y, kappa = self.Q.value, self.Y.value, float(self.kappa.value)
-            margin = _lmi_margin(self.step2.constraints)
-            minimized = True
-        except SynthesisError:
-            # Step 2 can break down numerically where gamma* is barely reachable; step 1's
-            # solution satisfies every LMI of step 2 at gamma = gamma*.
-            self.Q.value, self.Y.value, self.kappa.value = Q1, Y1, kappa1
-            self.gamma.value = gamma_min
-            Q, Y, kappa, gamma_b = Q1, Y1, kappa1, gamma_min
-            margin = _lmi_margin(self.step1.constraints)
-            minimized = False
-        K = self.scale.gain(Y @ np.linalg.inv(Q))
-        return NodeSolution(gamma_min, gamma_b, kappa, K, margin, minimized, decay)
-
-
-@dataclass(frozen=True)
-class FrozenDesign:
-    """Gains designed at every node of a (lambda, xi) grid; K(p) interpolates bilinearly."""
-
-    sweep_grid: np.ndarray
-    span_grid: np.ndarray
-    K: np.ndarray  # (n1, n2, 2, 7), physical units
-    gamma_min: np.ndarray  # (n1, n2)
-    gamma: np.ndarray  # (n1, n2), backed off
-    kappa: np.ndarray  # (n1, n2), scaled gain bounds
-    gain_minimized: np.ndarray  # (n1, n2) bool: False where step 2 broke down
-    lmi_margin: float
-    solve_seconds: float
-    verified_norm: np.ndarray  # (n1, n2) H-inf norm w -> z of each node's loop
-    refined: np.ndarray  # (n1, n2) bool: the gain comes from refine_gain, not the LMI
-    decay: np.ndarray  # (n1, n2) the decay bound each node met (1/s)
-
-    def gain_at(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
-        return bilinear(self.sweep_grid, self.span_grid, self.K, sweep_ratio, span_ratio)
-
-
-def bilinear(x_grid, y_grid, table, x: float, y: float):
-    """Bilinear interpolation of ``table[i, j, ...]`` at (x, y), clamped to the grid."""
-    x = min(max(x, x_grid[0]), x_grid[-1])
-    y = min(max(y, y_grid[0]), y_grid[-1])
-    i = min(int(np.searchsorted(x_grid, x, side="right")) - 1, len(x_grid) - 2)
-    j = min(int(np.searchsorted(y_grid, y, side="right")) - 1, len(y_grid) - 2)
-    tx = (x - x_grid[i]) / (x_grid[i + 1] - x_grid[i])
-    ty = (y - y_grid[j]) / (y_grid[j + 1] - y_grid[j])
-    return (
-        (1 - tx) * (1 - ty) * table[i, j]
-        + tx * (1 - ty) * table[i + 1, j]
-        + (1 - tx) * ty * table[i, j + 1]
-        + tx * ty * table[i + 1, j + 1]
-    )
-
-
-#: The node problems of this process: without and with the disk LMI. The disk (|s| <= r, for
-#: the sample rate) is inactive at every node of the aircraft's design (largest modulus 26
-#: rad/s against 150), and leaving it out makes a node solve a third cheaper; a node whose
-#: loop leaves the disk is solved again with it.
-_WORKER: list[_FrozenProblem] = []
-
-
-def _init_worker(settings: SynthesisSettings) -> None:
-    _WORKER[:] = [_FrozenProblem(settings, disk=False), _FrozenProblem(settings, disk=True)]
-
-
-def node_region(settings: SynthesisSettings, decay: float) -> dict[str, float]:
-    """The pole region a node's loop must lie in (the keys of ``verify_closed_loops``)."""
-    return {"decay": decay, "radius": settings.disk_radius, "damping": settings.damping}
-
-
-def _check(A, B, K, settings: SynthesisSettings, decay: float) -> tuple[bool, float]:
-    """(closed loop inside the node's pole region, H-inf norm w -> z) of one node.
-
-    The region is checked with a relative slack of 1e-6: the LMIs' strictness margin is
-    relative to their scale, so an eigenvalue may sit on the boundary to rounding.
-    """
-    from morphsim.design.verify import hinf_norm, pole_region_flags
-
-    eig = np.linalg.eigvals(A + B @ K)
-    if not eig.real.max() < 0.0:
-        return False, math.inf
-    region = node_region(settings, decay * (1.0 - 1e-6))
-    region["damping"] = settings.damping * (1.0 - 1e-6)
-    region["radius"] = settings.disk_radius * (1.0 + 1e-6)
-    ok = bool(pole_region_flags(eig[None, :], region)[0])
-    try:
-        norm = float(hinf_norm(A + B @ K, settings.B2, settings.C)[0])
-    except ValueError:
-        return False, math.inf
-    return ok, norm
-
-
-def refine_gain(A, B, K, settings: SynthesisSettings,
-                decay: float | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
-    """Lower the true H-infinity norm of ``A + B K`` by a local search on the gain entries.
-
-    The frozen LMI is only sufficient: one Q certifies both the bounded-real lemma and the pole
-    region, and next to the singular trim curve it is badly conditioned, so its gamma can be far
-    above what a gain achieves. Starting from the LMI gain, Nelder-Mead on the scaled entries
-    minimizes the norm from the Hamiltonian bisection (:func:`~morphsim.design.verify.hinf_norm`),
-    keeping the poles in the node's region (``decay``, default ``settings.decay``, the disk and
-    the damping sector) and the scaled entries within ``gain_cap``. Returns ``(K, norm)``; the
-    start if nothing better is found.
-    """
-    from scipy.optimize import minimize
-
-    from morphsim.design.verify import hinf_norm, pole_region_flags
-
-    scale = Scaling.of(settings)
-    Tu_inv = np.diag(1.0 / np.diag(scale.Tu))
-    region = node_region(settings, settings.decay if decay is None else decay)
-
-    def physical(x):
-        return scale.gain(x.reshape(K.shape))
-
-    def norm(x):
-        if np.abs(x).max() > settings.gain_cap:
-            return math.inf
-        Acl = A + B @ physical(x)
-        eig = np.linalg.eigvals(Acl)
-        if not pole_region_flags(eig[None, :], region)[0]:
-            return math.inf
-        return float(hinf_norm(Acl, settings.B2, settings.C)[0])
-
-    x0 = (Tu_inv @ K @ scale.Tx).ravel()
-    start = norm(x0)
-    if not math.isfinite(start):
-        return K, start
-    result = minimize(
-        norm,
-        x0,
-        method="Nelder-Mead",
-        options={"maxfev": settings.refine_evaluations, "adaptive": True, "fatol": 1e-6},
-    )
-    if math.isfinite(result.fun) and result.fun < start:
-        return physical(result.x), float(result.fun)
-    return K, start
-
-
-def _solve_node(A, B) -> NodeSolution:
-    """One node: the LMI gain, checked independently of its LMIs, refined if it misses."""
-    settings = _WORKER[0].settings
-    node = _WORKER[0].solve(A, B)
-    if np.abs(np.linalg.eigvals(A + B @ node.K)).max() > settings.disk_radius:
-        node = _WORKER[1].solve(A, B)
-    ok, norm = _check(A, B, node.K, settings, node.decay)
-    node = replace(node, verified_norm=norm)
-    if (
-        settings.refine_evaluations
-        and (not ok or norm > settings.gamma_max)
-        and math.isfinite(norm)
-    ):
-        K, refined_norm = refine_gain(A, B, node.K, settings, node.decay)
-        if refined_norm < norm:
-            node = replace(node, K=K, verified_norm=refined_norm, refined=True)
-    return node
-
-
-def _solve_points(args):
-    """Solve a batch of nodes in a worker; failures come back as messages, not exceptions."""
-    out = []
-    for index, A, B in args:
-        try:
-            out.append((index, _solve_node(A, B), None))
-        except SynthesisError as exc:
-            out.append((index, None, str(exc)))
-    return out
-
-
-#: Environment of the solver processes: one BLAS and OpenMP thread each, so that a node's
-#: solution does not depend on how many workers share the machine (threaded reductions sum in
-#: another order) and two workers on two cores do not oversubscribe them.
-SOLVER_THREAD_ENV = {
-    "OMP_NUM_THREADS": "1",
-    "OPENBLAS_NUM_THREADS": "1",
-    "MKL_NUM_THREADS": "1",
-    "RAYON_NUM_THREADS": "1",
-}
-
-
-@contextlib.contextmanager
-def _solver_environment():
-    saved = {k: os.environ.get(k) for k in SOLVER_THREAD_ENV}
-    os.environ.update(SOLVER_THREAD_ENV)
-    try:
-        yield
-    finally:
-        for k, v in saved.items():
-            if v is None:
-                os.environ.pop(k, None)
-            else:
-                os.environ[k] = v
-
-
-def frozen_design(
-    sweep_grid,
-    span_grid,
-    A_grid,
-    B_grid,
-    settings: SynthesisSettings | None = None,
-    workers: int | None = None,
-    progress=None,
-) -> FrozenDesign:
-    """Solve the two-step LMI at every grid node (A_grid (n1, n2, 7, 7), B_grid (n1, n2, 7, 2)).
-
-    The nodes are independent, so they are shared out over ``workers`` spawned processes
-    (default: the machine's cores, at most 2 per the project's machines), each with one BLAS
-    thread (:data:`SOLVER_THREAD_ENV`) and the problem compiled once. Every node is solved the
-    same way whatever the number of workers, so the gains do not depend on it. A script that
-    calls this must do so under ``if __name__ == "__main__":`` (Python's rule for spawned
-    processes). ``progress(label, done, total)`` is called as batches of nodes finish.
-    """
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    settings = settings or SynthesisSettings()
-    n1, n2 = A_grid.shape[:2]
-    jobs = [((i, j), A_grid[i, j], B_grid[i, j]) for i in range(n1) for j in range(n2)]
-    workers = workers or min(os.cpu_count() or 1, 2)
-    # Small batches so that progress moves; how nodes are batched does not change any node.
-    n_batches = min(len(jobs), workers * 16)
-    batches = [jobs[k::n_batches] for k in range(n_batches)]
-    t0 = time.perf_counter()
-    # spawn, not fork: a forked child inherits the solver's thread pools mid-state and can
-    # deadlock once this process has solved anything itself.
-    context = multiprocessing.get_context("spawn")
-    with (
-        _solver_environment(),
-        ProcessPoolExecutor(
-            workers, mp_context=context, initializer=_init_worker, initargs=(settings,)
-        ) as pool,
-    ):
-        if progress is not None:
-            progress("H-infinity nodes", 0, len(jobs))  # the clock of the ETA starts here
-        futures = [pool.submit(_solve_points, batch) for batch in batches]
-        solved = 0
-        for future in as_completed(futures):
-            solved += len(future.result())
-            if progress is not None:
-                progress("H-infinity nodes", solved, len(jobs))
-        results = [r for future in futures for r in future.result()]
-    nodes: dict[tuple[int, int], NodeSolution] = {}
-    for (i, j), node, error in results:
-        if error is not None:
-            raise SynthesisError(
-                f"at (lambda, xi) = ({sweep_grid[i]:g}, {span_grid[j]:g}): {error}"
-            )
-        nodes[i, j] = node
-
-    def table(name, dtype=float):
-        return np.array([[getattr(nodes[i, j], name) for j in range(n2)] for i in range(n1)],
-                        dtype=dtype)  # fmt: skip
-
-    return FrozenDesign(
-        sweep_grid=np.asarray(sweep_grid),
-        span_grid=np.asarray(span_grid),
-        K=table("K"),
-        gamma_min=table("gamma_min"),
-        gamma=table("gamma"),
-        kappa=table("kappa"),
-        gain_minimized=table("gain_minimized", bool),
-        lmi_margin=float(min(n.lmi_margin for n in nodes.values())),
-        solve_seconds=time.perf_counter() - t0,
-        verified_norm=table("verified_norm"),
-        refined=table("refined", bool),
-        decay=table("decay"),
-    )

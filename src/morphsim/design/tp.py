@@ -79,6 +79,10 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import linprog, minimize
 
+from morphsim.util import bilinear_weights
+
+__all__ = ["HOSVD", "HULLS", "TPModel", "hosvd", "tp_errors", "tp_model"]
+
 #: Valid ``hull`` names for :func:`tp_model`.
 HULLS: tuple[str, ...] = ("snnn", "minvol", "cno")
 
@@ -190,9 +194,8 @@ class TPModel:
         P, single = _as_points(p, self.n_params)
         out = []
         for k, (grid, W) in enumerate(zip(self.grids, self.weights, strict=True)):
-            x = np.clip(P[:, k], grid[0], grid[-1])
-            j = np.clip(np.searchsorted(grid, x, side="right") - 1, 0, grid.size - 2)
-            t = ((x - grid[j]) / (grid[j + 1] - grid[j]))[:, None]
+            j, t = bilinear_weights(grid, P[:, k])
+            t = t[:, None]
             # A convex combination of two SN/NN rows is SN/NN: no renormalization needed.
             w = (1.0 - t) * W[j] + t * W[j + 1]
             out.append(w[0] if single else w)

@@ -31,6 +31,14 @@ from numpy.typing import ArrayLike
 from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
+__all__ = [
+    "hinf_norm",
+    "hinf_norm_sweep",
+    "min_damping",
+    "pole_region_flags",
+    "verify_closed_loops",
+]
+
 #: Relative size of a Hamiltonian eigenvalue's real part below which it counts as imaginary.
 #: Off-axis pairs near a peak are split by about sqrt(tol) |w| (tol the bisection tolerance), far
 #: above this, while rounding errors of genuinely imaginary ones are far below.
