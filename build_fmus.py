@@ -51,6 +51,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from morphsim.control.registry import LAWS
 from morphsim.util import FMU_CORE
 
 ROOT = Path(__file__).resolve().parent
@@ -78,17 +79,13 @@ class Unit:
         return f"morphsim_{self.key}_fmu"
 
 
+#: The aircraft, the schedule, then one controller per law of the registry: the law's key names
+#: the unit and is the slave's ``law``, its FMU model names the FMU.
 UNITS = (
     Unit("aircraft", "MorphingAircraft", "aircraft/aircraft_slave.py", "MorphingAircraftSlave"),
     Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
-    Unit("aismc", "AISMC", "controller/controller_slave.py", "ControllerSlave",
-         'law = "aismc"', design=True),
-    Unit("ismc", "ISMC", "controller/controller_slave.py", "ControllerSlave",
-         'law = "ismc"', design=True),
-    Unit("smc", "SMC", "controller/controller_slave.py", "ControllerSlave",
-         'law = "smc"', design=True),
-    Unit("hinf", "LFRHinf", "controller/controller_slave.py", "ControllerSlave",
-         'law = "hinf"', design=True),
+    *(Unit(law.key, law.fmu_model, "controller/controller_slave.py", "ControllerSlave",
+           f'law = "{law.key}"', design=True) for law in LAWS.values()),
 )  # fmt: skip
 
 _IMPORT = re.compile(r"\bmorphsim\b")

@@ -4,7 +4,7 @@ Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc
 [--repeats 3] [--case2]``.
 
 * in-process: the core model and law, no FMI (``run_closed_loop``), the reference;
-* our master: ``morphsim.cosim.master.run`` on the run's SSP archive (``morphsim export-ssp``);
+* our master: ``morphsim.cosim.run`` on the run's SSP archive (``morphsim export-ssp``);
 * ``fmpy.ssp.simulation.simulate_ssp`` on the same archive;
 * libcosim (libcosimpy) on the same archive.
 
@@ -33,9 +33,9 @@ TARGET = 2.0
 
 def _in_process(design: Path, law_name: str):
     from morphsim.aircraft.parameters import load_parameters
-    from morphsim.cli import make_law
     from morphsim.control.closed_loop import run_closed_loop
     from morphsim.control.laws import ControllerData
+    from morphsim.control.registry import make_law
     from morphsim.control.schedule import MorphingSchedule
 
     params, data = load_parameters(), ControllerData.from_controller_artefact(design)
@@ -135,14 +135,16 @@ def _case2(fmus: Path, workers: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from morphsim.control.registry import AISMC, LAWS
+
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("--fmus", type=Path, help="folder of built FMUs (default: build now)")
     parser.add_argument("--design", type=Path, default=ROOT / "results" / "design")
-    parser.add_argument("--controller", default="aismc", choices=("aismc", "ismc", "smc", "hinf"))
+    parser.add_argument("--controller", default=AISMC.key, choices=tuple(LAWS))
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--case2", action="store_true", help="also time case 2, 1 and 2 workers")
     args = parser.parse_args(argv)
-    from morphsim.cosim.master import run as master_run
+    from morphsim.cosim.execution import run as master_run
     from morphsim.scenario import export_ssp, load_scenario
 
     with tempfile.TemporaryDirectory() as tmp:

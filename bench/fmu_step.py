@@ -96,8 +96,8 @@ def bench_aircraft(fmus: Path, n: int) -> tuple[float, float]:
 
 def bench_controller(fmus: Path, design: Path, law_name: str, n: int) -> tuple[float, float]:
     from fmu_helpers import Instance
-    from morphsim.cli import make_law
     from morphsim.control.laws import ControllerData
+    from morphsim.control.registry import make_law
     from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
     from morphsim.scenario import MEASUREMENTS
 
@@ -147,7 +147,9 @@ def main(argv: list[str] | None = None) -> int:
             fmus = Path(tmp)
             load_build_fmus().build_all(fmus, args.design)
         rows = [("MorphingAircraft", *bench_aircraft(fmus, args.steps))]
-        for law in ("aismc", "ismc", "smc", "hinf"):
+        from morphsim.control.registry import LAWS
+
+        for law in LAWS:
             rows.append((law, *bench_controller(fmus, args.design, law, args.steps)))
     print(f"{'unit':<18}{'core us/step':>14}{'FMU us/step':>14}{'ratio':>8}  target <= {TARGET}")
     worst = 0.0

@@ -7,9 +7,9 @@ import json
 import numpy as np
 import pytest
 
-from morphsim.cli import LAWS, make_law
 from morphsim.control.closed_loop import run_closed_loop
 from morphsim.control.laws import ControllerData
+from morphsim.control.registry import LAWS, make_law
 from morphsim.control.schedule import MorphingSchedule
 
 
@@ -65,7 +65,7 @@ def test_design_summary_and_artefact(artefact):
         assert int(a["format_version"]) == 1
 
 
-@pytest.mark.parametrize("name", LAWS)
+@pytest.mark.parametrize("name", list(LAWS))
 def test_law_flies_the_paper_manoeuvre(artefact, params, name):
     _, out = artefact
     data = ControllerData.from_controller_artefact(out)

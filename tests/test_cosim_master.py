@@ -13,7 +13,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from morphsim.cosim.master import CosimError, GaussSeidel, load, run, simulate
+from morphsim.cosim import CosimInputError, load, run, simulate
+from morphsim.cosim.algorithms import GaussSeidel, Jacobi
+from morphsim.cosim.observers import Recorder
 from morphsim.cosim.ssp import Component, Connection, write_ssp
 
 # Each script re-adds the reference pythonfmu 0.7's findClass takes away (see build_fmus.py).
@@ -135,7 +137,7 @@ def test_jacobi_lags_the_feedthrough_by_one_step(toy_fmus, tmp_path):
     while len(x) < len(result.times):
         x.append(x[-1] - 0.03 * x[-2])
     np.testing.assert_allclose(result.column("integrator.x"), x, rtol=1e-12)
-    with pytest.raises(CosimError, match="'euler' is not one of"):
+    with pytest.raises(CosimInputError, match="'euler' is not one of"):
         run(_loop(toy_fmus, tmp_path, 3.0), step=0.01, algorithm="euler")
 
 
@@ -152,7 +154,7 @@ def test_a_loaded_system_is_reset_for_the_next_run_with_new_parameters(toy_fmus,
         system.reset()  # the SSP's own parameter values again: k = 3, x0 = 2
         x = simulate(system, step=0.01).column("integrator.x")
         np.testing.assert_allclose(x, 2.0 * 0.97 ** np.arange(len(x)), rtol=1e-12)
-        with pytest.raises(CosimError, match=r"no component \['pump'\]"):
+        with pytest.raises(CosimInputError, match=r"no component \['pump'\]"):
             system.reset({"pump": {"k": 1.0}})
     finally:
         system.close()
@@ -162,8 +164,12 @@ def test_exchange_order_puts_the_feedthrough_after_its_input(toy_fmus, tmp_path)
     system = load(_loop(toy_fmus, tmp_path, 2.0))
     try:
         order = GaussSeidel(system).order
-        names = [system.slaves[src].name for src, *_ in order]
-        assert names == ["integrator", "gain"]  # x -> v first, then y -> u
+        assert [str(c) for c in order] == ["integrator.x -> gain.v", "gain.y -> integrator.u"]
+        assert {c.type for c in order} == {"Real"}
+        # Jacobi keeps the SSD's order: nothing to sort when every output is read first.
+        assert [str(c) for c in system.connections] == ["integrator.x -> gain.v",
+                                                        "gain.y -> integrator.u"]  # fmt: skip
+        assert isinstance(Jacobi(system), Jacobi) and not isinstance(Jacobi(system), GaussSeidel)
     finally:
         system.close()
 
@@ -185,12 +191,50 @@ def test_a_failing_fmu_stops_the_run_and_keeps_the_results(toy_fmus, tmp_path):
 
 
 def test_bad_systems_are_refused_with_the_part_named(toy_fmus, tmp_path):
-    with pytest.raises(CosimError, match=r"neither an \.ssp archive nor a folder"):
+    with pytest.raises(CosimInputError, match=r"neither an \.ssp archive nor a folder"):
         run(tmp_path / "missing")
     comps = [Component("integrator", toy_fmus["mtest_integrator"]),
              Component("gain", toy_fmus["mtest_gain"])]  # fmt: skip
     bad = write_ssp(tmp_path / "bad.ssp", "bad", comps,
                     [Connection("gain", "v", "integrator", "u")], 0.0, 1.0)  # fmt: skip
-    with pytest.raises(CosimError, match="does not join an output to an input"):
+    with pytest.raises(CosimInputError, match="does not join an output to an input"):
         run(bad, step=0.1)
     assert math.isfinite(run(_loop(toy_fmus, tmp_path, 2.0), step=0.5).times[-1])
+
+
+class _Times:
+    """An observer that keeps only the communication points it is shown."""
+
+    def start(self, system, points: int) -> None:
+        self.points, self.seen = points, []
+
+    def observe(self, t: float) -> None:
+        self.seen.append(t)
+
+
+def test_observers_see_every_communication_point(toy_fmus, tmp_path):
+    """Any observers replace the default Recorder; the result holds the first Recorder's."""
+    system = load(_loop(toy_fmus, tmp_path, 3.0))
+    try:
+        default = simulate(system, step=0.1)
+        system.reset()
+        times, recorder = _Times(), Recorder()
+        result = simulate(system, step=0.1, observers=[times, recorder])
+        assert times.points == 11 and times.seen == list(result.times)
+        assert result.columns == default.columns
+        np.testing.assert_array_equal(result.values, default.values)
+        system.reset()
+        bare = simulate(system, step=0.1, observers=[times])
+        assert bare.status == "ok" and bare.columns == [] and len(bare.times) == 0
+        assert len(times.seen) == 11
+    finally:
+        system.close()
+
+
+def test_errors_are_on_the_morphsim_hierarchy(toy_fmus, tmp_path):
+    from morphsim.cosim import CosimError
+    from morphsim.errors import ComputationError, InputError
+
+    assert issubclass(CosimInputError, InputError) and issubclass(CosimError, ComputationError)
+    with pytest.raises(InputError, match="must be a finite time after the start"):
+        run(_loop(toy_fmus, tmp_path, 3.0), stop_time=-1.0)

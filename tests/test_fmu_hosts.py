@@ -155,7 +155,7 @@ def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, t
     rounding. (Our default Gauss-Seidel coupling differs from both by the controllers' one-step
     feedthrough lag; docs/scenarios.md gives the size of that difference.)
     """
-    from morphsim.cosim.master import run
+    from morphsim.cosim.execution import run
     from morphsim.scenario import export_ssp, load_scenario
 
     path = tmp_path / "short.toml"

@@ -119,7 +119,7 @@ def test_all_six_in_one_process_with_two_instances_of_one_controller(fmu_dir, de
 
 
 def _reference(params, design_dir, law: str, t_end: float):
-    from morphsim.cli import make_law
+    from morphsim.control.registry import make_law
 
     data = ControllerData.from_controller_artefact(design_dir[1])
     return run_closed_loop(params, make_law(law, data), MorphingSchedule(), t_end_s=t_end,

@@ -113,9 +113,9 @@ def test_runner_isolates_a_failed_run_and_reports_every_metric(fmu_dir, tmp_path
 
 
 def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp_path):
-    from morphsim.cli import make_law
     from morphsim.control.closed_loop import run_closed_loop
     from morphsim.control.laws import ControllerData
+    from morphsim.control.registry import make_law
     from morphsim.control.schedule import MorphingSchedule
 
     path = tmp_path / "short.toml"
@@ -180,8 +180,10 @@ def test_paper_report_puts_the_published_values_beside_ours(tmp_path):
     assert "- aismc-C+50: at t = 22 s: V < 0" in text
     # Paired: only the nominal run completes with both laws; its ratio is the acceptance figure.
     assert "| nominal | 0.02 / 0.2 | 0.1 / 0.1 | 0.1 / 0.1 | 0.1 | 1 |" in text
-    assert ("| Case 2: AISMC's worst dV below H-infinity's | ratio AISMC / H-infinity < 1 "
-            "(the paper's: 0.05) | 0.02 / 0.2 m/s = 0.1 | pass |") in text
+    assert (
+        "| Case 2: AISMC's worst dV below H-infinity's | ratio AISMC / H-infinity < 1 "
+        "(the paper's: 0.05) | 0.02 / 0.2 m/s = 0.1 | pass |"
+    ) in text
     assert "| 0.1 / 0.1 m = 1 | **fail** |" in text
     assert "| 4 of 4 (aismc, ismc, smc, hinf) | pass |" in text
     assert "## Verdicts" in text and "claims hold" in text

@@ -21,6 +21,7 @@ import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from morphsim.control import laws
+from morphsim.control.registry import LawSpec, law_spec
 from morphsim.fmu_common import FmuInputError, MorphsimSlave
 
 DEG = math.pi / 180.0
@@ -32,48 +33,20 @@ MEASUREMENTS = (
     ("theta_deg", "deg", "Pitch angle theta", DEG),
     ("h_m", "m", "Altitude h", 1.0),
 )
-#: law -> its tuning parameters (name, start, unit, description, low, high).
-TUNING = {
-    "aismc": (
-        ("mu", laws.PAPER_AISMC.mu, "1", "Switching gain mu, eq. (52)", 0.0, 1e6),
-        ("delta", laws.PAPER_AISMC.delta, "1/s", "Reaching gain delta, eq. (52)", 0.0, 1e6),
-        ("eta", laws.PAPER_AISMC.eta, "1", "Adaptation gain eta, eq. (54)", 0.0, 1e6),
-        ("epsilon", laws.PAPER_AISMC.epsilon, "1", "Adaptation gain epsilon, eq. (55)", 0.0, 1e6),
-    ),
-    "ismc": (
-        ("mu", laws.PAPER_AISMC.mu, "1", "Switching gain mu, eq. (52)", 0.0, 1e6),
-        ("delta", laws.PAPER_AISMC.delta, "1/s", "Reaching gain delta, eq. (52)", 0.0, 1e6),
-    ),
-    "smc": (
-        ("k2", 20.0, "1/s", "Linear reaching gain k2", 1e-9, 1e6),
-        ("phi", 0.01, "1", "Boundary-layer width phi", 1e-9, 1e6),
-    ),
-    "hinf": (),
-}
-#: law -> its diagnostic outputs (name, unit, description, key in the law's diagnostics). A law
-#: exports only what it computes: H-infinity has no sliding variable, only AISMC adapts, and
-#: SMC's sigma = S x is not the integral surface s, so it gets a name of its own.
-DIAGNOSTICS = {
-    "aismc": (
-        ("s_norm", "1", "Norm of the integral sliding variable s, eq. (26)", "s_norm"),
-        ("A_hat", "1", "Adaptive estimate A_hat, eq. (54)", "A_hat"),
-        ("w_hat", "1", "Adaptive estimate w_hat, eq. (55)", "w_hat"),
-    ),
-    "ismc": (("s_norm", "1", "Norm of the integral sliding variable s, eq. (26)", "s_norm"),),
-    "smc": (("sigma_norm", "1", "Norm of the sliding variable sigma = S x", "sigma_norm"),),
-    "hinf": (),
-}
 
 
 class ControllerSlave(MorphsimSlave):
-    """A control law of the morphing aircraft, sampled; subclasses set ``law``."""
+    """A control law of the morphing aircraft, sampled; subclasses set ``law``, a key of
+    :data:`morphsim.control.registry.LAWS` (the generated slave script does)."""
 
-    law: str = "hinf"
+    law: str = ""  # unset: law_spec names the valid keys
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
+        # The law's gains, outputs and name all come from its registry entry.
+        self.spec: LawSpec = law_spec(self.law)
         self.description = (
-            f"{laws_name(self.law)} controller of the morphing aircraft (design artefact in "
+            f"{self.spec.display_name} controller of the morphing aircraft (design artefact in "
             "resources); direct feedthrough from the measurements to the commands"
         )
         self._data = self._load_design(self.resources)
@@ -100,14 +73,15 @@ class ControllerSlave(MorphsimSlave):
             on_set=invalidate)  # fmt: skip
         par("throttle_max_pct", "parameter", hi_t, "%", "Upper throttle limit", 0.0, 100.0,
             on_set=invalidate)  # fmt: skip
-        if self.law in ("aismc", "ismc"):
+        if self.spec.surface_weights:
             for i in range(2):
                 for j in range(2):
                     par(f"F{i + 1}{j + 1}", "parameter", float(d.F[i, j]), "1",
                         f"Sliding-surface weight F[{i + 1},{j + 1}] (full rank)", -1e6, 1e6,
                         on_set=invalidate)  # fmt: skip
-        for name, start, unit, text, low, high in TUNING[self.law]:
-            par(name, "parameter", start, unit, text, low, high, on_set=invalidate)
+        for g in self.spec.gains:
+            par(g.name, "parameter", g.default, g.unit, g.description, g.low, g.high,
+                on_set=invalidate)  # fmt: skip
 
         alpha0, elevator0, throttle0 = d.trim(0.0, 0.8)
         starts = {"V_mps": d.V0_mps, "alpha_deg": alpha0 / DEG, "q_degps": 0.0,
@@ -121,11 +95,11 @@ class ControllerSlave(MorphsimSlave):
 
         # Before the first sample the surfaces and estimates are at their initial value, 0.
         self._held = {"elevator_deg": elevator0 / DEG, "throttle_pct": throttle0,
-                      **{diag[0]: 0.0 for diag in DIAGNOSTICS[self.law]}}  # fmt: skip
-        for name, unit, text, *_ in (
+                      **{diag.name: 0.0 for diag in self.spec.diagnostics}}  # fmt: skip
+        for name, unit, text in (
             ("elevator_deg", "deg", "Elevator command (saturated)"),
             ("throttle_pct", "%", "Throttle command (saturated)"),
-            *DIAGNOSTICS[self.law],
+            *((diag.name, diag.unit, diag.description) for diag in self.spec.diagnostics),
         ):
             self.real(name, "output", None, unit, text, getter=lambda n=name: self._output(n))
 
@@ -158,20 +132,14 @@ class ControllerSlave(MorphsimSlave):
             "elevator_limits_rad": (v["elevator_min_deg"] * DEG, v["elevator_max_deg"] * DEG),
             "throttle_limits_pct": (v["throttle_min_pct"], v["throttle_max_pct"]),
         }
-        if self.law in ("aismc", "ismc"):
+        if self.spec.surface_weights:
             F = np.array([[v["F11"], v["F12"]], [v["F21"], v["F22"]]])
             if abs(np.linalg.det(F)) < 1e-12 * max(1.0, np.abs(F).max() ** 2):
                 raise FmuInputError(f"F = {F.tolist()} must be nonsingular")
             changes["F"] = F
-        data = replace(self._data, **changes)
-        if self.law == "aismc":
-            gains = laws.AISMCGains(v["mu"], v["delta"], v["eta"], v["epsilon"])
-            return laws.AISMCLaw(data, gains)
-        if self.law == "ismc":
-            return laws.ISMCLaw(data, v["mu"], v["delta"])
-        if self.law == "smc":
-            return laws.SMCLaw(data, k2=v["k2"], phi=v["phi"])
-        return laws.HInfLaw(data)
+        # The parameters were range-checked when set: build directly, without make_law's checks.
+        return self.spec.build(replace(self._data, **changes),
+                               {name: v[name] for name in self.spec.gain_names})  # fmt: skip
 
     @property
     def control_law(self) -> laws.ControlLaw:
@@ -206,7 +174,7 @@ class ControllerSlave(MorphsimSlave):
         de, dT, diag = law.step(self.time_s, self.values["sample_period_s"], y, inputs[5],
                                 inputs[6], inputs[7], inputs[8])  # fmt: skip
         out = {"elevator_deg": de / DEG, "throttle_pct": dT,
-               **{name: float(diag[key]) for name, _, _, key in DIAGNOSTICS[self.law]}}  # fmt: skip
+               **{d.name: float(diag[d.key]) for d in self.spec.diagnostics}}  # fmt: skip
         self._pending = (inputs, out)
         return out
 
@@ -262,7 +230,3 @@ class ControllerSlave(MorphsimSlave):
         self.control_law.set_state(state["law"])
         self._held = dict(state["held"])
         self.time_s, self._next_sample = float(state["t"]), float(state["next_sample"])
-
-
-def laws_name(law: str) -> str:
-    return {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFR-H-infinity"}[law]

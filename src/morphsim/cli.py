@@ -26,6 +26,7 @@ import numpy as np
 
 from morphsim import __version__
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
+from morphsim.control.registry import LAWS
 
 
 class _Parser(argparse.ArgumentParser):
@@ -329,9 +330,6 @@ def _cmd_design_model(args) -> int:
     return 0
 
 
-LAWS = ("aismc", "ismc", "smc", "hinf")
-
-
 def _cmd_design(args) -> int:
     from morphsim.design.controllers import (
         ControllerConfig,
@@ -394,14 +392,6 @@ def _print_design(summary: dict) -> None:
               f"{path['unstable_forced_by_the_curve']} forced, max Re "
               f"{path['max_real_eig_outside_forced']:.4f} 1/s, min damping "
               f"{_num(path['min_damping_stable'])}")  # fmt: skip
-
-
-def make_law(name: str, data):
-    """The control law called ``name`` (one of LAWS) on controller data."""
-    from morphsim.control import laws
-
-    return {"aismc": laws.AISMCLaw, "ismc": laws.ISMCLaw, "smc": laws.SMCLaw,
-            "hinf": laws.HInfLaw}[name](data)  # fmt: skip
 
 
 def _cmd_paper(args) -> int:
@@ -557,7 +547,7 @@ def _cmd_sweep(args) -> int:
 
 
 def _cmd_cosim(args) -> int:
-    from morphsim.cosim.master import run
+    from morphsim.cosim.execution import run
 
     result = run(
         args.ssp, stop_time=args.stop, step=args.step, out=args.out, algorithm=args.algorithm
@@ -577,6 +567,7 @@ def _cmd_cosim(args) -> int:
 def _cmd_simulate(args) -> int:
     from morphsim.control.closed_loop import run_closed_loop
     from morphsim.control.laws import ControllerData
+    from morphsim.control.registry import make_law
     from morphsim.control.schedule import MorphingSchedule
 
     path = Path(args.design) / "controller_design.npz"
@@ -692,7 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_design)
 
     p = sub.add_parser("simulate", help="in-process nonlinear closed loop of the paper manoeuvre")
-    p.add_argument("--controller", choices=LAWS, required=True, help="control law")
+    p.add_argument("--controller", choices=tuple(LAWS), required=True, help="control law")
     p.add_argument("--design", default="results/design", help="folder of `morphsim design`")
     p.add_argument("--dt", type=_ranged_float("controller period dt (s)", 1e-4, 0.02),
                    default=0.002, help="controller sample period, s (default 0.002)")  # fmt: skip
@@ -783,6 +774,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def main(argv: Sequence[str] | None = None) -> int:
     from morphsim.errors import MorphsimError
+    from morphsim.util import exit_now
 
     args = build_parser().parse_args(argv)
     try:
@@ -803,18 +795,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         text = "; ".join(line.strip() for line in str(exc).splitlines() if line.strip())
         print(f"morphsim {args.command}: error: {text or type(exc).__name__}", file=sys.stderr)
         code = 1
-    if argv is None and sys.modules.get("morphsim.cosim.master") is not None:
-        from morphsim.cosim import master
-
-        if master.FMUS_LOADED:
-            # Done, results written: skip the exit-time destructors of the FMU binaries,
-            # which race numpy's and can abort the process (docs/fmus.md).
-            for stream in (sys.stdout, sys.stderr):
-                try:
-                    stream.flush()
-                except OSError:
-                    pass
-            os._exit(code)
+    system = sys.modules.get("morphsim.cosim.system")  # not imported: no FMU was loaded
+    if argv is None and system is not None and system.fmus_loaded():
+        # Done, results written: skip the FMU binaries' exit-time destructors (docs/fmus.md).
+        exit_now(code)
     return code
 
 

@@ -12,16 +12,17 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
+from morphsim.control.registry import AISMC, HINF, ISMC, LAWS
 from morphsim.reports import table
 
 ROOT = Path(__file__).resolve().parents[2]
 #: The paper's published values (Section V; notes.md).
 PAPER_CASE1_AISMC = {"max_abs_dV_mps": 0.0004, "max_abs_dH_m": 0.014}
 PAPER_CASE2 = {
-    "aismc": {"max_abs_dV_mps": 0.01, "max_abs_dH_m": 0.02, "max_abs_dalpha_deg": 3.0,
-              "max_abs_dq_degps": 0.13, "settling_time_s": 1.2},
-    "hinf": {"max_abs_dV_mps": 0.20, "max_abs_dH_m": 0.15, "max_abs_dalpha_deg": 4.5,
-             "max_abs_dq_degps": 0.13, "settling_time_s": 3.8},
+    AISMC.key: {"max_abs_dV_mps": 0.01, "max_abs_dH_m": 0.02, "max_abs_dalpha_deg": 3.0,
+                "max_abs_dq_degps": 0.13, "settling_time_s": 1.2},
+    HINF.key: {"max_abs_dV_mps": 0.20, "max_abs_dH_m": 0.15, "max_abs_dalpha_deg": 4.5,
+               "max_abs_dq_degps": 0.13, "settling_time_s": 3.8},
 }  # fmt: skip
 KEYS = ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dalpha_deg", "max_abs_dq_degps",
         "settling_time_s", "saturation_time_s", "chattering_index")  # fmt: skip
@@ -61,7 +62,7 @@ def case1_table(runs: list[dict], paper_row: bool = True) -> str:
         m = r["metrics"] or {}
         rows.append([r["controller"], r["status"], *(_fmt(m.get(k)) for k in KEYS)])
     if paper_row:
-        rows.append(["paper AISMC", "", "< 0.0004", "< 0.014", "", "", "", "", ""])
+        rows.append([f"paper {AISMC.display_name}", "", "< 0.0004", "< 0.014", "", "", "", "", ""])
     return table(["controller", "status", *KEYS], rows)
 
 
@@ -123,14 +124,15 @@ def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
         ended = "departed" if "departed" in (r["error"] or "") else "failed"
         return f"{ended}; {onsets}"
 
+    a, h = AISMC.key, HINF.key
     body = []
     for row in rows:
         span = ("" if row["infeasible_from_s"] is None
                 else f"{row['infeasible_from_s']:.2f}-{row['infeasible_to_s']:.2f}")  # fmt: skip
         v = row["variation"]
-        body.append([v, f"{row['infeasible_time_s']:.2f}", span, outcome("aismc", v),
-                     outcome("hinf", v)])  # fmt: skip
-    return table(["variation", "s without trim", "window (s)", "aismc", "hinf"], body)
+        body.append([v, f"{row['infeasible_time_s']:.2f}", span, outcome(a, v),
+                     outcome(h, v)])  # fmt: skip
+    return table(["variation", "s without trim", "window (s)", a, h], body)
 
 
 def _ok(runs: list[dict]) -> dict[str, dict]:
@@ -141,23 +143,23 @@ def paired_table(case2: list[dict]) -> tuple[str, dict]:
     """AISMC against H-infinity on the variations that both complete; returns the table and
     the worst case of each over those runs."""
     ok = _ok(case2)
-    variations = [r["variation"] for r in case2 if r["controller"] == "aismc"]
-    both = [v for v in variations if f"aismc-{v}" in ok and f"hinf-{v}" in ok]
-    rows, worst = [], {"aismc": {}, "hinf": {}}
+    A, H = AISMC.key, HINF.key  # run names are "<law key>-<variation>" (Scenario.runs)
+    variations = [r["variation"] for r in case2 if r["controller"] == A]
+    both = [v for v in variations if f"{A}-{v}" in ok and f"{H}-{v}" in ok]
+    rows, worst = [], {A: {}, H: {}}
     keys = ("max_abs_dV_mps", "max_abs_dH_m", "settling_time_s")
     for v in both:
-        a, h = ok[f"aismc-{v}"], ok[f"hinf-{v}"]
+        a, h = ok[f"{A}-{v}"], ok[f"{H}-{v}"]
         rows.append([v, *(f"{_fmt(a[k])} / {_fmt(h[k])}" for k in keys),
                      *(_fmt(a[k] / h[k]) if h[k] else "" for k in keys[:2])])  # fmt: skip
-        for law, m in (("aismc", a), ("hinf", h)):
+        for law, m in ((A, a), (H, h)):
             for k in keys:
                 worst[law][k] = max(worst[law].get(k, 0.0), m[k])
     if both:
-        rows.append(["worst", *(f"{_fmt(worst['aismc'][k])} / {_fmt(worst['hinf'][k])}"
-                                for k in keys),
-                     *(_fmt(worst["aismc"][k] / worst["hinf"][k]) for k in keys[:2])])  # fmt: skip
-    text = table(["variation (both complete)", "dV aismc / hinf", "dH aismc / hinf",
-                  "settling aismc / hinf", "dV ratio", "dH ratio"], rows)  # fmt: skip
+        rows.append(["worst", *(f"{_fmt(worst[A][k])} / {_fmt(worst[H][k])}" for k in keys),
+                     *(_fmt(worst[A][k] / worst[H][k]) for k in keys[:2])])  # fmt: skip
+    text = table(["variation (both complete)", f"dV {A} / {H}", f"dH {A} / {H}",
+                  f"settling {A} / {H}", "dV ratio", "dH ratio"], rows)  # fmt: skip
     return text, worst
 
 
@@ -177,7 +179,7 @@ class Verdict:
 
 
 #: The paper's own case-2 worst-case ratios AISMC / H-infinity (eqs. 73-75).
-PAPER_RATIOS = {k: PAPER_CASE2["aismc"][k] / PAPER_CASE2["hinf"][k]
+PAPER_RATIOS = {k: PAPER_CASE2[AISMC.key][k] / PAPER_CASE2[HINF.key][k]
                 for k in ("max_abs_dV_mps", "max_abs_dH_m", "settling_time_s")}  # fmt: skip
 #: The settling bands of docs/scenarios.md, for the sentences.
 SETTLED = "final |dV| < 0.01 m/s and |dH| < 0.01 m"
@@ -201,11 +203,11 @@ def _case1_verdicts(case1: list[dict]) -> list[Verdict]:
         "the nominal plant trims along the whole morph, so every law can return to zero error"
         if len(settled) == len(by_law) else "a law that does not settle leaves a static error",
     ))  # fmt: skip
-    if {"aismc", "ismc", "hinf", "smc"} <= ok.keys():
-        a = ok["aismc"]
+    if set(LAWS) <= ok.keys():
+        a, ism = ok[AISMC.key], ok[ISMC.key]
         rank = {key: sorted(ok, key=lambda n, key=key: ok[n][key])
                 for key in ("max_abs_dV_mps", "max_abs_dH_m")}  # fmt: skip
-        best = all(rank[key][0] == "aismc" for key in rank)
+        best = all(rank[key][0] == AISMC.key for key in rank)
         out.append(Verdict(
             "Case 1: AISMC has the smallest deviations (the paper's Figs 6-7)",
             "AISMC first in max |dV| and in max |dH|",
@@ -216,13 +218,13 @@ def _case1_verdicts(case1: list[dict]) -> list[Verdict]:
             "little faster than ISMC's fixed one; SMC has no integral action on the errors"
             if best else "another law leads, see the table below",
         ))  # fmt: skip
-        strict = (a["max_abs_dV_mps"] < ok["ismc"]["max_abs_dV_mps"]
-                  and a["max_abs_dH_m"] < ok["ismc"]["max_abs_dH_m"])  # fmt: skip
+        strict = (a["max_abs_dV_mps"] < ism["max_abs_dV_mps"]
+                  and a["max_abs_dH_m"] < ism["max_abs_dH_m"])  # fmt: skip
         out.append(Verdict(
             "Case 1: AISMC's adaptation acts at the paper's 2 ms", "AISMC strictly below ISMC "
             "in max |dV| and max |dH|", f"{_fmt(a['max_abs_dV_mps'])} vs "
-            f"{_fmt(ok['ismc']['max_abs_dV_mps'])} m/s, {_fmt(a['max_abs_dH_m'])} vs "
-            f"{_fmt(ok['ismc']['max_abs_dH_m'])} m", strict,
+            f"{_fmt(ism['max_abs_dV_mps'])} m/s, {_fmt(a['max_abs_dH_m'])} vs "
+            f"{_fmt(ism['max_abs_dH_m'])} m", strict,
             "the reaching law is sampled exactly (g dt = 1 - exp(-f delta dt) < 1), so a larger "
             "adaptive gain reaches faster without the deadbeat clip that made AISMC equal ISMC",
         ))  # fmt: skip
@@ -247,7 +249,7 @@ def _worst_run(case2: list[dict], law: str, key: str) -> dict | None:
 
 
 def _ratio_why(case2: list[dict], key: str, ratio: float) -> str:
-    a, h = (_worst_run(case2, law, key) for law in ("aismc", "hinf"))
+    a, h = (_worst_run(case2, law, key) for law in (AISMC.key, HINF.key))
     where = f"worst runs {a['name']} and {h['name']}" if a and h else "no worst run"
     if (
         key == "settling_time_s"
@@ -279,7 +281,7 @@ def _case2_verdicts(case2: list[dict]) -> list[Verdict]:
         "off only by drag",
     )]  # fmt: skip
     _, worst = paired_table(case2)
-    a, h = worst["aismc"], worst["hinf"]
+    a, h = worst[AISMC.key], worst[HINF.key]
     if a and h:
         names = {"max_abs_dV_mps": ("dV", "m/s"), "max_abs_dH_m": ("dH", "m"),
                  "settling_time_s": ("settling time", "s")}  # fmt: skip
@@ -461,7 +463,7 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
         "",
         *_figures(out, "case1"),
         *sampling,
-        "## Case 2: AISMC against LFR-H-infinity, 17 experiments",
+        f"## Case 2: {AISMC.display_name} against {HINF.display_name}, 17 experiments",
         "",
         "Worst case over the completed runs; the paper's eqs. (73)-(75) beside.",
         "",
@@ -516,7 +518,7 @@ def run_paper(out: str | Path = "results", workers: int = 2, progress=None,
         from morphsim.design.controllers import design_controllers, save_controller_design
 
         design.mkdir(parents=True, exist_ok=True)
-        with say.stage("design (about 4 min on 2 cores with an empty cache)"):
+        with say.stage("design (about 5 min on 2 cores with an empty cache)"):
             save_controller_design(design_controllers(load_parameters(), progress=say), design)
         timings["design"] = time.perf_counter() - t
     t = time.perf_counter()

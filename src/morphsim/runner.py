@@ -1,4 +1,4 @@
-"""Run a scenario: export each run as SSP, co-simulate it with :mod:`morphsim.cosim.master` in
+"""Run a scenario: export each run as SSP, co-simulate it with :mod:`morphsim.cosim` in
 worker processes, and measure it (:mod:`morphsim.analysis.metrics`).
 
 pythonfmu FMUs serialize on the GIL within one process, so runs go to separate processes
@@ -12,7 +12,6 @@ from __future__ import annotations
 import json
 import multiprocessing
 import os
-import sys
 import tempfile
 import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -74,7 +73,7 @@ def with_deviations(result, V_ref_mps: float, h_ref_m: float):
 def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
     """Write a run's table (``fmt`` in :data:`RESULT_FORMATS`) and its metadata JSON beside it,
     each atomically; returns the table's path (``path`` with the format's suffix)."""
-    from morphsim.cosim.master import write_results
+    from morphsim.cosim.results import write_results
 
     if fmt not in RESULT_FORMATS:
         raise ValueError(f"result format {fmt!r} is not one of {', '.join(RESULT_FORMATS)}")
@@ -123,7 +122,7 @@ def measure(result, run, data, band_scale: float = 1.0) -> dict:
 def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: str = "csv"):
     """One run in a worker: co-simulate, write its table (with the deviation columns) and
     metadata, measure. A failed run keeps its table up to the failure."""
-    from morphsim.cosim.master import run as cosim_run
+    from morphsim.cosim.execution import run as cosim_run
 
     try:
         result = cosim_run(ssp, step=step)
@@ -149,16 +148,14 @@ def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: s
 
 
 def _worker_init() -> None:
-    """Workers leave with os._exit once the pool stops them: their results are sent by then,
-    and the exit-time destructors of the FMU binaries race numpy's (docs/fmus.md)."""
+    """Workers leave at once (:func:`morphsim.util.exit_now`) when the pool stops them: their
+    results are sent by then, and the exit-time destructors of the FMU binaries race numpy's
+    (docs/fmus.md)."""
     import atexit
 
-    def leave() -> None:
-        sys.stdout.flush()
-        sys.stderr.flush()
-        os._exit(0)
+    from morphsim.util import exit_now
 
-    atexit.register(leave)
+    atexit.register(exit_now, 0)
 
 
 def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,

@@ -50,9 +50,11 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from morphsim.control.registry import AISMC, LAWS
 from morphsim.cosim.ssp import Component, Connection, read_fmu_description, write_ssp
 
-CONTROLLER_FMUS = {"aismc": "AISMC", "ismc": "ISMC", "smc": "SMC", "hinf": "LFRHinf"}
+#: law key -> its controller FMU's model (from the registry, :data:`morphsim.control.LAWS`)
+CONTROLLER_FMUS = {key: law.fmu_model for key, law in LAWS.items()}
 SHAPE = ("sweep_ratio", "sweep_rate_per_s", "sweep_accel_per_s2", "span_ratio",
          "span_rate_per_s", "span_accel_per_s2")  # fmt: skip
 MEASUREMENTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
@@ -252,7 +254,7 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
     scenario = Scenario(
         name=_text("name", data.get("name", default_name)),
         description=str(data.get("description", "")),
-        controllers=_controllers(system.get("controllers", ["aismc"])),
+        controllers=_controllers(system.get("controllers", [AISMC.key])),
         stop_time_s=stop,
         step_s=step,
         schedule=_schedule(system.get("schedule", {})),

@@ -42,6 +42,7 @@ FMU_CORE = (
     "aircraft/trim.py",
     "control/__init__.py",
     "control/laws.py",
+    "control/registry.py",
     "control/schedule.py",
     "data/__init__.py",
     "data/aircraft_parameters.json",

@@ -30,6 +30,7 @@ import numpy as np
 
 from morphsim.analysis.figures import captioned_grid, save_png
 from morphsim.analysis.metrics import DEPARTURE_LIMITS
+from morphsim.control.registry import AISMC, HINF, ISMC, LAWS, SMC
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -40,15 +41,16 @@ FIGURE_FILES = ("states.png", "controls.png", "envelopes.png")
 #: A law is left out of the zoom row when its peak exceeds the next law's by this factor.
 ZOOM_RATIO = 3.0
 #: The paper's figure, and what it shows, for each (figure, case).
+_CASE2_LAWS = f"{AISMC.display_name} and {HINF.display_name}"
 PAPER_FIGURES = {
     ("states", 1): ("Fig. 6", "case 1, closed-loop response of the four controllers without "
                     "perturbation"),
     ("controls", 1): ("Fig. 7", "case 1, outputs of the four controllers without perturbation"),
-    ("states", 2): ("Fig. 8", "case 2, closed-loop response of AISMC and LFR-H∞ with the "
+    ("states", 2): ("Fig. 8", f"case 2, closed-loop response of {_CASE2_LAWS} with the "
                     "perturbations of eq. (72)"),
-    ("controls", 2): ("Fig. 9", "case 2, outputs of AISMC and LFR-H∞ with the perturbations "
+    ("controls", 2): ("Fig. 9", f"case 2, outputs of {_CASE2_LAWS} with the perturbations "
                       "of eq. (72)"),
-    ("envelopes", 2): ("Fig. 8", "case 2, closed-loop response of AISMC and LFR-H∞ with the "
+    ("envelopes", 2): ("Fig. 8", f"case 2, closed-loop response of {_CASE2_LAWS} with the "
                        "perturbations of eq. (72)"),
 }  # fmt: skip
 
@@ -65,13 +67,23 @@ class LawStyle:
     zorder: float
 
 
+def _mathtext(name: str) -> str:
+    """A display name as matplotlib text: the H-infinity subscript as the paper sets it."""
+    return name.replace("∞", r"$_\infty$")
+
+
 # AISMC and ISMC nearly coincide in case 1: AISMC wide and solid underneath, ISMC narrow and
 # dashed on top, so that both show where they overlap.
+_LINES = {
+    AISMC.key: ("C0", "-", 2.4, 2.0),
+    ISMC.key: ("C1", "--", 1.2, 4.0),
+    SMC.key: ("C2", "-.", 1.1, 2.5),
+    HINF.key: ("C3", ":", 1.6, 3.0),
+}
+#: Law key -> how it is drawn, in the registry's order; names from the registry.
 LAW_STYLES = {
-    "aismc": LawStyle("AISMC", "AISMC", "C0", "-", 2.4, 2.0),
-    "ismc": LawStyle("ISMC", "ISMC", "C1", "--", 1.2, 4.0),
-    "smc": LawStyle("SMC", "SMC", "C2", "-.", 1.1, 2.5),
-    "hinf": LawStyle(r"LFR-H$_\infty$", "LFR-H∞", "C3", ":", 1.6, 3.0),
+    key: LawStyle(_mathtext(law.display_name), law.display_name, *_LINES[key])
+    for key, law in LAWS.items()
 }
 
 
@@ -154,7 +166,7 @@ def _load(records: list[dict], V_ref: float) -> list[_Run]:
 
 
 def _laws(runs: list[_Run]) -> list[str]:
-    order = list(LAW_STYLES)
+    order = list(LAWS)
     return sorted({r.law for r in runs}, key=lambda law: (order.index(law) if law in order
                                                            else len(order), law))  # fmt: skip
 
@@ -292,8 +304,10 @@ def _states(runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: flo
                   ("q", "aircraft.q_degps", "q (deg/s)", 0.0))  # fmt: skip
     dwarfs, dwarf_note = _dwarfing(good, ("aircraft.V_mps", "aircraft.h_m"))
     zoomed = [r for r in good if r.law not in dwarfs] if dwarfs else []
-    one = {law: [r for r in good if r.law == law] for law in ("aismc", "ismc")}
+    one = {law: [r for r in good if r.law == law] for law in (AISMC.key, ISMC.key)}
     diff = not sweep and all(len(v) == 1 for v in one.values())
+    diff_name = f"{AISMC.display_name} - {ISMC.display_name}"
+    diff_key = diff_name.replace(" - ", "-")  # the axes' key: "dV AISMC-ISMC"
     diverged = [r for r in runs if r.excluded and r.series is not None]
     t_all = [t for r in good for t in (r.t[0], r.t[-1])] or [0.0, 1.0]
     span = (min(t_all), max(t_all))
@@ -314,7 +328,7 @@ def _states(runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: flo
         caption += f" Row {row + 1}: dV and dH without {names} ({dwarf_note}), {when}."
         row += 1
     if diff:
-        caption += f" Row {row + 1}: AISMC - ISMC, which overlap above, {when}."
+        caption += f" Row {row + 1}: {diff_name}, which overlap above, {when}."
     caption += _excluded_note(runs, panel=bool(diverged))
 
     fig, grid, header = captioned_grid(rows, 2, 12.0, 2.4, caption)
@@ -337,13 +351,13 @@ def _states(runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: flo
             _finish(ax, f"{label}, zoom")
         row += 1
     if diff:
-        a, i_ = one["aismc"][0], one["ismc"][0]
+        a, i_ = one[AISMC.key][0], one[ISMC.key][0]
         for col, (name, key, label, _) in enumerate(quantities[:2]):
-            ax = axes[f"{name} AISMC-ISMC"] = fig.add_subplot(grid[row, col])
+            ax = axes[f"{name} {diff_key}"] = fig.add_subplot(grid[row, col])
             _shade(ax, window)
             ax.plot(a.t, a.series[key] - np.interp(a.t, i_.t, i_.series[key]), color="k", lw=1.0)
             ax.set_xlim(*span)
-            _finish(ax, label.replace(" (", " AISMC - ISMC ("))
+            _finish(ax, label.replace(" (", f" {diff_name} ("))
         row += 1
     if diverged:
         for col, (name, key, label, ref) in enumerate((quantities[0], quantities[3])):

@@ -1,1 +1,32 @@
-"""Co-simulation of FMI 2.0 co-simulation FMUs arranged as SSP 1.0 systems (generic)."""
+"""A fixed-step co-simulation master for SSP 1.0 systems of FMI 2.0 co-simulation FMUs (fmpy).
+
+Generic: nothing here knows what the FMUs model. The roles are kept apart, as in libcosim:
+
+* the *system* (:mod:`~morphsim.cosim.system`): :func:`load` reads, unpacks, instantiates and
+  parameterizes an SSP system and resolves its connections;
+* the *algorithm* (:mod:`~morphsim.cosim.algorithms`): Gauss-Seidel in dependency order
+  (default) or Jacobi, exchanging the connections and stepping the FMUs;
+* the *observers* (:mod:`~morphsim.cosim.observers`): the Recorder of every Real output;
+* the *manipulator*: only the parameter values that
+  :meth:`~morphsim.cosim.system.System.reset` sets before a run (no overrides during one);
+* the *execution* (:mod:`~morphsim.cosim.execution`): :func:`simulate`, the run loop and its
+  fault handling on a loaded system, and :func:`run`, which loads, simulates, frees and writes;
+* the results on disk (:mod:`~morphsim.cosim.results`): :func:`write_results`, CSV and metadata.
+
+:mod:`~morphsim.cosim.ssp` writes the systems.
+"""
+
+from morphsim.cosim.execution import RunResult, run, simulate
+from morphsim.cosim.results import write_results
+from morphsim.cosim.system import CosimError, CosimInputError, fmus_loaded, load
+
+__all__ = [
+    "CosimError",
+    "CosimInputError",
+    "RunResult",
+    "fmus_loaded",
+    "load",
+    "run",
+    "simulate",
+    "write_results",
+]

@@ -49,7 +49,8 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.scenario import CONTROLLER_FMUS, read_toml
+from morphsim.control.registry import AISMC, LAWS
+from morphsim.scenario import read_toml
 
 #: axis -> (component, valid range or choices)
 AXES: dict[str, tuple[str, tuple]] = {
@@ -66,7 +67,6 @@ AXES: dict[str, tuple[str, tuple]] = {
     "eta": ("controller", (0.0, 1e4)),
     "epsilon": ("controller", (0.0, 1e4)),
 }
-ADAPTIVE_GAINS = {"aismc": {"mu", "delta", "eta", "epsilon"}, "ismc": {"mu", "delta"}}
 METHODS = ("grid", "random", "lhs")
 
 
@@ -274,12 +274,12 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     known = {"name", "controllers", "seed", "experiment", "schedule", "sampling", "axes"}
     if set(data) - known:
         raise SweepError(f"unknown keys {sorted(set(data) - known)}; known: {sorted(known)}")
-    controllers = data.get("controllers", ["aismc"])
+    controllers = data.get("controllers", [AISMC.key])
     if not isinstance(controllers, list) or not controllers:
         raise SweepError(f"controllers = {controllers!r} must be a non-empty list")
     for c in controllers:
-        if c not in CONTROLLER_FMUS:
-            raise SweepError(f"controllers: {c!r} is not one of {list(CONTROLLER_FMUS)}")
+        if c not in LAWS:
+            raise SweepError(f"controllers: {c!r} is not one of {list(LAWS)}")
     if len(set(controllers)) != len(controllers):
         raise SweepError(f"controllers = {controllers!r} names a controller twice")
     seed = data.get("seed", 0)
@@ -302,10 +302,12 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     axes = tuple(_axis(k, v) for k, v in axes_table.items())
     for a in axes:
         if AXES[a.name][0] == "controller":
+            # A gain axis needs the gain in every law swept (the registry's gains).
+            having = [key for key, law in LAWS.items() if a.name in law.gain_names]
             for law in controllers:
-                if a.name not in ADAPTIVE_GAINS.get(law, set()):
+                if law not in having:
                     raise SweepError(f"axes.{a.name}: controller {law!r} has no gain "
-                                     f"{a.name!r} (only {sorted(ADAPTIVE_GAINS)} do)")  # fmt: skip
+                                     f"{a.name!r} (only {having} do)")  # fmt: skip
     durations = [max(a.grid()) for a in axes if a.name == "duration_s"]
     longest = durations[0] if durations else schedule["duration_s"]
     start = schedule["start_time_s"]

@@ -2,7 +2,7 @@
 
 The FMUs travel with the tasks as bytes (a cluster's workers need not share our disk): the
 first task in a process writes them to a private folder, builds one SSP system per controller
-and loads it; later tasks only :meth:`~morphsim.cosim.master.System.reset` the loaded system
+and loads it; later tasks only :meth:`~morphsim.cosim.system.System.reset` the loaded system
 (fmi2Reset and the sample's parameters) and simulate. A task never raises: every failure is a
 ``failed`` record with its error, and a system that failed to reset is loaded afresh.
 """
@@ -28,13 +28,15 @@ _lock = threading.Lock()
 
 
 def _leave_quietly() -> None:
-    # pythonfmu's exit-time teardown races numpy's (docs/fmus.md), so skip it (os._exit), but
+    # pythonfmu's exit-time teardown races numpy's (docs/fmus.md), so skip it (exit_now), but
     # remove the FMU folders first; results are sent by now.
+    from morphsim.util import exit_now
+
     for state in _state.values():
         for system in state["systems"].values():
             shutil.rmtree(system.workdir, ignore_errors=True)
         shutil.rmtree(state["dir"], ignore_errors=True)
-    os._exit(0)
+    exit_now(0)
 
 
 def ignore_interrupts() -> None:
@@ -62,8 +64,8 @@ def _prepared(blobs: dict[str, bytes], digest: str) -> dict:
 
 
 def _system(state: dict, controller: str):
-    from morphsim.cosim.master import load
     from morphsim.cosim.ssp import Component, write_ssp
+    from morphsim.cosim.system import load
     from morphsim.scenario import CONTROLLER_FMUS, connections
 
     system = state["systems"].get(controller)
@@ -107,7 +109,7 @@ def run_sample(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: 
 def _run(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: str,
          stop_time_s: float, step_s: float) -> dict:  # fmt: skip
     from morphsim.analysis.metrics import departure
-    from morphsim.cosim.master import simulate
+    from morphsim.cosim.execution import simulate
     from morphsim.runner import measure
     from morphsim.scenario import Run
 

@@ -1,0 +1,177 @@
+"""The *execution*: the fixed-step run loop over a loaded system, its faults and its result.
+
+:func:`simulate` runs a loaded :class:`~morphsim.cosim.system.System` once with a coupling
+algorithm (:mod:`morphsim.cosim.algorithms`) and observers (:mod:`morphsim.cosim.observers`);
+the FMUs stay loaded, and :meth:`~morphsim.cosim.system.System.reset` readies them for the
+next run. :func:`run` loads, simulates once, frees and writes the results
+(:mod:`morphsim.cosim.results`).
+
+A failing FMU (an error status or an exception) stops the run; the error (with what the FMUs
+logged at fmi2Discard or worse) and the last good time are recorded and the results up to it
+are kept.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.cosim.algorithms import ALGORITHMS
+from morphsim.cosim.observers import Observer, Recorder
+from morphsim.cosim.results import git_revision, write_results
+from morphsim.cosim.system import CosimInputError, System, fmus_loaded, load
+
+__all__ = ["DEFAULT_STEP_S", "RunResult", "fmus_loaded", "run", "simulate"]
+
+#: The communication step (s) of a system whose SSD gives none and whose caller names none.
+DEFAULT_STEP_S = 1e-3
+
+
+@dataclass
+class RunResult:
+    """One run: its outcome, what the first :class:`~morphsim.cosim.observers.Recorder`
+    recorded and the metadata :func:`~morphsim.cosim.results.write_results` writes."""
+
+    status: str  # "ok" or "failed"
+    error: str | None
+    last_good_time: float
+    times: np.ndarray
+    columns: list[str]
+    values: np.ndarray
+    wall_time_s: float
+    metadata: dict
+
+    def column(self, name: str) -> np.ndarray:
+        """The recorded values of output ``name`` (``component.variable``)."""
+        return self.values[:, self.columns.index(name)]
+
+
+def _check_algorithm(algorithm: str) -> None:
+    if algorithm not in ALGORITHMS:
+        raise CosimInputError(f"algorithm {algorithm!r} is not one of {sorted(ALGORITHMS)}")
+
+
+def run(path: str | Path, stop_time: float | None = None, step: float | None = None,
+        out: str | Path | None = None, algorithm: str = "gauss-seidel",
+        observers: Sequence[Observer] | None = None) -> RunResult:  # fmt: skip
+    """Load an SSP system, :func:`simulate` it once and free it.
+
+    Parameters
+    ----------
+    path
+        A ``.ssp`` archive or a folder (:func:`~morphsim.cosim.system.load`).
+    stop_time, step, algorithm, observers
+        As for :func:`simulate`.
+    out
+        When given, the CSV to write, with its metadata JSON beside it
+        (:func:`~morphsim.cosim.results.write_results`).
+    """
+    wall = time.perf_counter()
+    _check_algorithm(algorithm)
+    system = load(path)
+    try:
+        result = simulate(system, stop_time, step, algorithm, observers)
+    finally:
+        system.close()
+    result.wall_time_s = time.perf_counter() - wall
+    if out is not None:
+        write_results(result, out)
+    return result
+
+
+def simulate(system: System, stop_time: float | None = None, step: float | None = None,
+             algorithm: str = "gauss-seidel",
+             observers: Sequence[Observer] | None = None) -> RunResult:  # fmt: skip
+    """One run of a loaded system from its start time; the FMUs stay loaded.
+
+    Parameters
+    ----------
+    system
+        Freshly loaded or :meth:`~morphsim.cosim.system.System.reset`.
+    stop_time
+        The end (s); default the SSD's DefaultExperiment ``stopTime``.
+    step
+        The communication step (s); default the SSD's (the OSP fixed-step annotation that
+        :func:`morphsim.cosim.ssp.write_ssp` writes), else :data:`DEFAULT_STEP_S`.
+    algorithm
+        ``"gauss-seidel"`` (:class:`~morphsim.cosim.algorithms.GaussSeidel`) or ``"jacobi"``
+        (:class:`~morphsim.cosim.algorithms.Jacobi`).
+    observers
+        Called at every communication point; default one
+        :class:`~morphsim.cosim.observers.Recorder`. The result's times and values are the
+        first Recorder's (empty without one).
+
+    Returns
+    -------
+    RunResult
+        ``status`` ``"failed"`` if an FMU failed; the results up to the failure are kept.
+    """
+    wall = time.perf_counter()
+    _check_algorithm(algorithm)
+    t0 = system.start_time
+    t_end = stop_time if stop_time is not None else system.stop_time
+    if t_end is None or not math.isfinite(t_end) or t_end <= t0:
+        raise CosimInputError(f"stop time {t_end!r} must be a finite time after the start {t0:g}")
+    h = float(step) if step is not None else (system.step_size or DEFAULT_STEP_S)
+    if not (math.isfinite(h) and h > 0):
+        raise CosimInputError(f"communication step {step!r} s must be a finite number > 0")
+    n = math.ceil((t_end - t0) / h - 1e-9)
+    coupling = ALGORITHMS[algorithm](system)
+    observers = [Recorder()] if observers is None else list(observers)
+    for observer in observers:
+        observer.start(system, n + 1)
+    status, error, last_good = "ok", None, t0
+    t = t0
+    try:
+        for s in system.slaves:
+            s.fmu.setupExperiment(startTime=t0, stopTime=t_end)
+            s.fmu.enterInitializationMode()
+        coupling.exchange()
+        for s in system.slaves:
+            s.fmu.exitInitializationMode()
+        for k in range(n + 1):
+            t = t0 + k * h
+            coupling.exchange()
+            for observer in observers:
+                observer.observe(t)
+            last_good = t
+            if k < n:
+                coupling.step(t, min(h, t_end - t))
+    except Exception as exc:  # an FMU error status or an exception: stop, keep results
+        status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
+        logged = "; ".join(_named(s.name, s.logged_errors()) for s in system.slaves
+                           if s.logged_errors())  # fmt: skip
+        if logged:
+            error += f" (logged: {logged})"
+    metadata = {
+        "system": system.name,
+        "source": system.source,
+        "start_time": t0,
+        "stop_time": t_end,
+        "step": h,
+        "algorithm": coupling.name,
+        "fmu_guids": system.guids,
+        "generation_tools": system.tools,
+        "git_revision": git_revision(),
+        "status": status,
+        "error": error,
+        "last_good_time": last_good,
+    }
+    recorder = next((o for o in observers if isinstance(o, Recorder)), None)
+    if recorder is None:
+        times, columns, values = np.empty(0), [], np.empty((0, 0))
+    else:
+        k = recorder.count
+        times, columns, values = recorder.times[:k], recorder.columns, recorder.values[:k]
+    return RunResult(status, error, last_good, times, columns, values,
+                     time.perf_counter() - wall, metadata)  # fmt: skip
+
+
+def _named(name: str, text: str) -> str:
+    """``text`` prefixed with the slave's name, unless the FMU already put it there."""
+    return text if text.startswith(f"{name}: ") else f"{name}: {text}"

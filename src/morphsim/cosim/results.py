@@ -1,0 +1,45 @@
+"""The results on disk: a run's CSV and the metadata JSON beside it, each written atomically.
+
+The CSV holds ``time`` then one ``component.variable`` column per recorded output, every number
+as ``repr`` of its float (17 significant digits, so a reread is exact).
+"""
+
+from __future__ import annotations
+
+import functools
+import json
+import subprocess
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from morphsim.util import atomic_write
+
+if TYPE_CHECKING:
+    from morphsim.cosim.execution import RunResult
+
+__all__ = ["git_revision", "write_results"]
+
+
+@functools.lru_cache(maxsize=1)
+def git_revision() -> str | None:
+    """The commit of the checkout this package runs from, or None outside a git work tree."""
+    try:
+        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
+                             cwd=Path(__file__).parent, timeout=5)  # fmt: skip
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return out.stdout.strip() or None
+
+
+def write_results(result: RunResult, out: str | Path) -> tuple[Path, Path]:
+    """Write the recorded outputs of ``result`` as CSV to ``out`` and its metadata (with the
+    wall time) as JSON to ``out`` with the suffix ``.json``; returns both paths."""
+    out = Path(out)
+    lines = [",".join(["time", *result.columns])]
+    for t, row in zip(result.times, result.values, strict=True):
+        lines.append(",".join([repr(float(t)), *(repr(float(v)) for v in row)]))
+    atomic_write(out, "\n".join(lines) + "\n")
+    meta = out.with_suffix(".json")
+    atomic_write(meta, json.dumps({**result.metadata, "wall_time_s": result.wall_time_s},
+                                  indent=2))  # fmt: skip
+    return out, meta
