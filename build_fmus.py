@@ -65,8 +65,15 @@ CORE_MODULES = FMU_CORE
 class Unit:
     """One FMU to build: its model identifier, adapter, slave class and resources."""
 
-    def __init__(self, key: str, model: str, adapter: str, base: str, body: str = "pass",
-                 design: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        key: str,
+        model: str,
+        adapter: str,
+        base: str,
+        body: str = "pass",
+        design: bool = False,
+    ) -> None:
         self.key, self.model, self.adapter, self.base = key, model, adapter, base
         self.body, self.design = body, design
 
@@ -84,9 +91,18 @@ class Unit:
 UNITS = (
     Unit("aircraft", "MorphingAircraft", "aircraft/aircraft_slave.py", "MorphingAircraftSlave"),
     Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
-    *(Unit(law.key, law.fmu_model, "controller/controller_slave.py", "ControllerSlave",
-           f'law = "{law.key}"', design=True) for law in LAWS.values()),
-)  # fmt: skip
+    *(
+        Unit(
+            law.key,
+            law.fmu_model,
+            "controller/controller_slave.py",
+            "ControllerSlave",
+            f'law = "{law.key}"',
+            design=True,
+        )
+        for law in LAWS.values()
+    ),
+)
 
 _IMPORT = re.compile(r"\bmorphsim\b")
 
@@ -136,8 +152,10 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
             # The bundled copy is not an installed distribution: carry the builder's version.
             from morphsim import __version__
 
-            dst.write_text(f'"""morphsim {__version__}, bundled in an FMU."""\n\n'
-                           f'__version__ = "{__version__}"\n')  # fmt: skip
+            dst.write_text(
+                f'"""morphsim {__version__}, bundled in an FMU."""\n\n'
+                f'__version__ = "{__version__}"\n'
+            )
         elif rel.endswith(".py"):
             dst.write_text(_rewrite(src.read_text(), unit.package))
         else:
@@ -147,8 +165,11 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
     (pkg / adapter).write_text(_rewrite((FMUS / unit.adapter).read_text(), unit.package))
     module = f"{unit.package}.{adapter[:-3]}"
     script = where / f"{unit.script}.py"
-    script.write_text(SCRIPT.format(model=unit.model, module=module, base=unit.base,
-                                    package=unit.package, body=unit.body))  # fmt: skip
+    script.write_text(
+        SCRIPT.format(
+            model=unit.model, module=module, base=unit.base, package=unit.package, body=unit.body
+        )
+    )
     if unit.design:
         shutil.copy2(design_file, where / "controller_design.npz")
     return script
@@ -156,9 +177,12 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
 
 def _fingerprint(unit: Unit, design_file: Path | None) -> str:
     h = hashlib.sha256()
-    files = [SRC / r for r in CORE_MODULES] + [FMUS / "common.py", FMUS / unit.adapter,
-                                               FMUS / "native" / "pyglobal.c",
-                                               Path(__file__)]  # fmt: skip
+    files = [SRC / r for r in CORE_MODULES] + [
+        FMUS / "common.py",
+        FMUS / unit.adapter,
+        FMUS / "native" / "pyglobal.c",
+        Path(__file__),
+    ]
     if unit.design:
         files.append(design_file)
     for f in files:
@@ -239,13 +263,27 @@ def _pyglobal(lib: Path, where: Path) -> Path | None:
     """Compile fmus/native/pyglobal.c for this libpython, or None (with a note) without gcc."""
     gcc = shutil.which("gcc") or shutil.which("cc")
     if gcc is None:
-        print("build_fmus.py: no C compiler; the FMUs load in Python hosts, and in native hosts "
-              "only if they preload libpython with RTLD_GLOBAL", file=sys.stderr)  # fmt: skip
+        print(
+            "build_fmus.py: no C compiler; the FMUs load in Python hosts, and in native hosts "
+            "only if they preload libpython with RTLD_GLOBAL",
+            file=sys.stderr,
+        )
         return None
     out = where / PYGLOBAL
-    subprocess.run([gcc, "-shared", "-fPIC", "-O2", f'-DMORPHSIM_LIBPYTHON="{lib.name}"',
-                    "-o", str(out), str(FMUS / "native" / "pyglobal.c"), "-ldl"],
-                   check=True)  # fmt: skip
+    subprocess.run(
+        [
+            gcc,
+            "-shared",
+            "-fPIC",
+            "-O2",
+            f'-DMORPHSIM_LIBPYTHON="{lib.name}"',
+            "-o",
+            str(out),
+            str(FMUS / "native" / "pyglobal.c"),
+            "-ldl",
+        ],
+        check=True,
+    )
     return out
 
 
@@ -308,8 +346,13 @@ def _check_isolated(script: Path, unit: Unit) -> dict[str, str]:
         "print(json.dumps({'bad': bad, 'units': s.units}))\n"
     )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
-    done = subprocess.run([sys.executable, "-I", "-c", code], capture_output=True, text=True,
-                          env=env, cwd=script.parent)  # fmt: skip
+    done = subprocess.run(
+        [sys.executable, "-I", "-c", code],
+        capture_output=True,
+        text=True,
+        env=env,
+        cwd=script.parent,
+    )
     if done.returncode != 0:
         raise RuntimeError(f"{unit.model}: the staged slave does not import:\n{done.stderr}")
     report = json.loads(done.stdout.strip().splitlines()[-1])
@@ -343,8 +386,9 @@ def ensure_design(design_dir: Path) -> Path:
     return path
 
 
-def build_all(out: Path, design_dir: Path, force: bool = False,
-              only: tuple[str, ...] | None = None) -> list[dict]:  # fmt: skip
+def build_all(
+    out: Path, design_dir: Path, force: bool = False, only: tuple[str, ...] | None = None
+) -> list[dict]:
     """Build (or keep) every FMU in ``out``; returns one record per FMU."""
     from pythonfmu.builder import FmuBuilder
 
@@ -360,8 +404,10 @@ def build_all(out: Path, design_dir: Path, force: bool = False,
     if design_file is not None:
         # Which design the folder's controllers carry, so a later check knows what "stale" means.
         (out / BUILD_RECORD).write_text(json.dumps({"design": str(design_dir.resolve())}))
-    return [{"fmu": str(out / f"{u.model}.fmu"), "status": "built" if u in stale else "up to date"}
-            for u in units]  # fmt: skip
+    return [
+        {"fmu": str(out / f"{u.model}.fmu"), "status": "built" if u in stale else "up to date"}
+        for u in units
+    ]
 
 
 #: Written beside the FMUs by :func:`build_all`: the design folder they were built from.
@@ -396,8 +442,10 @@ def ensure_fmus(out: Path, design_dir: Path | None = None, say=print) -> list[st
     stale, design_dir = out_of_date(out, design_dir)
     if not stale:
         return []
-    say(f"FMUs missing or out of date in {out}: {', '.join(stale)}; building them from "
-        f"{design_dir} (about 10 s each)")  # fmt: skip
+    say(
+        f"FMUs missing or out of date in {out}: {', '.join(stale)}; building them from "
+        f"{design_dir} (about 10 s each)"
+    )
     keys = tuple(u.key for u in UNITS if u.model in stale)
     records = build_all(out, design_dir, only=keys)
     return [Path(r["fmu"]).stem for r in records if r["status"] == "built"]
@@ -409,8 +457,9 @@ def _up_to_date(unit: Unit, out: Path, design_file: Path | None) -> bool:
     return fmu.exists() and stamp.exists() and stamp.read_text() == _fingerprint(unit, design_file)
 
 
-def _build_one(unit: Unit, out: Path, design_file: Path | None, native: NativeLink | None,
-               builder) -> None:  # fmt: skip
+def _build_one(
+    unit: Unit, out: Path, design_file: Path | None, native: NativeLink | None, builder
+) -> None:
     """Stage, check, build and post-process one FMU; it replaces ``out``'s copy atomically."""
     fmu = out / f"{unit.model}.fmu"
     with tempfile.TemporaryDirectory(prefix=f"morphsim_{unit.key}_") as where:
@@ -421,9 +470,12 @@ def _build_one(unit: Unit, out: Path, design_file: Path | None, native: NativeLi
             project.append(Path(where) / "controller_design.npz")
         try:
             built = builder.build_FMU(
-                script, dest=Path(where) / "out", project_files=project,
-                canGetAndSetFMUstate=True, canSerializeFMUstate=True,
-            )  # fmt: skip
+                script,
+                dest=Path(where) / "out",
+                project_files=project,
+                canGetAndSetFMUstate=True,
+                canSerializeFMUstate=True,
+            )
         finally:
             _forget(unit, where)
         _postprocess(Path(built), unit, units_of, native)
@@ -435,10 +487,18 @@ def _build_one(unit: Unit, out: Path, design_file: Path | None, native: NativeLi
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=ROOT / "results" / "fmus",
-                        help="folder for the FMUs (default results/fmus)")  # fmt: skip
-    parser.add_argument("--design", type=Path, default=ROOT / "results" / "design",
-                        help="folder of controller_design.npz (designed when missing)")  # fmt: skip
+    parser.add_argument(
+        "--out",
+        type=Path,
+        default=ROOT / "results" / "fmus",
+        help="folder for the FMUs (default results/fmus)",
+    )
+    parser.add_argument(
+        "--design",
+        type=Path,
+        default=ROOT / "results" / "design",
+        help="folder of controller_design.npz (designed when missing)",
+    )
     parser.add_argument("--force", action="store_true", help="rebuild even if up to date")
     args = parser.parse_args(argv)
     try:

@@ -81,10 +81,18 @@ class MorphsimSlave(Fmi2Slave):
         self._last_output: dict[str, float] = {}
 
     # Variables ---------------------------------------------------------------------------------
-    def real(self, name: str, causality: str, start: float | None, unit: str, description: str,
-             low: float = -math.inf, high: float = math.inf,
-             getter: Callable[[], float] | None = None,
-             on_set: Callable[[], None] | None = None) -> None:  # fmt: skip
+    def real(
+        self,
+        name: str,
+        causality: str,
+        start: float | None,
+        unit: str,
+        description: str,
+        low: float = -math.inf,
+        high: float = math.inf,
+        getter: Callable[[], float] | None = None,
+        on_set: Callable[[], None] | None = None,
+    ) -> None:
         """Register a Real; inputs and parameters are checked against [low, high] when set."""
         kinds = {
             "input": (Fmi2Causality.input, Fmi2Variability.continuous, None),
@@ -134,8 +142,10 @@ class MorphsimSlave(Fmi2Slave):
     def reject(self, name: str, why: str) -> None:
         """Refuse a value set on ``name``: log it at fmi2Error; doStep discards until fixed."""
         self.rejected[name] = why
-        self.log(f"{self.instance_name}: rejected {why}; {name} keeps its last valid value",
-                 Fmi2Status.error)  # fmt: skip
+        self.log(
+            f"{self.instance_name}: rejected {why}; {name} keeps its last valid value",
+            Fmi2Status.error,
+        )
 
     def output(self, name: str, compute: Callable[[], float]) -> float:
         """``compute()``, or the last valid value with the failure logged (never NaN)."""
@@ -170,8 +180,10 @@ class MorphsimSlave(Fmi2Slave):
         why = self.blocked()
         if why is None:
             return False
-        self.log(f"{self.instance_name}: doStep at t = {current_time:g} s discarded: {why}",
-                 Fmi2Status.discard)  # fmt: skip
+        self.log(
+            f"{self.instance_name}: doStep at t = {current_time:g} s discarded: {why}",
+            Fmi2Status.discard,
+        )
         return True
 
     # State -------------------------------------------------------------------------------------

@@ -42,14 +42,44 @@ class MorphingAircraftSlave(MorphsimSlave):
             self._stepper = None
 
         par = self.real
-        par("initial_sweep_ratio", "parameter", 0.0, "1", "Initial (and trim) sweep ratio lambda",
-            *SWEEP_RATIO_RANGE, on_set=invalidate)  # fmt: skip
-        par("initial_span_ratio", "parameter", 0.8, "1", "Initial (and trim) span ratio xi",
-            *SPAN_RATIO_RANGE, on_set=invalidate)  # fmt: skip
-        par("trim_V_mps", "parameter", V0_MPS, "m/s", "Airspeed of the initial trim", 100.0,
-            300.0, on_set=invalidate)  # fmt: skip
-        par("trim_h_m", "parameter", H0_M, "m", "Altitude of the initial trim", 0.0, 11000.0,
-            on_set=invalidate)  # fmt: skip
+        par(
+            "initial_sweep_ratio",
+            "parameter",
+            0.0,
+            "1",
+            "Initial (and trim) sweep ratio lambda",
+            *SWEEP_RATIO_RANGE,
+            on_set=invalidate,
+        )
+        par(
+            "initial_span_ratio",
+            "parameter",
+            0.8,
+            "1",
+            "Initial (and trim) span ratio xi",
+            *SPAN_RATIO_RANGE,
+            on_set=invalidate,
+        )
+        par(
+            "trim_V_mps",
+            "parameter",
+            V0_MPS,
+            "m/s",
+            "Airspeed of the initial trim",
+            100.0,
+            300.0,
+            on_set=invalidate,
+        )
+        par(
+            "trim_h_m",
+            "parameter",
+            H0_M,
+            "m",
+            "Altitude of the initial trim",
+            0.0,
+            11000.0,
+            on_set=invalidate,
+        )
         for name, what, low, high in (
             ("delta_CL", "lift coefficient", -0.9, 1.0),
             ("delta_CD", "drag coefficient", -0.9, 1.0),
@@ -57,25 +87,62 @@ class MorphingAircraftSlave(MorphsimSlave):
             ("delta_Q", "dynamic pressure", -0.9, 1.0),
             ("delta_mass", "masses and inertias", -0.5, 0.5),
         ):
-            par(name, "parameter", 0.0, "1", f"Relative perturbation of the {what} (0.1 = +10 %)",
-                low, high, on_set=invalidate)  # fmt: skip
-        par("max_substep_s", "parameter", 0.002, "s", "Largest RK4 sub-step", 1e-5, 0.1,
-            on_set=invalidate)  # fmt: skip
+            par(
+                name,
+                "parameter",
+                0.0,
+                "1",
+                f"Relative perturbation of the {what} (0.1 = +10 %)",
+                low,
+                high,
+                on_set=invalidate,
+            )
+        par(
+            "max_substep_s",
+            "parameter",
+            0.002,
+            "s",
+            "Largest RK4 sub-step",
+            1e-5,
+            0.1,
+            on_set=invalidate,
+        )
 
         self._trim()  # start values of the inputs and outputs are the trim's
         point = self._point
         inp = self.real
-        inp("elevator_deg", "input", point.elevator_rad / DEG, "deg", "Elevator deflection",
-            p.elevator_min_deg, p.elevator_max_deg)  # fmt: skip
-        inp("throttle_pct", "input", point.throttle_pct, "%", "Throttle setting",
-            p.throttle_min_pct, p.throttle_max_pct)  # fmt: skip
+        inp(
+            "elevator_deg",
+            "input",
+            point.elevator_rad / DEG,
+            "deg",
+            "Elevator deflection",
+            p.elevator_min_deg,
+            p.elevator_max_deg,
+        )
+        inp(
+            "throttle_pct",
+            "input",
+            point.throttle_pct,
+            "%",
+            "Throttle setting",
+            p.throttle_min_pct,
+            p.throttle_max_pct,
+        )
         for coord, (low, high), start in (
             ("sweep", SWEEP_RATIO_RANGE, 0.0),
             ("span", SPAN_RATIO_RANGE, 0.8),
         ):
             label = "lambda" if coord == "sweep" else "xi"
-            inp(f"{coord}_ratio", "input", start, "1", f"{coord.capitalize()} ratio {label}",
-                low, high)  # fmt: skip
+            inp(
+                f"{coord}_ratio",
+                "input",
+                start,
+                "1",
+                f"{coord.capitalize()} ratio {label}",
+                low,
+                high,
+            )
             inp(f"{coord}_rate_per_s", "input", 0.0, "1/s", f"d{label}/dt")
             inp(f"{coord}_accel_per_s2", "input", 0.0, "1/s2", f"d2{label}/dt2")
 
@@ -87,27 +154,56 @@ class MorphingAircraftSlave(MorphsimSlave):
             ("theta_deg", "deg", "Pitch angle theta", 3, 1 / DEG),
             ("h_m", "m", "Altitude h", 4, 1.0),
         ):
-            out(name, "output", None, unit, text,
-                getter=lambda i=index, k=scale: float(self.stepper.state[i]) * k)  # fmt: skip
+            out(
+                name,
+                "output",
+                None,
+                unit,
+                text,
+                getter=lambda i=index, k=scale: float(self.stepper.state[i]) * k,
+            )
         for name, unit, text, key, scale in (
             ("mach", "1", "Mach number", "mach", 1.0),
-            ("flight_path_angle_deg", "deg", "Flight-path angle gamma = theta - alpha",
-             "flight_path_angle_rad", 1 / DEG),
-            ("load_factor", "1", "Load factor normal to the flight path, V gamma'/g0 + cos gamma",
-             "load_factor", 1.0),
-        ):  # fmt: skip
-            out(name, "output", None, unit, text,
-                getter=lambda key=key, k=scale: self.derived[key] * k)  # fmt: skip
+            (
+                "flight_path_angle_deg",
+                "deg",
+                "Flight-path angle gamma = theta - alpha",
+                "flight_path_angle_rad",
+                1 / DEG,
+            ),
+            (
+                "load_factor",
+                "1",
+                "Load factor normal to the flight path, V gamma'/g0 + cos gamma",
+                "load_factor",
+                1.0,
+            ),
+        ):
+            out(
+                name,
+                "output",
+                None,
+                unit,
+                text,
+                getter=lambda key=key, k=scale: self.derived[key] * k,
+            )
 
     # The model ---------------------------------------------------------------------------------
     def _trim(self) -> None:
         v = self.values
-        perturbation = Perturbation(v["delta_CL"], v["delta_CD"], v["delta_CM"], v["delta_Q"],
-                                    v["delta_mass"])  # fmt: skip
+        perturbation = Perturbation(
+            v["delta_CL"], v["delta_CD"], v["delta_CM"], v["delta_Q"], v["delta_mass"]
+        )
         self._stepper, self._point = AircraftStepper.trimmed(
-            self.params, v["initial_sweep_ratio"], v["initial_span_ratio"], v["trim_V_mps"],
-            v["trim_h_m"], perturbation, max_substep_s=v["max_substep_s"], time_s=self.time_s,
-        )  # fmt: skip
+            self.params,
+            v["initial_sweep_ratio"],
+            v["initial_span_ratio"],
+            v["trim_V_mps"],
+            v["trim_h_m"],
+            perturbation,
+            max_substep_s=v["max_substep_s"],
+            time_s=self.time_s,
+        )
         self._derived = None
         self._held = None
 
@@ -119,9 +215,14 @@ class MorphingAircraftSlave(MorphsimSlave):
 
     def _inputs(self) -> tuple[float, float, MorphingState]:
         v = self.values
-        morph = MorphingState(v["sweep_ratio"], v["span_ratio"], v["sweep_rate_per_s"],
-                              v["span_rate_per_s"], v["sweep_accel_per_s2"],
-                              v["span_accel_per_s2"])  # fmt: skip
+        morph = MorphingState(
+            v["sweep_ratio"],
+            v["span_ratio"],
+            v["sweep_rate_per_s"],
+            v["span_rate_per_s"],
+            v["sweep_accel_per_s2"],
+            v["span_accel_per_s2"],
+        )
         return v["elevator_deg"] * DEG, v["throttle_pct"], morph
 
     @property

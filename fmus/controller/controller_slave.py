@@ -61,31 +61,91 @@ class ControllerSlave(MorphsimSlave):
             self._law = None
 
         par = self.real
-        par("sample_period_s", "parameter", 0.002, "s", "Controller sample period T", 1e-5, 1.0,
-            on_set=invalidate)  # fmt: skip
+        par(
+            "sample_period_s",
+            "parameter",
+            0.002,
+            "s",
+            "Controller sample period T",
+            1e-5,
+            1.0,
+            on_set=invalidate,
+        )
         lo_e, hi_e = (v / DEG for v in d.elevator_limits_rad)
-        par("elevator_min_deg", "parameter", lo_e, "deg", "Lower elevator limit", -90.0, 0.0,
-            on_set=invalidate)  # fmt: skip
-        par("elevator_max_deg", "parameter", hi_e, "deg", "Upper elevator limit", 0.0, 90.0,
-            on_set=invalidate)  # fmt: skip
+        par(
+            "elevator_min_deg",
+            "parameter",
+            lo_e,
+            "deg",
+            "Lower elevator limit",
+            -90.0,
+            0.0,
+            on_set=invalidate,
+        )
+        par(
+            "elevator_max_deg",
+            "parameter",
+            hi_e,
+            "deg",
+            "Upper elevator limit",
+            0.0,
+            90.0,
+            on_set=invalidate,
+        )
         lo_t, hi_t = d.throttle_limits_pct
-        par("throttle_min_pct", "parameter", lo_t, "%", "Lower throttle limit", 0.0, 100.0,
-            on_set=invalidate)  # fmt: skip
-        par("throttle_max_pct", "parameter", hi_t, "%", "Upper throttle limit", 0.0, 100.0,
-            on_set=invalidate)  # fmt: skip
+        par(
+            "throttle_min_pct",
+            "parameter",
+            lo_t,
+            "%",
+            "Lower throttle limit",
+            0.0,
+            100.0,
+            on_set=invalidate,
+        )
+        par(
+            "throttle_max_pct",
+            "parameter",
+            hi_t,
+            "%",
+            "Upper throttle limit",
+            0.0,
+            100.0,
+            on_set=invalidate,
+        )
         if self.spec.surface_weights:
             for i in range(2):
                 for j in range(2):
-                    par(f"F{i + 1}{j + 1}", "parameter", float(d.F[i, j]), "1",
-                        f"Sliding-surface weight F[{i + 1},{j + 1}] (full rank)", -1e6, 1e6,
-                        on_set=invalidate)  # fmt: skip
+                    par(
+                        f"F{i + 1}{j + 1}",
+                        "parameter",
+                        float(d.F[i, j]),
+                        "1",
+                        f"Sliding-surface weight F[{i + 1},{j + 1}] (full rank)",
+                        -1e6,
+                        1e6,
+                        on_set=invalidate,
+                    )
         for g in self.spec.gains:
-            par(g.name, "parameter", g.default, g.unit, g.description, g.low, g.high,
-                on_set=invalidate)  # fmt: skip
+            par(
+                g.name,
+                "parameter",
+                g.default,
+                g.unit,
+                g.description,
+                g.low,
+                g.high,
+                on_set=invalidate,
+            )
 
         alpha0, elevator0, throttle0 = d.trim(0.0, 0.8)
-        starts = {"V_mps": d.V0_mps, "alpha_deg": alpha0 / DEG, "q_degps": 0.0,
-                  "theta_deg": alpha0 / DEG, "h_m": d.h0_m}  # fmt: skip
+        starts = {
+            "V_mps": d.V0_mps,
+            "alpha_deg": alpha0 / DEG,
+            "q_degps": 0.0,
+            "theta_deg": alpha0 / DEG,
+            "h_m": d.h0_m,
+        }
         for name, unit, text, _ in MEASUREMENTS:
             self.real(name, "input", starts[name], unit, f"Measured {text}")
         self.real("sweep_ratio", "input", 0.0, "1", "Current sweep ratio lambda", 0.0, 1.0)
@@ -94,8 +154,11 @@ class ControllerSlave(MorphsimSlave):
         self.real("h_ref_m", "input", d.h0_m, "m", "Commanded altitude", -1e3, 3e4)
 
         # Before the first sample the surfaces and estimates are at their initial value, 0.
-        self._held = {"elevator_deg": elevator0 / DEG, "throttle_pct": throttle0,
-                      **{diag.name: 0.0 for diag in self.spec.diagnostics}}  # fmt: skip
+        self._held = {
+            "elevator_deg": elevator0 / DEG,
+            "throttle_pct": throttle0,
+            **{diag.name: 0.0 for diag in self.spec.diagnostics},
+        }
         for name, unit, text in (
             ("elevator_deg", "deg", "Elevator command (saturated)"),
             ("throttle_pct", "%", "Throttle command (saturated)"),
@@ -138,8 +201,9 @@ class ControllerSlave(MorphsimSlave):
                 raise FmuInputError(f"F = {F.tolist()} must be nonsingular")
             changes["F"] = F
         # The parameters were range-checked when set: build directly, without make_law's checks.
-        return self.spec.build(replace(self._data, **changes),
-                               {name: v[name] for name in self.spec.gain_names})  # fmt: skip
+        return self.spec.build(
+            replace(self._data, **changes), {name: v[name] for name in self.spec.gain_names}
+        )
 
     @property
     def control_law(self) -> laws.ControlLaw:
@@ -171,10 +235,20 @@ class ControllerSlave(MorphsimSlave):
         else:
             law.set_state(self._pre_sample)
         y = [inputs[i] * MEASUREMENTS[i][3] for i in range(5)]
-        de, dT, diag = law.step(self.time_s, self.values["sample_period_s"], y, inputs[5],
-                                inputs[6], inputs[7], inputs[8])  # fmt: skip
-        out = {"elevator_deg": de / DEG, "throttle_pct": dT,
-               **{d.name: float(diag[d.key]) for d in self.spec.diagnostics}}  # fmt: skip
+        de, dT, diag = law.step(
+            self.time_s,
+            self.values["sample_period_s"],
+            y,
+            inputs[5],
+            inputs[6],
+            inputs[7],
+            inputs[8],
+        )
+        out = {
+            "elevator_deg": de / DEG,
+            "throttle_pct": dT,
+            **{d.name: float(diag[d.key]) for d in self.spec.diagnostics},
+        }
         self._pending = (inputs, out)
         return out
 
@@ -219,10 +293,18 @@ class ControllerSlave(MorphsimSlave):
         law = self.control_law
         state = law.get_state() if self._pre_sample is None else self._pre_sample
         # Configuration (gains dataclass, flags) comes back from the parameters on restore.
-        state = {k: v for k, v in state.items()
-                 if v is None or isinstance(v, (np.ndarray, float, int, bool))}  # fmt: skip
-        return {**super().whole_state(), "law": state, "held": dict(self._held),
-                "t": self.time_s, "next_sample": self._next_sample}  # fmt: skip
+        state = {
+            k: v
+            for k, v in state.items()
+            if v is None or isinstance(v, (np.ndarray, float, int, bool))
+        }
+        return {
+            **super().whole_state(),
+            "law": state,
+            "held": dict(self._held),
+            "t": self.time_s,
+            "next_sample": self._next_sample,
+        }
 
     def restore_state(self, state: dict) -> None:
         super().restore_state(state)

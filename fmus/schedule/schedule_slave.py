@@ -30,15 +30,45 @@ class MorphingScheduleSlave(MorphsimSlave):
             self._schedule = None
 
         par = self.real
-        par("start_time_s", "parameter", 10.0, "s", "Time the morphing begins", -1e9, 1e9,
-            on_set=invalidate)  # fmt: skip
-        par("duration_s", "parameter", 10.0, "s", "Duration of the morphing", 1e-3, 1e6,
-            on_set=invalidate)  # fmt: skip
+        par(
+            "start_time_s",
+            "parameter",
+            10.0,
+            "s",
+            "Time the morphing begins",
+            -1e9,
+            1e9,
+            on_set=invalidate,
+        )
+        par(
+            "duration_s",
+            "parameter",
+            10.0,
+            "s",
+            "Duration of the morphing",
+            1e-3,
+            1e6,
+            on_set=invalidate,
+        )
         for which, shape in (("from", (0.0, 0.8)), ("to", (1.0, 0.0))):
-            par(f"{which}_sweep_ratio", "parameter", shape[0], "1",
-                f"Sweep ratio lambda {which}", *SWEEP_RATIO_RANGE, on_set=invalidate)  # fmt: skip
-            par(f"{which}_span_ratio", "parameter", shape[1], "1",
-                f"Span ratio xi {which}", *SPAN_RATIO_RANGE, on_set=invalidate)  # fmt: skip
+            par(
+                f"{which}_sweep_ratio",
+                "parameter",
+                shape[0],
+                "1",
+                f"Sweep ratio lambda {which}",
+                *SWEEP_RATIO_RANGE,
+                on_set=invalidate,
+            )
+            par(
+                f"{which}_span_ratio",
+                "parameter",
+                shape[1],
+                "1",
+                f"Span ratio xi {which}",
+                *SPAN_RATIO_RANGE,
+                on_set=invalidate,
+            )
 
         def set_profile(value):
             if value not in PROFILES:
@@ -48,11 +78,16 @@ class MorphingScheduleSlave(MorphsimSlave):
             self.profile = value
             invalidate()
 
-        self.register_variable(String(
-            "profile", causality=Fmi2Causality.parameter, variability=Fmi2Variability.fixed,
-            description=f"Progress profile: {', '.join(PROFILES)} (C2, C1, C0)",
-            getter=lambda: self.profile, setter=set_profile,
-        ))  # fmt: skip
+        self.register_variable(
+            String(
+                "profile",
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description=f"Progress profile: {', '.join(PROFILES)} (C2, C1, C0)",
+                getter=lambda: self.profile,
+                setter=set_profile,
+            )
+        )
         self.units["profile"] = ""
 
         for name, unit, text, attr in (
@@ -63,17 +98,26 @@ class MorphingScheduleSlave(MorphsimSlave):
             ("span_rate_per_s", "1/s", "dxi/dt", "span_rate"),
             ("span_accel_per_s2", "1/s2", "d2xi/dt2", "span_accel"),
         ):
-            self.real(name, "output", None, unit, text,
-                      getter=lambda a=attr: getattr(self.schedule(self.time_s), a))  # fmt: skip
+            self.real(
+                name,
+                "output",
+                None,
+                unit,
+                text,
+                getter=lambda a=attr: getattr(self.schedule(self.time_s), a),
+            )
 
     @property
     def schedule(self) -> MorphingSchedule:
         if self._schedule is None:
             v = self.values
             self._schedule = MorphingSchedule(
-                v["start_time_s"], v["duration_s"], (v["from_sweep_ratio"], v["from_span_ratio"]),
-                (v["to_sweep_ratio"], v["to_span_ratio"]), self.profile,
-            )  # fmt: skip
+                v["start_time_s"],
+                v["duration_s"],
+                (v["from_sweep_ratio"], v["from_span_ratio"]),
+                (v["to_sweep_ratio"], v["to_span_ratio"]),
+                self.profile,
+            )
         return self._schedule
 
     def setup_experiment(self, start_time, stop_time, tolerance):

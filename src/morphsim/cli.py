@@ -268,8 +268,11 @@ def _cmd_openloop(args) -> int:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         figure = str(openloop.plot(checks, Path(args.out) / "openloop.png"))
     if args.json:
-        print(json.dumps({"deviation": "dV = 1 m/s, dalpha = 0.5 deg", "cases": rows,
-                          "figure": figure}))  # fmt: skip
+        print(
+            json.dumps(
+                {"deviation": "dV = 1 m/s, dalpha = 0.5 deg", "cases": rows, "figure": figure}
+            )
+        )
         return 0
     print("open loop from dV = 1 m/s, dalpha = 0.5 deg, trim controls held: nonlinear vs linear")
     print("max |error| / max |deviation| per state (and max |error| in m/s, deg, deg/s, deg, m)")
@@ -278,8 +281,10 @@ def _cmd_openloop(args) -> int:
         + " ".join(f"{s:>17s}" for s in openloop.STATE_LABELS)
     )
     for r in rows:
-        cells = " ".join(f"{100 * r['relative_error'][s]:6.2f}% ({r['max_abs_error'][s]:7.1e})"
-                         for s in openloop.STATE_LABELS)  # fmt: skip
+        cells = " ".join(
+            f"{100 * r['relative_error'][s]:6.2f}% ({r['max_abs_error'][s]:7.1e})"
+            for s in openloop.STATE_LABELS
+        )
         print(f"({r['sweep_ratio']:4.2f}, {r['span_ratio']:4.2f}) {r['horizon_s']:7.1f}s {cells}")
     if figure:
         print(f"wrote {figure}")
@@ -306,23 +311,47 @@ def _cmd_design_model(args) -> int:
     from morphsim.analysis.weights import plot_weights
     from morphsim.design.model import DesignConfig, build_design_model, save_design_model
 
-    config = DesignConfig(n_sweep=args.grid[0], n_span=args.grid[1], keep=args.keep,
-                          hull=args.hull, fit_degrees=args.degrees)  # fmt: skip
+    config = DesignConfig(
+        n_sweep=args.grid[0],
+        n_span=args.grid[1],
+        keep=args.keep,
+        hull=args.hull,
+        fit_degrees=args.degrees,
+    )
     cache = None if not args.no_cache else Path(args.out) / ".nocache"
     model = build_design_model(_params(args), config, cache_dir=cache)
     npz, summary_path = save_design_model(model, args.out)
-    figure = plot_weights(model.tp.grids, model.tp.weights, Path(args.out) / "tp_weights.png",
-                          hull=config.hull)  # fmt: skip
-    summary = {**model.summary, "artefact": str(npz), "summary_file": str(summary_path),
-               "weights_figure": str(figure)}  # fmt: skip
+    figure = plot_weights(
+        model.tp.grids, model.tp.weights, Path(args.out) / "tp_weights.png", hull=config.hull
+    )
+    summary = {
+        **model.summary,
+        "artefact": str(npz),
+        "summary_file": str(summary_path),
+        "weights_figure": str(figure),
+    }
     if args.json:
         print(json.dumps(summary))
         return 0
-    for key in ("grid", "vertices", "tp_error_max", "tp_error_mean",
-                "tp_error_max_trimmed_points", "fit_degrees", "fit_error_max",
-                "fit_error_max_trimmed_points", "lfr_sizes", "lfr_sizes_horner", "lfr_sizes_naive",
-                "lfr_sizes_paper", "lfr_error_max", "lfr_well_posed", "controllable",
-                "controllability_min_pbh_margin", "grid_elevator_saturated_points"):  # fmt: skip
+    for key in (
+        "grid",
+        "vertices",
+        "tp_error_max",
+        "tp_error_mean",
+        "tp_error_max_trimmed_points",
+        "fit_degrees",
+        "fit_error_max",
+        "fit_error_max_trimmed_points",
+        "lfr_sizes",
+        "lfr_sizes_horner",
+        "lfr_sizes_naive",
+        "lfr_sizes_paper",
+        "lfr_error_max",
+        "lfr_well_posed",
+        "controllable",
+        "controllability_min_pbh_margin",
+        "grid_elevator_saturated_points",
+    ):
         print(f"  {key:32s} {summary[key]}")
     for name, values in summary["singular_values"].items():
         print(f"  singular values ({name:6s})       " + " ".join(f"{v:.3g}" for v in values[:8]))
@@ -338,8 +367,9 @@ def _cmd_design(args) -> int:
         save_controller_design,
     )
 
-    config = ControllerConfig(stride=args.stride, workers=args.workers,
-                              verify_factor=0 if args.stride > 1 else 4)  # fmt: skip
+    config = ControllerConfig(
+        stride=args.stride, workers=args.workers, verify_factor=0 if args.stride > 1 else 4
+    )
     from morphsim.progress import Reporter
 
     design = design_controllers(_params(args), config=config, progress=Reporter("design"))
@@ -366,10 +396,20 @@ def _num(value, digits: int = 3) -> str:
 
 
 def _print_design(summary: dict) -> None:
-    for key in ("route", "gamma_verified", "points_above_target", "max_gain_abs",
-                "median_gain_abs", "closed_loop_max_real_eig", "closed_loop_not_hurwitz",
-                "outside_pole_region", "min_sigma_EB", "smc_worst_sliding_pole",
-                "solve_seconds", "total_seconds"):  # fmt: skip
+    for key in (
+        "route",
+        "gamma_verified",
+        "points_above_target",
+        "max_gain_abs",
+        "median_gain_abs",
+        "closed_loop_max_real_eig",
+        "closed_loop_not_hurwitz",
+        "outside_pole_region",
+        "min_sigma_EB",
+        "smc_worst_sliding_pole",
+        "solve_seconds",
+        "total_seconds",
+    ):
         print(f"  {key:34s} {summary[key]}")
     ver = summary.get("verification")
     if not ver:
@@ -383,28 +423,41 @@ def _print_design(summary: dict) -> None:
         f"min damping {_num(dense['min_damping_stable'])} (required "
         f"{ver['damping_required']}), max Re {dense['max_real_eig_outside_forced']:.4f} 1/s"
     )
-    print(f"  gamma: {band['gamma_max_outside_band']:.3f} outside the band, "
-          f"{band['gamma_max_in_band']:.4g} in the band (lambda {band['sweep_ratio_range']}, "
-          f"xi {band['span_ratio_range']}, {band['points']} points)")  # fmt: skip
+    print(
+        f"  gamma: {band['gamma_max_outside_band']:.3f} outside the band, "
+        f"{band['gamma_max_in_band']:.4g} in the band (lambda {band['sweep_ratio_range']}, "
+        f"xi {band['span_ratio_range']}, {band['points']} points)"
+    )
     print(f"  node decay bounds (1/s: nodes)     {ver['node_decays']}")
     for name, path in ver["paths"].items():
-        print(f"  path, plant {name:8s}: {path['unstable_avoidable']} unstable where avoidable, "
-              f"{path['unstable_forced_by_the_curve']} forced, max Re "
-              f"{path['max_real_eig_outside_forced']:.4f} 1/s, min damping "
-              f"{_num(path['min_damping_stable'])}")  # fmt: skip
+        print(
+            f"  path, plant {name:8s}: {path['unstable_avoidable']} unstable where avoidable, "
+            f"{path['unstable_forced_by_the_curve']} forced, max Re "
+            f"{path['max_real_eig_outside_forced']:.4f} 1/s, min damping "
+            f"{_num(path['min_damping_stable'])}"
+        )
 
 
 def _cmd_paper(args) -> int:
     from morphsim.paper import run_paper
     from morphsim.progress import Reporter
 
-    summary = run_paper(args.out, workers=args.workers, progress=Reporter("paper"),
-                        result_format=args.format)  # fmt: skip
+    summary = run_paper(
+        args.out, workers=args.workers, progress=Reporter("paper"), result_format=args.format
+    )
     if args.json:
         keys = ("name", "controller", "status", "error", "metrics")
-        print(json.dumps({"report": summary["report"], "timings": summary["timings"],
-                          "runs": [{k: r.get(k) for k in keys}
-                                   for r in summary["case1"] + summary["case2"]]}))  # fmt: skip
+        print(
+            json.dumps(
+                {
+                    "report": summary["report"],
+                    "timings": summary["timings"],
+                    "runs": [
+                        {k: r.get(k) for k in keys} for r in summary["case1"] + summary["case2"]
+                    ],
+                }
+            )
+        )
     else:
         print(f"report: {summary['report']}")
         for key, value in summary["timings"].items():
@@ -463,8 +516,15 @@ def _cmd_run(args) -> int:
     from morphsim.progress import Reporter
 
     _ensure_fmus(args)
-    runs = run_scenario(scenario, args.fmus, out, workers=args.workers, step=args.step,
-                        progress=Reporter("run"), result_format=args.format)  # fmt: skip
+    runs = run_scenario(
+        scenario,
+        args.fmus,
+        out,
+        workers=args.workers,
+        step=args.step,
+        progress=Reporter("run"),
+        result_format=args.format,
+    )
     keys = ("name", "controller", "status", "error", "metrics")
     if args.json:
         print(json.dumps({"runs": [{k: r.get(k) for k in keys} for r in runs]}))
@@ -474,8 +534,10 @@ def _cmd_run(args) -> int:
             m = r["metrics"] or {}
             dV, dH = m.get("max_abs_dV_mps", nan), m.get("max_abs_dH_m", nan)
             ts = m.get("settling_time_s", nan)
-            print(f"{r['name']:<16} {r['status']:<7} |dV| {dV:.4g} m/s  |dH| {dH:.4g} m  "
-                  f"t_s {ts:.3g} s  {r['error'] or ''}")  # fmt: skip
+            print(
+                f"{r['name']:<16} {r['status']:<7} |dV| {dV:.4g} m/s  |dH| {dH:.4g} m  "
+                f"t_s {ts:.3g} s  {r['error'] or ''}"
+            )
     return 0 if all(r["status"] == "ok" for r in runs) else 1
 
 
@@ -523,26 +585,38 @@ def _cmd_sweep(args) -> int:
     if args.json:
         print(json.dumps(summary))
     else:
-        print(f"{spec.name}: {summary['total']} samples, {summary['skipped']} already done, "
-              f"{summary['ran']} run ({summary['failed']} failed) in "
-              f"{summary['wall_time_s']:.1f} s; table {summary['table']}")  # fmt: skip
+        print(
+            f"{spec.name}: {summary['total']} samples, {summary['skipped']} already done, "
+            f"{summary['ran']} run ({summary['failed']} failed) in "
+            f"{summary['wall_time_s']:.1f} s; table {summary['table']}"
+        )
         for law, c in summary["controllers"].items():
             m = c["margins"]
             margins = ", ".join(
-                (f"|{k}| < {v:.3g}" if m[f"{k}_bounded_by_failure"] else f"|{k}| >= {v:.3g} "
-                 "(every sample held)")
-                for k, v in m.items() if not k.endswith("_failure") and v is not None
-            )  # fmt: skip
-            print(f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
-                  f"{c['failed']} failed; margins {margins or '-'}")  # fmt: skip
+                (
+                    f"|{k}| < {v:.3g}"
+                    if m[f"{k}_bounded_by_failure"]
+                    else f"|{k}| >= {v:.3g} (every sample held)"
+                )
+                for k, v in m.items()
+                if not k.endswith("_failure") and v is not None
+            )
+            print(
+                f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
+                f"{c['failed']} failed; margins {margins or '-'}"
+            )
             box = c["box_margin"]
             if box and len(box["bounds"]) > 1:
                 bounds = ", ".join(f"|{k}| < {v:.3g}" for k, v in box["bounds"].items())
-                print(f"    box margin {box['fraction']:.2f} of the sampled extents: "
-                      f"every run with {bounds} holds")  # fmt: skip
+                print(
+                    f"    box margin {box['fraction']:.2f} of the sampled extents: "
+                    f"every run with {bounds} holds"
+                )
         if summary["interrupted"]:
-            print(f"interrupted: {summary['skipped'] + summary['ran']} of {summary['total']} "
-                  f"runs in the table; rerun the same command to resume")  # fmt: skip
+            print(
+                f"interrupted: {summary['skipped'] + summary['ran']} of {summary['total']} "
+                f"runs in the table; rerun the same command to resume"
+            )
     return 130 if summary["interrupted"] else 0
 
 
@@ -552,10 +626,16 @@ def _cmd_cosim(args) -> int:
     result = run(
         args.ssp, stop_time=args.stop, step=args.step, out=args.out, algorithm=args.algorithm
     )
-    summary = {"status": result.status, "algorithm": result.metadata["algorithm"],
-               "step": result.metadata["step"], "error": result.error,
-               "last_good_time": result.last_good_time, "samples": len(result.times),
-               "out": args.out, "wall_time_s": result.wall_time_s}  # fmt: skip
+    summary = {
+        "status": result.status,
+        "algorithm": result.metadata["algorithm"],
+        "step": result.metadata["step"],
+        "error": result.error,
+        "last_good_time": result.last_good_time,
+        "samples": len(result.times),
+        "out": args.out,
+        "wall_time_s": result.wall_time_s,
+    }
     if args.json:
         print(json.dumps(summary))
     else:
@@ -575,10 +655,10 @@ def _cmd_simulate(args) -> int:
         raise FileNotFoundError(f"{path} does not exist; run `morphsim design --out {args.design}`")
     data = ControllerData.from_controller_artefact(path)
     law = make_law(args.controller, data)
-    result = run_closed_loop(_params(args), law, MorphingSchedule(), t_end_s=args.t_end,
-                             dt_s=args.dt, data=data)  # fmt: skip
-    metrics = {"controller": args.controller, **result.metrics,
-               "wall_time_s": result.wall_time_s}  # fmt: skip
+    result = run_closed_loop(
+        _params(args), law, MorphingSchedule(), t_end_s=args.t_end, dt_s=args.dt, data=data
+    )
+    metrics = {"controller": args.controller, **result.metrics, "wall_time_s": result.wall_time_s}
     if args.json:
         print(json.dumps(metrics, default=float))
     else:
@@ -598,17 +678,29 @@ def _scenario_arguments(p) -> None:
 
 def _run_options(p, out: str, step_help: str) -> None:
     p.add_argument("--out", default=None, help=f"output folder (default {out})")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=1,
-                   help="runs in parallel, one process each (default 1)")  # fmt: skip
-    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-5, 1.0),
-                   default=None, help=step_help)  # fmt: skip
+    p.add_argument(
+        "--workers",
+        type=_ranged_int("workers", 1, 64),
+        default=1,
+        help="runs in parallel, one process each (default 1)",
+    )
+    p.add_argument(
+        "--step",
+        type=_ranged_float("communication step (s)", 1e-5, 1.0),
+        default=None,
+        help=step_help,
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
 
 
 def _format_option(p) -> None:
-    p.add_argument("--format", choices=("csv", "npz"), default="csv",
-                   help="per-run tables: csv (default) or compressed npz, about 5x smaller; "
-                        "both hold every FMU output plus dV_mps and dH_m")  # fmt: skip
+    p.add_argument(
+        "--format",
+        choices=("csv", "npz"),
+        default="csv",
+        help="per-run tables: csv (default) or compressed npz, about 5x smaller; "
+        "both hold every FMU output plus dV_mps and dH_m",
+    )
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -626,8 +718,9 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="PATH",
         help="rewrite the comparison table in this Markdown file",
     )
-    p.add_argument("--params", default=None,
-                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument(
+        "--params", default=None, help="aircraft parameter file (JSON; default: the shipped one)"
+    )
     p.set_defaults(func=_cmd_reproduce)
 
     p = sub.add_parser("trim", help="trim steady level flight at a shape")
@@ -647,66 +740,108 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=_cmd_calibrate)
 
     p = sub.add_parser("openloop", help="nonlinear vs linearized open-loop responses")
-    p.add_argument("--dt", type=_ranged_float("step dt (s)", 1e-4, 0.05), default=0.01,
-                   help="integration step, s (default 0.01)")  # fmt: skip
+    p.add_argument(
+        "--dt",
+        type=_ranged_float("step dt (s)", 1e-4, 0.05),
+        default=0.01,
+        help="integration step, s (default 0.01)",
+    )
     p.add_argument("--out", default=None, help="write openloop.png here")
-    p.add_argument("--params", default=None,
-                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument(
+        "--params", default=None, help="aircraft parameter file (JSON; default: the shipped one)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_openloop)
 
     p = sub.add_parser("design-model", help="LPV grid, TP polytope and LFR (artefact + summary)")
     p.add_argument("--out", default="results/design-model", help="output folder")
-    p.add_argument("--grid", type=_pair("grid", 2, 401), default=(41, 33),
-                   help="LPV grid points in lambda and xi (default 41,33)")  # fmt: skip
-    p.add_argument("--keep", type=_pair("keep", 1, 50), default=(4, 3),
-                   help="singular values kept per parameter (4,3: 12 vertices)")  # fmt: skip
+    p.add_argument(
+        "--grid",
+        type=_pair("grid", 2, 401),
+        default=(41, 33),
+        help="LPV grid points in lambda and xi (default 41,33)",
+    )
+    p.add_argument(
+        "--keep",
+        type=_pair("keep", 1, 50),
+        default=(4, 3),
+        help="singular values kept per parameter (4,3: 12 vertices)",
+    )
     p.add_argument("--hull", default="minvol", help="convex hull: snnn, minvol or cno")
-    p.add_argument("--degrees", type=_pair("fit degrees", 0, 12), default=(4, 4),
-                   help="polynomial degrees in lambda and xi of the LFR fit (4,4)")  # fmt: skip
+    p.add_argument(
+        "--degrees",
+        type=_pair("fit degrees", 0, 12),
+        default=(4, 4),
+        help="polynomial degrees in lambda and xi of the LFR fit (4,4)",
+    )
     p.add_argument("--no-cache", action="store_true", help="recompute the LPV samples")
-    p.add_argument("--params", default=None,
-                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument(
+        "--params", default=None, help="aircraft parameter file (JSON; default: the shipped one)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_design_model)
 
     p = sub.add_parser("design", help="design model plus H-infinity, sliding surfaces, SMC")
     p.add_argument("--out", default="results/design", help="output folder")
-    p.add_argument("--stride", type=_ranged_int("stride", 1, 8), default=1,
-                   help="design on every stride-th LPV grid node (1: all)")  # fmt: skip
+    p.add_argument(
+        "--stride",
+        type=_ranged_int("stride", 1, 8),
+        default=1,
+        help="design on every stride-th LPV grid node (1: all)",
+    )
     p.add_argument("--compare", action="store_true", help="also compare the synthesis routes")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=None,
-                   help="solver processes (default: the cores, at most 2)")  # fmt: skip
-    p.add_argument("--params", default=None,
-                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument(
+        "--workers",
+        type=_ranged_int("workers", 1, 64),
+        default=None,
+        help="solver processes (default: the cores, at most 2)",
+    )
+    p.add_argument(
+        "--params", default=None, help="aircraft parameter file (JSON; default: the shipped one)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_design)
 
     p = sub.add_parser("simulate", help="in-process nonlinear closed loop of the paper manoeuvre")
     p.add_argument("--controller", choices=tuple(LAWS), required=True, help="control law")
     p.add_argument("--design", default="results/design", help="folder of `morphsim design`")
-    p.add_argument("--dt", type=_ranged_float("controller period dt (s)", 1e-4, 0.02),
-                   default=0.002, help="controller sample period, s (default 0.002)")  # fmt: skip
-    p.add_argument("--t-end", type=_ranged_float("stop time (s)", 0.1, 600.0), default=40.0,
-                   help="stop time, s (default 40)")  # fmt: skip
-    p.add_argument("--params", default=None,
-                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument(
+        "--dt",
+        type=_ranged_float("controller period dt (s)", 1e-4, 0.02),
+        default=0.002,
+        help="controller sample period, s (default 0.002)",
+    )
+    p.add_argument(
+        "--t-end",
+        type=_ranged_float("stop time (s)", 0.1, 600.0),
+        default=40.0,
+        help="stop time, s (default 40)",
+    )
+    p.add_argument(
+        "--params", default=None, help="aircraft parameter file (JSON; default: the shipped one)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_simulate)
 
     p = sub.add_parser("paper", help="main job: design, FMUs, case 1, case 2 and the report")
     p.add_argument("--out", default="results", help="output folder (report.md there)")
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 64), default=2,
-                   help="runs in parallel, one process each (default 2)")  # fmt: skip
+    p.add_argument(
+        "--workers",
+        type=_ranged_int("workers", 1, 64),
+        default=2,
+        help="runs in parallel, one process each (default 2)",
+    )
     _format_option(p)
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_paper)
 
     p = sub.add_parser("build-fmus", help="build the six FMUs (only those out of date)")
     p.add_argument("--out", default="results/fmus", help="folder for the FMUs (results/fmus)")
-    p.add_argument("--design", default="results/design",
-                   help="folder of controller_design.npz, designed when missing "
-                        "(results/design)")  # fmt: skip
+    p.add_argument(
+        "--design",
+        default="results/design",
+        help="folder of controller_design.npz, designed when missing (results/design)",
+    )
     p.add_argument("--force", action="store_true", help="rebuild even if up to date")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_build_fmus)
@@ -730,8 +865,12 @@ def build_parser() -> argparse.ArgumentParser:
         default="results/fmus",
         help="folder of the FMUs, built there when missing or out of date (results/fmus)",
     )
-    p.add_argument("--workers", type=_ranged_int("workers", 1, 256), default=None,
-                   help="local worker processes (default one per core)")  # fmt: skip
+    p.add_argument(
+        "--workers",
+        type=_ranged_int("workers", 1, 256),
+        default=None,
+        help="local worker processes (default one per core)",
+    )
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--out", default=None, help="output folder (default results/sweeps/<name>)")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
@@ -744,13 +883,20 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("cosim", help="run any SSP 1.0 system of FMI 2.0 co-simulation FMUs")
     p.add_argument("ssp", help="an .ssp archive or a folder holding SystemStructure.ssd")
-    p.add_argument("--stop", type=_ranged_float("stop time (s)", 1e-9, 1e9), default=None,
-                   help="stop time (default: the SSD's DefaultExperiment)")  # fmt: skip
-    p.add_argument("--step", type=_ranged_float("communication step (s)", 1e-9, 1e6),
-                   default=None,
-                   help="communication step (s; default: the SSD's DefaultExperiment annotation "
-                        "osp:FixedStepAlgorithm baseStepSize, which `morphsim export-ssp` sets "
-                        "to the scenario's step; 1e-3 if the SSD has none)")  # fmt: skip
+    p.add_argument(
+        "--stop",
+        type=_ranged_float("stop time (s)", 1e-9, 1e9),
+        default=None,
+        help="stop time (default: the SSD's DefaultExperiment)",
+    )
+    p.add_argument(
+        "--step",
+        type=_ranged_float("communication step (s)", 1e-9, 1e6),
+        default=None,
+        help="communication step (s; default: the SSD's DefaultExperiment annotation "
+        "osp:FixedStepAlgorithm baseStepSize, which `morphsim export-ssp` sets "
+        "to the scenario's step; 1e-3 if the SSD has none)",
+    )
     p.add_argument(
         "--algorithm",
         choices=("gauss-seidel", "jacobi"),
@@ -765,8 +911,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", default="results/envelope", help="output folder")
     p.add_argument("--n-sweep", type=_grid_size, default=21, help="grid points in lambda (21)")
     p.add_argument("--n-span", type=_grid_size, default=17, help="grid points in xi (17)")
-    p.add_argument("--params", default=None,
-                   help="aircraft parameter file (JSON; default: the shipped one)")  # fmt: skip
+    p.add_argument(
+        "--params", default=None, help="aircraft parameter file (JSON; default: the shipped one)"
+    )
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
     p.set_defaults(func=_cmd_envelope)
     return parser

@@ -47,14 +47,24 @@ def compare(coarse: dict, fine: dict, floors: dict[str, float]) -> dict[str, dic
         a, b = coarse[key], fine[key]
         allowed = max(RELATIVE_TOLERANCE * abs(a), floors[key])
         change = abs(b - a)
-        out[key] = {"h": a, "h/2": b, "change": change,
-                    "relative_change": change / abs(a) if a else (0.0 if b == a else math.inf),
-                    "floor": floors[key], "converged": change <= allowed}  # fmt: skip
+        out[key] = {
+            "h": a,
+            "h/2": b,
+            "change": change,
+            "relative_change": change / abs(a) if a else (0.0 if b == a else math.inf),
+            "floor": floors[key],
+            "converged": change <= allowed,
+        }
     return out
 
 
-def step_convergence(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
-                     workers: int = 1, step: float | None = None) -> dict:  # fmt: skip
+def step_convergence(
+    scenario: Scenario,
+    fmu_dir: str | Path,
+    out_dir: str | Path,
+    workers: int = 1,
+    step: float | None = None,
+) -> dict:
     """Run ``scenario`` at ``step`` (default its own) and at half of it; compare every metric.
 
     Writes ``out_dir/h`` and ``out_dir/h_half`` (each a :func:`run_scenario` folder) and
@@ -65,17 +75,19 @@ def step_convergence(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Pat
 
     out_dir = Path(out_dir)
     h = step or scenario.step_s
-    coarse = run_scenario(scenario, fmu_dir, out_dir / "h", workers=workers, step=h,
-                          figures=False)  # fmt: skip
-    fine = run_scenario(scenario, fmu_dir, out_dir / "h_half", workers=workers, step=h / 2,
-                        figures=False)  # fmt: skip
+    coarse = run_scenario(scenario, fmu_dir, out_dir / "h", workers=workers, step=h, figures=False)
+    fine = run_scenario(
+        scenario, fmu_dir, out_dir / "h_half", workers=workers, step=h / 2, figures=False
+    )
     runs = []
     for run, a, b in zip(scenario.runs(), coarse, fine, strict=True):
         record = {"name": run.name, "status": (a["status"], b["status"])}
         if a["status"] == "ok" and b["status"] == "ok":
             fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
-            shifted = [measure_csv(a["csv"], run, fmu, 1.0 + s)["settling_time_s"]
-                       for s in (-BAND_SHIFT, BAND_SHIFT)]  # fmt: skip
+            shifted = [
+                measure_csv(a["csv"], run, fmu, 1.0 + s)["settling_time_s"]
+                for s in (-BAND_SHIFT, BAND_SHIFT)
+            ]
             ts = a["metrics"]["settling_time_s"]
             floors = {**STEP_FLOORS, "settling_time_s": max(abs(x - ts) for x in shifted)}
             record["metrics"] = compare(a["metrics"], b["metrics"], floors)
@@ -84,8 +96,12 @@ def step_convergence(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Pat
             record["converged"] = False
             record["error"] = a.get("error") or b.get("error")
         runs.append(record)
-    summary = {"scenario": scenario.name, "step_s": h, "runs": runs,
-               "converged": all(r["converged"] for r in runs)}  # fmt: skip
+    summary = {
+        "scenario": scenario.name,
+        "step_s": h,
+        "runs": runs,
+        "converged": all(r["converged"] for r in runs),
+    }
     path = out_dir / "convergence.json"
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps(summary, indent=2))

@@ -19,13 +19,30 @@ ROOT = Path(__file__).resolve().parents[2]
 #: The paper's published values (Section V; notes.md).
 PAPER_CASE1_AISMC = {"max_abs_dV_mps": 0.0004, "max_abs_dH_m": 0.014}
 PAPER_CASE2 = {
-    AISMC.key: {"max_abs_dV_mps": 0.01, "max_abs_dH_m": 0.02, "max_abs_dalpha_deg": 3.0,
-                "max_abs_dq_degps": 0.13, "settling_time_s": 1.2},
-    HINF.key: {"max_abs_dV_mps": 0.20, "max_abs_dH_m": 0.15, "max_abs_dalpha_deg": 4.5,
-               "max_abs_dq_degps": 0.13, "settling_time_s": 3.8},
-}  # fmt: skip
-KEYS = ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dalpha_deg", "max_abs_dq_degps",
-        "settling_time_s", "saturation_time_s", "chattering_index")  # fmt: skip
+    AISMC.key: {
+        "max_abs_dV_mps": 0.01,
+        "max_abs_dH_m": 0.02,
+        "max_abs_dalpha_deg": 3.0,
+        "max_abs_dq_degps": 0.13,
+        "settling_time_s": 1.2,
+    },
+    HINF.key: {
+        "max_abs_dV_mps": 0.20,
+        "max_abs_dH_m": 0.15,
+        "max_abs_dalpha_deg": 4.5,
+        "max_abs_dq_degps": 0.13,
+        "settling_time_s": 3.8,
+    },
+}
+KEYS = (
+    "max_abs_dV_mps",
+    "max_abs_dH_m",
+    "max_abs_dalpha_deg",
+    "max_abs_dq_degps",
+    "settling_time_s",
+    "saturation_time_s",
+    "chattering_index",
+)
 
 
 def load_build_fmus():
@@ -127,11 +144,13 @@ def feasibility_table(rows: list[dict], case2: list[dict]) -> str:
     a, h = AISMC.key, HINF.key
     body = []
     for row in rows:
-        span = ("" if row["infeasible_from_s"] is None
-                else f"{row['infeasible_from_s']:.2f}-{row['infeasible_to_s']:.2f}")  # fmt: skip
+        span = (
+            ""
+            if row["infeasible_from_s"] is None
+            else f"{row['infeasible_from_s']:.2f}-{row['infeasible_to_s']:.2f}"
+        )
         v = row["variation"]
-        body.append([v, f"{row['infeasible_time_s']:.2f}", span, outcome(a, v),
-                     outcome(h, v)])  # fmt: skip
+        body.append([v, f"{row['infeasible_time_s']:.2f}", span, outcome(a, v), outcome(h, v)])
     return table(["variation", "s without trim", "window (s)", a, h], body)
 
 
@@ -150,16 +169,35 @@ def paired_table(case2: list[dict]) -> tuple[str, dict]:
     keys = ("max_abs_dV_mps", "max_abs_dH_m", "settling_time_s")
     for v in both:
         a, h = ok[f"{A}-{v}"], ok[f"{H}-{v}"]
-        rows.append([v, *(f"{_fmt(a[k])} / {_fmt(h[k])}" for k in keys),
-                     *(_fmt(a[k] / h[k]) if h[k] else "" for k in keys[:2])])  # fmt: skip
+        rows.append(
+            [
+                v,
+                *(f"{_fmt(a[k])} / {_fmt(h[k])}" for k in keys),
+                *(_fmt(a[k] / h[k]) if h[k] else "" for k in keys[:2]),
+            ]
+        )
         for law, m in ((A, a), (H, h)):
             for k in keys:
                 worst[law][k] = max(worst[law].get(k, 0.0), m[k])
     if both:
-        rows.append(["worst", *(f"{_fmt(worst[A][k])} / {_fmt(worst[H][k])}" for k in keys),
-                     *(_fmt(worst[A][k] / worst[H][k]) for k in keys[:2])])  # fmt: skip
-    text = table(["variation (both complete)", f"dV {A} / {H}", f"dH {A} / {H}",
-                  f"settling {A} / {H}", "dV ratio", "dH ratio"], rows)  # fmt: skip
+        rows.append(
+            [
+                "worst",
+                *(f"{_fmt(worst[A][k])} / {_fmt(worst[H][k])}" for k in keys),
+                *(_fmt(worst[A][k] / worst[H][k]) for k in keys[:2]),
+            ]
+        )
+    text = table(
+        [
+            "variation (both complete)",
+            f"dV {A} / {H}",
+            f"dH {A} / {H}",
+            f"settling {A} / {H}",
+            "dV ratio",
+            "dH ratio",
+        ],
+        rows,
+    )
     return text, worst
 
 
@@ -179,8 +217,10 @@ class Verdict:
 
 
 #: The paper's own case-2 worst-case ratios AISMC / H-infinity (eqs. 73-75).
-PAPER_RATIOS = {k: PAPER_CASE2[AISMC.key][k] / PAPER_CASE2[HINF.key][k]
-                for k in ("max_abs_dV_mps", "max_abs_dH_m", "settling_time_s")}  # fmt: skip
+PAPER_RATIOS = {
+    k: PAPER_CASE2[AISMC.key][k] / PAPER_CASE2[HINF.key][k]
+    for k in ("max_abs_dV_mps", "max_abs_dH_m", "settling_time_s")
+}
 #: The settling bands of docs/scenarios.md, for the sentences.
 SETTLED = "final |dV| < 0.01 m/s and |dH| < 0.01 m"
 
@@ -195,51 +235,71 @@ def _case1_verdicts(case1: list[dict]) -> list[Verdict]:
     out = []
     settled = [k for k, m in ok.items() if m["settled"]]
     n = len(by_law)
-    out.append(Verdict(
-        "Case 1: every law holds V and h through the morph",
-        f"{n} of {n} complete and settled ({SETTLED})",
-        f"{len(settled)} of {n} ({', '.join(settled)})",
-        len(settled) == len(by_law),
-        "the nominal plant trims along the whole morph, so every law can return to zero error"
-        if len(settled) == len(by_law) else "a law that does not settle leaves a static error",
-    ))  # fmt: skip
+    out.append(
+        Verdict(
+            "Case 1: every law holds V and h through the morph",
+            f"{n} of {n} complete and settled ({SETTLED})",
+            f"{len(settled)} of {n} ({', '.join(settled)})",
+            len(settled) == len(by_law),
+            "the nominal plant trims along the whole morph, so every law can return to zero error"
+            if len(settled) == len(by_law)
+            else "a law that does not settle leaves a static error",
+        )
+    )
     if set(LAWS) <= ok.keys():
         a, ism = ok[AISMC.key], ok[ISMC.key]
-        rank = {key: sorted(ok, key=lambda n, key=key: ok[n][key])
-                for key in ("max_abs_dV_mps", "max_abs_dH_m")}  # fmt: skip
+        rank = {
+            key: sorted(ok, key=lambda n, key=key: ok[n][key])
+            for key in ("max_abs_dV_mps", "max_abs_dH_m")
+        }
         best = all(rank[key][0] == AISMC.key for key in rank)
-        out.append(Verdict(
-            "Case 1: AISMC has the smallest deviations (the paper's Figs 6-7)",
-            "AISMC first in max |dV| and in max |dH|",
-            f"dV {_ranking(ok, rank, 'max_abs_dV_mps')} m/s; "
-            f"dH {_ranking(ok, rank, 'max_abs_dH_m')} m",
-            best,
-            "its adaptive reaching gain rejects the matched model error between the nodes a "
-            "little faster than ISMC's fixed one; SMC has no integral action on the errors"
-            if best else "another law leads, see the table below",
-        ))  # fmt: skip
-        strict = (a["max_abs_dV_mps"] < ism["max_abs_dV_mps"]
-                  and a["max_abs_dH_m"] < ism["max_abs_dH_m"])  # fmt: skip
-        out.append(Verdict(
-            "Case 1: AISMC's adaptation acts at the paper's 2 ms", "AISMC strictly below ISMC "
-            "in max |dV| and max |dH|", f"{_fmt(a['max_abs_dV_mps'])} vs "
-            f"{_fmt(ism['max_abs_dV_mps'])} m/s, {_fmt(a['max_abs_dH_m'])} vs "
-            f"{_fmt(ism['max_abs_dH_m'])} m", strict,
-            "the reaching law is sampled exactly (g dt = 1 - exp(-f delta dt) < 1), so a larger "
-            "adaptive gain reaches faster without the deadbeat clip that made AISMC equal ISMC",
-        ))  # fmt: skip
+        out.append(
+            Verdict(
+                "Case 1: AISMC has the smallest deviations (the paper's Figs 6-7)",
+                "AISMC first in max |dV| and in max |dH|",
+                f"dV {_ranking(ok, rank, 'max_abs_dV_mps')} m/s; "
+                f"dH {_ranking(ok, rank, 'max_abs_dH_m')} m",
+                best,
+                "its adaptive reaching gain rejects the matched model error between the nodes a "
+                "little faster than ISMC's fixed one; SMC has no integral action on the errors"
+                if best
+                else "another law leads, see the table below",
+            )
+        )
+        strict = (
+            a["max_abs_dV_mps"] < ism["max_abs_dV_mps"] and a["max_abs_dH_m"] < ism["max_abs_dH_m"]
+        )
+        out.append(
+            Verdict(
+                "Case 1: AISMC's adaptation acts at the paper's 2 ms",
+                "AISMC strictly below ISMC in max |dV| and max |dH|",
+                f"{_fmt(a['max_abs_dV_mps'])} vs "
+                f"{_fmt(ism['max_abs_dV_mps'])} m/s, {_fmt(a['max_abs_dH_m'])} vs "
+                f"{_fmt(ism['max_abs_dH_m'])} m",
+                strict,
+                "the reaching law is sampled exactly (g dt = 1 - exp(-f delta dt) < 1), so a "
+                "larger adaptive gain reaches faster without the deadbeat clip that made AISMC "
+                "equal ISMC",
+            )
+        )
         paper = PAPER_CASE1_AISMC
-        near = (a["max_abs_dV_mps"] <= paper["max_abs_dV_mps"]
-                and a["max_abs_dH_m"] <= paper["max_abs_dH_m"])  # fmt: skip
-        out.append(Verdict(
-            "Case 1: AISMC's deviations as small as the paper's",
-            f"|dV| < {paper['max_abs_dV_mps']} m/s, |dH| < {paper['max_abs_dH_m']} m (paper)",
-            f"{_fmt(a['max_abs_dV_mps'])} m/s, {_fmt(a['max_abs_dH_m'])} m", near,
-            "the morph crosses the curve where eq. (17) makes trim singular; next to it the "
-            "integral loop is nearly uncontrollable and the capped gains leave a slow pole, "
-            "which is where the deviation is made (docs/controller_design.md)" if not near
-            else "within the paper's bounds",
-        ))  # fmt: skip
+        near = (
+            a["max_abs_dV_mps"] <= paper["max_abs_dV_mps"]
+            and a["max_abs_dH_m"] <= paper["max_abs_dH_m"]
+        )
+        out.append(
+            Verdict(
+                "Case 1: AISMC's deviations as small as the paper's",
+                f"|dV| < {paper['max_abs_dV_mps']} m/s, |dH| < {paper['max_abs_dH_m']} m (paper)",
+                f"{_fmt(a['max_abs_dV_mps'])} m/s, {_fmt(a['max_abs_dH_m'])} m",
+                near,
+                "the morph crosses the curve where eq. (17) makes trim singular; next to it the "
+                "integral loop is nearly uncontrollable and the capped gains leave a slow pole, "
+                "which is where the deviation is made (docs/controller_design.md)"
+                if not near
+                else "within the paper's bounds",
+            )
+        )
     return out
 
 
@@ -266,33 +326,49 @@ def _ratio_why(case2: list[dict], key: str, ratio: float) -> str:
 def _case2_verdicts(case2: list[dict]) -> list[Verdict]:
     ok = [r for r in case2 if r["status"] == "ok" and r["metrics"]]
     settled = [r for r in ok if r["metrics"]["settled"]]
-    out = [Verdict(
-        "Case 2: every run flies the perturbed morph", f"{len(case2)} of {len(case2)} complete, "
-        "no departure", f"{len(ok)} of {len(case2)}", len(ok) == len(case2),
-        "the gains are bounded and the integrators and the sliding integral freeze while their "
-        "input is saturated, so no run winds up in the window without trim" if len(ok) == len(case2)
-        else "see the runs that did not complete below",
-    ), Verdict(
-        "Case 2: every run settles after the morph", f"all ({SETTLED})",
-        f"{len(settled)} of {len(case2)}", len(settled) == len(case2),
-        "every perturbed plant trims again at (1, 0)" if len(settled) == len(case2) else
-        "unsettled: " + ", ".join(r["name"] for r in ok if not r["metrics"]["settled"])
-        + "; where the throttle rests at idle after the window, the speed gained there bleeds "
-        "off only by drag",
-    )]  # fmt: skip
+    out = [
+        Verdict(
+            "Case 2: every run flies the perturbed morph",
+            f"{len(case2)} of {len(case2)} complete, no departure",
+            f"{len(ok)} of {len(case2)}",
+            len(ok) == len(case2),
+            "the gains are bounded and the integrators and the sliding integral freeze while their "
+            "input is saturated, so no run winds up in the window without trim"
+            if len(ok) == len(case2)
+            else "see the runs that did not complete below",
+        ),
+        Verdict(
+            "Case 2: every run settles after the morph",
+            f"all ({SETTLED})",
+            f"{len(settled)} of {len(case2)}",
+            len(settled) == len(case2),
+            "every perturbed plant trims again at (1, 0)"
+            if len(settled) == len(case2)
+            else "unsettled: "
+            + ", ".join(r["name"] for r in ok if not r["metrics"]["settled"])
+            + "; where the throttle rests at idle after the window, the speed gained there bleeds "
+            "off only by drag",
+        ),
+    ]
     _, worst = paired_table(case2)
     a, h = worst[AISMC.key], worst[HINF.key]
     if a and h:
-        names = {"max_abs_dV_mps": ("dV", "m/s"), "max_abs_dH_m": ("dH", "m"),
-                 "settling_time_s": ("settling time", "s")}  # fmt: skip
+        names = {
+            "max_abs_dV_mps": ("dV", "m/s"),
+            "max_abs_dH_m": ("dH", "m"),
+            "settling_time_s": ("settling time", "s"),
+        }
         for key, (label, unit) in names.items():
             ratio = a[key] / h[key] if h[key] else math.nan
-            out.append(Verdict(
-                f"Case 2: AISMC's worst {label} below H-infinity's", "ratio AISMC / H-infinity "
-                f"< 1 (the paper's: {PAPER_RATIOS[key]:.2f})",
-                f"{_fmt(a[key])} / {_fmt(h[key])} {unit} = {_fmt(ratio)}", bool(ratio < 1.0),
-                _ratio_why(case2, key, ratio),
-            ))  # fmt: skip
+            out.append(
+                Verdict(
+                    f"Case 2: AISMC's worst {label} below H-infinity's",
+                    f"ratio AISMC / H-infinity < 1 (the paper's: {PAPER_RATIOS[key]:.2f})",
+                    f"{_fmt(a[key])} / {_fmt(h[key])} {unit} = {_fmt(ratio)}",
+                    bool(ratio < 1.0),
+                    _ratio_why(case2, key, ratio),
+                )
+            )
     return out
 
 
@@ -303,27 +379,39 @@ def _gamma_verdict(design: dict | None) -> list[Verdict]:
     nodes = design.get("design_grid", [0, 0])
     above = len(design.get("design_points_above_target", []))
     total = nodes[0] * nodes[1]
-    measured = (f"H-infinity norm w -> z <= 10 at {total - above} of {total} nodes; "
-                f"largest {_fmt(design['gamma_verified'])}")  # fmt: skip
+    measured = (
+        f"H-infinity norm w -> z <= 10 at {total - above} of {total} nodes; "
+        f"largest {_fmt(design['gamma_verified'])}"
+    )
     band = (design.get("verification") or {}).get("band") or {}
     if band.get("gamma_max_outside_band") is not None:
         lam = band.get("sweep_ratio_range") or [math.nan, math.nan]
-        measured += (f"; on the 4x denser grid, outside the band along the curve "
-                     f"(lambda {_fmt(lam[0])}-{_fmt(lam[1])}): "
-                     f"{_fmt(band['gamma_max_outside_band'])}")  # fmt: skip
-    return [Verdict(
-        "L2 gain (the title's): gamma of the frozen loops", "gamma <= 10 (the paper's choice, "
-        "Section V)", measured, above == 0,
-        "next to the singular trim curve the error integrals are nearly uncontrollable at "
-        "s = 0, so no bounded gain keeps the norm to them at 10 there; elsewhere it holds"
-        if above else "every node meets it",
-    )]  # fmt: skip
+        measured += (
+            f"; on the 4x denser grid, outside the band along the curve "
+            f"(lambda {_fmt(lam[0])}-{_fmt(lam[1])}): "
+            f"{_fmt(band['gamma_max_outside_band'])}"
+        )
+    return [
+        Verdict(
+            "L2 gain (the title's): gamma of the frozen loops",
+            "gamma <= 10 (the paper's choice, Section V)",
+            measured,
+            above == 0,
+            "next to the singular trim curve the error integrals are nearly uncontrollable at "
+            "s = 0, so no bounded gain keeps the norm to them at 10 there; elsewhere it holds"
+            if above
+            else "every node meets it",
+        )
+    ]
 
 
 def verdicts(results: dict[str, list[dict]], design: dict | None = None) -> list[Verdict]:
     """The report's acceptance lines, each judged against its target."""
-    return [*_gamma_verdict(design), *_case1_verdicts(results["case1"]),
-            *_case2_verdicts(results["case2"])]  # fmt: skip
+    return [
+        *_gamma_verdict(design),
+        *_case1_verdicts(results["case1"]),
+        *_case2_verdicts(results["case2"]),
+    ]
 
 
 def verdict_table(items: list[Verdict]) -> str:
@@ -336,10 +424,13 @@ def sampling_note(results: dict[str, list[dict]]) -> str | None:
     if not fast:
         return None
     ranked = sorted(fast, key=lambda n: fast[n]["max_abs_dV_mps"])
-    return ("Case 1 at 1 ms sampling (scenarios/case1_1ms.toml): dV " + ", ".join(
-                f"{n.split('-')[0]} {_fmt(fast[n]['max_abs_dV_mps'])}" for n in ranked)
-            + " m/s; dH " + ", ".join(f"{n.split('-')[0]} {_fmt(fast[n]['max_abs_dH_m'])}"
-                                      for n in ranked) + " m.")  # fmt: skip
+    return (
+        "Case 1 at 1 ms sampling (scenarios/case1_1ms.toml): dV "
+        + ", ".join(f"{n.split('-')[0]} {_fmt(fast[n]['max_abs_dV_mps'])}" for n in ranked)
+        + " m/s; dH "
+        + ", ".join(f"{n.split('-')[0]} {_fmt(fast[n]['max_abs_dH_m'])}" for n in ranked)
+        + " m."
+    )
 
 
 def mechanism(case2: list[dict]) -> list[str]:
@@ -395,9 +486,13 @@ def _design_summary(out: Path) -> dict | None:
         return None
 
 
-def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
-                 feasibility: list[dict] | None = None,
-                 notes: dict[str, str] | None = None) -> Path:  # fmt: skip
+def write_report(
+    out: Path,
+    results: dict[str, list[dict]],
+    timings: dict,
+    feasibility: list[dict] | None = None,
+    notes: dict[str, str] | None = None,
+) -> Path:
     """``out/report.md`` from the runs of ``results["case1"]``, ``["case2"]`` and (optional)
     ``["case1_1ms"]``, with the trim-feasibility evidence when given, and the design's L2 gain
     from ``out/design/controller_design.json`` when there is one."""
@@ -492,8 +587,9 @@ def write_report(out: Path, results: dict[str, list[dict]], timings: dict,
     return path
 
 
-def run_paper(out: str | Path = "results", workers: int = 2, progress=None,
-              result_format: str = "csv") -> dict:  # fmt: skip
+def run_paper(
+    out: str | Path = "results", workers: int = 2, progress=None, result_format: str = "csv"
+) -> dict:
     """Design (reused if ``out/design`` holds one), FMUs, case 1, case 2 and the report.
 
     ``progress`` is a :class:`morphsim.progress.Reporter` (default: a silent one); every stage
@@ -533,8 +629,14 @@ def run_paper(out: str | Path = "results", workers: int = 2, progress=None,
         t = time.perf_counter()
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
         with say.stage(f"{case}: {len(scenario.runs())} runs on {workers} workers"):
-            results[case] = run_scenario(scenario, out / "fmus", out / case, workers=workers,
-                                         progress=say, result_format=result_format)  # fmt: skip
+            results[case] = run_scenario(
+                scenario,
+                out / "fmus",
+                out / case,
+                workers=workers,
+                progress=say,
+                result_format=result_format,
+            )
         timings[f"{case} ({workers} workers)"] = time.perf_counter() - t
     t = time.perf_counter()
     with say.stage("trim along the 17 case-2 morphs"):
@@ -542,7 +644,12 @@ def run_paper(out: str | Path = "results", workers: int = 2, progress=None,
     timings["trim along the case-2 morphs"] = time.perf_counter() - t
     report = write_report(out, results, timings, feasibility, notes=notes)
     say.log(f"report: {report}")
-    summary = {"report": str(report), "timings": timings, "notes": notes,
-               "trim_feasibility": feasibility, **results}  # fmt: skip
+    summary = {
+        "report": str(report),
+        "timings": timings,
+        "notes": notes,
+        "trim_feasibility": feasibility,
+        **results,
+    }
     (out / "paper.json").write_text(json.dumps(summary, indent=2, default=str))
     return summary

@@ -38,9 +38,14 @@ class Reporter:
         Write nothing (library use, tests).
     """
 
-    def __init__(self, prefix: str = "morphsim", stream: TextIO | None = None,
-                 interactive: bool | None = None, every_s: float = 15.0,
-                 quiet: bool = False) -> None:  # fmt: skip
+    def __init__(
+        self,
+        prefix: str = "morphsim",
+        stream: TextIO | None = None,
+        interactive: bool | None = None,
+        every_s: float = 15.0,
+        quiet: bool = False,
+    ) -> None:
         self.prefix = prefix
         self._stream = stream
         self._interactive = interactive

@@ -64,8 +64,9 @@ def with_deviations(result, V_ref_mps: float, h_ref_m: float):
 
     if not {"aircraft.V_mps", "aircraft.h_m"} <= set(result.columns):
         return result
-    extra = np.column_stack([result.column("aircraft.V_mps") - V_ref_mps,
-                             result.column("aircraft.h_m") - h_ref_m])  # fmt: skip
+    extra = np.column_stack(
+        [result.column("aircraft.V_mps") - V_ref_mps, result.column("aircraft.h_m") - h_ref_m]
+    )
     values = np.hstack([result.values.reshape(len(result.times), -1), extra])
     return replace(result, columns=[*result.columns, *DEVIATION_COLUMNS], values=values)
 
@@ -82,8 +83,9 @@ def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
         return write_results(result, path)[0]
     path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(tmp, time=result.times, values=result.values,
-                        columns=np.array(result.columns))  # fmt: skip
+    np.savez_compressed(
+        tmp, time=result.times, values=result.values, columns=np.array(result.columns)
+    )
     tmp.replace(path)
     meta = path.with_suffix(".json")
     tmp = meta.with_name(f".{meta.name}.{os.getpid()}.tmp")
@@ -109,14 +111,25 @@ def measure(result, run, data, band_scale: float = 1.0) -> dict:
     end = start + float(sched.get("duration_s", 10.0))
     ctl = run.parameters["controller"]
     return run_metrics(
-        result.times, c("aircraft.V_mps"), c("aircraft.h_m"), c("aircraft.alpha_deg"),
-        c("aircraft.q_degps"), c("controller.elevator_deg"), c("controller.throttle_pct"),
-        trims[:, 0] * deg, trims[:, 1] * deg, trims[:, 2],
-        V_ref_mps=data.V0_mps, h_ref_m=data.h0_m, morph_start_s=start, morph_end_s=end,
+        result.times,
+        c("aircraft.V_mps"),
+        c("aircraft.h_m"),
+        c("aircraft.alpha_deg"),
+        c("aircraft.q_degps"),
+        c("controller.elevator_deg"),
+        c("controller.throttle_pct"),
+        trims[:, 0] * deg,
+        trims[:, 1] * deg,
+        trims[:, 2],
+        V_ref_mps=data.V0_mps,
+        h_ref_m=data.h0_m,
+        morph_start_s=start,
+        morph_end_s=end,
         elevator_limits_deg=(ctl.get("elevator_min_deg", -25.0), ctl.get("elevator_max_deg", 25.0)),
         throttle_limits_pct=(ctl.get("throttle_min_pct", 0.0), ctl.get("throttle_max_pct", 100.0)),
-        band_V_mps=BAND_V_MPS * band_scale, band_h_m=BAND_H_M * band_scale,
-    )  # fmt: skip
+        band_V_mps=BAND_V_MPS * band_scale,
+        band_h_m=BAND_H_M * band_scale,
+    )
 
 
 def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: str = "csv"):
@@ -132,8 +145,13 @@ def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: s
     except Exception as exc:
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "metrics": None}
     # "csv" is the table's path whatever its format (the key predates npz).
-    record = {"status": result.status, "error": result.error, "metrics": None,
-              "wall_time_s": result.wall_time_s, "csv": path}  # fmt: skip
+    record = {
+        "status": result.status,
+        "error": result.error,
+        "metrics": None,
+        "wall_time_s": result.wall_time_s,
+        "csv": path,
+    }
     if result.status == "ok":
         try:
             record["metrics"] = measure(result, run, data)
@@ -158,10 +176,16 @@ def _worker_init() -> None:
     atexit.register(exit_now, 0)
 
 
-def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
-                 workers: int = 1, step: float | None = None,
-                 progress=None, figures: bool = True,
-                 result_format: str = "csv") -> list[dict]:  # fmt: skip
+def run_scenario(
+    scenario: Scenario,
+    fmu_dir: str | Path,
+    out_dir: str | Path,
+    workers: int = 1,
+    step: float | None = None,
+    progress=None,
+    figures: bool = True,
+    result_format: str = "csv",
+) -> list[dict]:
     """Every run of ``scenario``; returns one record per run, in the scenario's order.
 
     ``progress``: a report function ``(label, done, total)`` (:mod:`morphsim.progress`), True
@@ -175,8 +199,9 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     controls and envelope figures into ``out_dir/figures``.
     """
     if result_format not in RESULT_FORMATS:
-        raise ValueError(f"result format {result_format!r} is not one of "
-                         f"{', '.join(RESULT_FORMATS)}")  # fmt: skip
+        raise ValueError(
+            f"result format {result_format!r} is not one of {', '.join(RESULT_FORMATS)}"
+        )
     out_dir = Path(out_dir)
     step = step or scenario.step_s
     pairs = export_ssp(scenario, fmu_dir, out_dir / "ssp", step_s=step)
@@ -184,8 +209,16 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
     jobs = []
     for run, ssp in pairs:
         fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
-        jobs.append((str(ssp), str(out_dir / "runs" / f"{run.name}.{result_format}"), step, run,
-                     str(fmu), result_format))  # fmt: skip
+        jobs.append(
+            (
+                str(ssp),
+                str(out_dir / "runs" / f"{run.name}.{result_format}"),
+                step,
+                run,
+                str(fmu),
+                result_format,
+            )
+        )
     if progress is True:
         from morphsim.progress import Reporter
 
@@ -211,8 +244,9 @@ def run_scenario(scenario: Scenario, fmu_dir: str | Path, out_dir: str | Path,
                 report(label, done, len(jobs))
     out = []
     for (run, _), record in zip(pairs, records, strict=True):
-        out.append({"name": run.name, "controller": run.controller, "variation": run.variation,
-                    **record})  # fmt: skip
+        out.append(
+            {"name": run.name, "controller": run.controller, "variation": run.variation, **record}
+        )
     path = out_dir / "results.json"
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps({"scenario": scenario.name, "step_s": step, "runs": out}, indent=2))

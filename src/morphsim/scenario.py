@@ -55,8 +55,14 @@ from morphsim.cosim.ssp import Component, Connection, read_fmu_description, writ
 
 #: law key -> its controller FMU's model (from the registry, :data:`morphsim.control.LAWS`)
 CONTROLLER_FMUS = {key: law.fmu_model for key, law in LAWS.items()}
-SHAPE = ("sweep_ratio", "sweep_rate_per_s", "sweep_accel_per_s2", "span_ratio",
-         "span_rate_per_s", "span_accel_per_s2")  # fmt: skip
+SHAPE = (
+    "sweep_ratio",
+    "sweep_rate_per_s",
+    "sweep_accel_per_s2",
+    "span_ratio",
+    "span_rate_per_s",
+    "span_accel_per_s2",
+)
 MEASUREMENTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
 COMMANDS = ("elevator_deg", "throttle_pct")
 #: component -> its FMU (the controller's is the run's law, CONTROLLER_FMUS)
@@ -89,8 +95,10 @@ class Run:
         from morphsim.aircraft.dynamics import Perturbation
 
         a = self.parameters["aircraft"]
-        return Perturbation(*(float(a.get(f"delta_{k}", 0.0)) for k in ("CL", "CD", "CM", "Q")),
-                            mass=float(a.get("delta_mass", 0.0)))  # fmt: skip
+        return Perturbation(
+            *(float(a.get(f"delta_{k}", 0.0)) for k in ("CL", "CD", "CM", "Q")),
+            mass=float(a.get("delta_mass", 0.0)),
+        )
 
     def schedule(self):
         """The morph as a core :class:`MorphingSchedule` (the schedule FMU's defaults filled)."""
@@ -102,11 +110,12 @@ class Run:
             return float(s.get(key, default))
 
         return MorphingSchedule(
-            get("start_time_s", d.start_s), get("duration_s", d.duration_s),
+            get("start_time_s", d.start_s),
+            get("duration_s", d.duration_s),
             (get("from_sweep_ratio", d.start[0]), get("from_span_ratio", d.start[1])),
             (get("to_sweep_ratio", d.end[0]), get("to_span_ratio", d.end[1])),
             str(s.get("profile", d.profile)),
-        )  # fmt: skip
+        )
 
 
 @dataclass(frozen=True)
@@ -152,11 +161,15 @@ def _table(where: str, value, kind: str | None = None) -> dict:
         raise ScenarioError(f"{where} = {value!r} must be a table")
     unknown = sorted(set(value) - known)
     if unknown:
-        hints = [f"{m[0]!r}" + (f" for {k!r}" if len(unknown) > 1 else "") for k in unknown
-                 if (m := difflib.get_close_matches(k, known, n=1))]  # fmt: skip
+        hints = [
+            f"{m[0]!r}" + (f" for {k!r}" if len(unknown) > 1 else "")
+            for k in unknown
+            if (m := difflib.get_close_matches(k, known, n=1))
+        ]
         hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
-        raise ScenarioError(f"{where} has unknown keys {unknown}{hint}; valid keys: "
-                            f"{sorted(known)}")  # fmt: skip
+        raise ScenarioError(
+            f"{where} has unknown keys {unknown}{hint}; valid keys: {sorted(known)}"
+        )
     return value
 
 
@@ -212,20 +225,26 @@ def _variations(value) -> tuple[dict, ...]:
         if name in names:
             raise ScenarioError(f"variations: the name {name!r} appears twice")
         names.add(name)
-        changes = {comp: _numbers(f"variations[{i}].{comp}", var[comp])
-                   for comp in ("aircraft", "controller") if comp in var}  # fmt: skip
+        changes = {
+            comp: _numbers(f"variations[{i}].{comp}", var[comp])
+            for comp in ("aircraft", "controller")
+            if comp in var
+        }
         out.append({"name": name, **changes})
     return tuple(out)
 
 
 def _controllers(value) -> tuple[str, ...]:
     if not isinstance(value, list) or not value:
-        raise ScenarioError(f"system.controllers = {value!r} must be a non-empty list of "
-                            f"{', '.join(CONTROLLER_FMUS)}")  # fmt: skip
+        raise ScenarioError(
+            f"system.controllers = {value!r} must be a non-empty list of "
+            f"{', '.join(CONTROLLER_FMUS)}"
+        )
     for c in value:
         if c not in CONTROLLER_FMUS:
-            raise ScenarioError(f"system.controllers: {c!r} is not one of "
-                                f"{', '.join(CONTROLLER_FMUS)}")  # fmt: skip
+            raise ScenarioError(
+                f"system.controllers: {c!r} is not one of {', '.join(CONTROLLER_FMUS)}"
+            )
     if len(set(value)) != len(value):
         raise ScenarioError(f"system.controllers = {value!r} names a controller twice")
     return tuple(value)
@@ -262,16 +281,18 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
         controller=_numbers("system.controller", system.get("controller", {})),
         variations=_variations(data.get("variations", [{"name": "nominal"}])),
         source=source,
-    )  # fmt: skip
+    )
     try:  # the core schedule checks the shapes' ranges, the duration and the profile
         morph = scenario.runs()[0].schedule()
     except ValueError as exc:
         raise ScenarioError(f"system.schedule: {exc}") from None
     end = morph.start_s + morph.duration_s
     if stop < end:
-        raise ScenarioError(f"experiment.stop_time_s = {stop:g} s ends before the morph does "
-                            f"(system.schedule: start {morph.start_s:g} s + duration "
-                            f"{morph.duration_s:g} s = {end:g} s)")  # fmt: skip
+        raise ScenarioError(
+            f"experiment.stop_time_s = {stop:g} s ends before the morph does "
+            f"(system.schedule: start {morph.start_s:g} s + duration "
+            f"{morph.duration_s:g} s = {end:g} s)"
+        )
     return scenario
 
 
@@ -293,16 +314,17 @@ def check_parameters(scenario: Scenario, fmu_dir: str | Path) -> None:
             known[model] = {v.name for v in md.modelVariables if v.causality == "parameter"}
         return known[model]
 
-    checks = [("system.schedule", COMPONENT_FMUS["schedule"], scenario.schedule),
-              ("system.aircraft", COMPONENT_FMUS["aircraft"], scenario.aircraft)]  # fmt: skip
+    checks = [
+        ("system.schedule", COMPONENT_FMUS["schedule"], scenario.schedule),
+        ("system.aircraft", COMPONENT_FMUS["aircraft"], scenario.aircraft),
+    ]
     for law in scenario.controllers:
         checks.append(("system.controller", CONTROLLER_FMUS[law], scenario.controller))
     for i, var in enumerate(scenario.variations):
         where = f"variations[{i}] ({var['name']})"
         checks.append((f"{where}.aircraft", COMPONENT_FMUS["aircraft"], var.get("aircraft", {})))
         for law in scenario.controllers:
-            checks.append((f"{where}.controller", CONTROLLER_FMUS[law],
-                           var.get("controller", {})))  # fmt: skip
+            checks.append((f"{where}.controller", CONTROLLER_FMUS[law], var.get("controller", {})))
     for where, model, values in checks:
         valid = parameters_of(model)
         for name in values:
@@ -323,8 +345,9 @@ def connections() -> list[Connection]:
     return conns
 
 
-def export_ssp(scenario: Scenario, fmu_dir: str | Path, out: str | Path,
-               step_s: float | None = None) -> list[tuple[Run, Path]]:  # fmt: skip
+def export_ssp(
+    scenario: Scenario, fmu_dir: str | Path, out: str | Path, step_s: float | None = None
+) -> list[tuple[Run, Path]]:
     """Write one SSP archive per run into ``out``; returns (run, archive) pairs.
 
     ``step_s`` (default the scenario's) is the communication step each SSD records, so that a
@@ -332,12 +355,16 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out: str | Path,
     parameter names are checked first (:func:`check_parameters`).
     """
     fmu_dir, out = Path(fmu_dir), Path(out)
-    needed = ["MorphingSchedule", "MorphingAircraft",
-              *(CONTROLLER_FMUS[c] for c in scenario.controllers)]  # fmt: skip
+    needed = [
+        "MorphingSchedule",
+        "MorphingAircraft",
+        *(CONTROLLER_FMUS[c] for c in scenario.controllers),
+    ]
     missing = [m for m in needed if not (fmu_dir / f"{m}.fmu").is_file()]
     if missing:
-        raise ScenarioError(f"{fmu_dir} lacks {', '.join(missing)}.fmu; run build_fmus.py "
-                            f"--out {fmu_dir}")  # fmt: skip
+        raise ScenarioError(
+            f"{fmu_dir} lacks {', '.join(missing)}.fmu; run build_fmus.py --out {fmu_dir}"
+        )
     check_parameters(scenario, fmu_dir)
     step = step_s or scenario.step_s
     pairs = []
@@ -347,10 +374,20 @@ def export_ssp(scenario: Scenario, fmu_dir: str | Path, out: str | Path,
         comps = [
             Component("schedule", fmu_dir / "MorphingSchedule.fmu", params["schedule"]),
             Component("aircraft", fmu_dir / "MorphingAircraft.fmu", params["aircraft"]),
-            Component("controller", fmu_dir / f"{CONTROLLER_FMUS[run.controller]}.fmu",
-                      params["controller"]),
-        ]  # fmt: skip
-        path = write_ssp(out / f"{scenario.name}-{run.name}.ssp", f"{scenario.name}-{run.name}",
-                         comps, connections(), 0.0, scenario.stop_time_s, step)  # fmt: skip
+            Component(
+                "controller",
+                fmu_dir / f"{CONTROLLER_FMUS[run.controller]}.fmu",
+                params["controller"],
+            ),
+        ]
+        path = write_ssp(
+            out / f"{scenario.name}-{run.name}.ssp",
+            f"{scenario.name}-{run.name}",
+            comps,
+            connections(),
+            0.0,
+            scenario.stop_time_s,
+            step,
+        )
         pairs.append((run, path))
     return pairs

@@ -155,10 +155,15 @@ class LinearModel:
                 f"{control.__version__!r} is installed: pip install morphsim[control]"
             )
         return control.ss(
-            self.A, self.B, self.C, self.D, name=name,
-            states=[SIGNALS[s] for s in self.state], inputs=[SIGNALS[u] for u in self.input],
+            self.A,
+            self.B,
+            self.C,
+            self.D,
+            name=name,
+            states=[SIGNALS[s] for s in self.state],
+            inputs=[SIGNALS[u] for u in self.input],
             outputs=[SIGNALS[y] for y in self.output],
-        )  # fmt: skip
+        )
 
 
 def nonlinear_jacobians(

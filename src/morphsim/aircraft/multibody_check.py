@@ -182,10 +182,17 @@ def derive_kane_equations() -> KaneModel:
     Lam, dLam, ddLam, Del, dDel, ddDel = sp.symbols(shape_names, real=True)
     q_s, theta_s = sp.symbols("q theta", real=True)
     to_plain = {
-        Lam_t.diff(t, 2): ddLam, Lam_t.diff(t): dLam, Lam_t: Lam,
-        Del_t.diff(t, 2): ddDel, Del_t.diff(t): dDel, Del_t: Del,
-        u: V * sp.cos(alpha), w: V * sp.sin(alpha), q: q_s, theta: theta_s,
-    }  # fmt: skip
+        Lam_t.diff(t, 2): ddLam,
+        Lam_t.diff(t): dLam,
+        Lam_t: Lam,
+        Del_t.diff(t, 2): ddDel,
+        Del_t.diff(t): dDel,
+        Del_t: Del,
+        u: V * sp.cos(alpha),
+        w: V * sp.sin(alpha),
+        q: q_s,
+        theta: theta_s,
+    }
 
     def plain(expr):
         expr = me.msubs(expr, to_plain)
@@ -214,12 +221,32 @@ def derive_kane_equations() -> KaneModel:
     hdot = canonical(plain(-kane.kindiffdict()[z_n.diff(t)]))
 
     symbols = {
-        "V": V, "alpha": alpha, "q": q_s, "theta": theta_s,
-        "Lam": Lam, "dLam": dLam, "ddLam": ddLam, "Del": Del, "dDel": dDel, "ddDel": ddDel,
-        "m_b": m_b, "m_1": m_1, "m_2": m_2, "J_y": J_y, "J_2": J_2, "J_3": J_3,
-        "b": b, "l_1": l_1, "l_c": l_c, "l_Delta": l_Delta,
-        "T": T, "D": D, "L": L, "M_y": M_y, "g": g,
-    }  # fmt: skip
+        "V": V,
+        "alpha": alpha,
+        "q": q_s,
+        "theta": theta_s,
+        "Lam": Lam,
+        "dLam": dLam,
+        "ddLam": ddLam,
+        "Del": Del,
+        "dDel": dDel,
+        "ddDel": ddDel,
+        "m_b": m_b,
+        "m_1": m_1,
+        "m_2": m_2,
+        "J_y": J_y,
+        "J_2": J_2,
+        "J_3": J_3,
+        "b": b,
+        "l_1": l_1,
+        "l_c": l_c,
+        "l_Delta": l_Delta,
+        "T": T,
+        "D": D,
+        "L": L,
+        "M_y": M_y,
+        "g": g,
+    }
     return KaneModel(
         symbols=symbols,
         generalized_mass=generalized_mass,
@@ -378,15 +405,24 @@ def _arguments(
     sweep_max = np.radians(params.max_sweep_deg)
     l_1 = params.inner_wing_length_m
     shape = [
-        morph.sweep_ratio * sweep_max, morph.sweep_rate * sweep_max, morph.sweep_accel * sweep_max,
-        morph.span_ratio * l_1, morph.span_rate * l_1, morph.span_accel * l_1,
-    ]  # fmt: skip
+        morph.sweep_ratio * sweep_max,
+        morph.sweep_rate * sweep_max,
+        morph.sweep_accel * sweep_max,
+        morph.span_ratio * l_1,
+        morph.span_rate * l_1,
+        morph.span_accel * l_1,
+    ]
     masses = [
-        k * params.body_mass_kg, k * params.inner_wing_mass_kg, k * params.outer_wing_mass_kg,
-        k * params.body_inertia_kgm2, k * params.inner_wing_inertia_kgm2,
+        k * params.body_mass_kg,
+        k * params.inner_wing_mass_kg,
+        k * params.outer_wing_mass_kg,
+        k * params.body_inertia_kgm2,
+        k * params.inner_wing_inertia_kgm2,
         k * params.outer_wing_inertia_kgm2,
-        params.body_cg_offset_m, l_1, l_1 - 0.5 * params.outer_wing_length_m,
-    ]  # fmt: skip
+        params.body_cg_offset_m,
+        l_1,
+        l_1 - 0.5 * params.outer_wing_length_m,
+    ]
     if with_loads:
         loads = dynamics.aero_loads(
             V, alpha, h, elevator_rad, throttle_pct, params, morph, perturbation

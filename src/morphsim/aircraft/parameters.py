@@ -187,8 +187,9 @@ def load_parameters(path: str | Path | None = None) -> AircraftParameters:
     if not isinstance(data, dict):
         raise ValueError(f"{where} holds a JSON {type(data).__name__}, not a parameter object")
     if data.get("format_version") != 1:
-        raise ValueError(f"{where}: format_version = {data.get('format_version')!r}; "
-                         "the supported format is 1")  # fmt: skip
+        raise ValueError(
+            f"{where}: format_version = {data.get('format_version')!r}; the supported format is 1"
+        )
     try:
         return AircraftParameters.from_dict(data)
     except (TypeError, ValueError) as exc:

@@ -96,9 +96,17 @@ def _morphing(value: MorphingSignal) -> Callable[[float], MorphingState]:
     raise TypeError(f"morphing must be a MorphingState or a callable t -> MorphingState: {value!r}")
 
 
-def simulate(params: AircraftParameters, x0, t_end_s: float, dt_s: float, elevator_rad: Signal,
-             throttle_pct: Signal, morphing: MorphingSignal, perturbation: Perturbation = NOMINAL,
-             form: MorphingTerms = "derived") -> SimulationResult:  # fmt: skip
+def simulate(
+    params: AircraftParameters,
+    x0,
+    t_end_s: float,
+    dt_s: float,
+    elevator_rad: Signal,
+    throttle_pct: Signal,
+    morphing: MorphingSignal,
+    perturbation: Perturbation = NOMINAL,
+    form: MorphingTerms = "derived",
+) -> SimulationResult:
     """Integrate the nonlinear model from ``x0`` over [0, ``t_end_s``] with fixed-step RK4.
 
     Parameters
@@ -244,9 +252,14 @@ class OpenLoopCheck:
             )
 
 
-def open_loop_check(params: AircraftParameters, sweep_ratio: float, span_ratio: float,
-                    initial_deviation, horizon_s: float,
-                    dt_s: float = 0.01) -> OpenLoopCheck:  # fmt: skip
+def open_loop_check(
+    params: AircraftParameters,
+    sweep_ratio: float,
+    span_ratio: float,
+    initial_deviation,
+    horizon_s: float,
+    dt_s: float = 0.01,
+) -> OpenLoopCheck:
     """Open-loop response of the nonlinear model and of the LPV model from the same deviation.
 
     Trims level flight at (lambda, xi) (V0, h0 of the paper), starts the nonlinear model at trim +
@@ -290,8 +303,15 @@ def open_loop_check(params: AircraftParameters, sweep_ratio: float, span_ratio: 
     point = model.trim_point
     dx0 = _check_state(initial_deviation, 5)
     x_trim = point.state
-    nonlinear = simulate(params, x_trim + dx0, horizon_s, dt_s, point.elevator_rad,
-                         point.throttle_pct, point.morphing)  # fmt: skip
+    nonlinear = simulate(
+        params,
+        x_trim + dx0,
+        horizon_s,
+        dt_s,
+        point.elevator_rad,
+        point.throttle_pct,
+        point.morphing,
+    )
     linear = linear_response(model.A[:5, :5], model.B[:5], dx0, horizon_s, dt_s)
     deviation = nonlinear.states - x_trim
     return OpenLoopCheck(

@@ -40,9 +40,16 @@ G_MPS2 = 9.80665  # standard gravity for the load factor (the model's own g is p
 STATE_NAMES = ("V", "alpha", "q", "theta", "h")
 
 
-def rk4_step(params: AircraftParameters, state, dt: float, elevator_rad: float,
-             throttle_pct: float, morph: MorphingState, perturbation: Perturbation = NOMINAL,
-             form: MorphingTerms = "derived") -> np.ndarray:  # fmt: skip
+def rk4_step(
+    params: AircraftParameters,
+    state,
+    dt: float,
+    elevator_rad: float,
+    throttle_pct: float,
+    morph: MorphingState,
+    perturbation: Perturbation = NOMINAL,
+    form: MorphingTerms = "derived",
+) -> np.ndarray:
     """One classic fourth-order Runge-Kutta step of :func:`dynamics.state_derivative`.
 
     The controls and the morphing state ``morph`` (shape, rates and accelerations) are held
@@ -145,9 +152,16 @@ class AircraftStepper:
             raise ValueError(f"max_substep_s = {self.max_substep_s!r} s must be in (0, 0.1] s")
 
     @classmethod
-    def trimmed(cls, params: AircraftParameters, sweep_ratio: float, span_ratio: float,
-                V_mps: float = V0_MPS, h_m: float = H0_M, perturbation: Perturbation = NOMINAL,
-                **kwargs) -> tuple[AircraftStepper, TrimPoint]:  # fmt: skip
+    def trimmed(
+        cls,
+        params: AircraftParameters,
+        sweep_ratio: float,
+        span_ratio: float,
+        V_mps: float = V0_MPS,
+        h_m: float = H0_M,
+        perturbation: Perturbation = NOMINAL,
+        **kwargs,
+    ) -> tuple[AircraftStepper, TrimPoint]:
         """A stepper at the operating point of a shape, and that point (with its controls).
 
         Where eq. (17) has no trim within the actuator limits it is the elevator-saturated
@@ -174,8 +188,9 @@ class AircraftStepper:
                 f"[{p.throttle_min_pct:g}, {p.throttle_max_pct:g}] %"
             )
 
-    def advance(self, h: float, elevator_rad: float, throttle_pct: float,
-                morph: MorphingState) -> np.ndarray:  # fmt: skip
+    def advance(
+        self, h: float, elevator_rad: float, throttle_pct: float, morph: MorphingState
+    ) -> np.ndarray:
         """Advance over ``h`` seconds with held controls; ``morph`` is the shape at the start.
 
         The state is only replaced when the whole step succeeds, so a failed step leaves the
@@ -191,16 +206,18 @@ class AircraftStepper:
         x = self.state
         for k in range(n):
             m = morph if k == 0 else extrapolate(morph, k * dt)
-            x = rk4_step(self.params, x, dt, elevator_rad, throttle_pct, m, self.perturbation,
-                         self.form)  # fmt: skip
+            x = rk4_step(
+                self.params, x, dt, elevator_rad, throttle_pct, m, self.perturbation, self.form
+            )
         if not np.all(np.isfinite(x)) or not x[0] > 0.0:
             raise ValueError(f"the step from t = {self.time_s:g} s gave the state {x}")
         self.state = x
         self.time_s += h
         return x
 
-    def derived_outputs(self, elevator_rad: float, throttle_pct: float,
-                        morph: MorphingState) -> dict[str, float]:  # fmt: skip
+    def derived_outputs(
+        self, elevator_rad: float, throttle_pct: float, morph: MorphingState
+    ) -> dict[str, float]:
         """Mach number, flight-path angle (rad) and normal load factor (g) at the current state.
 
         ``n = V gamma' / g0 + cos(gamma)`` with ``gamma = theta - alpha`` and
@@ -208,8 +225,9 @@ class AircraftStepper:
         """
         V, alpha, q, theta, h = (float(v) for v in self.state)
         gamma = theta - alpha
-        xdot = state_derivative(self.state, elevator_rad, throttle_pct, self.params, morph,
-                                self.perturbation, self.form)  # fmt: skip
+        xdot = state_derivative(
+            self.state, elevator_rad, throttle_pct, self.params, morph, self.perturbation, self.form
+        )
         load = V * (q - float(xdot[1])) / G_MPS2 + math.cos(gamma)
         return {
             "mach": float(mach_number(V, h)),

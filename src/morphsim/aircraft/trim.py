@@ -207,10 +207,21 @@ def elevator_saturated_point(
         z, residual, iterations = _newton(fun, guess[[0, 2]], tol, 50)
         if residual >= max(tol, 1e-9):
             continue
-        qdot = float(abs(trim_residual([z[0], elevator, z[1]], params, morph, V_mps, h_m,
-                                       perturbation)[2]))  # fmt: skip
-        point = TrimPoint(sweep_ratio, span_ratio, V_mps, h_m, float(z[0]), elevator,
-                          float(z[1]), qdot, iterations, False)  # fmt: skip
+        qdot = float(
+            abs(trim_residual([z[0], elevator, z[1]], params, morph, V_mps, h_m, perturbation)[2])
+        )
+        point = TrimPoint(
+            sweep_ratio,
+            span_ratio,
+            V_mps,
+            h_m,
+            float(z[0]),
+            elevator,
+            float(z[1]),
+            qdot,
+            iterations,
+            False,
+        )
         if best is None or qdot < best.residual:
             best = point
     if best is None:

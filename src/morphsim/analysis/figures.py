@@ -18,13 +18,25 @@ def _pyplot():
 def subplots(nrows: int, ncols: int, width: float, height: float):
     """``(plt, fig, axes)`` on the Agg backend; ``axes`` is always 2-D."""
     plt = _pyplot()
-    fig, axes = plt.subplots(nrows, ncols, figsize=(width * ncols, height * nrows),
-                             constrained_layout=True, squeeze=False)  # fmt: skip
+    fig, axes = plt.subplots(
+        nrows,
+        ncols,
+        figsize=(width * ncols, height * nrows),
+        constrained_layout=True,
+        squeeze=False,
+    )
     return plt, fig, axes
 
 
-def captioned_grid(height_ratios: list[float], ncols: int, width: float, row_height: float,
-                   caption: str, fontsize: float = 8.0, header_h: float = 0.3):  # fmt: skip
+def captioned_grid(
+    height_ratios: list[float],
+    ncols: int,
+    width: float,
+    row_height: float,
+    caption: str,
+    fontsize: float = 8.0,
+    header_h: float = 0.3,
+):
     """``(fig, grid, header)`` on the Agg backend: a figure ``width`` inches wide with a grid of
     rows (``row_height`` inches per unit of ``height_ratios``) between a header strip
     ``header_h`` high (an axes-free Axes, for a legend clear of the data) and a bottom strip
@@ -44,8 +56,15 @@ def captioned_grid(height_ratios: list[float], ncols: int, width: float, row_hei
     strip = fig.add_subplot(outer[2])
     for ax in (header, strip):
         ax.axis("off")
-    strip.text(0.0, 1.0, "\n".join(lines), fontsize=fontsize, va="top", ha="left",
-               transform=strip.transAxes)  # fmt: skip
+    strip.text(
+        0.0,
+        1.0,
+        "\n".join(lines),
+        fontsize=fontsize,
+        va="top",
+        ha="left",
+        transform=strip.transAxes,
+    )
     grid = outer[1].subgridspec(len(height_ratios), ncols, height_ratios=height_ratios)
     return fig, grid, header
 

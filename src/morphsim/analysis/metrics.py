@@ -46,23 +46,53 @@ DEPARTURE_LIMITS = {"max_abs_dV_mps": 50.0, "max_abs_dalpha_deg": 30.0}
 
 def departure(metrics: dict) -> str | None:
     """Why a completed run counts as departed (see :data:`DEPARTURE_LIMITS`), or None."""
-    over = [f"{k} = {metrics[k]:.4g} > {limit:g}" for k, limit in DEPARTURE_LIMITS.items()
-            if metrics[k] > limit]  # fmt: skip
+    over = [
+        f"{k} = {metrics[k]:.4g} > {limit:g}"
+        for k, limit in DEPARTURE_LIMITS.items()
+        if metrics[k] > limit
+    ]
     return f"departed from the flight envelope: {', '.join(over)}" if over else None
 
 
-def run_metrics(times, V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pct,
-                alpha_trim_deg, elevator_trim_deg, throttle_trim_pct, *, V_ref_mps: float,
-                h_ref_m: float, morph_start_s: float, morph_end_s: float,
-                elevator_limits_deg=(-25.0, 25.0), throttle_limits_pct=(0.0, 100.0),
-                band_V_mps: float = BAND_V_MPS, band_h_m: float = BAND_H_M) -> dict:  # fmt: skip
+def run_metrics(
+    times,
+    V_mps,
+    h_m,
+    alpha_deg,
+    q_degps,
+    elevator_deg,
+    throttle_pct,
+    alpha_trim_deg,
+    elevator_trim_deg,
+    throttle_trim_pct,
+    *,
+    V_ref_mps: float,
+    h_ref_m: float,
+    morph_start_s: float,
+    morph_end_s: float,
+    elevator_limits_deg=(-25.0, 25.0),
+    throttle_limits_pct=(0.0, 100.0),
+    band_V_mps: float = BAND_V_MPS,
+    band_h_m: float = BAND_H_M,
+) -> dict:
     """The metrics of one run (all arrays of the same length, sampled at ``times``)."""
     t = np.asarray(times, float)
     if t.size < 2:
         raise ValueError(f"a run needs at least 2 samples to be measured; got {t.size}")
-    arrays = [np.asarray(a, float) for a in (V_mps, h_m, alpha_deg, q_degps, elevator_deg,
-                                             throttle_pct, alpha_trim_deg, elevator_trim_deg,
-                                             throttle_trim_pct)]  # fmt: skip
+    arrays = [
+        np.asarray(a, float)
+        for a in (
+            V_mps,
+            h_m,
+            alpha_deg,
+            q_degps,
+            elevator_deg,
+            throttle_pct,
+            alpha_trim_deg,
+            elevator_trim_deg,
+            throttle_trim_pct,
+        )
+    ]
     for a in arrays:
         if a.shape != t.shape:
             raise ValueError(f"every series must have the shape of times {t.shape}; got {a.shape}")
@@ -78,8 +108,9 @@ def run_metrics(times, V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pc
     settling = float(max(0.0, t[late[-1]] - morph_end_s)) if late.size else 0.0
     effort = ((de - de_trim) / 25.0) ** 2 + ((dT - dT_trim) / 100.0) ** 2
     (e_lo, e_hi), (t_lo, t_hi) = elevator_limits_deg, throttle_limits_pct
-    saturated = ((de <= e_lo + 1e-9) | (de >= e_hi - 1e-9) | (dT <= t_lo + 1e-9)
-                 | (dT >= t_hi - 1e-9))[:-1]  # fmt: skip
+    saturated = (
+        (de <= e_lo + 1e-9) | (de >= e_hi - 1e-9) | (dT <= t_lo + 1e-9) | (dT >= t_hi - 1e-9)
+    )[:-1]
     return {
         "max_abs_dV_mps": float(np.abs(dV).max()),
         "max_abs_dH_m": float(np.abs(dH).max()),

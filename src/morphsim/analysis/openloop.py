@@ -37,13 +37,17 @@ def summary(checks: list[OpenLoopCheck]) -> list[dict]:
         p = check.trim_point
         err = check.max_abs_error.copy()
         err[1:4] = np.degrees(err[1:4])
-        rows.append({
-            "sweep_ratio": p.sweep_ratio,
-            "span_ratio": p.span_ratio,
-            "horizon_s": float(check.times[-1]),
-            "max_abs_error": dict(zip(STATE_LABELS, err.tolist(), strict=True)),
-            "relative_error": dict(zip(STATE_LABELS, check.relative_error.tolist(), strict=True)),
-        })  # fmt: skip
+        rows.append(
+            {
+                "sweep_ratio": p.sweep_ratio,
+                "span_ratio": p.span_ratio,
+                "horizon_s": float(check.times[-1]),
+                "max_abs_error": dict(zip(STATE_LABELS, err.tolist(), strict=True)),
+                "relative_error": dict(
+                    zip(STATE_LABELS, check.relative_error.tolist(), strict=True)
+                ),
+            }
+        )
     return rows
 
 
@@ -52,8 +56,9 @@ def plot(checks: list[OpenLoopCheck], path: str | Path) -> Path:
     plt, fig, axes = subplots(2, len(checks), 3.2, 2.5)
     for k, check in enumerate(checks):
         p = check.trim_point
-        for row, (index, scale, label) in enumerate(((1, 180 / math.pi, "dalpha (deg)"),
-                                                      (0, 1.0, "dV (m/s)"))):  # fmt: skip
+        for row, (index, scale, label) in enumerate(
+            ((1, 180 / math.pi, "dalpha (deg)"), (0, 1.0, "dV (m/s)"))
+        ):
             ax = axes[row, k]
             ax.plot(check.times, scale * check.nonlinear[:, index], label="nonlinear")
             ax.plot(check.times, scale * check.linear[:, index], "--", label="linear")

@@ -57,9 +57,10 @@ class PathTrim:
             "infeasible_time_s": self.infeasible_time_s,
             "infeasible_from_s": None if span is None else span[0],
             "infeasible_to_s": None if span is None else span[1],
-            "max_feasible_abs_elevator_deg": float(np.nanmax(bounded)) if self.feasible.any()
+            "max_feasible_abs_elevator_deg": float(np.nanmax(bounded))
+            if self.feasible.any()
             else None,
-        }  # fmt: skip
+        }
 
 
 def trim_along_schedule(
@@ -102,8 +103,9 @@ def trim_along_schedule(
         shape = schedule(float(t))
         lam[k], xi[k] = shape.sweep_ratio, shape.span_ratio
         try:
-            point = trim(params, lam[k], xi[k], perturbation=perturbation, check_limits=False,
-                         **flight)  # fmt: skip
+            point = trim(
+                params, lam[k], xi[k], perturbation=perturbation, check_limits=False, **flight
+            )
         except TrimError:
             continue
         elevator[k], throttle[k] = math.degrees(point.elevator_rad), point.throttle_pct

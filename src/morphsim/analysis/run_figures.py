@@ -43,16 +43,24 @@ ZOOM_RATIO = 3.0
 #: The paper's figure, and what it shows, for each (figure, case).
 _CASE2_LAWS = f"{AISMC.display_name} and {HINF.display_name}"
 PAPER_FIGURES = {
-    ("states", 1): ("Fig. 6", "case 1, closed-loop response of the four controllers without "
-                    "perturbation"),
+    ("states", 1): (
+        "Fig. 6",
+        "case 1, closed-loop response of the four controllers without perturbation",
+    ),
     ("controls", 1): ("Fig. 7", "case 1, outputs of the four controllers without perturbation"),
-    ("states", 2): ("Fig. 8", f"case 2, closed-loop response of {_CASE2_LAWS} with the "
-                    "perturbations of eq. (72)"),
-    ("controls", 2): ("Fig. 9", f"case 2, outputs of {_CASE2_LAWS} with the perturbations "
-                      "of eq. (72)"),
-    ("envelopes", 2): ("Fig. 8", f"case 2, closed-loop response of {_CASE2_LAWS} with the "
-                       "perturbations of eq. (72)"),
-}  # fmt: skip
+    ("states", 2): (
+        "Fig. 8",
+        f"case 2, closed-loop response of {_CASE2_LAWS} with the perturbations of eq. (72)",
+    ),
+    ("controls", 2): (
+        "Fig. 9",
+        f"case 2, outputs of {_CASE2_LAWS} with the perturbations of eq. (72)",
+    ),
+    ("envelopes", 2): (
+        "Fig. 8",
+        f"case 2, closed-loop response of {_CASE2_LAWS} with the perturbations of eq. (72)",
+    ),
+}
 
 
 @dataclass(frozen=True)
@@ -160,15 +168,18 @@ def _load(records: list[dict], V_ref: float) -> list[_Run]:
     for r in records:
         csv = r.get("csv")
         s = _series(Path(csv)) if csv and Path(csv).is_file() else None
-        runs.append(_Run(r["name"], r["controller"], r.get("variation") or "", s,
-                         _excluded(r, s, V_ref)))  # fmt: skip
+        runs.append(
+            _Run(r["name"], r["controller"], r.get("variation") or "", s, _excluded(r, s, V_ref))
+        )
     return runs
 
 
 def _laws(runs: list[_Run]) -> list[str]:
     order = list(LAWS)
-    return sorted({r.law for r in runs}, key=lambda law: (order.index(law) if law in order
-                                                           else len(order), law))  # fmt: skip
+    return sorted(
+        {r.law for r in runs},
+        key=lambda law: (order.index(law) if law in order else len(order), law),
+    )
 
 
 Window = tuple[float, float]
@@ -224,11 +235,15 @@ def _finish(ax: Axes, ylabel: str) -> None:
 def _plot(ax: Axes, run: _Run, y: np.ndarray, sweep: bool, t: np.ndarray | None = None) -> None:
     st = _style(run.law)
     thin = sweep and run.variation != "nominal"
-    ax.plot(run.t if t is None else t, y, color=st.color,
-            ls="-" if sweep else st.linestyle,
-            lw=0.6 if thin else (1.8 if sweep else st.linewidth),
-            alpha=0.55 if thin else 1.0,
-            zorder=st.zorder + (0 if thin else 0.5))  # fmt: skip
+    ax.plot(
+        run.t if t is None else t,
+        y,
+        color=st.color,
+        ls="-" if sweep else st.linestyle,
+        lw=0.6 if thin else (1.8 if sweep else st.linewidth),
+        alpha=0.55 if thin else 1.0,
+        zorder=st.zorder + (0 if thin else 0.5),
+    )
 
 
 def _legend(header: Axes, runs: list[_Run], sweep: bool, styled: bool | None = None) -> None:
@@ -240,11 +255,19 @@ def _legend(header: Axes, runs: list[_Run], sweep: bool, styled: bool | None = N
     handles = []
     for law in _laws(runs):
         st, n = _style(law), sum(r.law == law for r in runs)
-        handles.append(Line2D([], [], color=st.color, ls=st.linestyle if styled else "-",
-                              lw=st.linewidth if styled else 1.8,
-                              label=f"{st.label} ({n} runs)" if sweep else st.label))  # fmt: skip
-    header.legend(handles=handles, loc="center", ncols=max(1, len(handles)), fontsize=9,
-                  frameon=False)  # fmt: skip
+        handles.append(
+            Line2D(
+                [],
+                [],
+                color=st.color,
+                ls=st.linestyle if styled else "-",
+                lw=st.linewidth if styled else 1.8,
+                label=f"{st.label} ({n} runs)" if sweep else st.label,
+            )
+        )
+    header.legend(
+        handles=handles, loc="center", ncols=max(1, len(handles)), fontsize=9, frameon=False
+    )
 
 
 def _peak(run: _Run, key: str) -> float:
@@ -286,8 +309,7 @@ def _excluded_note(runs: list[_Run], panel: bool) -> str:
         parts.append(f"left the flight envelope ({len(departed)}): {', '.join(departed)}")
     if stopped:
         parts.append(f"stopped with an error ({len(stopped)}): {', '.join(stopped)}")
-    where = (" Bottom row: their |dV| and |q| up to their last sample, log axis."
-             if panel else "")  # fmt: skip
+    where = " Bottom row: their |dV| and |q| up to their last sample, log axis." if panel else ""
     return f" Not in the main panels (they would set the limits): {'; '.join(parts)}.{where}"
 
 
@@ -295,13 +317,16 @@ def _window_note(window: tuple[float, float] | None) -> str:
     return f"Grey: the morph, t = {window[0]:g}-{window[1]:g} s." if window else ""
 
 
-def _states(runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: float,
-            h_ref: float) -> DrawnFigure:  # fmt: skip
+def _states(
+    runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: float, h_ref: float
+) -> DrawnFigure:
     good = [r for r in runs if not r.excluded]
-    quantities = (("dV", "aircraft.V_mps", "dV (m/s)", V_ref),
-                  ("dH", "aircraft.h_m", "dH (m)", h_ref),
-                  ("alpha", "aircraft.alpha_deg", "alpha (deg)", 0.0),
-                  ("q", "aircraft.q_degps", "q (deg/s)", 0.0))  # fmt: skip
+    quantities = (
+        ("dV", "aircraft.V_mps", "dV (m/s)", V_ref),
+        ("dH", "aircraft.h_m", "dH (m)", h_ref),
+        ("alpha", "aircraft.alpha_deg", "alpha (deg)", 0.0),
+        ("q", "aircraft.q_degps", "q (deg/s)", 0.0),
+    )
     dwarfs, dwarf_note = _dwarfing(good, ("aircraft.V_mps", "aircraft.h_m"))
     zoomed = [r for r in good if r.law not in dwarfs] if dwarfs else []
     one = {law: [r for r in good if r.law == law] for law in (AISMC.key, ISMC.key)}
@@ -320,8 +345,10 @@ def _states(runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: flo
     title = f"{prefix}closed-loop response{t_suffix}"
     laws = ", ".join(_style(law).name for law in _laws(good))
     lines = "one thin line per run, thick: nominal plant" if sweep else "one line per law"
-    caption = (f"{opening}{laws}: dV = V - {V_ref:g} m/s, dH = h - {h_ref:g} m, alpha and q; "
-               f"{lines}. {_window_note(window)}")  # fmt: skip
+    caption = (
+        f"{opening}{laws}: dV = V - {V_ref:g} m/s, dH = h - {h_ref:g} m, alpha and q; "
+        f"{lines}. {_window_note(window)}"
+    )
     row, when = 2, f"t = {span[0]:g}-{span[1]:g} s"
     if zoomed:
         names = ", ".join(_style(law).name for law in _laws([r for r in good if r.law in dwarfs]))
@@ -379,8 +406,10 @@ def _states(runs: list[_Run], window, case, sweep: bool, prefix: str, V_ref: flo
 
 def _controls(runs: list[_Run], window, case, sweep: bool, prefix: str) -> DrawnFigure:
     good = [r for r in runs if not r.excluded]
-    quantities = (("elevator", "controller.elevator_deg", "elevator (deg)"),
-                  ("throttle", "controller.throttle_pct", "throttle (%)"))  # fmt: skip
+    quantities = (
+        ("elevator", "controller.elevator_deg", "elevator (deg)"),
+        ("throttle", "controller.throttle_pct", "throttle (%)"),
+    )
     # The commands move in spikes a fraction of a second wide: a row zoomed in time on the
     # largest excursion shows what each law does there.
     excursion = [(_peak(r, key), r, key) for r in good for _, key, _ in quantities]
@@ -421,19 +450,25 @@ def _controls(runs: list[_Run], window, case, sweep: bool, prefix: str) -> Drawn
     return DrawnFigure("controls.png", title, caption, fig, axes)
 
 
-def _envelopes(runs: list[_Run], window, case, prefix: str, V_ref: float,
-               h_ref: float) -> DrawnFigure:  # fmt: skip
+def _envelopes(
+    runs: list[_Run], window, case, prefix: str, V_ref: float, h_ref: float
+) -> DrawnFigure:
     good = [r for r in runs if not r.excluded]
-    quantities = (("dV", "aircraft.V_mps", "dV (m/s)", V_ref),
-                  ("dH", "aircraft.h_m", "dH (m)", h_ref))  # fmt: skip
+    quantities = (
+        ("dV", "aircraft.V_mps", "dV (m/s)", V_ref),
+        ("dH", "aircraft.h_m", "dH (m)", h_ref),
+    )
     t_suffix, opening = _paper(kind="envelopes", case=case)
     title = f"{prefix}dV and dH envelopes per law{t_suffix}"
-    counts = ", ".join(f"{_style(law).name} {sum(r.law == law for r in good)}"
-                       for law in _laws(good))  # fmt: skip
-    caption = (f"{opening}Top: per law, the band from the least to the greatest dV and dH over "
-               f"its completed runs ({counts}) at each time; bottom: the worst |dV| and |dH| "
-               f"over them, log axis. {_window_note(window)}"
-               f"{_excluded_note(runs, panel=False)}")  # fmt: skip
+    counts = ", ".join(
+        f"{_style(law).name} {sum(r.law == law for r in good)}" for law in _laws(good)
+    )
+    caption = (
+        f"{opening}Top: per law, the band from the least to the greatest dV and dH over "
+        f"its completed runs ({counts}) at each time; bottom: the worst |dV| and |dH| "
+        f"over them, log axis. {_window_note(window)}"
+        f"{_excluded_note(runs, panel=False)}"
+    )
     fig, grid, header = captioned_grid([1.0, 1.0], 2, 12.0, 2.6, caption)
     axes: dict[str, Axes] = {}
     for col, (name, key, label, ref) in enumerate(quantities):
@@ -451,8 +486,14 @@ def _envelopes(runs: list[_Run], window, case, prefix: str, V_ref: float,
             for edge in (lo, hi):  # the law's line style on the edges tells overlapping bands
                 band.plot(t, edge, color=st.color, ls=st.linestyle, lw=1.0, zorder=st.zorder)
             top = np.abs(stack).max(axis=0)
-            worst.semilogy(t, np.where(top > 0, top, np.nan), color=st.color, ls=st.linestyle,
-                           lw=st.linewidth * 0.8, zorder=st.zorder)  # fmt: skip
+            worst.semilogy(
+                t,
+                np.where(top > 0, top, np.nan),
+                color=st.color,
+                ls=st.linestyle,
+                lw=st.linewidth * 0.8,
+                zorder=st.zorder,
+            )
             floor.append(top.max())
         # Before the morph the deviations are round-off (1e-13): start four decades down.
         worst.set_ylim(bottom=max(floor) * 1e-4)
@@ -465,9 +506,14 @@ def _envelopes(runs: list[_Run], window, case, prefix: str, V_ref: float,
     return DrawnFigure("envelopes.png", title, caption, fig, axes)
 
 
-def build_figures(records: list[dict], *, scenario: str | None = None,
-                  window: tuple[float, float] | None = None, V_ref: float = 170.15,
-                  h_ref: float = 9144.0) -> list[DrawnFigure]:  # fmt: skip
+def build_figures(
+    records: list[dict],
+    *,
+    scenario: str | None = None,
+    window: tuple[float, float] | None = None,
+    V_ref: float = 170.15,
+    h_ref: float = 9144.0,
+) -> list[DrawnFigure]:
     """The figures the runs support, open (close them with ``matplotlib.pyplot.close``).
 
     Parameters
@@ -506,9 +552,15 @@ def build_figures(records: list[dict], *, scenario: str | None = None,
     return out
 
 
-def scenario_figures(records: list[dict], out_dir: str | Path, *, scenario: str | None = None,
-                     window: tuple[float, float] | None = None, V_ref: float = 170.15,
-                     h_ref: float = 9144.0) -> list[FigureFile]:  # fmt: skip
+def scenario_figures(
+    records: list[dict],
+    out_dir: str | Path,
+    *,
+    scenario: str | None = None,
+    window: tuple[float, float] | None = None,
+    V_ref: float = 170.15,
+    h_ref: float = 9144.0,
+) -> list[FigureFile]:
     """Draw :func:`build_figures` into ``out_dir`` and list them in ``out_dir/figures.json``.
 
     Returns the figures written, as ``(file, title, caption)`` with ``file`` relative to
@@ -527,8 +579,9 @@ def scenario_figures(records: list[dict], out_dir: str | Path, *, scenario: str 
         (out / name).unlink(missing_ok=True)
     manifest = out / "figures.json"
     tmp = manifest.with_name(f".{manifest.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"figures": [f._asdict() for f in written]}, indent=2,
-                              ensure_ascii=False))  # fmt: skip
+    tmp.write_text(
+        json.dumps({"figures": [f._asdict() for f in written]}, indent=2, ensure_ascii=False)
+    )
     tmp.replace(manifest)
     return written
 

@@ -115,12 +115,20 @@ def _disturbance(value) -> Callable[[float], np.ndarray] | None:
     return lambda t: d
 
 
-def run_closed_loop(params: AircraftParameters, law: ControlLaw, schedule: MorphingSchedule,
-                    t_end_s: float = 40.0, dt_s: float = 0.002, plant: Plant = "nonlinear",
-                    perturbation: Perturbation = NOMINAL, substeps: int = 1,
-                    data: ControllerData | None = None, initial_deviation=None,
-                    disturbance=None, lpv_method: Literal["rk4", "euler"] = "rk4",
-                    ) -> ClosedLoopResult:  # fmt: skip
+def run_closed_loop(
+    params: AircraftParameters,
+    law: ControlLaw,
+    schedule: MorphingSchedule,
+    t_end_s: float = 40.0,
+    dt_s: float = 0.002,
+    plant: Plant = "nonlinear",
+    perturbation: Perturbation = NOMINAL,
+    substeps: int = 1,
+    data: ControllerData | None = None,
+    initial_deviation=None,
+    disturbance=None,
+    lpv_method: Literal["rk4", "euler"] = "rk4",
+) -> ClosedLoopResult:
     """Simulate ``law`` in closed loop with the morphing ``schedule``.
 
     Parameters
@@ -276,7 +284,15 @@ def run_closed_loop(params: AircraftParameters, law: ControlLaw, schedule: Morph
         "throttle_saturation_time_s": float(np.count_nonzero(sat[:, 1]) * dt),
     }
     return ClosedLoopResult(
-        law=law.name, plant=plant, times=times, states=states, controls=controls, shapes=shapes,
-        trim_alpha_rad=trim_alpha, diagnostics=diag_arrays, metrics=metrics,
-        lpv_states=lpv_states, wall_time_s=time.perf_counter() - wall,
-    )  # fmt: skip
+        law=law.name,
+        plant=plant,
+        times=times,
+        states=states,
+        controls=controls,
+        shapes=shapes,
+        trim_alpha_rad=trim_alpha,
+        diagnostics=diag_arrays,
+        metrics=metrics,
+        lpv_states=lpv_states,
+        wall_time_s=time.perf_counter() - wall,
+    )

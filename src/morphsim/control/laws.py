@@ -145,11 +145,18 @@ class ControllerData:
         put(self, "weights_xi", _array("weights_xi", self.weights_xi, (n2, None)))
         r1, r2 = self.weights_lambda.shape[1], self.weights_xi.shape[1]
         n = r1 * r2
-        for name, shape in (("vertex_A", (n, 7, 7)), ("vertex_B", (n, 7, 2)),
-                            ("vertex_K", (n, 2, 7)), ("B2", (7, None)), ("C", (2, 7)),
-                            ("F", (2, 2)), ("smc_surface", (2, 7)),
-                            ("trim_alpha_rad", (n1, n2)), ("trim_elevator_rad", (n1, n2)),
-                            ("trim_throttle_pct", (n1, n2))):  # fmt: skip
+        for name, shape in (
+            ("vertex_A", (n, 7, 7)),
+            ("vertex_B", (n, 7, 2)),
+            ("vertex_K", (n, 2, 7)),
+            ("B2", (7, None)),
+            ("C", (2, 7)),
+            ("F", (2, 2)),
+            ("smc_surface", (2, 7)),
+            ("trim_alpha_rad", (n1, n2)),
+            ("trim_elevator_rad", (n1, n2)),
+            ("trim_throttle_pct", (n1, n2)),
+        ):
             put(self, name, _array(name, getattr(self, name), shape))
         if np.linalg.matrix_rank(self.F) < 2:
             raise ValueError(f"F = {self.F.tolist()} must be full rank")
@@ -162,8 +169,13 @@ class ControllerData:
         put(self, "throttle_limits_pct", _limits("throttle_limits_pct", self.throttle_limits_pct))
         # One (N, 77) stack, so that A, B and K come out of a single dot product.
         stack = np.concatenate(
-            [self.vertex_A.reshape(n, -1), self.vertex_B.reshape(n, -1),
-             self.vertex_K.reshape(n, -1)], axis=1)  # fmt: skip
+            [
+                self.vertex_A.reshape(n, -1),
+                self.vertex_B.reshape(n, -1),
+                self.vertex_K.reshape(n, -1),
+            ],
+            axis=1,
+        )
         put(self, "_stack", stack)
         put(
             self,
@@ -180,9 +192,17 @@ class ControllerData:
 
     # Construction ------------------------------------------------------------------------------
     @classmethod
-    def from_design(cls, artefact, vertex_K, B2, smc_surface, F=None,
-                    params: AircraftParameters | None = None, V0_mps: float = V0_MPS,
-                    h0_m: float = H0_M) -> ControllerData:  # fmt: skip
+    def from_design(
+        cls,
+        artefact,
+        vertex_K,
+        B2,
+        smc_surface,
+        F=None,
+        params: AircraftParameters | None = None,
+        V0_mps: float = V0_MPS,
+        h0_m: float = H0_M,
+    ) -> ControllerData:
         """Controller data from a design artefact and the synthesis results.
 
         Parameters
@@ -211,8 +231,13 @@ class ControllerData:
         a = artefact.arrays
         lam, xi = np.asarray(a["sweep_grid"], float), np.asarray(a["span_grid"], float)
         tables = next(
-            ([np.asarray(a[k], float) for k in keys] for keys in _ARTEFACT_TRIM_KEYS
-             if all(k in a for k in keys)), None)  # fmt: skip
+            (
+                [np.asarray(a[k], float) for k in keys]
+                for keys in _ARTEFACT_TRIM_KEYS
+                if all(k in a for k in keys)
+            ),
+            None,
+        )
         if tables is not None:
             alpha, elevator = np.radians(tables[0]), np.radians(tables[1])
             throttle = tables[2]
@@ -225,15 +250,25 @@ class ControllerData:
                     elevator[i, j] = point.elevator_rad
                     throttle[i, j] = point.throttle_pct
         return cls(
-            sweep_grid=lam, span_grid=xi,
-            weights_lambda=a["weights_lambda"], weights_xi=a["weights_xi"],
-            vertex_A=a["vertex_A"], vertex_B=a["vertex_B"], vertex_K=vertex_K,
-            B2=B2, C=a["C"], F=np.eye(2) if F is None else F, smc_surface=smc_surface,
-            trim_alpha_rad=alpha, trim_elevator_rad=elevator, trim_throttle_pct=throttle,
-            V0_mps=V0_mps, h0_m=h0_m,
+            sweep_grid=lam,
+            span_grid=xi,
+            weights_lambda=a["weights_lambda"],
+            weights_xi=a["weights_xi"],
+            vertex_A=a["vertex_A"],
+            vertex_B=a["vertex_B"],
+            vertex_K=vertex_K,
+            B2=B2,
+            C=a["C"],
+            F=np.eye(2) if F is None else F,
+            smc_surface=smc_surface,
+            trim_alpha_rad=alpha,
+            trim_elevator_rad=elevator,
+            trim_throttle_pct=throttle,
+            V0_mps=V0_mps,
+            h0_m=h0_m,
             elevator_limits_rad=(params.elevator_min_deg * DEG, params.elevator_max_deg * DEG),
             throttle_limits_pct=(params.throttle_min_pct, params.throttle_max_pct),
-        )  # fmt: skip
+        )
 
     # Evaluation --------------------------------------------------------------------------------
     @property
@@ -251,8 +286,10 @@ class ControllerData:
 
     def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
-        (i, s), (j, t) = (grid_position(g, float(v)) for g, v in
-                          zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
+        (i, s), (j, t) = (
+            grid_position(g, float(v))
+            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
+        )
         wl, wx = self.weights_lambda, self.weights_xi
         w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
         w_x = (1.0 - t) * wx[j] + t * wx[j + 1]
@@ -267,8 +304,10 @@ class ControllerData:
         A, B = m[:49].reshape(7, 7), m[49:63].reshape(7, 2)
         if self.gain_table is None:
             return A, B, m[63:].reshape(2, 7)
-        (i, s), (j, t) = (grid_position(g, float(v)) for g, v in
-                          zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
+        (i, s), (j, t) = (
+            grid_position(g, float(v))
+            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
+        )
         return A, B, bilinear(self.gain_table, i, s, j, t)
 
     @classmethod
@@ -282,18 +321,29 @@ class ControllerData:
             a = {k: data[k] for k in data.files}
         n = a["vertex_A"].shape[0]
         return cls(
-            sweep_grid=a["sweep_grid"], span_grid=a["span_grid"],
-            weights_lambda=a["weights_lambda"], weights_xi=a["weights_xi"],
-            vertex_A=a["vertex_A"], vertex_B=a["vertex_B"], vertex_K=np.zeros((n, 2, 7)),
-            B2=a["B2"], C=a["C"], F=a["F"], smc_surface=a["smc_surface"],
-            trim_alpha_rad=a["trim_alpha_rad"], trim_elevator_rad=a["trim_elevator_rad"],
-            trim_throttle_pct=a["trim_throttle_pct"], gain_table=a["gain_table"],
-        )  # fmt: skip
+            sweep_grid=a["sweep_grid"],
+            span_grid=a["span_grid"],
+            weights_lambda=a["weights_lambda"],
+            weights_xi=a["weights_xi"],
+            vertex_A=a["vertex_A"],
+            vertex_B=a["vertex_B"],
+            vertex_K=np.zeros((n, 2, 7)),
+            B2=a["B2"],
+            C=a["C"],
+            F=a["F"],
+            smc_surface=a["smc_surface"],
+            trim_alpha_rad=a["trim_alpha_rad"],
+            trim_elevator_rad=a["trim_elevator_rad"],
+            trim_throttle_pct=a["trim_throttle_pct"],
+            gain_table=a["gain_table"],
+        )
 
     def trim(self, sweep_ratio: float, span_ratio: float) -> tuple[float, float, float]:
         """Scheduled trim ``(alpha_rad, elevator_rad, throttle_pct)``, bilinear in the tables."""
-        (i, s), (j, t) = (grid_position(g, float(v)) for g, v in
-                          zip(self._grids, (sweep_ratio, span_ratio), strict=True))  # fmt: skip
+        (i, s), (j, t) = (
+            grid_position(g, float(v))
+            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
+        )
         v = bilinear(self._trim_stack, i, s, j, t)
         return float(v[0]), float(v[1]), float(v[2])
 
@@ -339,8 +389,9 @@ def _singular_values_2(M: np.ndarray) -> tuple[float, float]:
     return math.sqrt(big), math.sqrt(max(det, 0.0) / big) if big > 0.0 else 0.0
 
 
-def _checked_inverse(M: np.ndarray, what: str, p: tuple[float, float],
-                     max_condition: float) -> np.ndarray:  # fmt: skip
+def _checked_inverse(
+    M: np.ndarray, what: str, p: tuple[float, float], max_condition: float
+) -> np.ndarray:
     """Inverse of a 2x2 matrix, or :class:`IllConditionedError` naming it, p and cond."""
     s_max, s_min = _singular_values_2(M)
     cond = s_max / s_min if s_min > 0.0 else math.inf
@@ -424,8 +475,9 @@ class ControlLaw(ABC):
             d = self.data
             A, B, K = d.scheduled(sweep_ratio, span_ratio)
             alpha, elevator, throttle = d.trim(sweep_ratio, span_ratio)
-            sched = Scheduled(sweep_ratio, span_ratio, A, B, K, alpha,
-                              np.array([elevator, throttle]), {})  # fmt: skip
+            sched = Scheduled(
+                sweep_ratio, span_ratio, A, B, K, alpha, np.array([elevator, throttle]), {}
+            )
             sched.extra.update(self._extra(sched))
             self._key, self._sched = key, sched
         return self._sched
@@ -434,9 +486,16 @@ class ControlLaw(ABC):
         return {}
 
     # The sample --------------------------------------------------------------------------------
-    def step(self, t: float, dt: float, measurements, sweep_ratio: float, span_ratio: float,
-             V_ref: float | None = None,
-             h_ref: float | None = None) -> tuple[float, float, dict]:  # fmt: skip
+    def step(
+        self,
+        t: float,
+        dt: float,
+        measurements,
+        sweep_ratio: float,
+        span_ratio: float,
+        V_ref: float | None = None,
+        h_ref: float | None = None,
+    ) -> tuple[float, float, dict]:
         """One sample of the law.
 
         Parameters
@@ -513,8 +572,9 @@ class ControlLaw(ABC):
         return float(u[0]), float(u[1]), diag
 
     @staticmethod
-    def _pushes_further(G: np.ndarray, increment: np.ndarray, hi: np.ndarray,
-                        lo: np.ndarray) -> np.ndarray:  # fmt: skip
+    def _pushes_further(
+        G: np.ndarray, increment: np.ndarray, hi: np.ndarray, lo: np.ndarray
+    ) -> np.ndarray:
         """Per integrator: would its increment move a saturated channel further out?
 
         ``G[j, i]`` is the gain from integrator i to channel j.
@@ -575,8 +635,9 @@ Surface = Literal["incremental", "absolute"]
 Reaching = Literal["exponential", "euler"]
 
 
-def reaching_gain(rate_per_s: float, dt: float, reaching: Reaching = "exponential",
-                  max_gain_dt: float = 1.0) -> tuple[float, bool]:  # fmt: skip
+def reaching_gain(
+    rate_per_s: float, dt: float, reaching: Reaching = "exponential", max_gain_dt: float = 1.0
+) -> tuple[float, bool]:
     """Discrete reaching gain g (1/s) with ``s_k+1 = (1 - g dt) s_k`` and whether it was clipped.
 
     ``"exponential"`` samples ``s' = -rate s`` exactly, ``g dt = 1 - exp(-rate dt)`` in (0, 1)
@@ -656,11 +717,17 @@ class ISMCLaw(ControlLaw):
 
     name = "ISMC"
 
-    def __init__(self, data: ControllerData, mu: float = PAPER_AISMC.mu,
-                 delta: float = PAPER_AISMC.delta, surface: Surface = "incremental",
-                 max_gain_dt: float = 1.0, max_condition: float = MAX_CONDITION,
-                 reseat_when_saturated: bool = True,
-                 reaching: Reaching = "exponential") -> None:  # fmt: skip
+    def __init__(
+        self,
+        data: ControllerData,
+        mu: float = PAPER_AISMC.mu,
+        delta: float = PAPER_AISMC.delta,
+        surface: Surface = "incremental",
+        max_gain_dt: float = 1.0,
+        max_condition: float = MAX_CONDITION,
+        reseat_when_saturated: bool = True,
+        reaching: Reaching = "exponential",
+    ) -> None:
         self.reseat_when_saturated = bool(reseat_when_saturated)
         self.gains = AISMCGains(mu, delta, 0.0, 0.0)
         if surface not in ("incremental", "absolute"):
@@ -698,8 +765,9 @@ class ISMCLaw(ControlLaw):
                 f"{sched.span_ratio:g}): E = F C (A + B K)^-1 does not exist"
             ) from None
         EB = E @ sched.B
-        EB_inv = _checked_inverse(EB, "E B", (sched.sweep_ratio, sched.span_ratio),
-                                  self.max_condition)  # fmt: skip
+        EB_inv = _checked_inverse(
+            EB, "E B", (sched.sweep_ratio, sched.span_ratio), self.max_condition
+        )
         E_B2 = E @ d.B2
         EB2_norm = (
             _singular_values_2(E_B2)[0] if E_B2.shape[1] >= 2 else float(np.linalg.norm(E_B2))
@@ -741,9 +809,15 @@ class ISMCLaw(ControlLaw):
         # form subtracts two such terms; here only (E B)^-1 = K_I F^-1 (bounded) multiplies s.
         du = sched.K @ x + ex["EB_inv"] @ (d.F @ (e - d.C @ x) + g * s)
         self._s, self._g = s, g
-        return du, {"s": s, "s_norm": math.hypot(s[0], s[1]), "switching_gain": f,
-                    "reaching_gain": g, "reaching_rate": rate, "gain_clipped": clipped,
-                    "E_norm": ex["E_norm"]}  # fmt: skip
+        return du, {
+            "s": s,
+            "s_norm": math.hypot(s[0], s[1]),
+            "switching_gain": f,
+            "reaching_gain": g,
+            "reaching_rate": rate,
+            "gain_clipped": clipped,
+            "E_norm": ex["E_norm"],
+        }
 
     def _update(self, x, dt, sched, hi, lo):
         d = self.data
@@ -796,16 +870,22 @@ class AISMCLaw(ISMCLaw):
 
     name = "AISMC"
 
-    def __init__(self, data: ControllerData, gains: AISMCGains = PAPER_AISMC,
-                 surface: Surface = "incremental", max_gain_dt: float = 1.0,
-                 adapt_when_saturated: bool = False,
-                 max_condition: float = MAX_CONDITION,
-                 reaching: Reaching = "exponential") -> None:  # fmt: skip
+    def __init__(
+        self,
+        data: ControllerData,
+        gains: AISMCGains = PAPER_AISMC,
+        surface: Surface = "incremental",
+        max_gain_dt: float = 1.0,
+        adapt_when_saturated: bool = False,
+        max_condition: float = MAX_CONDITION,
+        reaching: Reaching = "exponential",
+    ) -> None:
         if not isinstance(gains, AISMCGains):
             raise TypeError(f"gains must be an AISMCGains, not {type(gains).__name__}")
         self.adapt_when_saturated = bool(adapt_when_saturated)
-        super().__init__(data, gains.mu, gains.delta, surface, max_gain_dt, max_condition,
-                         reaching=reaching)  # fmt: skip
+        super().__init__(
+            data, gains.mu, gains.delta, surface, max_gain_dt, max_condition, reaching=reaching
+        )
         self.gains = gains
 
     def _reset_law(self) -> None:
@@ -869,9 +949,16 @@ class SMCLaw(ControlLaw):
 
     name = "SMC"
 
-    def __init__(self, data: ControllerData, k2: float = 20.0, phi: float = 0.01,
-                 k1: float | None = None, r: float = 0.5, max_gain_dt: float = 1.0,
-                 max_condition: float = MAX_CONDITION) -> None:  # fmt: skip
+    def __init__(
+        self,
+        data: ControllerData,
+        k2: float = 20.0,
+        phi: float = 0.01,
+        k1: float | None = None,
+        r: float = 0.5,
+        max_gain_dt: float = 1.0,
+        max_condition: float = MAX_CONDITION,
+    ) -> None:
         self.r = finite_number("r", r)
         if not 0.0 < self.r < 1.0:
             raise ValueError(f"r = {self.r!r} must lie in (0, 1)")
@@ -879,8 +966,11 @@ class SMCLaw(ControlLaw):
         self.phi = finite_number("phi", phi)
         if not (self.k2 > 0.0 and self.phi > 0.0):
             raise ValueError(f"k2 = {k2!r} and phi = {phi!r} must be > 0")
-        self.k1 = (self.k2 * self.phi ** (1.0 - self.r) / (1.0 + self.r) if k1 is None
-                   else finite_number("k1", k1))  # fmt: skip
+        self.k1 = (
+            self.k2 * self.phi ** (1.0 - self.r) / (1.0 + self.r)
+            if k1 is None
+            else finite_number("k1", k1)
+        )
         if not self.k1 >= 0.0:
             raise ValueError(f"k1 = {self.k1!r} must be >= 0")
         self.max_gain_dt = finite_number("max_gain_dt", max_gain_dt)
@@ -890,8 +980,9 @@ class SMCLaw(ControlLaw):
 
     def _extra(self, sched):
         S = self.data.smc_surface
-        SB_inv = _checked_inverse(S @ sched.B, "S B", (sched.sweep_ratio, sched.span_ratio),
-                                  self.max_condition)  # fmt: skip
+        SB_inv = _checked_inverse(
+            S @ sched.B, "S B", (sched.sweep_ratio, sched.span_ratio), self.max_condition
+        )
         return {"SB_inv": SB_inv, "SA": S @ sched.A}
 
     def _reaching(self, sigma: np.ndarray) -> np.ndarray:

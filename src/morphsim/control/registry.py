@@ -118,8 +118,9 @@ class LawSpec:
         return make(data, **gains)
 
 
-def _aismc(data: laws.ControllerData, mu: float, delta: float, eta: float,
-           epsilon: float) -> laws.AISMCLaw:  # fmt: skip
+def _aismc(
+    data: laws.ControllerData, mu: float, delta: float, eta: float, epsilon: float
+) -> laws.AISMCLaw:
     return laws.AISMCLaw(data, laws.AISMCGains(mu, delta, eta, epsilon))
 
 
@@ -207,12 +208,15 @@ def make_law(key: str, data: laws.ControllerData, **gains: float) -> laws.Contro
     unknown = sorted(set(gains) - set(spec.gain_names))
     if unknown:
         valid = ", ".join(spec.gain_names) or "none"
-        raise InputError(f"control law {key!r} has no gain {', '.join(unknown)}; its gains: "
-                         f"{valid}")  # fmt: skip
+        raise InputError(
+            f"control law {key!r} has no gain {', '.join(unknown)}; its gains: {valid}"
+        )
     for name, value in gains.items():
         g = spec.gains[spec.gain_names.index(name)]
         number = isinstance(value, numbers.Real) and not isinstance(value, bool)
         if not (number and math.isfinite(value) and g.low <= value <= g.high):
-            raise InputError(f"control law {key!r}: {name} = {value!r} must be a number in "
-                             f"[{g.low:g}, {g.high:g}]")  # fmt: skip
+            raise InputError(
+                f"control law {key!r}: {name} = {value!r} must be a number in "
+                f"[{g.low:g}, {g.high:g}]"
+            )
     return spec.build(data, {**spec.defaults, **gains})

@@ -80,8 +80,14 @@ def batches(system: System, connections: Sequence[Connection], merge_self: bool)
             out[-1].target_vrs.append(c.target_vr)
         else:
             get, set_ = _ACCESSORS[c.type]
-            out.append(Batch(getattr(slaves[c.source].fmu, get), [c.source_vr],
-                             getattr(slaves[c.target].fmu, set_), [c.target_vr]))  # fmt: skip
+            out.append(
+                Batch(
+                    getattr(slaves[c.source].fmu, get),
+                    [c.source_vr],
+                    getattr(slaves[c.target].fmu, set_),
+                    [c.target_vr],
+                )
+            )
         last = key
     return out
 

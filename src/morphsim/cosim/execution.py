@@ -56,9 +56,14 @@ def _check_algorithm(algorithm: str) -> None:
         raise CosimInputError(f"algorithm {algorithm!r} is not one of {sorted(ALGORITHMS)}")
 
 
-def run(path: str | Path, stop_time: float | None = None, step: float | None = None,
-        out: str | Path | None = None, algorithm: str = "gauss-seidel",
-        observers: Sequence[Observer] | None = None) -> RunResult:  # fmt: skip
+def run(
+    path: str | Path,
+    stop_time: float | None = None,
+    step: float | None = None,
+    out: str | Path | None = None,
+    algorithm: str = "gauss-seidel",
+    observers: Sequence[Observer] | None = None,
+) -> RunResult:
     """Load an SSP system, :func:`simulate` it once and free it.
 
     Parameters
@@ -84,9 +89,13 @@ def run(path: str | Path, stop_time: float | None = None, step: float | None = N
     return result
 
 
-def simulate(system: System, stop_time: float | None = None, step: float | None = None,
-             algorithm: str = "gauss-seidel",
-             observers: Sequence[Observer] | None = None) -> RunResult:  # fmt: skip
+def simulate(
+    system: System,
+    stop_time: float | None = None,
+    step: float | None = None,
+    algorithm: str = "gauss-seidel",
+    observers: Sequence[Observer] | None = None,
+) -> RunResult:
     """One run of a loaded system from its start time; the FMUs stay loaded.
 
     Parameters
@@ -144,8 +153,9 @@ def simulate(system: System, stop_time: float | None = None, step: float | None 
                 coupling.step(t, min(h, t_end - t))
     except Exception as exc:  # an FMU error status or an exception: stop, keep results
         status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
-        logged = "; ".join(_named(s.name, s.logged_errors()) for s in system.slaves
-                           if s.logged_errors())  # fmt: skip
+        logged = "; ".join(
+            _named(s.name, s.logged_errors()) for s in system.slaves if s.logged_errors()
+        )
         if logged:
             error += f" (logged: {logged})"
     metadata = {
@@ -168,8 +178,9 @@ def simulate(system: System, stop_time: float | None = None, step: float | None 
     else:
         k = recorder.count
         times, columns, values = recorder.times[:k], recorder.columns, recorder.values[:k]
-    return RunResult(status, error, last_good, times, columns, values,
-                     time.perf_counter() - wall, metadata)  # fmt: skip
+    return RunResult(
+        status, error, last_good, times, columns, values, time.perf_counter() - wall, metadata
+    )
 
 
 def _named(name: str, text: str) -> str:

@@ -54,8 +54,7 @@ class Recorder:
         self._refs: list[tuple[Slave, list[int]]] = []
 
     def start(self, system: System, points: int) -> None:
-        self.columns = [f"{s.name}.{o}" for s in system.slaves for o in s.outputs
-                        if _is_real(s, o)]  # fmt: skip
+        self.columns = [f"{s.name}.{o}" for s in system.slaves for o in s.outputs if _is_real(s, o)]
         self._refs = [(s, [s.vr[o] for o in s.outputs if _is_real(s, o)]) for s in system.slaves]
         self.times = np.full(points, math.nan)
         self.values = np.full((points, len(self.columns)), math.nan)

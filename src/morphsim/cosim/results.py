@@ -24,8 +24,13 @@ __all__ = ["git_revision", "write_results"]
 def git_revision() -> str | None:
     """The commit of the checkout this package runs from, or None outside a git work tree."""
     try:
-        out = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True,
-                             cwd=Path(__file__).parent, timeout=5)  # fmt: skip
+        out = subprocess.run(
+            ["git", "rev-parse", "HEAD"],
+            capture_output=True,
+            text=True,
+            cwd=Path(__file__).parent,
+            timeout=5,
+        )
     except (OSError, subprocess.SubprocessError):
         return None
     return out.stdout.strip() or None
@@ -40,6 +45,5 @@ def write_results(result: RunResult, out: str | Path) -> tuple[Path, Path]:
         lines.append(",".join([repr(float(t)), *(repr(float(v)) for v in row)]))
     atomic_write(out, "\n".join(lines) + "\n")
     meta = out.with_suffix(".json")
-    atomic_write(meta, json.dumps({**result.metadata, "wall_time_s": result.wall_time_s},
-                                  indent=2))  # fmt: skip
+    atomic_write(meta, json.dumps({**result.metadata, "wall_time_s": result.wall_time_s}, indent=2))
     return out, meta

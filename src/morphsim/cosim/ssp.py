@@ -78,8 +78,13 @@ def _parameter_set(name: str, values: dict) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-_TYPES = {"Real": "Real", "Integer": "Integer", "Boolean": "Boolean", "String": "String",
-          "Enumeration": "Integer"}  # fmt: skip
+_TYPES = {
+    "Real": "Real",
+    "Integer": "Integer",
+    "Boolean": "Boolean",
+    "String": "String",
+    "Enumeration": "Integer",
+}
 
 
 def read_fmu_description(fmu: str | Path, shown: str | None = None, validate: bool = False):
@@ -100,8 +105,9 @@ def read_fmu_description(fmu: str | Path, shown: str | None = None, validate: bo
     except KeyError:
         raise ValueError(f"{shown} is not an FMU: it has no modelDescription.xml") from None
     except Exception as exc:  # lxml's syntax and schema errors, fmpy's own
-        raise ValueError(f"{shown}: modelDescription.xml cannot be read: "
-                         f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+        raise ValueError(
+            f"{shown}: modelDescription.xml cannot be read: {type(exc).__name__}: {exc}"
+        ) from None
 
 
 def _connectors(element: ET.Element, fmu: Path) -> None:
@@ -114,9 +120,14 @@ def _connectors(element: ET.Element, fmu: Path) -> None:
             ET.SubElement(c, f"{{{SSC}}}{_TYPES.get(v.type, 'Real')}")
 
 
-def system_structure(name: str, components: list[Component], connections: list[Connection],
-                     start_time: float = 0.0, stop_time: float | None = None,
-                     step_size: float | None = None) -> bytes:  # fmt: skip
+def system_structure(
+    name: str,
+    components: list[Component],
+    connections: list[Connection],
+    start_time: float = 0.0,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+) -> bytes:
     """The ``SystemStructure.ssd`` of a flat system; FMUs live in ``resources/``.
 
     ``step_size`` (s), when given, is written as the DefaultExperiment's fixed-step annotation.
@@ -132,19 +143,29 @@ def system_structure(name: str, components: list[Component], connections: list[C
     system = ET.SubElement(root, f"{{{SSD}}}System", name=name)
     elements = ET.SubElement(system, f"{{{SSD}}}Elements")
     for comp in components:
-        el = ET.SubElement(elements, f"{{{SSD}}}Component", name=comp.name,
-                           type="application/x-fmu-sharedlibrary",
-                           source=f"resources/{Path(comp.fmu).name}")  # fmt: skip
+        el = ET.SubElement(
+            elements,
+            f"{{{SSD}}}Component",
+            name=comp.name,
+            type="application/x-fmu-sharedlibrary",
+            source=f"resources/{Path(comp.fmu).name}",
+        )
         _connectors(el, comp.fmu)
         if comp.parameters:
             bindings = ET.SubElement(el, f"{{{SSD}}}ParameterBindings")
-            ET.SubElement(bindings, f"{{{SSD}}}ParameterBinding",
-                          source=f"resources/{comp.name}.ssv")  # fmt: skip
+            ET.SubElement(
+                bindings, f"{{{SSD}}}ParameterBinding", source=f"resources/{comp.name}.ssv"
+            )
     conns = ET.SubElement(system, f"{{{SSD}}}Connections")
     for c in connections:
-        ET.SubElement(conns, f"{{{SSD}}}Connection", startElement=c.start,
-                      startConnector=c.start_connector, endElement=c.end,
-                      endConnector=c.end_connector)  # fmt: skip
+        ET.SubElement(
+            conns,
+            f"{{{SSD}}}Connection",
+            startElement=c.start,
+            startConnector=c.start_connector,
+            endElement=c.end,
+            endConnector=c.end_connector,
+        )
     experiment = {"startTime": repr(float(start_time))}
     if stop_time is not None:
         experiment["stopTime"] = repr(float(stop_time))
@@ -154,15 +175,24 @@ def system_structure(name: str, components: list[Component], connections: list[C
             raise ValueError(f"step size {step_size!r} s must be a finite number > 0")
         annotations = ET.SubElement(default, f"{{{SSD}}}Annotations")
         osp = ET.SubElement(annotations, f"{{{SSC}}}Annotation", type=OSP_ANNOTATION)
-        ET.SubElement(ET.SubElement(osp, f"{{{OSP}}}Algorithm"), f"{{{OSP}}}FixedStepAlgorithm",
-                      baseStepSize=repr(float(step_size)))  # fmt: skip
+        ET.SubElement(
+            ET.SubElement(osp, f"{{{OSP}}}Algorithm"),
+            f"{{{OSP}}}FixedStepAlgorithm",
+            baseStepSize=repr(float(step_size)),
+        )
     ET.indent(root)
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-def write_ssp(dest: str | Path, name: str, components: list[Component],
-              connections: list[Connection], start_time: float = 0.0,
-              stop_time: float | None = None, step_size: float | None = None) -> Path:  # fmt: skip
+def write_ssp(
+    dest: str | Path,
+    name: str,
+    components: list[Component],
+    connections: list[Connection],
+    start_time: float = 0.0,
+    stop_time: float | None = None,
+    step_size: float | None = None,
+) -> Path:
     """Write the system to ``dest``: a ``.ssp`` archive if the name ends so, else a folder.
 
     ``step_size`` (s) is the communication step recorded for hosts that run the system without

@@ -92,8 +92,10 @@ class Connection:
     type: str = "Real"
 
     def __str__(self) -> str:
-        return (f"{self.source_component}.{self.source_variable} -> "
-                f"{self.target_component}.{self.target_variable}")  # fmt: skip
+        return (
+            f"{self.source_component}.{self.source_variable} -> "
+            f"{self.target_component}.{self.target_variable}"
+        )
 
 
 @dataclass
@@ -173,9 +175,11 @@ def _read_ssd(path: Path, archive: Path) -> bytes:
             f"{path} is not an SSP archive: not a readable zip file ({exc})"
         ) from None
     if "modelDescription.xml" in names:
-        raise CosimInputError(f"{path} is an FMU, not an SSP archive (it has no "
-                              "SystemStructure.ssd); wrap it in an SSP, e.g. with "
-                              "`morphsim export-ssp`")  # fmt: skip
+        raise CosimInputError(
+            f"{path} is an FMU, not an SSP archive (it has no "
+            "SystemStructure.ssd); wrap it in an SSP, e.g. with "
+            "`morphsim export-ssp`"
+        )
     raise CosimInputError(f"{path} is not an SSP archive: it has no SystemStructure.ssd")
 
 
@@ -210,14 +214,20 @@ def _default_experiment(path: Path, ssd: bytes) -> dict[str, float]:
     if element is None:
         return {}
     where = f"{path}: DefaultExperiment"
-    out = {key: _seconds(f"{where} {key}", element.get(key)) for key in ("startTime", "stopTime")
-           if key in element.attrib}  # fmt: skip
+    out = {
+        key: _seconds(f"{where} {key}", element.get(key))
+        for key in ("startTime", "stopTime")
+        if key in element.attrib
+    }
     for annotation in element.iterfind(f"{{{SSD}}}Annotations/{{{SSC}}}Annotation"):
         if annotation.get("type") == OSP_ANNOTATION:
             fixed = annotation.find(f"{{{OSP}}}Algorithm/{{{OSP}}}FixedStepAlgorithm")
             if fixed is not None:
-                out["step"] = _seconds(f"{where} FixedStepAlgorithm baseStepSize",
-                                       fixed.get("baseStepSize"), positive=True)  # fmt: skip
+                out["step"] = _seconds(
+                    f"{where} FixedStepAlgorithm baseStepSize",
+                    fixed.get("baseStepSize"),
+                    positive=True,
+                )
     return out
 
 
@@ -290,12 +300,16 @@ def _slave(path: Path, workdir: str, component) -> Slave:
         raise CosimInputError(f"{where}: {component.source} has no co-simulation interface")
     try:
         unzip = extract(str(fmu_path), str(Path(workdir) / component.name))
-        fmu = FMU2Slave(guid=md.guid, unzipDirectory=unzip,
-                        modelIdentifier=md.coSimulation.modelIdentifier,
-                        instanceName=component.name)  # fmt: skip
+        fmu = FMU2Slave(
+            guid=md.guid,
+            unzipDirectory=unzip,
+            modelIdentifier=md.coSimulation.modelIdentifier,
+            instanceName=component.name,
+        )
     except Exception as exc:  # a damaged archive member, a binary that does not load
-        raise CosimInputError(f"{where}: {component.source} cannot be loaded: "
-                              f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+        raise CosimInputError(
+            f"{where}: {component.source} cannot be loaded: {type(exc).__name__}: {exc}"
+        ) from None
     messages: list[tuple[int, str]] = []
     callbacks = _callbacks(messages)
     _fmus_loaded = True
@@ -316,8 +330,18 @@ def _slave(path: Path, workdir: str, component) -> Slave:
         depends[unknown.variable.name] = (
             inputs if deps is None else [d.name for d in deps if d.causality == "input"]
         )
-    slave = Slave(component.name, fmu, md, vr, outputs, inputs, depends, messages, callbacks,
-                  _parameter_values(component))  # fmt: skip
+    slave = Slave(
+        component.name,
+        fmu,
+        md,
+        vr,
+        outputs,
+        inputs,
+        depends,
+        messages,
+        callbacks,
+        _parameter_values(component),
+    )
     for name, value in slave.bindings.items():
         _set_start(slave, name, value)
     return slave
@@ -333,8 +357,16 @@ def _connection(index: dict[str, int], slaves: list[Slave], c) -> Connection:
     a, b = slaves[src], slaves[dst]
     if c.startConnector not in a.outputs or c.endConnector not in b.inputs:
         raise CosimInputError(f"connection {where} does not join an output to an input")
-    return Connection(src, a.name, a.vr[c.startConnector], c.startConnector,
-                      dst, b.name, b.vr[c.endConnector], c.endConnector)  # fmt: skip
+    return Connection(
+        src,
+        a.name,
+        a.vr[c.startConnector],
+        c.startConnector,
+        dst,
+        b.name,
+        b.vr[c.endConnector],
+        c.endConnector,
+    )
 
 
 def load(path: str | Path, start_time: float | None = None) -> System:
@@ -375,8 +407,9 @@ def load(path: str | Path, start_time: float | None = None) -> System:
             with zipfile.ZipFile(archive) as z:
                 z.extractall(Path(workdir) / "ssp")
         except Exception as exc:  # lxml's errors on a bad .ssv, a damaged member, ...
-            raise CosimInputError(f"{path} is not a readable SSP 1.0 system: "
-                                  f"{type(exc).__name__}: {exc}") from None  # fmt: skip
+            raise CosimInputError(
+                f"{path} is not a readable SSP 1.0 system: {type(exc).__name__}: {exc}"
+            ) from None
         t0 = experiment.get("startTime", 0.0) if start_time is None else start_time
         stop = experiment.get("stopTime")
         index = {}
@@ -386,12 +419,17 @@ def load(path: str | Path, start_time: float | None = None) -> System:
             slaves.append(slave)
         connections = [_connection(index, slaves, c) for c in system.connections]
         return System(
-            system.name, slaves, connections, float(t0),
-            None if stop is None else float(stop), workdir, str(path),
+            system.name,
+            slaves,
+            connections,
+            float(t0),
+            None if stop is None else float(stop),
+            workdir,
+            str(path),
             {s.name: s.md.guid for s in slaves},
             {s.name: str(s.md.generationTool) for s in slaves},
             experiment.get("step"),
-        )  # fmt: skip
+        )
     except Exception:
         for s in slaves:
             try:

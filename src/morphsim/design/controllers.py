@@ -204,8 +204,7 @@ def _band(frozen: FrozenDesign, lam_fine, xi_fine, settings) -> np.ndarray:
     return cell[i[:, None], j[None, :]].reshape(-1)
 
 
-def verify_flown(params, samples, frozen, gains, config: ControllerConfig,
-                 progress=None) -> dict:  # fmt: skip
+def verify_flown(params, samples, frozen, gains, config: ControllerConfig, progress=None) -> dict:
     """The flown-loop checks of :mod:`morphsim.design.flown`, summarized."""
     from morphsim.aircraft.dynamics import PAPER_CASE2
     from morphsim.control.schedule import MorphingSchedule
@@ -214,15 +213,23 @@ def verify_flown(params, samples, frozen, gains, config: ControllerConfig,
     settings = config.settings
     t0 = time.perf_counter()
     checks = flown.flown_loops(
-        params, samples.sweep_ratio, samples.span_ratio, gains, settings.B2, settings.C,
-        MorphingSchedule(), SAMPLE_PERIOD_S, PAPER_CASE2, factor=config.verify_factor,
-        path_knots=config.path_knots, workers=config.workers or flown.default_workers(),
+        params,
+        samples.sweep_ratio,
+        samples.span_ratio,
+        gains,
+        settings.B2,
+        settings.C,
+        MorphingSchedule(),
+        SAMPLE_PERIOD_S,
+        PAPER_CASE2,
+        factor=config.verify_factor,
+        path_knots=config.path_knots,
+        workers=config.workers or flown.default_workers(),
         progress=progress,
-    )  # fmt: skip
+    )
     zeta, gmax = config.verify_damping, settings.gamma_max
     dense = checks["dense_grid"]
-    lam_f, xi_f = flown.dense_points(samples.sweep_ratio, samples.span_ratio,
-                                     config.verify_factor)  # fmt: skip
+    lam_f, xi_f = flown.dense_points(samples.sweep_ratio, samples.span_ratio, config.verify_factor)
     band = _band(frozen, lam_f, xi_f, settings)
     outside = ~band & np.isfinite(dense.hinf)
     band_h = dense.hinf[band & np.isfinite(dense.hinf)]
@@ -259,20 +266,28 @@ def acceptance_failures(verification: dict, config: ControllerConfig) -> list[st
     failures = []
     dense = verification["dense_grid"]
     if dense["unstable_avoidable"]:
-        failures.append(f"dense grid: {dense['unstable_avoidable']} unstable points where the "
-                        f"plant allows stability, at {dense['unstable_avoidable_at']}")  # fmt: skip
+        failures.append(
+            f"dense grid: {dense['unstable_avoidable']} unstable points where the "
+            f"plant allows stability, at {dense['unstable_avoidable_at']}"
+        )
     if dense["below_damping"]:
-        failures.append(f"dense grid: {dense['below_damping']} stable points with damping below "
-                        f"{config.verify_damping}, at {dense['below_damping_at']}")  # fmt: skip
+        failures.append(
+            f"dense grid: {dense['below_damping']} stable points with damping below "
+            f"{config.verify_damping}, at {dense['below_damping_at']}"
+        )
     band = verification["band"]
     if band["above_gamma_outside_band"]:
-        failures.append(f"dense grid: {band['above_gamma_outside_band']} points outside the band "
-                        f"with gamma > {config.settings.gamma_max:g}")  # fmt: skip
+        failures.append(
+            f"dense grid: {band['above_gamma_outside_band']} points outside the band "
+            f"with gamma > {config.settings.gamma_max:g}"
+        )
     for name, path in verification["paths"].items():
         if path["unstable_avoidable"]:
-            failures.append(f"path, plant {name}: {path['unstable_avoidable']} unstable samples "
-                            f"where the plant allows stability, at "
-                            f"{path['unstable_avoidable_at']}")  # fmt: skip
+            failures.append(
+                f"path, plant {name}: {path['unstable_avoidable']} unstable samples "
+                f"where the plant allows stability, at "
+                f"{path['unstable_avoidable_at']}"
+            )
     return failures
 
 

@@ -124,10 +124,18 @@ def _plant_samples(params, points, perturbations, workers):
     else:
         parts = [_sample_chunk(job) for job in jobs]
     per = len(jobs) // len(perturbations)
-    A = np.stack([np.concatenate([a for a, _ in parts[k * per : (k + 1) * per]])
-                  for k in range(len(perturbations))])  # fmt: skip
-    B = np.stack([np.concatenate([b for _, b in parts[k * per : (k + 1) * per]])
-                  for k in range(len(perturbations))])  # fmt: skip
+    A = np.stack(
+        [
+            np.concatenate([a for a, _ in parts[k * per : (k + 1) * per]])
+            for k in range(len(perturbations))
+        ]
+    )
+    B = np.stack(
+        [
+            np.concatenate([b for _, b in parts[k * per : (k + 1) * per]])
+            for k in range(len(perturbations))
+        ]
+    )
     return A, B
 
 
@@ -246,8 +254,16 @@ def check_loops(
     forced = np.zeros(len(points), bool)
     if phi_nominal is not None:
         forced = np.sign(phi(A, B)) != np.sign(phi_nominal)
-    return LoopCheck(name, np.asarray(points), max_real, min_damping(poles),
-                     np.abs(poles).max(axis=-1), hinf, forced, extra or {})  # fmt: skip
+    return LoopCheck(
+        name,
+        np.asarray(points),
+        max_real,
+        min_damping(poles),
+        np.abs(poles).max(axis=-1),
+        hinf,
+        forced,
+        extra or {},
+    )
 
 
 def dense_points(sweep_grid, span_grid, factor: int) -> tuple[np.ndarray, np.ndarray]:
@@ -287,21 +303,30 @@ def flown_loops(
     step = max(1, factor // 2)
     on = np.zeros((lam.size, xi.size), bool)
     on[::step, ::step] = True
-    extra = {"grid": [int(lam.size), int(xi.size)],
-             "norm_grid": [int(on[:, 0].sum()), int(on[0].sum())]}  # fmt: skip
-    out = {"dense_grid": check_loops("dense_grid", grid, A[0], B[0], K, B2, C,
-                                     norms=on.reshape(-1), extra=extra)}  # fmt: skip
+    extra = {
+        "grid": [int(lam.size), int(xi.size)],
+        "norm_grid": [int(on[:, 0].sum()), int(on[0].sum())],
+    }
+    out = {
+        "dense_grid": check_loops(
+            "dense_grid", grid, A[0], B[0], K, B2, C, norms=on.reshape(-1), extra=extra
+        )
+    }
     shapes = path_shapes(schedule, sample_period_s)
     names = list(perturbations)
-    say(f"verification: {len(names)} plants along the path ({len(shapes)} samples, "
-        f"linearized at {path_knots} knots)")  # fmt: skip
-    A, B = path_plants(params, schedule, shapes, [perturbations[n] for n in names], path_knots,
-                       workers)  # fmt: skip
+    say(
+        f"verification: {len(names)} plants along the path ({len(shapes)} samples, "
+        f"linearized at {path_knots} knots)"
+    )
+    A, B = path_plants(
+        params, schedule, shapes, [perturbations[n] for n in names], path_knots, workers
+    )
     K = interpolate_table(sweep_grid, span_grid, gain_table, shapes[:, 0], shapes[:, 1])
     nominal = phi(A[names.index("nominal")], B[names.index("nominal")])
     for k, name in enumerate(names):
-        out[f"path:{name}"] = check_loops(f"path:{name}", shapes, A[k], B[k], K, B2, C,
-                                          norms=False, phi_nominal=nominal)  # fmt: skip
+        out[f"path:{name}"] = check_loops(
+            f"path:{name}", shapes, A[k], B[k], K, B2, C, norms=False, phi_nominal=nominal
+        )
     return out
 
 

@@ -104,8 +104,13 @@ class _FrozenProblem:
 
     def _min_gamma(self) -> float | None:
         try:
-            _solve(self.step1, self.settings, "frozen: gamma minimization",
-                   self.settings.gamma_tolerance, fallback=False)  # fmt: skip
+            _solve(
+                self.step1,
+                self.settings,
+                "frozen: gamma minimization",
+                self.settings.gamma_tolerance,
+                fallback=False,
+            )
         except SynthesisError:
             return None
         return float(self.gamma.value)
@@ -137,8 +142,13 @@ class _FrozenProblem:
         gamma_b = min((1.0 + settings.margin) * gamma_min, max(settings.gamma_max, gamma_min))
         self.gamma_fixed.value = gamma_b
         try:
-            _solve(self.step2, settings, "frozen: gain minimization",
-                   settings.solver_tolerance, fallback=False)  # fmt: skip
+            _solve(
+                self.step2,
+                settings,
+                "frozen: gain minimization",
+                settings.solver_tolerance,
+                fallback=False,
+            )
             Q, Y, kappa = self.Q.value, self.Y.value, float(self.kappa.value)
             margin = _lmi_margin(self.step2.constraints)
             minimized = True
@@ -223,8 +233,9 @@ def _check(A, B, K, settings: SynthesisSettings, decay: float) -> tuple[bool, fl
     return ok, norm
 
 
-def refine_gain(A, B, K, settings: SynthesisSettings,
-                decay: float | None = None) -> tuple[np.ndarray, float]:  # fmt: skip
+def refine_gain(
+    A, B, K, settings: SynthesisSettings, decay: float | None = None
+) -> tuple[np.ndarray, float]:
     """Lower the true H-infinity norm of ``A + B K`` by a local search on the gain entries.
 
     The frozen LMI is only sufficient: one Q certifies both the bounded-real lemma and the pole
@@ -392,8 +403,9 @@ def frozen_design(
         nodes[i, j] = result.node
 
     def table(name, dtype=float):
-        return np.array([[getattr(nodes[i, j], name) for j in range(n2)] for i in range(n1)],
-                        dtype=dtype)  # fmt: skip
+        return np.array(
+            [[getattr(nodes[i, j], name) for j in range(n2)] for i in range(n1)], dtype=dtype
+        )
 
     return FrozenDesign(
         sweep_grid=np.asarray(sweep_grid),

@@ -126,8 +126,10 @@ def sample_lpv(
     lam = np.linspace(*SWEEP_RATIO_RANGE, n_sweep)
     xi = np.linspace(*SPAN_RATIO_RANGE, n_span)
     S = np.empty((n_sweep, n_span, 7, 9))
-    fields = {k: np.empty((n_sweep, n_span)) for k in
-              ("pitch_residual", "alpha_deg", "elevator_deg", "throttle_pct")}  # fmt: skip
+    fields = {
+        k: np.empty((n_sweep, n_span))
+        for k in ("pitch_residual", "alpha_deg", "elevator_deg", "throttle_pct")
+    }
     trimmed = np.empty((n_sweep, n_span), bool)
     for i, l_ in enumerate(lam):
         for j, x_ in enumerate(xi):

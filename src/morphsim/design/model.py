@@ -93,8 +93,12 @@ class DesignModel:
 def validation_points(config: DesignConfig) -> np.ndarray:
     """``n_random`` uniform random shapes (seeded) and the grid offset by half a step."""
     rng = np.random.default_rng(config.seed)
-    random = np.column_stack([rng.uniform(*SWEEP_RATIO_RANGE, config.n_random),
-                              rng.uniform(*SPAN_RATIO_RANGE, config.n_random)])  # fmt: skip
+    random = np.column_stack(
+        [
+            rng.uniform(*SWEEP_RATIO_RANGE, config.n_random),
+            rng.uniform(*SPAN_RATIO_RANGE, config.n_random),
+        ]
+    )
     lam = np.linspace(*SWEEP_RATIO_RANGE, config.n_sweep)
     xi = np.linspace(*SPAN_RATIO_RANGE, config.n_span)
     L, X = np.meshgrid(0.5 * (lam[1:] + lam[:-1]), 0.5 * (xi[1:] + xi[:-1]), indexing="ij")
@@ -114,8 +118,11 @@ def _constant_entries(S: np.ndarray, tol: float) -> np.ndarray:
     return np.where(constant, S.mean(axis=0), S), constant
 
 
-def build_design_model(params: AircraftParameters, config: DesignConfig | None = None,
-                       cache_dir: str | Path | None = None) -> DesignModel:  # fmt: skip
+def build_design_model(
+    params: AircraftParameters,
+    config: DesignConfig | None = None,
+    cache_dir: str | Path | None = None,
+) -> DesignModel:
     """LPV grid -> TP polytope and polynomial fit -> LFR, with the validation figures."""
     config = config or DesignConfig()
     timings: dict[str, float] = {}
@@ -127,8 +134,9 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
 
     t = time.perf_counter()
     system = samples.system
-    model = tp.tp_model(system, [samples.sweep_ratio, samples.span_ratio], keep=config.keep,
-                        hull=config.hull)  # fmt: skip
+    model = tp.tp_model(
+        system, [samples.sweep_ratio, samples.span_ratio], keep=config.keep, hull=config.hull
+    )
     tp_max, tp_mean = tp.tp_errors(model, points, reference)
     tp_max_trimmed, _ = tp.tp_errors(model, points[trimmed], reference[trimmed])
     timings["tp_s"] = time.perf_counter() - t
@@ -139,11 +147,20 @@ def build_design_model(params: AircraftParameters, config: DesignConfig | None =
     flat, constant = _constant_entries(system.reshape(-1, 7, 9), config.constant_tol)
     if config.per_entry_degrees:
         fit, entry_degrees = polyfit.fit_polynomial_per_entry(
-            grid_points, _with_output_rows(flat), config.fit_degrees, bounds=BOUNDS,
-            parameter_names=PARAMETER_NAMES)  # fmt: skip
+            grid_points,
+            _with_output_rows(flat),
+            config.fit_degrees,
+            bounds=BOUNDS,
+            parameter_names=PARAMETER_NAMES,
+        )
     else:
-        fit = polyfit.fit_polynomial(grid_points, _with_output_rows(flat), config.fit_degrees,
-                                     bounds=BOUNDS, parameter_names=PARAMETER_NAMES)  # fmt: skip
+        fit = polyfit.fit_polynomial(
+            grid_points,
+            _with_output_rows(flat),
+            config.fit_degrees,
+            bounds=BOUNDS,
+            parameter_names=PARAMETER_NAMES,
+        )
         entry_degrees = np.zeros((9, 9, 2), int)
         entry_degrees[~np.all(flat == flat[0], axis=0)] = config.fit_degrees
     fit_err = polyfit.fit_errors(fit, points, _with_output_rows(reference))
@@ -226,16 +243,24 @@ def save_design_model(model: DesignModel, out_dir: str | Path) -> tuple[Path, Pa
     m = model.tp
     vertices = m.vertex_list()
     arrays = {
-        "sweep_grid": m.grids[0], "span_grid": m.grids[1],
-        "weights_lambda": m.weights[0], "weights_xi": m.weights[1],
-        "vertex_A": vertices[:, :, :7], "vertex_B": vertices[:, :, 7:],
-        "singular_values_lambda": m.singular_values[0], "singular_values_xi": m.singular_values[1],
-        "sample_A": model.samples.A, "sample_B": model.samples.B,
+        "sweep_grid": m.grids[0],
+        "span_grid": m.grids[1],
+        "weights_lambda": m.weights[0],
+        "weights_xi": m.weights[1],
+        "vertex_A": vertices[:, :, :7],
+        "vertex_B": vertices[:, :, 7:],
+        "singular_values_lambda": m.singular_values[0],
+        "singular_values_xi": m.singular_values[1],
+        "sample_A": model.samples.A,
+        "sample_B": model.samples.B,
         "sample_trimmed": model.samples.trimmed,
-        "fit_monomials": model.fit.monomials, "fit_coefficients": model.fit.coefficients,
-        "fit_center": model.fit.center, "fit_scale": model.fit.scale,
-        "C": C_OUTPUT, "bounds": BOUNDS,
-    }  # fmt: skip
+        "fit_monomials": model.fit.monomials,
+        "fit_coefficients": model.fit.coefficients,
+        "fit_center": model.fit.center,
+        "fit_scale": model.fit.scale,
+        "C": C_OUTPUT,
+        "bounds": BOUNDS,
+    }
     for prefix, lfr in (("lfr", model.lfr), ("lfr_normalized", model.lfr_normalized)):
         for name in ("M11", "M12", "M21", "M22"):
             arrays[f"{prefix}_{name}"] = getattr(lfr, name)

@@ -620,6 +620,11 @@ def pdlf(
 
     solved = _two_step(build, settings, "pdlf")
     Xv, Yv = solved.variables
-    return _result("pdlf", solved, scale, len(points),
-                   X_vertices=np.array([x.value for x in Xv]),
-                   Y_vertices=np.array([y.value for y in Yv]))  # fmt: skip
+    return _result(
+        "pdlf",
+        solved,
+        scale,
+        len(points),
+        X_vertices=np.array([x.value for x in Xv]),
+        Y_vertices=np.array([y.value for y in Yv]),
+    )

@@ -563,9 +563,13 @@ def _minvol(X, G, g, rtol: float, max_iter: int):
             best_ratio, best_z = 1.0, None
             for sign in (1.0, -1.0):
                 res = linprog(
-                    -sign * c, A_ub=A_ub, b_ub=b_ub, bounds=(None, None), method="highs",
+                    -sign * c,
+                    A_ub=A_ub,
+                    b_ub=b_ub,
+                    bounds=(None, None),
+                    method="highs",
                     options=_LP_OPTIONS,
-                )  # fmt: skip
+                )
                 if res.status == 0 and abs(c @ res.x) > abs(best_ratio):
                     best_ratio, best_z = float(c @ res.x), res.x
             if best_z is None or abs(best_ratio) <= 1.0 + 1e-12:
@@ -607,10 +611,13 @@ def _polish(X, G, g, max_iter: int):
 
     z0 = np.column_stack([G, g]).ravel()
     res = minimize(
-        objective, z0, jac=True, method="SLSQP",
+        objective,
+        z0,
+        jac=True,
+        method="SLSQP",
         constraints=[{"type": "ineq", "fun": lambda z: jac @ z + offset, "jac": lambda z: jac}],
         options={"maxiter": max_iter, "ftol": 1e-13},
-    )  # fmt: skip
+    )
     H = res.x.reshape(d, d + 1)
     G_new, g_new = _nn_repair(X, H[:, :d].copy(), H[:, d].copy())
     if not np.all(np.isfinite(G_new)) or abs(np.linalg.det(G_new)) <= abs(np.linalg.det(G)):
@@ -654,9 +661,13 @@ def _cno(X, G, g, rtol: float, max_iter: int):
         c = np.zeros(nz + 1)
         c[-1] = -1.0
         res = linprog(
-            c, A_ub=np.vstack([nn, t_rows]), b_ub=np.concatenate([nn_b, t_b]),
-            bounds=(None, None), method="highs", options=_LP_OPTIONS,
-        )  # fmt: skip
+            c,
+            A_ub=np.vstack([nn, t_rows]),
+            b_ub=np.concatenate([nn_b, t_b]),
+            bounds=(None, None),
+            method="highs",
+            options=_LP_OPTIONS,
+        )
         if res.status != 0:
             break
         t_star = res.x[-1]
@@ -664,9 +675,13 @@ def _cno(X, G, g, rtol: float, max_iter: int):
         c2 = np.append(rows.sum(axis=0), 0.0)  # minimizing this maximizes the sum of w_i(x_{a_i})
         bounds = [(None, None)] * nz + [(t_star - 1e-9, None)]
         res2 = linprog(
-            c2, A_ub=np.vstack([nn, t_rows]), b_ub=np.concatenate([nn_b, t_b]),
-            bounds=bounds, method="highs", options=_LP_OPTIONS,
-        )  # fmt: skip
+            c2,
+            A_ub=np.vstack([nn, t_rows]),
+            b_ub=np.concatenate([nn_b, t_b]),
+            bounds=bounds,
+            method="highs",
+            options=_LP_OPTIONS,
+        )
         improved = False
         for z in [r_.x for r_ in (res2, res) if r_.status == 0]:
             H = z[:nz].reshape(d, d + 1)

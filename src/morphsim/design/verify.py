@@ -189,10 +189,12 @@ def _imaginary_axis_frequencies(A, B, C, D, gamma: float) -> np.ndarray:
     R = gamma**2 * np.eye(m) - D.T @ D
     S = gamma**2 * np.eye(p) - D @ D.T
     Ar = A + B @ np.linalg.solve(R, D.T @ C)
-    H = np.block([
-        [Ar, gamma * B @ np.linalg.solve(R, B.T)],
-        [-gamma * C.T @ np.linalg.solve(S, C), -Ar.T],
-    ])  # fmt: skip
+    H = np.block(
+        [
+            [Ar, gamma * B @ np.linalg.solve(R, B.T)],
+            [-gamma * C.T @ np.linalg.solve(S, C), -Ar.T],
+        ]
+    )
     ev = np.linalg.eigvals(H)
     scale = max(1.0, float(np.abs(ev).max()))
     on_axis = np.abs(ev.real) <= _IMAG_TOL * np.maximum(np.abs(ev), 1e-3 * scale)

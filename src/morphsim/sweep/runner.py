@@ -32,8 +32,18 @@ from morphsim.sweep.spec import AXES, SweepError, SweepSpec
 DIAGNOSTICS = ("settled", "final_abs_dV_mps", "final_abs_dH_m")
 #: The error of a run lost with its worker (it died, or the task was lost or cancelled).
 WORKER_ERROR = "worker: "
-COLUMNS = ("id", "index", "controller", *AXES, "status", "error", *METRIC_KEYS,
-           *DIAGNOSTICS, "wall_time_s", "worker")  # fmt: skip
+COLUMNS = (
+    "id",
+    "index",
+    "controller",
+    *AXES,
+    "status",
+    "error",
+    *METRIC_KEYS,
+    *DIAGNOSTICS,
+    "wall_time_s",
+    "worker",
+)
 
 
 def read_table(path: str | Path) -> list[dict]:
@@ -56,10 +66,14 @@ def _lost_to_a_worker(row: dict) -> bool:
 
 def _row(sample: dict, record: dict) -> str:
     metrics = record.get("metrics") or {}
-    values = {**sample, "status": record["status"], "error": record.get("error") or "",
-              **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS)},
-              "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
-              "worker": record.get("worker", "")}  # fmt: skip
+    values = {
+        **sample,
+        "status": record["status"],
+        "error": record.get("error") or "",
+        **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS)},
+        "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
+        "worker": record.get("worker", ""),
+    }
     # One physical line per row, so that an interrupted write is a partial last line.
     cells = [" | ".join(str(values.get(c, "")).splitlines()) for c in COLUMNS]
     buffer = io.StringIO()
@@ -72,25 +86,30 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
     schedule, or another build of an FMU both use; ``fmus`` maps names to digests): a sample's
     id names only its controller and axis values, so the rows would mix. A controller added to
     the sweep is fine."""
-    experiment = {"stop_time_s": spec.stop_time_s, "step_s": spec.step_s,
-                  "schedule": spec.schedule}  # fmt: skip
+    experiment = {"stop_time_s": spec.stop_time_s, "step_s": spec.step_s, "schedule": spec.schedule}
     path, table = out_dir / "experiment.json", out_dir / "results.csv"
     if table.is_file() and table.stat().st_size:
         with open(table, newline="") as f:
             header = next(csv.reader(f), [])
         if tuple(header) != COLUMNS:
-            raise SweepError(f"{table} has the columns of another version ({len(header)} "
-                             f"columns, not {len(COLUMNS)}): choose another --out")  # fmt: skip
+            raise SweepError(
+                f"{table} has the columns of another version ({len(header)} "
+                f"columns, not {len(COLUMNS)}): choose another --out"
+            )
     if path.is_file() and table.is_file():
         held = json.loads(path.read_text())
         held_fmus = held.pop("fmus", {})
         if held != json.loads(json.dumps(experiment)):
-            raise SweepError(f"{out_dir} holds the results of another experiment ({held}); this "
-                             f"sweep is {experiment}: choose another --out")  # fmt: skip
+            raise SweepError(
+                f"{out_dir} holds the results of another experiment ({held}); this "
+                f"sweep is {experiment}: choose another --out"
+            )
         changed = sorted(n for n in fmus if n in held_fmus and held_fmus[n] != fmus[n])
         if changed:
-            raise SweepError(f"{out_dir} holds results of other builds of {', '.join(changed)}: "
-                             "choose another --out, or rebuild nothing")  # fmt: skip
+            raise SweepError(
+                f"{out_dir} holds results of other builds of {', '.join(changed)}: "
+                "choose another --out, or rebuild nothing"
+            )
         fmus = {**held_fmus, **fmus}
     tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
     tmp.write_text(json.dumps({**experiment, "fmus": fmus}, indent=1))
@@ -99,8 +118,11 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
 
 def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], dict[str, str]]:
     """The FMUs the sweep needs, as bytes, and a digest of each."""
-    names = ["MorphingSchedule.fmu", "MorphingAircraft.fmu",
-             *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers)]  # fmt: skip
+    names = [
+        "MorphingSchedule.fmu",
+        "MorphingAircraft.fmu",
+        *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers),
+    ]
     blobs = {}
     for name in names:
         path = fmu_dir / name
@@ -142,13 +164,17 @@ def _check_workers(client, address: str) -> None:
     try:
         theirs = client.run(version, "morphsim")
     except PackageNotFoundError:
-        raise RuntimeError(f"a worker of the Dask cluster at {address} does not have morphsim "
-                           f"installed; install morphsim {ours} in the workers' environment "
-                           "(python -m pip install <checkout or wheel>)") from None  # fmt: skip
+        raise RuntimeError(
+            f"a worker of the Dask cluster at {address} does not have morphsim "
+            f"installed; install morphsim {ours} in the workers' environment "
+            "(python -m pip install <checkout or wheel>)"
+        ) from None
     other = {w: v for w, v in theirs.items() if v != ours}
     if other:
-        raise RuntimeError(f"workers of the Dask cluster at {address} run another morphsim "
-                           f"({other}); this client has {ours}")  # fmt: skip
+        raise RuntimeError(
+            f"workers of the Dask cluster at {address} run another morphsim "
+            f"({other}); this client has {ours}"
+        )
 
 
 def local_cluster(workers: int | None = None):
@@ -162,9 +188,14 @@ def local_cluster(workers: int | None = None):
     # a worker that dies then takes only the run it was running with it.
     with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
         # The scheduler's HTTP server (health routes) on a free port, not 8787.
-        return LocalCluster(n_workers=n, threads_per_worker=1, processes=True,
-                            dashboard_address=None, scheduler_kwargs={"dashboard_address": ":0"},
-                            silence_logs=40)  # fmt: skip
+        return LocalCluster(
+            n_workers=n,
+            threads_per_worker=1,
+            processes=True,
+            dashboard_address=None,
+            scheduler_kwargs={"dashboard_address": ":0"},
+            silence_logs=40,
+        )
 
 
 def _progress(show: bool, done: int, total: int, t0: float) -> None:
@@ -173,13 +204,22 @@ def _progress(show: bool, done: int, total: int, t0: float) -> None:
     elapsed = time.perf_counter() - t0
     eta = elapsed / max(done, 1) * (total - done)
     bar = "#" * int(30 * done / total)
-    print(f"\r[{bar:<30}] {done}/{total} runs, {elapsed:.0f} s, ETA {eta:.0f} s",
-          end="" if done < total else "\n", file=sys.stderr, flush=True)  # fmt: skip
+    print(
+        f"\r[{bar:<30}] {done}/{total} runs, {elapsed:.0f} s, ETA {eta:.0f} s",
+        end="" if done < total else "\n",
+        file=sys.stderr,
+        flush=True,
+    )
 
 
-def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
-              workers: int | None = None, scheduler: str | None = None,
-              progress: bool | None = None) -> dict:  # fmt: skip
+def run_sweep(
+    spec: SweepSpec,
+    fmu_dir: str | Path,
+    out_dir: str | Path,
+    workers: int | None = None,
+    scheduler: str | None = None,
+    progress: bool | None = None,
+) -> dict:
     """Run every sample of ``spec`` not yet in ``out_dir/results.csv``; returns a summary.
 
     ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table"}``. Ctrl-C
@@ -187,8 +227,9 @@ def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
     """
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     if workers is not None and scheduler:
-        raise ValueError("workers and scheduler exclude each other: an existing cluster has "
-                         "its own workers")  # fmt: skip
+        raise ValueError(
+            "workers and scheduler exclude each other: an existing cluster has its own workers"
+        )
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
     blobs, fmus = _blobs(spec, fmu_dir)
@@ -198,8 +239,14 @@ def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
     done_ids = {r["id"] for r in read_table(table) if not _lost_to_a_worker(r)}
     todo = [s for s in samples if s.id not in done_ids]
     (out_dir / "samples.json").write_text(json.dumps([s.to_dict() for s in samples], indent=1))
-    summary = {"total": len(samples), "skipped": len(samples) - len(todo), "ran": 0,
-               "failed": 0, "interrupted": False, "table": str(table)}  # fmt: skip
+    summary = {
+        "total": len(samples),
+        "skipped": len(samples) - len(todo),
+        "ran": 0,
+        "failed": 0,
+        "interrupted": False,
+        "table": str(table),
+    }
     t0 = time.perf_counter()
     if todo:
         _repair(table)
@@ -219,8 +266,17 @@ def run_sweep(spec: SweepSpec, fmu_dir: str | Path, out_dir: str | Path,
     return summary
 
 
-def _stream(client, spec: SweepSpec, todo: list, blobs: dict, digest: str, table: Path,
-            summary: dict, progress: bool, t0: float) -> None:  # fmt: skip
+def _stream(
+    client,
+    spec: SweepSpec,
+    todo: list,
+    blobs: dict,
+    digest: str,
+    table: Path,
+    summary: dict,
+    progress: bool,
+    t0: float,
+) -> None:
     """Submit ``todo`` and append a row to ``table`` as each run finishes."""
     from distributed import as_completed
 
@@ -230,9 +286,18 @@ def _stream(client, spec: SweepSpec, todo: list, blobs: dict, digest: str, table
     try:
         shared = client.scatter(blobs, broadcast=True)
         for s in todo:
-            future = client.submit(run_sample, s.to_dict(), spec.run_parameters(s), shared,
-                                   digest, spec.stop_time_s, spec.step_s, pure=False,
-                                   key=f"run-{s.id}-{digest}", retries=0)  # fmt: skip
+            future = client.submit(
+                run_sample,
+                s.to_dict(),
+                spec.run_parameters(s),
+                shared,
+                digest,
+                spec.stop_time_s,
+                spec.step_s,
+                pure=False,
+                key=f"run-{s.id}-{digest}",
+                retries=0,
+            )
             futures[future] = s
         new_file = not table.is_file() or table.stat().st_size == 0
         with open(table, "a", newline="") as f:
@@ -245,8 +310,11 @@ def _stream(client, spec: SweepSpec, todo: list, blobs: dict, digest: str, table
                 except KeyboardInterrupt:
                     raise
                 except BaseException as exc:  # the worker died, the task was lost or cancelled
-                    record = {"status": "failed", "worker": "",
-                              "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
+                    record = {
+                        "status": "failed",
+                        "worker": "",
+                        "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}",
+                    }
                 f.write(_row(s.to_dict(), record))
                 f.flush()
                 os.fsync(f.fileno())

@@ -151,12 +151,15 @@ class SweepSpec:
             u = rng.random((n, d))
         else:  # Latin hypercube: one sample in each of n strata per axis, strata shuffled
             u = (np.argsort(rng.random((n, d)), axis=0) + rng.random((n, d))) / n
-        return [self._values([a.at(float(x)) for a, x in zip(self.axes, row, strict=True)])
-                for row in u]  # fmt: skip
+        return [
+            self._values([a.at(float(x)) for a, x in zip(self.axes, row, strict=True)]) for row in u
+        ]
 
     def _values(self, combo) -> dict:
-        return {a.name: (v if isinstance(v, str) else float(v))
-                for a, v in zip(self.axes, combo, strict=True)}  # fmt: skip
+        return {
+            a.name: (v if isinstance(v, str) else float(v))
+            for a, v in zip(self.axes, combo, strict=True)
+        }
 
     def run_parameters(self, sample: Sample) -> dict[str, dict]:
         """Component -> FMU parameter values for ``sample``."""
@@ -175,8 +178,12 @@ class SweepSpec:
         end = tuple(a + extent * (b - a) for a, b in zip(start, end, strict=True))
         if direction == "reverse":
             start, end = end, start
-        s.update(from_sweep_ratio=start[0], from_span_ratio=start[1], to_sweep_ratio=end[0],
-                 to_span_ratio=end[1])  # fmt: skip
+        s.update(
+            from_sweep_ratio=start[0],
+            from_span_ratio=start[1],
+            to_sweep_ratio=end[0],
+            to_span_ratio=end[1],
+        )
         params["controller"].setdefault("sample_period_s", self.step_s)
         return params
 
@@ -199,10 +206,15 @@ def _axis(name: str, table) -> Axis:
     where = f"axes.{name}"
     if name not in AXES:
         raise SweepError(f"{where}: unknown axis; the axes are {', '.join(AXES)}")
-    if not isinstance(table, dict) or set(table) - {"range", "values", "points"} or (
-            ("range" in table) == ("values" in table)):  # fmt: skip
-        raise SweepError(f"{where} = {table!r} must be {{ range = [low, high] }} (optionally "
-                         "points = N) or { values = [...] }")  # fmt: skip
+    if (
+        not isinstance(table, dict)
+        or set(table) - {"range", "values", "points"}
+        or (("range" in table) == ("values" in table))
+    ):
+        raise SweepError(
+            f"{where} = {table!r} must be {{ range = [low, high] }} (optionally "
+            "points = N) or { values = [...] }"
+        )
     valid = AXES[name][1]
     if "values" in table:
         values = table["values"]
@@ -258,10 +270,13 @@ def _schedule(table) -> dict:
     for key, default in (("from", [0.0, 0.8]), ("to", [1.0, 0.0])):
         shape = table.get(key, default)
         if not isinstance(shape, list) or len(shape) != 2:
-            raise SweepError(f"schedule.{key} = {shape!r} must be [lambda in [0, 1], xi in "
-                             "[0, 0.8]]")  # fmt: skip
-        out[key] = [_real(f"schedule.{key}[0] (lambda)", shape[0], 0.0, 1.0),
-                    _real(f"schedule.{key}[1] (xi)", shape[1], 0.0, 0.8)]  # fmt: skip
+            raise SweepError(
+                f"schedule.{key} = {shape!r} must be [lambda in [0, 1], xi in [0, 0.8]]"
+            )
+        out[key] = [
+            _real(f"schedule.{key}[0] (lambda)", shape[0], 0.0, 1.0),
+            _real(f"schedule.{key}[1] (xi)", shape[1], 0.0, 0.8),
+        ]
     profile = table.get("profile", "quintic")
     if profile not in PROFILES:
         raise SweepError(f"schedule.profile = {profile!r} is not one of {list(PROFILES)}")
@@ -306,13 +321,27 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
             having = [key for key, law in LAWS.items() if a.name in law.gain_names]
             for law in controllers:
                 if law not in having:
-                    raise SweepError(f"axes.{a.name}: controller {law!r} has no gain "
-                                     f"{a.name!r} (only {having} do)")  # fmt: skip
+                    raise SweepError(
+                        f"axes.{a.name}: controller {law!r} has no gain "
+                        f"{a.name!r} (only {having} do)"
+                    )
     durations = [max(a.grid()) for a in axes if a.name == "duration_s"]
     longest = durations[0] if durations else schedule["duration_s"]
     start = schedule["start_time_s"]
     if stop < start + longest:
-        raise SweepError(f"experiment.stop_time_s = {stop:g} ends before the longest morph does "
-                         f"(start {start:g} s + {longest:g} s)")  # fmt: skip
-    return SweepSpec(str(data.get("name", source.stem if source else "sweep")), tuple(controllers),
-                     seed, method, n, stop, step, schedule, axes, source)  # fmt: skip
+        raise SweepError(
+            f"experiment.stop_time_s = {stop:g} ends before the longest morph does "
+            f"(start {start:g} s + {longest:g} s)"
+        )
+    return SweepSpec(
+        str(data.get("name", source.stem if source else "sweep")),
+        tuple(controllers),
+        seed,
+        method,
+        n,
+        stop,
+        step,
+        schedule,
+        axes,
+        source,
+    )

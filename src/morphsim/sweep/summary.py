@@ -54,8 +54,11 @@ def _box_margin(rows: list[dict], axes: list[str]) -> dict | None:
 
     broken = [distance(r) for r in rows if not holds(r)]
     fraction = min(broken, default=1.0)
-    return {"fraction": fraction, "bounds": {a: fraction * extent[a] for a in axes},
-            "bounded_by_failure": bool(broken)}  # fmt: skip
+    return {
+        "fraction": fraction,
+        "bounds": {a: fraction * extent[a] for a in axes},
+        "bounded_by_failure": bool(broken),
+    }
 
 
 def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
@@ -95,12 +98,12 @@ def summarize(spec: SweepSpec, rows: list[dict]) -> dict:
     return out
 
 
-def robustness_maps(spec: SweepSpec, rows: list[dict], path: str | Path,
-                    metric: str = "max_abs_dH_m") -> Path | None:  # fmt: skip
+def robustness_maps(
+    spec: SweepSpec, rows: list[dict], path: str | Path, metric: str = "max_abs_dH_m"
+) -> Path | None:
     """``metric`` over the first two continuous axes, one panel per controller, side by side;
     runs that did not complete are crosses. None when the sweep has fewer than two such axes."""
-    continuous = [a.name for a in spec.axes if a.values is None or not isinstance(
-        a.values[0], str)]  # fmt: skip
+    continuous = [a.name for a in spec.axes if a.values is None or not isinstance(a.values[0], str)]
     if len(continuous) < 2:
         return None
     import matplotlib
@@ -120,12 +123,23 @@ def robustness_maps(spec: SweepSpec, rows: list[dict], path: str | Path,
         ok = [r for r in rows if r["controller"] == law and r["status"] == "ok"]
         bad = [r for r in rows if r["controller"] == law and r["status"] != "ok"]
         if ok:
-            scatter = ax.scatter([_number(r[x_axis]) for r in ok], [_number(r[y_axis]) for r in ok],
-                                 c=[max(_number(r[metric]), 1e-12) for r in ok], norm=norm,
-                                 cmap="viridis", s=28)  # fmt: skip
+            scatter = ax.scatter(
+                [_number(r[x_axis]) for r in ok],
+                [_number(r[y_axis]) for r in ok],
+                c=[max(_number(r[metric]), 1e-12) for r in ok],
+                norm=norm,
+                cmap="viridis",
+                s=28,
+            )
         if bad:
-            ax.scatter([_number(r[x_axis]) for r in bad], [_number(r[y_axis]) for r in bad],
-                       marker="x", color="crimson", s=36, label="failed")  # fmt: skip
+            ax.scatter(
+                [_number(r[x_axis]) for r in bad],
+                [_number(r[y_axis]) for r in bad],
+                marker="x",
+                color="crimson",
+                s=36,
+                label="failed",
+            )
             ax.legend(loc="upper right", fontsize=8)
         ax.set_title(f"{law}: {len(ok)} completed, {len(bad)} failed")
         ax.set_xlabel(f"{x_axis} ({AXES[x_axis][0]})")

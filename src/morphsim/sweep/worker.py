@@ -76,8 +76,9 @@ def _system(state: dict, controller: str):
             Component("aircraft", folder / "MorphingAircraft.fmu"),
             Component("controller", folder / f"{CONTROLLER_FMUS[controller]}.fmu"),
         ]
-        ssp = write_ssp(folder / f"{controller}.ssp", f"sweep-{controller}", comps,
-                        connections(), 0.0, 40.0)  # fmt: skip
+        ssp = write_ssp(
+            folder / f"{controller}.ssp", f"sweep-{controller}", comps, connections(), 0.0, 40.0
+        )
         system = state["systems"][controller] = load(ssp)
     return system
 
@@ -92,8 +93,14 @@ def _design(state: dict, controller: str):
     return state["data"][controller]
 
 
-def run_sample(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: str,
-               stop_time_s: float, step_s: float) -> dict:  # fmt: skip
+def run_sample(
+    sample: dict,
+    parameters: dict,
+    blobs: dict[str, bytes],
+    digest: str,
+    stop_time_s: float,
+    step_s: float,
+) -> dict:
     """Run one sample; returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
     import time
 
@@ -106,8 +113,14 @@ def run_sample(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: 
     return record
 
 
-def _run(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: str,
-         stop_time_s: float, step_s: float) -> dict:  # fmt: skip
+def _run(
+    sample: dict,
+    parameters: dict,
+    blobs: dict[str, bytes],
+    digest: str,
+    stop_time_s: float,
+    step_s: float,
+) -> dict:
     from morphsim.analysis.metrics import departure
     from morphsim.cosim.execution import simulate
     from morphsim.runner import measure
@@ -135,6 +148,10 @@ def _run(sample: dict, parameters: dict, blobs: dict[str, bytes], digest: str,
             if departed:
                 record.update(status="failed", error=departed)
     except Exception as exc:  # a metric that cannot be measured fails the run too
-        record.update(status="failed", error=f"{type(exc).__name__}: {exc}", metrics=None,
-                      traceback=traceback.format_exc(limit=5))  # fmt: skip
+        record.update(
+            status="failed",
+            error=f"{type(exc).__name__}: {exc}",
+            metrics=None,
+            traceback=traceback.format_exc(limit=5),
+        )
     return record
