@@ -698,7 +698,7 @@ def _format_option(p) -> None:
         "--format",
         choices=("csv", "npz"),
         default="csv",
-        help="per-run tables: csv (default) or compressed npz, about 5x smaller; "
+        help="per-run tables: csv (default) or compressed npz, about 4x smaller; "
         "both hold every FMU output plus dV_mps and dH_m",
     )
 

@@ -33,7 +33,7 @@ def design_of(controller_fmu: Path):
 
 
 #: How a run's recorded outputs are written: CSV (one row per macro step, every FMU output,
-#: 17 significant digits) or compressed npz (the same numbers, about a fifth of the size).
+#: 17 significant digits) or compressed npz (the same numbers, about a quarter of the size).
 RESULT_FORMATS = ("csv", "npz")
 #: Columns the runner adds to every table: the deviations the metrics are about.
 DEVIATION_COLUMNS = ("dV_mps", "dH_m")
