@@ -52,6 +52,7 @@ from pathlib import Path
 
 from morphsim.control.registry import AISMC, LAWS
 from morphsim.cosim.ssp import Component, Connection, read_fmu_description, write_ssp
+from morphsim.errors import InputError
 
 #: law key -> its controller FMU's model (from the registry, :data:`morphsim.control.LAWS`)
 CONTROLLER_FMUS = {key: law.fmu_model for key, law in LAWS.items()}
@@ -77,7 +78,7 @@ KEYS = {
 }
 
 
-class ScenarioError(ValueError):
+class ScenarioError(InputError):
     """A scenario file that does not follow the schema; the message names the key."""
 
 

@@ -50,6 +50,7 @@ from pathlib import Path
 import numpy as np
 
 from morphsim.control.registry import AISMC, LAWS
+from morphsim.errors import InputError
 from morphsim.scenario import read_toml
 
 #: axis -> (component, valid range or choices)
@@ -70,7 +71,7 @@ AXES: dict[str, tuple[str, tuple]] = {
 METHODS = ("grid", "random", "lhs")
 
 
-class SweepError(ValueError):
+class SweepError(InputError):
     """A sweep spec that does not follow the schema; the message names the key."""
 
 
