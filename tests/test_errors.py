@@ -28,3 +28,11 @@ def test_every_exception_class_derives_from_the_base():
     assert outside == []
     # The two branches keep the standard bases, so `except ValueError` keeps working.
     assert issubclass(InputError, ValueError) and issubclass(ComputationError, RuntimeError)
+
+
+def test_the_package_example_runs_and_its_exports_resolve():
+    import doctest
+
+    assert doctest.testmod(morphsim).failed == 0
+    for name in morphsim.__all__:
+        assert getattr(morphsim, name) is not None
