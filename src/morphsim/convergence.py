@@ -20,11 +20,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.scenario import CONTROLLER_FMUS, Scenario
+from morphsim.util import atomic_write
 
 RELATIVE_TOLERANCE = 0.05
 STEP_FLOORS = {
@@ -103,7 +103,5 @@ def step_convergence(
         "converged": all(r["converged"] for r in runs),
     }
     path = out_dir / "convergence.json"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps(summary, indent=2))
-    tmp.replace(path)
+    atomic_write(path, json.dumps(summary, indent=2))
     return summary

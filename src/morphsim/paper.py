@@ -7,13 +7,13 @@ from __future__ import annotations
 import importlib.util
 import json
 import math
-import os
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 from morphsim.control.registry import AISMC, HINF, ISMC, LAWS
 from morphsim.reports import table
+from morphsim.util import atomic_write
 
 ROOT = Path(__file__).resolve().parents[2]
 #: The paper's published values (Section V; notes.md).
@@ -581,9 +581,7 @@ def write_report(
         "",
     ]
     path = out / "report.md"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text("\n".join(lines))
-    tmp.replace(path)
+    atomic_write(path, "\n".join(lines))
     return path
 
 
@@ -651,5 +649,5 @@ def run_paper(
         "trim_feasibility": feasibility,
         **results,
     }
-    (out / "paper.json").write_text(json.dumps(summary, indent=2, default=str))
+    atomic_write(out / "paper.json", json.dumps(summary, indent=2, default=str))
     return summary

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from morphsim.util import atomic_write
+
 
 def _fmt(value) -> str:
     if isinstance(value, bool) or value is None:
@@ -43,9 +45,7 @@ def update_marked_block(path, name: str, body: str) -> None:
     pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(\n<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
         raise ValueError(f"{path} has no <!-- {name}:begin --> ... <!-- {name}:end --> block")
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(pattern.sub(lambda m: m.group(1) + body + m.group(2), text))
-    tmp.replace(path)
+    atomic_write(path, pattern.sub(lambda m: m.group(1) + body + m.group(2), text))
 
 
 def table(headers: list[str], rows: list[list[str]]) -> str:

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import os
 import tempfile
 import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -21,6 +20,7 @@ import numpy as np
 
 from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metrics
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
+from morphsim.util import atomic_write
 
 
 def design_of(controller_fmu: Path):
@@ -74,23 +74,16 @@ def with_deviations(result, V_ref_mps: float, h_ref_m: float):
 def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
     """Write a run's table (``fmt`` in :data:`RESULT_FORMATS`) and its metadata JSON beside it,
     each atomically; returns the table's path (``path`` with the format's suffix)."""
-    from morphsim.cosim.results import write_results
+    from morphsim.cosim.results import write_metadata, write_results
 
     if fmt not in RESULT_FORMATS:
         raise ValueError(f"result format {fmt!r} is not one of {', '.join(RESULT_FORMATS)}")
     path = Path(path).with_suffix(f".{fmt}")
     if fmt == "csv":
         return write_results(result, path)[0]
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.stem}.{os.getpid()}.tmp.npz")
-    np.savez_compressed(
-        tmp, time=result.times, values=result.values, columns=np.array(result.columns)
-    )
-    tmp.replace(path)
-    meta = path.with_suffix(".json")
-    tmp = meta.with_name(f".{meta.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({**result.metadata, "wall_time_s": result.wall_time_s}, indent=2))
-    tmp.replace(meta)
+    arrays = {"time": result.times, "values": result.values, "columns": np.array(result.columns)}
+    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
+    write_metadata(result, path)
     return path
 
 
@@ -248,9 +241,9 @@ def run_scenario(
             {"name": run.name, "controller": run.controller, "variation": run.variation, **record}
         )
     path = out_dir / "results.json"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({"scenario": scenario.name, "step_s": step, "runs": out}, indent=2))
-    tmp.replace(path)
+    atomic_write(
+        path, json.dumps({"scenario": scenario.name, "step_s": step, "runs": out}, indent=2)
+    )
     if figures:
         from morphsim.analysis.run_figures import scenario_figures
 

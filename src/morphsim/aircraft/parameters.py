@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from morphsim.util import atomic_write
+
 SWEEP_RATIO_RANGE = (0.0, 1.0)
 SPAN_RATIO_RANGE = (0.0, 0.8)
 PARAMETER_FILE = "aircraft_parameters.json"
@@ -158,9 +160,7 @@ def save_parameters(params: AircraftParameters, path: str | Path) -> None:
     """Write a parameter set as JSON, atomically."""
     path = Path(path)
     data = {"format_version": 1, **params.to_dict(), "body_mass_kg": params.body_mass_kg}
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(json.dumps(data, indent=2, sort_keys=False) + "\n")
-    tmp.replace(path)
+    atomic_write(path, json.dumps(data, indent=2, sort_keys=False) + "\n")
 
 
 def load_parameters(path: str | Path | None = None) -> AircraftParameters:

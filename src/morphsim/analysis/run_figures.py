@@ -21,7 +21,6 @@ from __future__ import annotations
 
 import itertools
 import json
-import os
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, NamedTuple
@@ -31,6 +30,7 @@ import numpy as np
 from morphsim.analysis.figures import captioned_grid, save_png
 from morphsim.analysis.metrics import DEPARTURE_LIMITS
 from morphsim.control.registry import AISMC, HINF, ISMC, LAWS, SMC
+from morphsim.util import atomic_write
 
 if TYPE_CHECKING:
     from matplotlib.axes import Axes
@@ -578,11 +578,8 @@ def scenario_figures(
     for name in set(FIGURE_FILES) - {f.file for f in written}:
         (out / name).unlink(missing_ok=True)
     manifest = out / "figures.json"
-    tmp = manifest.with_name(f".{manifest.name}.{os.getpid()}.tmp")
-    tmp.write_text(
-        json.dumps({"figures": [f._asdict() for f in written]}, indent=2, ensure_ascii=False)
-    )
-    tmp.replace(manifest)
+    listing = {"figures": [f._asdict() for f in written]}
+    atomic_write(manifest, json.dumps(listing, indent=2, ensure_ascii=False))
     return written
 
 

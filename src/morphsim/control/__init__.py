@@ -3,28 +3,7 @@
 The registry of the four laws (:mod:`morphsim.control.registry`) is re-exported here.
 """
 
-from morphsim.control.registry import (
-    AISMC,
-    HINF,
-    ISMC,
-    LAWS,
-    SMC,
-    Diagnostic,
-    Gain,
-    LawSpec,
-    law_spec,
-    make_law,
-)
+from morphsim.control import registry
+from morphsim.control.registry import *  # noqa: F403 (the registry's public names)
 
-__all__ = [
-    "AISMC",
-    "HINF",
-    "ISMC",
-    "LAWS",
-    "SMC",
-    "Diagnostic",
-    "Gain",
-    "LawSpec",
-    "law_spec",
-    "make_law",
-]
+__all__ = list(registry.__all__)

@@ -44,6 +44,11 @@ def write_results(result: RunResult, out: str | Path) -> tuple[Path, Path]:
     for t, row in zip(result.times, result.values, strict=True):
         lines.append(",".join([repr(float(t)), *(repr(float(v)) for v in row)]))
     atomic_write(out, "\n".join(lines) + "\n")
-    meta = out.with_suffix(".json")
+    return out, write_metadata(result, out)
+
+
+def write_metadata(result: RunResult, table: str | Path) -> Path:
+    """The metadata of ``result`` (with the wall time) as JSON beside ``table``; returns it."""
+    meta = Path(table).with_suffix(".json")
     atomic_write(meta, json.dumps({**result.metadata, "wall_time_s": result.wall_time_s}, indent=2))
-    return out, meta
+    return meta

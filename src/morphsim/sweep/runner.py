@@ -26,6 +26,7 @@ from pathlib import Path
 from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.scenario import CONTROLLER_FMUS
 from morphsim.sweep.spec import AXES, SweepError, SweepSpec
+from morphsim.util import atomic_write
 
 #: Per-run values beside the metrics: whether the run ended inside the settling bands, and its
 #: final deviations (a steady offset or a loop still moving).
@@ -111,9 +112,7 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
                 "choose another --out, or rebuild nothing"
             )
         fmus = {**held_fmus, **fmus}
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.tmp")
-    tmp.write_text(json.dumps({**experiment, "fmus": fmus}, indent=1))
-    tmp.replace(path)
+    atomic_write(path, json.dumps({**experiment, "fmus": fmus}, indent=1))
 
 
 def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], dict[str, str]]:
@@ -333,6 +332,4 @@ def _repair(table: Path) -> None:
         return
     data = table.read_bytes()
     if data and not data.endswith(b"\n"):
-        tmp = table.with_name(f".{table.name}.{os.getpid()}.tmp")
-        tmp.write_bytes(data[: data.rfind(b"\n") + 1])
-        tmp.replace(table)
+        atomic_write(table, data[: data.rfind(b"\n") + 1])
