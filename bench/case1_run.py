@@ -34,7 +34,7 @@ TARGET = 2.0
 def _in_process(design: Path, law_name: str):
     from morphsim.aircraft.parameters import load_parameters
     from morphsim.control.closed_loop import run_closed_loop
-    from morphsim.control.laws import ControllerData
+    from morphsim.control.data import ControllerData
     from morphsim.control.registry import make_law
     from morphsim.control.schedule import MorphingSchedule
 

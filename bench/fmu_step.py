@@ -96,7 +96,7 @@ def bench_aircraft(fmus: Path, n: int) -> tuple[float, float]:
 
 def bench_controller(fmus: Path, design: Path, law_name: str, n: int) -> tuple[float, float]:
     from fmu_helpers import Instance
-    from morphsim.control.laws import ControllerData
+    from morphsim.control.data import ControllerData
     from morphsim.control.registry import make_law
     from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
     from morphsim.scenario import MEASUREMENTS

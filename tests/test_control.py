@@ -23,11 +23,11 @@ from scipy.linalg import solve_continuous_are
 
 from morphsim.aircraft.trim import operating_point
 from morphsim.control.closed_loop import ClosedLoopError, run_closed_loop
+from morphsim.control.data import ControllerData
 from morphsim.control.laws import (
     PAPER_AISMC,
     AISMCGains,
     AISMCLaw,
-    ControllerData,
     HInfLaw,
     IllConditionedError,
     ISMCLaw,

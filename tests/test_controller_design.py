@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from morphsim.control.closed_loop import run_closed_loop
-from morphsim.control.laws import ControllerData
+from morphsim.control.data import ControllerData
 from morphsim.control.registry import LAWS, make_law
 from morphsim.control.schedule import MorphingSchedule
 

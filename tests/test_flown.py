@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from morphsim.aircraft.dynamics import PAPER_CASE2, Perturbation
-from morphsim.control.laws import ControllerData
+from morphsim.control.data import ControllerData
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.design import flown
 from morphsim.design.frozen import frozen_design

@@ -13,6 +13,7 @@ from fmpy import read_model_description
 
 from fmu_helpers import Instance
 from morphsim.control import laws
+from morphsim.control.data import ControllerData
 from morphsim.scenario import CONTROLLER_FMUS, MEASUREMENTS, export_ssp, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -43,7 +44,7 @@ def test_controller_fmu_lists_exactly_the_outputs_of_its_law(fmu_dir, law):
     assert {o.variable.name for o in md.outputs} == set(outputs)
 
 
-def _in_process(law: str, data: laws.ControllerData) -> laws.ControlLaw:
+def _in_process(law: str, data: ControllerData) -> laws.ControlLaw:
     """The law with the FMU's default parameters."""
     return {"aismc": lambda: laws.AISMCLaw(data), "ismc": lambda: laws.ISMCLaw(data),
             "smc": lambda: laws.SMCLaw(data, k2=20.0, phi=0.01)}[law]()  # fmt: skip
@@ -53,7 +54,7 @@ def _in_process(law: str, data: laws.ControllerData) -> laws.ControlLaw:
 def test_diagnostic_outputs_are_the_in_process_laws(fmu_dir, design_dir, law):
     """Fed oscillating measurements for 0.2 s, every diagnostic moves and equals the law's own
     diagnostic in process: no output is a constant placeholder."""
-    data = laws.ControllerData.from_controller_artefact(design_dir[1])
+    data = ControllerData.from_controller_artefact(design_dir[1])
     alpha_rad = data.trim(0.0, 0.8)[0]
 
     def measured(t_s: float) -> list[float]:  # SI, rad

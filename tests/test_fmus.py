@@ -18,7 +18,7 @@ from fmpy.validation import validate_fmu
 from fmu_helpers import Instance, closed_loop
 from morphsim.aircraft.trim import trim
 from morphsim.control.closed_loop import run_closed_loop
-from morphsim.control.laws import ControllerData
+from morphsim.control.data import ControllerData
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
 from morphsim.scenario import MEASUREMENTS, SHAPE

@@ -9,6 +9,7 @@ import pytest
 
 import morphsim.control
 from morphsim.control import laws, registry
+from morphsim.control.data import ControllerData
 from morphsim.control.registry import AISMC, HINF, ISMC, LAWS, SMC, LawSpec, law_spec, make_law
 from morphsim.errors import InputError
 
@@ -81,7 +82,7 @@ def test_make_law_fills_the_defaults_and_calls_the_factory():
 
 @pytest.fixture(scope="module")
 def data(design_dir):
-    return laws.ControllerData.from_controller_artefact(design_dir[1])
+    return ControllerData.from_controller_artefact(design_dir[1])
 
 
 def test_make_law_builds_each_law_as_before(data):

@@ -114,7 +114,7 @@ def test_runner_isolates_a_failed_run_and_reports_every_metric(fmu_dir, tmp_path
 
 def test_runner_agrees_with_the_in_process_loop(fmu_dir, design_dir, params, tmp_path):
     from morphsim.control.closed_loop import run_closed_loop
-    from morphsim.control.laws import ControllerData
+    from morphsim.control.data import ControllerData
     from morphsim.control.registry import make_law
     from morphsim.control.schedule import MorphingSchedule
 

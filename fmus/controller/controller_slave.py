@@ -21,6 +21,7 @@ import numpy as np
 from pythonfmu.enums import Fmi2Status
 
 from morphsim.control import laws
+from morphsim.control.data import ControllerData
 from morphsim.control.registry import LawSpec, law_spec
 from morphsim.fmu_common import FmuInputError, MorphsimSlave
 
@@ -168,14 +169,14 @@ class ControllerSlave(MorphsimSlave):
 
     # Design and law ----------------------------------------------------------------------------
     @staticmethod
-    def _load_design(resources) -> laws.ControllerData:
+    def _load_design(resources) -> ControllerData:
         path = Path(resources or ".") / ARTEFACT
         if not path.is_file():
             raise FileNotFoundError(
                 f"design resource {path} is missing; rebuild the FMU with build_fmus.py"
             )
         try:
-            return laws.ControllerData.from_controller_artefact(path)
+            return ControllerData.from_controller_artefact(path)
         except Exception as exc:
             raise ValueError(f"design resource {path} is corrupt or incompatible: {exc}") from exc
 

@@ -27,7 +27,7 @@ _EXPORTS = {
     "trim": "morphsim.aircraft.trim",
     "linearize": "morphsim.aircraft.linearize",
     "MorphingSchedule": "morphsim.control.schedule",
-    "ControllerData": "morphsim.control.laws",
+    "ControllerData": "morphsim.control.data",
     "LAWS": "morphsim.control.registry",
     "make_law": "morphsim.control.registry",
     "run_closed_loop": "morphsim.control.closed_loop",

@@ -25,7 +25,7 @@ from morphsim.util import atomic_write
 
 def design_of(controller_fmu: Path):
     """The controller design the FMU carries (its resources/controller_design.npz)."""
-    from morphsim.control.laws import ControllerData
+    from morphsim.control.data import ControllerData
 
     with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(controller_fmu) as z:
         z.extract("resources/controller_design.npz", tmp)

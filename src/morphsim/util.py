@@ -41,6 +41,7 @@ FMU_CORE = (
     "aircraft/stepper.py",
     "aircraft/trim.py",
     "control/__init__.py",
+    "control/data.py",
     "control/laws.py",
     "control/registry.py",
     "control/schedule.py",

@@ -28,7 +28,9 @@ from morphsim.aircraft.dynamics import NOMINAL, MorphingState, Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.stepper import rk4_step
 from morphsim.aircraft.trim import trim
-from morphsim.control.laws import ControlLaw, ControllerData
+from morphsim.control.data import ControllerData
+from morphsim.control.laws import ControlLaw
+from morphsim.control.registry import spec_of
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError
 
@@ -47,7 +49,7 @@ class ClosedLoopResult:
     Attributes
     ----------
     law, plant
-        Law name and plant kind.
+        The law's key (:data:`morphsim.control.registry.LAWS`) and the plant kind.
     times
         (n,) s.
     states
@@ -257,8 +259,9 @@ def run_closed_loop(
             if k < n:
                 advance(t, u, morph)
         except (ValueError, np.linalg.LinAlgError) as exc:
+            name = spec_of(law).display_name
             raise ClosedLoopError(
-                f"{law.name} closed loop ({plant} plant) failed at t = {t:.6g} s: {exc}"
+                f"{name} closed loop ({plant} plant) failed at t = {t:.6g} s: {exc}"
             ) from exc
         states[k] = y
         controls[k] = u
@@ -268,7 +271,8 @@ def run_closed_loop(
         if lpv_states is not None:
             lpv_states[k] = z
     if lpv_states is not None and not np.all(np.isfinite(z)):
-        raise ClosedLoopError(f"{law.name} closed loop (lpv plant): non-finite state at t_end")
+        name = spec_of(law).display_name
+        raise ClosedLoopError(f"{name} closed loop (lpv plant): non-finite state at t_end")
 
     diag_arrays = {key: np.array([d[key] for d in diagnostics]) for key in diagnostics[0]}
     sat = diag_arrays["saturated"][:-1]  # the last command is not applied
@@ -284,7 +288,7 @@ def run_closed_loop(
         "throttle_saturation_time_s": float(np.count_nonzero(sat[:, 1]) * dt),
     }
     return ClosedLoopResult(
-        law=law.name,
+        law=spec_of(law).key,
         plant=plant,
         times=times,
         states=states,

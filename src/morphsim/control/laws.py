@@ -9,11 +9,8 @@ All four laws act on the 7-state deviation model of eqs. (18)-(21),
 * :class:`AISMCLaw`: eq. (52) with the adaptive rates of eqs. (54)-(55).
 * :class:`SMCLaw`: a conventional (non-integral) sliding mode law, the paper's baseline of ref. [7].
 
-Scheduling. ``p = (lambda, xi)``; the TP weights are ``w(p) = w_lambda(lambda) (x) w_xi(xi)``
-(C order, xi fastest), piecewise linear between the grid nodes as in
-:meth:`morphsim.design.model.DesignArtefact.weights`, and ``A(p), B(p), K(p) = sum_i w_i (.)_i``.
-The trim (alpha, elevator, throttle) is bilinear in the grid tables; ``theta_trim = alpha_trim``
-and ``q_trim = 0`` (level flight).
+Scheduling: :class:`~morphsim.control.data.ControllerData` gives ``A(p), B(p), K(p)`` and the
+trim at the shape; ``theta_trim = alpha_trim`` and ``q_trim = 0`` (level flight).
 
 Discrete implementation. :meth:`ControlLaw.step` is called once per sample period ``dt``. It
 builds ``x`` from the measurements and the law's own integrators, computes ``du``, adds the trim,
@@ -39,313 +36,34 @@ from typing import ClassVar, Literal
 
 import numpy as np
 
-from morphsim.aircraft.parameters import AircraftParameters, check_shape, load_parameters
-from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
+from morphsim.aircraft.parameters import check_shape
 from morphsim.checks import finite_number
-from morphsim.errors import ComputationError
-from morphsim.util import bilinear, grid_position
+from morphsim.control.data import ControllerData, Scheduled
+from morphsim.errors import ComputationError, InputError
 
-DEG = math.pi / 180.0
+__all__ = [
+    "MAX_CONDITION",
+    "MEASUREMENT_NAMES",
+    "N_INPUTS",
+    "N_STATES",
+    "PAPER_AISMC",
+    "AISMCGains",
+    "AISMCLaw",
+    "ControlLaw",
+    "HInfLaw",
+    "ISMCLaw",
+    "IllConditionedError",
+    "SMCLaw",
+    "reaching_gain",
+]
 N_STATES, N_INPUTS = 7, 2
 #: Default bound on the condition number of E B and S B.
 MAX_CONDITION = 1e8
 MEASUREMENT_NAMES = ("V", "alpha", "q", "theta", "h")
-#: Keys of operating-point tables a design artefact may carry (degrees / %), checked in order.
-_ARTEFACT_TRIM_KEYS = (
-    ("sample_alpha_deg", "sample_elevator_deg", "sample_throttle_pct"),
-    ("alpha_deg", "elevator_deg", "throttle_pct"),
-)
 
 
 class IllConditionedError(ComputationError, np.linalg.LinAlgError):
     """E B (ISMC, AISMC) or S B (SMC) is singular or too badly conditioned to invert."""
-
-
-def _array(name: str, value, shape: tuple[int | None, ...]) -> np.ndarray:
-    a = np.array(value, dtype=float)
-    ok = a.ndim == len(shape) and all(
-        s is None or s == n for s, n in zip(shape, a.shape, strict=False)
-    )
-    if not ok:
-        want = "(" + ", ".join("n" if s is None else str(s) for s in shape) + ")"
-        raise ValueError(f"{name} has shape {a.shape}; expected {want}")
-    if not np.all(np.isfinite(a)):
-        raise ValueError(f"{name} must be finite")
-    a.setflags(write=False)
-    return a
-
-
-def _limits(name: str, value) -> tuple[float, float]:
-    lo, hi = (float(v) for v in value)
-    if not (math.isfinite(lo) and math.isfinite(hi) and lo < hi):
-        raise ValueError(f"{name} = {value!r} must be finite with lower < upper")
-    return lo, hi
-
-
-@dataclass(frozen=True, eq=False)
-class ControllerData:
-    """Everything a control law needs: TP model, vertex gains, sliding-mode data, trim tables.
-
-    Attributes
-    ----------
-    sweep_grid, span_grid
-        TP and trim grid in lambda (n1,) and xi (n2,), strictly increasing.
-    weights_lambda, weights_xi
-        TP weighting functions on the grid, (n1, r1) and (n2, r2); SN and NN.
-    vertex_A, vertex_B, vertex_K
-        Vertex systems and gains, (N, 7, 7), (N, 7, 2), (N, 2, 7), N = r1 r2, C order (the xi
-        index fastest).
-    B2
-        Disturbance input matrix (7, nw) of eq. (31); AISMC uses ``||E B2||``.
-    C, F
-        Output matrix (2, 7) (the two error integrals) and the sliding-surface weight (2, 2)
-        (full rank; F = I_2, notes.md on eq. 70).
-    smc_surface
-        S (2, 7) of the conventional SMC, ``sigma = S x``.
-    trim_alpha_rad, trim_elevator_rad, trim_throttle_pct
-        Design operating points on the grid (n1, n2); elevator-saturated points in the band where
-        no trim exists (:func:`morphsim.aircraft.trim.operating_point`).
-    V0_mps, h0_m
-        Reference airspeed and altitude.
-    elevator_limits_rad, throttle_limits_pct
-        Actuator limits (lower, upper).
-    """
-
-    sweep_grid: np.ndarray
-    span_grid: np.ndarray
-    weights_lambda: np.ndarray
-    weights_xi: np.ndarray
-    vertex_A: np.ndarray
-    vertex_B: np.ndarray
-    vertex_K: np.ndarray
-    B2: np.ndarray
-    C: np.ndarray
-    F: np.ndarray
-    smc_surface: np.ndarray
-    trim_alpha_rad: np.ndarray
-    trim_elevator_rad: np.ndarray
-    trim_throttle_pct: np.ndarray
-    V0_mps: float = V0_MPS
-    h0_m: float = H0_M
-    elevator_limits_rad: tuple[float, float] = (-25.0 * DEG, 25.0 * DEG)
-    throttle_limits_pct: tuple[float, float] = (0.0, 100.0)
-    #: Gains designed at the grid nodes, (n1, n2, 2, 7); when given, K(p) interpolates them
-    #: bilinearly instead of weighting ``vertex_K`` (the frozen-point route of the synthesis).
-    gain_table: np.ndarray | None = None
-
-    def __post_init__(self) -> None:
-        put = object.__setattr__
-        for name in ("sweep_grid", "span_grid"):
-            g = _array(name, getattr(self, name), (None,))
-            if g.size < 2 or not np.all(np.diff(g) > 0.0):
-                raise ValueError(f"{name} must hold at least 2 strictly increasing values")
-            put(self, name, g)
-        n1, n2 = self.sweep_grid.size, self.span_grid.size
-        put(self, "weights_lambda", _array("weights_lambda", self.weights_lambda, (n1, None)))
-        put(self, "weights_xi", _array("weights_xi", self.weights_xi, (n2, None)))
-        r1, r2 = self.weights_lambda.shape[1], self.weights_xi.shape[1]
-        n = r1 * r2
-        for name, shape in (
-            ("vertex_A", (n, 7, 7)),
-            ("vertex_B", (n, 7, 2)),
-            ("vertex_K", (n, 2, 7)),
-            ("B2", (7, None)),
-            ("C", (2, 7)),
-            ("F", (2, 2)),
-            ("smc_surface", (2, 7)),
-            ("trim_alpha_rad", (n1, n2)),
-            ("trim_elevator_rad", (n1, n2)),
-            ("trim_throttle_pct", (n1, n2)),
-        ):
-            put(self, name, _array(name, getattr(self, name), shape))
-        if np.linalg.matrix_rank(self.F) < 2:
-            raise ValueError(f"F = {self.F.tolist()} must be full rank")
-        for name in ("V0_mps", "h0_m"):
-            v = float(getattr(self, name))
-            if not math.isfinite(v):
-                raise ValueError(f"{name} = {v!r} must be finite")
-            put(self, name, v)
-        put(self, "elevator_limits_rad", _limits("elevator_limits_rad", self.elevator_limits_rad))
-        put(self, "throttle_limits_pct", _limits("throttle_limits_pct", self.throttle_limits_pct))
-        # One (N, 77) stack, so that A, B and K come out of a single dot product.
-        stack = np.concatenate(
-            [
-                self.vertex_A.reshape(n, -1),
-                self.vertex_B.reshape(n, -1),
-                self.vertex_K.reshape(n, -1),
-            ],
-            axis=1,
-        )
-        put(self, "_stack", stack)
-        put(
-            self,
-            "_trim_stack",
-            np.stack(
-                [self.trim_alpha_rad, self.trim_elevator_rad, self.trim_throttle_pct], axis=-1
-            ),
-        )
-        put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
-        if self.gain_table is not None:
-            put(self, "gain_table", _array("gain_table", self.gain_table, (n1, n2, 2, 7)))
-        put(self, "_lower", np.array([self.elevator_limits_rad[0], self.throttle_limits_pct[0]]))
-        put(self, "_upper", np.array([self.elevator_limits_rad[1], self.throttle_limits_pct[1]]))
-
-    # Construction ------------------------------------------------------------------------------
-    @classmethod
-    def from_design(
-        cls,
-        artefact,
-        vertex_K,
-        B2,
-        smc_surface,
-        F=None,
-        params: AircraftParameters | None = None,
-        V0_mps: float = V0_MPS,
-        h0_m: float = H0_M,
-    ) -> ControllerData:
-        """Controller data from a design artefact and the synthesis results.
-
-        Parameters
-        ----------
-        artefact
-            :class:`morphsim.design.model.DesignArtefact` (grids, TP weights and vertices, C).
-        vertex_K, B2, smc_surface, F
-            Vertex gains (N, 2, 7), disturbance matrix (7, nw), SMC surface (2, 7) and the
-            sliding-surface weight (2, 2), default I_2.
-        params
-            Aircraft parameters for the actuator limits and, if the artefact has no
-            operating-point tables, for computing them; default the calibrated set.
-        V0_mps, h0_m
-            Flight condition of the tables.
-
-        Notes
-        -----
-        The artefact (format 1) stores ``sample_A``, ``sample_B`` and ``sample_trimmed`` but not
-        the operating points' alpha, elevator and throttle. If it holds tables under the keys
-        ``sample_alpha_deg, sample_elevator_deg, sample_throttle_pct`` (or the same without
-        ``sample_``) they are used; otherwise they are computed here with
-        :func:`morphsim.aircraft.trim.operating_point` on the grid (about 1 ms a point), the
-        points the LPV samples were linearized about.
-        """
-        params = params or load_parameters()
-        a = artefact.arrays
-        lam, xi = np.asarray(a["sweep_grid"], float), np.asarray(a["span_grid"], float)
-        tables = next(
-            (
-                [np.asarray(a[k], float) for k in keys]
-                for keys in _ARTEFACT_TRIM_KEYS
-                if all(k in a for k in keys)
-            ),
-            None,
-        )
-        if tables is not None:
-            alpha, elevator = np.radians(tables[0]), np.radians(tables[1])
-            throttle = tables[2]
-        else:
-            alpha, elevator, throttle = (np.empty((lam.size, xi.size)) for _ in range(3))
-            for i, l_ in enumerate(lam):
-                for j, x_ in enumerate(xi):
-                    point = operating_point(params, float(l_), float(x_), V0_mps, h0_m)
-                    alpha[i, j] = point.alpha_rad
-                    elevator[i, j] = point.elevator_rad
-                    throttle[i, j] = point.throttle_pct
-        return cls(
-            sweep_grid=lam,
-            span_grid=xi,
-            weights_lambda=a["weights_lambda"],
-            weights_xi=a["weights_xi"],
-            vertex_A=a["vertex_A"],
-            vertex_B=a["vertex_B"],
-            vertex_K=vertex_K,
-            B2=B2,
-            C=a["C"],
-            F=np.eye(2) if F is None else F,
-            smc_surface=smc_surface,
-            trim_alpha_rad=alpha,
-            trim_elevator_rad=elevator,
-            trim_throttle_pct=throttle,
-            V0_mps=V0_mps,
-            h0_m=h0_m,
-            elevator_limits_rad=(params.elevator_min_deg * DEG, params.elevator_max_deg * DEG),
-            throttle_limits_pct=(params.throttle_min_pct, params.throttle_max_pct),
-        )
-
-    # Evaluation --------------------------------------------------------------------------------
-    @property
-    def n_vertices(self) -> int:
-        return self.vertex_A.shape[0]
-
-    @property
-    def lower_limits(self) -> np.ndarray:
-        """[elevator (rad), throttle (%)] lower limits."""
-        return self._lower.copy()
-
-    @property
-    def upper_limits(self) -> np.ndarray:
-        return self._upper.copy()
-
-    def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
-        """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
-        (i, s), (j, t) = (
-            grid_position(g, float(v))
-            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
-        )
-        wl, wx = self.weights_lambda, self.weights_xi
-        w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
-        w_x = (1.0 - t) * wx[j] + t * wx[j + 1]
-        return np.outer(w_l, w_x).ravel()
-
-    def scheduled(self, sweep_ratio: float, span_ratio: float):
-        """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices.
-
-        With a ``gain_table``, K(p) is its bilinear interpolation instead.
-        """
-        m = self.weights(sweep_ratio, span_ratio) @ self._stack
-        A, B = m[:49].reshape(7, 7), m[49:63].reshape(7, 2)
-        if self.gain_table is None:
-            return A, B, m[63:].reshape(2, 7)
-        (i, s), (j, t) = (
-            grid_position(g, float(v))
-            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
-        )
-        return A, B, bilinear(self.gain_table, i, s, j, t)
-
-    @classmethod
-    def from_controller_artefact(cls, path) -> ControllerData:
-        """Read ``controller_design.npz`` (a file, or the folder holding it)."""
-        from pathlib import Path
-
-        path = Path(path)
-        npz = path / "controller_design.npz" if path.is_dir() else path
-        with np.load(npz) as data:
-            a = {k: data[k] for k in data.files}
-        n = a["vertex_A"].shape[0]
-        return cls(
-            sweep_grid=a["sweep_grid"],
-            span_grid=a["span_grid"],
-            weights_lambda=a["weights_lambda"],
-            weights_xi=a["weights_xi"],
-            vertex_A=a["vertex_A"],
-            vertex_B=a["vertex_B"],
-            vertex_K=np.zeros((n, 2, 7)),
-            B2=a["B2"],
-            C=a["C"],
-            F=a["F"],
-            smc_surface=a["smc_surface"],
-            trim_alpha_rad=a["trim_alpha_rad"],
-            trim_elevator_rad=a["trim_elevator_rad"],
-            trim_throttle_pct=a["trim_throttle_pct"],
-            gain_table=a["gain_table"],
-        )
-
-    def trim(self, sweep_ratio: float, span_ratio: float) -> tuple[float, float, float]:
-        """Scheduled trim ``(alpha_rad, elevator_rad, throttle_pct)``, bilinear in the tables."""
-        (i, s), (j, t) = (
-            grid_position(g, float(v))
-            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
-        )
-        v = bilinear(self._trim_stack, i, s, j, t)
-        return float(v[0]), float(v[1]), float(v[2])
 
 
 def _copied(value):
@@ -361,20 +79,6 @@ def _copied(value):
     import copy
 
     return copy.deepcopy(value)
-
-
-@dataclass(frozen=True)
-class Scheduled:
-    """The scheduled model and trim at one shape, plus the law's own matrices (``extra``)."""
-
-    sweep_ratio: float
-    span_ratio: float
-    A: np.ndarray
-    B: np.ndarray
-    K: np.ndarray
-    alpha_trim: float
-    u_trim: np.ndarray
-    extra: dict
 
 
 def _singular_values_2(M: np.ndarray) -> tuple[float, float]:
@@ -419,8 +123,6 @@ class ControlLaw(ABC):
     (:meth:`_integral_sensitivity`) and a post-sample update of their own states (:meth:`_update`).
     """
 
-    name: ClassVar[str] = "law"
-
     def __init__(self, data: ControllerData, max_condition: float = MAX_CONDITION) -> None:
         if not isinstance(data, ControllerData):
             raise TypeError(f"data must be a ControllerData, not {type(data).__name__}")
@@ -458,7 +160,9 @@ class ControlLaw(ABC):
         """Restore a :meth:`get_state` snapshot (the snapshot itself is not aliased)."""
         unknown = set(state) - set(vars(self))
         if unknown:
-            raise ValueError(f"state has entries {sorted(unknown)} this {self.name} law lacks")
+            raise InputError(
+                f"state has entries {sorted(unknown)} that {type(self).__name__} lacks"
+            )
         for k, v in state.items():
             setattr(self, k, _copied(v))
 
@@ -605,8 +309,6 @@ class ControlLaw(ABC):
 class HInfLaw(ControlLaw):
     """Gain-scheduled state feedback ``du = K(p) x`` (the paper's LFR-H-infinity law)."""
 
-    name = "Hinf"
-
     def _control(self, x, dt, sched):
         return sched.K @ x, {}
 
@@ -714,8 +416,6 @@ class ISMCLaw(ControlLaw):
     by O(dt) (tests/test_control.py measures it). On a plant integrated by forward Euler at the
     sample period the residual is zero and the two laws coincide to rounding.
     """
-
-    name = "ISMC"
 
     def __init__(
         self,
@@ -868,8 +568,6 @@ class AISMCLaw(ISMCLaw):
         Keep adapting while an actuator is saturated (default False).
     """
 
-    name = "AISMC"
-
     def __init__(
         self,
         data: ControllerData,
@@ -946,8 +644,6 @@ class SMCLaw(ControlLaw):
     max_condition
         Largest condition number of S B accepted.
     """
-
-    name = "SMC"
 
     def __init__(
         self,

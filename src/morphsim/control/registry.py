@@ -25,6 +25,7 @@ from dataclasses import dataclass
 from types import MappingProxyType
 
 from morphsim.control import laws
+from morphsim.control.data import ControllerData
 from morphsim.errors import InputError
 
 __all__ = [
@@ -38,6 +39,7 @@ __all__ = [
     "LawSpec",
     "law_spec",
     "make_law",
+    "spec_of",
 ]
 
 
@@ -111,7 +113,7 @@ class LawSpec:
         """Gain name -> default value."""
         return {g.name: g.default for g in self.gains}
 
-    def build(self, data: laws.ControllerData, gains: Mapping[str, float]) -> laws.ControlLaw:
+    def build(self, data: ControllerData, gains: Mapping[str, float]) -> laws.ControlLaw:
         """The law on ``data`` with every gain given (no defaults, no checks: see
         :func:`make_law`)."""
         make = self.factory or self.law_class
@@ -119,7 +121,7 @@ class LawSpec:
 
 
 def _aismc(
-    data: laws.ControllerData, mu: float, delta: float, eta: float, epsilon: float
+    data: ControllerData, mu: float, delta: float, eta: float, epsilon: float
 ) -> laws.AISMCLaw:
     return laws.AISMCLaw(data, laws.AISMCGains(mu, delta, eta, epsilon))
 
@@ -187,7 +189,15 @@ def law_spec(key: str) -> LawSpec:
         raise InputError(f"unknown control law {key!r}; valid laws: {', '.join(LAWS)}") from None
 
 
-def make_law(key: str, data: laws.ControllerData, **gains: float) -> laws.ControlLaw:
+def spec_of(law: laws.ControlLaw) -> LawSpec:
+    """The :class:`LawSpec` of a built law (by its exact class: AISMC subclasses ISMC)."""
+    spec = next((s for s in LAWS.values() if type(law) is s.law_class), None)
+    if spec is None:
+        raise InputError(f"{type(law).__name__} is not a registered control law")
+    return spec
+
+
+def make_law(key: str, data: ControllerData, **gains: float) -> laws.ControlLaw:
     """The control law ``key`` on controller data, its gains at their defaults unless given.
 
     Parameters
@@ -195,7 +205,7 @@ def make_law(key: str, data: laws.ControllerData, **gains: float) -> laws.Contro
     key
         A key of :data:`LAWS`.
     data
-        The controller design (:class:`~morphsim.control.laws.ControllerData`).
+        The controller design (:class:`~morphsim.control.ControllerData`).
     **gains
         Gains of the law (:attr:`LawSpec.gains`), each finite and within its range.
 
