@@ -2,8 +2,10 @@
 
 from __future__ import annotations
 
+import ast
 import math
 from dataclasses import FrozenInstanceError
+from pathlib import Path
 
 import pytest
 
@@ -116,3 +118,31 @@ def test_the_readers_use_the_registry():
     assert [(u.key, u.model, u.body) for u in units] == [
         (s.key, s.fmu_model, f'law = "{s.key}"') for s in LAWS.values()
     ]
+
+
+def _string_constants(tree: ast.AST) -> set[str]:
+    """The string constants of a module, its docstrings (module, class, function) left out."""
+    docstrings = set()
+    for node in ast.walk(tree):
+        body = getattr(node, "body", None)
+        if isinstance(body, list) and body and isinstance(body[0], ast.Expr):
+            if isinstance(body[0].value, ast.Constant):
+                docstrings.add(id(body[0].value))
+    return {
+        n.value
+        for n in ast.walk(tree)
+        if isinstance(n, ast.Constant) and isinstance(n.value, str) and id(n) not in docstrings
+    }
+
+
+def test_the_law_names_are_string_literals_in_the_registry_only():
+    root = Path(__file__).resolve().parents[1]
+    names = {"Hinf", "LFR-H-infinity", "H-infinity", "LFR-Hinf"}
+    for spec in LAWS.values():
+        names |= {spec.key, spec.display_name, spec.fmu_model, spec.key.upper()}
+    where = {}
+    for path in sorted([*root.glob("src/**/*.py"), *root.glob("fmus/**/*.py")]):
+        found = names & _string_constants(ast.parse(path.read_text(encoding="utf-8")))
+        if found:
+            where[path.relative_to(root).as_posix()] = sorted(found)
+    assert list(where) == ["src/morphsim/control/registry.py"], where

@@ -88,7 +88,7 @@ def test_frozen_design_on_aircraft_points(params):
     # Each node meets its own decay bound: the setting, or a fallback where the plant forces it.
     assert np.all(check["per_point"]["max_real"] <= -design.decay * (1 - 1e-6))
     assert set(np.unique(design.decay)) <= set(settings.decays)
-    hinf = check["per_point"]["hinf"]
+    hinf = check["per_point"]["hinf_norm"]
     assert np.all(hinf <= 1.01 * design.gamma)  # the LMI bound holds where it is deployed
     assert np.all(design.gamma <= np.maximum(1.2 * design.gamma_min, 10.0) + 1e-9)
     assert design.lmi_margin > -1e-3

@@ -157,13 +157,13 @@ def test_verify_finds_planted_unstable_point():
     assert out["max_real_index"] == bad
     assert out["max_real"] == pytest.approx(1e-3, rel=1e-6) and out["min_decay"] < 0
     assert not out["all_hurwitz"] and not out["all_below_gamma"]
-    assert out["per_point"]["hinf"][bad] == math.inf
-    assert np.all(np.isfinite(np.delete(out["per_point"]["hinf"].reshape(-1), 3 * 4 + 1)))
+    assert out["per_point"]["hinf_norm"][bad] == math.inf
+    assert np.all(np.isfinite(np.delete(out["per_point"]["hinf_norm"].reshape(-1), 3 * 4 + 1)))
     assert out["n_outside_region"] >= 1 and not out["per_point"]["in_region"][bad]
     # Per-point norms agree with the scalar routine.
     i = (0, 2)
     ref, _ = hinf_norm(A[i], B2_GUST, C_OUTPUT)
-    assert out["per_point"]["hinf"][i] == pytest.approx(ref, rel=1e-12)
+    assert out["per_point"]["hinf_norm"][i] == pytest.approx(ref, rel=1e-12)
 
 
 def test_verify_1353_points_is_fast():
@@ -198,7 +198,7 @@ def test_aircraft_lqr_stand_in_verifies(coarse):
     # The real, badly scaled closed loops (m/s, rad, m, integrals) against the sweep.
     for idx in [(0, 0), (5, 4), (10, 8), out["hinf_max_index"]]:
         ref, _ = hinf_norm_sweep(A[idx] + B[idx] @ K[idx], B2_GUST, C_OUTPUT)
-        assert out["per_point"]["hinf"][idx] == pytest.approx(ref, rel=1e-6)
+        assert out["per_point"]["hinf_norm"][idx] == pytest.approx(ref, rel=1e-6)
 
 
 # Integral sliding surface -----------------------------------------------------------------------

@@ -123,7 +123,7 @@ def design_controllers(
         vertices[:, :, :7], vertices[:, :, 7:], decay=config.smc_decay, states=(0, 1, 2, 3, 4)
     )
     sliding = sliding_dynamics_check(smc.S, samples.A, samples.B)
-    hinf = check["per_point"]["hinf"]
+    hinf = check["per_point"]["hinf_norm"]
     finite = np.isfinite(hinf)
     certified = ~frozen.refined
     summary = {

@@ -412,7 +412,7 @@ def verify_closed_loops(
             "max_real": max_real,
             "radius": radius,
             "hurwitz": hurwitz,
-            "hinf": hinf,
+            "hinf_norm": hinf,
             "peak_frequency": peak,
         },
     }
