@@ -17,6 +17,8 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from morphsim.checks import finite_number
 from morphsim.errors import InputError
 
+__all__ = ["FmuInputError", "MorphsimSlave", "checked", "decode_state", "encode_state"]
+
 
 class FmuInputError(InputError):
     """A value set on the FMU is not acceptable; the message names it and the valid range."""

@@ -9,7 +9,7 @@ at the trim airspeed and altitude.
 
 from __future__ import annotations
 
-import math
+from collections.abc import Callable
 from dataclasses import astuple
 
 from morphsim.aircraft.dynamics import MorphingState, Perturbation
@@ -17,8 +17,9 @@ from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, lo
 from morphsim.aircraft.stepper import AircraftStepper
 from morphsim.aircraft.trim import H0_M, V0_MPS
 from morphsim.fmu_common import MorphsimSlave
+from morphsim.util import DEG
 
-DEG = math.pi / 180.0
+__all__ = ["MorphingAircraftSlave"]
 
 
 class MorphingAircraftSlave(MorphsimSlave):
@@ -146,7 +147,10 @@ class MorphingAircraftSlave(MorphsimSlave):
             inp(f"{coord}_rate_per_s", "input", 0.0, "1/s", f"d{label}/dt")
             inp(f"{coord}_accel_per_s2", "input", 0.0, "1/s2", f"d2{label}/dt2")
 
-        out = self.real
+        def output(name: str, unit: str, text: str, getter: Callable[[], float]) -> None:
+            # Outputs are computed on demand, so they have no start value.
+            self.real(name, "output", None, unit, text, getter=getter)
+
         for name, unit, text, index, scale in (
             ("V_mps", "m/s", "True airspeed V", 0, 1.0),
             ("alpha_deg", "deg", "Angle of attack alpha", 1, 1 / DEG),
@@ -154,14 +158,7 @@ class MorphingAircraftSlave(MorphsimSlave):
             ("theta_deg", "deg", "Pitch angle theta", 3, 1 / DEG),
             ("h_m", "m", "Altitude h", 4, 1.0),
         ):
-            out(
-                name,
-                "output",
-                None,
-                unit,
-                text,
-                getter=lambda i=index, k=scale: float(self.stepper.state[i]) * k,
-            )
+            output(name, unit, text, lambda i=index, k=scale: float(self.stepper.state[i]) * k)
         for name, unit, text, key, scale in (
             ("mach", "1", "Mach number", "mach", 1.0),
             (
@@ -179,14 +176,7 @@ class MorphingAircraftSlave(MorphsimSlave):
                 1.0,
             ),
         ):
-            out(
-                name,
-                "output",
-                None,
-                unit,
-                text,
-                getter=lambda key=key, k=scale: self.derived[key] * k,
-            )
+            output(name, unit, text, lambda key=key, k=scale: self.derived[key] * k)
 
     # The model ---------------------------------------------------------------------------------
     def _trim(self) -> None:

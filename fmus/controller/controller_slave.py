@@ -13,7 +13,6 @@ before the sample) and committed by doStep; between samples the outputs hold.
 
 from __future__ import annotations
 
-import math
 from dataclasses import replace
 from pathlib import Path
 
@@ -24,8 +23,10 @@ from morphsim.control import laws
 from morphsim.control.data import ControllerData
 from morphsim.control.registry import LawSpec, law_spec
 from morphsim.fmu_common import FmuInputError, MorphsimSlave
+from morphsim.util import DEG
 
-DEG = math.pi / 180.0
+__all__ = ["ControllerSlave"]
+
 ARTEFACT = "controller_design.npz"
 MEASUREMENTS = (
     ("V_mps", "m/s", "True airspeed V", 1.0),

@@ -14,6 +14,8 @@ from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
 from morphsim.control.schedule import PROFILES, MorphingSchedule
 from morphsim.fmu_common import MorphsimSlave
 
+__all__ = ["MorphingScheduleSlave"]
+
 
 class MorphingScheduleSlave(MorphsimSlave):
     """A smooth transition between two wing shapes."""

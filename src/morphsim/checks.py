@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+__all__ = ["finite_number"]
+
 
 def finite_number(name: str, value) -> float:
     """``float(value)``, or ``ValueError`` naming ``name`` if it is not a finite number."""

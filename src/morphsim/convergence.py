@@ -26,6 +26,8 @@ from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.scenario import CONTROLLER_FMUS, Scenario
 from morphsim.util import atomic_write
 
+__all__ = ["BAND_SHIFT", "RELATIVE_TOLERANCE", "STEP_FLOORS", "compare", "step_convergence"]
+
 RELATIVE_TOLERANCE = 0.05
 STEP_FLOORS = {
     "max_abs_dV_mps": 1e-4,

@@ -15,6 +15,28 @@ from morphsim.control.registry import AISMC, HINF, ISMC, LAWS
 from morphsim.reports import table
 from morphsim.util import atomic_write
 
+__all__ = [
+    "KEYS",
+    "PAPER_CASE1_AISMC",
+    "PAPER_CASE2",
+    "PAPER_RATIOS",
+    "ROOT",
+    "SETTLED",
+    "Verdict",
+    "case1_table",
+    "case2_table",
+    "feasibility_table",
+    "load_build_fmus",
+    "mechanism",
+    "paired_table",
+    "run_paper",
+    "sampling_note",
+    "trim_feasibility",
+    "verdict_table",
+    "verdicts",
+    "write_report",
+]
+
 ROOT = Path(__file__).resolve().parents[2]
 #: The paper's published values (Section V; notes.md).
 PAPER_CASE1_AISMC = {"max_abs_dV_mps": 0.0004, "max_abs_dH_m": 0.014}

@@ -17,6 +17,8 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TextIO
 
+__all__ = ["ReportFn", "Reporter", "silent"]
+
 #: What the core calls: ``report("H-infinity nodes", 120, 1353)`` or ``report("message")``.
 ReportFn = Callable[..., None]
 

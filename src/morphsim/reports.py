@@ -6,6 +6,8 @@ import math
 
 from morphsim.util import atomic_write
 
+__all__ = ["markdown_table", "table", "update_marked_block"]
+
 
 def _fmt(value) -> str:
     if isinstance(value, bool) or value is None:

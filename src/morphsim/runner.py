@@ -22,6 +22,17 @@ from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metri
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
 from morphsim.util import atomic_write
 
+__all__ = [
+    "DEVIATION_COLUMNS",
+    "RESULT_FORMATS",
+    "design_of",
+    "measure",
+    "measure_csv",
+    "run_scenario",
+    "with_deviations",
+    "write_run",
+]
+
 
 def design_of(controller_fmu: Path):
     """The controller design the FMU carries (its resources/controller_design.npz)."""

@@ -54,6 +54,24 @@ from morphsim.control.registry import AISMC, LAWS
 from morphsim.cosim.ssp import Component, Connection, read_fmu_description, write_ssp
 from morphsim.errors import InputError
 
+__all__ = [
+    "COMMANDS",
+    "COMPONENT_FMUS",
+    "CONTROLLER_FMUS",
+    "KEYS",
+    "MEASUREMENTS",
+    "SHAPE",
+    "Run",
+    "Scenario",
+    "ScenarioError",
+    "check_parameters",
+    "connections",
+    "export_ssp",
+    "load_scenario",
+    "parse_scenario",
+    "read_toml",
+]
+
 #: law key -> its controller FMU's model (from the registry, :data:`morphsim.control.LAWS`)
 CONTROLLER_FMUS = {key: law.fmu_model for key, law in LAWS.items()}
 SHAPE = (

@@ -9,6 +9,7 @@ else (tests/test_core_rule.py checks it). This module is one of them.
 from __future__ import annotations
 
 import bisect
+import math
 import os
 import sys
 from collections.abc import Callable, Sequence
@@ -17,6 +18,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = [
+    "DEG",
     "FMU_CORE",
     "atomic_write",
     "bilinear",
@@ -25,6 +27,9 @@ __all__ = [
     "grid_position",
     "interpolate_table",
 ]
+
+#: Radians per degree.
+DEG = math.pi / 180.0
 
 #: Modules (relative to the package) that the FMUs carry; numpy and the standard library only.
 FMU_CORE = (

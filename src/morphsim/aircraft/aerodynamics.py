@@ -13,6 +13,23 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = [
+    "CD_0",
+    "CD_ALPHA",
+    "CL_0",
+    "CL_ALPHA",
+    "CL_ELEVATOR",
+    "CM_0",
+    "CM_ALPHA",
+    "CM_ELEVATOR",
+    "AeroDerivatives",
+    "Polynomial",
+    "coefficients",
+    "degrees",
+    "derivatives",
+    "evaluate",
+]
+
 Polynomial = dict[tuple[int, int], float]
 
 CD_0: Polynomial = {(0, 0): 0.0257, (0, 1): -0.0069, (1, 0): -0.0036}

@@ -11,6 +11,26 @@ from dataclasses import dataclass
 
 import numpy as np
 
+__all__ = [
+    "G0_MPS2",
+    "GAMMA_AIR",
+    "H_MAX_M",
+    "H_MIN_M",
+    "H_TROPOPAUSE_M",
+    "LAPSE_K_PER_M",
+    "P0_PA",
+    "R_AIR",
+    "T0_K",
+    "T_STRAT_K",
+    "AtmosphereState",
+    "atmosphere",
+    "check_altitude",
+    "density",
+    "dynamic_pressure",
+    "mach_number",
+    "temperature_pressure",
+]
+
 #: Standard gravity used by the ISA definition, m/s^2.
 G0_MPS2 = 9.80665
 #: Specific gas constant of dry air, J/(kg K).

@@ -26,6 +26,23 @@ from morphsim.aircraft.linearize import augment, nonlinear_jacobians
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimError, trim
 
+__all__ = [
+    "FREE",
+    "STRUCTURAL",
+    "TABLE3_SHAPES",
+    "TARGETS",
+    "Target",
+    "calibrate",
+    "comparison_table",
+    "consistency_report",
+    "fields_of",
+    "model_values",
+    "plate_inertias",
+    "residuals",
+    "variables_of",
+    "with_values",
+]
+
 TABLE3_SHAPES = {"table3_a": (0.0, 0.8), "table3_b": (1.0, 0.0)}
 
 

@@ -11,6 +11,8 @@ from collections.abc import Callable
 
 import numpy as np
 
+__all__ = ["STEP", "complex_step_jacobian"]
+
 STEP = 1e-30
 
 

@@ -29,6 +29,25 @@ from morphsim.aircraft import aerodynamics as aero
 from morphsim.aircraft.atmosphere import density
 from morphsim.aircraft.parameters import AircraftParameters
 
+__all__ = [
+    "NOMINAL",
+    "PAPER_CASE2",
+    "STATE_NAMES",
+    "STATE_UNITS",
+    "AeroLoads",
+    "MassProperties",
+    "MorphingState",
+    "MorphingTerms",
+    "Perturbation",
+    "aero_loads",
+    "generalized_forces",
+    "generalized_mass_matrix",
+    "mass_matrix",
+    "mass_properties",
+    "morphing_terms",
+    "state_derivative",
+]
+
 STATE_NAMES = ("V", "alpha", "q", "theta", "h")
 STATE_UNITS = ("m/s", "rad", "rad/s", "rad", "m")
 MorphingTerms = Literal["derived", "printed"]

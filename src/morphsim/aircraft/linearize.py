@@ -31,6 +31,20 @@ from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, trim
 if TYPE_CHECKING:
     import control
 
+__all__ = [
+    "CONTROL_MIN_VERSION",
+    "INPUT",
+    "OUTPUT",
+    "SIGNALS",
+    "STATE",
+    "UNITS",
+    "LinearModel",
+    "augment",
+    "linearize",
+    "measurement_matrices",
+    "nonlinear_jacobians",
+]
+
 STATE = ("dV", "dalpha", "dq", "dtheta", "dh", "int_eV", "int_eh")
 INPUT = ("elevator", "throttle")
 #: Measured outputs: the first five states (deviations from trim).

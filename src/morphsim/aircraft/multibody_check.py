@@ -27,6 +27,19 @@ from morphsim.aircraft import dynamics
 from morphsim.aircraft.dynamics import NOMINAL, MorphingState, Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
 
+__all__ = [
+    "KaneModel",
+    "canonical",
+    "derive_kane_equations",
+    "kane_generalized_forces",
+    "kane_generalized_mass_matrix",
+    "kane_minus_paper",
+    "kane_state_derivative",
+    "lambdified_kane_model",
+    "paper_equations",
+    "printed_eq14_minus_kane",
+]
+
 # Order of the numeric arguments of the lambdified functions.
 _STATE_ARGS = ("V", "alpha", "q", "theta")
 _SHAPE_ARGS = ("Lam", "dLam", "ddLam", "Del", "dDel", "ddDel")

@@ -20,6 +20,16 @@ import numpy as np
 
 from morphsim.util import atomic_write
 
+__all__ = [
+    "PARAMETER_FILE",
+    "SPAN_RATIO_RANGE",
+    "SWEEP_RATIO_RANGE",
+    "AircraftParameters",
+    "check_shape",
+    "load_parameters",
+    "save_parameters",
+]
+
 SWEEP_RATIO_RANGE = (0.0, 1.0)
 SPAN_RATIO_RANGE = (0.0, 0.8)
 PARAMETER_FILE = "aircraft_parameters.json"

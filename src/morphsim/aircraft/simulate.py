@@ -30,8 +30,18 @@ from morphsim.aircraft.dynamics import (
 )
 from morphsim.aircraft.linearize import linearize
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
-from morphsim.aircraft.stepper import rk4_step  # noqa: F401 (re-exported for callers)
+from morphsim.aircraft.stepper import rk4, rk4_step  # noqa: F401 (rk4_step: re-exported)
 from morphsim.aircraft.trim import TrimPoint
+
+__all__ = [
+    "MorphingSignal",
+    "OpenLoopCheck",
+    "Signal",
+    "SimulationResult",
+    "linear_response",
+    "open_loop_check",
+    "simulate",
+]
 
 Signal = float | Callable[[float], float]
 MorphingSignal = MorphingState | Callable[[float], MorphingState]
@@ -157,13 +167,9 @@ def simulate(
     for i in range(times.size - 1):
         t, dt = times[i], times[i + 1] - times[i]
         try:
-            k1 = f(t, x)
-            k2 = f(t + 0.5 * dt, x + 0.5 * dt * k1)
-            k3 = f(t + 0.5 * dt, x + 0.5 * dt * k2)
-            k4 = f(t + dt, x + dt * k3)
+            x = rk4(f, t, x, dt)
         except ValueError as exc:
             raise ValueError(f"simulation failed in the step from t = {t:g} s: {exc}") from exc
-        x = x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
         states[i + 1] = x
     return SimulationResult(times=times, states=states)
 

@@ -16,6 +16,7 @@ shape-extrapolation errors (the FMU tests state the tolerance).
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -35,6 +36,8 @@ from morphsim.aircraft.parameters import (
     check_shape,
 )
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, operating_point
+
+__all__ = ["G_MPS2", "STATE_NAMES", "AircraftStepper", "extrapolate", "rk4", "rk4_step"]
 
 G_MPS2 = 9.80665  # standard gravity for the load factor (the model's own g is params.g)
 STATE_NAMES = ("V", "alpha", "q", "theta", "h")
@@ -89,13 +92,38 @@ def rk4_step(
     x = np.asarray(state)
     x = x.astype(np.result_type(x, float), copy=False)  # complex passes, for complex steps
 
-    def f(y):
+    def f(_t, y):
         return state_derivative(y, elevator_rad, throttle_pct, params, morph, perturbation, form)
 
-    k1 = f(x)
-    k2 = f(x + 0.5 * dt * k1)
-    k3 = f(x + 0.5 * dt * k2)
-    k4 = f(x + dt * k3)
+    return rk4(f, 0.0, x, dt)
+
+
+def rk4(
+    f: Callable[[float, np.ndarray], np.ndarray], t: float, x: np.ndarray, dt: float
+) -> np.ndarray:
+    """One classic fourth-order Runge-Kutta step of ``xdot = f(t, x)`` from ``x`` at time ``t``.
+
+    The stages that :func:`rk4_step` (inputs held) and :func:`morphsim.aircraft.simulate.simulate`
+    (inputs sampled at the stage times ``t``, ``t + dt/2``, ``t + dt``) share.
+
+    Parameters
+    ----------
+    f
+        Right-hand side, called as ``f(t, x)``.
+    t, x
+        Time (s) and state at the start of the step.
+    dt
+        Step size, s.
+
+    Returns
+    -------
+    numpy.ndarray
+        The state at ``t + dt``.
+    """
+    k1 = f(t, x)
+    k2 = f(t + 0.5 * dt, x + 0.5 * dt * k1)
+    k3 = f(t + 0.5 * dt, x + 0.5 * dt * k2)
+    k4 = f(t + dt, x + dt * k3)
     return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 

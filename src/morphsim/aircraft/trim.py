@@ -26,6 +26,17 @@ from morphsim.aircraft.dynamics import (
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
 from morphsim.errors import ComputationError
 
+__all__ = [
+    "H0_M",
+    "V0_MPS",
+    "TrimError",
+    "TrimPoint",
+    "elevator_saturated_point",
+    "operating_point",
+    "trim",
+    "trim_residual",
+]
+
 #: The paper's operating point (Section III): h0 = 9144 m, V0 = 170.15 m/s.
 V0_MPS = 170.15
 H0_M = 9144.0

@@ -22,6 +22,15 @@ from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, Ai
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.analysis.figures import save_png, subplots
 
+__all__ = [
+    "EnvelopeMaps",
+    "control_determinant",
+    "envelope_maps",
+    "plot_eigenvalue_map",
+    "plot_trim_maps",
+    "singular_curve_report",
+]
+
 
 @dataclass(frozen=True)
 class EnvelopeMaps:

@@ -5,6 +5,8 @@ from __future__ import annotations
 import textwrap
 from pathlib import Path
 
+__all__ = ["captioned_grid", "save_png", "subplots"]
+
 
 def _pyplot():
     import matplotlib

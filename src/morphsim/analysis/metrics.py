@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+__all__ = ["DEPARTURE_LIMITS", "METRIC_KEYS", "departure", "run_metrics"]
+
 METRIC_KEYS = (
     "max_abs_dV_mps",
     "max_abs_dH_m",
@@ -79,20 +81,9 @@ def run_metrics(
     t = np.asarray(times, float)
     if t.size < 2:
         raise ValueError(f"a run needs at least 2 samples to be measured; got {t.size}")
-    arrays = [
-        np.asarray(a, float)
-        for a in (
-            V_mps,
-            h_m,
-            alpha_deg,
-            q_degps,
-            elevator_deg,
-            throttle_pct,
-            alpha_trim_deg,
-            elevator_trim_deg,
-            throttle_trim_pct,
-        )
-    ]
+    flown = (V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pct)
+    trims = (alpha_trim_deg, elevator_trim_deg, throttle_trim_pct)
+    arrays = [np.asarray(a, float) for a in (*flown, *trims)]
     for a in arrays:
         if a.shape != t.shape:
             raise ValueError(f"every series must have the shape of times {t.shape}; got {a.shape}")

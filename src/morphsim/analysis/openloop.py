@@ -11,6 +11,8 @@ from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.simulate import OpenLoopCheck, open_loop_check
 from morphsim.analysis.figures import save_png, subplots
 
+__all__ = ["CASES", "DEVIATION", "STATE_LABELS", "plot", "run_cases", "summary"]
+
 #: Shapes and horizons (s): 10 s where the short period is stable, 1 s where it diverges.
 CASES: tuple[tuple[float, float, float], ...] = (
     (0.0, 0.0, 10.0),

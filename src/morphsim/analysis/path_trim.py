@@ -22,6 +22,8 @@ from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.control.schedule import MorphingSchedule
 
+__all__ = ["MAX_TRIM_ALPHA_DEG", "PathTrim", "trim_along_schedule"]
+
 #: A trim with a larger angle of attack is a spurious Newton branch, not level flight.
 MAX_TRIM_ALPHA_DEG = 30.0
 

@@ -36,6 +36,21 @@ if TYPE_CHECKING:
     from matplotlib.axes import Axes
     from matplotlib.figure import Figure
 
+__all__ = [
+    "FIGURE_FILES",
+    "LAW_STYLES",
+    "PAPER_FIGURES",
+    "ZOOM_RATIO",
+    "DrawnFigure",
+    "FigureFile",
+    "LawStyle",
+    "Window",
+    "build_figures",
+    "morph_window",
+    "read_figures",
+    "scenario_figures",
+]
+
 #: Figure files this module writes; any of them not drawn this time is removed (stale).
 FIGURE_FILES = ("states.png", "controls.png", "envelopes.png")
 #: A law is left out of the zoom row when its peak exceeds the next law's by this factor.

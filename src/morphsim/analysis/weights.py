@@ -8,6 +8,8 @@ import numpy as np
 
 from morphsim.analysis.figures import save_png, subplots
 
+__all__ = ["plot_weights"]
+
 
 def plot_weights(grids, weights, path: str | Path, names=("lambda", "xi"), hull: str = "") -> Path:
     """One panel per parameter: each weighting function on its grid (markers) and between."""

@@ -33,9 +33,11 @@ from morphsim.control.laws import ControlLaw
 from morphsim.control.registry import spec_of
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError
+from morphsim.util import DEG
+
+__all__ = ["ClosedLoopError", "ClosedLoopResult", "Plant", "run_closed_loop"]
 
 Plant = Literal["nonlinear", "lpv"]
-DEG = math.pi / 180.0
 
 
 class ClosedLoopError(ComputationError):

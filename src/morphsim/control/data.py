@@ -22,11 +22,10 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters, load_parameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
 from morphsim.errors import InputError
-from morphsim.util import bilinear, grid_position
+from morphsim.util import DEG, bilinear, grid_position
 
-__all__ = ["DEG", "ControllerData", "Scheduled"]
+__all__ = ["ControllerData", "Scheduled"]
 
-DEG = math.pi / 180.0
 #: Keys of operating-point tables a design artefact may carry (degrees / %), checked in order.
 _ARTEFACT_TRIM_KEYS = (
     ("sample_alpha_deg", "sample_elevator_deg", "sample_throttle_pct"),

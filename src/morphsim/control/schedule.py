@@ -25,6 +25,16 @@ from morphsim.aircraft.dynamics import MorphingState
 from morphsim.aircraft.parameters import check_shape
 from morphsim.checks import finite_number
 
+__all__ = [
+    "PAPER_DURATION_S",
+    "PAPER_END_SHAPE",
+    "PAPER_START_S",
+    "PAPER_START_SHAPE",
+    "PROFILES",
+    "MorphingSchedule",
+    "Profile",
+]
+
 Profile = Literal["quintic", "cubic", "linear"]
 PROFILES: tuple[str, ...] = ("quintic", "cubic", "linear")
 

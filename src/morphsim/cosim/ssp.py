@@ -27,6 +27,19 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+__all__ = [
+    "OSP",
+    "OSP_ANNOTATION",
+    "SSC",
+    "SSD",
+    "SSV",
+    "Component",
+    "Connection",
+    "read_fmu_description",
+    "system_structure",
+    "write_ssp",
+]
+
 SSD = "http://ssp-standard.org/SSP1/SystemStructureDescription"
 SSC = "http://ssp-standard.org/SSP1/SystemStructureCommon"
 SSV = "http://ssp-standard.org/SSP1/SystemStructureParameterValues"

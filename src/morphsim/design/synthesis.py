@@ -43,6 +43,7 @@ import cvxpy as cp
 import numpy as np
 
 from morphsim.errors import ComputationError, InputError
+from morphsim.util import DEG
 
 __all__ = [
     "DEG",
@@ -59,8 +60,6 @@ __all__ = [
     "pdc_common",
     "pdlf",
 ]
-
-DEG = math.pi / 180.0
 
 
 class SynthesisInputError(InputError):

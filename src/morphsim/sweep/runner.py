@@ -28,6 +28,8 @@ from morphsim.scenario import CONTROLLER_FMUS
 from morphsim.sweep.spec import AXES, SweepError, SweepSpec
 from morphsim.util import atomic_write
 
+__all__ = ["COLUMNS", "DIAGNOSTICS", "WORKER_ERROR", "local_cluster", "read_table", "run_sweep"]
+
 #: Per-run values beside the metrics: whether the run ended inside the settling bands, and its
 #: final deviations (a steady offset or a loop still moving).
 DIAGNOSTICS = ("settled", "final_abs_dV_mps", "final_abs_dH_m")

@@ -53,6 +53,17 @@ from morphsim.control.registry import AISMC, LAWS
 from morphsim.errors import InputError
 from morphsim.scenario import read_toml
 
+__all__ = [
+    "AXES",
+    "METHODS",
+    "Axis",
+    "Sample",
+    "SweepError",
+    "SweepSpec",
+    "load_sweep",
+    "parse_sweep",
+]
+
 #: axis -> (component, valid range or choices)
 AXES: dict[str, tuple[str, tuple]] = {
     "delta_CL": ("aircraft", (-0.9, 1.0)),

@@ -20,6 +20,8 @@ from pathlib import Path
 
 from morphsim.sweep.spec import AXES, SweepSpec
 
+__all__ = ["BOUNDS", "PERTURBATIONS", "holds", "robustness_maps", "summarize"]
+
 BOUNDS = {"max_abs_dV_mps": 1.0, "max_abs_dH_m": 1.0}
 PERTURBATIONS = ("delta_CL", "delta_CD", "delta_CM", "delta_Q", "delta_mass")
 

@@ -17,6 +17,8 @@ import threading
 import traceback
 from pathlib import Path
 
+__all__ = ["CRASH_ENV", "ignore_interrupts", "run_sample"]
+
 #: Fault injection for the tests: a worker process that picks up the sample with this id dies
 #: on the spot (os._exit), as a crashed worker would.
 CRASH_ENV = "MORPHSIM_SWEEP_CRASH_SAMPLE"
@@ -104,54 +106,42 @@ def run_sample(
     """Run one sample; returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
     import time
 
-    if os.environ.get(CRASH_ENV) == sample["id"]:
-        os._exit(3)
-    with _lock:
-        wall = time.perf_counter()
-        record = _run(sample, parameters, blobs, digest, stop_time_s, step_s)
-        record["wall_time_s"] = time.perf_counter() - wall
-    return record
-
-
-def _run(
-    sample: dict,
-    parameters: dict,
-    blobs: dict[str, bytes],
-    digest: str,
-    stop_time_s: float,
-    step_s: float,
-) -> dict:
     from morphsim.analysis.metrics import departure
     from morphsim.cosim.execution import simulate
     from morphsim.runner import measure
     from morphsim.scenario import Run
 
-    record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
-    controller = sample["controller"]
-    try:
-        state = _prepared(blobs, digest)
-        system = _system(state, controller)
+    if os.environ.get(CRASH_ENV) == sample["id"]:
+        os._exit(3)
+    with _lock:
+        wall = time.perf_counter()
+        record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
+        controller = sample["controller"]
         try:
-            system.reset(parameters)
-        except Exception:
-            # A system left broken by an earlier run: load it again once.
-            system.close()
-            state["systems"].pop(controller, None)
+            state = _prepared(blobs, digest)
             system = _system(state, controller)
-            system.reset(parameters)
-        result = simulate(system, stop_time_s, step_s)
-        record.update(status=result.status, error=result.error)
-        if result.status == "ok":
-            run = Run(sample["id"], controller, sample["id"], parameters)
-            record["metrics"] = measure(result, run, _design(state, controller))
-            departed = departure(record["metrics"])
-            if departed:
-                record.update(status="failed", error=departed)
-    except Exception as exc:  # a metric that cannot be measured fails the run too
-        record.update(
-            status="failed",
-            error=f"{type(exc).__name__}: {exc}",
-            metrics=None,
-            traceback=traceback.format_exc(limit=5),
-        )
+            try:
+                system.reset(parameters)
+            except Exception:
+                # A system left broken by an earlier run: load it again once.
+                system.close()
+                state["systems"].pop(controller, None)
+                system = _system(state, controller)
+                system.reset(parameters)
+            result = simulate(system, stop_time_s, step_s)
+            record.update(status=result.status, error=result.error)
+            if result.status == "ok":
+                run = Run(sample["id"], controller, sample["id"], parameters)
+                record["metrics"] = measure(result, run, _design(state, controller))
+                departed = departure(record["metrics"])
+                if departed:
+                    record.update(status="failed", error=departed)
+        except Exception as exc:  # a metric that cannot be measured fails the run too
+            record.update(
+                status="failed",
+                error=f"{type(exc).__name__}: {exc}",
+                metrics=None,
+                traceback=traceback.format_exc(limit=5),
+            )
+        record["wall_time_s"] = time.perf_counter() - wall
     return record
