@@ -154,7 +154,7 @@ class MorphsimSlave(Fmi2Slave):
         try:
             value = float(compute())
             if value - value != 0.0:  # NaN or inf
-                raise ValueError(f"output {name} = {value!r} is not finite")
+                raise InputError(f"output {name} = {value!r} is not finite")
         except Exception as exc:
             self.fail(exc, f"output {name}")
             return self._last_output.get(name, 0.0)

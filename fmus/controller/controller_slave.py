@@ -22,6 +22,7 @@ from pythonfmu.enums import Fmi2Status
 from morphsim.control import laws
 from morphsim.control.data import ControllerData
 from morphsim.control.registry import LawSpec, law_spec
+from morphsim.errors import InputError
 from morphsim.fmu_common import FmuInputError, MorphsimSlave
 from morphsim.util import DEG
 
@@ -179,7 +180,7 @@ class ControllerSlave(MorphsimSlave):
         try:
             return ControllerData.from_controller_artefact(path)
         except Exception as exc:
-            raise ValueError(f"design resource {path} is corrupt or incompatible: {exc}") from exc
+            raise InputError(f"design resource {path} is corrupt or incompatible: {exc}") from exc
 
     def _build_law(self) -> laws.ControlLaw:
         v = self.values

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import math
 
+from morphsim.errors import InputError
+
 __all__ = ["finite_number"]
 
 
@@ -12,7 +14,7 @@ def finite_number(name: str, value) -> float:
     try:
         v = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"{name} = {value!r} must be a finite number") from None
+        raise InputError(f"{name} = {value!r} must be a finite number") from None
     if not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r} must be a finite number")
+        raise InputError(f"{name} = {v!r} must be a finite number")
     return v

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+from morphsim.errors import InputError
 from morphsim.util import atomic_write
 
 __all__ = ["markdown_table", "table", "update_marked_block"]
@@ -46,7 +47,7 @@ def update_marked_block(path, name: str, body: str) -> None:
     text = path.read_text()
     pattern = re.compile(rf"(<!-- {name}:begin -->\n).*?(\n<!-- {name}:end -->)", re.S)
     if not pattern.search(text):
-        raise ValueError(f"{path} has no <!-- {name}:begin --> ... <!-- {name}:end --> block")
+        raise InputError(f"{path} has no <!-- {name}:begin --> ... <!-- {name}:end --> block")
     atomic_write(path, pattern.sub(lambda m: m.group(1) + body + m.group(2), text))
 
 

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metrics
+from morphsim.errors import InputError
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
 from morphsim.util import atomic_write
 
@@ -88,7 +89,7 @@ def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
     from morphsim.cosim.results import write_metadata, write_results
 
     if fmt not in RESULT_FORMATS:
-        raise ValueError(f"result format {fmt!r} is not one of {', '.join(RESULT_FORMATS)}")
+        raise InputError(f"result format {fmt!r} is not one of {', '.join(RESULT_FORMATS)}")
     path = Path(path).with_suffix(f".{fmt}")
     if fmt == "csv":
         return write_results(result, path)[0]
@@ -203,7 +204,7 @@ def run_scenario(
     controls and envelope figures into ``out_dir/figures``.
     """
     if result_format not in RESULT_FORMATS:
-        raise ValueError(
+        raise InputError(
             f"result format {result_format!r} is not one of {', '.join(RESULT_FORMATS)}"
         )
     out_dir = Path(out_dir)

@@ -11,6 +11,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from morphsim.errors import InputError
+
 __all__ = [
     "G0_MPS2",
     "GAMMA_AIR",
@@ -66,7 +68,7 @@ def check_altitude(altitude_m: float) -> None:
     """Raise ``ValueError`` unless ``altitude_m`` is a finite value in the ISA range."""
     h = float(np.real(altitude_m))
     if not np.isfinite(h) or not (H_MIN_M <= h <= H_MAX_M):
-        raise ValueError(
+        raise InputError(
             f"altitude {h!r} m is outside the ISA model range [{H_MIN_M:g}, {H_MAX_M:g}] m"
         )
 

@@ -28,6 +28,7 @@ import numpy as np
 from morphsim.aircraft import aerodynamics as aero
 from morphsim.aircraft.atmosphere import density
 from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.errors import InputError
 
 __all__ = [
     "NOMINAL",
@@ -89,7 +90,7 @@ class Perturbation:
             ok = isinstance(value, numbers.Real) and math.isfinite(value) and value > -1.0
             if not ok:
                 shown = float(value) if isinstance(value, numbers.Real) else value
-                raise ValueError(
+                raise InputError(
                     f"perturbation Delta {f.name} = {shown!r} must be a finite fraction > -1 "
                     "(the perturbed quantity must stay positive)"
                 )
@@ -224,7 +225,7 @@ def morphing_terms(
         coriolis_1 = ddL
         j_factor = 2.0
     else:
-        raise ValueError(f"morphing-terms form {form!r} is not one of 'derived', 'printed'")
+        raise InputError(f"morphing-terms form {form!r} is not one of 'derived', 'printed'")
     outer_rate = 4.0 * q * dD * sL + 4.0 * q * l_d * dL * cL
     W1 = (
         -m_1 * l_1 * ca * inner
@@ -332,14 +333,14 @@ def state_derivative(
     """xdot = E^-1 (F + W), eq. (11). Raises ``ValueError`` on a non-finite result."""
     V, alpha = state[0], state[1]
     if not np.real(V) > 0.0:
-        raise ValueError(
+        raise InputError(
             f"airspeed V = {float(np.real(V))!r} m/s must be > 0 (eq. 12 divides by V)"
         )
     bodies = mass_properties(params, morph, perturbation)
     rhs = _forces(state, elevator_rad, throttle_pct, params, morph, perturbation, form, bodies)
     xdot = np.linalg.solve(_mass_matrix(alpha, V, bodies), rhs)
     if not np.all(np.isfinite(xdot)):
-        raise ValueError(
+        raise InputError(
             f"non-finite state derivative {xdot} at state {np.asarray(state)}, "
             f"elevator {elevator_rad} rad, throttle {throttle_pct} %"
         )

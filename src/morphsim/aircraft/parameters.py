@@ -18,6 +18,7 @@ from pathlib import Path
 
 import numpy as np
 
+from morphsim.errors import InputError
 from morphsim.util import atomic_write
 
 __all__ = [
@@ -43,7 +44,7 @@ def check_shape(sweep_ratio: float, span_ratio: float) -> None:
     ):
         v = float(np.real(value))
         if not math.isfinite(v) or not (low <= v <= high):
-            raise ValueError(f"{name} = {v!r} is outside the envelope [{low:g}, {high:g}]")
+            raise InputError(f"{name} = {v!r} is outside the envelope [{low:g}, {high:g}]")
 
 
 @dataclass(frozen=True)
@@ -89,9 +90,9 @@ class AircraftParameters:
                 continue
             value = getattr(self, f.name)
             if not isinstance(value, (int, float)) or not math.isfinite(value):
-                raise ValueError(f"parameter {f.name} = {value!r} must be a finite number")
+                raise InputError(f"parameter {f.name} = {value!r} must be a finite number")
         if self.body_mass_kg <= 0.0:
-            raise ValueError(
+            raise InputError(
                 f"wing masses 2*({self.inner_wing_mass_kg} + {self.outer_wing_mass_kg}) kg leave "
                 f"no body mass out of m_t = {self.mass_total_kg} kg"
             )
@@ -103,7 +104,7 @@ class AircraftParameters:
             "outer_wing_inertia_kgm2",
         ):
             if getattr(self, name) < 0.0:
-                raise ValueError(f"parameter {name} = {getattr(self, name)!r} must be >= 0")
+                raise InputError(f"parameter {name} = {getattr(self, name)!r} must be >= 0")
 
     @property
     def body_mass_kg(self) -> float:
@@ -159,7 +160,7 @@ class AircraftParameters:
         known = {f.name for f in fields(cls)}
         unknown = sorted(set(data) - known - {"format_version", "body_mass_kg"})
         if unknown:
-            raise ValueError(f"unknown aircraft parameters: {', '.join(unknown)}")
+            raise InputError(f"unknown aircraft parameters: {', '.join(unknown)}")
         return cls(**{k: v for k, v in data.items() if k in known})
 
     def replace(self, **changes) -> AircraftParameters:
@@ -187,20 +188,20 @@ def load_parameters(path: str | Path | None = None) -> AircraftParameters:
         try:
             text = Path(path).read_text(encoding="utf-8")
         except FileNotFoundError:
-            raise ValueError(f"{where} does not exist") from None
+            raise InputError(f"{where} does not exist") from None
         except UnicodeDecodeError as exc:
-            raise ValueError(f"{where} is not JSON (not UTF-8 text: {exc})") from None
+            raise InputError(f"{where} is not JSON (not UTF-8 text: {exc})") from None
     try:
         data = json.loads(text)
     except json.JSONDecodeError as exc:
-        raise ValueError(f"{where} is not JSON: {exc}") from None
+        raise InputError(f"{where} is not JSON: {exc}") from None
     if not isinstance(data, dict):
-        raise ValueError(f"{where} holds a JSON {type(data).__name__}, not a parameter object")
+        raise InputError(f"{where} holds a JSON {type(data).__name__}, not a parameter object")
     if data.get("format_version") != 1:
-        raise ValueError(
+        raise InputError(
             f"{where}: format_version = {data.get('format_version')!r}; the supported format is 1"
         )
     try:
         return AircraftParameters.from_dict(data)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"{where}: {exc}") from None
+        raise InputError(f"{where}: {exc}") from None

@@ -32,6 +32,7 @@ from morphsim.aircraft.linearize import linearize
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
 from morphsim.aircraft.stepper import rk4, rk4_step  # noqa: F401 (rk4_step: re-exported)
 from morphsim.aircraft.trim import TrimPoint
+from morphsim.errors import InputError
 
 __all__ = [
     "MorphingSignal",
@@ -62,7 +63,7 @@ def _check_positive(name: str, value: float, upper: float = math.inf) -> float:
     """``value`` as a float, or ``ValueError`` naming it unless it is finite and in (0, upper]."""
     v = float(value)
     if not (math.isfinite(v) and 0.0 < v <= upper):
-        raise ValueError(f"{name} = {v!r} s must be a finite number in (0, {upper:g}] s")
+        raise InputError(f"{name} = {v!r} s must be a finite number in (0, {upper:g}] s")
     return v
 
 
@@ -83,7 +84,7 @@ def _time_grid(t_end_s: float, dt_s: float) -> np.ndarray:
 def _check_state(x0, size: int) -> np.ndarray:
     x = np.array(x0, dtype=float)
     if x.shape != (size,) or not np.all(np.isfinite(x)):
-        raise ValueError(f"initial state {x0!r} must be {size} finite numbers")
+        raise InputError(f"initial state {x0!r} must be {size} finite numbers")
     return x
 
 
@@ -93,7 +94,7 @@ def _signal(name: str, value: Signal) -> Callable[[float], float]:
         return value
     v = float(value)
     if not math.isfinite(v):
-        raise ValueError(f"{name} = {v!r} must be finite")
+        raise InputError(f"{name} = {v!r} must be finite")
     return lambda t: v
 
 
@@ -152,7 +153,7 @@ def simulate(
     times = _time_grid(t_end_s, dt_s)
     x = _check_state(x0, 5)
     if not x[0] > 0.0:  # E is singular at V = 0 (row 2 of eq. 12 is divided by V)
-        raise ValueError(f"initial airspeed V = {float(x[0])!r} m/s must be > 0")
+        raise InputError(f"initial airspeed V = {float(x[0])!r} m/s must be > 0")
     elevator = _signal("elevator_rad", elevator_rad)
     throttle = _signal("throttle_pct", throttle_pct)
     shape_at = _morphing(morphing)
@@ -169,7 +170,7 @@ def simulate(
         try:
             x = rk4(f, t, x, dt)
         except ValueError as exc:
-            raise ValueError(f"simulation failed in the step from t = {t:g} s: {exc}") from exc
+            raise InputError(f"simulation failed in the step from t = {t:g} s: {exc}") from exc
         states[i + 1] = x
     return SimulationResult(times=times, states=states)
 
@@ -209,9 +210,9 @@ def linear_response(A, B, x0, t_end_s: float, dt_s: float, u=None) -> Simulation
     B = np.asarray(B, dtype=float)
     n = A.shape[0]
     if A.shape != (n, n) or B.ndim != 2 or B.shape[0] != n:
-        raise ValueError(f"A {A.shape} must be square and B {B.shape} must have {n} rows")
+        raise InputError(f"A {A.shape} must be square and B {B.shape} must have {n} rows")
     if not (np.all(np.isfinite(A)) and np.all(np.isfinite(B))):
-        raise ValueError("A and B must be finite")
+        raise InputError("A and B must be finite")
     times = _time_grid(t_end_s, dt_s)
     x = _check_state(x0, n)
     u = np.zeros(B.shape[1]) if u is None else _check_state(u, B.shape[1])

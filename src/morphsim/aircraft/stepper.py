@@ -36,6 +36,7 @@ from morphsim.aircraft.parameters import (
     check_shape,
 )
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, operating_point
+from morphsim.errors import InputError
 
 __all__ = ["G_MPS2", "STATE_NAMES", "AircraftStepper", "extrapolate", "rk4", "rk4_step"]
 
@@ -87,7 +88,7 @@ def rk4_step(
     """
     dt = float(dt)
     if not (math.isfinite(dt) and dt > 0.0):
-        raise ValueError(f"dt = {dt!r} s must be a finite number in (0, inf] s")
+        raise InputError(f"dt = {dt!r} s must be a finite number in (0, inf] s")
     check_shape(morph.sweep_ratio, morph.span_ratio)
     x = np.asarray(state)
     x = x.astype(np.result_type(x, float), copy=False)  # complex passes, for complex steps
@@ -175,9 +176,9 @@ class AircraftStepper:
     def __post_init__(self) -> None:
         self.state = np.array(self.state, dtype=float)
         if self.state.shape != (5,) or not np.all(np.isfinite(self.state)):
-            raise ValueError(f"state {self.state!r} must be 5 finite numbers {STATE_NAMES}")
+            raise InputError(f"state {self.state!r} must be 5 finite numbers {STATE_NAMES}")
         if not (math.isfinite(self.max_substep_s) and 0.0 < self.max_substep_s <= 0.1):
-            raise ValueError(f"max_substep_s = {self.max_substep_s!r} s must be in (0, 0.1] s")
+            raise InputError(f"max_substep_s = {self.max_substep_s!r} s must be in (0, 0.1] s")
 
     @classmethod
     def trimmed(
@@ -203,7 +204,7 @@ class AircraftStepper:
         p = self.params
         lo, hi = math.radians(p.elevator_min_deg), math.radians(p.elevator_max_deg)
         if not (math.isfinite(elevator_rad) and lo - 1e-12 <= elevator_rad <= hi + 1e-12):
-            raise ValueError(
+            raise InputError(
                 f"elevator = {math.degrees(elevator_rad)!r} deg is outside "
                 f"[{p.elevator_min_deg:g}, {p.elevator_max_deg:g}] deg"
             )
@@ -211,7 +212,7 @@ class AircraftStepper:
             math.isfinite(throttle_pct)
             and p.throttle_min_pct - 1e-9 <= throttle_pct <= p.throttle_max_pct + 1e-9
         ):
-            raise ValueError(
+            raise InputError(
                 f"throttle = {throttle_pct!r} % is outside "
                 f"[{p.throttle_min_pct:g}, {p.throttle_max_pct:g}] %"
             )
@@ -226,7 +227,7 @@ class AircraftStepper:
         """
         h = float(h)
         if not (math.isfinite(h) and h > 0.0):
-            raise ValueError(f"communication step h = {h!r} s must be a finite number > 0")
+            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
         self.check_controls(elevator_rad, throttle_pct)
         check_shape(morph.sweep_ratio, morph.span_ratio)
         n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
@@ -238,7 +239,7 @@ class AircraftStepper:
                 self.params, x, dt, elevator_rad, throttle_pct, m, self.perturbation, self.form
             )
         if not np.all(np.isfinite(x)) or not x[0] > 0.0:
-            raise ValueError(f"the step from t = {self.time_s:g} s gave the state {x}")
+            raise InputError(f"the step from t = {self.time_s:g} s gave the state {x}")
         self.state = x
         self.time_s += h
         return x

@@ -24,7 +24,7 @@ from morphsim.aircraft.dynamics import (
     state_derivative,
 )
 from morphsim.aircraft.parameters import AircraftParameters, check_shape
-from morphsim.errors import ComputationError
+from morphsim.errors import ComputationError, InputError
 
 __all__ = [
     "H0_M",
@@ -128,7 +128,7 @@ def trim(
     check_shape(sweep_ratio, span_ratio)
     check_altitude(h_m)
     if not (math.isfinite(V_mps) and V_mps > 0.0):
-        raise ValueError(f"airspeed V = {V_mps!r} m/s must be a finite positive number")
+        raise InputError(f"airspeed V = {V_mps!r} m/s must be a finite positive number")
     morph = MorphingState.frozen(sweep_ratio, span_ratio)
 
     def fun(x):

@@ -25,6 +25,8 @@ from __future__ import annotations
 
 import numpy as np
 
+from morphsim.errors import InputError
+
 __all__ = ["DEPARTURE_LIMITS", "METRIC_KEYS", "departure", "run_metrics"]
 
 METRIC_KEYS = (
@@ -80,15 +82,15 @@ def run_metrics(
     """The metrics of one run (all arrays of the same length, sampled at ``times``)."""
     t = np.asarray(times, float)
     if t.size < 2:
-        raise ValueError(f"a run needs at least 2 samples to be measured; got {t.size}")
+        raise InputError(f"a run needs at least 2 samples to be measured; got {t.size}")
     flown = (V_mps, h_m, alpha_deg, q_degps, elevator_deg, throttle_pct)
     trims = (alpha_trim_deg, elevator_trim_deg, throttle_trim_pct)
     arrays = [np.asarray(a, float) for a in (*flown, *trims)]
     for a in arrays:
         if a.shape != t.shape:
-            raise ValueError(f"every series must have the shape of times {t.shape}; got {a.shape}")
+            raise InputError(f"every series must have the shape of times {t.shape}; got {a.shape}")
         if not np.all(np.isfinite(a)):
-            raise ValueError("a series has non-finite samples; the run did not complete cleanly")
+            raise InputError("a series has non-finite samples; the run did not complete cleanly")
     V, h, alpha, q, de, dT, a_trim, de_trim, dT_trim = arrays
     dV, dH = V - V_ref_mps, h - h_ref_m
     dt = np.diff(t)

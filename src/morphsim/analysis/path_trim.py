@@ -21,6 +21,7 @@ from morphsim.aircraft.dynamics import NOMINAL, Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.control.schedule import MorphingSchedule
+from morphsim.errors import InputError
 
 __all__ = ["MAX_TRIM_ALPHA_DEG", "PathTrim", "trim_along_schedule"]
 
@@ -95,7 +96,7 @@ def trim_along_schedule(
         ``|alpha| <= MAX_TRIM_ALPHA_DEG`` and both controls inside the limits.
     """
     if not isinstance(samples, int) or samples < 2:
-        raise ValueError(f"samples = {samples!r} must be an integer >= 2")
+        raise InputError(f"samples = {samples!r} must be an integer >= 2")
     flight = {k: v for k, v in (("V_mps", V_mps), ("h_m", h_m)) if v is not None}
     times = np.linspace(schedule.start_s, schedule.start_s + schedule.duration_s, samples)
     lam, xi = np.empty(samples), np.empty(samples)

@@ -32,7 +32,7 @@ from morphsim.control.data import ControllerData
 from morphsim.control.laws import ControlLaw
 from morphsim.control.registry import spec_of
 from morphsim.control.schedule import MorphingSchedule
-from morphsim.errors import ComputationError
+from morphsim.errors import ComputationError, InputError
 from morphsim.util import DEG
 
 __all__ = ["ClosedLoopError", "ClosedLoopResult", "Plant", "run_closed_loop"]
@@ -93,7 +93,7 @@ class ClosedLoopResult:
 def _positive(name: str, value: float) -> float:
     v = float(value)
     if not (math.isfinite(v) and v > 0.0):
-        raise ValueError(f"{name} = {v!r} s must be a finite number > 0")
+        raise InputError(f"{name} = {v!r} s must be a finite number > 0")
     return v
 
 
@@ -102,7 +102,7 @@ def _deviation(value, sizes: tuple[int, ...]) -> np.ndarray | None:
         return None
     d = np.array(value, dtype=float)
     if d.ndim != 1 or d.size not in sizes or not np.all(np.isfinite(d)):
-        raise ValueError(
+        raise InputError(
             f"initial_deviation {value!r} must be {' or '.join(map(str, sizes))} finite numbers"
         )
     return d
@@ -115,7 +115,7 @@ def _disturbance(value) -> Callable[[float], np.ndarray] | None:
         return value
     d = np.array(value, dtype=float)
     if d.shape != (7,) or not np.all(np.isfinite(d)):
-        raise ValueError(f"disturbance {value!r} must be 7 finite numbers or a callable t -> (7,)")
+        raise InputError(f"disturbance {value!r} must be 7 finite numbers or a callable t -> (7,)")
     return lambda t: d
 
 
@@ -178,11 +178,11 @@ def run_closed_loop(
     wall = time.perf_counter()
     t_end, dt = _positive("t_end_s", t_end_s), _positive("dt_s", dt_s)
     if not isinstance(substeps, int) or substeps < 1:
-        raise ValueError(f"substeps = {substeps!r} must be an integer >= 1")
+        raise InputError(f"substeps = {substeps!r} must be an integer >= 1")
     if plant not in ("nonlinear", "lpv"):
-        raise ValueError(f"plant = {plant!r} is not 'nonlinear' or 'lpv'")
+        raise InputError(f"plant = {plant!r} is not 'nonlinear' or 'lpv'")
     if lpv_method not in ("rk4", "euler"):
-        raise ValueError(f"lpv_method = {lpv_method!r} is not 'rk4' or 'euler'")
+        raise InputError(f"lpv_method = {lpv_method!r} is not 'rk4' or 'euler'")
     data = data or law.data
     n = math.ceil(t_end / dt - 1e-9)
     times = np.arange(n + 1) * dt
@@ -199,7 +199,7 @@ def run_closed_loop(
 
     if plant == "nonlinear":
         if disturbance is not None:
-            raise ValueError("disturbance is an input of the LPV plant only")
+            raise InputError("disturbance is an input of the LPV plant only")
         dev = _deviation(initial_deviation, (5,))
         m0 = schedule(0.0)
         x = trim(params, m0.sweep_ratio, m0.span_ratio, V0, h0, perturbation).state
@@ -216,7 +216,7 @@ def run_closed_loop(
             return x
     else:
         if perturbation != NOMINAL:
-            raise ValueError("the LPV plant has no perturbation model; use plant='nonlinear'")
+            raise InputError("the LPV plant has no perturbation model; use plant='nonlinear'")
         dev = _deviation(initial_deviation, (5, 7))
         dist = _disturbance(disturbance)
         z = np.zeros(7)
@@ -255,7 +255,7 @@ def run_closed_loop(
             morph = schedule(t)
             y = measure(t, morph)
             if not np.all(np.isfinite(y)):
-                raise ValueError(f"non-finite plant state {y}")
+                raise InputError(f"non-finite plant state {y}")
             de, dT, diag = law.step(t, dt, y, morph.sweep_ratio, morph.span_ratio, V0, h0)
             u = np.array([de, dT])
             if k < n:

@@ -137,7 +137,7 @@ class ControlLaw(ABC):
         """Clear the law's states; ``integrals`` = initial (int e_V, int e_h), default zero."""
         start = np.zeros(2) if integrals is None else np.array(integrals, dtype=float)
         if start.shape != (2,) or not np.all(np.isfinite(start)):
-            raise ValueError(f"integrals = {integrals!r} must be two finite numbers")
+            raise InputError(f"integrals = {integrals!r} must be two finite numbers")
         self._integrals = start
         self._reset_law()
 
@@ -232,19 +232,19 @@ class ControlLaw(ABC):
         finite_number("time t", t)
         dt = finite_number("sample period dt", dt)
         if not dt > 0.0:
-            raise ValueError(f"sample period dt = {dt!r} s must be > 0")
+            raise InputError(f"sample period dt = {dt!r} s must be > 0")
         try:
             y = np.asarray(measurements, dtype=float)
         except (TypeError, ValueError):
-            raise ValueError(f"measurements {measurements!r} must be 5 numbers") from None
+            raise InputError(f"measurements {measurements!r} must be 5 numbers") from None
         if y.shape != (5,):
-            raise ValueError(
+            raise InputError(
                 f"measurements have shape {y.shape}; expected (5,) = {MEASUREMENT_NAMES}"
             )
         if not np.all(np.isfinite(y)):
             bad = int(np.flatnonzero(~np.isfinite(y))[0])
             name, value = MEASUREMENT_NAMES[bad], float(y[bad])
-            raise ValueError(f"measurement {name} = {value!r} is not finite")
+            raise InputError(f"measurement {name} = {value!r} is not finite")
         lam = finite_number("sweep ratio lambda", sweep_ratio)
         xi = finite_number("span ratio xi", span_ratio)
         check_shape(lam, xi)
@@ -325,10 +325,10 @@ class AISMCGains:
     def __post_init__(self) -> None:
         for name in ("mu", "delta"):
             if not finite_number(name, getattr(self, name)) > 0.0:
-                raise ValueError(f"{name} = {getattr(self, name)!r} must be > 0")
+                raise InputError(f"{name} = {getattr(self, name)!r} must be > 0")
         for name in ("eta", "epsilon"):
             if not finite_number(name, getattr(self, name)) >= 0.0:
-                raise ValueError(f"{name} = {getattr(self, name)!r} must be >= 0")
+                raise InputError(f"{name} = {getattr(self, name)!r} must be >= 0")
 
 
 #: The paper's eq. (71).
@@ -431,14 +431,14 @@ class ISMCLaw(ControlLaw):
         self.reseat_when_saturated = bool(reseat_when_saturated)
         self.gains = AISMCGains(mu, delta, 0.0, 0.0)
         if surface not in ("incremental", "absolute"):
-            raise ValueError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
+            raise InputError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
         self.surface = surface
         if reaching not in ("exponential", "euler"):
-            raise ValueError(f"reaching = {reaching!r} is not 'exponential' or 'euler'")
+            raise InputError(f"reaching = {reaching!r} is not 'exponential' or 'euler'")
         self.reaching = reaching
         g = finite_number("max_gain_dt", max_gain_dt)
         if not 0.0 < g < 2.0:
-            raise ValueError(f"max_gain_dt = {g!r} must lie in (0, 2) for a stable reaching law")
+            raise InputError(f"max_gain_dt = {g!r} must lie in (0, 2) for a stable reaching law")
         self.max_gain_dt = g
         super().__init__(data, max_condition)
 
@@ -657,18 +657,18 @@ class SMCLaw(ControlLaw):
     ) -> None:
         self.r = finite_number("r", r)
         if not 0.0 < self.r < 1.0:
-            raise ValueError(f"r = {self.r!r} must lie in (0, 1)")
+            raise InputError(f"r = {self.r!r} must lie in (0, 1)")
         self.k2 = finite_number("k2", k2)
         self.phi = finite_number("phi", phi)
         if not (self.k2 > 0.0 and self.phi > 0.0):
-            raise ValueError(f"k2 = {k2!r} and phi = {phi!r} must be > 0")
+            raise InputError(f"k2 = {k2!r} and phi = {phi!r} must be > 0")
         self.k1 = (
             self.k2 * self.phi ** (1.0 - self.r) / (1.0 + self.r)
             if k1 is None
             else finite_number("k1", k1)
         )
         if not self.k1 >= 0.0:
-            raise ValueError(f"k1 = {self.k1!r} must be >= 0")
+            raise InputError(f"k1 = {self.k1!r} must be >= 0")
         self.max_gain_dt = finite_number("max_gain_dt", max_gain_dt)
         #: Largest linearized reaching rate, 1/s.
         self.max_rate = self.k2 + (1.0 + self.r) * self.k1 * self.phi ** (self.r - 1.0)
@@ -687,7 +687,7 @@ class SMCLaw(ControlLaw):
 
     def _control(self, x, dt, sched):
         if dt * self.max_rate > self.max_gain_dt:
-            raise ValueError(
+            raise InputError(
                 f"SMC reaching rate {self.max_rate:.4g} 1/s times dt = {dt!r} s is "
                 f"{dt * self.max_rate:.3g} > max_gain_dt = {self.max_gain_dt:g}: the sampled "
                 "reaching law would overshoot; lower k1, k2 or dt"

@@ -24,6 +24,7 @@ from typing import Literal
 from morphsim.aircraft.dynamics import MorphingState
 from morphsim.aircraft.parameters import check_shape
 from morphsim.checks import finite_number
+from morphsim.errors import InputError
 
 __all__ = [
     "PAPER_DURATION_S",
@@ -63,12 +64,12 @@ def _shape(name: str, shape) -> tuple[float, float]:
     try:
         lam, xi = shape
     except (TypeError, ValueError):
-        raise ValueError(f"{name} shape {shape!r} must be a pair (lambda, xi)") from None
+        raise InputError(f"{name} shape {shape!r} must be a pair (lambda, xi)") from None
     lam, xi = finite_number(f"{name} lambda", lam), finite_number(f"{name} xi", xi)
     try:
         check_shape(lam, xi)
     except ValueError as exc:
-        raise ValueError(f"{name} shape: {exc}") from None
+        raise InputError(f"{name} shape: {exc}") from None
     return lam, xi
 
 
@@ -108,12 +109,12 @@ class MorphingSchedule:
         object.__setattr__(self, "start_s", finite_number("start_s", self.start_s))
         duration = finite_number("duration_s", self.duration_s)
         if not duration > 0.0:
-            raise ValueError(f"duration_s = {duration!r} s must be > 0")
+            raise InputError(f"duration_s = {duration!r} s must be > 0")
         object.__setattr__(self, "duration_s", duration)
         object.__setattr__(self, "start", _shape("start", self.start))
         object.__setattr__(self, "end", _shape("end", self.end))
         if self.profile not in PROFILES:
-            raise ValueError(
+            raise InputError(
                 f"profile = {self.profile!r} is not one of {', '.join(map(repr, PROFILES))}"
             )
 

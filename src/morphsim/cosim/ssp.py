@@ -27,6 +27,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
+from morphsim.errors import InputError
+
 __all__ = [
     "OSP",
     "OSP_ANNOTATION",
@@ -110,15 +112,15 @@ def read_fmu_description(fmu: str | Path, shown: str | None = None, validate: bo
 
     shown = shown or str(fmu)
     if not Path(fmu).is_file():
-        raise ValueError(f"FMU {shown} does not exist")
+        raise InputError(f"FMU {shown} does not exist")
     try:
         return read_model_description(str(fmu), validate=validate)
     except zipfile.BadZipFile as exc:
-        raise ValueError(f"{shown} is not an FMU: not a zip archive ({exc})") from None
+        raise InputError(f"{shown} is not an FMU: not a zip archive ({exc})") from None
     except KeyError:
-        raise ValueError(f"{shown} is not an FMU: it has no modelDescription.xml") from None
+        raise InputError(f"{shown} is not an FMU: it has no modelDescription.xml") from None
     except Exception as exc:  # lxml's syntax and schema errors, fmpy's own
-        raise ValueError(
+        raise InputError(
             f"{shown}: modelDescription.xml cannot be read: {type(exc).__name__}: {exc}"
         ) from None
 
@@ -147,11 +149,11 @@ def system_structure(
     """
     names = [c.name for c in components]
     if len(set(names)) != len(names):
-        raise ValueError(f"component names must be unique; got {names}")
+        raise InputError(f"component names must be unique; got {names}")
     for c in connections:
         for element in (c.start, c.end):
             if element not in names:
-                raise ValueError(f"connection {c} names an unknown component {element!r}")
+                raise InputError(f"connection {c} names an unknown component {element!r}")
     root = ET.Element(f"{{{SSD}}}SystemStructureDescription", version="1.0", name=name)
     system = ET.SubElement(root, f"{{{SSD}}}System", name=name)
     elements = ET.SubElement(system, f"{{{SSD}}}Elements")
@@ -185,7 +187,7 @@ def system_structure(
     default = ET.SubElement(root, f"{{{SSD}}}DefaultExperiment", experiment)
     if step_size is not None:
         if not (math.isfinite(step_size) and step_size > 0):
-            raise ValueError(f"step size {step_size!r} s must be a finite number > 0")
+            raise InputError(f"step size {step_size!r} s must be a finite number > 0")
         annotations = ET.SubElement(default, f"{{{SSD}}}Annotations")
         osp = ET.SubElement(annotations, f"{{{SSC}}}Annotation", type=OSP_ANNOTATION)
         ET.SubElement(

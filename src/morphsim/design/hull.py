@@ -44,6 +44,8 @@ import math
 import numpy as np
 from scipy.optimize import linprog, minimize
 
+from morphsim.errors import ComputationError
+
 __all__ = ["HULLS", "clean_weights", "hull_weights"]
 
 #: Valid ``hull`` names for :func:`morphsim.design.tp.tp_model`.
@@ -75,7 +77,7 @@ def _nn_repair(X, G, g) -> tuple[np.ndarray, np.ndarray]:
 def clean_weights(W: np.ndarray) -> np.ndarray:
     """Clip rounding-level negatives and renormalize rows, so NN holds exactly."""
     if W.min() < -1e-9:
-        raise RuntimeError(f"internal error: weight {W.min():.3g} < 0 after the hull step")
+        raise ComputationError(f"internal error: weight {W.min():.3g} < 0 after the hull step")
     W = np.clip(W, 0.0, None)
     return W / W.sum(axis=1, keepdims=True)
 

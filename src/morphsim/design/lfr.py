@@ -32,6 +32,7 @@ from morphsim.design.polyfit import (
     _default_names,
     _frozen_array,
 )
+from morphsim.errors import InputError
 
 __all__ = [
     "LFR",
@@ -81,11 +82,11 @@ class LFR:
     def __post_init__(self) -> None:
         sizes = tuple(int(k) for k in self.block_sizes)
         if len(sizes) < 1 or min(sizes) < 0:
-            raise ValueError(f"need >= 1 parameter and block sizes >= 0, got {sizes}")
+            raise InputError(f"need >= 1 parameter and block sizes >= 0, got {sizes}")
         n = sum(sizes)
         m11 = np.array(self.M11, dtype=float)
         if m11.ndim != 2:
-            raise ValueError(f"M11 must be 2-D, got shape {m11.shape}")
+            raise InputError(f"M11 must be 2-D, got shape {m11.shape}")
         rows, cols = m11.shape
         expected = {"M12": (rows, n), "M21": (n, cols), "M22": (n, n)}
         arrays = {}
@@ -94,7 +95,7 @@ class LFR:
             if a.size == 0 and 0 in shape:
                 a = a.reshape(shape)  # empty blocks may come as [] or any empty shape
             if a.shape != shape:
-                raise ValueError(f"{name} must have shape {shape}, got {a.shape}")
+                raise InputError(f"{name} must have shape {shape}, got {a.shape}")
             arrays[name] = a
         names = (
             _default_names(len(sizes))
@@ -102,7 +103,7 @@ class LFR:
             else tuple(self.parameter_names)
         )
         if len(names) != len(sizes):
-            raise ValueError(f"need {len(sizes)} parameter names, got {names}")
+            raise InputError(f"need {len(sizes)} parameter names, got {names}")
         object.__setattr__(self, "M11", _frozen_array(m11))
         for name, a in arrays.items():
             object.__setattr__(self, name, _frozen_array(a))
@@ -164,7 +165,7 @@ class LFR:
             try:
                 x = np.linalg.solve(eye - self.M22[None] * lc[:, None, :], self.M21[None])
             except np.linalg.LinAlgError as exc:
-                raise ValueError("I - M22 Lam is singular at one of the points") from exc
+                raise InputError("I - M22 Lam is singular at one of the points") from exc
             out[start : start + chunk] = self.M11 + self.M12 @ (lc[:, :, None] * x)
         return out[0] if single else out
 
@@ -253,14 +254,14 @@ def _to_lfr(chain: _Chain, names: tuple[str, ...]) -> LFR:
 
 def _check_compatible(a: LFR, b: LFR) -> None:
     if a.parameter_names != b.parameter_names:
-        raise ValueError(f"parameters differ: {a.parameter_names} vs {b.parameter_names}")
+        raise InputError(f"parameters differ: {a.parameter_names} vs {b.parameter_names}")
 
 
 def lfr_sum(a: LFR, b: LFR) -> LFR:
     """LFR of ``a(p) + b(p)`` (parallel connection; block sizes add)."""
     _check_compatible(a, b)
     if a.shape != b.shape:
-        raise ValueError(f"cannot add {a.shape} and {b.shape} matrices")
+        raise InputError(f"cannot add {a.shape} and {b.shape} matrices")
     return _to_lfr(_add(_from_lfr(a), _from_lfr(b)), a.parameter_names)
 
 
@@ -268,7 +269,7 @@ def lfr_product(a: LFR, b: LFR) -> LFR:
     """LFR of ``a(p) @ b(p)`` (series connection; block sizes add)."""
     _check_compatible(a, b)
     if a.shape[1] != b.shape[0]:
-        raise ValueError(f"cannot multiply {a.shape} by {b.shape} matrices")
+        raise InputError(f"cannot multiply {a.shape} by {b.shape} matrices")
     return _to_lfr(_mul(_from_lfr(a), _from_lfr(b)), a.parameter_names)
 
 
@@ -379,12 +380,12 @@ def lfr_from_polynomial(
     if method == "naive":
         return _to_lfr(_naive(exps, coefs, center, scale, rank_tol), names)
     if method != "horner":
-        raise ValueError(f"method must be 'horner' or 'naive', got {method!r}")
+        raise InputError(f"method must be 'horner' or 'naive', got {method!r}")
     n_par = fit.n_parameters
     if order is not None:
         order = tuple(int(k) for k in order)
         if sorted(order) != list(range(n_par)):
-            raise ValueError(f"order must be a permutation of 0..{n_par - 1}, got {order}")
+            raise InputError(f"order must be a permutation of 0..{n_par - 1}, got {order}")
         orders = [order]
     elif n_par <= 4:
         orders = list(itertools.permutations(range(n_par)))
@@ -540,7 +541,7 @@ def normalize_lfr(lfr: LFR, bounds) -> LFR:
     ds = np.repeat(s, lfr.block_sizes)
     x = np.eye(n) - lfr.M22 * d0[None, :]
     if np.linalg.cond(x) > 1e12:
-        raise ValueError(
+        raise InputError(
             "I - M22 D0 is singular (condition number "
             f"{np.linalg.cond(x):.1e}): the LFR is not well posed at the box center {c}"
         )

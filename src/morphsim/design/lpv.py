@@ -22,6 +22,7 @@ from morphsim.aircraft import aerodynamics, atmosphere, dynamics, linearize, par
 from morphsim.aircraft.linearize import augment, nonlinear_jacobians
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.aircraft.trim import operating_point
+from morphsim.errors import InputError
 from morphsim.util import atomic_write
 
 __all__ = [
@@ -67,7 +68,7 @@ class LPVSamples:
 def check_grid(n_sweep: int, n_span: int) -> None:
     for name, n in (("lambda", n_sweep), ("xi", n_span)):
         if not isinstance(n, (int, np.integer)) or n < 2:
-            raise ValueError(f"LPV grid needs at least 2 points per axis; got {n!r} in {name}")
+            raise InputError(f"LPV grid needs at least 2 points per axis; got {n!r} in {name}")
 
 
 def sample_point(params: AircraftParameters, sweep_ratio: float, span_ratio: float):
@@ -76,7 +77,7 @@ def sample_point(params: AircraftParameters, sweep_ratio: float, span_ratio: flo
     A, B = augment(*nonlinear_jacobians(point, params))
     S = np.hstack([A, B])
     if not np.all(np.isfinite(S)):
-        raise ValueError(
+        raise InputError(
             f"non-finite Jacobian sample at (lambda, xi) = ({sweep_ratio:g}, {span_ratio:g})"
         )
     return S, point

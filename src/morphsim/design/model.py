@@ -21,6 +21,7 @@ from morphsim.design import lfr as lfr_mod
 from morphsim.design import lpv, polyfit, tp
 from morphsim.design.controllability import controllability
 from morphsim.design.wellposed import well_posedness
+from morphsim.errors import InputError
 from morphsim.util import atomic_write
 
 __all__ = [
@@ -72,11 +73,11 @@ class DesignConfig:
     def __post_init__(self) -> None:
         lpv.check_grid(self.n_sweep, self.n_span)
         if self.hull not in tp.HULLS:
-            raise ValueError(f"unknown hull type {self.hull!r}; valid: {', '.join(tp.HULLS)}")
+            raise InputError(f"unknown hull type {self.hull!r}; valid: {', '.join(tp.HULLS)}")
         if len(self.fit_degrees) != 2 or min(self.fit_degrees) < 0:
-            raise ValueError(f"fit degrees {self.fit_degrees!r} must be two integers >= 0")
+            raise InputError(f"fit degrees {self.fit_degrees!r} must be two integers >= 0")
         if self.n_random < 0:
-            raise ValueError(f"n_random = {self.n_random!r} must be >= 0")
+            raise InputError(f"n_random = {self.n_random!r} must be >= 0")
 
 
 @dataclass(frozen=True)

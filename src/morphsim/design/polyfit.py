@@ -21,6 +21,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from morphsim.errors import InputError
+
 __all__ = [
     "FitErrors",
     "PolynomialFit",
@@ -49,7 +51,7 @@ def _as_points(points, n_parameters: int) -> tuple[np.ndarray, bool]:
     if p.ndim == 0 and n_parameters == 1:
         return p.reshape(1, 1), True
     if p.ndim != 2 or p.shape[1] != n_parameters:
-        raise ValueError(
+        raise InputError(
             f"points must have shape ({n_parameters},) or (n, {n_parameters}), got {p.shape}"
         )
     return p, False
@@ -58,9 +60,9 @@ def _as_points(points, n_parameters: int) -> tuple[np.ndarray, bool]:
 def _as_bounds(bounds, n_parameters: int) -> tuple[np.ndarray, np.ndarray]:
     b = np.asarray(bounds, dtype=float)
     if b.shape != (n_parameters, 2):
-        raise ValueError(f"bounds must have shape ({n_parameters}, 2), got {b.shape}")
+        raise InputError(f"bounds must have shape ({n_parameters}, 2), got {b.shape}")
     if not np.all(np.isfinite(b)) or np.any(b[:, 1] <= b[:, 0]):
-        raise ValueError(f"bounds must be finite with low < high for every parameter, got {b}")
+        raise InputError(f"bounds must be finite with low < high for every parameter, got {b}")
     return b[:, 0].copy(), b[:, 1].copy()
 
 
@@ -86,18 +88,18 @@ def monomial_exponents(degrees: int | Sequence[int], n_parameters: int) -> np.nd
         ``(n_monomials, N)`` integer exponents in graded order; row 0 is the constant monomial.
     """
     if n_parameters < 1:
-        raise ValueError(f"need at least one parameter, got {n_parameters}")
+        raise InputError(f"need at least one parameter, got {n_parameters}")
     if isinstance(degrees, (int, np.integer)):
         if degrees < 0:
-            raise ValueError(f"total degree must be >= 0, got {degrees}")
+            raise InputError(f"total degree must be >= 0, got {degrees}")
         ranges = [range(int(degrees) + 1)] * n_parameters
         exps = [a for a in itertools.product(*ranges) if sum(a) <= degrees]
     else:
         degs = tuple(int(d) for d in degrees)
         if len(degs) != n_parameters:
-            raise ValueError(f"need one degree per parameter ({n_parameters}), got {degs}")
+            raise InputError(f"need one degree per parameter ({n_parameters}), got {degs}")
         if min(degs) < 0:
-            raise ValueError(f"degrees must be >= 0, got {degs}")
+            raise InputError(f"degrees must be >= 0, got {degs}")
         exps = list(itertools.product(*[range(d + 1) for d in degs]))
     exps.sort(key=lambda a: (sum(a), tuple(-x for x in a)))
     return np.array(exps, dtype=np.int64).reshape(len(exps), n_parameters)
@@ -138,22 +140,22 @@ class PolynomialFit:
     def __post_init__(self) -> None:
         mono = np.array(self.monomials, dtype=np.int64)
         if mono.ndim != 2 or mono.shape[1] < 1 or np.any(mono < 0):
-            raise ValueError("monomials must be an (n_monomials, N) array of exponents >= 0")
+            raise InputError("monomials must be an (n_monomials, N) array of exponents >= 0")
         coef = np.array(self.coefficients, dtype=float)
         if coef.ndim != 3 or coef.shape[0] != mono.shape[0]:
-            raise ValueError(
+            raise InputError(
                 f"coefficients must have shape ({mono.shape[0]}, rows, cols), got {coef.shape}"
             )
         n = mono.shape[1]
         center = np.zeros(n) if self.center is None else np.array(self.center, dtype=float)
         scale = np.ones(n) if self.scale is None else np.array(self.scale, dtype=float)
         if center.shape != (n,) or scale.shape != (n,):
-            raise ValueError(f"center and scale must have shape ({n},)")
+            raise InputError(f"center and scale must have shape ({n},)")
         if not (np.all(np.isfinite(center)) and np.all(np.isfinite(scale)) and np.all(scale > 0)):
-            raise ValueError("center must be finite and scale finite and positive")
+            raise InputError("center must be finite and scale finite and positive")
         names = _default_names(n) if self.parameter_names is None else tuple(self.parameter_names)
         if len(names) != n:
-            raise ValueError(f"need {n} parameter names, got {names}")
+            raise InputError(f"need {n} parameter names, got {names}")
         object.__setattr__(self, "monomials", _frozen_array(mono, np.int64))
         object.__setattr__(self, "coefficients", _frozen_array(coef))
         object.__setattr__(self, "center", _frozen_array(center))
@@ -221,18 +223,18 @@ def _check_samples(points, samples) -> tuple[np.ndarray, np.ndarray]:
         p = p[:, None]
     s = np.asarray(samples, dtype=float)
     if p.ndim != 2:
-        raise ValueError(f"points must have shape (n, N), got {p.shape}")
+        raise InputError(f"points must have shape (n, N), got {p.shape}")
     if s.ndim != 3:
-        raise ValueError(f"samples must have shape (n, rows, cols), got {s.shape}")
+        raise InputError(f"samples must have shape (n, rows, cols), got {s.shape}")
     if p.shape[0] != s.shape[0]:
-        raise ValueError(f"{p.shape[0]} points but {s.shape[0]} samples")
+        raise InputError(f"{p.shape[0]} points but {s.shape[0]} samples")
     bad_points = np.flatnonzero(~np.all(np.isfinite(p), axis=1))
     if bad_points.size:
-        raise ValueError(f"points contain non-finite values at sample index {bad_points[0]}")
+        raise InputError(f"points contain non-finite values at sample index {bad_points[0]}")
     bad = np.flatnonzero(~np.all(np.isfinite(s), axis=(1, 2)))
     if bad.size:
         entries = np.argwhere(~np.isfinite(s[bad[0]]))[:5].tolist()
-        raise ValueError(
+        raise InputError(
             f"samples contain non-finite values: sample index {bad[0]} (entries {entries}); "
             f"{bad.size} bad sample(s) in total, indices {bad[:10].tolist()}"
         )
@@ -281,7 +283,7 @@ def fit_polynomial(
     monomials = monomial_exponents(degrees, n_par)
     n_mono = monomials.shape[0]
     if n < n_mono:
-        raise ValueError(
+        raise InputError(
             f"too few samples: {n_mono} monomials for degrees {degrees} need at least {n_mono} "
             f"samples, got {n}"
         )
@@ -289,7 +291,7 @@ def fit_polynomial(
         low, high = p.min(axis=0), p.max(axis=0)
         flat = (high <= low) & (monomials.max(axis=0) > 0)
         if np.any(flat):
-            raise ValueError(
+            raise InputError(
                 f"parameter(s) {np.flatnonzero(flat).tolist()} take a single value on all "
                 "samples; give them degree 0"
             )
@@ -300,7 +302,7 @@ def fit_polynomial(
     design = _basis((p - center) / scale, monomials)
     sv = np.linalg.svd(design, compute_uv=False)
     if sv[-1] <= 1e-12 * sv[0]:
-        raise ValueError(
+        raise InputError(
             f"the {n} points do not determine the {n_mono} coefficients (design matrix "
             f"condition {sv[0] / max(sv[-1], 1e-300):.1e}); add or spread out samples"
         )
@@ -374,7 +376,7 @@ def fit_errors(fit: PolynomialFit, points, samples) -> FitErrors:
     """Max and mean relative Frobenius error of ``fit`` on ``(points, samples)``."""
     p, s = _check_samples(points, samples)
     if s.shape[1:] != fit.shape:
-        raise ValueError(f"samples are {s.shape[1:]} matrices, the fit is {fit.shape}")
+        raise InputError(f"samples are {s.shape[1:]} matrices, the fit is {fit.shape}")
     err = np.linalg.norm(fit.evaluate(p) - s, axis=(1, 2))
     ref = np.linalg.norm(s, axis=(1, 2))
     rel = err / np.where(ref > 0, ref, 1.0)

@@ -64,6 +64,8 @@ import numpy as np
 from numpy.typing import ArrayLike
 from scipy.linalg import null_space
 
+from morphsim.errors import InputError
+
 __all__ = [
     "DEGREE_INPUT_SCALE",
     "DEGREE_STATE_SCALE",
@@ -90,7 +92,7 @@ DEGREE_INPUT_SCALE = np.array([math.pi / 180, 1.0])
 
 def _finite(name: str, M: np.ndarray) -> np.ndarray:
     if not np.all(np.isfinite(M)):
-        raise ValueError(f"{name} has non-finite entries")
+        raise InputError(f"{name} has non-finite entries")
     return M
 
 
@@ -98,9 +100,9 @@ def _plant(A, B) -> tuple[np.ndarray, np.ndarray]:
     A = _finite("A", np.asarray(A, dtype=float))
     B = _finite("B", np.asarray(B, dtype=float))
     if A.ndim < 2 or A.shape[-1] != A.shape[-2]:
-        raise ValueError(f"A must be (..., n, n); got shape {A.shape}")
+        raise InputError(f"A must be (..., n, n); got shape {A.shape}")
     if B.ndim < 2 or B.shape[-2] != A.shape[-1]:
-        raise ValueError(f"B must be (..., {A.shape[-1]}, m) for A {A.shape}; got {B.shape}")
+        raise InputError(f"B must be (..., {A.shape[-1]}, m) for A {A.shape}; got {B.shape}")
     return A, B
 
 
@@ -136,16 +138,16 @@ def integral_surface(
     K = _finite("K", np.asarray(K, dtype=float))
     C = _finite("C", np.asarray(C, dtype=float))
     if K.shape[-2:] != (m, n):
-        raise ValueError(f"K must end in ({m}, {n}); got shape {K.shape}")
+        raise InputError(f"K must end in ({m}, {n}); got shape {K.shape}")
     if C.shape != (m, n):
-        raise ValueError(f"C must be ({m}, {n}) (one integrated error per input); got {C.shape}")
+        raise InputError(f"C must be ({m}, {n}) (one integrated error per input); got {C.shape}")
     F = np.eye(m) if F is None else _finite("F", np.asarray(F, dtype=float))
     if F.shape != (m, m):
-        raise ValueError(f"F must be ({m}, {m}); got shape {F.shape}")
+        raise InputError(f"F must be ({m}, {m}); got shape {F.shape}")
     Acl = A + B @ K
     cond = np.linalg.cond(Acl)
     if np.any(~np.isfinite(cond)) or np.any(cond > 1e15):
-        raise ValueError(
+        raise InputError(
             "A + B K is singular at some point (condition number "
             f"{np.max(cond):.3g}): E = F C (A + B K)^-1 does not exist there"
         )
@@ -251,15 +253,15 @@ def equivalent_control(
     A, B = _plant(A, B)
     m, n = E.shape[-2:]
     if B.shape[-1] != m or A.shape[-1] != n:
-        raise ValueError(f"E {E.shape} does not match A {A.shape} and B {B.shape}")
+        raise InputError(f"E {E.shape} does not match A {A.shape} and B {B.shape}")
     C = np.asarray(C, dtype=float)
     F = np.eye(m) if F is None else np.asarray(F, dtype=float)
     x = _finite("x", np.asarray(x, dtype=float))
     if x.shape[-1] != n:
-        raise ValueError(f"x must end in {n}; got shape {x.shape}")
+        raise InputError(f"x must end in {n}; got shape {x.shape}")
     EB = E @ B
     if np.any(np.linalg.cond(EB) > 1e15):
-        raise ValueError("E B is singular: the equivalent control does not exist (Theorem 1)")
+        raise InputError("E B is singular: the equivalent control does not exist (Theorem 1)")
     rhs = ((F @ C - E @ A) @ x[..., None])[..., 0]
     if y_ref is not None:
         rhs = rhs - (F @ np.asarray(y_ref, dtype=float)[..., None])[..., 0]
@@ -296,9 +298,9 @@ def integral_determinant(
     n, m = A.shape[-1], B.shape[-1]
     idx = np.asarray(integral_states, dtype=int)
     if idx.size != m:
-        raise ValueError(f"need one integral state per input ({m}); got {tuple(idx)}")
+        raise InputError(f"need one integral state per input ({m}); got {tuple(idx)}")
     if np.any(A[..., :, idx] != 0.0):
-        raise ValueError(f"columns {tuple(idx)} of A are not zero: they are not pure integrators")
+        raise InputError(f"columns {tuple(idx)} of A are not zero: they are not pure integrators")
     others = np.setdiff1d(np.arange(n), idx)
     grid = np.broadcast_shapes(A.shape[:-2], B.shape[:-2])
     Ao = np.broadcast_to(A[..., :, others], (*grid, n, n - m))
@@ -344,23 +346,23 @@ def _scaling(scaling, n: int, m: int, states: np.ndarray) -> tuple[np.ndarray, n
         return np.ones(states.size), np.ones(m)
     if isinstance(scaling, str):
         if scaling != "degrees":
-            raise ValueError(f"unknown scaling {scaling!r}; use 'degrees', None or (tx, tu)")
+            raise InputError(f"unknown scaling {scaling!r}; use 'degrees', None or (tx, tu)")
         if (n, m) != (7, 2):
-            raise ValueError(f"'degrees' scaling is for the 7-state, 2-input aircraft; got {n, m}")
+            raise InputError(f"'degrees' scaling is for the 7-state, 2-input aircraft; got {n, m}")
         return DEGREE_STATE_SCALE[states], DEGREE_INPUT_SCALE
     tx, tu = (np.asarray(v, dtype=float) for v in scaling)
     if tx.shape != (n,) or tu.shape != (m,) or np.any(tx <= 0) or np.any(tu <= 0):
-        raise ValueError(f"scaling must be positive vectors of lengths ({n}, {m})")
+        raise InputError(f"scaling must be positive vectors of lengths ({n}, {m})")
     return tx[states], tu
 
 
 def _check_states(A: np.ndarray, states, n: int) -> np.ndarray:
     idx = np.arange(n) if states is None else np.unique(np.asarray(states, dtype=int))
     if idx.size == 0 or idx.min() < 0 or idx.max() >= n:
-        raise ValueError(f"states {states!r} must be indices in [0, {n})")
+        raise InputError(f"states {states!r} must be indices in [0, {n})")
     dropped = np.setdiff1d(np.arange(n), idx)
     if dropped.size and np.any(A[..., idx[:, None], dropped[None, :]] != 0.0):
-        raise ValueError(
+        raise InputError(
             f"states {tuple(int(i) for i in dropped)} feed back into the kept states (nonzero "
             "A[kept, dropped]); a surface that ignores them cannot be checked on the kept ones"
         )
@@ -438,17 +440,17 @@ def smc_surface(
     """
     A, B = _plant(vertex_A, vertex_B)
     if A.ndim != 3 or B.ndim != 3 or A.shape[0] != B.shape[0] or A.shape[0] < 1:
-        raise ValueError(
+        raise InputError(
             f"vertex_A (k, n, n) and vertex_B (k, n, m) needed; got {A.shape}, {B.shape}"
         )
     n, m = B.shape[1:]
     if not math.isfinite(decay):
-        raise ValueError(f"decay = {decay!r} must be finite")
+        raise InputError(f"decay = {decay!r} must be finite")
     if not (margin > 0 and kappa_max > 1):
-        raise ValueError(f"need margin > 0 and kappa_max > 1; got {margin!r}, {kappa_max!r}")
+        raise InputError(f"need margin > 0 and kappa_max > 1; got {margin!r}, {kappa_max!r}")
     idx = _check_states(A, states, n)
     if m >= idx.size:
-        raise ValueError(f"a surface needs more states ({idx.size}) than inputs ({m})")
+        raise InputError(f"a surface needs more states ({idx.size}) than inputs ({m})")
     tx, tu = _scaling(scaling, n, m, idx)
     As = A[:, idx[:, None], idx[None, :]] * (1.0 / tx)[:, None] * tx[None, :]
     Bs = B[:, idx, :] * (1.0 / tx)[:, None] * tu[None, :]
@@ -459,11 +461,11 @@ def smc_surface(
         elif B_bar == "maxmin":
             candidates = [Bs.mean(axis=0), *Bs]
         else:
-            raise ValueError(f"unknown B_bar {B_bar!r}; use 'mean', 'maxmin' or an (n, m) array")
+            raise InputError(f"unknown B_bar {B_bar!r}; use 'mean', 'maxmin' or an (n, m) array")
     else:
         Bb = _finite("B_bar", np.asarray(B_bar, dtype=float))
         if Bb.shape != (n, m):
-            raise ValueError(f"B_bar must be ({n}, {m}); got shape {Bb.shape}")
+            raise InputError(f"B_bar must be ({n}, {m}); got shape {Bb.shape}")
         candidates = [Bb[idx] * (1.0 / tx)[:, None] * tu[None, :]]
 
     best, errors = None, []
@@ -486,7 +488,7 @@ def _choi_design(A, B, As, Bb, idx, tx, tu, decay, margin, kappa_max) -> SMCSurf
     n, m = B.shape[1:]
     ns = idx.size
     if np.linalg.matrix_rank(Bb) < m:
-        raise ValueError("B_bar has rank < m: no sliding surface with S B_bar = I exists")
+        raise InputError("B_bar has rank < m: no sliding surface with S B_bar = I exists")
     N = null_space(Bb.T)
     X = cp.Variable((ns, ns), symmetric=True)
     kappa = cp.Variable()
@@ -513,7 +515,7 @@ def _choi_design(A, B, As, Bb, idx, tx, tu, decay, margin, kappa_max) -> SMCSurf
         )
         ok = np.linalg.eigvalsh(Xv).min() > 0 and lmi < 0
     if not ok:
-        raise ValueError(_infeasible_message(status, A, B, Bb, idx, tx, tu, decay))
+        raise InputError(_infeasible_message(status, A, B, Bb, idx, tx, tu, decay))
 
     XiB = np.linalg.solve(Xv, Bb)
     Ss = np.linalg.solve(Bb.T @ XiB, XiB.T)  # (B^T X^-1 B)^-1 B^T X^-1
@@ -633,7 +635,7 @@ def sliding_dynamics_check(
     S = _finite("S", np.asarray(S, dtype=float))
     n, m = A.shape[-1], B.shape[-1]
     if S.shape[-2:] != (m, n):
-        raise ValueError(f"S must end in ({m}, {n}); got shape {S.shape}")
+        raise InputError(f"S must end in ({m}, {n}); got shape {S.shape}")
     if states is None:
         unused = np.all(S.reshape(-1, m, n) == 0.0, axis=(0, 1)) & np.all(
             A.reshape(-1, n, n) == 0.0, axis=(0, 1)
@@ -642,9 +644,9 @@ def sliding_dynamics_check(
     else:
         idx = _check_states(A, states, n)
         if np.any(np.delete(S, idx, axis=-1) != 0.0):
-            raise ValueError("S uses states outside `states`; include them")
+            raise InputError("S uses states outside `states`; include them")
     if idx.size <= m:
-        raise ValueError(f"too few states ({idx.size}) for {m} inputs")
+        raise InputError(f"too few states ({idx.size}) for {m} inputs")
     sub = np.ix_(idx, idx)
     A_sub = A[..., sub[0], sub[1]]
     B_sub = B[..., idx, :]
@@ -661,7 +663,7 @@ def sliding_dynamics_check(
     if input_scale is not None:
         tu = np.asarray(input_scale, dtype=float)
         if tu.shape != (m,) or np.any(tu <= 0):
-            raise ValueError(f"input_scale must be {m} positive numbers; got {input_scale!r}")
+            raise InputError(f"input_scale must be {m} positive numbers; got {input_scale!r}")
         SBs = SB * (1.0 / tu)[:, None] * tu[None, :]
         sigma = np.linalg.svd(SBs, compute_uv=False)[..., -1]
     sigma = np.where(singular, 0.0, sigma)

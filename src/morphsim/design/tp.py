@@ -51,6 +51,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from morphsim.design.hull import HULLS, clean_weights, hull_weights
+from morphsim.errors import InputError
 from morphsim.util import bilinear_weights
 
 __all__ = ["HOSVD", "HULLS", "TPModel", "hosvd", "tp_errors", "tp_model"]
@@ -208,14 +209,14 @@ def hosvd(tensor, n_param_modes: int) -> HOSVD:
     """
     T = np.asarray(tensor, dtype=float)
     if not 1 <= n_param_modes <= T.ndim:
-        raise ValueError(f"n_param_modes={n_param_modes} must be in 1..{T.ndim} (tensor.ndim)")
+        raise InputError(f"n_param_modes={n_param_modes} must be in 1..{T.ndim} (tensor.ndim)")
     _check_finite(T)
     bases, svals, smax, ranks = [], [], [], []
     for k in range(n_param_modes):
         unfolding = np.moveaxis(T, k, 0).reshape(T.shape[k], -1)
         U, s, _ = np.linalg.svd(unfolding, full_matrices=False)
         if s[0] == 0.0:
-            raise ValueError("tensor is identically zero")
+            raise InputError("tensor is identically zero")
         # Same threshold as numpy.linalg.matrix_rank, relative to sigma_1.
         tol = max(unfolding.shape) * np.finfo(float).eps
         bases.append(_readonly(U))
@@ -276,14 +277,14 @@ def tp_model(
         size or numerical rank.
     """
     if hull not in HULLS:
-        raise ValueError(f"unknown hull {hull!r}; valid names: {', '.join(HULLS)}")
+        raise InputError(f"unknown hull {hull!r}; valid names: {', '.join(HULLS)}")
     T = np.asarray(tensor, dtype=float)
     grids = _check_grids(grids, T)
     N = len(grids)
     if T.ndim != N + 2:
-        raise ValueError(f"tensor must have shape (n_1, ..., n_{N}, rows, cols), got {T.shape}")
+        raise InputError(f"tensor must have shape (n_1, ..., n_{N}, rows, cols), got {T.shape}")
     if tol is not None and not 0.0 < tol < 1.0:
-        raise ValueError(f"tol={tol} must be in (0, 1)")
+        raise InputError(f"tol={tol} must be in (0, 1)")
     dec = hosvd(T, N)
     kept = _choose_keep(keep, tol, dec, T.shape[:N])
 
@@ -346,12 +347,12 @@ def tp_errors(model: TPModel, points, samples) -> tuple[float, float]:
     P = np.asarray(points, dtype=float)
     S = np.asarray(samples, dtype=float)
     if P.ndim != 2 or S.ndim != 3 or P.shape[0] != S.shape[0]:
-        raise ValueError(
+        raise InputError(
             f"points (m, N) and samples (m, rows, cols) expected, got {P.shape}, {S.shape}"
         )
     norms = np.linalg.norm(S, axis=(1, 2))
     if np.any(norms == 0.0):
-        raise ValueError(f"sample {int(np.argmin(norms))} is zero: relative error undefined")
+        raise InputError(f"sample {int(np.argmin(norms))} is zero: relative error undefined")
     err = np.linalg.norm(S - model.evaluate(P), axis=(1, 2)) / norms
     return float(err.max()), float(err.mean())
 
@@ -374,7 +375,7 @@ def _check_finite(T: np.ndarray) -> None:
     bad = ~np.isfinite(T)
     if bad.any():
         index = tuple(int(i) for i in np.argwhere(bad)[0])
-        raise ValueError(f"tensor has non-finite entries; first at index {index}: {T[index]}")
+        raise InputError(f"tensor has non-finite entries; first at index {index}: {T[index]}")
 
 
 def _check_grids(grids, T: np.ndarray) -> list[np.ndarray]:
@@ -382,14 +383,14 @@ def _check_grids(grids, T: np.ndarray) -> list[np.ndarray]:
     for k, grid in enumerate(grids):
         g = np.asarray(grid, dtype=float)
         if g.ndim != 1 or g.size < 2:
-            raise ValueError(f"grid {k} needs at least 2 points (1-D), got shape {g.shape}")
+            raise InputError(f"grid {k} needs at least 2 points (1-D), got shape {g.shape}")
         if not np.all(np.isfinite(g)) or np.any(np.diff(g) <= 0):
-            raise ValueError(f"grid {k} must be finite and strictly increasing")
+            raise InputError(f"grid {k} must be finite and strictly increasing")
         if k >= T.ndim or T.shape[k] != g.size:
-            raise ValueError(f"grid {k} has {g.size} points but tensor shape is {T.shape}")
+            raise InputError(f"grid {k} has {g.size} points but tensor shape is {T.shape}")
         out.append(g)
     if not out:
-        raise ValueError("at least one parameter grid is needed")
+        raise InputError("at least one parameter grid is needed")
     return out
 
 
@@ -399,7 +400,7 @@ def _choose_keep(keep, tol, dec: HOSVD, sizes) -> list[int]:
         keep = [keep] * N
     keep = list(keep)
     if len(keep) != N:
-        raise ValueError(f"keep has {len(keep)} entries for {N} parameter modes")
+        raise InputError(f"keep has {len(keep)} entries for {N} parameter modes")
     out = []
     for k, (req, n, rank, s) in enumerate(
         zip(keep, sizes, dec.ranks, dec.singular_values, strict=True)
@@ -410,11 +411,11 @@ def _choose_keep(keep, tol, dec: HOSVD, sizes) -> list[int]:
             continue
         req = int(req)
         if req < 1:
-            raise ValueError(f"mode {k}: keep={req} must be >= 1")
+            raise InputError(f"mode {k}: keep={req} must be >= 1")
         if req > n:
-            raise ValueError(f"mode {k}: keep={req} exceeds the grid size {n}")
+            raise InputError(f"mode {k}: keep={req} exceeds the grid size {n}")
         if req > rank:
-            raise ValueError(
+            raise InputError(
                 f"mode {k}: keep={req} exceeds the numerical rank {rank} of the mode-{k} unfolding"
             )
         out.append(req)
@@ -447,4 +448,4 @@ def _as_points(p, N: int) -> tuple[np.ndarray, bool]:
         return P[None, :], True
     if P.ndim == 2 and P.shape[1] == N:
         return P, False
-    raise ValueError(f"points must have shape ({N},) or (m, {N}), got {P.shape}")
+    raise InputError(f"points must have shape ({N},) or (m, {N}), got {P.shape}")

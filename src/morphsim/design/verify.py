@@ -31,6 +31,8 @@ from numpy.typing import ArrayLike
 from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
+from morphsim.errors import ComputationError, InputError
+
 __all__ = [
     "hinf_norm",
     "hinf_norm_sweep",
@@ -51,25 +53,25 @@ def _check_system(A, B, C, D) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.nd
     B = np.asarray(B, dtype=float)
     C = np.asarray(C, dtype=float)
     if A.ndim != 2 or A.shape[0] != A.shape[1]:
-        raise ValueError(f"A must be a square matrix; got shape {A.shape}")
+        raise InputError(f"A must be a square matrix; got shape {A.shape}")
     n = A.shape[0]
     if B.ndim != 2 or B.shape[0] != n:
-        raise ValueError(f"B must be ({n}, m) for A {A.shape}; got shape {B.shape}")
+        raise InputError(f"B must be ({n}, m) for A {A.shape}; got shape {B.shape}")
     if C.ndim != 2 or C.shape[1] != n:
-        raise ValueError(f"C must be (p, {n}) for A {A.shape}; got shape {C.shape}")
+        raise InputError(f"C must be (p, {n}) for A {A.shape}; got shape {C.shape}")
     D = np.zeros((C.shape[0], B.shape[1])) if D is None else np.asarray(D, dtype=float)
     if D.shape != (C.shape[0], B.shape[1]):
-        raise ValueError(f"D must be {(C.shape[0], B.shape[1])}; got shape {D.shape}")
+        raise InputError(f"D must be {(C.shape[0], B.shape[1])}; got shape {D.shape}")
     for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
         if not np.all(np.isfinite(M)):
-            raise ValueError(f"{name} has non-finite entries")
+            raise InputError(f"{name} has non-finite entries")
     return A, B, C, D
 
 
 def _check_hurwitz(A: np.ndarray) -> np.ndarray:
     poles = np.linalg.eigvals(A)
     if poles.size and poles.real.max() >= 0.0:
-        raise ValueError(
+        raise InputError(
             "A is not Hurwitz (largest real part of its eigenvalues "
             f"{poles.real.max():.3e} >= 0): the H-infinity norm of an unstable system is infinite"
         )
@@ -142,7 +144,7 @@ def hinf_norm(
     """
     A, B, C, D = _check_system(A, B, C, D)
     if not (tol > 0.0 and math.isfinite(tol)):
-        raise ValueError(f"tol = {tol!r} must be a positive number")
+        raise InputError(f"tol = {tol!r} must be a positive number")
     poles = _check_hurwitz(A)
     n = A.shape[0]
     sb, sc = np.linalg.norm(B, 2), np.linalg.norm(C, 2)
@@ -178,7 +180,7 @@ def hinf_norm(
             break  # crossings without a higher midpoint: rounding at the level, converged
         lb, w_peak = float(values[k]), float(mids[k])
     else:
-        raise RuntimeError(f"hinf_norm: no convergence in {max_iter} iterations (lb = {lb:g})")
+        raise ComputationError(f"hinf_norm: no convergence in {max_iter} iterations (lb = {lb:g})")
     return lb * sb * sc, w_peak
 
 
@@ -237,7 +239,7 @@ def hinf_norm_sweep(
     """
     A, B, C, D = _check_system(A, B, C, D)
     if int(n) != n or n < 10:
-        raise ValueError(f"n = {n!r} must be an integer >= 10")
+        raise InputError(f"n = {n!r} must be an integer >= 10")
     poles = _check_hurwitz(A)
     if A.shape[0] == 0:
         d = float(np.linalg.norm(D, 2)) if D.size else 0.0
@@ -282,7 +284,7 @@ def pole_region_flags(poles: np.ndarray, region: Mapping[str, float] | None) -> 
         return None
     unknown = set(region) - {"decay", "radius", "damping"}
     if unknown:
-        raise ValueError(
+        raise InputError(
             f"unknown region keys {sorted(unknown)}; valid: 'decay' (Re s <= -decay), "
             "'radius' (|s| <= radius), 'damping' (-Re s / |s| >= damping)"
         )
@@ -351,27 +353,27 @@ def verify_closed_loops(
     B2 = np.asarray(B2, dtype=float)
     C = np.asarray(C, dtype=float)
     if A.ndim < 2 or A.shape[-1] != A.shape[-2]:
-        raise ValueError(f"A_grid must be (..., n, n); got shape {A.shape}")
+        raise InputError(f"A_grid must be (..., n, n); got shape {A.shape}")
     n = A.shape[-1]
     grid = A.shape[:-2]
     if B.shape[:-2] != grid or B.shape[-2] != n:
-        raise ValueError(f"B_grid must be {(*grid, n, 'm')}; got shape {B.shape}")
+        raise InputError(f"B_grid must be {(*grid, n, 'm')}; got shape {B.shape}")
     m = B.shape[-1]
     if K.shape[-2:] != (m, n):
-        raise ValueError(f"K_grid must end in ({m}, {n}); got shape {K.shape}")
+        raise InputError(f"K_grid must end in ({m}, {n}); got shape {K.shape}")
     if B2.shape[-2] != n or C.shape[-1] != n:
-        raise ValueError(f"B2 must be ({n}, nw) and C (p, {n}); got {B2.shape} and {C.shape}")
+        raise InputError(f"B2 must be ({n}, nw) and C (p, {n}); got {B2.shape} and {C.shape}")
     if not (gamma > 0 and math.isfinite(gamma)):
-        raise ValueError(f"gamma = {gamma!r} must be a positive number")
+        raise InputError(f"gamma = {gamma!r} must be a positive number")
     for name, M in (("A_grid", A), ("B_grid", B), ("K_grid", K), ("B2", B2), ("C", C)):
         if not np.all(np.isfinite(M)):
-            raise ValueError(f"{name} has non-finite entries")
+            raise InputError(f"{name} has non-finite entries")
     try:
         K = np.broadcast_to(K, (*grid, m, n))
         B2 = np.broadcast_to(B2, (*grid, *B2.shape[-2:]))
         C = np.broadcast_to(C, (*grid, *C.shape[-2:]))
     except ValueError as exc:
-        raise ValueError(f"K_grid, B2 or C do not broadcast to the grid {grid}: {exc}") from None
+        raise InputError(f"K_grid, B2 or C do not broadcast to the grid {grid}: {exc}") from None
 
     Acl = A + B @ K
     poles = np.linalg.eigvals(Acl)  # vectorized over the grid

@@ -24,6 +24,7 @@ import time
 from pathlib import Path
 
 from morphsim.analysis.metrics import METRIC_KEYS
+from morphsim.errors import ComputationError, InputError
 from morphsim.scenario import CONTROLLER_FMUS
 from morphsim.sweep.spec import AXES, SweepError, SweepSpec
 from morphsim.util import atomic_write
@@ -161,18 +162,20 @@ def _check_workers(client, address: str) -> None:
     try:
         client.wait_for_workers(1, timeout=60)
     except TimeoutError:
-        raise RuntimeError(f"the Dask cluster at {address} has had no worker for 60 s") from None
+        raise ComputationError(
+            f"the Dask cluster at {address} has had no worker for 60 s"
+        ) from None
     try:
         theirs = client.run(version, "morphsim")
     except PackageNotFoundError:
-        raise RuntimeError(
+        raise ComputationError(
             f"a worker of the Dask cluster at {address} does not have morphsim "
             f"installed; install morphsim {ours} in the workers' environment "
             "(python -m pip install <checkout or wheel>)"
         ) from None
     other = {w: v for w, v in theirs.items() if v != ours}
     if other:
-        raise RuntimeError(
+        raise ComputationError(
             f"workers of the Dask cluster at {address} run another morphsim "
             f"({other}); this client has {ours}"
         )
@@ -228,7 +231,7 @@ def run_sweep(
     """
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     if workers is not None and scheduler:
-        raise ValueError(
+        raise InputError(
             "workers and scheduler exclude each other: an existing cluster has its own workers"
         )
     out_dir.mkdir(parents=True, exist_ok=True)
