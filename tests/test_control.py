@@ -31,10 +31,10 @@ from morphsim.control.laws import (
     HInfLaw,
     IllConditionedError,
     ISMCLaw,
-    SMCLaw,
     reaching_gain,
 )
 from morphsim.control.schedule import MorphingSchedule
+from morphsim.control.smc import SMCLaw
 from morphsim.design.model import (
     DesignConfig,
     build_design_model,

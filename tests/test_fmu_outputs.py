@@ -14,6 +14,7 @@ from fmpy import read_model_description
 from fmu_helpers import Instance
 from morphsim.control import laws
 from morphsim.control.data import ControllerData
+from morphsim.control.smc import SMCLaw
 from morphsim.scenario import CONTROLLER_FMUS, MEASUREMENTS, export_ssp, load_scenario
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -47,7 +48,7 @@ def test_controller_fmu_lists_exactly_the_outputs_of_its_law(fmu_dir, law):
 def _in_process(law: str, data: ControllerData) -> laws.ControlLaw:
     """The law with the FMU's default parameters."""
     return {"aismc": lambda: laws.AISMCLaw(data), "ismc": lambda: laws.ISMCLaw(data),
-            "smc": lambda: laws.SMCLaw(data, k2=20.0, phi=0.01)}[law]()  # fmt: skip
+            "smc": lambda: SMCLaw(data, k2=20.0, phi=0.01)}[law]()  # fmt: skip
 
 
 @pytest.mark.parametrize("law", ["aismc", "ismc", "smc"])

@@ -13,6 +13,7 @@ import morphsim.control
 from morphsim.control import laws, registry
 from morphsim.control.data import ControllerData
 from morphsim.control.registry import AISMC, HINF, ISMC, LAWS, SMC, LawSpec, law_spec, make_law
+from morphsim.control.smc import SMCLaw
 from morphsim.errors import InputError
 
 
@@ -20,7 +21,7 @@ def test_the_four_laws_in_their_fixed_order():
     assert list(LAWS) == ["aismc", "ismc", "smc", "hinf"]
     assert [s.display_name for s in LAWS.values()] == ["AISMC", "ISMC", "SMC", "LFR-H∞"]
     assert [s.fmu_model for s in LAWS.values()] == ["AISMC", "ISMC", "SMC", "LFRHinf"]
-    assert [s.law_class for s in LAWS.values()] == [laws.AISMCLaw, laws.ISMCLaw, laws.SMCLaw,
+    assert [s.law_class for s in LAWS.values()] == [laws.AISMCLaw, laws.ISMCLaw, SMCLaw,
                                                     laws.HInfLaw]  # fmt: skip
     assert [AISMC, ISMC, SMC, HINF] == list(LAWS.values())
     assert all(key == s.key for key, s in LAWS.items())
@@ -94,7 +95,7 @@ def test_make_law_builds_each_law_as_before(data):
     i = make_law("ismc", data, mu=1.5)
     assert type(i) is laws.ISMCLaw and (i.gains.mu, i.gains.delta) == (1.5, laws.PAPER_AISMC.delta)
     s = make_law("smc", data)
-    assert type(s) is laws.SMCLaw and (s.k2, s.phi) == (20.0, 0.01)
+    assert type(s) is SMCLaw and (s.k2, s.phi) == (20.0, 0.01)
     assert type(make_law("hinf", data)) is laws.HInfLaw
 
 

@@ -50,6 +50,7 @@ FMU_CORE = (
     "control/laws.py",
     "control/registry.py",
     "control/schedule.py",
+    "control/smc.py",
     "data/__init__.py",
     "data/aircraft_parameters.json",
 )

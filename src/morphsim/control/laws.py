@@ -7,7 +7,8 @@ All four laws act on the 7-state deviation model of eqs. (18)-(21),
 * :class:`HInfLaw`: the gain-scheduled state feedback ``du = K(p) x`` (LFR-H-infinity, eq. 29).
 * :class:`ISMCLaw`: the integral sliding mode law of eq. (52) without adaptation.
 * :class:`AISMCLaw`: eq. (52) with the adaptive rates of eqs. (54)-(55).
-* :class:`SMCLaw`: a conventional (non-integral) sliding mode law, the paper's baseline of ref. [7].
+* :class:`~morphsim.control.smc.SMCLaw` (in its own module): a conventional (non-integral)
+  sliding mode law, the paper's baseline of ref. [7].
 
 Scheduling: :class:`~morphsim.control.data.ControllerData` gives ``A(p), B(p), K(p)`` and the
 trim at the shape; ``theta_trim = alpha_trim`` and ``q_trim = 0`` (level flight).
@@ -53,7 +54,7 @@ __all__ = [
     "HInfLaw",
     "ISMCLaw",
     "IllConditionedError",
-    "SMCLaw",
+    "checked_inverse",
     "reaching_gain",
 ]
 N_STATES, N_INPUTS = 7, 2
@@ -93,7 +94,7 @@ def _singular_values_2(M: np.ndarray) -> tuple[float, float]:
     return math.sqrt(big), math.sqrt(max(det, 0.0) / big) if big > 0.0 else 0.0
 
 
-def _checked_inverse(
+def checked_inverse(
     M: np.ndarray, what: str, p: tuple[float, float], max_condition: float
 ) -> np.ndarray:
     """Inverse of a 2x2 matrix, or :class:`IllConditionedError` naming it, p and cond."""
@@ -465,7 +466,7 @@ class ISMCLaw(ControlLaw):
                 f"{sched.span_ratio:g}): E = F C (A + B K)^-1 does not exist"
             ) from None
         EB = E @ sched.B
-        EB_inv = _checked_inverse(
+        EB_inv = checked_inverse(
             EB, "E B", (sched.sweep_ratio, sched.span_ratio), self.max_condition
         )
         E_B2 = E @ d.B2
@@ -608,102 +609,3 @@ class AISMCLaw(ISMCLaw):
             s_norm = math.hypot(self._s[0], self._s[1])
             self.A_hat += dt * self.gains.eta * s_norm * self._Ex_norm
             self.w_hat += dt * self.gains.epsilon * s_norm * sched.extra["EB2_norm"]
-
-
-class SMCLaw(ControlLaw):
-    """Conventional sliding mode control with a finite-time reaching law (paper's ref. [7]).
-
-    ``sigma = S x`` with the constant surface ``S = data.smc_surface`` and, elementwise,
-
-        du = (S B)^-1 [ -S A x - k1 |sigma|^r sat(sigma / phi) - k2 sigma ],
-
-    so that ``sigma' = -k1 |sigma|^r sat(sigma / phi) - k2 sigma`` on the model: finite-time
-    reaching (r < 1) outside the boundary layer |sigma| < phi, linear inside it (no chattering).
-    The sliding motion on ``S x = 0`` is set by S alone; S must make it stable over the
-    envelope (the synthesis' job), and S B(p) must be invertible.
-
-    Parameters
-    ----------
-    data
-        Controller data.
-    k2
-        Linear reaching rate, 1/s (default 20).
-    phi
-        Boundary-layer width in units of ``S x`` (default 0.01). With S scaled so that
-        S B is about I, sigma is in input units (rad, %).
-    k1
-        Gain of the power term, units of sigma^(1-r) / s. Default ``k2 phi^(1-r) / (1 + r)``: its
-        slope at the layer edge, ``(1 + r) k1 phi^(r-1)``, then equals k2, so the fastest
-        linearized reaching rate is 2 k2 = 40 1/s, time constant 25 ms, about 12 samples at
-        2 ms: well resolved by the sample rate.
-    r
-        Exponent in (0, 1), default 0.5.
-    max_gain_dt
-        The law raises ``ValueError`` at a sample whose ``dt (k2 + (1 + r) k1 phi^(r-1))``
-        exceeds this (default 1), since the sampled reaching dynamics would overshoot.
-    max_condition
-        Largest condition number of S B accepted.
-    """
-
-    def __init__(
-        self,
-        data: ControllerData,
-        k2: float = 20.0,
-        phi: float = 0.01,
-        k1: float | None = None,
-        r: float = 0.5,
-        max_gain_dt: float = 1.0,
-        max_condition: float = MAX_CONDITION,
-    ) -> None:
-        self.r = finite_number("r", r)
-        if not 0.0 < self.r < 1.0:
-            raise InputError(f"r = {self.r!r} must lie in (0, 1)")
-        self.k2 = finite_number("k2", k2)
-        self.phi = finite_number("phi", phi)
-        if not (self.k2 > 0.0 and self.phi > 0.0):
-            raise InputError(f"k2 = {k2!r} and phi = {phi!r} must be > 0")
-        self.k1 = (
-            self.k2 * self.phi ** (1.0 - self.r) / (1.0 + self.r)
-            if k1 is None
-            else finite_number("k1", k1)
-        )
-        if not self.k1 >= 0.0:
-            raise InputError(f"k1 = {self.k1!r} must be >= 0")
-        self.max_gain_dt = finite_number("max_gain_dt", max_gain_dt)
-        #: Largest linearized reaching rate, 1/s.
-        self.max_rate = self.k2 + (1.0 + self.r) * self.k1 * self.phi ** (self.r - 1.0)
-        super().__init__(data, max_condition)
-
-    def _extra(self, sched):
-        S = self.data.smc_surface
-        SB_inv = _checked_inverse(
-            S @ sched.B, "S B", (sched.sweep_ratio, sched.span_ratio), self.max_condition
-        )
-        return {"SB_inv": SB_inv, "SA": S @ sched.A}
-
-    def _reaching(self, sigma: np.ndarray) -> np.ndarray:
-        sat = np.clip(sigma / self.phi, -1.0, 1.0)
-        return self.k1 * np.abs(sigma) ** self.r * sat + self.k2 * sigma
-
-    def _control(self, x, dt, sched):
-        if dt * self.max_rate > self.max_gain_dt:
-            raise InputError(
-                f"SMC reaching rate {self.max_rate:.4g} 1/s times dt = {dt!r} s is "
-                f"{dt * self.max_rate:.3g} > max_gain_dt = {self.max_gain_dt:g}: the sampled "
-                "reaching law would overshoot; lower k1, k2 or dt"
-            )
-        ex = sched.extra
-        sigma = self.data.smc_surface @ x
-        du = ex["SB_inv"] @ (-ex["SA"] @ x - self._reaching(sigma))
-        return du, {"sigma": sigma, "sigma_norm": math.hypot(sigma[0], sigma[1])}
-
-    def _integral_sensitivity(self, x, sched):
-        S = self.data.smc_surface
-        a = np.abs(S @ x)
-        # d/dsigma of the reaching term, elementwise and >= 0.
-        slope = np.where(
-            a < self.phi,
-            (1.0 + self.r) * self.k1 * a**self.r / self.phi,
-            self.r * self.k1 * np.maximum(a, self.phi) ** (self.r - 1.0),
-        )
-        return -sched.extra["SB_inv"] @ ((self.k2 + slope)[:, None] * S[:, 5:7])

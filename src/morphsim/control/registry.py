@@ -26,6 +26,7 @@ from types import MappingProxyType
 
 from morphsim.control import laws
 from morphsim.control.data import ControllerData
+from morphsim.control.smc import SMCLaw
 from morphsim.errors import InputError
 
 __all__ = [
@@ -165,7 +166,7 @@ SMC = LawSpec(
     key="smc",
     display_name="SMC",
     fmu_model="SMC",
-    law_class=laws.SMCLaw,
+    law_class=SMCLaw,
     gains=(
         Gain("k2", 20.0, "1/s", "Linear reaching gain k2", 1e-9, 1e6),
         Gain("phi", 0.01, "1", "Boundary-layer width phi", 1e-9, 1e6),
