@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import ast
 import importlib
 import inspect
 import pkgutil
+from pathlib import Path
 
 import morphsim
 from morphsim.errors import ComputationError, InputError, MorphsimError
@@ -36,3 +38,17 @@ def test_the_package_example_runs_and_its_exports_resolve():
     assert doctest.testmod(morphsim).failed == 0
     for name in morphsim.__all__:
         assert getattr(morphsim, name) is not None
+
+
+def test_morphsim_raises_its_own_errors_not_bare_builtins():
+    """Bad input raises an InputError, a failed computation a ComputationError: a caller (and
+    ``morphsim``'s one-line error) can catch MorphsimError for everything the package raises."""
+    root = Path(__file__).resolve().parents[1]
+    bare = []
+    for path in sorted([*root.glob("src/**/*.py"), *root.glob("fmus/**/*.py")]):
+        for node in ast.walk(ast.parse(path.read_text(encoding="utf-8"))):
+            if isinstance(node, ast.Raise) and isinstance(node.exc, ast.Call):
+                name = getattr(node.exc.func, "id", None)
+                if name in ("ValueError", "RuntimeError"):
+                    bare.append(f"{path.relative_to(root)}:{node.lineno} {name}")
+    assert bare == []
