@@ -43,3 +43,40 @@ def test_core_module_imports_only_stdlib_numpy_and_core(rel):
 def test_every_core_file_exists():
     for rel in FMU_CORE:
         assert (PACKAGE / rel).is_file(), rel
+
+
+def _layout_entries() -> dict[str, bool]:
+    """docs/layout.md's tree as ``{path: marked as FMU core}``, rebuilt from the indentation."""
+    text = (Path(__file__).resolve().parents[1] / "docs" / "layout.md").read_text("utf-8")
+    tree = text.split("```text\n", 1)[1].split("```", 1)[0]
+    stack: list[str] = []
+    entries = {}
+    for line in tree.splitlines():
+        name = line.lstrip("│ ├└─").split(" ", 1)[0]
+        depth = (len(line) - len(line.lstrip("│ ├└─"))) // 4
+        del stack[depth:]
+        path = "".join(stack) + name
+        if name.endswith("/"):
+            stack.append(name)
+        entries[path] = "◆" in line.split("  ", 1)[0] or line.split(name, 1)[1].startswith(" ◆")
+    return entries
+
+
+def _defines_code(path: Path) -> bool:
+    """A package ``__init__`` that holds functions or classes, not only re-exports."""
+    tree = ast.parse(path.read_text("utf-8"))
+    return any(isinstance(n, (ast.FunctionDef, ast.ClassDef)) for n in tree.body)
+
+
+def test_the_layout_doc_names_every_module_and_marks_the_fmu_core():
+    root = Path(__file__).resolve().parents[1]
+    entries = _layout_entries()
+    modules = {
+        p.relative_to(root).as_posix()
+        for p in [*root.glob("src/morphsim/**/*.py"), *root.glob("fmus/**/*.py")]
+        if p.name != "__init__.py" or _defines_code(p)
+    }
+    listed = {p for p in entries if p.endswith(".py") and p != "build_fmus.py"}
+    assert sorted(modules - listed) == [] and sorted(listed - modules) == []
+    marked = {p.removeprefix("src/morphsim/") for p, core in entries.items() if core}
+    assert marked == {p for p in CORE if not p.endswith("__init__.py")}

@@ -1,4 +1,4 @@
-"""Controller slaves: the four control laws of :mod:`morphsim.control.laws` as FMI 2.0
+"""Controller slaves: the four control laws of :data:`morphsim.control.registry.LAWS` as FMI 2.0
 co-simulation units, each reading the controller design artefact from its resources.
 
 Sampling. The law samples at the communication points that reach its next sample instant
