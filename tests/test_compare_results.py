@@ -1,0 +1,58 @@
+"""tools/compare_results.py: what shows that a change left every metric alone."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+import math
+from pathlib import Path
+
+import pytest
+
+TOOL = Path(__file__).resolve().parents[1] / "tools" / "compare_results.py"
+
+
+@pytest.fixture(scope="module")
+def tool():
+    spec = importlib.util.spec_from_file_location("compare_results", TOOL)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def _write(folder: Path, runs: list[dict]) -> Path:
+    (folder / "case1").mkdir(parents=True)
+    (folder / "case1" / "results.json").write_text(json.dumps({"runs": runs}))
+    return folder
+
+
+def _run(name="aismc", dV=0.09007206757209474, status="ok"):
+    return {"name": name, "status": status, "error": None, "metrics": {"dV": dV, "x": math.nan}}
+
+
+def test_identical_outputs_pass(tool, tmp_path, capsys):
+    a = _write(tmp_path / "a", [_run()])
+    b = _write(tmp_path / "b", [_run()])
+    assert tool.main([str(a), str(b), "--cases", "case1"]) == 0
+    assert "0 beyond 1e-12" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "after, what",
+    [
+        ([_run(dV=0.09007206757209474 + 1e-10)], "dV"),
+        ([_run(status="failed")], "status"),
+        ([_run(name="ismc")], "only in"),
+    ],
+)
+def test_a_changed_metric_status_or_run_fails(tool, tmp_path, capsys, after, what):
+    a = _write(tmp_path / "a", [_run()])
+    b = _write(tmp_path / "b", after)
+    assert tool.main([str(a), str(b), "--cases", "case1"]) == 1
+    assert what in capsys.readouterr().out
+
+
+def test_a_tolerance_admits_rounding(tool, tmp_path):
+    a = _write(tmp_path / "a", [_run()])
+    b = _write(tmp_path / "b", [_run(dV=0.09007206757209474 + 1e-14)])
+    assert tool.main([str(a), str(b), "--cases", "case1"]) == 0
