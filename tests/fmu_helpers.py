@@ -86,3 +86,127 @@ def closed_loop(schedule: Instance, aircraft: Instance, controller: Instance, t_
             for unit in (schedule, aircraft, controller):
                 unit.fmu.doStep(currentCommunicationPoint=k * h, communicationStepSize=h)
     return np.arange(n + 1) * h, Y, U
+
+
+# Small FMUs the master's tests build for themselves ------------------------------------------
+#: What each pythonfmu test script starts with; it re-adds the reference pythonfmu 0.7's
+#: findClass takes away (see build_fmus.py).
+PYTHONFMU_HEADER = (
+    "from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real\n"
+    "from pythonfmu import String\n"
+    "from pythonfmu.enums import Fmi2Initial\n"
+    'globals().setdefault("_pythonfmu_refs", []).append(globals())\n'
+)
+
+
+def build_python_fmu(out: Path, name: str, code: str, feedthrough: bool = True,
+                     units: dict[str, str] | None = None) -> Path:  # fmt: skip
+    """Build the pythonfmu script ``code`` (after :data:`PYTHONFMU_HEADER`) as ``out/name.fmu``,
+    its outputs declared with (or without) direct feedthrough and Real variables in ``units``."""
+    import sys
+    import zipfile
+
+    from pythonfmu.builder import FmuBuilder
+
+    from morphsim.paper import load_build_fmus
+
+    src = out / "src" / name
+    src.mkdir(parents=True)
+    script = src / f"{name}.py"
+    script.write_text(PYTHONFMU_HEADER + code)
+    fmu = Path(FmuBuilder.build_FMU(script, dest=out))
+    sys.modules.pop(name, None)
+    while str(src) in sys.path:
+        sys.path.remove(str(src))
+    # pythonfmu cannot declare output dependencies or units: annotate its modelDescription.
+    tmp = fmu.with_suffix(".tmp")
+    with zipfile.ZipFile(fmu) as a, zipfile.ZipFile(tmp, "w") as b:
+        for info in a.infolist():
+            data = a.read(info.filename)
+            if info.filename == "modelDescription.xml":
+                data = load_build_fmus().annotate(data, units or {}, feedthrough=feedthrough)
+            b.writestr(info, data)
+    tmp.replace(fmu)
+    return fmu
+
+
+C_FMU_SOURCE = Path(__file__).with_name("c_fmu") / "typed.c"
+
+
+def compile_c_fmu(out: Path) -> Path:
+    """``tests/c_fmu/typed.c`` compiled with gcc against fmpy's FMI 2.0 headers."""
+    import subprocess
+
+    import fmpy
+
+    headers = Path(fmpy.__file__).parent / "c-code"
+    library = out / "typed.so"
+    subprocess.run(["gcc", "-shared", "-fPIC", "-O1", "-Wall", "-Werror", "-Wno-unused-parameter",
+                    f"-I{headers}", "-o", str(library), str(C_FMU_SOURCE)],
+                   check=True, capture_output=True, text=True)  # fmt: skip
+    return library
+
+
+def c_fmu(library: Path, out: Path, name: str, u_unit: str = "", y_unit: str = "",
+          n_in_type: str = "Integer") -> Path:  # fmt: skip
+    """The compiled ``typed.c`` as the FMU ``out/name.fmu``; the units of ``u`` and ``y`` and the
+    declared type of ``n_in`` and ``n_twice`` (``"Enumeration"`` to make them one) vary its
+    model description."""
+    import zipfile
+
+    def unit(u: str) -> str:
+        return f' unit="{u}"' if u else ""
+
+    units = "".join(f'<Unit name="{u}"/>' for u in dict.fromkeys([u_unit, y_unit]) if u)
+    enum = n_in_type == "Enumeration"
+    n_in = '<Enumeration declaredType="Mode" start="0"/>' if enum else '<Integer start="0"/>'
+    variables = [  # name, value reference, causality, variability, type element
+        ("u", 0, "input", "continuous", f'<Real start="0"{unit(u_unit)}/>'),
+        ("y", 1, "output", "continuous", f"<Real{unit(y_unit)}/>"),
+        ("gain", 2, "parameter", "fixed", '<Real start="3"/>'),
+        ("count", 0, "output", "discrete", "<Integer/>"),
+        ("limit", 1, "parameter", "fixed", '<Integer start="0"/>'),
+        ("n_in", 2, "input", "discrete", n_in),
+        ("n_twice", 3, "output", "discrete", n_in.replace(' start="0"', "")),
+        ("odd", 0, "output", "discrete", "<Boolean/>"),
+        ("b_in", 1, "input", "discrete", '<Boolean start="false"/>'),
+        ("b_not", 2, "output", "discrete", "<Boolean/>"),
+        ("label", 0, "output", "discrete", "<String/>"),
+        ("s_in", 1, "input", "discrete", '<String start=""/>'),
+        ("s_echo", 2, "output", "discrete", "<String/>"),
+    ]
+    rows = "\n".join(
+        f'    <ScalarVariable name="{v}" valueReference="{vr}" causality="{c}" '
+        f'variability="{var}">{e}</ScalarVariable>'
+        for v, vr, c, var, e in variables
+    )
+    # 1-based indices: y <- u, n_twice <- n_in, b_not <- b_in, s_echo <- s_in; the rest none.
+    unknowns = "".join(
+        f'<Unknown index="{i}" dependencies="{d}"/>'
+        for i, d in ((2, "1"), (4, ""), (7, "6"), (8, ""), (10, "9"), (11, ""), (13, "12"))
+    )
+    enumeration = (
+        '<TypeDefinitions><SimpleType name="Mode"><Enumeration><Item name="a" value="0"/>'
+        '<Item name="b" value="1"/></Enumeration></SimpleType></TypeDefinitions>'
+    )
+    xml = f"""<?xml version="1.0" encoding="UTF-8"?>
+<fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{{typed-{name}}}"
+    generationTool="tests/c_fmu/typed.c" variableNamingConvention="flat">
+  <CoSimulation modelIdentifier="{name}" canHandleVariableCommunicationStepSize="true"/>
+  {f"<UnitDefinitions>{units}</UnitDefinitions>" if units else ""}
+  {enumeration if enum else ""}
+  <DefaultExperiment startTime="0" stopTime="1" stepSize="0.1"/>
+  <ModelVariables>
+{rows}
+  </ModelVariables>
+  <ModelStructure>
+    <Outputs>{unknowns}</Outputs>
+    <InitialUnknowns>{unknowns}</InitialUnknowns>
+  </ModelStructure>
+</fmiModelDescription>
+"""
+    fmu = out / f"{name}.fmu"
+    with zipfile.ZipFile(fmu, "w", zipfile.ZIP_DEFLATED) as z:
+        z.writestr("modelDescription.xml", xml)
+        z.write(library, f"binaries/linux64/{name}.so")
+    return fmu

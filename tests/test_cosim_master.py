@@ -5,27 +5,19 @@ from __future__ import annotations
 
 import json
 import math
-import sys
 import textwrap
-import zipfile
 from pathlib import Path
 
 import numpy as np
 import pytest
 
+from fmu_helpers import build_python_fmu
 from morphsim.cosim import CosimInputError, load, run, simulate
 from morphsim.cosim.algorithms import GaussSeidel, Jacobi
 from morphsim.cosim.observers import Recorder
 from morphsim.cosim.ssp import Component, Connection, write_ssp
 
-# Each script re-adds the reference pythonfmu 0.7's findClass takes away (see build_fmus.py).
-HEADER = (
-    "from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real\n"
-    "from pythonfmu.enums import Fmi2Initial\n"
-    'globals().setdefault("_pythonfmu_refs", []).append(globals())\n'
-)
-
-INTEGRATOR = HEADER + textwrap.dedent('''
+INTEGRATOR = textwrap.dedent('''
     class Integrator(Fmi2Slave):
         """x' = u with u held over a step: x(t + h) = x(t) + h u (exact)."""
         description = "integrator"
@@ -45,7 +37,7 @@ INTEGRATOR = HEADER + textwrap.dedent('''
             return True
 ''')
 
-GAIN = HEADER + textwrap.dedent('''
+GAIN = textwrap.dedent('''
     class Gain(Fmi2Slave):
         """y = -k v, direct feedthrough; with k > 10 it refuses doStep from t = k / 4."""
         description = "gain"
@@ -65,33 +57,14 @@ GAIN = HEADER + textwrap.dedent('''
 
 
 def _build_fmus(out: Path) -> dict[str, Path]:
-    from pythonfmu.builder import FmuBuilder
-
-    from morphsim.paper import load_build_fmus
-
-    build_fmus = load_build_fmus()
-    fmus = {}
-    for name, code, feedthrough in (("mtest_integrator", INTEGRATOR, False),
-                                    ("mtest_gain", GAIN, True)):  # fmt: skip
-        src = out / "src" / name
-        src.mkdir(parents=True)
-        script = src / f"{name}.py"
-        script.write_text(code)
-        fmu = Path(FmuBuilder.build_FMU(script, dest=out))
-        sys.modules.pop(name, None)
-        while str(src) in sys.path:
-            sys.path.remove(str(src))
-        # Declare the integrator's output free of direct feedthrough (pythonfmu cannot).
-        tmp = fmu.with_suffix(".tmp")
-        with zipfile.ZipFile(fmu) as a, zipfile.ZipFile(tmp, "w") as b:
-            for info in a.infolist():
-                data = a.read(info.filename)
-                if info.filename == "modelDescription.xml":
-                    data = build_fmus.annotate(data, {}, feedthrough=feedthrough)
-                b.writestr(info, data)
-        tmp.replace(fmu)
-        fmus[name] = fmu
-    return fmus
+    # The integrator's output has no direct feedthrough (pythonfmu cannot declare it).
+    return {
+        name: build_python_fmu(out, name, code, feedthrough=feedthrough)
+        for name, code, feedthrough in (
+            ("mtest_integrator", INTEGRATOR, False),
+            ("mtest_gain", GAIN, True),
+        )
+    }
 
 
 @pytest.fixture(scope="module")

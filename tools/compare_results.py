@@ -4,15 +4,20 @@ Use it to show that a change leaves the results alone::
 
     python tools/compare_results.py BEFORE/results AFTER/results  # case1, case1_1ms, case2
     python tools/compare_results.py BEFORE/results AFTER/results --cases case2 --tolerance 1e-9
+    python tools/compare_results.py BEFORE/results AFTER/results --cases case1 --tables 1e-9
 
 A metric differs when ``|a - b| > tolerance * max(1, |a|)``; statuses and error texts must be the
-same, and NaN equals NaN. Prints one summary line (and the first differences) and exits 1 when
-anything differs or a run is missing on one side, 0 otherwise.
+same, and NaN equals NaN. With ``--tables TOL`` every run's table (``runs/<run>.csv`` or
+``.npz``) is compared too, column by column: the same columns, the same number of samples, and
+``max |a - b| <= TOL * max(1, max |a|)`` in each. Prints one summary line per check (and the
+first differences) and exits 1 when anything differs or a run is missing on one side, 0
+otherwise.
 """
 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import math
 import sys
@@ -64,6 +69,48 @@ def compare(before: Path, after: Path, cases: list[str], tolerance: float) -> li
     return out
 
 
+def _table(folder: Path, case: str, name: str) -> tuple[list[str], list[list[float]]]:
+    """A run table's columns (``time`` first) and its columns of numbers."""
+    runs = folder / case / "runs"
+    npz = runs / f"{name}.npz"
+    if npz.is_file():
+        import numpy as np
+
+        with np.load(npz) as z:
+            columns = ["time", *(str(c) for c in z["columns"])]
+            data = np.column_stack([z["time"], z["values"]])
+        return columns, data.T.tolist()
+    with (runs / f"{name}.csv").open(encoding="utf-8") as f:
+        rows = list(csv.reader(f))
+    return rows[0], [list(map(float, col)) for col in zip(*rows[1:], strict=True)]
+
+
+def compare_tables(before: Path, after: Path, cases: list[str], tolerance: float) -> list[str]:
+    """Differences between the run tables of the two outputs, one line each."""
+    out, n_tables, largest = [], 0, 0.0
+    for case in cases:
+        for name in sorted(_runs(before, case).keys() & _runs(after, case).keys()):
+            (ca, a), (cb, b) = _table(before, case, name), _table(after, case, name)
+            n_tables += 1
+            if ca != cb:
+                out.append(f"{case}/{name}: columns {sorted(set(ca) ^ set(cb))} on one side only")
+                continue
+            for column, x, y in zip(ca, a, b, strict=True):
+                if len(x) != len(y):
+                    out.append(f"{case}/{name}: {column} has {len(x)} samples, then {len(y)}")
+                    continue
+                scale = max([1.0, *(abs(v) for v in x if math.isfinite(v))])
+                diff = max((abs(u - v) for u, v in zip(x, y, strict=True)), default=0.0)
+                largest = max(largest, diff / scale)
+                if not diff <= tolerance * scale:
+                    out.append(f"{case}/{name}: {column} differs by {diff:.3g} (scale {scale:g})")
+    print(
+        f"{n_tables} run tables in {', '.join(cases)}: largest difference {largest:.3g} "
+        f"(relative to max(1, max |column|)); {len(out)} beyond {tolerance:g}"
+    )
+    return out
+
+
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     parser.add_argument("before", type=Path, help="results folder before the change")
@@ -72,8 +119,13 @@ def main(argv: list[str] | None = None) -> int:
         "--cases", nargs="+", default=["case1", "case1_1ms", "case2"], help="scenario folders"
     )
     parser.add_argument("--tolerance", type=float, default=1e-12, help="relative tolerance")
+    parser.add_argument(
+        "--tables", type=float, default=None, metavar="TOL", help="compare the run tables too"
+    )
     args = parser.parse_args(argv)
     differences = compare(args.before, args.after, args.cases, args.tolerance)
+    if args.tables is not None:
+        differences += compare_tables(args.before, args.after, args.cases, args.tables)
     for line in differences[:20]:
         print("  " + line)
     return 1 if differences else 0

@@ -336,9 +336,12 @@ def _cosim(args: argparse.Namespace) -> int:
         "out": args.out,
         "wall_time_s": result.wall_time_s,
     }
+    if result.status == "terminated":  # an FMU ended the run: FMI 2.0's normal early end
+        summary["terminated_by"] = result.metadata["terminated_by"]
+        summary["terminated_at"] = result.metadata["terminated_at"]
     if args.json:
         print(json.dumps(summary))
     else:
         for key, value in summary.items():
             print(f"{key}: {value}")
-    return 0 if result.status == "ok" else 1
+    return 0 if result.status in ("ok", "terminated") else 1

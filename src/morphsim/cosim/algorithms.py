@@ -12,9 +12,10 @@ An algorithm (:class:`Algorithm`) has a :attr:`~Algorithm.name`, an
   direct-feedthrough output lags its inputs by one step (libcosim's fixed-step algorithm
   exchanges this way). Algebraic loops are not refused.
 
-Both move the values in batches (:func:`batches`): consecutive connections between the same two
-components travel in one get/set pair, since the exchange runs every step and each FMI call
-costs far more than its payload.
+Both move the values in batches (:func:`batches`): consecutive connections of one FMI type
+between the same two components travel in one get/set pair of that type (fmi2GetReal/SetReal,
+...Integer, ...Boolean, ...String), since the exchange runs every step and each FMI call costs
+far more than its payload. A Real connection's SSP LinearTransformation is applied on the way.
 """
 
 from __future__ import annotations
@@ -24,10 +25,23 @@ from typing import NamedTuple, Protocol
 
 from morphsim.cosim.system import Connection, CosimInputError, System
 
-__all__ = ["ALGORITHMS", "Algorithm", "Batch", "GaussSeidel", "Jacobi", "batches"]
+__all__ = [
+    "ALGORITHMS",
+    "Algorithm",
+    "Batch",
+    "GaussSeidel",
+    "Jacobi",
+    "Termination",
+    "batches",
+]
 
 #: The FMI 2.0 get/set pair of each connection type, by method name on an fmpy FMU2Slave.
-_ACCESSORS = {"Real": ("getReal", "setReal")}
+_ACCESSORS = {
+    "Real": ("getReal", "setReal"),
+    "Integer": ("getInteger", "setInteger"),
+    "Boolean": ("getBoolean", "setBoolean"),
+    "String": ("getString", "setString"),
+}
 
 
 class Algorithm(Protocol):
@@ -39,8 +53,9 @@ class Algorithm(Protocol):
     def exchange(self) -> None:
         """Propagate every connection once (outputs to inputs)."""
 
-    def step(self, t: float, h: float) -> None:
-        """Advance every FMU from ``t`` (s) by ``h`` (s)."""
+    def step(self, t: float, h: float) -> Termination | None:
+        """Advance every FMU from ``t`` (s) by ``h`` (s); a :class:`Termination` when one asks
+        to end the run, else None."""
 
 
 class Batch(NamedTuple):
@@ -70,26 +85,69 @@ def batches(system: System, connections: Sequence[Connection], merge_self: bool)
     list of Batch
         In the order of ``connections``.
     """
-    slaves = system.slaves
-    out: list[Batch] = []
+    groups: list[tuple[Connection, list[Connection]]] = []
     last: tuple[int, int, str] | None = None
     for c in connections:
         key = (c.source, c.target, c.type)
         if key == last and (merge_self or c.source != c.target):
-            out[-1].source_vrs.append(c.source_vr)
-            out[-1].target_vrs.append(c.target_vr)
+            groups[-1][1].append(c)
         else:
-            get, set_ = _ACCESSORS[c.type]
-            out.append(
-                Batch(
-                    getattr(slaves[c.source].fmu, get),
-                    [c.source_vr],
-                    getattr(slaves[c.target].fmu, set_),
-                    [c.target_vr],
-                )
-            )
+            groups.append((c, [c]))
         last = key
-    return out
+    return [_batch(system, first, members) for first, members in groups]
+
+
+def _batch(system: System, first: Connection, members: list[Connection]) -> Batch:
+    """The get/set pair of connections of one type between two components."""
+    get_name, set_name = _ACCESSORS[first.type]
+    get = getattr(system.slaves[first.source].fmu, get_name)
+    if first.type == "String":  # fmpy returns bytes; setString takes str
+        raw_strings = get
+
+        def get(vrs):
+            return ["" if v is None else v.decode("utf-8") for v in raw_strings(vrs)]
+
+    factors = [c.factor for c in members]
+    offsets = [c.offset for c in members]
+    if any(f != 1.0 for f in factors) or any(o != 0.0 for o in offsets):
+        raw = get
+
+        def get(vrs):
+            return [f * v + o for f, v, o in zip(factors, raw(vrs), offsets, strict=True)]
+
+    return Batch(
+        get,
+        [c.source_vr for c in members],
+        getattr(system.slaves[first.target].fmu, set_name),
+        [c.target_vr for c in members],
+    )
+
+
+class Termination(NamedTuple):
+    """An FMU ended the run: fmi2DoStep returned fmi2Discard with fmi2Terminated true.
+
+    By FMI 2.0 this is a normal end, not a failure: ``time`` (s) is the FMU's last successful
+    time (fmi2LastSuccessfulTime), ``component`` the one that asked.
+    """
+
+    component: str
+    time: float
+
+
+def _termination(slave, t: float, exc: Exception) -> Termination | None:
+    """The request behind a failed doStep of ``slave`` from ``t``, if it is one."""
+    from fmpy.fmi1 import FMICallException
+    from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
+
+    if not (isinstance(exc, FMICallException) and exc.status == fmi2Discard):
+        return None
+    try:
+        if not slave.fmu.getBooleanStatus(fmi2Terminated):
+            return None
+        time = float(slave.fmu.getRealStatus(fmi2LastSuccessfulTime))
+    except Exception:  # an FMU without the status functions: a plain discard, a failure
+        return None
+    return Termination(slave.name, max(time, t))
 
 
 class _FixedStep:
@@ -100,9 +158,16 @@ class _FixedStep:
     def __init__(self, system: System) -> None:
         self.system = system
 
-    def step(self, t: float, h: float) -> None:
+    def step(self, t: float, h: float) -> Termination | None:
         for s in self.system.slaves:
-            s.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            try:
+                s.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
+            except Exception as exc:
+                end = _termination(s, t, exc)
+                if end is None:
+                    raise
+                return end  # the FMUs after it do not step: the run ends here
+        return None
 
 
 class GaussSeidel(_FixedStep):

@@ -8,7 +8,12 @@ next run. :func:`run` loads, simulates once, frees and writes the results
 
 A failing FMU (an error status or an exception) stops the run; the error (with what the FMUs
 logged at fmi2Discard or worse) and the last good time are recorded and the results up to it
-are kept.
+are kept. An FMU that asks to end (fmi2Discard from fmi2DoStep with fmi2Terminated true) ends
+the run normally, as FMI 2.0 means it: status ``"terminated"``, with the component and the time
+it reached (fmi2LastSuccessfulTime), every sample up to it kept and a last one at that time.
+
+Times are the FMUs' own: a stop time that is not a multiple of the step ends with a shorter
+step, and the last sample is recorded at the stop time.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -37,7 +42,7 @@ class RunResult:
     """One run: its outcome, what the first :class:`~morphsim.cosim.observers.Recorder`
     recorded and the metadata :func:`~morphsim.cosim.results.write_results` writes."""
 
-    status: str  # "ok" or "failed"
+    status: str  # "ok", "terminated" (an FMU ended the run, FMI 2.0's normal end) or "failed"
     error: str | None
     last_good_time: float
     times: np.ndarray
@@ -45,6 +50,9 @@ class RunResult:
     values: np.ndarray
     wall_time_s: float
     metadata: dict
+    types: list[str] = field(default_factory=list)  # the FMI type of each of columns
+    text_columns: list[str] = field(default_factory=list)  # String outputs
+    texts: list[list[str]] = field(default_factory=list)  # texts[k][i]: text_columns[i] at k
 
     def column(self, name: str) -> np.ndarray:
         """The recorded values of output ``name`` (``component.variable``)."""
@@ -135,6 +143,7 @@ def simulate(
     for observer in observers:
         observer.start(system, n + 1)
     status, error, last_good = "ok", None, t0
+    end = None
     t = t0
     try:
         for s in system.slaves:
@@ -144,13 +153,22 @@ def simulate(
         for s in system.slaves:
             s.fmu.exitInitializationMode()
         for k in range(n + 1):
-            t = t0 + k * h
             coupling.exchange()
             for observer in observers:
                 observer.observe(t)
             last_good = t
-            if k < n:
-                coupling.step(t, min(h, t_end - t))
+            if k == n:
+                break
+            dt = min(h, t_end - t)
+            end = coupling.step(t, dt)
+            if end is not None:
+                status, last_good = "terminated", end.time
+                if end.time > t:  # the FMU got part of the way: its outputs there, as fmpy does
+                    for observer in observers:
+                        observer.observe(end.time)
+                break
+            # t0 + (k+1) h, not a running sum: no drift; the last step ends at the stop time.
+            t = t0 + (k + 1) * h if k + 1 < n else t + dt
     except Exception as exc:  # an FMU error status or an exception: stop, keep results
         status, error = "failed", f"at t = {t:g} s: {type(exc).__name__}: {exc}"
         logged = "; ".join(
@@ -172,14 +190,27 @@ def simulate(
         "error": error,
         "last_good_time": last_good,
     }
+    if end is not None:
+        metadata["terminated_by"], metadata["terminated_at"] = end.component, end.time
     recorder = next((o for o in observers if isinstance(o, Recorder)), None)
+    wall_time_s = time.perf_counter() - wall
     if recorder is None:
-        times, columns, values = np.empty(0), [], np.empty((0, 0))
-    else:
-        k = recorder.count
-        times, columns, values = recorder.times[:k], recorder.columns, recorder.values[:k]
+        return RunResult(
+            status, error, last_good, np.empty(0), [], np.empty((0, 0)), wall_time_s, metadata
+        )
+    k = recorder.count
     return RunResult(
-        status, error, last_good, times, columns, values, time.perf_counter() - wall, metadata
+        status,
+        error,
+        last_good,
+        recorder.times[:k],
+        recorder.columns,
+        recorder.values[:k],
+        wall_time_s,
+        metadata,
+        types=recorder.types,
+        text_columns=recorder.text_columns,
+        texts=recorder.texts[:k],
     )
 
 

@@ -4,20 +4,22 @@ An observer (:class:`Observer`) is told the system and the number of communicati
 before the run (:meth:`~Observer.start`), then sees every point after its exchange, when every
 input is set and every output current (:meth:`~Observer.observe`). It must not set anything.
 
-:class:`Recorder`, the default, keeps every Real output of every component in preallocated
-arrays; :func:`~morphsim.cosim.execution.simulate` builds its result from the first one.
+:class:`Recorder`, the default, keeps every output of every component (Real, Integer and
+Boolean in one preallocated array, String apart); :func:`~morphsim.cosim.execution.simulate`
+builds its result from the first one.
 """
 
 from __future__ import annotations
 
 import math
+from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
 
-from morphsim.cosim.system import Slave, System
+from morphsim.cosim.system import System
 
-__all__ = ["Observer", "Recorder"]
+__all__ = ["NUMERIC_TYPES", "Observer", "Recorder"]
 
 
 class Observer(Protocol):
@@ -31,45 +33,74 @@ class Observer(Protocol):
         """At communication point ``t`` (s), after the exchange."""
 
 
+#: Output types a :class:`Recorder` keeps as numbers in :attr:`Recorder.values` (Boolean as 0/1).
+NUMERIC_TYPES = ("Real", "Integer", "Boolean")
+
+
 class Recorder:
-    """Every Real output of every component at every communication point, in arrays.
+    """Every output of every component at every communication point.
+
+    Real, Integer and Boolean outputs are numbers in one array (an Integer is exact up to 2^53,
+    a Boolean is 0 or 1); String outputs are kept apart, as text.
 
     Attributes
     ----------
     columns : list of str
-        ``component.variable`` of each recorded output, in the system's order.
+        ``component.variable`` of each numeric output: per component, by type, in its order.
+    types : list of str
+        The FMI type of each of :attr:`columns`.
     times : numpy.ndarray
         The communication points (s), NaN beyond :attr:`count`.
     values : numpy.ndarray
         ``values[k, i]`` is output ``columns[i]`` at ``times[k]``.
+    text_columns : list of str
+        ``component.variable`` of each String output.
+    texts : list of list of str
+        ``texts[k][i]`` is output ``text_columns[i]`` at ``times[k]``.
     count : int
         The points recorded so far.
     """
 
     def __init__(self) -> None:
         self.columns: list[str] = []
+        self.types: list[str] = []
         self.times = np.empty(0)
         self.values = np.empty((0, 0))
+        self.text_columns: list[str] = []
+        self.texts: list[list[str]] = []
         self.count = 0
-        self._refs: list[tuple[Slave, list[int]]] = []
+        self._numeric: list[tuple[Callable[[list[int]], list], list[int], int, int]] = []
+        self._text: list[tuple[Callable[[list[int]], list], list[int]]] = []
 
     def start(self, system: System, points: int) -> None:
-        self.columns = [f"{s.name}.{o}" for s in system.slaves for o in s.outputs if _is_real(s, o)]
-        self._refs = [(s, [s.vr[o] for o in s.outputs if _is_real(s, o)]) for s in system.slaves]
+        self.columns, self.types, self.text_columns = [], [], []
+        self._numeric, self._text = [], []
+        for s in system.slaves:
+            for kind in (*NUMERIC_TYPES, "String"):
+                names = [o for o in s.outputs if s.types.get(o) == kind]
+                if not names:
+                    continue
+                get, vrs = getattr(s.fmu, f"get{kind}"), [s.vr[o] for o in names]
+                if kind == "String":
+                    self._text.append((get, vrs))
+                    self.text_columns += [f"{s.name}.{o}" for o in names]
+                    continue
+                self._numeric.append((get, vrs, len(self.columns), len(self.columns) + len(vrs)))
+                self.columns += [f"{s.name}.{o}" for o in names]
+                self.types += [kind] * len(names)
         self.times = np.full(points, math.nan)
         self.values = np.full((points, len(self.columns)), math.nan)
+        self.texts = []
         self.count = 0
 
     def observe(self, t: float) -> None:
         k = self.count
         self.times[k] = t
-        col = 0
-        for slave, vrs in self._refs:
-            if vrs:
-                self.values[k, col : col + len(vrs)] = slave.fmu.getReal(vrs)
-                col += len(vrs)
+        for get, vrs, a, b in self._numeric:
+            self.values[k, a:b] = get(vrs)
+        if self._text:
+            row: list[str] = []
+            for get, vrs in self._text:
+                row += ["" if v is None else v.decode("utf-8") for v in get(vrs)]
+            self.texts.append(row)
         self.count += 1
-
-
-def _is_real(slave: Slave, name: str) -> bool:
-    return next(v.type for v in slave.md.modelVariables if v.name == name) == "Real"

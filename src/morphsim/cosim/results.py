@@ -1,7 +1,8 @@
 """The results on disk: a run's CSV and the metadata JSON beside it, each written atomically.
 
-The CSV holds ``time`` then one ``component.variable`` column per recorded output, every number
-as ``repr`` of its float (17 significant digits, so a reread is exact).
+The CSV holds ``time`` then one ``component.variable`` column per recorded output: Real outputs
+as ``repr`` of their float (17 significant digits, so a reread is exact), Integer outputs as
+integers, Boolean outputs as 0 or 1, then String outputs as quoted CSV text.
 """
 
 from __future__ import annotations
@@ -36,13 +37,23 @@ def git_revision() -> str | None:
     return out.stdout.strip() or None
 
 
+def _quoted(text: str) -> str:
+    return '"' + text.replace('"', '""') + '"'
+
+
 def write_results(result: RunResult, out: str | Path) -> tuple[Path, Path]:
     """Write the recorded outputs of ``result`` as CSV to ``out`` and its metadata (with the
     wall time) as JSON to ``out`` with the suffix ``.json``; returns both paths."""
     out = Path(out)
-    lines = [",".join(["time", *result.columns])]
-    for t, row in zip(result.times, result.values, strict=True):
-        lines.append(",".join([repr(float(t)), *(repr(float(v)) for v in row)]))
+    # Integer and Boolean columns are exact integers in the float array.
+    types = result.types or ["Real"] * len(result.columns)
+    exact = [t in ("Integer", "Boolean") for t in types]
+    lines = [",".join(["time", *result.columns, *result.text_columns])]
+    texts = result.texts or [[] for _ in result.times]
+    for t, row, text in zip(result.times, result.values, texts, strict=True):
+        pairs = zip(row, exact, strict=True)
+        numbers = (str(int(v)) if whole else repr(float(v)) for v, whole in pairs)
+        lines.append(",".join([repr(float(t)), *numbers, *map(_quoted, text)]))
     atomic_write(out, "\n".join(lines) + "\n")
     return out, write_metadata(result, out)
 

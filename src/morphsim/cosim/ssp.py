@@ -66,12 +66,19 @@ class Component:
 
 @dataclass(frozen=True)
 class Connection:
-    """``start.connector -> end.connector``: an output feeding an input."""
+    """``start.connector -> end.connector``: an output feeding an input.
+
+    ``factor`` and ``offset``, when either is given, are written as the connection's SSP
+    LinearTransformation (``end = factor * start + offset``, Real connections only): how SSP
+    joins connectors in different units.
+    """
 
     start: str
     start_connector: str
     end: str
     end_connector: str
+    factor: float | None = None
+    offset: float | None = None
 
 
 def _parameter_set(name: str, values: dict) -> bytes:
@@ -173,7 +180,7 @@ def system_structure(
             )
     conns = ET.SubElement(system, f"{{{SSD}}}Connections")
     for c in connections:
-        ET.SubElement(
+        link = ET.SubElement(
             conns,
             f"{{{SSD}}}Connection",
             startElement=c.start,
@@ -181,6 +188,14 @@ def system_structure(
             endElement=c.end,
             endConnector=c.end_connector,
         )
+        if c.factor is not None or c.offset is not None:
+            factor, offset = 1.0 if c.factor is None else c.factor, c.offset or 0.0
+            ET.SubElement(
+                link,
+                f"{{{SSD}}}LinearTransformation",
+                factor=repr(float(factor)),
+                offset=repr(float(offset)),
+            )
     experiment = {"startTime": repr(float(start_time))}
     if stop_time is not None:
         experiment["stopTime"] = repr(float(stop_time))

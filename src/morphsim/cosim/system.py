@@ -23,6 +23,7 @@ from pathlib import Path
 from morphsim.errors import ComputationError, InputError
 
 __all__ = [
+    "CONNECTION_TYPES",
     "Connection",
     "CosimError",
     "CosimInputError",
@@ -31,6 +32,10 @@ __all__ = [
     "fmus_loaded",
     "load",
 ]
+
+
+#: The FMI 2.0 types a connection may carry (an Enumeration is refused: its items may differ).
+CONNECTION_TYPES = ("Real", "Integer", "Boolean", "String")
 
 
 class CosimInputError(InputError):
@@ -63,6 +68,8 @@ class Slave:
     outputs: list[str]
     inputs: list[str]
     depends: dict[str, list[str]]  # output -> inputs it depends on directly
+    types: dict[str, str] = field(default_factory=dict)  # variable -> FMI type ("Real", ...)
+    units: dict[str, str | None] = field(default_factory=dict)  # variable -> unit, if declared
     messages: list[tuple[int, str]] = field(default_factory=list)  # (status, text) it logged
     callbacks: object = None  # kept alive as long as the FMU
     bindings: dict[str, object] = field(default_factory=dict)  # the SSP's parameter values
@@ -78,7 +85,9 @@ class Connection:
     target_variable``: the slaves by index into :attr:`System.slaves` and the variables by
     value reference, with their names for messages.
 
-    ``type`` is the FMI type both ends carry; every connection is exchanged as ``"Real"``.
+    ``type`` is the FMI type both ends carry (:data:`CONNECTION_TYPES`); each type travels
+    through its own get/set pair. ``factor`` and ``offset`` are the SSP LinearTransformation of
+    a Real connection (``target = factor * source + offset``), identity without one.
     """
 
     source: int
@@ -90,6 +99,8 @@ class Connection:
     target_vr: int
     target_variable: str
     type: str = "Real"
+    factor: float = 1.0
+    offset: float = 0.0
 
     def __str__(self) -> str:
         return (
@@ -320,9 +331,8 @@ def _slave(path: Path, workdir: str, component) -> Slave:
         raise CosimError(
             f"component {component.name!r} ({component.source}) failed to instantiate: {why}"
         ) from None
-    vr = {v.name: v.valueReference for v in md.modelVariables}
-    inputs = [v.name for v in md.modelVariables if v.causality == "input"]
-    outputs = [v.name for v in md.modelVariables if v.causality == "output"]
+    variables = md.modelVariables
+    inputs = [v.name for v in variables if v.causality == "input"]
     depends = {}
     for unknown in md.outputs:
         deps = unknown.dependencies
@@ -331,24 +341,34 @@ def _slave(path: Path, workdir: str, component) -> Slave:
             inputs if deps is None else [d.name for d in deps if d.causality == "input"]
         )
     slave = Slave(
-        component.name,
-        fmu,
-        md,
-        vr,
-        outputs,
-        inputs,
-        depends,
-        messages,
-        callbacks,
-        _parameter_values(component),
+        name=component.name,
+        fmu=fmu,
+        md=md,
+        vr={v.name: v.valueReference for v in variables},
+        outputs=[v.name for v in variables if v.causality == "output"],
+        inputs=inputs,
+        depends=depends,
+        messages=messages,
+        callbacks=callbacks,
+        bindings=_parameter_values(component),
+        types={v.name: v.type for v in variables},
+        units={v.name: _unit(v) for v in variables},
     )
     for name, value in slave.bindings.items():
         _set_start(slave, name, value)
     return slave
 
 
+def _unit(variable) -> str | None:
+    """A variable's unit: its own, else its declared type's (FMI 2.0 TypeDefinitions)."""
+    declared = getattr(variable, "declaredType", None)
+    return variable.unit or (declared.unit if declared is not None else None)
+
+
 def _connection(index: dict[str, int], slaves: list[Slave], c) -> Connection:
-    """An SSD connection resolved to slave indices and value references (output -> input)."""
+    """An SSD connection resolved to slave indices and value references (output -> input),
+    refused when the master could not carry it faithfully: other FMI types at its two ends, a
+    type it does not exchange, or units that differ without a LinearTransformation."""
     where = f"{c.startElement}.{c.startConnector} -> {c.endElement}.{c.endConnector}"
     try:
         src, dst = index[c.startElement], index[c.endElement]
@@ -357,15 +377,41 @@ def _connection(index: dict[str, int], slaves: list[Slave], c) -> Connection:
     a, b = slaves[src], slaves[dst]
     if c.startConnector not in a.outputs or c.endConnector not in b.inputs:
         raise CosimInputError(f"connection {where} does not join an output to an input")
+    kind, target_kind = a.types[c.startConnector], b.types[c.endConnector]
+    if kind != target_kind:
+        raise CosimInputError(
+            f"connection {where}: the output is of type {kind}, the input of type "
+            f"{target_kind}; the master does not convert between FMI types"
+        )
+    if kind not in CONNECTION_TYPES:
+        raise CosimInputError(
+            f"connection {where} is of type {kind}, which the master does not exchange; "
+            f"it exchanges {', '.join(CONNECTION_TYPES)}"
+        )
+    transform = getattr(c, "linearTransformation", None)
+    if transform is not None and kind != "Real":
+        raise CosimInputError(
+            f"connection {where} has a LinearTransformation but is of type {kind}; SSP 1.0 "
+            "allows one on Real connections only"
+        )
+    unit, target_unit = a.units[c.startConnector], b.units[c.endConnector]
+    if transform is None and None not in (unit, target_unit) and unit != target_unit:
+        raise CosimInputError(
+            f"connection {where} joins unit {unit!r} to unit {target_unit!r} without a "
+            "LinearTransformation to convert them"
+        )
     return Connection(
-        src,
-        a.name,
-        a.vr[c.startConnector],
-        c.startConnector,
-        dst,
-        b.name,
-        b.vr[c.endConnector],
-        c.endConnector,
+        source=src,
+        source_component=a.name,
+        source_vr=a.vr[c.startConnector],
+        source_variable=c.startConnector,
+        target=dst,
+        target_component=b.name,
+        target_vr=b.vr[c.endConnector],
+        target_variable=c.endConnector,
+        type=kind,
+        factor=1.0 if transform is None else float(transform.factor),
+        offset=0.0 if transform is None else float(transform.offset),
     )
 
 
