@@ -94,7 +94,7 @@ def closed_loop(schedule: Instance, aircraft: Instance, controller: Instance, t_
 PYTHONFMU_HEADER = (
     "from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real\n"
     "from pythonfmu import String\n"
-    "from pythonfmu.enums import Fmi2Initial\n"
+    "from pythonfmu.enums import Fmi2Initial, Fmi2Status\n"
     'globals().setdefault("_pythonfmu_refs", []).append(globals())\n'
 )
 

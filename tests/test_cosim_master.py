@@ -39,7 +39,9 @@ INTEGRATOR = textwrap.dedent('''
 
 GAIN = textwrap.dedent('''
     class Gain(Fmi2Slave):
-        """y = -k v, direct feedthrough; with k > 10 it refuses doStep from t = k / 4."""
+        """y = -k v, direct feedthrough; from t = |k| / 4 on doStep returns False (pythonfmu:
+        fmi2Discard with fmi2Terminated): with k > 10 after logging an error (a failure, as our
+        FMUs report one), with k < -10 without (a request to end the run)."""
         description = "gain"
         def __init__(self, **kwargs):
             super().__init__(**kwargs)
@@ -52,7 +54,11 @@ GAIN = textwrap.dedent('''
                                         initial=Fmi2Initial.exact, description="out",
                                         getter=lambda: -self.k * self.v))
         def do_step(self, t, h):
-            return t < self.k * 0.25 - 1e-9 if self.k > 10 else True
+            if abs(self.k) > 10 and t >= abs(self.k) * 0.25 - 1e-9:
+                if self.k > 0:
+                    self.log(f"gain cannot step from t = {t:g}", Fmi2Status.error)
+                return False
+            return True
 ''')
 
 
@@ -147,19 +153,28 @@ def test_exchange_order_puts_the_feedthrough_after_its_input(toy_fmus, tmp_path)
         system.close()
 
 
-def test_a_failing_fmu_stops_the_run_and_keeps_the_results(toy_fmus, tmp_path):
-    """The toy gain with k = 11 refuses doStep from t = 2.75 s (fmi2Discard)."""
+@pytest.mark.parametrize("k, status", [(11.0, "failed"), (-11.0, "terminated")])
+def test_a_failing_or_ending_fmu_stops_the_run_and_keeps_the_results(toy_fmus, tmp_path, k,
+                                                                     status):  # fmt: skip
+    """From t = 2.75 s the toy gain with k = 11 fails (fmi2Error), with k = -11 asks to end."""
     comps = [
         Component("integrator", toy_fmus["mtest_integrator"], {"x0": 1.0}),
-        Component("gain", toy_fmus["mtest_gain"], {"k": 11.0}),
-    ]  # refuses from 2.75 s
+        Component("gain", toy_fmus["mtest_gain"], {"k": k}),
+    ]
     conns = [Connection("integrator", "x", "gain", "v"), Connection("gain", "y", "integrator", "u")]
     ssp = write_ssp(tmp_path / "fail.ssp", "fail", comps, conns, 0.0, 4.0)
     result = run(ssp, step=0.05, out=tmp_path / "fail.csv")
-    assert result.status == "failed" and "t = 2.75" in result.error
+    assert result.status == status
+    if status == "failed":
+        assert "t = 2.75" in result.error and "gain cannot step" in result.error
+    else:
+        assert result.error is None
     assert result.last_good_time == pytest.approx(2.75)
     assert len(result.times) == 56 and np.all(np.isfinite(result.values))
-    assert json.loads((tmp_path / "fail.json").read_text())["status"] == "failed"
+    meta = json.loads((tmp_path / "fail.json").read_text())
+    assert meta["status"] == status
+    if status == "terminated":
+        assert (meta["terminated_by"], meta["terminated_at"]) == ("gain", pytest.approx(2.75))
     assert len((tmp_path / "fail.csv").read_text().splitlines()) == 57
 
 

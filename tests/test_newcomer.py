@@ -5,7 +5,6 @@ from __future__ import annotations
 import io
 import json
 import re
-from dataclasses import dataclass, field
 
 import numpy as np
 import pytest
@@ -13,6 +12,7 @@ import pytest
 import morphsim
 from morphsim import paper
 from morphsim.cli import build_parser, main
+from morphsim.cosim.execution import RunResult
 from morphsim.progress import Reporter
 from morphsim.runner import DEVIATION_COLUMNS, _Table, with_deviations, write_run
 
@@ -146,16 +146,9 @@ def test_every_option_has_help_text(command, action):
 
 
 # Result tables -----------------------------------------------------------------------------------
-@dataclass
-class _Result:
-    times: np.ndarray
-    columns: list[str]
-    values: np.ndarray
-    metadata: dict = field(default_factory=lambda: {"status": "ok"})
-    wall_time_s: float = 0.5
-
-    def column(self, name):
-        return self.values[:, self.columns.index(name)]
+def _Result(times, columns, values) -> RunResult:
+    """A completed run's result, as the master returns it."""
+    return RunResult("ok", None, float(times[-1]), times, columns, values, 0.5, {"status": "ok"})
 
 
 @pytest.mark.parametrize("fmt", ["csv", "npz"])

@@ -287,7 +287,13 @@ def test_ctrl_c_leaves_a_readable_table_that_the_next_run_completes(fmu_dir, tmp
     out = tmp_path / "out"
     command = [sys.executable, "-m", "morphsim", "sweep", str(spec), "--fmus", str(fmu_dir),
                "--out", str(out), "--workers", "1"]  # fmt: skip
-    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # As from a terminal: a shell starts a background job (a CI runner's, say) with SIGINT
+    # ignored, the child inherits that, and Python then installs no KeyboardInterrupt handler.
+    def as_in_a_terminal() -> None:
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+    proc = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True,
+                            preexec_fn=as_in_a_terminal)  # fmt: skip
     deadline = time.monotonic() + 120
     while len(read_table(out / "results.csv")) < 2 and time.monotonic() < deadline:
         time.sleep(0.2)

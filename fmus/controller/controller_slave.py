@@ -276,7 +276,7 @@ class ControllerSlave(MorphsimSlave):
             self.log(
                 f"{self.instance_name}: communication step {step_size!r} s exceeds the sample "
                 f"period sample_period_s = {T!r} s; samples would be lost",
-                Fmi2Status.discard,
+                Fmi2Status.error,  # the host's error, not a request to end the run
             )
             return False
         try:

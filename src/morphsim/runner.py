@@ -80,9 +80,10 @@ def with_deviations(result, V_ref_mps: float, h_ref_m: float):
         [result.column("aircraft.V_mps") - V_ref_mps, result.column("aircraft.h_m") - h_ref_m]
     )
     values = np.hstack([result.values.reshape(len(result.times), -1), extra])
-    types = [*result.types, *("Real" for _ in DEVIATION_COLUMNS)] if result.types else []
-    columns = [*result.columns, *DEVIATION_COLUMNS]
-    return replace(result, columns=columns, values=values, types=types)
+    changes = {"columns": [*result.columns, *DEVIATION_COLUMNS], "values": values}
+    if result.types:  # the FMI type of each column
+        changes["types"] = [*result.types, *("Real" for _ in DEVIATION_COLUMNS)]
+    return replace(result, **changes)
 
 
 def write_run(result, path: str | Path, fmt: str = "csv") -> Path:

@@ -127,7 +127,8 @@ class Termination(NamedTuple):
     """An FMU ended the run: fmi2DoStep returned fmi2Discard with fmi2Terminated true.
 
     By FMI 2.0 this is a normal end, not a failure: ``time`` (s) is the FMU's last successful
-    time (fmi2LastSuccessfulTime), ``component`` the one that asked.
+    time (fmi2LastSuccessfulTime), ``component`` the one that asked. An FMU that has logged an
+    error (fmi2Error or worse) in the run has failed instead.
     """
 
     component: str
@@ -137,9 +138,13 @@ class Termination(NamedTuple):
 def _termination(slave, t: float, exc: Exception) -> Termination | None:
     """The request behind a failed doStep of ``slave`` from ``t``, if it is one."""
     from fmpy.fmi1 import FMICallException
-    from fmpy.fmi2 import fmi2Discard, fmi2LastSuccessfulTime, fmi2Terminated
+    from fmpy.fmi2 import fmi2Discard, fmi2Error, fmi2LastSuccessfulTime, fmi2Terminated
 
     if not (isinstance(exc, FMICallException) and exc.status == fmi2Discard):
+        return None
+    # An FMU that reported an error in this run and then stops has failed, whatever its
+    # fmi2Terminated says: pythonfmu 0.7 answers true after every discarded step.
+    if any(status >= fmi2Error for status, _ in slave.messages):
         return None
     try:
         if not slave.fmu.getBooleanStatus(fmi2Terminated):
