@@ -232,3 +232,16 @@ def test_units_must_agree_unless_a_linear_transformation_joins_them(fmus, tmp_pa
                                            Component("c", fmus["c"])], integer)  # fmt: skip
     with pytest.raises(CosimInputError, match=r"LinearTransformation but is of type Integer"):
         load(bad)
+
+
+def test_parameter_bindings_of_every_type(fmus, tmp_path):
+    """Integer, Boolean, String and Real values from the SSP's parameter set (.ssv)."""
+    values = {"limit": 3, "gain": 0.5, "u": 4.0, "b_in": True, "s_in": "hello", "n_in": 7}
+    result = run(_system(tmp_path, "bindings", [Component("c", fmus["c"], values)], []))
+    got = _points(result, ["c.y", "c.b_not", "c.n_twice"])
+    np.testing.assert_array_equal(got["c.y"], 2.0)  # gain 0.5 times u = 4
+    np.testing.assert_array_equal(got["c.b_not"], 0)
+    np.testing.assert_array_equal(got["c.n_twice"], 14)
+    assert {row[result.text_columns.index("c.s_echo")] for row in result.texts} == {"hello!"}
+    assert result.status == "terminated"
+    assert result.metadata["terminated_at"] == pytest.approx(0.35)
