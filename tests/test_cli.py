@@ -130,3 +130,16 @@ def test_simulate_rejects_unknown_controller():
     out = run("simulate", "--controller", "pid")
     assert out.returncode == 2
     assert "pid" in out.stderr.strip().splitlines()[-1]
+
+
+def test_a_reader_that_leaves_early_is_not_an_error():
+    """``morphsim reproduce | head -0``: the pipe closed before the first line exits 0, with
+    nothing on stderr."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen([sys.executable, "-m", "morphsim", "reproduce"],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)  # fmt: skip
+    proc.stdout.close()  # before the command has written anything: its first write fails
+    assert proc.wait(timeout=120) == 0
+    assert proc.stderr.read() == b""
