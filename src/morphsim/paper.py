@@ -634,7 +634,7 @@ def run_paper(
         from morphsim.design.controllers import design_controllers, save_controller_design
 
         design.mkdir(parents=True, exist_ok=True)
-        with say.stage("design (about 5 min on 2 cores with an empty cache)"):
+        with say.stage("design (a few minutes with an empty cache)"):
             save_controller_design(design_controllers(load_parameters(), progress=say), design)
         timings["design"] = time.perf_counter() - t
     t = time.perf_counter()
