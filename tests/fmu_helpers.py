@@ -187,7 +187,8 @@ def c_fmu(library: Path, out: Path, name: str, u_unit: str = "", y_unit: str = "
     )
     enumeration = (
         '<TypeDefinitions><SimpleType name="Mode"><Enumeration><Item name="a" value="0"/>'
-        '<Item name="b" value="1"/></Enumeration></SimpleType></TypeDefinitions>'
+        '<Item name="b" value="1"/><Item name="c" value="2"/></Enumeration></SimpleType>'
+        "</TypeDefinitions>"
     )
     xml = f"""<?xml version="1.0" encoding="UTF-8"?>
 <fmiModelDescription fmiVersion="2.0" modelName="{name}" guid="{{typed-{name}}}"

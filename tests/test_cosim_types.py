@@ -17,6 +17,7 @@ from fmpy import simulate_fmu
 from fmu_helpers import build_python_fmu, c_fmu, compile_c_fmu
 from morphsim.cosim import CosimInputError, load, run
 from morphsim.cosim.ssp import Component, Connection, write_ssp
+from morphsim.runner import write_run
 
 SOURCE = textwrap.dedent('''
     class PySource(Fmi2Slave):
@@ -114,6 +115,10 @@ def test_an_integer_boolean_string_and_real_chain_between_pythonfmu_fmus(fmus, t
     assert [int(r["sink.n_out"]) for r in rows] == list(n + 1)
     assert [r["sink.b_out"] for r in rows] == [str(int(v % 2 != 0)) for v in n]
     assert [r["sink.s_out"] for r in rows] == [f"p{v}?" for v in n]
+    # The npz table keeps the String outputs in arrays of their own.
+    with np.load(write_run(result, tmp_path / "py_chain", "npz")) as z:
+        texts = z["texts"][:, list(z["text_columns"]).index("sink.s_out")]
+        assert list(texts) == [f"p{v}?" for v in n]
 
 
 def _mixed(fmus, tmp_path, stop=1.0, limit=0, name="mixed"):
@@ -245,3 +250,13 @@ def test_parameter_bindings_of_every_type(fmus, tmp_path):
     assert {row[result.text_columns.index("c.s_echo")] for row in result.texts} == {"hello!"}
     assert result.status == "terminated"
     assert result.metadata["terminated_at"] == pytest.approx(0.35)
+
+
+def test_an_enumeration_output_is_recorded_as_its_item_value(fmus, tmp_path):
+    comps = [Component("e", fmus["c_enum"], {"n_in": 1})]  # item "b": n_twice is item "c", 2
+    result = run(_system(tmp_path, "enum_out", comps, []), out=tmp_path / "enum.csv")
+    column = result.columns.index("e.n_twice")
+    assert result.types[column] == "Enumeration"
+    np.testing.assert_array_equal(result.values[:, column], 2)
+    rows = list(csv.DictReader((tmp_path / "enum.csv").open()))
+    assert {r["e.n_twice"] for r in rows} == {"2"}

@@ -97,6 +97,9 @@ def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
     if fmt == "csv":
         return write_results(result, path)[0]
     arrays = {"time": result.times, "values": result.values, "columns": np.array(result.columns)}
+    if result.text_columns:  # String outputs: their own arrays beside the numbers
+        arrays["text_columns"] = np.array(result.text_columns)
+        arrays["texts"] = np.array(result.texts, dtype=str)
     atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
     write_metadata(result, path)
     return path

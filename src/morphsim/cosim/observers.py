@@ -33,15 +33,18 @@ class Observer(Protocol):
         """At communication point ``t`` (s), after the exchange."""
 
 
-#: Output types a :class:`Recorder` keeps as numbers in :attr:`Recorder.values` (Boolean as 0/1).
-NUMERIC_TYPES = ("Real", "Integer", "Boolean")
+#: Output types a :class:`Recorder` keeps as numbers in :attr:`Recorder.values` (Boolean as 0/1,
+#: an Enumeration as its item's value).
+NUMERIC_TYPES = ("Real", "Integer", "Boolean", "Enumeration")
+#: The FMI 2.0 getter of each recorded type (an Enumeration is read as an Integer).
+_GETTERS = {"Enumeration": "getInteger"}
 
 
 class Recorder:
     """Every output of every component at every communication point.
 
-    Real, Integer and Boolean outputs are numbers in one array (an Integer is exact up to 2^53,
-    a Boolean is 0 or 1); String outputs are kept apart, as text.
+    Real, Integer, Boolean and Enumeration outputs are numbers in one array (an Integer is exact
+    up to 2^53, a Boolean is 0 or 1); String outputs are kept apart, as text.
 
     Attributes
     ----------
@@ -80,7 +83,8 @@ class Recorder:
                 names = [o for o in s.outputs if s.types.get(o) == kind]
                 if not names:
                     continue
-                get, vrs = getattr(s.fmu, f"get{kind}"), [s.vr[o] for o in names]
+                get = getattr(s.fmu, _GETTERS.get(kind, f"get{kind}"))
+                vrs = [s.vr[o] for o in names]
                 if kind == "String":
                     self._text.append((get, vrs))
                     self.text_columns += [f"{s.name}.{o}" for o in names]

@@ -2,7 +2,8 @@
 
 The CSV holds ``time`` then one ``component.variable`` column per recorded output: Real outputs
 as ``repr`` of their float (17 significant digits, so a reread is exact), Integer outputs as
-integers, Boolean outputs as 0 or 1, then String outputs as quoted CSV text.
+integers (an Enumeration as its item's value), Boolean outputs as 0 or 1, then String outputs as
+quoted CSV text.
 """
 
 from __future__ import annotations
@@ -47,7 +48,7 @@ def write_results(result: RunResult, out: str | Path) -> tuple[Path, Path]:
     out = Path(out)
     # Integer and Boolean columns are exact integers in the float array.
     types = result.types or ["Real"] * len(result.columns)
-    exact = [t in ("Integer", "Boolean") for t in types]
+    exact = [t in ("Integer", "Boolean", "Enumeration") for t in types]
     lines = [",".join(["time", *result.columns, *result.text_columns])]
     texts = result.texts or [[] for _ in result.times]
     for t, row, text in zip(result.times, result.values, texts, strict=True):
