@@ -3,10 +3,12 @@
 Generic: nothing here knows what the FMUs model. The roles are kept apart, as in libcosim:
 
 * the *system* (:mod:`~morphsim.cosim.system`): :func:`load` reads, unpacks, instantiates and
-  parameterizes an SSP system and resolves its connections;
+  parameterizes an SSP system and resolves its connections (Real, Integer, Boolean, String),
+  refusing what it cannot carry;
 * the *algorithm* (:mod:`~morphsim.cosim.algorithms`): Gauss-Seidel in dependency order
-  (default) or Jacobi, exchanging the connections and stepping the FMUs;
-* the *observers* (:mod:`~morphsim.cosim.observers`): the Recorder of every Real output;
+  (default) or Jacobi, exchanging the connections through typed get/set batches and stepping
+  the FMUs (an FMU's request to end is a normal end);
+* the *observers* (:mod:`~morphsim.cosim.observers`): the Recorder of every output;
 * the *manipulator*: only the parameter values that
   :meth:`~morphsim.cosim.system.System.reset` sets before a run (no overrides during one);
 * the *execution* (:mod:`~morphsim.cosim.execution`): :func:`simulate`, the run loop and its
