@@ -5,6 +5,8 @@
 #include "pythonfmu/PyState.hpp"
 #include "pythonfmu/SlaveInstance.hpp"
 
+#include <atomic>
+#include <cstdlib>
 #include <filesystem>
 #include <fstream>
 #include <functional>
@@ -125,6 +127,11 @@ void py_safe_run(const std::function<void(PyGILState_STATE gilState)>& f)
     f(gil_state);
     PyGILState_Release(gil_state);
 }
+
+// Instances made by createInstance and not yet freed. While one is alive the exit handler
+// leaves the interpreter running: a host may free it from a later exit handler (a C++ host's
+// static destructors), which needs the interpreter. std::atomic has a trivial destructor.
+std::atomic<int> liveInstances{0};
 
 } // namespace
 
@@ -567,6 +574,7 @@ public:
         py_safe_run([this](PyGILState_STATE) {
             cleanPyObject();
         });
+        --liveInstances;
     }
 
 private:
@@ -663,37 +671,57 @@ private:
 namespace
 {
 
+// The interpreter's keeper: a plain pointer, so that no static destructor runs at exit.
+// Upstream held it in a namespace-scope std::shared_ptr. Its destructor, registered with
+// __cxa_atexit when the library loads, released the PyState among the exit handlers; then the
+// library destructor (onLibraryUnload, run by _dl_fini after every exit handler) assigned
+// nullptr to that destroyed shared_ptr, which still pointed at the freed 128-byte make_shared
+// block, and released it again: a write into freed heap memory, which a later destructor's
+// free() (numpy's libgfortran, close_units) found corrupt and aborted on.
+// std::mutex and std::once_flag have trivial destructors.
 std::mutex pyStateMutex{};
-std::shared_ptr<PyState> pyState{};
+PyState* pyState = nullptr;
+std::once_flag finalizerRegistered{};
 
 } // namespace
+
+extern "C" {
+
+// Finalizes the interpreter if this library started it (PyState's destructor has its thread
+// call Py_Finalize and joins it) and no instance is alive; a no-op once done. Called once,
+// from the exit handler createInstance registers.
+void finalizePythonInterpreter()
+{
+    if (liveInstances > 0) return; // the process is ending: the interpreter may as well run on
+    PyState* state = nullptr;
+    {
+        auto const lock = std::lock_guard{pyStateMutex};
+        std::swap(state, pyState);
+    }
+    delete state;
+}
+}
 
 std::unique_ptr<SlaveInstance> pythonfmu::createInstance(fmu_data data)
 {
     {
-        auto const ensurePyStateAlive = [&]() {
-            auto const lock = std::lock_guard{pyStateMutex};
-            if (nullptr == pyState) pyState = std::make_shared<PyState>();
-        };
-
-        ensurePyStateAlive();
-        auto c = std::make_unique<PySlaveInstance>(data);
-        data.pyState = pyState;
-        return c;
+        auto const lock = std::lock_guard{pyStateMutex};
+        if (pyState == nullptr) pyState = new PyState();
     }
-}
-
-
-extern "C" {
-
-// The PyState instance owns it's own thread for constructing and destroying the Py* from the same thread.
-// Creation of an std::thread increments ref counter of a shared library. So, when the client unloads the library
-// the library won't be freed, as std::thread is alive, and the std::thread itself waits for de-initialization request.
-// Thus, use DllMain on Windows and __attribute__((destructor)) on Linux for signaling to the PyState about de-initialization.
-void finalizePythonInterpreter()
-{
-    pyState = nullptr;
-}
+    // Registered when the first instance has been made (or has failed), i.e. after the
+    // libraries its modules load (numpy, OpenBLAS, libgfortran) have registered their own exit
+    // handlers: exit handlers run last in, first out, and library destructors after all of
+    // them, so the interpreter is finalized while every library it uses is still intact.
+    struct RegisterFinalizer
+    {
+        ~RegisterFinalizer()
+        {
+            std::call_once(finalizerRegistered, [] { std::atexit(finalizePythonInterpreter); });
+        }
+    } const registerFinalizer;
+    auto instance = std::make_unique<PySlaveInstance>(std::move(data));
+    ++liveInstances;
+    return instance;
 }
 
 namespace
@@ -719,10 +747,8 @@ BOOL APIENTRY DllMain(HMODULE hModule,
     return TRUE;
 }
 #elif defined(__linux__)
-__attribute__((destructor)) void onLibraryUnload()
-{
-    finalizePythonInterpreter();
-}
+// No library destructor: the exit handler finalizes the interpreter, and the library is
+// linked -z nodelete (build_fmus.py), so it is never unloaded before the process exits.
 #else
 #    error port the code
 #endif
