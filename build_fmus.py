@@ -22,10 +22,13 @@ artefact ``controller_design.npz``. After pythonfmu has written an FMU, the buil
 * writes units (``UnitDefinitions`` and ``unit=``) and the ModelStructure dependencies into
   ``modelDescription.xml`` (pythonfmu writes neither): aircraft and schedule outputs depend on no
   input, controller commands depend on every input (direct feedthrough);
-* adds ``libpython`` as a needed library (with an rpath to it) to the binary, which pythonfmu
-  leaves unlinked, and a small shim (``fmus/native/pyglobal.c``, compiled with gcc) that
-  promotes libpython to the global symbol scope, so that a native FMI host that does not embed
-  Python can load the FMU with plain ``dlopen(RTLD_LOCAL)``;
+* replaces pythonfmu's prebuilt binaries with its native FMI wrapper compiled here with g++
+  (``fmus/native/pythonfmu-export``: pythonfmu 0.7.0's sources, with the teardown fixed that
+  corrupted the heap at process exit) for linux64 only; the binary links ``libpython`` (with an
+  rpath to it), which pythonfmu's leaves unlinked, and ``fmus/native/pyglobal.c``, which promotes
+  libpython to the global symbol scope, so that a native FMI host that does not embed Python can
+  load the FMU with plain ``dlopen(RTLD_LOCAL)`` and exit normally;
+* writes ``documentation/index.html``: the one platform (linux64) and what a host needs;
 * declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate`` true: the adapters save their
   whole internal state (integrators, surfaces, adaptive estimates), not just the variables.
 
@@ -47,11 +50,11 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from morphsim.control.registry import LAWS
+from morphsim.errors import ComputationError
 from morphsim.util import FMU_CORE
 
 ROOT = Path(__file__).resolve().parent
@@ -180,7 +183,8 @@ def _fingerprint(unit: Unit, design_file: Path | None) -> str:
     files = [SRC / r for r in CORE_MODULES] + [
         FMUS / "common.py",
         FMUS / unit.adapter,
-        FMUS / "native" / "pyglobal.c",
+        PYGLOBAL_SOURCE,
+        *sorted(p for p in EXPORT.rglob("*") if p.suffix in (".cpp", ".hpp", ".h")),
         Path(__file__),
     ]
     if unit.design:
@@ -199,24 +203,6 @@ def _libpython() -> Path | None:
         return None
     path = Path(libdir) / name
     return path if path.exists() else None
-
-
-def _patchelf() -> str:
-    exe = shutil.which("patchelf")
-    if exe:
-        return exe
-    try:
-        import patchelf  # the PyPI wheel ships the binary
-
-        candidate = Path(patchelf.__file__).parent / "patchelf"
-        if candidate.exists():
-            return str(candidate)
-    except ImportError:
-        pass
-    local = Path(sys.executable).parent / "patchelf"
-    if local.exists():
-        return str(local)
-    raise RuntimeError("patchelf is not installed (pip install patchelf)")
 
 
 def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
@@ -256,80 +242,191 @@ def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-PYGLOBAL = "libmorphsim_pyglobal.so"
+#: pythonfmu's native FMI wrapper (0.7.0's sources, the exit-time teardown fixed: see its
+#: README and fmus/native/pythonfmu-export/src/pythonfmu/PySlaveInstance.cpp).
+EXPORT = FMUS / "native" / "pythonfmu-export"
+EXPORT_SOURCES = ("src/pythonfmu/fmi2.cpp", "src/pythonfmu/PySlaveInstance.cpp")
+PYGLOBAL_SOURCE = FMUS / "native" / "pyglobal.c"
+#: The pythonfmu releases whose Python side (``Fmi2Slave``) the vendored sources call.
+PYTHONFMU_SERIES = "0.7."
+#: The only platform the build compiles (and the tests run) a binary for.
+PLATFORM = "linux64"
 
 
-def _pyglobal(lib: Path, where: Path) -> Path | None:
-    """Compile fmus/native/pyglobal.c for this libpython, or None (with a note) without gcc."""
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc is None:
-        print(
-            "build_fmus.py: no C compiler; the FMUs load in Python hosts, and in native hosts "
-            "only if they preload libpython with RTLD_GLOBAL",
-            file=sys.stderr,
+def _check_platform() -> None:
+    """The build compiles a linux64 binary only: refuse another platform or pythonfmu."""
+    import pythonfmu
+
+    if not (sys.platform.startswith("linux") and sys.maxsize > 2**32):
+        raise ComputationError(
+            f"build_fmus.py builds FMU binaries for {PLATFORM} only, not for sys.platform = "
+            f"{sys.platform!r} ({'64' if sys.maxsize > 2**32 else '32'}-bit)"
         )
-        return None
-    out = where / PYGLOBAL
-    subprocess.run(
-        [
-            gcc,
-            "-shared",
-            "-fPIC",
-            "-O2",
-            f'-DMORPHSIM_LIBPYTHON="{lib.name}"',
-            "-o",
-            str(out),
-            str(FMUS / "native" / "pyglobal.c"),
-            "-ldl",
-        ],
-        check=True,
-    )
+    if not pythonfmu.__version__.startswith(PYTHONFMU_SERIES):
+        raise ComputationError(
+            f"pythonfmu {pythonfmu.__version__} is installed; fmus/native/pythonfmu-export holds "
+            f"the native sources of pythonfmu {PYTHONFMU_SERIES}x (pip install -c constraints.txt)"
+        )
+
+
+def _compiler() -> str:
+    """The C++ compiler (g++) that builds the FMU binary."""
+    exe = shutil.which("g++") or shutil.which("c++")
+    if exe is None:
+        raise ComputationError(
+            "no C++ compiler (g++ or c++ on PATH): build_fmus.py compiles the FMU binary from "
+            "fmus/native/pythonfmu-export (apt-get install g++)"
+        )
+    return exe
+
+
+def _python_include() -> Path:
+    """This interpreter's C headers, where ``Python.h`` is."""
+    include = Path(sysconfig.get_paths()["include"])
+    if not (include / "Python.h").is_file():
+        raise ComputationError(
+            f"{include / 'Python.h'} does not exist: the FMU binary needs this interpreter's "
+            "development headers (apt-get install python3-dev, or a Python built from source)"
+        )
+    return include
+
+
+def compile_command(compiler: str, out: Path, libpython: Path | None) -> list[str]:
+    """The g++ command that builds the FMU binary ``out``.
+
+    Parameters
+    ----------
+    compiler
+        The C++ compiler (``g++``).
+    out
+        The shared library to write.
+    libpython
+        The interpreter's shared libpython, linked with an rpath to its folder and promoted to
+        the global scope by ``pyglobal.c``; ``None`` for a static interpreter (the binary then
+        loads in Python hosts only, which provide the Python symbols).
+
+    Returns
+    -------
+    list of str
+        The command line.
+    """
+    command = [
+        compiler,
+        "-std=c++17",
+        "-shared",
+        "-fPIC",
+        "-O2",
+        "-DPy_LIMITED_API",  # as upstream's CMakeLists: the stable ABI
+        f"-I{EXPORT / 'src'}",
+        f"-I{_python_include()}",
+        "-o",
+        str(out),
+        *(str(EXPORT / name) for name in EXPORT_SOURCES),
+    ]
+    if libpython is not None:
+        command += [
+            f'-DMORPHSIM_LIBPYTHON="{libpython.name}"',
+            str(PYGLOBAL_SOURCE),  # C that is also C++: one compiler, one binary
+            f"-L{libpython.parent}",
+            f"-l:{libpython.name}",
+            f"-Wl,-rpath,{libpython.parent}",
+            "-Wl,--no-undefined",  # every symbol resolved here, none left to the host
+        ]
+    # nodelete: the interpreter lives as long as the process (dlclose must not unload the code
+    # that finalizes it at exit, nor let the next load start a second interpreter).
+    return [*command, "-Wl,-z,nodelete", "-ldl", "-lpthread"]
+
+
+def compile_binary(where: Path) -> Path:
+    """Compile the FMU binary (the same for every FMU of a build) into ``where``.
+
+    Parameters
+    ----------
+    where
+        A folder for the library.
+
+    Returns
+    -------
+    Path
+        ``where/libpythonfmu-export.so``.
+
+    Raises
+    ------
+    ComputationError
+        Another platform or pythonfmu release, no compiler, no Python headers, or the compiler
+        failed (its messages included).
+    """
+    _check_platform()
+    out = where / "libpythonfmu-export.so"
+    command = compile_command(_compiler(), out, _libpython())
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode != 0:
+        raise ComputationError(
+            f"compiling fmus/native/pythonfmu-export failed (exit {done.returncode}):\n"
+            f"{' '.join(command)}\n{done.stderr.strip()}"
+        )
     return out
 
 
-@dataclass(frozen=True)
-class NativeLink:
-    """What every binary of one build is linked with: libpython, patchelf and the shim."""
+DOCUMENTATION = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{model}</title></head><body>
+<h1>{model}</h1>
+<p>{description}. Built by morphsim {version} (<code>build_fmus.py</code>); interfaces, errors
+and host set-up: <code>docs/fmus.md</code> in the morphsim repository.</p>
+<h2>Platform: linux64 only</h2>
+<p>The one binary is <code>binaries/linux64/{model}.so</code> (x86-64 Linux): pythonfmu
+{pythonfmu}'s FMI wrapper, compiled by the build with its exit-time teardown fixed. There is no
+win64 (or other) binary: pythonfmu's prebuilt win64 DLL has the unfixed teardown, and no Windows
+build or test exists; <code>docs/fmus.md</code> says what one would need.</p>
+<h2>Host requirements</h2>
+<ul>
+<li>The CPython this FMU was built with, {libpython}, with its standard library (the binary
+links it through its rpath), and numpy importable by that interpreter (put a virtual
+environment's site-packages on <code>PYTHONPATH</code>).</li>
+<li>Nothing else: the host loads the binary with a plain <code>dlopen</code>, frees its instances
+and exits however it likes (return from main, <code>exit()</code>, with or without
+<code>dlclose</code>).</li>
+</ul>
+</body></html>
+"""
 
-    libpython: Path
-    patchelf: str
-    shim: Path | None
 
-    @classmethod
-    def prepare(cls, where: Path) -> NativeLink | None:
-        """Find libpython and patchelf and compile the shim into ``where`` (None: no
-        libpython to link, a static interpreter)."""
-        lib = _libpython()
-        return None if lib is None else cls(lib, _patchelf(), _pyglobal(lib, where))
+def documentation(model: str, description: str, libpython: Path | None) -> str:
+    """The FMU's ``documentation/index.html``: what it is, its one platform, what a host needs."""
+    import html
+
+    import pythonfmu
+
+    from morphsim import __version__
+
+    where = f"<code>{html.escape(str(libpython))}</code>" if libpython else "a static CPython"
+    return DOCUMENTATION.format(
+        model=html.escape(model),
+        description=html.escape(description.rstrip(".")),
+        version=__version__,
+        pythonfmu=pythonfmu.__version__,
+        libpython=where,
+    )
 
 
-def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], native: NativeLink | None) -> None:
-    """Rewrite the FMU archive: annotated modelDescription, libpython-linked binary."""
+def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], binary: Path) -> None:
+    """Rewrite the FMU archive: annotated modelDescription, ``binary`` as its only binary
+    (pythonfmu's prebuilt ones, win64 included, are dropped: they carry the teardown defect and
+    nothing here builds or tests them), and ``documentation/index.html``."""
     tmp = fmu.with_name(fmu.name + ".tmp")
-    with (
-        tempfile.TemporaryDirectory() as work,
-        zipfile.ZipFile(fmu) as src,
-        zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst,
-    ):
+    description = unit.model
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
+            if info.filename.startswith(("binaries/", "documentation/")):
+                continue
             data = src.read(info.filename)
             if info.filename == "modelDescription.xml":
                 data = annotate(data, units, feedthrough=unit.design)
-            elif info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
-                if native is not None:
-                    path = Path(work) / Path(info.filename).name
-                    path.write_bytes(data)
-                    exe, lib = native.patchelf, native.libpython
-                    needed = [lib.name] + ([PYGLOBAL] if native.shim else [])
-                    for name in needed:
-                        subprocess.run([exe, "--add-needed", name, str(path)], check=True)
-                    # $ORIGIN finds the shim beside the binary; LIBDIR finds libpython.
-                    rpath = f"$ORIGIN:{lib.parent}"
-                    subprocess.run([exe, "--set-rpath", rpath, str(path)], check=True)
-                    data = path.read_bytes()
-                    if native.shim:
-                        dst.write(native.shim, f"binaries/linux64/{PYGLOBAL}")
+                description = ET.fromstring(data).get("description") or unit.model
             dst.writestr(info, data)
+        dst.write(binary, f"binaries/{PLATFORM}/{unit.model}.so")
+        page = documentation(unit.model, description, _libpython())
+        dst.writestr("documentation/index.html", page)
     tmp.replace(fmu)
 
 
@@ -398,9 +495,9 @@ def build_all(
     stale = [u for u in units if force or not _up_to_date(u, out, design_file)]
     if stale:
         with tempfile.TemporaryDirectory(prefix="morphsim_native_") as shared:
-            native = NativeLink.prepare(Path(shared))  # once for the whole build
+            binary = compile_binary(Path(shared))  # once for the whole build
             for unit in stale:
-                _build_one(unit, out, design_file, native, FmuBuilder)
+                _build_one(unit, out, design_file, binary, FmuBuilder)
     if design_file is not None:
         # Which design the folder's controllers carry, so a later check knows what "stale" means.
         (out / BUILD_RECORD).write_text(json.dumps({"design": str(design_dir.resolve())}))
@@ -457,9 +554,7 @@ def _up_to_date(unit: Unit, out: Path, design_file: Path | None) -> bool:
     return fmu.exists() and stamp.exists() and stamp.read_text() == _fingerprint(unit, design_file)
 
 
-def _build_one(
-    unit: Unit, out: Path, design_file: Path | None, native: NativeLink | None, builder
-) -> None:
+def _build_one(unit: Unit, out: Path, design_file: Path | None, binary: Path, builder) -> None:
     """Stage, check, build and post-process one FMU; it replaces ``out``'s copy atomically."""
     fmu = out / f"{unit.model}.fmu"
     with tempfile.TemporaryDirectory(prefix=f"morphsim_{unit.key}_") as where:
@@ -478,7 +573,7 @@ def _build_one(
             )
         finally:
             _forget(unit, where)
-        _postprocess(Path(built), unit, units_of, native)
+        _postprocess(Path(built), unit, units_of, binary)
         tmp = fmu.with_name(fmu.name + ".part")
         shutil.copy2(built, tmp)
         tmp.replace(fmu)

@@ -1,10 +1,11 @@
-/* Loaded as a dependency of every morphsim FMU binary (build_fmus.py adds it with patchelf).
+/* Compiled into every morphsim FMU binary (build_fmus.py links it with pythonfmu's wrapper).
  *
- * pythonfmu's binary embeds CPython but a native host dlopens it with RTLD_LOCAL, so libpython
- * (a dependency of the binary) lands in a local scope: Python's own extension modules (math,
- * _ctypes, numpy), which are not linked against libpython, then fail with "undefined symbol:
- * PyFloat_Type". This constructor runs before the FMU binary's and promotes libpython to the
- * global scope (dlopen with RTLD_GLOBAL of an already loaded library, RTLD_NOLOAD).
+ * The binary embeds CPython and links libpython, but a native host dlopens it with RTLD_LOCAL,
+ * so libpython lands in a local scope: Python's own extension modules (math, _ctypes, numpy),
+ * which are not linked against libpython, then fail with "undefined symbol: PyFloat_Type".
+ * This constructor runs when the binary is loaded, before any fmi2 call starts the
+ * interpreter, and promotes libpython to the global scope (dlopen with RTLD_GLOBAL of an
+ * already loaded library, RTLD_NOLOAD). Valid C and C++ (g++ compiles it with the wrapper).
  */
 #include <dlfcn.h>
 #include <stdio.h>
