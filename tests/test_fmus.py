@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from fmpy import extract, read_model_description
+from fmpy import extract, read_model_description, simulate_fmu
 from fmpy.fmi1 import FMICallException
 from fmpy.validation import validate_fmu
 
@@ -46,6 +46,29 @@ def test_fmu_passes_fmpy_validation_with_units_and_descriptions(fmu_dir, model):
         assert all(len(o.dependencies) == len(inputs) for o in outputs)
     else:
         assert all(o.dependencies == [] for o in outputs)
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmu_ships_linux64_only_documents_it_and_runs_its_default_experiment(fmu_dir, model):
+    """The one binary is the linux64 one the build compiled (no untested win64 DLL), the FMU's
+    documentation says so, and the DefaultExperiment's step runs in fmpy."""
+    fmu = fmu_dir / f"{model}.fmu"
+    with zipfile.ZipFile(fmu) as z:
+        binaries = [n for n in z.namelist() if n.startswith("binaries/") and not n.endswith("/")]
+        page = " ".join(z.read("documentation/index.html").decode().split())
+    assert binaries == [f"binaries/linux64/{model}.so"]
+    assert "Platform: linux64 only" in page and "There is no win64" in page
+    experiment = read_model_description(str(fmu)).defaultExperiment
+    start, stop, step = (
+        float(v) for v in (experiment.startTime, experiment.stopTime, experiment.stepSize)
+    )
+    assert start == 0.0 and stop >= 2.0 and 0.0 < step <= 0.01
+    if model in CONTROLLERS.values():
+        assert step <= 0.002  # the default sample period: a longer step is discarded
+    # As a tool runs the FMU alone: fmpy, given nothing but the FMU, reaches the stop time (a
+    # discarded step would end the run early).
+    result = simulate_fmu(str(fmu))
+    assert result["time"][-1] == pytest.approx(stop)
 
 
 def test_aircraft_start_values_are_the_trim(fmu_dir, params):

@@ -12,6 +12,8 @@ from __future__ import annotations
 from collections.abc import Callable
 from dataclasses import astuple
 
+from pythonfmu import DefaultExperiment
+
 from morphsim.aircraft.dynamics import MorphingState, Perturbation
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
 from morphsim.aircraft.stepper import AircraftStepper
@@ -24,6 +26,10 @@ __all__ = ["MorphingAircraftSlave"]
 
 class MorphingAircraftSlave(MorphsimSlave):
     """The morphing aircraft (Firebee-like, sweep 0-45 deg, span extension) for co-simulation."""
+
+    #: The paper's manoeuvre horizon (40 s) at the 2 ms step of its RK4 sub-steps; alone, with
+    #: its start inputs (the trim), it holds level flight.
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=40.0, step_size=0.002)
 
     description = (
         "Longitudinal multibody model of a morphing aircraft (sweep ratio lambda, span ratio xi), "

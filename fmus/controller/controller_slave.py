@@ -17,6 +17,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
 from morphsim.control import laws
@@ -41,6 +42,11 @@ MEASUREMENTS = (
 class ControllerSlave(MorphsimSlave):
     """A control law of the morphing aircraft, sampled; subclasses set ``law``, a key of
     :data:`morphsim.control.registry.LAWS` (the generated slave script does)."""
+
+    #: 1000 samples at the default sample period (2 ms; a longer communication step is
+    #: discarded). Not the manoeuvre's 40 s: past 1000 steps fmpy coarsens the step it was
+    #: given, which a controller must refuse. In a closed loop the system's experiment rules.
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=2.0, step_size=0.002)
 
     law: str = ""  # unset: law_spec names the valid keys
 

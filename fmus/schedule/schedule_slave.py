@@ -8,7 +8,7 @@ point; they depend on time only. The default is the paper's manoeuvre, (0, 0.8) 
 
 from __future__ import annotations
 
-from pythonfmu import Fmi2Causality, Fmi2Variability, String
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, String
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
 from morphsim.control.schedule import PROFILES, MorphingSchedule
@@ -19,6 +19,10 @@ __all__ = ["MorphingScheduleSlave"]
 
 class MorphingScheduleSlave(MorphsimSlave):
     """A smooth transition between two wing shapes."""
+
+    #: The default morph (10 s from t = 10 s) and 10 s at its end shape; 10 ms resolves the
+    #: quintic's derivatives (the outputs are exact at every communication point).
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=30.0, step_size=0.01)
 
     description = "Straight-line morphing between two shapes (lambda, xi); quintic (C2) default"
 
