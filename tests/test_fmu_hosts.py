@@ -37,7 +37,6 @@ def _host_env() -> dict:
 
     * The embedded interpreter finds its standard library from its build prefix; a virtual
       environment's site-packages (numpy) are not on that interpreter's path: PYTHONPATH.
-    The host itself leaves with _exit() (see fmi_host.c for why).
     """
     env = {k: v for k, v in os.environ.items() if k not in ("LD_PRELOAD", "PYTHONPATH")}
     paths = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
@@ -45,28 +44,70 @@ def _host_env() -> dict:
     return env
 
 
-@pytest.mark.parametrize("model", MODELS)
-def test_fmu_loads_and_steps_in_a_native_host(fmu_dir, c_host, tmp_path, model):
+#: Processes per FMU, and how each leaves: return from main, exit(), dlclose then return, or
+#: return with the instances freed by an exit handler (as a C++ host's static destructors).
+RUNS = 20
+LEAVES = ("return", "exit", "unload", "atexit")
+STEPS, STEP = 500, 0.002
+
+
+def _instance(fmu_dir: Path, tmp_path: Path, model: str) -> tuple[list[str], list[str]]:
+    """The host's five arguments for an instance of ``model`` (extracted once into
+    ``tmp_path``) and the names of the outputs it reads (at most four)."""
     fmu = fmu_dir / f"{model}.fmu"
     md = read_model_description(str(fmu))
-    where = Path(extract(str(fmu), str(tmp_path / model)))
+    where = tmp_path / model
+    if not where.exists():
+        extract(str(fmu), str(where))
     binary = where / "binaries" / "linux64" / f"{md.coSimulation.modelIdentifier}.so"
     outputs = [v for v in md.modelVariables if v.causality == "output"][:4]
+    vrs = ",".join(str(v.valueReference) for v in outputs) or "-"
+    args = [str(binary), md.coSimulation.modelIdentifier, md.guid, (where / "resources").as_uri()]
+    return [*args, vrs], [v.name for v in outputs]
+
+
+def _run_host(c_host: Path, order: str, leave: str, *instances: list[str]) -> list[list[float]]:
+    """One host process over ``instances``; asserts that it exits 0 and returns each
+    instance's output values."""
     done = subprocess.run(
-        [str(c_host), str(binary), md.coSimulation.modelIdentifier, md.guid,
-         (where / "resources").as_uri(), "50", "0.002",
-         *(str(v.valueReference) for v in outputs)],
+        [str(c_host), str(STEPS), str(STEP), order, leave, *(a for i in instances for a in i)],
         capture_output=True, text=True, env=_host_env(), timeout=120,
     )  # fmt: skip
-    assert done.returncode == 0, done.stderr
+    assert done.returncode == 0, f"{leave}, {order}: exit status {done.returncode}\n{done.stderr}"
     assert "undefined symbol" not in done.stderr
-    words = done.stdout.split()
-    assert words[0] == "ok" and len(words) == 1 + len(outputs)
-    values = [float(w) for w in words[1:]]
-    assert all(math.isfinite(v) for v in values)
-    if model == "MorphingAircraft":  # 0.1 s from trim: still at V0, h0
-        V = values[[v.name for v in outputs].index("V_mps")]
-        assert abs(V - 170.15) < 0.01
+    lines = [line.split() for line in done.stdout.splitlines()]
+    assert len(lines) == len(instances) and all(words[0] == "ok" for words in lines)
+    values = [[float(w) for w in words[1:]] for words in lines]
+    assert all(math.isfinite(v) for vs in values for v in vs)
+    return values
+
+
+@pytest.mark.parametrize("model", MODELS)
+def test_fmu_runs_in_a_native_host_that_exits_normally(fmu_dir, c_host, tmp_path, model):
+    """20 processes: instantiate, 500 steps, free, then leave normally (return from main,
+    exit(), dlclose and return, or free from an exit handler), so that every exit handler and
+    library destructor runs: each process exits 0 and gives the same outputs."""
+    instance, names = _instance(fmu_dir, tmp_path, model)
+    leaves = [LEAVES[run % len(LEAVES)] for run in range(RUNS)]
+    results = [_run_host(c_host, "forward", leave, instance) for leave in leaves]
+    assert all(r == results[0] for r in results)
+    if model == "MorphingAircraft":  # 1 s from trim: still at V0
+        (values,) = results[0]
+        assert abs(values[names.index("V_mps")] - 170.15) < 0.01
+
+
+@pytest.mark.parametrize("order", ["forward", "reverse"])
+def test_native_host_runs_two_fmus_and_two_instances_of_one(fmu_dir, c_host, tmp_path, order):
+    """The aircraft twice (one binary, two instances) and AISMC in one process, freed in either
+    order before the process leaves normally: exit status 0 every time, and each instance
+    gives what a process of its own gives."""
+    aircraft, _ = _instance(fmu_dir, tmp_path, "MorphingAircraft")
+    aismc, _ = _instance(fmu_dir, tmp_path, "AISMC")
+    (alone,), (aismc_alone,) = (_run_host(c_host, order, "return", i) for i in (aircraft, aismc))
+    for leave in LEAVES:
+        first, law, second = _run_host(c_host, order, leave, aircraft, aismc, aircraft)
+        assert first == second == alone
+        assert law == aismc_alone
 
 
 def _closed_loop_system(fmu_dir: Path, law: str) -> tuple[list, list]:
