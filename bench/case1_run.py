@@ -194,7 +194,7 @@ def main(argv: list[str] | None = None) -> int:
             one, two = _case2(fmus, 1), _case2(fmus, 2)
             print(f"case 2 speed-up with 2 workers: {one / two:.2f}x")
     sys.stdout.flush()
-    os._exit(0 if all(checks.values()) else 1)  # FMU teardown races numpy's (docs/fmus.md)
+    os._exit(0 if all(checks.values()) else 1)  # skip the FMU teardown, as exit_now does
 
 
 if __name__ == "__main__":

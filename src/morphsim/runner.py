@@ -172,8 +172,8 @@ def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: s
 
 def _worker_init() -> None:
     """Workers leave at once (:func:`morphsim.util.exit_now`) when the pool stops them: their
-    results are sent by then, and the exit-time destructors of the FMU binaries race numpy's
-    (docs/fmus.md)."""
+    results are sent by then, and an FMU with pythonfmu's prebuilt binary corrupts the heap in
+    its exit-time teardown (docs/fmus.md)."""
     import atexit
 
     from morphsim.util import exit_now

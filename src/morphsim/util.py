@@ -117,9 +117,9 @@ def atomic_write(path: str | Path, data: str | bytes | Callable[[object], None])
 def exit_now(code: int) -> None:
     """Flush stdout and stderr and leave the process at once with ``code``.
 
-    For a process that has loaded FMUs and written its results: the exit-time destructors of
-    pythonfmu's binaries race numpy's and can abort the interpreter (docs/fmus.md), so such a
-    process skips them.
+    For a process that has loaded FMUs and written its results: an FMU that carries pythonfmu's
+    prebuilt binary (any SSP may hold one; ours compile their own) corrupts the heap in its
+    exit-time teardown and can abort the interpreter (docs/fmus.md), so such a process skips it.
     """
     for stream in (sys.stdout, sys.stderr):
         try:

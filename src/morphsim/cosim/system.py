@@ -42,8 +42,8 @@ class CosimError(ComputationError):
     """A valid system failed while it was set up or run; the message names the component."""
 
 
-# Set by load() once an FMU binary is in the process: pythonfmu's binaries then race numpy's
-# libgfortran in their exit-time destructors (docs/fmus.md).
+# Set by load() once an FMU binary is in the process: one that is pythonfmu's prebuilt binary
+# corrupts the heap in its exit-time teardown (docs/fmus.md).
 _fmus_loaded = False
 
 

@@ -30,8 +30,8 @@ _lock = threading.Lock()
 
 
 def _leave_quietly() -> None:
-    # pythonfmu's exit-time teardown races numpy's (docs/fmus.md), so skip it (exit_now), but
-    # remove the FMU folders first; results are sent by now.
+    # pythonfmu's prebuilt binary corrupts the heap in its exit-time teardown (docs/fmus.md), so
+    # skip the teardown (exit_now), but remove the FMU folders first; results are sent by now.
     from morphsim.util import exit_now
 
     for state in _state.values():
