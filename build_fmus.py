@@ -22,12 +22,12 @@ artefact ``controller_design.npz``. After pythonfmu has written an FMU, the buil
 * writes units (``UnitDefinitions`` and ``unit=``) and the ModelStructure dependencies into
   ``modelDescription.xml`` (pythonfmu writes neither): aircraft and schedule outputs depend on no
   input, controller commands depend on every input (direct feedthrough);
-* replaces pythonfmu's prebuilt binaries with its native FMI wrapper compiled here with g++
-  (``fmus/native/pythonfmu-export``: pythonfmu 0.7.0's sources, with the teardown fixed that
-  corrupted the heap at process exit) for linux64 only; the binary links ``libpython`` (with an
-  rpath to it), which pythonfmu's leaves unlinked, and ``fmus/native/pyglobal.c``, which promotes
-  libpython to the global symbol scope, so that a native FMI host that does not embed Python can
-  load the FMU with plain ``dlopen(RTLD_LOCAL)`` and exit normally;
+* replaces pythonfmu's prebuilt binaries with morphsim's own FMI 2.0 export layer,
+  ``fmus/native/fmi2_python.c``, compiled here with gcc for linux64 only (pythonfmu's prebuilt
+  binary corrupts the heap at process exit: docs/fmus.md); the binary links ``libpython``
+  (with an rpath to it), which pythonfmu's leaves unlinked, and ``fmus/native/pyglobal.c``,
+  which promotes libpython to the global symbol scope, so that a native FMI host that does not
+  embed Python can load the FMU with plain ``dlopen(RTLD_LOCAL)`` and exit normally;
 * writes ``documentation/index.html``: the one platform (linux64) and what a host needs;
 * declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate`` true: the adapters save their
   whole internal state (integrators, surfaces, adaptive estimates), not just the variables.
@@ -109,22 +109,17 @@ UNITS = (
 
 _IMPORT = re.compile(r"\bmorphsim\b")
 
-#: The slave script pythonfmu loads. pythonfmu 0.7's native fmi2Instantiate (findClass) runs it
-#: again at every instantiation, in the module's globals with separate locals, then reads the
-#: class from the module.
+#: The slave script (resources/slavemodule.txt names it). The FMU binary
+#: (fmus/native/fmi2_python.c) imports it and instantiates its one class, the subclass of the
+#: unit's adapter; it imports it afresh when the cached module came from another folder.
 SCRIPT = '''"""FMU {model}: see {module}."""
 
 import sys as _sys
 
-# findClass releases a *borrowed* reference to these globals after each run: each run adds the
-# reference it takes away, or the globals are freed after the first instance and a second
-# instance of this FMU in the process fails or crashes.
-globals().setdefault("_pythonfmu_refs", []).append(globals())
-
 # Loaded again from another folder in the same process (hosts unpack FMUs into fresh temporary
 # folders and delete them), the modules cached by the first load point to a folder that may be
-# gone: reload the bundled package from the folder being instantiated, which pythonfmu has just
-# put first on sys.path.
+# gone: reload the bundled package from the folder being instantiated, which the FMU binary has
+# just put first on sys.path.
 _cached = _sys.modules.get("{package}")
 if _cached is not None and not str(_cached.__file__).startswith(_sys.path[0]):
     for _name in [n for n in _sys.modules if n.split(".")[0] == "{package}"]:
@@ -135,9 +130,6 @@ from {module} import {base}  # noqa: E402
 
 class {model}({base}):
     {body}
-
-
-globals()["{model}"] = {model}  # the class findClass reads, from this run
 '''
 
 
@@ -183,8 +175,8 @@ def _fingerprint(unit: Unit, design_file: Path | None) -> str:
     files = [SRC / r for r in CORE_MODULES] + [
         FMUS / "common.py",
         FMUS / unit.adapter,
-        PYGLOBAL_SOURCE,
-        *sorted(p for p in EXPORT.rglob("*") if p.suffix in (".cpp", ".hpp", ".h")),
+        *NATIVE_SOURCES,
+        *sorted(_fmi_headers().glob("fmi2*.h")),
         Path(__file__),
     ]
     if unit.design:
@@ -242,12 +234,14 @@ def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-#: pythonfmu's native FMI wrapper (0.7.0's sources, the exit-time teardown fixed: see its
-#: README and fmus/native/pythonfmu-export/src/pythonfmu/PySlaveInstance.cpp).
-EXPORT = FMUS / "native" / "pythonfmu-export"
-EXPORT_SOURCES = ("src/pythonfmu/fmi2.cpp", "src/pythonfmu/PySlaveInstance.cpp")
-PYGLOBAL_SOURCE = FMUS / "native" / "pyglobal.c"
-#: The pythonfmu releases whose Python side (``Fmi2Slave``) the vendored sources call.
+#: morphsim's FMI 2.0 export layer (written here: it calls the Python slave through pythonfmu's
+#: Fmi2Slave protocol) and the libpython shim linked with it; docs/fmus.md describes both.
+NATIVE = FMUS / "native"
+LAYER_SOURCE = NATIVE / "fmi2_python.c"
+PYGLOBAL_SOURCE = NATIVE / "pyglobal.c"
+NATIVE_SOURCES = (LAYER_SOURCE, PYGLOBAL_SOURCE)
+#: The pythonfmu releases whose Python side (``Fmi2Slave``: method names, arguments, log queue)
+#: the layer calls.
 PYTHONFMU_SERIES = "0.7."
 #: The only platform the build compiles (and the tests run) a binary for.
 PLATFORM = "linux64"
@@ -264,18 +258,18 @@ def _check_platform() -> None:
         )
     if not pythonfmu.__version__.startswith(PYTHONFMU_SERIES):
         raise ComputationError(
-            f"pythonfmu {pythonfmu.__version__} is installed; fmus/native/pythonfmu-export holds "
-            f"the native sources of pythonfmu {PYTHONFMU_SERIES}x (pip install -c constraints.txt)"
+            f"pythonfmu {pythonfmu.__version__} is installed; fmus/native/fmi2_python.c calls "
+            f"the Fmi2Slave of pythonfmu {PYTHONFMU_SERIES}x (pip install -c constraints.txt)"
         )
 
 
 def _compiler() -> str:
-    """The C++ compiler (g++) that builds the FMU binary."""
-    exe = shutil.which("g++") or shutil.which("c++")
+    """The C compiler (gcc) that builds the FMU binary."""
+    exe = shutil.which("gcc") or shutil.which("cc")
     if exe is None:
         raise ComputationError(
-            "no C++ compiler (g++ or c++ on PATH): build_fmus.py compiles the FMU binary from "
-            "fmus/native/pythonfmu-export (apt-get install g++)"
+            "no C compiler (gcc or cc on PATH): build_fmus.py compiles the FMU binary from "
+            "fmus/native/fmi2_python.c (apt-get install gcc)"
         )
     return exe
 
@@ -291,13 +285,27 @@ def _python_include() -> Path:
     return include
 
 
+def _fmi_headers() -> Path:
+    """The FMI 2.0 standard headers (``fmi2Functions.h`` and the two it includes), as fmpy, a
+    dependency of morphsim, ships them."""
+    import fmpy
+
+    folder = Path(fmpy.__file__).resolve().parent / "c-code"
+    if not (folder / "fmi2Functions.h").is_file():
+        raise ComputationError(
+            f"{folder / 'fmi2Functions.h'} does not exist: the FMU binary is compiled against "
+            "the FMI 2.0 headers that fmpy ships (pip install -c constraints.txt fmpy)"
+        )
+    return folder
+
+
 def compile_command(compiler: str, out: Path, libpython: Path | None) -> list[str]:
-    """The g++ command that builds the FMU binary ``out``.
+    """The gcc command that builds the FMU binary ``out``.
 
     Parameters
     ----------
     compiler
-        The C++ compiler (``g++``).
+        The C compiler (``gcc``).
     out
         The shared library to write.
     libpython
@@ -310,23 +318,30 @@ def compile_command(compiler: str, out: Path, libpython: Path | None) -> list[st
     list of str
         The command line.
     """
+    # The interpreter the binary starts in a native host: its standard library and
+    # site-packages are found from this prefix, not from whichever python3 is first on the
+    # host's PATH (PYTHONHOME, if the host sets it, still wins).
+    home = json.dumps(sys.base_prefix)  # a C string literal: quotes and backslashes escaped
     command = [
         compiler,
-        "-std=c++17",
+        "-std=c11",
         "-shared",
         "-fPIC",
         "-O2",
-        "-DPy_LIMITED_API",  # as upstream's CMakeLists: the stable ABI
-        f"-I{EXPORT / 'src'}",
+        "-Wall",
+        "-Wextra",
+        "-fvisibility=hidden",  # only the fmi2 functions (FMI2_Export) are exported
         f"-I{_python_include()}",
+        f"-I{_fmi_headers()}",
+        f"-DMORPHSIM_PYTHON_HOME={home}",
         "-o",
         str(out),
-        *(str(EXPORT / name) for name in EXPORT_SOURCES),
+        str(LAYER_SOURCE),
     ]
     if libpython is not None:
         command += [
             f'-DMORPHSIM_LIBPYTHON="{libpython.name}"',
-            str(PYGLOBAL_SOURCE),  # C that is also C++: one compiler, one binary
+            str(PYGLOBAL_SOURCE),
             f"-L{libpython.parent}",
             f"-l:{libpython.name}",
             f"-Wl,-rpath,{libpython.parent}",
@@ -334,7 +349,7 @@ def compile_command(compiler: str, out: Path, libpython: Path | None) -> list[st
         ]
     # nodelete: the interpreter lives as long as the process (dlclose must not unload the code
     # that finalizes it at exit, nor let the next load start a second interpreter).
-    return [*command, "-Wl,-z,nodelete", "-ldl", "-lpthread"]
+    return [*command, "-Wl,-z,nodelete", "-lpthread", "-lm", "-ldl"]
 
 
 def compile_binary(where: Path) -> Path:
@@ -348,21 +363,25 @@ def compile_binary(where: Path) -> Path:
     Returns
     -------
     Path
-        ``where/libpythonfmu-export.so``.
+        ``where/fmi2_python.so``.
 
     Raises
     ------
     ComputationError
-        Another platform or pythonfmu release, no compiler, no Python headers, or the compiler
-        failed (its messages included).
+        Another platform or pythonfmu release, no compiler, no Python or FMI headers, or the
+        compiler failed (its messages included).
     """
     _check_platform()
-    out = where / "libpythonfmu-export.so"
+    out = where / "fmi2_python.so"
     command = compile_command(_compiler(), out, _libpython())
     done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode == 0 and done.stderr.strip():
+        # The sources are -Wall -Wextra clean here (tested); another compiler's new warning is
+        # shown, not fatal.
+        print(f"build_fmus.py: the compiler warned:\n{done.stderr.strip()}", file=sys.stderr)
     if done.returncode != 0:
         raise ComputationError(
-            f"compiling fmus/native/pythonfmu-export failed (exit {done.returncode}):\n"
+            f"compiling fmus/native/fmi2_python.c failed (exit {done.returncode}):\n"
             f"{' '.join(command)}\n{done.stderr.strip()}"
         )
     return out
@@ -374,10 +393,11 @@ DOCUMENTATION = """<!DOCTYPE html>
 <p>{description}. Built by morphsim {version} (<code>build_fmus.py</code>); interfaces, errors
 and host set-up: <code>docs/fmus.md</code> in the morphsim repository.</p>
 <h2>Platform: linux64 only</h2>
-<p>The one binary is <code>binaries/linux64/{model}.so</code> (x86-64 Linux): pythonfmu
-{pythonfmu}'s FMI wrapper, compiled by the build with its exit-time teardown fixed. There is no
-win64 (or other) binary: pythonfmu's prebuilt win64 DLL has the unfixed teardown, and no Windows
-build or test exists; <code>docs/fmus.md</code> says what one would need.</p>
+<p>The one binary is <code>binaries/linux64/{model}.so</code> (x86-64 Linux): morphsim's FMI 2.0
+export layer (<code>fmus/native/fmi2_python.c</code>), compiled by the build, which runs the
+model's Python class (pythonfmu {pythonfmu}'s <code>Fmi2Slave</code>). There is no win64 (or
+other) binary: pythonfmu's prebuilt win64 DLL has pythonfmu's exit-time teardown defect, and no
+Windows build or test exists; <code>docs/fmus.md</code> says what one would need.</p>
 <h2>Host requirements</h2>
 <ul>
 <li>The CPython this FMU was built with, {libpython}, with its standard library (the binary

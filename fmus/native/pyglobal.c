@@ -1,11 +1,11 @@
-/* Compiled into every morphsim FMU binary (build_fmus.py links it with pythonfmu's wrapper).
+/* Compiled into every morphsim FMU binary (build_fmus.py links it with fmi2_python.c).
  *
  * The binary embeds CPython and links libpython, but a native host dlopens it with RTLD_LOCAL,
  * so libpython lands in a local scope: Python's own extension modules (math, _ctypes, numpy),
  * which are not linked against libpython, then fail with "undefined symbol: PyFloat_Type".
  * This constructor runs when the binary is loaded, before any fmi2 call starts the
  * interpreter, and promotes libpython to the global scope (dlopen with RTLD_GLOBAL of an
- * already loaded library, RTLD_NOLOAD). Valid C and C++ (g++ compiles it with the wrapper).
+ * already loaded library, RTLD_NOLOAD).
  */
 #include <dlfcn.h>
 #include <stdio.h>
