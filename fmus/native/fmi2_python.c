@@ -1104,6 +1104,21 @@ static State *new_state(PyObject *object) {
     return state;
 }
 
+/* Puts object (a reference taken over) into old, or into a new State stored in *FMUstate.
+ * GIL held. */
+static fmi2Status keep_state(Instance *in, fmi2FMUstate *FMUstate, State *old, PyObject *object,
+                             const char *function) {
+    if (old != NULL) {
+        Py_SETREF(old->state, object);
+        Py_CLEAR(old->bytes);
+        return succeeded(in);
+    }
+    State *state = new_state(object);
+    if (state == NULL) return python_failed(in, function);
+    *FMUstate = state;
+    return succeeded(in);
+}
+
 /* slave._get_fmu_state(). As the standard says, a state passed in (*FMUstate not NULL, made
  * by this layer) is overwritten rather than a new one made. */
 fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
@@ -1117,20 +1132,9 @@ fmi2Status fmi2GetFMUstate(fmi2Component c, fmi2FMUstate *FMUstate) {
     State *old = NULL;
     if (*FMUstate != NULL && (old = our_state(in, *FMUstate, function)) == NULL) return fmi2Error;
     PyGILState_STATE gil = PyGILState_Ensure();
-    fmi2Status status;
     PyObject *object = invoke(in, M_GET_FMU_STATE, NULL, 0);
-    if (object == NULL) {
-        status = python_failed(in, function);
-    } else if (old != NULL) {
-        Py_SETREF(old->state, object);
-        Py_CLEAR(old->bytes);
-        status = succeeded(in);
-    } else {
-        State *state = new_state(object);
-        if (state != NULL) *FMUstate = state;
-        status = state != NULL ? succeeded(in)
-                               : python_failed(in, function);
-    }
+    fmi2Status status = object != NULL ? keep_state(in, FMUstate, old, object, function)
+                                       : python_failed(in, function);
     PyGILState_Release(gil);
     return status;
 }
@@ -1228,29 +1232,28 @@ fmi2Status fmi2SerializeFMUstate(fmi2Component c, fmi2FMUstate FMUstate,
     return status;
 }
 
-/* slave._fmu_state_from_bytes(bytes), as a new FMU state (the standard asks for a new one;
- * *FMUstate on entry is not read). */
+/* slave._fmu_state_from_bytes(bytes). Like fmi2GetFMUstate (and as fmpy's deSerializeFMUstate
+ * expects when it is given a state to reuse), a state passed in is overwritten; with
+ * *FMUstate NULL a new one is made. */
 fmi2Status fmi2DeSerializeFMUstate(fmi2Component c, const fmi2Byte serializedState[],
                                    size_t size, fmi2FMUstate *FMUstate) {
     static const char function[] = "fmi2DeSerializeFMUstate";
     Instance *in = callable(c, function);
     if (in == NULL) return fmi2Error;
-    if (FMUstate == NULL || (size > 0 && serializedState == NULL) || size > (size_t)PY_SSIZE_T_MAX) {
+    if (FMUstate == NULL || (size > 0 && serializedState == NULL) ||
+        size > (size_t)PY_SSIZE_T_MAX) {
         emitf(in, fmi2Error, "%s: NULL FMUstate pointer or bytes", function);
         return fmi2Error;
     }
+    State *old = NULL;
+    if (*FMUstate != NULL && (old = our_state(in, *FMUstate, function)) == NULL) return fmi2Error;
     PyGILState_STATE gil = PyGILState_Ensure();
     fmi2Status status;
     PyObject *bytes = PyBytes_FromStringAndSize(serializedState, (Py_ssize_t)size);
     PyObject *object = bytes != NULL ? invoke(in, M_STATE_FROM_BYTES, &bytes, 1) : NULL;
     Py_XDECREF(bytes);
-    State *state = object != NULL ? new_state(object) : NULL;
-    if (state == NULL) {
-        status = python_failed(in, function);
-    } else {
-        *FMUstate = state;
-        status = succeeded(in);
-    }
+    status = object != NULL ? keep_state(in, FMUstate, old, object, function)
+                            : python_failed(in, function);
     PyGILState_Release(gil);
     return status;
 }
