@@ -64,11 +64,11 @@ class MorphsimSlave(Fmi2Slave):
     Subclasses keep their values in ``self.values`` (name -> float); :meth:`real` registers one
     with its unit and description, which ``build_fmus.py`` writes into the modelDescription.
 
-    No exception may reach pythonfmu: its native wrapper destroys the Python instance on any
-    exception (later calls then crash the host). So a bad value set on an input or parameter
-    is logged at fmi2Error naming the variable and its valid range, is *not* applied (the
-    variable keeps its last valid value), and every doStep returns fmi2Discard until a valid
-    value is set. A failure while computing an output is logged the same way; the output keeps
+    No exception leaves an FMI call: the FMU binary would log it and return fmi2Error, which
+    ends a master's run (pythonfmu's stock layer went further and crashed the host at the next
+    call; docs/fmus.md). So a bad value set on an input or parameter is logged at fmi2Error
+    naming the variable and its valid range, is *not* applied (the variable keeps its last
+    valid value), and every doStep returns fmi2Discard until a valid value is set. A failure while computing an output is logged the same way; the output keeps
     its last valid value (never NaN) and doStep returns fmi2Discard.
     """
 
