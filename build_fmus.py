@@ -1,4 +1,4 @@
-"""Build the project's six FMI 2.0 co-simulation FMUs with pythonfmu.
+"""Build the project's six FMI 2.0 co-simulation FMUs (pythonfmu's builder, our FMI binary).
 
 ``python build_fmus.py [--out DIR] [--design DIR] [--force]`` builds
 
@@ -15,7 +15,7 @@ A controller FMU's slave class sets ``law`` (the unit's ``body``), and the share
 registers that law's tuning parameters and only the outputs that law computes.
 
 Each FMU is self-contained: its resources hold a copy of the numpy-only core modules it needs,
-under a package name of its own (``morphsim`` imports rewritten), because pythonfmu FMUs in one
+under a package name of its own (``morphsim`` imports rewritten), because the FMUs in one
 process share one interpreter and one ``sys.modules``; a controller FMU also holds the design
 artefact ``controller_design.npz``. After pythonfmu has written an FMU, the build
 
