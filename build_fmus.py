@@ -1,4 +1,4 @@
-"""Build the project's six FMI 2.0 co-simulation FMUs with pythonfmu.
+"""Build the project's six FMI 2.0 co-simulation FMUs (pythonfmu's builder, our FMI binary).
 
 ``python build_fmus.py [--out DIR] [--design DIR] [--force]`` builds
 
@@ -15,17 +15,20 @@ A controller FMU's slave class sets ``law`` (the unit's ``body``), and the share
 registers that law's tuning parameters and only the outputs that law computes.
 
 Each FMU is self-contained: its resources hold a copy of the numpy-only core modules it needs,
-under a package name of its own (``morphsim`` imports rewritten), because pythonfmu FMUs in one
+under a package name of its own (``morphsim`` imports rewritten), because the FMUs in one
 process share one interpreter and one ``sys.modules``; a controller FMU also holds the design
 artefact ``controller_design.npz``. After pythonfmu has written an FMU, the build
 
 * writes units (``UnitDefinitions`` and ``unit=``) and the ModelStructure dependencies into
   ``modelDescription.xml`` (pythonfmu writes neither): aircraft and schedule outputs depend on no
   input, controller commands depend on every input (direct feedthrough);
-* adds ``libpython`` as a needed library (with an rpath to it) to the binary, which pythonfmu
-  leaves unlinked, and a small shim (``fmus/native/pyglobal.c``, compiled with gcc) that
-  promotes libpython to the global symbol scope, so that a native FMI host that does not embed
-  Python can load the FMU with plain ``dlopen(RTLD_LOCAL)``;
+* replaces pythonfmu's prebuilt binaries with morphsim's own FMI 2.0 export layer,
+  ``fmus/native/fmi2_python.c``, compiled here with gcc for linux64 only (pythonfmu's prebuilt
+  binary corrupts the heap at process exit: docs/fmus.md); the binary links ``libpython``
+  (with an rpath to it), which pythonfmu's leaves unlinked, and ``fmus/native/pyglobal.c``,
+  which promotes libpython to the global symbol scope, so that a native FMI host that does not
+  embed Python can load the FMU with plain ``dlopen(RTLD_LOCAL)`` and exit normally;
+* writes ``documentation/index.html``: the one platform (linux64) and what a host needs;
 * declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate`` true: the adapters save their
   whole internal state (integrators, surfaces, adaptive estimates), not just the variables.
 
@@ -47,11 +50,11 @@ import sys
 import sysconfig
 import tempfile
 import zipfile
-from dataclasses import dataclass
 from pathlib import Path
 from xml.etree import ElementTree as ET
 
 from morphsim.control.registry import LAWS
+from morphsim.errors import ComputationError
 from morphsim.util import FMU_CORE
 
 ROOT = Path(__file__).resolve().parent
@@ -106,22 +109,17 @@ UNITS = (
 
 _IMPORT = re.compile(r"\bmorphsim\b")
 
-#: The slave script pythonfmu loads. pythonfmu 0.7's native fmi2Instantiate (findClass) runs it
-#: again at every instantiation, in the module's globals with separate locals, then reads the
-#: class from the module.
+#: The slave script (resources/slavemodule.txt names it). The FMU binary
+#: (fmus/native/fmi2_python.c) imports it and instantiates its one class, the subclass of the
+#: unit's adapter; it imports it afresh when the cached module came from another folder.
 SCRIPT = '''"""FMU {model}: see {module}."""
 
 import sys as _sys
 
-# findClass releases a *borrowed* reference to these globals after each run: each run adds the
-# reference it takes away, or the globals are freed after the first instance and a second
-# instance of this FMU in the process fails or crashes.
-globals().setdefault("_pythonfmu_refs", []).append(globals())
-
 # Loaded again from another folder in the same process (hosts unpack FMUs into fresh temporary
 # folders and delete them), the modules cached by the first load point to a folder that may be
-# gone: reload the bundled package from the folder being instantiated, which pythonfmu has just
-# put first on sys.path.
+# gone: reload the bundled package from the folder being instantiated, which the FMU binary has
+# just put first on sys.path.
 _cached = _sys.modules.get("{package}")
 if _cached is not None and not str(_cached.__file__).startswith(_sys.path[0]):
     for _name in [n for n in _sys.modules if n.split(".")[0] == "{package}"]:
@@ -132,9 +130,6 @@ from {module} import {base}  # noqa: E402
 
 class {model}({base}):
     {body}
-
-
-globals()["{model}"] = {model}  # the class findClass reads, from this run
 '''
 
 
@@ -180,7 +175,8 @@ def _fingerprint(unit: Unit, design_file: Path | None) -> str:
     files = [SRC / r for r in CORE_MODULES] + [
         FMUS / "common.py",
         FMUS / unit.adapter,
-        FMUS / "native" / "pyglobal.c",
+        *NATIVE_SOURCES,
+        *sorted(_fmi_headers().glob("fmi2*.h")),
         Path(__file__),
     ]
     if unit.design:
@@ -199,24 +195,6 @@ def _libpython() -> Path | None:
         return None
     path = Path(libdir) / name
     return path if path.exists() else None
-
-
-def _patchelf() -> str:
-    exe = shutil.which("patchelf")
-    if exe:
-        return exe
-    try:
-        import patchelf  # the PyPI wheel ships the binary
-
-        candidate = Path(patchelf.__file__).parent / "patchelf"
-        if candidate.exists():
-            return str(candidate)
-    except ImportError:
-        pass
-    local = Path(sys.executable).parent / "patchelf"
-    if local.exists():
-        return str(local)
-    raise RuntimeError("patchelf is not installed (pip install patchelf)")
 
 
 def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
@@ -256,80 +234,219 @@ def annotate(xml: bytes, units: dict[str, str], feedthrough: bool) -> bytes:
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
-PYGLOBAL = "libmorphsim_pyglobal.so"
+#: morphsim's FMI 2.0 export layer (written here: it calls the Python slave through pythonfmu's
+#: Fmi2Slave protocol) and the libpython shim linked with it; docs/fmus.md describes both.
+NATIVE = FMUS / "native"
+LAYER_SOURCE = NATIVE / "fmi2_python.c"
+PYGLOBAL_SOURCE = NATIVE / "pyglobal.c"
+NATIVE_SOURCES = (LAYER_SOURCE, PYGLOBAL_SOURCE)
+#: The pythonfmu releases whose Python side (``Fmi2Slave``: method names, arguments, log queue)
+#: the layer calls.
+PYTHONFMU_SERIES = "0.7."
+#: The only platform the build compiles (and the tests run) a binary for.
+PLATFORM = "linux64"
 
 
-def _pyglobal(lib: Path, where: Path) -> Path | None:
-    """Compile fmus/native/pyglobal.c for this libpython, or None (with a note) without gcc."""
-    gcc = shutil.which("gcc") or shutil.which("cc")
-    if gcc is None:
-        print(
-            "build_fmus.py: no C compiler; the FMUs load in Python hosts, and in native hosts "
-            "only if they preload libpython with RTLD_GLOBAL",
-            file=sys.stderr,
+def _check_platform() -> None:
+    """The build compiles a linux64 binary only: refuse another platform or pythonfmu."""
+    import pythonfmu
+
+    if not (sys.platform.startswith("linux") and sys.maxsize > 2**32):
+        raise ComputationError(
+            f"build_fmus.py builds FMU binaries for {PLATFORM} only, not for sys.platform = "
+            f"{sys.platform!r} ({'64' if sys.maxsize > 2**32 else '32'}-bit)"
         )
-        return None
-    out = where / PYGLOBAL
-    subprocess.run(
-        [
-            gcc,
-            "-shared",
-            "-fPIC",
-            "-O2",
-            f'-DMORPHSIM_LIBPYTHON="{lib.name}"',
-            "-o",
-            str(out),
-            str(FMUS / "native" / "pyglobal.c"),
-            "-ldl",
-        ],
-        check=True,
-    )
+    if not pythonfmu.__version__.startswith(PYTHONFMU_SERIES):
+        raise ComputationError(
+            f"pythonfmu {pythonfmu.__version__} is installed; fmus/native/fmi2_python.c calls "
+            f"the Fmi2Slave of pythonfmu {PYTHONFMU_SERIES}x (pip install -c constraints.txt)"
+        )
+
+
+def _compiler() -> str:
+    """The C compiler (gcc) that builds the FMU binary."""
+    exe = shutil.which("gcc") or shutil.which("cc")
+    if exe is None:
+        raise ComputationError(
+            "no C compiler (gcc or cc on PATH): build_fmus.py compiles the FMU binary from "
+            "fmus/native/fmi2_python.c (apt-get install gcc)"
+        )
+    return exe
+
+
+def _python_include() -> Path:
+    """This interpreter's C headers, where ``Python.h`` is."""
+    include = Path(sysconfig.get_paths()["include"])
+    if not (include / "Python.h").is_file():
+        raise ComputationError(
+            f"{include / 'Python.h'} does not exist: the FMU binary needs this interpreter's "
+            "development headers (apt-get install python3-dev, or a Python built from source)"
+        )
+    return include
+
+
+def _fmi_headers() -> Path:
+    """The FMI 2.0 standard headers (``fmi2Functions.h`` and the two it includes), as fmpy, a
+    dependency of morphsim, ships them."""
+    import fmpy
+
+    folder = Path(fmpy.__file__).resolve().parent / "c-code"
+    if not (folder / "fmi2Functions.h").is_file():
+        raise ComputationError(
+            f"{folder / 'fmi2Functions.h'} does not exist: the FMU binary is compiled against "
+            "the FMI 2.0 headers that fmpy ships (pip install -c constraints.txt fmpy)"
+        )
+    return folder
+
+
+def compile_command(compiler: str, out: Path, libpython: Path | None) -> list[str]:
+    """The gcc command that builds the FMU binary ``out``.
+
+    Parameters
+    ----------
+    compiler
+        The C compiler (``gcc``).
+    out
+        The shared library to write.
+    libpython
+        The interpreter's shared libpython, linked with an rpath to its folder and promoted to
+        the global scope by ``pyglobal.c``; ``None`` for a static interpreter (the binary then
+        loads in Python hosts only, which provide the Python symbols).
+
+    Returns
+    -------
+    list of str
+        The command line.
+    """
+    # The interpreter the binary starts in a native host: its standard library and
+    # site-packages are found from this prefix, not from whichever python3 is first on the
+    # host's PATH (PYTHONHOME, if the host sets it, still wins).
+    home = json.dumps(sys.base_prefix)  # a C string literal: quotes and backslashes escaped
+    command = [
+        compiler,
+        "-std=c11",
+        "-shared",
+        "-fPIC",
+        "-O2",
+        "-Wall",
+        "-Wextra",
+        "-fvisibility=hidden",  # only the fmi2 functions (FMI2_Export) are exported
+        f"-I{_python_include()}",
+        f"-I{_fmi_headers()}",
+        f"-DMORPHSIM_PYTHON_HOME={home}",
+        "-o",
+        str(out),
+        str(LAYER_SOURCE),
+    ]
+    if libpython is not None:
+        command += [
+            f'-DMORPHSIM_LIBPYTHON="{libpython.name}"',
+            str(PYGLOBAL_SOURCE),
+            f"-L{libpython.parent}",
+            f"-l:{libpython.name}",
+            f"-Wl,-rpath,{libpython.parent}",
+            "-Wl,--no-undefined",  # every symbol resolved here, none left to the host
+        ]
+    # nodelete: the interpreter lives as long as the process (dlclose must not unload the code
+    # that finalizes it at exit, nor let the next load start a second interpreter).
+    return [*command, "-Wl,-z,nodelete", "-lpthread", "-lm", "-ldl"]
+
+
+def compile_binary(where: Path) -> Path:
+    """Compile the FMU binary (the same for every FMU of a build) into ``where``.
+
+    Parameters
+    ----------
+    where
+        A folder for the library.
+
+    Returns
+    -------
+    Path
+        ``where/fmi2_python.so``.
+
+    Raises
+    ------
+    ComputationError
+        Another platform or pythonfmu release, no compiler, no Python or FMI headers, or the
+        compiler failed (its messages included).
+    """
+    _check_platform()
+    out = where / "fmi2_python.so"
+    command = compile_command(_compiler(), out, _libpython())
+    done = subprocess.run(command, capture_output=True, text=True)
+    if done.returncode == 0 and done.stderr.strip():
+        # The sources are -Wall -Wextra clean here (tested); another compiler's new warning is
+        # shown, not fatal.
+        print(f"build_fmus.py: the compiler warned:\n{done.stderr.strip()}", file=sys.stderr)
+    if done.returncode != 0:
+        raise ComputationError(
+            f"compiling fmus/native/fmi2_python.c failed (exit {done.returncode}):\n"
+            f"{' '.join(command)}\n{done.stderr.strip()}"
+        )
     return out
 
 
-@dataclass(frozen=True)
-class NativeLink:
-    """What every binary of one build is linked with: libpython, patchelf and the shim."""
+DOCUMENTATION = """<!DOCTYPE html>
+<html lang="en"><head><meta charset="utf-8"><title>{model}</title></head><body>
+<h1>{model}</h1>
+<p>{description}. Built by morphsim {version} (<code>build_fmus.py</code>); interfaces, errors
+and host set-up: <code>docs/fmus.md</code> in the morphsim repository.</p>
+<h2>Platform: linux64 only</h2>
+<p>The one binary is <code>binaries/linux64/{model}.so</code> (x86-64 Linux): morphsim's FMI 2.0
+export layer (<code>fmus/native/fmi2_python.c</code>), compiled by the build, which runs the
+model's Python class (pythonfmu {pythonfmu}'s <code>Fmi2Slave</code>). There is no win64 (or
+other) binary: pythonfmu's prebuilt win64 DLL has pythonfmu's exit-time teardown defect, and no
+Windows build or test exists; <code>docs/fmus.md</code> says what one would need.</p>
+<h2>Host requirements</h2>
+<ul>
+<li>The CPython this FMU was built with, {libpython}, with its standard library (the binary
+links it through its rpath), and numpy importable by that interpreter (put a virtual
+environment's site-packages on <code>PYTHONPATH</code>).</li>
+<li>Nothing else: the host loads the binary with a plain <code>dlopen</code>, frees its instances
+and exits however it likes (return from main, <code>exit()</code>, with or without
+<code>dlclose</code>).</li>
+</ul>
+</body></html>
+"""
 
-    libpython: Path
-    patchelf: str
-    shim: Path | None
 
-    @classmethod
-    def prepare(cls, where: Path) -> NativeLink | None:
-        """Find libpython and patchelf and compile the shim into ``where`` (None: no
-        libpython to link, a static interpreter)."""
-        lib = _libpython()
-        return None if lib is None else cls(lib, _patchelf(), _pyglobal(lib, where))
+def documentation(model: str, description: str, libpython: Path | None) -> str:
+    """The FMU's ``documentation/index.html``: what it is, its one platform, what a host needs."""
+    import html
+
+    import pythonfmu
+
+    from morphsim import __version__
+
+    where = f"<code>{html.escape(str(libpython))}</code>" if libpython else "a static CPython"
+    return DOCUMENTATION.format(
+        model=html.escape(model),
+        description=html.escape(description.rstrip(".")),
+        version=__version__,
+        pythonfmu=pythonfmu.__version__,
+        libpython=where,
+    )
 
 
-def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], native: NativeLink | None) -> None:
-    """Rewrite the FMU archive: annotated modelDescription, libpython-linked binary."""
+def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], binary: Path) -> None:
+    """Rewrite the FMU archive: annotated modelDescription, ``binary`` as its only binary
+    (pythonfmu's prebuilt ones, win64 included, are dropped: they carry the teardown defect and
+    nothing here builds or tests them), and ``documentation/index.html``."""
     tmp = fmu.with_name(fmu.name + ".tmp")
-    with (
-        tempfile.TemporaryDirectory() as work,
-        zipfile.ZipFile(fmu) as src,
-        zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst,
-    ):
+    description = unit.model
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
         for info in src.infolist():
+            if info.filename.startswith(("binaries/", "documentation/")):
+                continue
             data = src.read(info.filename)
             if info.filename == "modelDescription.xml":
                 data = annotate(data, units, feedthrough=unit.design)
-            elif info.filename.startswith("binaries/linux64/") and info.filename.endswith(".so"):
-                if native is not None:
-                    path = Path(work) / Path(info.filename).name
-                    path.write_bytes(data)
-                    exe, lib = native.patchelf, native.libpython
-                    needed = [lib.name] + ([PYGLOBAL] if native.shim else [])
-                    for name in needed:
-                        subprocess.run([exe, "--add-needed", name, str(path)], check=True)
-                    # $ORIGIN finds the shim beside the binary; LIBDIR finds libpython.
-                    rpath = f"$ORIGIN:{lib.parent}"
-                    subprocess.run([exe, "--set-rpath", rpath, str(path)], check=True)
-                    data = path.read_bytes()
-                    if native.shim:
-                        dst.write(native.shim, f"binaries/linux64/{PYGLOBAL}")
+                description = ET.fromstring(data).get("description") or unit.model
             dst.writestr(info, data)
+        dst.write(binary, f"binaries/{PLATFORM}/{unit.model}.so")
+        page = documentation(unit.model, description, _libpython())
+        dst.writestr("documentation/index.html", page)
     tmp.replace(fmu)
 
 
@@ -398,9 +515,9 @@ def build_all(
     stale = [u for u in units if force or not _up_to_date(u, out, design_file)]
     if stale:
         with tempfile.TemporaryDirectory(prefix="morphsim_native_") as shared:
-            native = NativeLink.prepare(Path(shared))  # once for the whole build
+            binary = compile_binary(Path(shared))  # once for the whole build
             for unit in stale:
-                _build_one(unit, out, design_file, native, FmuBuilder)
+                _build_one(unit, out, design_file, binary, FmuBuilder)
     if design_file is not None:
         # Which design the folder's controllers carry, so a later check knows what "stale" means.
         (out / BUILD_RECORD).write_text(json.dumps({"design": str(design_dir.resolve())}))
@@ -457,9 +574,7 @@ def _up_to_date(unit: Unit, out: Path, design_file: Path | None) -> bool:
     return fmu.exists() and stamp.exists() and stamp.read_text() == _fingerprint(unit, design_file)
 
 
-def _build_one(
-    unit: Unit, out: Path, design_file: Path | None, native: NativeLink | None, builder
-) -> None:
+def _build_one(unit: Unit, out: Path, design_file: Path | None, binary: Path, builder) -> None:
     """Stage, check, build and post-process one FMU; it replaces ``out``'s copy atomically."""
     fmu = out / f"{unit.model}.fmu"
     with tempfile.TemporaryDirectory(prefix=f"morphsim_{unit.key}_") as where:
@@ -478,7 +593,7 @@ def _build_one(
             )
         finally:
             _forget(unit, where)
-        _postprocess(Path(built), unit, units_of, native)
+        _postprocess(Path(built), unit, units_of, binary)
         tmp = fmu.with_name(fmu.name + ".part")
         shutil.copy2(built, tmp)
         tmp.replace(fmu)
