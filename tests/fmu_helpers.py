@@ -89,20 +89,20 @@ def closed_loop(schedule: Instance, aircraft: Instance, controller: Instance, t_
 
 
 # Small FMUs the master's tests build for themselves ------------------------------------------
-#: What each pythonfmu test script starts with; it re-adds the reference pythonfmu 0.7's
-#: findClass takes away (see build_fmus.py).
+#: What each pythonfmu test script starts with.
 PYTHONFMU_HEADER = (
     "from pythonfmu import Boolean, Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real\n"
     "from pythonfmu import String\n"
     "from pythonfmu.enums import Fmi2Initial, Fmi2Status\n"
-    'globals().setdefault("_pythonfmu_refs", []).append(globals())\n'
 )
 
 
 def build_python_fmu(out: Path, name: str, code: str, feedthrough: bool = True,
                      units: dict[str, str] | None = None) -> Path:  # fmt: skip
-    """Build the pythonfmu script ``code`` (after :data:`PYTHONFMU_HEADER`) as ``out/name.fmu``,
-    its outputs declared with (or without) direct feedthrough and Real variables in ``units``."""
+    """Build the pythonfmu script ``code`` (after :data:`PYTHONFMU_HEADER`) as an FMU in ``out``
+    the way build_fmus.py builds ours: pythonfmu's builder for the archive, morphsim's FMI layer
+    (fmus/native/fmi2_python.c) as its binary, its outputs declared with (or without) direct
+    feedthrough and its Real variables in ``units``."""
     import sys
     import zipfile
 
@@ -110,6 +110,7 @@ def build_python_fmu(out: Path, name: str, code: str, feedthrough: bool = True,
 
     from morphsim.paper import load_build_fmus
 
+    build_fmus = load_build_fmus()
     src = out / "src" / name
     src.mkdir(parents=True)
     script = src / f"{name}.py"
@@ -118,14 +119,20 @@ def build_python_fmu(out: Path, name: str, code: str, feedthrough: bool = True,
     sys.modules.pop(name, None)
     while str(src) in sys.path:
         sys.path.remove(str(src))
-    # pythonfmu cannot declare output dependencies or units: annotate its modelDescription.
+    binary = out / "fmi2_python.so"
+    if not binary.is_file():
+        binary = build_fmus.compile_binary(out)
     tmp = fmu.with_suffix(".tmp")
     with zipfile.ZipFile(fmu) as a, zipfile.ZipFile(tmp, "w") as b:
         for info in a.infolist():
+            if info.filename.startswith("binaries/"):
+                continue  # pythonfmu's prebuilt binaries: ours replaces them
             data = a.read(info.filename)
             if info.filename == "modelDescription.xml":
-                data = load_build_fmus().annotate(data, units or {}, feedthrough=feedthrough)
+                # pythonfmu cannot declare output dependencies or units.
+                data = build_fmus.annotate(data, units or {}, feedthrough=feedthrough)
             b.writestr(info, data)
+        b.write(binary, f"binaries/linux64/{fmu.stem}.so")
     tmp.replace(fmu)
     return fmu
 

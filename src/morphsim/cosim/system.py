@@ -273,7 +273,9 @@ def _callbacks(messages: list):
     from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
 
     def logger(env, instance, status, category, message):
-        messages.append((int(status), message.decode("utf-8", errors="replace")))
+        # The message is a printf format (FMI 2.0): without arguments, "%%" stands for "%".
+        text = message.decode("utf-8", errors="replace").replace("%%", "%")
+        messages.append((int(status), text))
         del messages[:-50]  # a bounded tail is what an error report needs
 
     cb = fmi2CallbackFunctions()
