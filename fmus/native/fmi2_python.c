@@ -442,17 +442,27 @@ static PyObject *string_to_python(const void *values, size_t i) {
     return PyUnicode_FromString(s);
 }
 
+/* The instance for a get or set of nvr values, or NULL with *status the answer: fmi2Error for
+ * a bad call (logged), fmi2OK when there is nothing to do (nvr = 0). */
+static Instance *value_call(fmi2Component c, const char *function, const fmi2ValueReference vr[],
+                            size_t nvr, const void *values, fmi2Status *status) {
+    Instance *in = callable(c, function);
+    *status = in != NULL && nvr == 0 ? fmi2OK : fmi2Error;
+    if (in == NULL || nvr == 0) return NULL;
+    if (vr == NULL || values == NULL) {
+        emitf(in, fmi2Error, "%s: NULL value references or values", function);
+        return NULL;
+    }
+    return in;
+}
+
 /* fmi2Set<Type>: slave.set_<type>(vrs, values). */
 static fmi2Status set_values(fmi2Component c, const char *function, int method,
                              const fmi2ValueReference vr[], size_t nvr, const void *values,
                              ToPython convert) {
-    Instance *in = callable(c, function);
-    if (in == NULL) return fmi2Error;
-    if (nvr == 0) return fmi2OK;
-    if (vr == NULL || values == NULL) {
-        emitf(in, fmi2Error, "%s: NULL value references or values", function);
-        return fmi2Error;
-    }
+    fmi2Status status;
+    Instance *in = value_call(c, function, vr, nvr, values, &status);
+    if (in == NULL) return status;
     PyGILState_STATE gil = PyGILState_Ensure();
     PyObject *args[2] = {vr_list(vr, nvr), PyList_New((Py_ssize_t)nvr)};
     PyObject *result = NULL;
@@ -467,7 +477,7 @@ static fmi2Status set_values(fmi2Component c, const char *function, int method,
     }
     Py_XDECREF(args[0]);
     Py_XDECREF(args[1]);
-    fmi2Status status = finish(in, function, result);
+    status = finish(in, function, result);
     PyGILState_Release(gil);
     return status;
 }
@@ -521,15 +531,10 @@ static int boolean_from_python(PyObject *item, void *values, size_t i) {
 static fmi2Status get_numbers(fmi2Component c, const char *function, int method,
                               const fmi2ValueReference vr[], size_t nvr, void *values,
                               FromPython convert) {
-    Instance *in = callable(c, function);
-    if (in == NULL) return fmi2Error;
-    if (nvr == 0) return fmi2OK;
-    if (vr == NULL || values == NULL) {
-        emitf(in, fmi2Error, "%s: NULL value references or values", function);
-        return fmi2Error;
-    }
-    PyGILState_STATE gil = PyGILState_Ensure();
     fmi2Status status;
+    Instance *in = value_call(c, function, vr, nvr, values, &status);
+    if (in == NULL) return status;
+    PyGILState_STATE gil = PyGILState_Ensure();
     PyObject *seq = get_values(in, method, vr, nvr);
     if (seq == NULL) {
         status = python_failed(in, function);
@@ -1012,15 +1017,11 @@ fmi2Status fmi2GetBoolean(fmi2Component c, const fmi2ValueReference vr[], size_t
 fmi2Status fmi2GetString(fmi2Component c, const fmi2ValueReference vr[], size_t nvr,
                          fmi2String value[]) {
     static const char function[] = "fmi2GetString";
-    Instance *in = callable(c, function);
-    if (in == NULL) return fmi2Error;
-    if (nvr == 0) return fmi2OK;
-    if (vr == NULL || value == NULL) {
-        emitf(in, fmi2Error, "%s: NULL value references or values", function);
-        return fmi2Error;
-    }
+    fmi2Status status;
+    Instance *in = value_call(c, function, vr, nvr, value, &status);
+    if (in == NULL) return status;
     PyGILState_STATE gil = PyGILState_Ensure();
-    fmi2Status status = fmi2Error;
+    status = fmi2Error;
     PyObject *seq = get_values(in, M_GET_STRING, vr, nvr);
     if (seq == NULL) {
         status = python_failed(in, function);
@@ -1341,25 +1342,42 @@ static fmi2Status no_status(fmi2Component c, const char *function) {
     return fmi2Discard;
 }
 
-fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+/* The instance when s is the one kind the status function answers, else NULL with *status the
+ * answer (fmi2Error for a bad call, fmi2Discard for a kind this FMU does not have). */
+static Instance *status_query(fmi2Component c, const void *value, fmi2StatusKind s,
+                              fmi2StatusKind answered, const char *function, fmi2Status *status) {
     Instance *in = ours(c);
-    if (in == NULL || value == NULL) return fmi2Error;
-    if (s != fmi2LastSuccessfulTime) return no_status(c, "fmi2GetRealStatus");
+    if (in == NULL || value == NULL) {
+        *status = fmi2Error;
+        return NULL;
+    }
+    if (s != answered) {
+        *status = no_status(c, function);
+        return NULL;
+    }
+    return in;
+}
+
+fmi2Status fmi2GetRealStatus(fmi2Component c, const fmi2StatusKind s, fmi2Real *value) {
+    fmi2Status status;
+    Instance *in = status_query(c, value, s, fmi2LastSuccessfulTime, "fmi2GetRealStatus", &status);
+    if (in == NULL) return status;
     *value = in->last_successful_time;
     return fmi2OK;
 }
 
+fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
+    fmi2Status status;
+    Instance *in = status_query(c, value, s, fmi2Terminated, "fmi2GetBooleanStatus", &status);
+    if (in == NULL) return status;
+    *value = in->terminated ? fmi2True : fmi2False;
+    return fmi2OK;
+}
+
+/* The kinds of status this FMU does not have. */
 fmi2Status fmi2GetIntegerStatus(fmi2Component c, const fmi2StatusKind s, fmi2Integer *value) {
     (void)s, (void)value;
     return no_status(c, "fmi2GetIntegerStatus");
-}
-
-fmi2Status fmi2GetBooleanStatus(fmi2Component c, const fmi2StatusKind s, fmi2Boolean *value) {
-    Instance *in = ours(c);
-    if (in == NULL || value == NULL) return fmi2Error;
-    if (s != fmi2Terminated) return no_status(c, "fmi2GetBooleanStatus");
-    *value = in->terminated ? fmi2True : fmi2False;
-    return fmi2OK;
 }
 
 fmi2Status fmi2GetStringStatus(fmi2Component c, const fmi2StatusKind s, fmi2String *value) {
