@@ -68,8 +68,9 @@ class MorphsimSlave(Fmi2Slave):
     ends a master's run (pythonfmu's stock layer went further and crashed the host at the next
     call; docs/fmus.md). So a bad value set on an input or parameter is logged at fmi2Error
     naming the variable and its valid range, is *not* applied (the variable keeps its last
-    valid value), and every doStep returns fmi2Discard until a valid value is set. A failure while computing an output is logged the same way; the output keeps
-    its last valid value (never NaN) and doStep returns fmi2Discard.
+    valid value), and every doStep returns fmi2Discard until a valid value is set. A failure
+    while computing an output is logged the same way; the output keeps its last valid value
+    (never NaN) and doStep returns fmi2Discard.
     """
 
     def __init__(self, **kwargs) -> None:

@@ -287,6 +287,7 @@ def test_ctrl_c_leaves_a_readable_table_that_the_next_run_completes(fmu_dir, tmp
     out = tmp_path / "out"
     command = [sys.executable, "-m", "morphsim", "sweep", str(spec), "--fmus", str(fmu_dir),
                "--out", str(out), "--workers", "1"]  # fmt: skip
+
     # As from a terminal: a shell starts a background job (a CI runner's, say) with SIGINT
     # ignored, the child inherits that, and Python then installs no KeyboardInterrupt handler.
     def as_in_a_terminal() -> None:
