@@ -158,6 +158,16 @@ def test_scheduled_model_matches_artefact_and_trim_tables(data, artefact, params
     assert data.trim(lam, xi) == pytest.approx(tuple(np.mean(corners, axis=0)))
 
 
+def test_trims_at_many_points_equal_trim_at_each_to_the_last_bit(data):
+    """The vectorized trims (what a run's metrics use) against the per-sample trim the laws
+    use: inside the grid, on its nodes and clamped outside it."""
+    rng = np.random.default_rng(7)
+    lam = np.concatenate([rng.uniform(-0.2, 1.2, 500), data.sweep_grid, [1.0, 0.0]])
+    xi = np.concatenate([rng.uniform(-0.1, 0.9, 500), np.resize(data.span_grid, lam.size - 500)])
+    each = np.array([data.trim(a, b) for a, b in zip(lam, xi, strict=True)])
+    assert np.array_equal(data.trims(lam, xi), each)
+
+
 def test_controller_data_validation(data):
     fields = {f: getattr(data, f) for f in data.__dataclass_fields__}
     with pytest.raises(ValueError, match=r"vertex_K has shape \(12, 7, 2\); expected \(12, 2, 7\)"):

@@ -115,7 +115,7 @@ def measure(result, run, data, band_scale: float = 1.0) -> dict:
     ``result`` of ``run``, with the trims of the controller data ``data``."""
     c = result.column
     lam, xi = c("schedule.sweep_ratio"), c("schedule.span_ratio")
-    trims = np.array([data.trim(a, b) for a, b in zip(lam, xi, strict=True)])
+    trims = data.trims(lam, xi)
     deg = 180.0 / np.pi
     sched = run.parameters["schedule"]
     start = float(sched.get("start_time_s", 10.0))

@@ -22,7 +22,7 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters, load_parameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
 from morphsim.errors import InputError
-from morphsim.util import DEG, bilinear, grid_position
+from morphsim.util import DEG, bilinear, grid_position, interpolate_table
 
 __all__ = ["ControllerData", "Scheduled"]
 
@@ -310,6 +310,13 @@ class ControllerData:
         (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
         v = bilinear(self._trim_stack, i, s, j, t)
         return float(v[0]), float(v[1]), float(v[2])
+
+    def trims(self, sweep_ratio, span_ratio) -> np.ndarray:
+        """:meth:`trim` at arrays of (lambda, xi), as an (n, 3) array: the same arithmetic on
+        every point at once, so each row equals :meth:`trim` there to the last bit."""
+        return interpolate_table(
+            self.sweep_grid, self.span_grid, self._trim_stack, sweep_ratio, span_ratio
+        )
 
 
 @dataclass(frozen=True)
