@@ -29,6 +29,9 @@ class MorphingScheduleSlave(MorphsimSlave):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self._schedule: MorphingSchedule | None = None
+        # (time, schedule, its state there): the six outputs are read together at each
+        # communication point, so the schedule is evaluated once per point, not once per output.
+        self._at: tuple | None = None
         self.time_s = 0.0
         self.profile = "quintic"
 
@@ -110,8 +113,15 @@ class MorphingScheduleSlave(MorphsimSlave):
                 None,
                 unit,
                 text,
-                getter=lambda a=attr: getattr(self.schedule(self.time_s), a),
+                getter=lambda a=attr: getattr(self._state(), a),
             )
+
+    def _state(self):
+        """The schedule's state at the current time, evaluated once per time and schedule."""
+        schedule, at = self.schedule, self._at
+        if at is None or at[0] != self.time_s or at[1] is not schedule:
+            at = self._at = (self.time_s, schedule, schedule(self.time_s))
+        return at[2]
 
     @property
     def schedule(self) -> MorphingSchedule:
