@@ -87,3 +87,58 @@ def test_ismc_equals_hinf_on_the_nominal_lpv_model(artefact, params):
             for name in ("hinf", "ismc")]  # fmt: skip
     a, b = runs[0].lpv_states, runs[1].lpv_states
     assert np.max(np.abs(a - b)) <= 1e-8 * np.max(np.abs(a))
+
+
+def test_the_design_key_follows_the_inputs_and_not_the_worker_count(params):
+    from dataclasses import replace
+
+    from morphsim.design.controllers import ControllerConfig, design_key
+    from morphsim.design.model import DesignConfig
+
+    base = design_key(params)
+    assert design_key(params) == base
+    assert design_key(params, config=ControllerConfig(workers=1)) == base
+    assert design_key(params, config=ControllerConfig(smc_decay=0.4)) != base
+    assert design_key(params, design=DesignConfig(n_sweep=11)) != base
+    assert design_key(replace(params, body_inertia_kgm2=params.body_inertia_kgm2 * 1.01)) != base
+
+
+def test_a_saved_design_is_reused_only_for_its_own_key(artefact, tmp_path, capsys):
+    import shutil
+
+    from morphsim.cli import main
+    from morphsim.design.controllers import (
+        ARTEFACT,
+        SUMMARY,
+        ControllerConfig,
+        save_controller_design,
+        saved_design,
+    )
+
+    design, _ = artefact
+    out = tmp_path / "design"
+    save_controller_design(design, out, key="k1")
+    assert saved_design(out, "k1")["design_key"] == "k1"
+    assert saved_design(out, "k2") is None
+    assert saved_design(tmp_path / "none", "k1") is None
+    broken = tmp_path / "broken"
+    shutil.copytree(out, broken)
+    (broken / SUMMARY).write_text("{not json")
+    assert saved_design(broken, "k1") is None
+    (broken / SUMMARY).write_text((out / SUMMARY).read_text())
+    (broken / ARTEFACT).unlink()
+    assert saved_design(broken, "k1") is None
+    # The command line reuses a design saved with the key of its own inputs, and says so.
+    from morphsim.aircraft.parameters import load_parameters
+    from morphsim.design.controllers import design_key
+
+    key = design_key(load_parameters(), config=ControllerConfig())
+    save_controller_design(design, out, key=key)
+    before = (out / ARTEFACT).stat().st_mtime_ns
+    code = main(["design", "--out", str(out), "--json"])
+    captured = capsys.readouterr()
+    assert "reused the design in" in captured.err
+    summary = json.loads(captured.out)
+    assert summary["design_key"] == key and summary["artefact"] == str(out / ARTEFACT)
+    assert code == (1 if summary["acceptance_failures"] else 0)
+    assert (out / ARTEFACT).stat().st_mtime_ns == before

@@ -610,7 +610,8 @@ def write_report(
 def run_paper(
     out: str | Path = "results", workers: int = 2, progress=None, result_format: str = "csv"
 ) -> dict:
-    """Design (reused if ``out/design`` holds one), FMUs, case 1, case 2 and the report.
+    """Design (reused if ``out/design`` holds one of the same inputs and code), FMUs, case 1,
+    case 2 and the report.
 
     ``progress`` is a :class:`morphsim.progress.Reporter` (default: a silent one); every stage
     is logged through it, and the runs and the design's node solves count through it.
@@ -624,18 +625,26 @@ def run_paper(
     timings: dict[str, float] = {}
     notes: dict[str, str] = {}
     t = time.perf_counter()
+    from morphsim.aircraft.parameters import load_parameters
+    from morphsim.design.controllers import (
+        ARTEFACT,
+        design_controllers,
+        design_key,
+        save_controller_design,
+        saved_design,
+    )
+
     design = out / "design"
-    artefact = design / "controller_design.npz"
-    if artefact.is_file():
-        notes["design"] = f"reused {artefact} (delete it to design again)"
+    parameters = load_parameters()
+    key = design_key(parameters)
+    if saved_design(design, key) is not None:
+        notes["design"] = f"reused {design / ARTEFACT} (same inputs and code)"
         say.log(f"design: {notes['design']}")
     else:
-        from morphsim.aircraft.parameters import load_parameters
-        from morphsim.design.controllers import design_controllers, save_controller_design
-
         design.mkdir(parents=True, exist_ok=True)
         with say.stage("design (a few minutes with an empty cache)"):
-            save_controller_design(design_controllers(load_parameters(), progress=say), design)
+            made = design_controllers(parameters, progress=say)
+            save_controller_design(made, design, key=key)
         timings["design"] = time.perf_counter() - t
     t = time.perf_counter()
     with say.stage(f"FMUs in {out / 'fmus'}"):

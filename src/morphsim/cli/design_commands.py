@@ -131,6 +131,11 @@ def add_design(sub: Subcommands) -> None:
         ("--stride", _STRIDE, 1, "design on every stride-th LPV grid node (1: all)"),
     )
     p.add_argument("--compare", action="store_true", help="also compare the synthesis routes")
+    p.add_argument(
+        "--force",
+        action="store_true",
+        help="design again even when --out holds a design of the same inputs and code",
+    )
     add_workers_option(p, None, "solver processes (default: the cores, at most 2)")
     add_params_option(p)
     add_json_option(p)
@@ -138,20 +143,37 @@ def add_design(sub: Subcommands) -> None:
 
 def _design(args: argparse.Namespace) -> int:
     from morphsim.design.controllers import (
+        ARTEFACT,
+        SUMMARY,
         ControllerConfig,
         compare_routes,
         design_controllers,
+        design_key,
         save_controller_design,
+        saved_design,
     )
     from morphsim.progress import Reporter
 
     config = ControllerConfig(
         stride=args.stride, workers=args.workers, verify_factor=0 if args.stride > 1 else 4
     )
-    design = design_controllers(params(args), config=config, progress=Reporter("design"))
-    comparison = compare_routes(design.model) if args.compare else None
-    npz, js = save_controller_design(design, args.out, comparison)
-    summary = {**design.summary, "artefact": str(npz), "summary_file": str(js)}
+    key = design_key(params(args), config=config)
+    out = Path(args.out)
+    summary = None if args.force or args.compare else saved_design(out, key)
+    comparison, verb = None, "reused" if summary is not None else "wrote"
+    if summary is not None:
+        print(
+            f"morphsim design: reused the design in {out} (same inputs and code; --force designs "
+            "again)",
+            file=sys.stderr,
+        )
+        npz, js = out / ARTEFACT, out / SUMMARY
+    else:
+        design = design_controllers(params(args), config=config, progress=Reporter("design"))
+        comparison = compare_routes(design.model) if args.compare else None
+        npz, js = save_controller_design(design, out, comparison, key=key)
+        summary = design.summary
+    summary = {**summary, "artefact": str(npz), "summary_file": str(js)}
     if comparison is not None:
         summary["route_comparison"] = comparison
     failures = summary.get("acceptance_failures", [])
@@ -161,7 +183,7 @@ def _design(args: argparse.Namespace) -> int:
         _print_design(summary)
         for row in comparison or []:
             print("  route", {k: v for k, v in row.items() if k != "error"})
-        print(f"wrote {npz}, {js}")
+        print(f"{verb} {npz}, {js}")
     for failure in failures:
         print(f"morphsim design: acceptance not met: {failure}", file=sys.stderr)
     return 1 if failures else 0

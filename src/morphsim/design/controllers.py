@@ -10,6 +10,7 @@ lambda <= 0.4, where the single-Lyapunov routes are feasible.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import time
@@ -39,8 +40,10 @@ __all__ = [
     "acceptance_failures",
     "compare_routes",
     "design_controllers",
+    "design_key",
     "package_versions",
     "save_controller_design",
+    "saved_design",
     "verify_flown",
 ]
 
@@ -178,6 +181,45 @@ def design_controllers(
     summary["versions"] = package_versions()
     summary["total_seconds"] = time.perf_counter() - t0
     return ControllerDesign(model, frozen, gains, E, smc, settings, summary)
+
+
+#: The packages whose source decides a design: editing any of their modules invalidates a saved one.
+_DESIGN_PACKAGES = ("aircraft", "design", "control")
+
+
+def design_key(
+    params: AircraftParameters,
+    design: DesignConfig | None = None,
+    config: ControllerConfig | None = None,
+) -> str:
+    """Hash of everything a controller design depends on: the parameter set, both configs
+    (but the worker count, which changes only the time), the artefact format, the source of
+    :data:`_DESIGN_PACKAGES` and the versions of the numerical packages (LMI solutions move with
+    them). Equal keys give the same artefact, so :func:`saved_design` may reuse it."""
+    root = Path(__file__).resolve().parents[1]
+    h = hashlib.sha256()
+    parameters = {k: v for k, v in params.to_dict().items() if k != "provenance"}
+    settings = {k: v for k, v in asdict(config or ControllerConfig()).items() if k != "workers"}
+    for part in (parameters, asdict(design or DesignConfig()), settings, package_versions()):
+        h.update(json.dumps(_jsonable(part), sort_keys=True, default=repr).encode())
+    h.update(f"format {FORMAT_VERSION}".encode())
+    for package in _DESIGN_PACKAGES:
+        for source in sorted((root / package).rglob("*.py")):
+            h.update(source.relative_to(root).as_posix().encode() + source.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def saved_design(out_dir: str | Path, key: str) -> dict | None:
+    """The summary of the design saved in ``out_dir`` when it was made with ``key``
+    (:func:`design_key`) and its artefact is there; else None (design again)."""
+    out = Path(out_dir)
+    try:
+        summary = json.loads((out / SUMMARY).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(summary, dict) or summary.get("design_key") != key:
+        return None
+    return summary if (out / ARTEFACT).is_file() else None
 
 
 def package_versions() -> dict[str, str]:
@@ -375,9 +417,13 @@ def _compare_at(model: DesignModel, settings: sy.SynthesisSettings) -> list[dict
 
 
 def save_controller_design(
-    design: ControllerDesign, out_dir: str | Path, comparison: list[dict] | None = None
+    design: ControllerDesign,
+    out_dir: str | Path,
+    comparison: list[dict] | None = None,
+    key: str | None = None,
 ) -> tuple[Path, Path]:
-    """Write the controller artefact (npz) and its summary (JSON) beside the design model."""
+    """Write the controller artefact (npz) and its summary (JSON) beside the design model;
+    ``key`` (:func:`design_key`) goes into the summary, for :func:`saved_design`."""
     out = Path(out_dir)
     save_design_model(design.model, out)
     s = design.model.samples
@@ -415,7 +461,10 @@ def save_controller_design(
         "format_version": FORMAT_VERSION,
         "settings": _jsonable(asdict(settings)),
         "route_comparison": comparison or [],
+        "design_key": key,
     }
+    # The summary last: a design interrupted in between has no key to be reused by.
+    (out / SUMMARY).unlink(missing_ok=True)
     npz = atomic_write(out / ARTEFACT, lambda f: np.savez_compressed(f, **arrays))
     js = atomic_write(out / SUMMARY, json.dumps(summary, indent=2))
     return npz, js
