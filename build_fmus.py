@@ -496,10 +496,12 @@ def ensure_design(design_dir: Path) -> Path:
         return path
     print(f"build_fmus.py: no design artefact in {design_dir}; running the design (~2 min)")
     from morphsim.aircraft.parameters import load_parameters
-    from morphsim.design.controllers import design_controllers, save_controller_design
+    from morphsim.design.controllers import design_controllers, design_key, save_controller_design
 
     design_dir.mkdir(parents=True, exist_ok=True)
-    save_controller_design(design_controllers(load_parameters()), design_dir)
+    parameters = load_parameters()
+    key = design_key(parameters)  # so that morphsim design and paper can reuse it
+    save_controller_design(design_controllers(parameters), design_dir, key=key)
     return path
 
 
