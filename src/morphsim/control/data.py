@@ -276,7 +276,10 @@ class ControllerData:
 
     def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
-        (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
+        return self._weights_in(self._cell(sweep_ratio, span_ratio))
+
+    def _weights_in(self, cell) -> np.ndarray:
+        (i, s), (j, t) = cell
         wl, wx = self.weights_lambda, self.weights_xi
         w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
         w_x = (1.0 - t) * wx[j] + t * wx[j + 1]
@@ -287,11 +290,12 @@ class ControllerData:
 
         With a ``gain_table``, K(p) is its bilinear interpolation instead.
         """
-        m = self.weights(sweep_ratio, span_ratio) @ self._stack
+        cell = self._cell(sweep_ratio, span_ratio)  # once: the weights and K share it
+        m = self._weights_in(cell) @ self._stack
         A, B = m[:49].reshape(7, 7), m[49:63].reshape(7, 2)
         if self.gain_table is None:
             return A, B, m[63:].reshape(2, 7)
-        (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
+        (i, s), (j, t) = cell
         return A, B, bilinear(self.gain_table, i, s, j, t)
 
     @classmethod

@@ -23,7 +23,7 @@ from __future__ import annotations
 from collections.abc import Callable, Sequence
 from typing import NamedTuple, Protocol
 
-from morphsim.cosim.system import Connection, CosimInputError, System
+from morphsim.cosim.system import Connection, CosimInputError, System, texts
 
 __all__ = [
     "ALGORITHMS",
@@ -105,7 +105,7 @@ def _batch(system: System, first: Connection, members: list[Connection]) -> Batc
         raw_strings = get
 
         def get(vrs):
-            return ["" if v is None else v.decode("utf-8") for v in raw_strings(vrs)]
+            return texts(raw_strings(vrs))
 
     factors = [c.factor for c in members]
     offsets = [c.offset for c in members]

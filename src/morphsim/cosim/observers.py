@@ -17,7 +17,7 @@ from typing import Protocol
 
 import numpy as np
 
-from morphsim.cosim.system import System
+from morphsim.cosim.system import System, texts
 
 __all__ = ["NUMERIC_TYPES", "Observer", "Recorder"]
 
@@ -105,6 +105,6 @@ class Recorder:
         if self._text:
             row: list[str] = []
             for get, vrs in self._text:
-                row += ["" if v is None else v.decode("utf-8") for v in get(vrs)]
+                row += texts(get(vrs))
             self.texts.append(row)
         self.count += 1

@@ -31,6 +31,7 @@ __all__ = [
     "System",
     "fmus_loaded",
     "load",
+    "texts",
 ]
 
 
@@ -50,6 +51,11 @@ class CosimError(ComputationError):
 # Set by load() once an FMU binary is in the process: one that is pythonfmu's prebuilt binary
 # corrupts the heap in its exit-time teardown (docs/fmus.md).
 _fmus_loaded = False
+
+
+def texts(values: list) -> list[str]:
+    """FMI strings as fmpy's getString returns them (bytes, or None) as text."""
+    return ["" if v is None else v.decode("utf-8") for v in values]
 
 
 def fmus_loaded() -> bool:
