@@ -381,8 +381,9 @@ def test_exponential_reaching_never_overshoots_whatever_the_adaptive_gain(data, 
     keep = 1.0 - g[:-1] * dt
     assert np.all((keep >= 0.0) & (keep < 1.0))
     predicted = keep[:, None] * now
+    # The same round-off floor as ``live``: 1e-6 of the offset.
     np.testing.assert_allclose(nxt[live], predicted[live], rtol=1e-4,
-                               atol=1e-7 * np.abs(now[0]).max())  # fmt: skip
+                               atol=1e-6 * np.abs(now[0]).max())  # fmt: skip
     rates = np.logspace(-3, 9, 200)
     g_dt = np.array([reaching_gain(r, dt)[0] * dt for r in rates])
     assert np.all((g_dt > 0) & (g_dt <= 1.0)) and np.all(np.diff(g_dt) >= 0.0)

@@ -267,7 +267,8 @@ def _momentum_drift(model: str, params: AircraftParameters):
 @pytest.fixture
 def no_loads(monkeypatch):
     zero = dynamics.AeroLoads(0.0, 0.0, 0.0, 0.0, 0.0)
-    monkeypatch.setattr(dynamics, "aero_loads", lambda *args, **kwargs: zero)
+    monkeypatch.setattr(dynamics, "aero_loads", lambda *args, **kwargs: zero)  # the Kane model
+    monkeypatch.setattr(dynamics, "loads", lambda *args, **kwargs: (0.0,) * 5)  # the kernel
 
 
 @pytest.mark.parametrize("model", ["derived", pytest.param("kane", marks=needs_sympy)])

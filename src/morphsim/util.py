@@ -36,6 +36,7 @@ FMU_CORE = (
     "__init__.py",
     "checks.py",
     "errors.py",
+    "numerics.py",
     "util.py",
     "aircraft/__init__.py",
     "aircraft/aerodynamics.py",

@@ -9,7 +9,7 @@ Each coefficient is a table of ``(lambda_power, xi_power): value`` terms.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
@@ -99,9 +99,8 @@ def evaluate(poly: Polynomial, sweep_ratio, span_ratio):
     return sum(c * sweep_ratio**i * span_ratio**j for (i, j), c in poly.items())
 
 
-@dataclass(frozen=True)
-class AeroDerivatives:
-    """The eq. (17) coefficients at one shape; slopes per degree."""
+class AeroDerivatives(NamedTuple):
+    """The eq. (17) coefficients at one shape; slopes per degree (scalars, or arrays of lanes)."""
 
     CD_0: float
     CD_alpha: float
@@ -113,19 +112,30 @@ class AeroDerivatives:
     CM_elevator: float
 
 
-def derivatives(sweep_ratio: float, span_ratio: float) -> AeroDerivatives:
-    """All eq. (17) coefficients at a shape (lambda, xi)."""
-    lam, xi = sweep_ratio, span_ratio
-    return AeroDerivatives(
-        CD_0=evaluate(CD_0, lam, xi),
-        CD_alpha=evaluate(CD_ALPHA, lam, xi),
-        CL_0=evaluate(CL_0, lam, xi),
-        CL_alpha=evaluate(CL_ALPHA, lam, xi),
-        CL_elevator=evaluate(CL_ELEVATOR, lam, xi),
-        CM_0=evaluate(CM_0, lam, xi),
-        CM_alpha=evaluate(CM_ALPHA, lam, xi),
-        CM_elevator=evaluate(CM_ELEVATOR, lam, xi),
-    )
+_POLYNOMIALS = (CD_0, CD_ALPHA, CL_0, CL_ALPHA, CL_ELEVATOR, CM_0, CM_ALPHA, CM_ELEVATOR)
+#: Every (lambda power, xi power) the polynomials use, and their coefficients as one matrix,
+#: so that a shape costs one power table and one product, not a sum per polynomial.
+_MONOMIALS = tuple(sorted({term for poly in _POLYNOMIALS for term in poly}))
+_COEFFICIENTS = np.array([[poly.get(m, 0.0) for m in _MONOMIALS] for poly in _POLYNOMIALS])
+_MAX_POWERS = (max(i for i, _ in _MONOMIALS), max(j for _, j in _MONOMIALS))
+
+
+def _powers(x, n: int) -> list:
+    out = [1.0 + 0.0 * x, x]
+    for _ in range(n - 1):
+        out.append(out[-1] * x)
+    return out
+
+
+def derivatives(sweep_ratio, span_ratio) -> AeroDerivatives:
+    """All eq. (17) coefficients at a shape (lambda, xi); scalars, complex numbers or arrays
+    of lanes. Equals :func:`evaluate` of each polynomial (tested)."""
+    lp, xp = _powers(sweep_ratio, _MAX_POWERS[0]), _powers(span_ratio, _MAX_POWERS[1])
+    monomials = np.array([lp[i] * xp[j] for i, j in _MONOMIALS])
+    values = _COEFFICIENTS @ monomials
+    if values.ndim == 1:
+        return AeroDerivatives(*values.tolist())
+    return AeroDerivatives(*values)
 
 
 def coefficients(d: AeroDerivatives, alpha_deg, elevator_deg):

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from morphsim.errors import InputError
+from morphsim.numerics import namespace_for
 
 __all__ = [
     "G0_MPS2",
@@ -29,6 +30,8 @@ __all__ = [
     "check_altitude",
     "density",
     "dynamic_pressure",
+    "isa",
+    "isa_density",
     "mach_number",
     "temperature_pressure",
 ]
@@ -65,7 +68,16 @@ class AtmosphereState:
 
 
 def check_altitude(altitude_m: float) -> None:
-    """Raise ``ValueError`` unless ``altitude_m`` is a finite value in the ISA range."""
+    """Raise ``ValueError`` unless ``altitude_m`` is a finite value in the ISA range (every
+    value of an array: the first bad one is named)."""
+    if isinstance(altitude_m, np.ndarray) and altitude_m.ndim:
+        h_all = np.real(altitude_m).ravel()
+        bad = np.flatnonzero(~((h_all >= H_MIN_M) & (h_all <= H_MAX_M)))
+        if bad.size == 0:
+            return
+        altitude_m = h_all[bad[0]]
+    if type(altitude_m) is float and H_MIN_M <= altitude_m <= H_MAX_M:
+        return
     h = float(np.real(altitude_m))
     if not np.isfinite(h) or not (H_MIN_M <= h <= H_MAX_M):
         raise InputError(
@@ -73,23 +85,45 @@ def check_altitude(altitude_m: float) -> None:
         )
 
 
+def _troposphere(h):
+    temperature = T0_K - LAPSE_K_PER_M * h
+    return temperature, P0_PA * (temperature / T0_K) ** (G0_MPS2 / (R_AIR * LAPSE_K_PER_M))
+
+
+def _stratosphere(h, exp):
+    exponent = -G0_MPS2 * (h - H_TROPOPAUSE_M) / (R_AIR * T_STRAT_K)
+    return T_STRAT_K + 0.0 * h, _P_TROPOPAUSE_PA * exp(exponent)
+
+
+def isa(ns, altitude_m):
+    """ISA temperature (K) and pressure (Pa): the kernel over a math namespace
+    (:mod:`morphsim.numerics`), without the range check; the branch follows the real part."""
+    tropo = ns.real(altitude_m) <= H_TROPOPAUSE_M
+    if ns.name != "array":
+        return _troposphere(altitude_m) if tropo else _stratosphere(altitude_m, ns.exp)
+    temperature = ns.branch(tropo, lambda h: _troposphere(h)[0], lambda h: T_STRAT_K + 0.0 * h,
+                            altitude_m)  # fmt: skip
+    pressure = ns.branch(tropo, lambda h: _troposphere(h)[1],
+                         lambda h: _stratosphere(h, ns.exp)[1], altitude_m)  # fmt: skip
+    return temperature, pressure
+
+
+def isa_density(ns, altitude_m):
+    """ISA air density (kg/m^3): the kernel of :func:`density`, without the range check."""
+    temperature, pressure = isa(ns, altitude_m)
+    return pressure / (R_AIR * temperature)
+
+
 def temperature_pressure(altitude_m):
     """ISA temperature (K) and pressure (Pa) at a geopotential altitude (m)."""
     check_altitude(altitude_m)
-    h = altitude_m
-    if np.real(h) <= H_TROPOPAUSE_M:
-        temperature = T0_K - LAPSE_K_PER_M * h
-        pressure = P0_PA * (temperature / T0_K) ** (G0_MPS2 / (R_AIR * LAPSE_K_PER_M))
-    else:
-        temperature = T_STRAT_K + 0.0 * h
-        pressure = _P_TROPOPAUSE_PA * np.exp(-G0_MPS2 * (h - H_TROPOPAUSE_M) / (R_AIR * T_STRAT_K))
-    return temperature, pressure
+    return isa(namespace_for(altitude_m), altitude_m)
 
 
 def density(altitude_m):
     """ISA air density, kg/m^3."""
-    temperature, pressure = temperature_pressure(altitude_m)
-    return pressure / (R_AIR * temperature)
+    check_altitude(altitude_m)
+    return isa_density(namespace_for(altitude_m), altitude_m)
 
 
 def atmosphere(altitude_m: float) -> AtmosphereState:
@@ -110,4 +144,7 @@ def dynamic_pressure(airspeed_mps, altitude_m):
 
 def mach_number(airspeed_mps: float, altitude_m: float) -> float:
     """Mach number of a true airspeed at an altitude."""
-    return airspeed_mps / atmosphere(altitude_m).speed_of_sound_mps
+    check_altitude(altitude_m)
+    ns = namespace_for(airspeed_mps, altitude_m)
+    temperature, _ = isa(ns, altitude_m)
+    return airspeed_mps / ns.sqrt(GAMMA_AIR * R_AIR * temperature)

@@ -38,6 +38,13 @@ PARAMETER_FILE = "aircraft_parameters.json"
 
 def check_shape(sweep_ratio: float, span_ratio: float) -> None:
     """Raise ``ValueError`` naming the bad value unless (lambda, xi) is inside the envelope."""
+    if (
+        type(sweep_ratio) is float
+        and type(span_ratio) is float
+        and SWEEP_RATIO_RANGE[0] <= sweep_ratio <= SWEEP_RATIO_RANGE[1]
+        and SPAN_RATIO_RANGE[0] <= span_ratio <= SPAN_RATIO_RANGE[1]
+    ):
+        return  # the common case, every step: two comparisons each
     for name, value, (low, high) in (
         ("sweep ratio lambda", sweep_ratio, SWEEP_RATIO_RANGE),
         ("span ratio xi", span_ratio, SPAN_RATIO_RANGE),
@@ -130,22 +137,27 @@ class AircraftParameters:
             self.inner_wing_length_m - 0.5 * self.outer_wing_length_m + self.extension_m(span_ratio)
         )
 
-    def wing_area_m2(self, sweep_ratio, span_ratio):
-        """Reference area S_w: two panels' planform area, times cos(Lambda)^p for sweep."""
+    def wing_area_m2(self, sweep_ratio, span_ratio, ns=None):
+        """Reference area S_w: two panels' planform area, times cos(Lambda)^p for sweep.
+
+        ``ns``: the math namespace (:mod:`morphsim.numerics`) of the kernels; numpy by default.
+        """
+        cos = np.cos if ns is None else ns.cos
         planform = 2.0 * (
             self.inner_chord_m * self.inner_wing_length_m
             + self.outer_chord_m * self.extension_m(span_ratio)
         )
-        return planform * np.cos(self.sweep_angle_rad(sweep_ratio)) ** self.area_sweep_exponent
+        return planform * cos(self.sweep_angle_rad(sweep_ratio)) ** self.area_sweep_exponent
 
-    def mean_chord_m(self, sweep_ratio, span_ratio):
+    def mean_chord_m(self, sweep_ratio, span_ratio, ns=None):
         """Reference chord of the moment coefficient, linear in xi, times cos(Lambda)^-p.
 
         An empirical law, not the geometric mean chord of the panels: (A.1)-(A.2) and Table 3
         together need cbar to grow with extension, while the outer panel's chord that the area
         law needs is smaller than the inner one's (docs/aircraft_model.md, "Reference chord").
         """
-        sweep = np.cos(self.sweep_angle_rad(sweep_ratio)) ** (-self.chord_sweep_exponent)
+        cos = np.cos if ns is None else ns.cos
+        sweep = cos(self.sweep_angle_rad(sweep_ratio)) ** (-self.chord_sweep_exponent)
         c0, c1 = self.reference_chord_m, self.extended_reference_chord_m
         return (c0 + (c1 - c0) * span_ratio / SPAN_RATIO_RANGE[1]) * sweep
 

@@ -16,17 +16,20 @@ shape-extrapolation errors (the FMU tests state the tolerance).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
 import numpy as np
 
-from morphsim.aircraft.atmosphere import mach_number
+from morphsim.aircraft.atmosphere import H_MAX_M, H_MIN_M, mach_number
 from morphsim.aircraft.dynamics import (
     NOMINAL,
     MorphingState,
     MorphingTerms,
     Perturbation,
+    ShapeTerms,
+    derivative,
+    shape_terms,
     state_derivative,
 )
 from morphsim.aircraft.parameters import (
@@ -37,8 +40,19 @@ from morphsim.aircraft.parameters import (
 )
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, operating_point
 from morphsim.errors import InputError
+from morphsim.numerics import FLOAT
 
-__all__ = ["G_MPS2", "STATE_NAMES", "AircraftStepper", "extrapolate", "rk4", "rk4_step"]
+__all__ = [
+    "G_MPS2",
+    "STATE_NAMES",
+    "AircraftStepper",
+    "state_fault",
+    "state_ok",
+    "extrapolate",
+    "rk4",
+    "rk4_held",
+    "rk4_step",
+]
 
 G_MPS2 = 9.80665  # standard gravity for the load factor (the model's own g is params.g)
 STATE_NAMES = ("V", "alpha", "q", "theta", "h")
@@ -96,21 +110,22 @@ def rk4_step(
     def f(_t, y):
         return state_derivative(y, elevator_rad, throttle_pct, params, morph, perturbation, form)
 
-    return rk4(f, 0.0, x, dt)
+    return np.array(rk4(f, 0.0, x, dt))
 
 
-def rk4(
-    f: Callable[[float, np.ndarray], np.ndarray], t: float, x: np.ndarray, dt: float
-) -> np.ndarray:
+def rk4(f: Callable[[float, Sequence], Sequence], t: float, x: Sequence, dt: float) -> list:
     """One classic fourth-order Runge-Kutta step of ``xdot = f(t, x)`` from ``x`` at time ``t``.
 
-    The stages that :func:`rk4_step` (inputs held) and :func:`morphsim.aircraft.simulate.simulate`
-    (inputs sampled at the stage times ``t``, ``t + dt/2``, ``t + dt``) share.
+    The one RK4 of the project: :func:`rk4_step` (inputs held),
+    :func:`morphsim.aircraft.simulate.simulate` (inputs sampled at the stage times ``t``,
+    ``t + dt/2``, ``t + dt``), :class:`AircraftStepper` (float kernels) and the batch engine
+    (arrays of lanes) all take these stages. The state is a sequence of components, each a
+    float, a complex number or an array of lanes.
 
     Parameters
     ----------
     f
-        Right-hand side, called as ``f(t, x)``.
+        Right-hand side, called as ``f(t, x)``; returns a sequence like ``x``.
     t, x
         Time (s) and state at the start of the step.
     dt
@@ -118,14 +133,30 @@ def rk4(
 
     Returns
     -------
-    numpy.ndarray
-        The state at ``t + dt``.
+    list
+        The state components at ``t + dt``.
     """
+    half = 0.5 * dt
     k1 = f(t, x)
-    k2 = f(t + 0.5 * dt, x + 0.5 * dt * k1)
-    k3 = f(t + 0.5 * dt, x + 0.5 * dt * k2)
-    k4 = f(t + dt, x + dt * k3)
-    return x + (dt / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+    k2 = f(t + half, [a + half * b for a, b in zip(x, k1, strict=True)])
+    k3 = f(t + half, [a + half * b for a, b in zip(x, k2, strict=True)])
+    k4 = f(t + dt, [a + dt * b for a, b in zip(x, k3, strict=True)])
+    w = dt / 6.0
+    return [
+        a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
+        for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
+    ]
+
+
+def rk4_held(ns, terms: ShapeTerms, x: Sequence, dt: float, elevator_rad, throttle_pct) -> list:
+    """One :func:`rk4` step of the :func:`~morphsim.aircraft.dynamics.derivative` kernel with
+    the controls and the shape terms held: what one run (``ns`` = FLOAT) and a batch of lanes
+    (``ns`` = ARRAY) integrate. No checks; the caller checks the result."""
+
+    def f(_t, y):
+        return derivative(ns, terms, *y, elevator_rad, throttle_pct)
+
+    return rk4(f, 0.0, x, dt)
 
 
 def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
@@ -174,6 +205,13 @@ class AircraftStepper:
     form: MorphingTerms = "derived"
 
     def __post_init__(self) -> None:
+        self._terms_key: tuple | None = None
+        self._terms: ShapeTerms | None = None
+        p = self.params
+        self._elevator_limits_rad = (
+            math.radians(p.elevator_min_deg),
+            math.radians(p.elevator_max_deg),
+        )
         self.state = np.array(self.state, dtype=float)
         if self.state.shape != (5,) or not np.all(np.isfinite(self.state)):
             raise InputError(f"state {self.state!r} must be 5 finite numbers {STATE_NAMES}")
@@ -202,16 +240,13 @@ class AircraftStepper:
     def check_controls(self, elevator_rad: float, throttle_pct: float) -> None:
         """``ValueError`` naming the value unless both controls are finite and within limits."""
         p = self.params
-        lo, hi = math.radians(p.elevator_min_deg), math.radians(p.elevator_max_deg)
-        if not (math.isfinite(elevator_rad) and lo - 1e-12 <= elevator_rad <= hi + 1e-12):
+        lo, hi = self._elevator_limits_rad
+        if not (lo - 1e-12 <= elevator_rad <= hi + 1e-12):  # NaN fails it too
             raise InputError(
                 f"elevator = {math.degrees(elevator_rad)!r} deg is outside "
                 f"[{p.elevator_min_deg:g}, {p.elevator_max_deg:g}] deg"
             )
-        if not (
-            math.isfinite(throttle_pct)
-            and p.throttle_min_pct - 1e-9 <= throttle_pct <= p.throttle_max_pct + 1e-9
-        ):
+        if not (p.throttle_min_pct - 1e-9 <= throttle_pct <= p.throttle_max_pct + 1e-9):
             raise InputError(
                 f"throttle = {throttle_pct!r} % is outside "
                 f"[{p.throttle_min_pct:g}, {p.throttle_max_pct:g}] %"
@@ -232,17 +267,31 @@ class AircraftStepper:
         check_shape(morph.sweep_ratio, morph.span_ratio)
         n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
         dt = h / n
-        x = self.state
-        for k in range(n):
-            m = morph if k == 0 else extrapolate(morph, k * dt)
-            x = rk4_step(
-                self.params, x, dt, elevator_rad, throttle_pct, m, self.perturbation, self.form
+        x = self.state.tolist()
+        try:
+            for k in range(n):
+                m = morph if k == 0 else extrapolate(morph, k * dt)
+                x = rk4_held(FLOAT, self.terms(m), x, dt, elevator_rad, throttle_pct)
+        except (ArithmeticError, ValueError) as exc:  # float math: overflow, V = 0, ...
+            raise InputError(f"the step from t = {self.time_s:g} s failed: {exc}") from None
+        if not state_ok(x):
+            raise InputError(
+                f"the step from t = {self.time_s:g} s gave the state {np.array(x)}: "
+                f"{state_fault(x)}"
             )
-        if not np.all(np.isfinite(x)) or not x[0] > 0.0:
-            raise InputError(f"the step from t = {self.time_s:g} s gave the state {x}")
-        self.state = x
+        self.state = np.array(x)
         self.time_s += h
-        return x
+        return self.state
+
+    def terms(self, morph: MorphingState) -> ShapeTerms:
+        """The float shape terms of ``morph``; the last ones are reused while the shape and its
+        rates stay the same (level flight before and after a morph)."""
+        m = morph
+        key = (m.sweep_ratio, m.span_ratio, m.sweep_rate, m.span_rate, m.sweep_accel, m.span_accel)
+        if key != self._terms_key:
+            self._terms = shape_terms(self.params, morph, self.perturbation, self.form, FLOAT)
+            self._terms_key = key
+        return self._terms
 
     def derived_outputs(
         self, elevator_rad: float, throttle_pct: float, morph: MorphingState
@@ -252,14 +301,31 @@ class AircraftStepper:
         ``n = V gamma' / g0 + cos(gamma)`` with ``gamma = theta - alpha`` and
         ``gamma' = q - alpha'``: the load factor normal to the flight path.
         """
-        V, alpha, q, theta, h = (float(v) for v in self.state)
+        V, alpha, q, theta, h = x = self.state.tolist()
         gamma = theta - alpha
-        xdot = state_derivative(
-            self.state, elevator_rad, throttle_pct, self.params, morph, self.perturbation, self.form
-        )
-        load = V * (q - float(xdot[1])) / G_MPS2 + math.cos(gamma)
+        alpha_rate = derivative(FLOAT, self.terms(morph), *x, elevator_rad, throttle_pct)[1]
+        load = V * (q - alpha_rate) / G_MPS2 + math.cos(gamma)
         return {
             "mach": float(mach_number(V, h)),
             "flight_path_angle_rad": gamma,
             "load_factor": load,
         }
+
+
+def state_ok(x: Sequence):
+    """Whether a state ``[V, alpha, q, theta, h]`` lies in the model's domain: finite, V > 0,
+    h within the ISA range. A bool for floats; for arrays of lanes, the mask of good lanes."""
+    V, alpha, q, theta, h = x
+    finite = (alpha - alpha == 0.0) & (q - q == 0.0) & (theta - theta == 0.0)
+    return finite & (V > 0.0) & (V < math.inf) & (h >= H_MIN_M) & (h <= H_MAX_M)
+
+
+def state_fault(x: Sequence) -> str:
+    """Why a float state fails :func:`state_ok`, naming the value and its valid range."""
+    for name, value in zip(STATE_NAMES, x, strict=True):
+        if not math.isfinite(value):
+            return f"{name} = {value!r} is not finite"
+    V, h = x[0], x[4]
+    if not V > 0.0:
+        return f"airspeed V = {V!r} m/s must be > 0"
+    return f"altitude h = {h!r} m is outside the ISA model range [{H_MIN_M:g}, {H_MAX_M:g}] m"

@@ -1,0 +1,96 @@
+"""The math namespaces the model and law kernels are written over: one source, three modes.
+
+A kernel (:mod:`morphsim.aircraft.kernels`, :mod:`morphsim.control.kernels`) takes a namespace
+``ns`` as its first argument and calls ``ns.sin``, ``ns.where``, ... on its scalars:
+
+* :data:`FLOAT`: ``math`` on Python floats, for one run (an FMU, the in-process loop), where a
+  numpy call on a scalar would cost ten times the arithmetic;
+* :data:`COMPLEX`: ``cmath`` on complex scalars, for complex-step derivatives;
+* :data:`ARRAY`: numpy on arrays, elementwise: a batch of runs as vectorized lanes.
+
+So each equation is written once and every mode runs the same arithmetic in the same order
+(tests/test_kernels.py checks the modes against each other to 1e-12). This module is part of
+the numpy-only FMU core (:data:`morphsim.util.FMU_CORE`).
+"""
+
+from __future__ import annotations
+
+import cmath
+import math
+from types import SimpleNamespace
+
+import numpy as np
+
+__all__ = ["ARRAY", "COMPLEX", "FLOAT", "namespace_for"]
+
+
+def _select(condition, if_true, if_false):
+    return if_true if condition else if_false
+
+
+def _branch(condition, if_true, if_false, x):
+    """``if_true(x)`` where ``condition`` holds, else ``if_false(x)``: a scalar evaluates one
+    branch only (the other may overflow)."""
+    return if_true(x) if condition else if_false(x)
+
+
+def _array_branch(condition, if_true, if_false, x):
+    with np.errstate(all="ignore"):  # each lane keeps only its own branch's value
+        return np.where(condition, if_true(x), if_false(x))
+
+
+#: Python floats: ``math``; ``where`` picks one of two already computed values.
+FLOAT = SimpleNamespace(
+    name="float",
+    sin=math.sin,
+    cos=math.cos,
+    exp=math.exp,
+    sqrt=math.sqrt,
+    hypot=math.hypot,
+    expm1=math.expm1,
+    where=_select,
+    branch=_branch,
+    real=float,
+)
+
+#: Complex scalars (complex-step derivatives): ``cmath``; branches on the real part.
+COMPLEX = SimpleNamespace(
+    name="complex",
+    sin=cmath.sin,
+    cos=cmath.cos,
+    exp=cmath.exp,
+    sqrt=cmath.sqrt,
+    hypot=None,  # not analytic: the complex step does not pass through a norm
+    expm1=lambda z: cmath.exp(z) - 1.0,
+    where=_select,
+    branch=_branch,
+    real=lambda z: z.real,
+)
+
+#: numpy arrays, elementwise (lanes of a batch); also complex arrays.
+ARRAY = SimpleNamespace(
+    name="array",
+    sin=np.sin,
+    cos=np.cos,
+    exp=np.exp,
+    sqrt=np.sqrt,
+    hypot=np.hypot,
+    expm1=np.expm1,
+    where=np.where,
+    branch=_array_branch,
+    real=np.real,
+)
+
+
+def namespace_for(*values) -> SimpleNamespace:
+    """The namespace for these operands: :data:`ARRAY` if any is an array (not a 0-d one),
+    else :data:`COMPLEX` if any is complex, else :data:`FLOAT`."""
+    kind = FLOAT
+    for v in values:
+        if isinstance(v, np.ndarray) and v.ndim > 0:
+            return ARRAY
+        if isinstance(v, (complex, np.complexfloating)) or (
+            isinstance(v, np.ndarray) and np.iscomplexobj(v)
+        ):
+            kind = COMPLEX
+    return kind

@@ -1,0 +1,130 @@
+"""The model kernels in their three modes (floats, arrays of lanes, complex numbers) agree."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from morphsim.aircraft import aerodynamics as aero
+from morphsim.aircraft import dynamics as dyn
+from morphsim.aircraft.parameters import load_parameters
+from morphsim.aircraft.stepper import rk4_held, state_fault, state_ok
+from morphsim.numerics import ARRAY, COMPLEX, FLOAT, namespace_for
+
+STATES = np.array(
+    [
+        [170.0, 0.05, 0.01, 0.06, 3000.0],
+        [150.0, -0.02, -0.05, 0.01, 2500.0],
+        [200.0, 0.10, 0.20, 0.15, 12000.0],  # the stratosphere branch
+    ]
+)
+MORPHS = [
+    dyn.MorphingState(0.4, 0.3, 0.05, -0.02, 0.01, 0.003),
+    dyn.MorphingState(0.0, 0.8),
+    dyn.MorphingState(1.0, 0.0, -0.1, 0.08, -0.02, 0.01),
+]
+PERTURBATIONS = [
+    dyn.NOMINAL,
+    dyn.Perturbation(CL=0.2, CD=-0.1, CM=0.3, Q=-0.15, mass=0.05),
+    dyn.Perturbation(CL=-0.5, CD=0.5, CM=-0.5, Q=0.25, mass=-0.05),
+]
+CONTROLS = [(-0.02, 20.0), (0.05, 55.0), (-0.3, 90.0)]
+
+
+@pytest.fixture(scope="module")
+def params():
+    return load_parameters()
+
+
+def _close(a, b, rtol=1e-12):
+    a, b = np.asarray(a, dtype=complex), np.asarray(b, dtype=complex)
+    scale = np.maximum(np.abs(b), 1.0)
+    assert np.all(np.abs(a - b) <= rtol * scale), (a, b)
+
+
+@pytest.mark.parametrize("form", ["derived", "printed"])
+def test_float_array_and_complex_modes_agree(params, form):
+    lanes = []
+    for x, m, p, (de, dT) in zip(STATES, MORPHS, PERTURBATIONS, CONTROLS, strict=True):
+        c = dyn.shape_terms(params, m, p, form, FLOAT)
+        lane = dyn.derivative(FLOAT, c, *x.tolist(), de, dT)
+        assert all(type(v) is float for v in lane)
+        cz = dyn.shape_terms(params, m, p, form, COMPLEX)
+        _close(dyn.derivative(COMPLEX, cz, *(complex(v) for v in x), de, dT), lane)
+        lanes.append(lane)
+    # All three as lanes of one batch: shapes, rates and perturbations differ per lane.
+    morph = dyn.MorphingState(*(np.array(v) for v in zip(*(_fields(m) for m in MORPHS))))
+    batch_terms = [dyn.shape_terms(params, m, p, form, FLOAT) for m, p in
+                   zip(MORPHS, PERTURBATIONS, strict=True)]  # fmt: skip
+    # Per-lane perturbations enter through the terms: stack them field by field.
+    stacked = dyn.ShapeTerms(*(_stack(v) for v in zip(*batch_terms, strict=True)))
+    de, dT = (np.array(v) for v in zip(*CONTROLS, strict=True))
+    out = dyn.derivative(ARRAY, stacked, *STATES.T, de, dT)
+    _close(np.array(out).T, np.array(lanes))
+    # Array terms computed from arrays (the nominal plant, every shape at once).
+    terms = dyn.shape_terms(params, morph, dyn.NOMINAL, form, ARRAY)
+    nominal = [dyn.derivative(FLOAT, dyn.shape_terms(params, m, dyn.NOMINAL, form, FLOAT),
+                              *x.tolist(), d, t) for m, x, (d, t) in
+               zip(MORPHS, STATES, CONTROLS, strict=True)]  # fmt: skip
+    _close(np.array(dyn.derivative(ARRAY, terms, *STATES.T, de, dT)).T, np.array(nominal))
+
+
+def _fields(m):
+    return (m.sweep_ratio, m.span_ratio, m.sweep_rate, m.span_rate, m.sweep_accel, m.span_accel)
+
+
+def _stack(values):
+    if isinstance(values[0], tuple):  # the scaled aero coefficients
+        return type(values[0])(*(np.array(v) for v in zip(*values, strict=True)))
+    return np.array(values)
+
+
+def test_closed_form_solve_equals_the_mass_matrix_solve(params):
+    for x, m, p, (de, dT) in zip(STATES, MORPHS, PERTURBATIONS, CONTROLS, strict=True):
+        E = dyn.mass_matrix(x[1], x[0], params, m, p)
+        rhs = dyn.generalized_forces(x, de, dT, params, m, p)
+        _close(dyn.state_derivative(x, de, dT, params, m, p), np.linalg.solve(E, rhs))
+
+
+def test_rk4_held_modes_agree(params):
+    m, p, (de, dT) = MORPHS[0], PERTURBATIONS[1], CONTROLS[0]
+    x = STATES[0]
+    one = rk4_held(FLOAT, dyn.shape_terms(params, m, p, ns=FLOAT), x.tolist(), 0.002, de, dT)
+    terms = dyn.shape_terms(params, m, p, ns=ARRAY)
+    lanes = rk4_held(ARRAY, terms, [np.full(4, v) for v in x], 0.002, np.full(4, de), dT)
+    _close(np.array(lanes).T, np.tile(one, (4, 1)))
+
+
+def test_aero_coefficient_table_equals_the_polynomials():
+    for lam, xi in [(0.0, 0.0), (0.37, 0.61), (1.0, 0.8)]:
+        d = aero.derivatives(lam, xi)
+        expected = [aero.evaluate(poly, lam, xi) for poly in aero._POLYNOMIALS]
+        _close(list(d), expected, rtol=1e-15)
+    lanes = aero.derivatives(np.array([0.0, 0.37]), np.array([0.0, 0.61]))
+    _close(np.array(lanes)[:, 1], list(aero.derivatives(0.37, 0.61)), rtol=1e-15)
+
+
+def test_state_check_is_one_rule_for_floats_and_lanes():
+    good = [170.0, 0.05, 0.0, 0.05, 3000.0]
+    bad = {
+        "V": [-1.0, 0.05, 0.0, 0.05, 3000.0],
+        "q": [170.0, 0.05, float("nan"), 0.05, 3000.0],
+        "h": [170.0, 0.05, 0.0, 0.05, 25000.0],
+    }
+    assert state_ok(good)
+    for x in bad.values():
+        assert not state_ok(x)
+    assert "airspeed V = -1.0 m/s must be > 0" in state_fault(bad["V"])
+    assert "q = nan is not finite" in state_fault(bad["q"])
+    assert "[-610, 20000] m" in state_fault(bad["h"])
+    lanes = [np.array(v) for v in zip(good, *bad.values(), strict=True)]
+    with np.errstate(invalid="ignore"):
+        assert state_ok(lanes).tolist() == [True, False, False, False]
+
+
+def test_namespace_choice():
+    assert namespace_for(1.0, 2) is FLOAT
+    assert namespace_for(np.float64(1.0)) is FLOAT
+    assert namespace_for(1.0, 1j) is COMPLEX
+    assert namespace_for(np.array(1.0 + 1j)) is COMPLEX
+    assert namespace_for(1.0, np.zeros(3)) is ARRAY
