@@ -53,7 +53,8 @@ def test_float_array_and_complex_modes_agree(params, form):
         _close(dyn.derivative(COMPLEX, cz, *(complex(v) for v in x), de, dT), lane)
         lanes.append(lane)
     # All three as lanes of one batch: shapes, rates and perturbations differ per lane.
-    morph = dyn.MorphingState(*(np.array(v) for v in zip(*(_fields(m) for m in MORPHS))))
+    fields = zip(*(_fields(m) for m in MORPHS), strict=True)
+    morph = dyn.MorphingState(*(np.array(v) for v in fields))
     batch_terms = [dyn.shape_terms(params, m, p, form, FLOAT) for m, p in
                    zip(MORPHS, PERTURBATIONS, strict=True)]  # fmt: skip
     # Per-lane perturbations enter through the terms: stack them field by field.

@@ -46,12 +46,12 @@ __all__ = [
     "G_MPS2",
     "STATE_NAMES",
     "AircraftStepper",
-    "state_fault",
-    "state_ok",
     "extrapolate",
     "rk4",
     "rk4_held",
     "rk4_step",
+    "state_fault",
+    "state_ok",
 ]
 
 G_MPS2 = 9.80665  # standard gravity for the load factor (the model's own g is params.g)
