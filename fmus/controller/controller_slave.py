@@ -61,8 +61,7 @@ class ControllerSlave(MorphsimSlave):
         self._data = self._load_design(self.resources)
         d = self._data
         self._law: laws.ControlLaw | None = None
-        self._pre_sample: dict | None = None
-        self._pending: tuple | None = None
+        self._pending: tuple | None = None  # (inputs, outputs, laws.Sample) of this point
         self.time_s = 0.0
         self._next_sample = 0.0
 
@@ -218,7 +217,7 @@ class ControllerSlave(MorphsimSlave):
     def control_law(self) -> laws.ControlLaw:
         if self._law is None:
             self._law = self._build_law()
-            self._pre_sample = self._pending = None
+            self._pending = None
         return self._law
 
     # Sampling ----------------------------------------------------------------------------------
@@ -238,27 +237,19 @@ class ControllerSlave(MorphsimSlave):
         self.changed = False
         if self._pending is not None and self._pending[0] == inputs:
             return self._pending[1]
-        law = self.control_law
-        if self._pre_sample is None:
-            self._pre_sample = law.get_state()
-        else:
-            law.set_state(self._pre_sample)
+        # The law's state stays the one before the sample until doStep commits it, so a
+        # re-evaluation (an input set again) starts from the same state: no snapshot needed.
         y = [inputs[i] * MEASUREMENTS[i][3] for i in range(5)]
-        de, dT, diag = law.step(
-            self.time_s,
-            self.values["sample_period_s"],
-            y,
-            inputs[5],
-            inputs[6],
-            inputs[7],
-            inputs[8],
+        sample = self.control_law.evaluate(
+            self.time_s, self.values["sample_period_s"], y, *inputs[5:9]
         )
+        diag = sample.diagnostics
         out = {
-            "elevator_deg": de / DEG,
-            "throttle_pct": dT,
+            "elevator_deg": sample.elevator_rad / DEG,
+            "throttle_pct": sample.throttle_pct,
             **{d.name: float(diag[d.key]) for d in self.spec.diagnostics},
         }
-        self._pending = (inputs, out)
+        self._pending = (inputs, out, sample)
         return out
 
     def _output(self, name: str) -> float:
@@ -288,7 +279,8 @@ class ControllerSlave(MorphsimSlave):
         try:
             if self._due():
                 self._held = self._evaluate()  # a fresh dict per sample, never mutated
-                self._pending = self._pre_sample = None
+                self.control_law.commit(self._pending[2])
+                self._pending = None
                 while self._next_sample <= self.time_s + 1e-9 * T:
                     self._next_sample += T
         except Exception as exc:
@@ -299,14 +291,8 @@ class ControllerSlave(MorphsimSlave):
 
     # FMU state: the law's integrators, surface and adaptive estimates besides the variables ----
     def whole_state(self) -> dict:
-        law = self.control_law
-        state = law.get_state() if self._pre_sample is None else self._pre_sample
-        # Configuration (gains dataclass, flags) comes back from the parameters on restore.
-        state = {
-            k: v
-            for k, v in state.items()
-            if v is None or isinstance(v, (np.ndarray, float, int, bool))
-        }
+        # The state before any pending sample: a sample is committed only by doStep.
+        state = self.control_law.get_state()
         return {
             **super().whole_state(),
             "law": state,

@@ -28,6 +28,10 @@ def _select(condition, if_true, if_false):
     return if_true if condition else if_false
 
 
+def _clip(x, low, high):
+    return min(max(x, low), high)  # NaN stays NaN, as with np.clip
+
+
 def _branch(condition, if_true, if_false, x):
     """``if_true(x)`` where ``condition`` holds, else ``if_false(x)``: a scalar evaluates one
     branch only (the other may overflow)."""
@@ -50,6 +54,8 @@ FLOAT = SimpleNamespace(
     expm1=math.expm1,
     where=_select,
     branch=_branch,
+    clip=_clip,
+    maximum=max,
     real=float,
 )
 
@@ -64,6 +70,8 @@ COMPLEX = SimpleNamespace(
     expm1=lambda z: cmath.exp(z) - 1.0,
     where=_select,
     branch=_branch,
+    clip=None,  # not analytic
+    maximum=None,
     real=lambda z: z.real,
 )
 
@@ -78,6 +86,8 @@ ARRAY = SimpleNamespace(
     expm1=np.expm1,
     where=np.where,
     branch=_array_branch,
+    clip=np.clip,
+    maximum=np.maximum,
     real=np.real,
 )
 

@@ -3,7 +3,8 @@
 :func:`run_closed_loop` calls the law once per controller period ``dt_s`` and holds its commands
 (zero-order hold) over the period, as the co-simulation does:
 
-* ``plant="nonlinear"``: eq. (11) integrated with :func:`morphsim.aircraft.stepper.rk4_step`,
+* ``plant="nonlinear"``: eq. (11) integrated with :func:`morphsim.aircraft.stepper.rk4_held`
+  on floats (the aircraft FMU's kernel),
   ``substeps`` RK4 steps per period, starting at the level-flight trim of the schedule's initial
   shape (plus an optional deviation). The morphing state (shape, rates, accelerations) is sampled
   from the schedule at the start of each RK4 substep and held over it.
@@ -25,14 +26,15 @@ from typing import Literal
 import numpy as np
 
 from morphsim.aircraft.dynamics import NOMINAL, MorphingState, Perturbation
-from morphsim.aircraft.parameters import AircraftParameters
-from morphsim.aircraft.stepper import rk4_step
+from morphsim.aircraft.parameters import AircraftParameters, check_shape
+from morphsim.aircraft.stepper import AircraftStepper, rk4_held, state_fault, state_ok
 from morphsim.aircraft.trim import trim
 from morphsim.control.data import ControllerData
 from morphsim.control.laws import ControlLaw
 from morphsim.control.registry import spec_of
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError, InputError
+from morphsim.numerics import FLOAT
 from morphsim.util import DEG
 
 __all__ = ["ClosedLoopError", "ClosedLoopResult", "Plant", "run_closed_loop"]
@@ -205,14 +207,19 @@ def run_closed_loop(
         x = trim(params, m0.sweep_ratio, m0.span_ratio, V0, h0, perturbation).state
         if dev is not None:
             x = x + dev
+        x = x.tolist()
+        terms = AircraftStepper(params, x, perturbation).terms  # float shape terms, cached
 
-        def advance(t: float, u: np.ndarray, morph: MorphingState) -> None:
+        def advance(t: float, u, morph: MorphingState) -> None:
             nonlocal x
             for m in range(substeps):
                 ms = morph if m == 0 else schedule(t + m * h)
-                x = rk4_step(params, x, h, u[0], u[1], ms, perturbation)
+                check_shape(ms.sweep_ratio, ms.span_ratio)
+                x = rk4_held(FLOAT, terms(ms), x, h, u[0], u[1])
+            if not state_ok(x):
+                raise InputError(f"the plant left its domain: {state_fault(x)}")
 
-        def measure(t: float, morph: MorphingState) -> np.ndarray:
+        def measure(t: float, morph: MorphingState):
             return x
     else:
         if perturbation != NOMINAL:
@@ -230,10 +237,10 @@ def run_closed_loop(
             out = A @ y + B @ du
             return out if dist is None else out + dist(t)
 
-        def advance(t: float, u: np.ndarray, morph: MorphingState) -> None:
+        def advance(t: float, u, morph: MorphingState) -> None:
             nonlocal z
             _, de, dT = data.trim(morph.sweep_ratio, morph.span_ratio)
-            du = u - np.array([de, dT])
+            du = np.array(u) - np.array([de, dT])
             for m in range(substeps):
                 ts = t + m * h
                 if lpv_method == "euler":
@@ -254,13 +261,12 @@ def run_closed_loop(
         try:
             morph = schedule(t)
             y = measure(t, morph)
-            if not np.all(np.isfinite(y)):
-                raise InputError(f"non-finite plant state {y}")
-            de, dT, diag = law.step(t, dt, y, morph.sweep_ratio, morph.span_ratio, V0, h0)
-            u = np.array([de, dT])
+            sample = law.evaluate(t, dt, y, morph.sweep_ratio, morph.span_ratio, V0, h0)
+            law.commit(sample)
+            u = (sample.elevator_rad, sample.throttle_pct)
             if k < n:
                 advance(t, u, morph)
-        except (ValueError, np.linalg.LinAlgError) as exc:
+        except (ValueError, ArithmeticError, np.linalg.LinAlgError) as exc:
             name = spec_of(law).display_name
             raise ClosedLoopError(
                 f"{name} closed loop ({plant} plant) failed at t = {t:.6g} s: {exc}"
@@ -269,7 +275,7 @@ def run_closed_loop(
         controls[k] = u
         shapes[k] = morph.sweep_ratio, morph.span_ratio
         trim_alpha[k] = law.schedule(morph.sweep_ratio, morph.span_ratio).alpha_trim
-        diagnostics.append(diag)
+        diagnostics.append(sample.diagnostics)
         if lpv_states is not None:
             lpv_states[k] = z
     if lpv_states is not None and not np.all(np.isfinite(z)):

@@ -14,7 +14,7 @@ This module is part of the numpy-only core that the FMUs carry (:mod:`morphsim.u
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -174,6 +174,15 @@ class ControllerData:
         put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
         if self.gain_table is not None:
             put(self, "gain_table", _array("gain_table", self.gain_table, (n1, n2, 2, 7)))
+        # The schedule table: A, B, K (77) and the trim (3) at every grid node. The TP weights
+        # are w_lambda (x) w_xi, each linear in its cell, so their weighted sum of the vertices
+        # is bilinear in the cell: A(p), B(p), K(p) and the trim are one bilinear interpolation
+        # of this table (the same in exact arithmetic as weighting the vertices at p).
+        nodes = np.einsum("ia,jb->ijab", self.weights_lambda, self.weights_xi).reshape(n1, n2, -1)
+        table = nodes @ stack
+        if self.gain_table is not None:
+            table[..., 63:] = self.gain_table.reshape(n1, n2, 14)
+        put(self, "_schedule_table", np.concatenate([table, self._trim_stack], axis=-1))
         put(self, "_lower", np.array([self.elevator_limits_rad[0], self.throttle_limits_pct[0]]))
         put(self, "_upper", np.array([self.elevator_limits_rad[1], self.throttle_limits_pct[1]]))
 
@@ -279,24 +288,43 @@ class ControllerData:
         return self._weights_in(self._cell(sweep_ratio, span_ratio))
 
     def _weights_in(self, cell) -> np.ndarray:
+        """Flat vertex weights (N,) of a cell, or (lanes, N) of lane cells."""
         (i, s), (j, t) = cell
+        s, t = np.asarray(s)[..., None], np.asarray(t)[..., None]
         wl, wx = self.weights_lambda, self.weights_xi
         w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
         w_x = (1.0 - t) * wx[j] + t * wx[j + 1]
-        return np.outer(w_l, w_x).ravel()
+        return (w_l[..., :, None] * w_x[..., None, :]).reshape(*w_l.shape[:-1], -1)
 
-    def scheduled(self, sweep_ratio: float, span_ratio: float):
-        """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices.
+    def scheduled(self, sweep_ratio, span_ratio):
+        """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices;
+        at arrays of lanes (lambda, xi), (lanes, 7, 7) and so on.
 
         With a ``gain_table``, K(p) is its bilinear interpolation instead.
         """
-        cell = self._cell(sweep_ratio, span_ratio)  # once: the weights and K share it
-        m = self._weights_in(cell) @ self._stack
-        A, B = m[:49].reshape(7, 7), m[49:63].reshape(7, 2)
-        if self.gain_table is None:
-            return A, B, m[63:].reshape(2, 7)
-        (i, s), (j, t) = cell
-        return A, B, bilinear(self.gain_table, i, s, j, t)
+        A, B, K, _ = self._interpolated(sweep_ratio, span_ratio)
+        return A, B, K
+
+    def _interpolated(self, sweep_ratio, span_ratio):
+        """A, B, K and the trim (alpha, elevator, throttle) at a point or at lanes: one bilinear
+        interpolation of the schedule table (see ``__post_init__``)."""
+        if type(sweep_ratio) is float and type(span_ratio) is float:
+            (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
+            m = bilinear(self._schedule_table, i, s, j, t)
+        elif np.ndim(sweep_ratio) == 0 and np.ndim(span_ratio) == 0:
+            return self._interpolated(float(sweep_ratio), float(span_ratio))
+        else:
+            lam, xi = np.broadcast_arrays(np.asarray(sweep_ratio, float),
+                                          np.asarray(span_ratio, float))  # fmt: skip
+            m = interpolate_table(self.sweep_grid, self.span_grid, self._schedule_table, lam, xi)
+        lead = m.shape[:-1]
+        A, B = m[..., :49].reshape(*lead, 7, 7), m[..., 49:63].reshape(*lead, 7, 2)
+        return A, B, m[..., 63:77].reshape(*lead, 2, 7), m[..., 77:]
+
+    def schedule(self, sweep_ratio, span_ratio) -> Scheduled:
+        """The :class:`Scheduled` model and trim at (lambda, xi), or at arrays of lanes."""
+        A, B, K, trim = self._interpolated(sweep_ratio, span_ratio)
+        return Scheduled(sweep_ratio, span_ratio, A, B, K, trim[..., 0], trim[..., 1:], {})
 
     @classmethod
     def from_controller_artefact(cls, path) -> ControllerData:
@@ -325,7 +353,9 @@ class ControllerData:
 
 @dataclass(frozen=True)
 class Scheduled:
-    """The scheduled model and trim at one shape, plus the law's own matrices (``extra``)."""
+    """The scheduled model and trim at one shape (or at lanes' shapes, lanes first), plus the
+    law's own matrices (``extra``) and the matrices as the law kernels take them (``rows``:
+    rows of floats, or of lane arrays)."""
 
     sweep_ratio: float
     span_ratio: float
@@ -335,3 +365,4 @@ class Scheduled:
     alpha_trim: float
     u_trim: np.ndarray
     extra: dict
+    rows: dict = field(default_factory=dict)

@@ -13,10 +13,18 @@ All four laws act on the 7-state deviation model of eqs. (18)-(21),
 Scheduling: :class:`~morphsim.control.data.ControllerData` gives ``A(p), B(p), K(p)`` and the
 trim at the shape; ``theta_trim = alpha_trim`` and ``q_trim = 0`` (level flight).
 
-Discrete implementation. :meth:`ControlLaw.step` is called once per sample period ``dt``. It
-builds ``x`` from the measurements and the law's own integrators, computes ``du``, adds the trim,
-saturates to the actuator limits, then advances every internal integrator by forward Euler over
-``dt`` (the period that follows the sample).
+Discrete implementation. A sample is :meth:`ControlLaw.evaluate`, a pure function of the
+measurements and the law's state, followed by :meth:`ControlLaw.commit`, which makes the state
+the one after the period; :meth:`ControlLaw.step` does both. A sample builds ``x`` from the
+measurements and the law's own integrators, computes ``du``, adds the trim, saturates to the
+actuator limits, and prepares every internal integrator's forward-Euler advance over ``dt``
+(the period that follows the sample). A host that evaluates a sample tentatively (a controller
+FMU whose inputs change before doStep) evaluates again and commits only the last one.
+
+Arithmetic. The per-sample arithmetic is written once over a math namespace
+(:mod:`morphsim.numerics`): on Python floats for one run, on arrays for lanes of a batch
+(:meth:`ControlLaw.reset` with ``lanes``). Vectors are tuples of components, matrices tuples of
+rows; the scheduled matrices are computed with numpy once per shape, for all lanes at once.
 
 Anti-windup (conditional integration). While a channel is saturated, an integrator is frozen for
 the period if its increment would push that channel's command further beyond the limit. "Further"
@@ -33,7 +41,8 @@ from __future__ import annotations
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
-from typing import ClassVar, Literal
+from operator import mul, sub
+from typing import ClassVar, Literal, NamedTuple
 
 import numpy as np
 
@@ -41,6 +50,7 @@ from morphsim.aircraft.parameters import check_shape
 from morphsim.checks import finite_number
 from morphsim.control.data import ControllerData, Scheduled
 from morphsim.errors import ComputationError, InputError
+from morphsim.numerics import ARRAY, FLOAT
 
 __all__ = [
     "MAX_CONDITION",
@@ -54,6 +64,7 @@ __all__ = [
     "HInfLaw",
     "ISMCLaw",
     "IllConditionedError",
+    "Sample",
     "checked_inverse",
     "reaching_gain",
 ]
@@ -67,46 +78,95 @@ class IllConditionedError(ComputationError, np.linalg.LinAlgError):
     """E B (ISMC, AISMC) or S B (SMC) is singular or too badly conditioned to invert."""
 
 
-def _copied(value):
-    """A copy safe against later in-place changes; cheap for the scalars and small arrays a
-    law's state is made of (a sample must stay far cheaper than the law itself)."""
-    if isinstance(value, np.ndarray):
-        return value.copy()
-    if isinstance(value, (float, int, bool, str, tuple, type(None))):
-        return value
-    params = getattr(type(value), "__dataclass_params__", None)
-    if params is not None and params.frozen:
-        return value
-    import copy
-
-    return copy.deepcopy(value)
+# Small linear algebra on tuples: the same code for float components and for lane arrays.
+def matvec(M, x) -> tuple:
+    """``M x`` for a matrix given as rows and a vector of components (the laws' matrices
+    have two rows: that case avoids a generator, since it runs several times a sample)."""
+    if len(M) == 2:
+        return sum(map(mul, M[0], x)), sum(map(mul, M[1], x))
+    return tuple(sum(map(mul, row, x)) for row in M)
 
 
-def _singular_values_2(M: np.ndarray) -> tuple[float, float]:
-    """Largest and smallest singular value of a 2 x n (n >= 2) matrix, from its 2x2 Gram matrix.
+def _rows(M: np.ndarray, lanes: bool):
+    """A scheduled matrix as the kernels take it: rows of floats, or of lane arrays
+    (``M`` then has the lanes first)."""
+    if not lanes:
+        return M.tolist()
+    return np.moveaxis(M, 0, -1)
 
-    Closed form, much cheaper per sample than an SVD.
+
+def singular_values_2(ns, M) -> tuple:
+    """Largest and smallest singular value of a 2 x n (n >= 2) matrix given as two rows (of
+    floats, or of lane arrays), from its 2x2 Gram matrix: closed form, much cheaper than an
+    SVD."""
+    g00, g11 = sum(map(mul, M[0], M[0])), sum(map(mul, M[1], M[1]))
+    g01 = sum(map(mul, M[0], M[1]))
+    tr, det = g00 + g11, g00 * g11 - g01 * g01
+    big = 0.5 * tr + ns.sqrt(ns.maximum(0.25 * tr * tr - det, 0.0))
+    positive = big > 0.0
+    small = ns.sqrt(ns.maximum(det, 0.0) / ns.where(positive, big, 1.0))
+    return ns.sqrt(big), ns.where(positive, small, 0.0)
+
+
+def checked_inverse(ns, M, what: str, p, max_condition: float, faults: dict | None = None):
+    """Inverse of a 2x2 matrix given as two rows (of floats, or of lane arrays).
+
+    One run: :class:`IllConditionedError` naming the matrix, the shape p = (lambda, xi) and
+    the condition number if that exceeds ``max_condition``. Lanes: each bad lane's message goes
+    into ``faults`` (lane -> message; the first one kept) and the lane's inverse is NaN, so
+    that the lane fails alone.
     """
-    G = M @ M.T
-    tr, det = float(G[0, 0] + G[1, 1]), float(G[0, 0] * G[1, 1] - G[0, 1] * G[1, 0])
-    root = math.sqrt(max(0.25 * tr * tr - det, 0.0))
-    big = 0.5 * tr + root
-    return math.sqrt(big), math.sqrt(max(det, 0.0) / big) if big > 0.0 else 0.0
+    (a, b), (c, d) = M
+    s_max, s_min = singular_values_2(ns, M)
+    cond = ns.where(s_min > 0.0, s_max / ns.where(s_min > 0.0, s_min, 1.0), math.inf)
+    bad = ~(np.asarray(cond) <= max_condition)
+    if bad.any():
+        lanes = np.flatnonzero(bad) if bad.ndim else [None]
+        for k in lanes:
+            pick = (lambda v: v) if k is None else (lambda v, k=k: v[k])
+            matrix = [[float(pick(a)), float(pick(b))], [float(pick(c)), float(pick(d))]]
+            lam, xi = (float(pick(np.asarray(v))) for v in p)
+            message = (
+                f"{what} = {matrix} at (lambda, xi) = ({lam:g}, {xi:g}) has condition "
+                f"number {float(pick(cond)):.3g} > {max_condition:.3g}; the law cannot invert it"
+            )
+            if faults is None:
+                raise IllConditionedError(message)
+            faults.setdefault(int(k), message)
+    det = ns.where(bad, math.nan, a * d - b * c) if faults is not None else a * d - b * c
+    return ((d / det, -b / det), (-c / det, a / det))
 
 
-def checked_inverse(
-    M: np.ndarray, what: str, p: tuple[float, float], max_condition: float
-) -> np.ndarray:
-    """Inverse of a 2x2 matrix, or :class:`IllConditionedError` naming it, p and cond."""
-    s_max, s_min = _singular_values_2(M)
-    cond = s_max / s_min if s_min > 0.0 else math.inf
-    if not cond <= max_condition:
-        raise IllConditionedError(
-            f"{what} = {M.tolist()} at (lambda, xi) = ({p[0]:g}, {p[1]:g}) has condition "
-            f"number {cond:.3g} > {max_condition:.3g}; the law cannot invert it"
-        )
-    a, b, c, d = M[0, 0], M[0, 1], M[1, 0], M[1, 1]
-    return np.array([[d, -b], [-c, a]]) / (a * d - b * c)
+class Sample(NamedTuple):
+    """One evaluated sample: its commands, diagnostics and the law state after the period.
+
+    ``elevator_rad`` and ``throttle_pct`` are the saturated commands (floats, or lane arrays);
+    ``diagnostics`` holds vectors as tuples; ``state`` is what :meth:`ControlLaw.commit` sets.
+    """
+
+    elevator_rad: object
+    throttle_pct: object
+    diagnostics: dict
+    state: dict
+
+
+_NOT_FROZEN = (False, False)
+
+
+def pushes_further(G, increment, hi, lo) -> tuple:
+    """Per integrator i: would its increment move a saturated channel j further out?
+
+    ``G[j][i]`` is the gain from integrator i to channel j; ``hi``, ``lo`` flag the channels
+    above and below their limits. Bools, or lane masks.
+    """
+    if type(hi[0]) is bool and not (hi[0] or hi[1] or lo[0] or lo[1]):
+        return _NOT_FROZEN  # one run, nothing saturated: the common case
+    out = []
+    for i in (0, 1):
+        e0, e1 = G[0][i] * increment[i], G[1][i] * increment[i]
+        out.append((hi[0] & (e0 > 0.0)) | (lo[0] & (e0 < 0.0)) | (hi[1] & (e1 > 0.0)) |
+                   (lo[1] & (e1 < 0.0)))  # fmt: skip
+    return tuple(out)
 
 
 class ControlLaw(ABC):
@@ -121,74 +181,111 @@ class ControlLaw(ABC):
 
     Subclasses implement :meth:`_control` (``du`` from ``x``) and may add per-shape matrices
     (:meth:`_extra`), a sensitivity of ``du`` to the error integrals
-    (:meth:`_integral_sensitivity`) and a post-sample update of their own states (:meth:`_update`).
+    (:meth:`_integral_sensitivity`) and the next values of their own states (:meth:`_update`).
+    Their state attributes are listed in ``_STATE`` and reset in :meth:`_reset_law`.
     """
+
+    #: The attributes :meth:`commit` changes (the law's state), besides ``_integrals``.
+    _STATE: ClassVar[tuple[str, ...]] = ()
 
     def __init__(self, data: ControllerData, max_condition: float = MAX_CONDITION) -> None:
         if not isinstance(data, ControllerData):
             raise TypeError(f"data must be a ControllerData, not {type(data).__name__}")
         self.data = data
         self.max_condition = finite_number("max_condition", max_condition)
-        self._key: tuple[float, float] | None = None
+        self._key = None
         self._sched: Scheduled | None = None
         self.reset()
 
     # State -------------------------------------------------------------------------------------
-    def reset(self, integrals=None) -> None:
-        """Clear the law's states; ``integrals`` = initial (int e_V, int e_h), default zero."""
+    def reset(self, integrals=None, lanes: int | None = None) -> None:
+        """Clear the law's states; ``integrals`` = initial (int e_V, int e_h), default zero.
+
+        ``lanes``: run that many independent lanes at once (arrays of lanes in every value;
+        see :meth:`evaluate`); None (default) is one run on floats.
+        """
         start = np.zeros(2) if integrals is None else np.array(integrals, dtype=float)
         if start.shape != (2,) or not np.all(np.isfinite(start)):
             raise InputError(f"integrals = {integrals!r} must be two finite numbers")
-        self._integrals = start
+        if lanes is not None and not (isinstance(lanes, int) and lanes >= 1):
+            raise InputError(f"lanes = {lanes!r} must be an integer >= 1 or None")
+        self.lanes = lanes
+        self.ns = FLOAT if lanes is None else ARRAY
+        self._zero = 0.0 if lanes is None else np.zeros(lanes)
+        self._integrals = tuple(float(v) + self._zero for v in start)
+        self._key, self._sched = None, None
+        #: Lanes that failed (lane -> message), e.g. an ill-conditioned E B; their values are
+        #: NaN from then on. Always empty for one run, which raises instead.
+        self.faults: dict[int, str] = {}
         self._reset_law()
 
     def _reset_law(self) -> None:  # noqa: B027 (optional hook)
         """Reset subclass states."""
 
-    #: Attributes that are configuration or caches, not state (see :meth:`get_state`).
-    _NOT_STATE: ClassVar[frozenset[str]] = frozenset({"data", "_key", "_sched"})
+    def _state_names(self) -> tuple[str, ...]:
+        return ("_integrals", *self._STATE)
 
     def get_state(self) -> dict:
-        """A deep copy of everything :meth:`step` changes: integrators, surfaces, estimates.
+        """A copy of everything :meth:`commit` changes: integrators, surfaces, estimates.
 
-        With :meth:`set_state` it lets a host roll the law back (FMI getFMUstate/setFMUstate,
-        or evaluating a sample tentatively). The scheduled-matrix cache is left out; it is
-        recomputed on demand.
+        With :meth:`set_state` it lets a host roll the law back (FMI getFMUstate/setFMUstate).
+        Vectors come as numpy arrays (lanes last).
         """
-        return {k: _copied(v) for k, v in vars(self).items() if k not in self._NOT_STATE}
+        return {k: _exported(getattr(self, k)) for k in self._state_names()}
 
     def set_state(self, state: dict) -> None:
         """Restore a :meth:`get_state` snapshot (the snapshot itself is not aliased)."""
-        unknown = set(state) - set(vars(self))
+        unknown = set(state) - set(self._state_names())
         if unknown:
             raise InputError(
                 f"state has entries {sorted(unknown)} that {type(self).__name__} lacks"
             )
         for k, v in state.items():
-            setattr(self, k, _copied(v))
+            setattr(self, k, _imported(v, self.lanes))
+
+    def commit(self, sample: Sample) -> None:
+        """Make ``sample``'s state the law's: the period after the sample has begun."""
+        vars(self).update(sample.state)
 
     @property
     def integrals(self) -> np.ndarray:
         """Current (int e_V (m), int e_h (m s))."""
-        return self._integrals.copy()
+        return np.array(self._integrals)
 
     # Scheduling --------------------------------------------------------------------------------
-    def schedule(self, sweep_ratio: float, span_ratio: float) -> Scheduled:
-        """Scheduled model, trim and law matrices at (lambda, xi); the last shape is cached."""
-        key = (sweep_ratio, span_ratio)
-        if key != self._key:
-            d = self.data
-            A, B, K = d.scheduled(sweep_ratio, span_ratio)
-            alpha, elevator, throttle = d.trim(sweep_ratio, span_ratio)
-            sched = Scheduled(
-                sweep_ratio, span_ratio, A, B, K, alpha, np.array([elevator, throttle]), {}
-            )
-            sched.extra.update(self._extra(sched))
-            self._key, self._sched = key, sched
-        return self._sched
+    def schedule(self, sweep_ratio, span_ratio) -> Scheduled:
+        """Scheduled model, trim and law matrices at (lambda, xi) (floats, or lane arrays);
+        the last shape is cached."""
+        if self.lanes is None:
+            key = (sweep_ratio, span_ratio)
+            if key == self._key:
+                return self._sched
+        else:
+            key = (np.array(sweep_ratio, float), np.array(span_ratio, float))
+            if self._key is not None and all(
+                np.array_equal(a, b) for a, b in zip(key, self._key, strict=True)
+            ):
+                return self._sched
+        sched = self.data.schedule(sweep_ratio, span_ratio)
+        lanes = self.lanes is not None
+        u = sched.u_trim
+        sched.rows.update(
+            K=_rows(sched.K, lanes),
+            u_trim=(u[..., 0], u[..., 1]) if lanes else tuple(u.tolist()),
+        )
+        extra = self._extra(sched)
+        sched.extra.update(extra)
+        sched.rows.update(extra)
+        self._key, self._sched = key, sched
+        return sched
 
     def _extra(self, sched: Scheduled) -> dict:
+        """The law's own per-shape values, as the kernels take them (rows, floats, lanes)."""
         return {}
+
+    def _rows(self, M: np.ndarray):
+        """A matrix computed at the shape (lanes first) as the kernels take it."""
+        return _rows(M, self.lanes is not None)
 
     # The sample --------------------------------------------------------------------------------
     def step(
@@ -201,16 +298,42 @@ class ControlLaw(ABC):
         V_ref: float | None = None,
         h_ref: float | None = None,
     ) -> tuple[float, float, dict]:
-        """One sample of the law.
+        """One sample of the law: :meth:`evaluate` and :meth:`commit`.
+
+        Returns
+        -------
+        elevator_rad, throttle_pct, diagnostics
+            Saturated commands and a dict of per-sample values: ``x`` (7,), ``du`` (2,),
+            ``u_command`` (2,) before saturation, ``saturated`` (2,) bool,
+            ``integrators_frozen`` (2,) bool, plus the law's own entries (numpy arrays).
+        """
+        sample = self.evaluate(t, dt, measurements, sweep_ratio, span_ratio, V_ref, h_ref)
+        self.commit(sample)
+        diag = {k: np.array(v) if isinstance(v, tuple) else v
+                for k, v in sample.diagnostics.items()}  # fmt: skip
+        return sample.elevator_rad, sample.throttle_pct, diag
+
+    def evaluate(
+        self,
+        t: float,
+        dt: float,
+        measurements,
+        sweep_ratio,
+        span_ratio,
+        V_ref=None,
+        h_ref=None,
+    ) -> Sample:
+        """One sample from the measurements and the current state, which it leaves unchanged.
 
         Parameters
         ----------
         t
             Sample time, s (for the record; the laws are time invariant).
         dt
-            Sample period, s (> 0): the integrators advance over it after this sample.
+            Sample period, s (> 0): the integrators advance over it once committed.
         measurements
-            Aircraft state ``(V (m/s), alpha (rad), q (rad/s), theta (rad), h (m))``.
+            Aircraft state ``(V (m/s), alpha (rad), q (rad/s), theta (rad), h (m))``; with
+            lanes, five lane arrays.
         sweep_ratio, span_ratio
             Current shape (lambda, xi), inside the envelope.
         V_ref, h_ref
@@ -218,100 +341,131 @@ class ControlLaw(ABC):
 
         Returns
         -------
-        elevator_rad, throttle_pct, diagnostics
-            Saturated commands and a dict of per-sample values: ``x`` (7,), ``du`` (2,),
-            ``u_command`` (2,) before saturation, ``saturated`` (2,) bool,
-            ``integrators_frozen`` (2,) bool, plus the law's own entries.
+        Sample
 
         Raises
         ------
         ValueError
-            Non-finite or misshapen inputs, dt <= 0, a shape outside the envelope.
+            Non-finite or misshapen inputs, dt <= 0, a shape outside the envelope (one run;
+            lanes are checked by their caller).
         IllConditionedError
             E B or S B is too badly conditioned at this shape.
         """
-        finite_number("time t", t)
-        dt = finite_number("sample period dt", dt)
-        if not dt > 0.0:
-            raise InputError(f"sample period dt = {dt!r} s must be > 0")
-        try:
-            y = np.asarray(measurements, dtype=float)
-        except (TypeError, ValueError):
-            raise InputError(f"measurements {measurements!r} must be 5 numbers") from None
-        if y.shape != (5,):
-            raise InputError(
-                f"measurements have shape {y.shape}; expected (5,) = {MEASUREMENT_NAMES}"
-            )
-        if not np.all(np.isfinite(y)):
-            bad = int(np.flatnonzero(~np.isfinite(y))[0])
-            name, value = MEASUREMENT_NAMES[bad], float(y[bad])
-            raise InputError(f"measurement {name} = {value!r} is not finite")
-        lam = finite_number("sweep ratio lambda", sweep_ratio)
-        xi = finite_number("span ratio xi", span_ratio)
-        check_shape(lam, xi)
         d = self.data
-        V_ref = d.V0_mps if V_ref is None else finite_number("V_ref", V_ref)
-        h_ref = d.h0_m if h_ref is None else finite_number("h_ref", h_ref)
-
+        if self.lanes is None:
+            y, lam, xi, V_ref, h_ref = self._checked(t, dt, measurements, sweep_ratio,
+                                                     span_ratio, V_ref, h_ref)  # fmt: skip
+        else:
+            y, lam, xi = measurements, sweep_ratio, span_ratio
+            V_ref = d.V0_mps if V_ref is None else V_ref
+            h_ref = d.h0_m if h_ref is None else h_ref
+        ns = self.ns
         sched = self.schedule(lam, xi)
         a = sched.alpha_trim
         ints = self._integrals
-        x = np.array([y[0] - V_ref, y[1] - a, y[2], y[3] - a, y[4] - h_ref, ints[0], ints[1]])
-        du, diag = self._control(x, dt, sched)
-        u_cmd = sched.u_trim + du
-        u = np.minimum(np.maximum(u_cmd, d._lower), d._upper)
-        hi, lo = u_cmd > d._upper, u_cmd < d._lower
-
-        increment = dt * x[[0, 4]]
-        frozen = self._pushes_further(self._integral_sensitivity(x, sched), increment, hi, lo)
-        self._update(x, dt, sched, hi, lo)
-        self._integrals = ints + np.where(frozen, 0.0, increment)
-        diag.update(
-            x=x,
-            du=du,
-            u_command=u_cmd,
-            saturated=hi | lo,
-            integrators_frozen=frozen,
-            **self._late_diagnostics(),
+        x = (y[0] - V_ref, y[1] - a, y[2], y[3] - a, y[4] - h_ref, ints[0], ints[1])
+        du, work = self._control(x, dt, sched)
+        u_trim = sched.rows["u_trim"]
+        u_cmd = (u_trim[0] + du[0], u_trim[1] + du[1])
+        (e_lo, t_lo), (e_hi, t_hi) = d._lower.tolist(), d._upper.tolist()
+        hi = (u_cmd[0] > e_hi, u_cmd[1] > t_hi)
+        lo = (u_cmd[0] < e_lo, u_cmd[1] < t_lo)
+        increment = (dt * x[0], dt * x[4])
+        frozen = pushes_further(self._integral_sensitivity(x, sched), increment, hi, lo)
+        state = self._update(x, dt, sched, hi, lo, work)
+        state["_integrals"] = (
+            ints[0] + ns.where(frozen[0], 0.0, increment[0]),
+            ints[1] + ns.where(frozen[1], 0.0, increment[1]),
         )
-        return float(u[0]), float(u[1]), diag
+        diag = {
+            **work["diagnostics"],
+            "x": x,
+            "du": du,
+            "u_command": u_cmd,
+            "saturated": (hi[0] | lo[0], hi[1] | lo[1]),
+            "integrators_frozen": frozen,
+            **self._late_diagnostics(state),
+        }
+        return Sample(ns.clip(u_cmd[0], e_lo, e_hi), ns.clip(u_cmd[1], t_lo, t_hi), diag, state)
 
-    @staticmethod
-    def _pushes_further(
-        G: np.ndarray, increment: np.ndarray, hi: np.ndarray, lo: np.ndarray
-    ) -> np.ndarray:
-        """Per integrator: would its increment move a saturated channel further out?
-
-        ``G[j, i]`` is the gain from integrator i to channel j.
-        """
-        if not (hi[0] or hi[1] or lo[0] or lo[1]):
-            return np.zeros(2, bool)
-        effect = G * increment  # (channel, integrator)
-        return np.any((hi[:, None] & (effect > 0.0)) | (lo[:, None] & (effect < 0.0)), axis=0)
+    def _checked(self, t, dt, measurements, sweep_ratio, span_ratio, V_ref, h_ref):
+        """The sample's inputs of one run as floats, or ``ValueError`` naming the bad one."""
+        _number("time t", t)
+        dt = _number("sample period dt", dt)
+        if not dt > 0.0:
+            raise InputError(f"sample period dt = {dt!r} s must be > 0")
+        try:
+            y = [float(v) for v in measurements]
+        except (TypeError, ValueError):
+            raise InputError(f"measurements {measurements!r} must be 5 numbers") from None
+        if len(y) != 5:
+            raise InputError(
+                f"measurements have shape ({len(y)},); expected (5,) = {MEASUREMENT_NAMES}"
+            )
+        if sum(y) - sum(y) != 0.0:  # one test for all five: NaN or inf in any
+            for name, value in zip(MEASUREMENT_NAMES, y, strict=True):
+                if value - value != 0.0:
+                    raise InputError(f"measurement {name} = {value!r} is not finite")
+        lam = _number("sweep ratio lambda", sweep_ratio)
+        xi = _number("span ratio xi", span_ratio)
+        check_shape(lam, xi)
+        d = self.data
+        V_ref = d.V0_mps if V_ref is None else _number("V_ref", V_ref)
+        h_ref = d.h0_m if h_ref is None else _number("h_ref", h_ref)
+        return y, lam, xi, V_ref, h_ref
 
     @abstractmethod
-    def _control(self, x: np.ndarray, dt: float, sched: Scheduled) -> tuple[np.ndarray, dict]:
-        """``du`` (2,) and the law's diagnostics for the deviation state ``x``."""
+    def _control(self, x: tuple, dt: float, sched: Scheduled) -> tuple[tuple, dict]:
+        """``du`` (2 components) and a work dict for the deviation state ``x``; the work dict
+        holds the law's ``"diagnostics"`` and whatever :meth:`_update` needs."""
 
-    def _integral_sensitivity(self, x: np.ndarray, sched: Scheduled) -> np.ndarray:
-        """Gain (2, 2) from the error integrals to ``du``; the equivalent control's by default."""
-        return sched.K[:, 5:7]
+    def _integral_sensitivity(self, x: tuple, sched: Scheduled):
+        """Gain (2 x 2 rows) from the error integrals to ``du``; the equivalent control's."""
+        K = sched.rows["K"]
+        return ((K[0][5], K[0][6]), (K[1][5], K[1][6]))
 
-    def _update(  # noqa: B027 (optional hook)
-        self, x: np.ndarray, dt: float, sched: Scheduled, hi: np.ndarray, lo: np.ndarray
-    ) -> None:
-        """Advance the law's own states over ``dt`` after the sample (optional hook)."""
+    def _update(self, x, dt, sched, hi, lo, work) -> dict:
+        """The law's own states after the period (a dict of attribute values)."""
+        return {}
 
-    def _late_diagnostics(self) -> dict:
+    def _late_diagnostics(self, state: dict) -> dict:
         """Diagnostics known only after :meth:`_update`."""
         return {}
+
+
+def _number(name: str, value) -> float:
+    """:func:`finite_number`, with a float's common case first (every sample)."""
+    if type(value) is float and value - value == 0.0:
+        return value
+    return finite_number(name, value)
+
+
+def _exported(value):
+    if isinstance(value, tuple):
+        return np.array([_exported(v) for v in value])
+    if isinstance(value, np.ndarray):
+        return value.copy()
+    return value
+
+
+def _imported(value, lanes):
+    """A :meth:`ControlLaw.get_state` value back as the kernels hold it."""
+    if isinstance(value, (list, tuple)):
+        value = np.array(value)
+    if isinstance(value, np.generic):
+        return value.item()
+    if isinstance(value, np.ndarray):
+        if value.ndim == (0 if lanes is None else 1):
+            return value.item() if lanes is None else value.copy()
+        return tuple(_imported(v, lanes) for v in value)
+    return value
 
 
 class HInfLaw(ControlLaw):
     """Gain-scheduled state feedback ``du = K(p) x`` (the paper's LFR-H-infinity law)."""
 
     def _control(self, x, dt, sched):
-        return sched.K @ x, {}
+        return matvec(sched.rows["K"], x), {"diagnostics": {}}
 
 
 @dataclass(frozen=True)
@@ -339,18 +493,19 @@ Reaching = Literal["exponential", "euler"]
 
 
 def reaching_gain(
-    rate_per_s: float, dt: float, reaching: Reaching = "exponential", max_gain_dt: float = 1.0
-) -> tuple[float, bool]:
+    rate_per_s, dt: float, reaching: Reaching = "exponential", max_gain_dt: float = 1.0, ns=FLOAT
+):
     """Discrete reaching gain g (1/s) with ``s_k+1 = (1 - g dt) s_k`` and whether it was clipped.
 
     ``"exponential"`` samples ``s' = -rate s`` exactly, ``g dt = 1 - exp(-rate dt)`` in (0, 1)
     for every rate > 0 (never clipped); ``"euler"`` takes ``g = rate``, clipped at
-    ``max_gain_dt / dt``.
+    ``max_gain_dt / dt``. ``ns``: the math namespace of ``rate_per_s`` (lane arrays: ARRAY).
     """
     if reaching == "exponential":
-        return -math.expm1(-rate_per_s * dt) / dt, False
+        return -ns.expm1(-rate_per_s * dt) / dt, rate_per_s != rate_per_s  # never clipped
     bound = max_gain_dt / dt
-    return (bound, True) if rate_per_s > bound else (rate_per_s, False)
+    clipped = rate_per_s > bound
+    return ns.where(clipped, bound, rate_per_s), clipped
 
 
 class ISMCLaw(ControlLaw):
@@ -418,6 +573,8 @@ class ISMCLaw(ControlLaw):
     sample period the residual is zero and the two laws coincide to rounding.
     """
 
+    _STATE = ("_P", "_J", "_J_frozen", "_x_prev", "_E_prev", "_x0", "_s", "_g", "_reseat")
+
     def __init__(
         self,
         data: ControllerData,
@@ -444,98 +601,134 @@ class ISMCLaw(ControlLaw):
         super().__init__(data, max_condition)
 
     def _reset_law(self) -> None:
-        self._P = np.zeros(2)  # the -E dx part of s, accumulated
-        self._J = np.zeros(2)  # int e dtau
-        self._J_frozen = np.zeros(2, bool)
-        self._x_prev: np.ndarray | None = None
-        self._E_prev: np.ndarray | None = None
-        self._x0: np.ndarray | None = None
-        self._s = np.zeros(2)
-        self._g = 0.0
-        self._reseat = False
+        z = self._zero
+        self._P = (z, z)  # the -E dx part of s, accumulated
+        self._J = (z, z)  # int e dtau
+        self._J_frozen = (z != z, z != z)
+        self._x_prev: tuple | None = None
+        self._E_prev = None
+        self._x0: tuple | None = None
+        self._s = (z, z)
+        self._g = z
+        self._reseat = z != z
+        d = self.data
+        self._F = d.F.tolist()
+        self._F_inv = np.linalg.inv(d.F).tolist()
+        self._C = d.C.tolist()
 
     def _extra(self, sched: Scheduled) -> dict:
-        d = self.data
+        d, ns = self.data, self.ns
         FC = d.F @ d.C
-        # E (A + B K) = F C, solved as (A + B K)^T E^T = (F C)^T.
+        # E (A + B K) = F C, solved as (A + B K)^T E^T = (F C)^T (every lane at once).
+        closed = sched.A + sched.B @ sched.K
         try:
-            E = np.linalg.solve((sched.A + sched.B @ sched.K).T, FC.T).T
+            E = np.swapaxes(np.linalg.solve(np.swapaxes(closed, -1, -2), FC.T), -1, -2)
         except np.linalg.LinAlgError:
             raise IllConditionedError(
-                f"A + B K is singular at (lambda, xi) = ({sched.sweep_ratio:g}, "
-                f"{sched.span_ratio:g}): E = F C (A + B K)^-1 does not exist"
+                f"A + B K is singular at (lambda, xi) = ({sched.sweep_ratio}, "
+                f"{sched.span_ratio}): E = F C (A + B K)^-1 does not exist"
             ) from None
-        EB = E @ sched.B
-        EB_inv = checked_inverse(
-            EB, "E B", (sched.sweep_ratio, sched.span_ratio), self.max_condition
-        )
-        E_B2 = E @ d.B2
-        EB2_norm = (
-            _singular_values_2(E_B2)[0] if E_B2.shape[1] >= 2 else float(np.linalg.norm(E_B2))
-        )
+        where = (sched.sweep_ratio, sched.span_ratio)
+        EB_inv = checked_inverse(ns, self._rows(E @ sched.B), "E B", where,
+                                 self.max_condition, None if self.lanes is None else self.faults)  # fmt: skip
+        E_B2 = self._rows(E @ d.B2)
+        if len(E_B2[0]) >= 2:
+            EB2_norm = singular_values_2(ns, E_B2)[0]
+        else:
+            EB2_norm = ns.sqrt(E_B2[0][0] * E_B2[0][0] + E_B2[1][0] * E_B2[1][0])
+        E_rows = self._rows(E)
+        F = self._F
+        G_J = tuple(tuple(sum(EB_inv[j][k] * F[k][i] for k in (0, 1)) for i in (0, 1))
+                    for j in (0, 1))  # fmt: skip
         return {
-            "E": E,
+            "E": E_rows,
             "EB_inv": EB_inv,
+            "G_J": G_J,  # times g: the integral of e's gain on du
             "EB2_norm": EB2_norm,
-            "E_norm": float(np.linalg.norm(E)),
+            "E_norm": ns.sqrt(sum(sum(map(mul, row, row)) for row in E_rows)),
         }
 
-    def _switching_gain(self, x: np.ndarray, sched: Scheduled) -> float:
-        """``f`` of eq. (52)/(65); constant mu without adaptation."""
-        return self.gains.mu
+    def _switching_gain(self, x: tuple, sched: Scheduled) -> tuple:
+        """``f`` of eq. (52)/(65) and its work entries; constant mu without adaptation."""
+        return self.gains.mu + self._zero, {}
 
     def _control(self, x, dt, sched):
-        ex, d = sched.extra, self.data
+        ns, rows, ex = self.ns, sched.rows, sched.extra
+        E = rows["E"]
         if self._x_prev is None:
-            self._x0 = x.copy()
-            self._P = np.zeros(2)
-        elif self.surface == "incremental":
-            self._P = self._P + self._E_prev @ (x - self._x_prev)
+            x0, P = x, (self._zero, self._zero)
         else:
-            self._P = ex["E"] @ (x - self._x0)
-        if self._reseat:
-            # Anti-windup of the surface: while an actuator is saturated the applied u differs
-            # from the law's, so s' = E B (K x - u) + ... winds up and the reaching term would
-            # drive the actuator further into the limit. Re-seat the surface through the
-            # current state instead (s = 0), as at t = 0.
-            self._J = np.linalg.solve(d.F, self._P)
-        s = d.F @ self._J - self._P
-        e = d.C @ x
-        f = self._switching_gain(x, sched)
+            x0 = self._x0
+            if self.surface == "incremental":
+                dP = matvec(self._E_prev, tuple(map(sub, x, self._x_prev)))
+                P = (self._P[0] + dP[0], self._P[1] + dP[1])
+            else:
+                P = matvec(E, tuple(map(sub, x, x0)))
+        # Anti-windup of the surface: while an actuator is saturated the applied u differs
+        # from the law's, so s' = E B (K x - u) + ... winds up and the reaching term would
+        # drive the actuator further into the limit. Re-seat the surface through the current
+        # state instead (s = 0), as at t = 0.
+        J = self._J
+        if self._reseat is not False:  # a bool False (one run, not re-seating) or lane masks
+            seated = matvec(self._F_inv, P)
+            J = (ns.where(self._reseat, seated[0], J[0]), ns.where(self._reseat, seated[1], J[1]))
+        FJ = matvec(self._F, J)
+        s = (FJ[0] - P[0], FJ[1] - P[1])
+        f, work = self._switching_gain(x, sched)
         rate = f * self.gains.delta
-        g, clipped = reaching_gain(rate, dt, self.reaching, self.max_gain_dt)
+        g, clipped = reaching_gain(rate, dt, self.reaching, self.max_gain_dt, ns)
         # Eq. (52), (E B)^-1 [-E A x + F e + g s], rewritten with E (A + B K) = F C, which E
-        # satisfies by construction: -E A x + F e = E B K x + F (e - C x). Identical in exact
-        # arithmetic, but near the singular trim curve ||E|| reaches 1e5-1e8 and the printed
-        # form subtracts two such terms; here only (E B)^-1 = K_I F^-1 (bounded) multiplies s.
-        du = sched.K @ x + ex["EB_inv"] @ (d.F @ (e - d.C @ x) + g * s)
-        self._s, self._g = s, g
-        return du, {
+        # satisfies by construction: -E A x + F e = E B K x + F (e - C x), and e = C x. Near
+        # the singular trim curve ||E|| reaches 1e5-1e8 and the printed form subtracts two
+        # such terms; here only (E B)^-1 = K_I F^-1 (bounded) multiplies s.
+        Kx = matvec(rows["K"], x)
+        reach = matvec(rows["EB_inv"], (g * s[0], g * s[1]))
+        du = (Kx[0] + reach[0], Kx[1] + reach[1])
+        s_norm = ns.hypot(s[0], s[1])
+        work.update(P=P, J=J, s=s, g=g, x0=x0, s_norm=s_norm)
+        work["diagnostics"] = {
             "s": s,
-            "s_norm": math.hypot(s[0], s[1]),
+            "s_norm": s_norm,
             "switching_gain": f,
             "reaching_gain": g,
             "reaching_rate": rate,
             "gain_clipped": clipped,
             "E_norm": ex["E_norm"],
+            **work.get("diagnostics", {}),
+        }
+        return du, work
+
+    def _update(self, x, dt, sched, hi, lo, work):
+        ns, g = self.ns, work["g"]
+        e = matvec(self._C, x)
+        increment = (dt * e[0], dt * e[1])
+        G = sched.rows["G_J"]
+        frozen = pushes_further(((g * G[0][0], g * G[0][1]), (g * G[1][0], g * G[1][1])),
+                                increment, hi, lo)  # fmt: skip
+        J0, J1 = work["J"]
+        J = (
+            J0 + ns.where(frozen[0], 0.0, increment[0]),
+            J1 + ns.where(frozen[1], 0.0, increment[1]),
+        )
+        return {
+            "_P": work["P"],
+            "_J": J,
+            "_J_frozen": frozen,
+            "_x_prev": x,
+            "_E_prev": sched.rows["E"],
+            "_x0": work["x0"],
+            "_s": work["s"],
+            "_g": g,
+            "_reseat": self.reseat_when_saturated & (hi[0] | hi[1] | lo[0] | lo[1]),
         }
 
-    def _update(self, x, dt, sched, hi, lo):
-        d = self.data
-        increment = dt * (d.C @ x)
-        G_J = self._g * (sched.extra["EB_inv"] @ d.F)
-        self._J_frozen = self._pushes_further(G_J, increment, hi, lo)
-        self._J = self._J + np.where(self._J_frozen, 0.0, increment)
-        self._x_prev, self._E_prev = x, sched.extra["E"]
-        self._reseat = self.reseat_when_saturated and bool(hi.any() or lo.any())
-
-    def _late_diagnostics(self) -> dict:
-        return {"surface_integral": self._J.copy(), "surface_integral_frozen": self._J_frozen}
+    def _late_diagnostics(self, state):
+        return {"surface_integral": state["_J"], "surface_integral_frozen": state["_J_frozen"]}
 
     @property
     def sliding_variable(self) -> np.ndarray:
         """s at the last sample."""
-        return self._s.copy()
+        return np.array(self._s)
 
 
 class AISMCLaw(ISMCLaw):
@@ -569,6 +762,8 @@ class AISMCLaw(ISMCLaw):
         Keep adapting while an actuator is saturated (default False).
     """
 
+    _STATE = (*ISMCLaw._STATE, "A_hat", "w_hat", "_Ex_norm")
+
     def __init__(
         self,
         data: ControllerData,
@@ -589,23 +784,30 @@ class AISMCLaw(ISMCLaw):
 
     def _reset_law(self) -> None:
         super()._reset_law()
-        self.A_hat = 0.0
-        self.w_hat = 0.0
-        self._Ex_norm = 0.0
+        self.A_hat = self._zero
+        self.w_hat = self._zero
+        self._Ex_norm = self._zero
 
     def _switching_gain(self, x, sched):
-        Ex = sched.extra["E"] @ x
-        self._Ex_norm = math.hypot(Ex[0], Ex[1])
-        return self.gains.mu + self.A_hat * self._Ex_norm + self.w_hat * sched.extra["EB2_norm"]
+        Ex = matvec(sched.rows["E"], x)
+        Ex_norm = self.ns.hypot(Ex[0], Ex[1])
+        f = self.gains.mu + self.A_hat * Ex_norm + self.w_hat * sched.extra["EB2_norm"]
+        diag = {"A_hat": self.A_hat, "w_hat": self.w_hat, "Ex_norm": Ex_norm}
+        return f, {"Ex_norm": Ex_norm, "diagnostics": diag}
 
-    def _control(self, x, dt, sched):
-        du, diag = super()._control(x, dt, sched)
-        diag.update(A_hat=self.A_hat, w_hat=self.w_hat, Ex_norm=self._Ex_norm)
-        return du, diag
+    def _update(self, x, dt, sched, hi, lo, work):
+        state = super()._update(x, dt, sched, hi, lo, work)
+        adapt = self.adapt_when_saturated | ~_any4(hi[0], hi[1], lo[0], lo[1])
+        s_norm, Ex_norm = work["s_norm"], work["Ex_norm"]
+        gains, ns = self.gains, self.ns
+        state["A_hat"] = self.A_hat + ns.where(adapt, dt * gains.eta * s_norm * Ex_norm, 0.0)
+        state["w_hat"] = self.w_hat + ns.where(
+            adapt, dt * gains.epsilon * s_norm * sched.extra["EB2_norm"], 0.0
+        )
+        state["_Ex_norm"] = Ex_norm
+        return state
 
-    def _update(self, x, dt, sched, hi, lo):
-        super()._update(x, dt, sched, hi, lo)
-        if self.adapt_when_saturated or not (hi.any() or lo.any()):
-            s_norm = math.hypot(self._s[0], self._s[1])
-            self.A_hat += dt * self.gains.eta * s_norm * self._Ex_norm
-            self.w_hat += dt * self.gains.epsilon * s_norm * sched.extra["EB2_norm"]
+
+def _any4(a, b, c, d):
+    """``a | b | c | d`` as a numpy bool (scalar or lanes), so that ``~`` negates it."""
+    return np.bool_(a | b | c | d) if isinstance(a, bool) else a | b | c | d

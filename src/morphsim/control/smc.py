@@ -9,13 +9,11 @@ This module is part of the numpy-only core that the FMUs carry (:mod:`morphsim.u
 
 from __future__ import annotations
 
-import math
-
-import numpy as np
+from operator import mul
 
 from morphsim.checks import finite_number
 from morphsim.control.data import ControllerData
-from morphsim.control.laws import MAX_CONDITION, ControlLaw, checked_inverse
+from morphsim.control.laws import MAX_CONDITION, ControlLaw, checked_inverse, matvec
 from morphsim.errors import InputError
 
 __all__ = ["SMCLaw"]
@@ -88,13 +86,22 @@ class SMCLaw(ControlLaw):
     def _extra(self, sched):
         S = self.data.smc_surface
         SB_inv = checked_inverse(
-            S @ sched.B, "S B", (sched.sweep_ratio, sched.span_ratio), self.max_condition
+            self.ns,
+            self._rows(S @ sched.B),
+            "S B",
+            (sched.sweep_ratio, sched.span_ratio),
+            self.max_condition,
+            None if self.lanes is None else self.faults,
         )
-        return {"SB_inv": SB_inv, "SA": S @ sched.A}
+        return {"SB_inv": SB_inv, "SA": self._rows(S @ sched.A)}
 
-    def _reaching(self, sigma: np.ndarray) -> np.ndarray:
-        sat = np.clip(sigma / self.phi, -1.0, 1.0)
-        return self.k1 * np.abs(sigma) ** self.r * sat + self.k2 * sigma
+    def _reset_law(self) -> None:
+        self._S = self.data.smc_surface.tolist()
+
+    def _reaching(self, sigma):
+        """The reaching term of one component of sigma (a float, or lanes)."""
+        sat = self.ns.clip(sigma / self.phi, -1.0, 1.0)
+        return self.k1 * abs(sigma) ** self.r * sat + self.k2 * sigma
 
     def _control(self, x, dt, sched):
         if dt * self.max_rate > self.max_gain_dt:
@@ -103,18 +110,27 @@ class SMCLaw(ControlLaw):
                 f"{dt * self.max_rate:.3g} > max_gain_dt = {self.max_gain_dt:g}: the sampled "
                 "reaching law would overshoot; lower k1, k2 or dt"
             )
-        ex = sched.extra
-        sigma = self.data.smc_surface @ x
-        du = ex["SB_inv"] @ (-ex["SA"] @ x - self._reaching(sigma))
-        return du, {"sigma": sigma, "sigma_norm": math.hypot(sigma[0], sigma[1])}
+        rows = sched.rows
+        sigma = matvec(self._S, x)
+        SAx = matvec(rows["SA"], x)
+        du = matvec(rows["SB_inv"], tuple(-a - self._reaching(g)
+                                          for a, g in zip(SAx, sigma, strict=True)))  # fmt: skip
+        diag = {"sigma": sigma, "sigma_norm": self.ns.hypot(sigma[0], sigma[1])}
+        return du, {"diagnostics": diag}
 
     def _integral_sensitivity(self, x, sched):
-        S = self.data.smc_surface
-        a = np.abs(S @ x)
-        # d/dsigma of the reaching term, elementwise and >= 0.
-        slope = np.where(
-            a < self.phi,
-            (1.0 + self.r) * self.k1 * a**self.r / self.phi,
-            self.r * self.k1 * np.maximum(a, self.phi) ** (self.r - 1.0),
+        ns, S = self.ns, self._S
+        # d/dsigma of the reaching term, per component and >= 0.
+        M = []
+        for row in S:
+            a = abs(sum(map(mul, row, x)))
+            slope = ns.where(
+                a < self.phi,
+                (1.0 + self.r) * self.k1 * a**self.r / self.phi,
+                self.r * self.k1 * ns.maximum(a, self.phi) ** (self.r - 1.0),
+            )
+            M.append(((self.k2 + slope) * row[5], (self.k2 + slope) * row[6]))
+        G = sched.rows["SB_inv"]
+        return tuple(
+            tuple(-(G[j][0] * M[0][i] + G[j][1] * M[1][i]) for i in (0, 1)) for j in (0, 1)
         )
-        return -sched.extra["SB_inv"] @ ((self.k2 + slope)[:, None] * S[:, 5:7])
