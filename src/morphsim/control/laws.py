@@ -629,8 +629,10 @@ class ISMCLaw(ControlLaw):
                 f"{sched.span_ratio}): E = F C (A + B K)^-1 does not exist"
             ) from None
         where = (sched.sweep_ratio, sched.span_ratio)
-        EB_inv = checked_inverse(ns, self._rows(E @ sched.B), "E B", where,
-                                 self.max_condition, None if self.lanes is None else self.faults)  # fmt: skip
+        faults = None if self.lanes is None else self.faults
+        EB_inv = checked_inverse(
+            ns, self._rows(E @ sched.B), "E B", where, self.max_condition, faults
+        )
         E_B2 = self._rows(E @ d.B2)
         if len(E_B2[0]) >= 2:
             EB2_norm = singular_values_2(ns, E_B2)[0]
