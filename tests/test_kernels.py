@@ -7,7 +7,6 @@ import pytest
 
 from morphsim.aircraft import aerodynamics as aero
 from morphsim.aircraft import dynamics as dyn
-from morphsim.aircraft.parameters import load_parameters
 from morphsim.aircraft.stepper import rk4_held, state_fault, state_ok
 from morphsim.numerics import ARRAY, COMPLEX, FLOAT, namespace_for
 
@@ -29,11 +28,6 @@ PERTURBATIONS = [
     dyn.Perturbation(CL=-0.5, CD=0.5, CM=-0.5, Q=0.25, mass=-0.05),
 ]
 CONTROLS = [(-0.02, 20.0), (0.05, 55.0), (-0.3, 90.0)]
-
-
-@pytest.fixture(scope="module")
-def params():
-    return load_parameters()
 
 
 def _close(a, b, rtol=1e-12):
@@ -129,3 +123,51 @@ def test_namespace_choice():
     assert namespace_for(1.0, 1j) is COMPLEX
     assert namespace_for(np.array(1.0 + 1j)) is COMPLEX
     assert namespace_for(1.0, np.zeros(3)) is ARRAY
+
+
+@pytest.fixture(scope="module")
+def controller_data(design_dir):
+    from morphsim.control.data import ControllerData
+
+    return ControllerData.from_controller_artefact(design_dir[1])
+
+
+@pytest.mark.parametrize("key", ["aismc", "ismc", "smc", "hinf"])
+def test_law_lanes_equal_one_run_per_lane(controller_data, key):
+    """A law on three lanes (different shapes, moving, and measurements that saturate one
+    lane) gives each lane's one-run samples to 1e-12, diagnostics and state included."""
+    from morphsim.control.registry import make_law
+
+    data = controller_data
+    shapes = [(0.0, 0.8), (0.4, 0.3), (1.0, 0.0)]
+    offsets = [(0.3, 0.001), (-2.0, -0.004), (60.0, 0.05)]  # the last lane saturates
+    batch = make_law(key, data)
+    batch.reset(lanes=3)
+    single = [make_law(key, data) for _ in shapes]
+    for k in range(40):
+        lam = np.array([min(s[0] + 0.002 * k, 1.0) for s in shapes])
+        xi = np.array([max(s[1] - 0.001 * k, 0.0) for s in shapes])
+        ys = []
+        for n, (dv, da) in enumerate(offsets):
+            a = data.trim(lam[n], xi[n])[0]
+            V = data.V0_mps + dv * np.cos(0.1 * k)
+            ys.append([V, a + da, 0.001 * k, a, data.h0_m + dv])
+        lanes = batch.evaluate(
+            k * 0.002, 0.002, [np.array(v) for v in zip(*ys, strict=True)], lam, xi
+        )
+        batch.commit(lanes)
+        for n, law in enumerate(single):
+            one = law.evaluate(k * 0.002, 0.002, ys[n], float(lam[n]), float(xi[n]))
+            law.commit(one)
+            _close([lanes.elevator_rad[n], lanes.throttle_pct[n]],
+                   [one.elevator_rad, one.throttle_pct])  # fmt: skip
+            for name, value in one.diagnostics.items():
+                _close(np.asarray(lanes.diagnostics[name], dtype=float)[..., n],
+                       np.asarray(value, dtype=float))  # fmt: skip
+    assert batch.faults == {}
+    assert any(np.any(d) for d in lanes.diagnostics["saturated"])
+    state = batch.get_state()
+    for n, law in enumerate(single):
+        for name, value in law.get_state().items():
+            if value is not None:
+                _close(np.asarray(state[name], dtype=float)[..., n], np.asarray(value, float))

@@ -64,6 +64,10 @@ class ControllerSlave(MorphsimSlave):
         self._pending: tuple | None = None  # (inputs, outputs, laws.Sample) of this point
         self.time_s = 0.0
         self._next_sample = 0.0
+        # Sample instants are t0 + m T, counted, not summed: a sum of 0.002 s steps drifts by
+        # more than the 1e-9 T tolerance within 8,000 samples and would skip one.
+        self._start_s = 0.0
+        self._samples = 0
 
         def invalidate():
             self._law = None
@@ -257,7 +261,8 @@ class ControllerSlave(MorphsimSlave):
 
     # FMI ---------------------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time, tolerance):
-        self.time_s = self._next_sample = float(start_time)
+        self.time_s = self._next_sample = self._start_s = float(start_time)
+        self._samples = 0
 
     def exit_initialization_mode(self):
         try:
@@ -282,7 +287,8 @@ class ControllerSlave(MorphsimSlave):
                 self.control_law.commit(self._pending[2])
                 self._pending = None
                 while self._next_sample <= self.time_s + 1e-9 * T:
-                    self._next_sample += T
+                    self._samples += 1
+                    self._next_sample = self._start_s + self._samples * T
         except Exception as exc:
             self.fail(exc, f"sample at t = {current_time:g} s failed")
             return False
@@ -299,6 +305,8 @@ class ControllerSlave(MorphsimSlave):
             "held": dict(self._held),
             "t": self.time_s,
             "next_sample": self._next_sample,
+            "start": self._start_s,
+            "samples": self._samples,
         }
 
     def restore_state(self, state: dict) -> None:
@@ -307,3 +315,4 @@ class ControllerSlave(MorphsimSlave):
         self.control_law.set_state(state["law"])
         self._held = dict(state["held"])
         self.time_s, self._next_sample = float(state["t"]), float(state["next_sample"])
+        self._start_s, self._samples = float(state["start"]), int(state["samples"])

@@ -56,6 +56,7 @@ FLOAT = SimpleNamespace(
     branch=_branch,
     clip=_clip,
     maximum=max,
+    minimum=min,
     real=float,
 )
 
@@ -72,6 +73,7 @@ COMPLEX = SimpleNamespace(
     branch=_branch,
     clip=None,  # not analytic
     maximum=None,
+    minimum=None,
     real=lambda z: z.real,
 )
 
@@ -88,6 +90,7 @@ ARRAY = SimpleNamespace(
     branch=_array_branch,
     clip=np.clip,
     maximum=np.maximum,
+    minimum=np.minimum,
     real=np.real,
 )
 

@@ -197,6 +197,14 @@ def add_sweep(sub: Subcommands) -> None:
     add_workers_option(p, None, "local worker processes (default one per core)", most=256)
     p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
     p.add_argument("--out", default=None, help="output folder (default results/sweeps/<name>)")
+    p.add_argument(
+        "--engine",
+        choices=("fmu", "batch"),
+        default="fmu",
+        help="fmu: every sample through the FMU co-simulation (default); batch: the samples as "
+        "vectorized lanes of the same kernels, a random 2 %% (at least 3) re-run through the "
+        "FMUs and compared (exit status 1 if they disagree)",
+    )
     add_json_option(p)
 
 
@@ -208,7 +216,9 @@ def _sweep(args: argparse.Namespace) -> int:
     spec = load_sweep(args.spec)
     out = Path(args.out or f"results/sweeps/{spec.name}")
     _ensure_fmus(args)
-    summary = run_sweep(spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler)
+    summary = run_sweep(
+        spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler, engine=args.engine
+    )
     ids = {s.id for s in spec.draw()}  # the table may hold runs of an earlier, wider spec
     rows = [r for r in read_table(out / "results.csv") if r["id"] in ids]
     summary["controllers"] = summarize(spec, rows)
@@ -219,7 +229,20 @@ def _sweep(args: argparse.Namespace) -> int:
         print(json.dumps(summary))
     else:
         _print_sweep(spec.name, summary)
-    return 130 if summary["interrupted"] else 0
+    if summary["interrupted"]:
+        return 130
+    validation = summary.get("validation")
+    if validation and not validation["passed"]:
+        print(
+            f"error: the batch engine disagrees with the FMUs on "
+            f"{len(validation['mismatches'])} point(s) of {validation['runs']} validation runs "
+            f"(tolerance {validation['tolerance']}):",
+            file=sys.stderr,
+        )
+        for line in validation["mismatches"][:10]:
+            print(f"  {line}", file=sys.stderr)
+        return 1
+    return 0
 
 
 def _print_sweep(name: str, summary: dict) -> None:
@@ -250,6 +273,15 @@ def _print_sweep(name: str, summary: dict) -> None:
                 f"    box margin {box['fraction']:.2f} of the sampled extents: "
                 f"every run with {bounds} holds"
             )
+    validation = summary.get("validation")
+    if validation:
+        worst = max(validation["largest_relative_difference"].items(), key=lambda kv: kv[1])
+        verdict = "agree" if validation["passed"] else "DISAGREE"
+        print(
+            f"validation: {validation['runs']} samples re-run through the FMUs {verdict}; "
+            f"largest relative difference {worst[1]:.3g} ({worst[0]}), tolerance "
+            f"rtol {validation['tolerance']['rtol']:g}, atol {validation['tolerance']['atol']:g}"
+        )
     if summary["interrupted"]:
         print(
             f"interrupted: {summary['skipped'] + summary['ran']} of {summary['total']} "

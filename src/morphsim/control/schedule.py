@@ -25,6 +25,7 @@ from morphsim.aircraft.dynamics import MorphingState
 from morphsim.aircraft.parameters import check_shape
 from morphsim.checks import finite_number
 from morphsim.errors import InputError
+from morphsim.numerics import FLOAT
 
 __all__ = [
     "PAPER_DURATION_S",
@@ -34,6 +35,7 @@ __all__ = [
     "PROFILES",
     "MorphingSchedule",
     "Profile",
+    "morph_at",
 ]
 
 Profile = Literal["quintic", "cubic", "linear"]
@@ -126,16 +128,32 @@ class MorphingSchedule:
     def __call__(self, t: float) -> MorphingState:
         """The shape and its first and second time derivatives (1/s, 1/s^2) at time ``t`` (s)."""
         t = finite_number("time t", t)
-        tau = (t - self.start_s) / self.duration_s
         (l0, x0), (l1, x1) = self.start, self.end
-        if tau <= 0.0:
-            return MorphingState(l0, x0)
-        if tau >= 1.0:
-            return MorphingState(l1, x1)
-        s, ds, dds = _progress(self.profile, tau)
-        dl, dx = l1 - l0, x1 - x0
-        r1, r2 = 1.0 / self.duration_s, 1.0 / self.duration_s**2
-        # Clip against rounding so the shape never leaves the envelope by an ulp.
-        lam = min(max(l0 + dl * s, min(l0, l1)), max(l0, l1))
-        xi = min(max(x0 + dx * s, min(x0, x1)), max(x0, x1))
-        return MorphingState(lam, xi, dl * ds * r1, dx * ds * r1, dl * dds * r2, dx * dds * r2)
+        return MorphingState(
+            *morph_at(FLOAT, t, self.start_s, self.duration_s, l0, x0, l1, x1, self.profile)
+        )
+
+
+def morph_at(ns, t, start_s, duration_s, l0, x0, l1, x1, profile: str) -> tuple:
+    """The kernel of :meth:`MorphingSchedule.__call__` over a math namespace
+    (:mod:`morphsim.numerics`): (lambda, xi, their rates (1/s), their accelerations (1/s^2))
+    at time ``t`` (s); the schedule's values may be lane arrays (a batch of schedules)."""
+    tau = (t - start_s) / duration_s
+    before, after = tau <= 0.0, tau >= 1.0
+    s, ds, dds = _progress(profile, ns.clip(tau, 0.0, 1.0))
+    dl, dx = l1 - l0, x1 - x0
+    r1, r2 = 1.0 / duration_s, 1.0 / duration_s**2
+    # Clip against rounding so the shape never leaves the envelope by an ulp.
+    lam = ns.clip(l0 + dl * s, ns.minimum(l0, l1), ns.maximum(l0, l1))
+    xi = ns.clip(x0 + dx * s, ns.minimum(x0, x1), ns.maximum(x0, x1))
+    moving = [dl * ds * r1, dx * ds * r1, dl * dds * r2, dx * dds * r2]
+    held = before | after
+
+    def pick(value, first, last):
+        return ns.where(before, first, ns.where(after, last, value))
+
+    return (
+        pick(lam, l0, l1),
+        pick(xi, x0, x1),
+        *(ns.where(held, 0.0, v) for v in moving),
+    )

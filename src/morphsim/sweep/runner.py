@@ -21,7 +21,10 @@ import math
 import os
 import sys
 import time
+from contextlib import contextmanager
 from pathlib import Path
+
+import numpy as np
 
 from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.errors import ComputationError, InputError
@@ -29,7 +32,29 @@ from morphsim.scenario import CONTROLLER_FMUS
 from morphsim.sweep.spec import AXES, SweepError, SweepSpec
 from morphsim.util import atomic_write
 
-__all__ = ["COLUMNS", "DIAGNOSTICS", "WORKER_ERROR", "local_cluster", "read_table", "run_sweep"]
+__all__ = [
+    "COLUMNS",
+    "DIAGNOSTICS",
+    "ENGINES",
+    "VALIDATION_TOLERANCE",
+    "WORKER_ERROR",
+    "local_cluster",
+    "read_table",
+    "run_sweep",
+]
+
+#: How a sweep runs its samples: through the FMU co-simulation, or as vectorized lanes of the
+#: same kernels (:mod:`morphsim.sweep.batch`), validated against the FMUs on a random subset.
+ENGINES = ("fmu", "batch")
+#: The batch engine's agreement with the FMU engine, per metric: ``|batch - fmu| <= rtol *
+#: |fmu| + atol``. Both take the same steps with the same kernels; they differ by the rounding
+#: of numpy's elementwise functions against math's (1e-16 relative per operation), which a
+#: stable loop keeps near 1e-12 over 20,000 steps. rtol 1e-6 leaves six orders for the
+#: bang-bang episodes of saturated runs, where a sample can land on the other side of a limit;
+#: atol covers metrics that are zero up to rounding (a settled deviation of 1e-13 m).
+VALIDATION_TOLERANCE = {"rtol": 1e-6, "atol": 1e-9}
+#: Samples each batch sweep re-runs through the FMUs: at least 3, or 2 % of the sweep.
+VALIDATION_MIN_RUNS, VALIDATION_FRACTION = 3, 0.02
 
 #: Per-run values beside the metrics: whether the run ended inside the settling bands, and its
 #: final deviations (a steady offset or a loop still moving).
@@ -223,13 +248,17 @@ def run_sweep(
     workers: int | None = None,
     scheduler: str | None = None,
     progress: bool | None = None,
+    engine: str = "fmu",
 ) -> dict:
     """Run every sample of ``spec`` not yet in ``out_dir/results.csv``; returns a summary.
 
-    ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table"}``. Ctrl-C
-    cancels the pending runs and returns with ``interrupted`` true; the table stays valid.
+    ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table", "engine"}``,
+    and for the batch engine ``"validation"`` (:func:`_validate`). Ctrl-C cancels the pending
+    runs and returns with ``interrupted`` true; the table stays valid.
     """
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
+    if engine not in ENGINES:
+        raise InputError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
     if workers is not None and scheduler:
         raise InputError(
             "workers and scheduler exclude each other: an existing cluster has its own workers"
@@ -250,15 +279,20 @@ def run_sweep(
         "failed": 0,
         "interrupted": False,
         "table": str(table),
+        "engine": engine,
     }
     t0 = time.perf_counter()
-    if todo:
+    if todo or engine == "batch":
         _repair(table)
         progress = sys.stderr.isatty() if progress is None else progress
         client = cluster = None
         try:
             client, cluster = _client(workers, scheduler)
-            _stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
+            stream = _stream if engine == "fmu" else _stream_batch
+            if todo:
+                stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
+            if engine == "batch":
+                summary["validation"] = _validate(client, spec, samples, table, blobs, digest)
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
         finally:
@@ -303,10 +337,7 @@ def _stream(
                 retries=0,
             )
             futures[future] = s
-        new_file = not table.is_file() or table.stat().st_size == 0
-        with open(table, "a", newline="") as f:
-            if new_file:
-                f.write(",".join(COLUMNS) + "\n")
+        with _appended(table) as f:
             for n, future in enumerate(as_completed(futures), start=1):
                 s = futures[future]
                 try:
@@ -329,6 +360,154 @@ def _stream(
         if futures:
             client.cancel(list(futures))
         raise
+
+
+def _chunks(spec: SweepSpec, todo: list) -> list[list]:
+    """The samples in batch chunks: one controller, one set of controller parameters and
+    schedule profile per chunk (a law's gains are the same on every lane), at most
+    :data:`~morphsim.sweep.batch.CHUNK_LANES` lanes."""
+    from morphsim.sweep.batch import CHUNK_LANES
+
+    groups: dict[str, list] = {}
+    for s in todo:
+        p = spec.run_parameters(s)
+        key = json.dumps([s.controller, p["controller"], p["schedule"].get("profile")],
+                         sort_keys=True)  # fmt: skip
+        groups.setdefault(key, []).append(s)
+    return [g[i : i + CHUNK_LANES] for g in groups.values() for i in range(0, len(g), CHUNK_LANES)]
+
+
+def _stream_batch(
+    client,
+    spec: SweepSpec,
+    todo: list,
+    blobs: dict,
+    digest: str,
+    table: Path,
+    summary: dict,
+    progress: bool,
+    t0: float,
+) -> None:
+    """Submit ``todo`` in batch chunks and append their rows as each chunk finishes."""
+    from distributed import as_completed
+
+    from morphsim.sweep.worker import run_chunk
+
+    futures = {}
+    try:
+        shared = client.scatter(blobs, broadcast=True)
+        for chunk in _chunks(spec, todo):
+            future = client.submit(
+                run_chunk,
+                chunk[0].controller,
+                [s.to_dict() for s in chunk],
+                [spec.run_parameters(s) for s in chunk],
+                shared,
+                digest,
+                spec.stop_time_s,
+                spec.step_s,
+                pure=False,
+                key=f"batch-{chunk[0].id}-{len(chunk)}-{digest}",
+                retries=0,
+            )
+            futures[future] = chunk
+        done = 0
+        with _appended(table) as f:
+            for future in as_completed(futures):
+                chunk = futures[future]
+                try:
+                    records = future.result()
+                except KeyboardInterrupt:
+                    raise
+                except BaseException as exc:  # the worker died, the task was lost or cancelled
+                    lost = {"status": "failed", "worker": "",
+                            "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
+                    records = [lost] * len(chunk)
+                f.write("".join(_row(s.to_dict(), r) for s, r in zip(chunk, records, strict=True)))
+                f.flush()
+                os.fsync(f.fileno())
+                done += len(chunk)
+                summary["ran"] += len(chunk)
+                summary["failed"] += sum(r["status"] != "ok" for r in records)
+                _progress(progress, done, len(todo), t0)
+    except KeyboardInterrupt:
+        if futures:
+            client.cancel(list(futures))
+        raise
+
+
+@contextmanager
+def _appended(table: Path):
+    """The table opened for appending, its header written first if it is new."""
+    new_file = not table.is_file() or table.stat().st_size == 0
+    with open(table, "a", newline="") as f:
+        if new_file:
+            f.write(",".join(COLUMNS) + "\n")
+        yield f
+
+
+def _validate(client, spec: SweepSpec, samples: list, table: Path, blobs, digest) -> dict:
+    """Re-run a random subset of the batch rows through the FMU co-simulation and compare.
+
+    ``{"runs", "ids", "tolerance", "largest_difference", "largest_relative_difference",
+    "mismatches", "passed"}``: the largest difference of every metric over the subset, and
+    every disagreement beyond :data:`VALIDATION_TOLERANCE` (a status, an error, a metric).
+    """
+    from morphsim.sweep.worker import run_sample
+
+    rows = {r["id"]: r for r in read_table(table)}
+    have = [s for s in samples if s.id in rows and not _lost_to_a_worker(rows[s.id])]
+    wanted = max(VALIDATION_MIN_RUNS, math.ceil(VALIDATION_FRACTION * len(samples)))
+    count = min(len(have), wanted)
+    rng = np.random.default_rng([spec.seed, 17])
+    chosen = [have[i] for i in sorted(rng.choice(len(have), size=count, replace=False))]
+    shared = client.scatter(blobs, broadcast=True)
+    futures = [
+        client.submit(
+            run_sample,
+            s.to_dict(),
+            spec.run_parameters(s),
+            shared,
+            digest,
+            spec.stop_time_s,
+            spec.step_s,
+            pure=False,
+            key=f"validate-{s.id}-{digest}",
+            retries=0,
+        )
+        for s in chosen
+    ]
+    rtol, atol = VALIDATION_TOLERANCE["rtol"], VALIDATION_TOLERANCE["atol"]
+    largest = dict.fromkeys((*METRIC_KEYS, *DIAGNOSTICS[1:]), 0.0)
+    relative = dict(largest)
+    mismatches = []
+    for s, fmu in zip(chosen, client.gather(futures), strict=True):
+        row = rows[s.id]
+        if fmu["status"] != row["status"] or (fmu.get("error") or "") != row["error"]:
+            theirs = f"FMUs {fmu['status']} ({fmu.get('error') or 'no error'})"
+            mismatches.append(
+                f"{s.id}: batch {row['status']} ({row['error'] or 'no error'}), {theirs}"
+            )
+        metrics = fmu.get("metrics") or {}
+        for key in largest:
+            if key not in metrics or row.get(key) in (None, ""):
+                continue
+            a, b = float(row[key]), float(metrics[key])
+            diff = abs(a - b)
+            largest[key] = max(largest[key], diff)
+            ratio = diff / abs(b) if b else (0.0 if a == b else math.inf)
+            relative[key] = max(relative[key], ratio)
+            if not diff <= rtol * abs(b) + atol:
+                mismatches.append(f"{s.id}: {key} batch {a!r}, FMUs {b!r} (difference {diff:.3g})")
+    return {
+        "runs": count,
+        "ids": [s.id for s in chosen],
+        "tolerance": dict(VALIDATION_TOLERANCE),
+        "largest_difference": largest,
+        "largest_relative_difference": relative,
+        "mismatches": mismatches,
+        "passed": not mismatches,
+    }
 
 
 def _repair(table: Path) -> None:

@@ -196,6 +196,8 @@ class SweepSpec:
             to_sweep_ratio=end[0],
             to_span_ratio=end[1],
         )
+        # The aircraft starts trimmed where the schedule starts (a reverse morph starts swept).
+        params["aircraft"].update(initial_sweep_ratio=start[0], initial_span_ratio=start[1])
         params["controller"].setdefault("sample_period_s", self.step_s)
         return params
 

@@ -17,7 +17,7 @@ import threading
 import traceback
 from pathlib import Path
 
-__all__ = ["CRASH_ENV", "ignore_interrupts", "run_sample"]
+__all__ = ["CRASH_ENV", "ignore_interrupts", "run_chunk", "run_sample"]
 
 #: Fault injection for the tests: a worker process that picks up the sample with this id dies
 #: on the spot (os._exit), as a crashed worker would.
@@ -145,3 +145,40 @@ def run_sample(
             )
         record["wall_time_s"] = time.perf_counter() - wall
     return record
+
+
+def run_chunk(
+    controller: str,
+    samples: list[dict],
+    parameters: list[dict],
+    blobs: dict[str, bytes],
+    digest: str,
+    stop_time_s: float,
+    step_s: float,
+) -> list[dict]:
+    """Run samples of one controller as lanes of the batch engine
+    (:func:`morphsim.sweep.batch.run_chunk`) with the design its controller FMU carries;
+    one record per sample, as :func:`run_sample` returns. Never raises: a chunk that cannot
+    run at all is a failed record per sample."""
+    import time
+
+    from morphsim.sweep import batch
+
+    with _lock:
+        wall = time.perf_counter()
+        try:
+            data = _design(_prepared(blobs, digest), controller)
+            return batch.run_chunk(controller, samples, parameters, data, stop_time_s, step_s)
+        except Exception as exc:
+            share = (time.perf_counter() - wall) / max(len(samples), 1)
+            return [
+                {
+                    "status": "failed",
+                    "error": f"{type(exc).__name__}: {exc}",
+                    "metrics": None,
+                    "worker": os.getpid(),
+                    "wall_time_s": share,
+                    "traceback": traceback.format_exc(limit=5),
+                }
+                for _ in samples
+            ]

@@ -1,0 +1,280 @@
+"""The batch engine: a sweep's samples as vectorized lanes of the FMUs' own kernels.
+
+A chunk of samples of one controller (and one set of gains) runs as lanes of one loop that
+replays the co-simulation the FMU engine runs, step for step:
+
+* the schedule: :func:`morphsim.control.schedule.morph_at` on lane arrays, at the times the
+  schedule FMU keeps (``t_k + h``, as it adds the step to its own clock);
+* the controller: the law on lanes (:meth:`~morphsim.control.laws.ControlLaw.reset` with
+  ``lanes``), fed the aircraft's outputs through the same unit conversions as the FMUs
+  (degrees out, radians in), sampled and committed as the controller FMU does;
+* the aircraft: :func:`morphsim.aircraft.stepper.rk4_held` on lane arrays with the shape terms
+  of each lane's morph and perturbation, from each lane's own trim.
+
+The kernels are the ones the FMUs run on floats (:mod:`morphsim.numerics`), so a lane differs
+from its FMU run only by the rounding of numpy's elementwise functions against ``math``'s
+(tests/test_kernels.py: 1e-12 per step). A lane that fails (its state leaves the model's domain,
+its law cannot invert E B) fails alone, with the status and error the FMU engine gives, and the
+metrics and the departure check are the FMU engine's (:func:`morphsim.runner.measure`).
+
+This module runs inside sweep workers; :mod:`morphsim.sweep.runner` submits its chunks.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from morphsim.aircraft.dynamics import MorphingState
+from morphsim.aircraft.parameters import load_parameters
+from morphsim.aircraft.stepper import AircraftStepper, rk4_held, state_fault, state_ok
+from morphsim.aircraft.trim import H0_M, V0_MPS
+from morphsim.control.registry import law_spec
+from morphsim.control.schedule import morph_at
+from morphsim.errors import InputError
+from morphsim.numerics import ARRAY
+from morphsim.util import DEG
+
+__all__ = ["CHUNK_LANES", "LaneTable", "run_chunk"]
+
+#: Lanes per chunk: numpy's per-call overhead is spread over this many runs (0.9 us per aircraft
+#: step at 256 lanes against 2.8 at 64), while a chunk stays a small share of a sweep's work.
+CHUNK_LANES = 128
+#: The aircraft FMU's default largest RK4 sub-step, s: the batch engine takes one per step.
+_MAX_SUBSTEP_S = 0.002
+_PERTURBATIONS = ("delta_CL", "delta_CD", "delta_CM", "delta_Q", "delta_mass")
+
+
+@dataclass(frozen=True)
+class _LanePerturbation:
+    """Eq. (72)'s perturbations as lane arrays (the fields :class:`Perturbation` has)."""
+
+    CL: np.ndarray
+    CD: np.ndarray
+    CM: np.ndarray
+    Q: np.ndarray
+    mass: np.ndarray
+
+
+class LaneTable:
+    """One lane's recorded outputs, as :func:`morphsim.runner.measure` reads a run."""
+
+    def __init__(self, times: np.ndarray, columns: dict[str, np.ndarray]) -> None:
+        self.times, self._columns = times, columns
+
+    def column(self, name: str) -> np.ndarray:
+        return self._columns[name]
+
+
+def _times(stop_time_s: float, step_s: float) -> tuple[np.ndarray, np.ndarray, int]:
+    """The master's communication points, the FMUs' own clocks at them, and the step count.
+
+    As :func:`morphsim.cosim.execution.simulate`: ``t_k = k h``, the last step shorter if the
+    stop time is not a multiple; an FMU's clock is the previous point plus the step it took.
+    """
+    n = math.ceil(stop_time_s / step_s - 1e-9)
+    master = np.empty(n + 1)
+    clocks = np.empty(n + 1)
+    master[0] = clocks[0] = t = 0.0
+    for k in range(n):
+        dt = min(step_s, stop_time_s - t)
+        clocks[k + 1] = t + dt
+        t = (k + 1) * step_s if k + 1 < n else t + dt
+        master[k + 1] = t
+    return master, clocks, n
+
+
+def _law(controller: str, data, parameters: list[dict], step_s: float):
+    """The chunk's law on lanes; every lane must share its gains and limits."""
+    spec = law_spec(controller)
+    configs = {tuple(sorted(p["controller"].items())) for p in parameters}
+    if len(configs) != 1:
+        raise InputError("a batch chunk's lanes must share the controller's parameters")
+    ctl = dict(parameters[0]["controller"])
+    period = ctl.pop("sample_period_s", step_s)
+    if abs(period - step_s) > 1e-12 * step_s:
+        raise InputError(
+            f"the batch engine samples the controller every step: sample_period_s = {period!r} "
+            f"s must equal the step {step_s!r} s"
+        )
+    limits = {
+        "elevator_limits_rad": (
+            ctl.pop("elevator_min_deg", data.elevator_limits_rad[0] / DEG) * DEG,
+            ctl.pop("elevator_max_deg", data.elevator_limits_rad[1] / DEG) * DEG,
+        ),
+        "throttle_limits_pct": (
+            ctl.pop("throttle_min_pct", data.throttle_limits_pct[0]),
+            ctl.pop("throttle_max_pct", data.throttle_limits_pct[1]),
+        ),
+    }
+    F = [ctl.pop(f"F{i}{j}", None) for i in (1, 2) for j in (1, 2)]
+    if any(v is not None for v in F):
+        limits["F"] = np.array(
+            [v if v is not None else data.F[k // 2, k % 2] for k, v in enumerate(F)]
+        ).reshape(2, 2)
+    unknown = set(ctl) - set(spec.gain_names)
+    if unknown:
+        raise InputError(f"controller parameters {sorted(unknown)} are not gains of {controller}")
+    law = spec.build(replace(data, **limits), {**spec.defaults, **ctl})
+    law.reset(lanes=len(parameters))
+    return law
+
+
+def _initial_states(params, parameters: list[dict]):
+    """Each lane's trim at its initial shape, as the aircraft FMU starts."""
+    states, trims = [], []
+    for p in parameters:
+        a = p["aircraft"]
+        from morphsim.aircraft.dynamics import Perturbation
+
+        perturbation = Perturbation(*(a.get(k, 0.0) for k in _PERTURBATIONS))
+        _, point = AircraftStepper.trimmed(
+            params,
+            a.get("initial_sweep_ratio", 0.0),
+            a.get("initial_span_ratio", 0.8),
+            a.get("trim_V_mps", V0_MPS),
+            a.get("trim_h_m", H0_M),
+            perturbation,
+        )
+        if a.get("max_substep_s", _MAX_SUBSTEP_S) != _MAX_SUBSTEP_S:
+            raise InputError("the batch engine runs the aircraft's default max_substep_s only")
+        states.append(point.state)
+        trims.append(perturbation)
+    x = [np.array(v, dtype=float) for v in zip(*states, strict=True)]
+    lanes = _LanePerturbation(
+        *(np.array([getattr(p, f) for p in trims]) for f in ("CL", "CD", "CM", "Q", "mass"))
+    )
+    return x, lanes
+
+
+def _schedules(parameters: list[dict]) -> tuple[dict, str]:
+    keys = ("start_time_s", "duration_s", "from_sweep_ratio", "from_span_ratio",
+            "to_sweep_ratio", "to_span_ratio")  # fmt: skip
+    defaults = (10.0, 10.0, 0.0, 0.8, 1.0, 0.0)
+    arrays = {k: np.array([p["schedule"].get(k, d) for p in parameters], dtype=float)
+              for k, d in zip(keys, defaults, strict=True)}  # fmt: skip
+    profiles = {p["schedule"].get("profile", "quintic") for p in parameters}
+    if len(profiles) != 1:
+        raise InputError("a batch chunk's lanes must share the schedule's profile")
+    return arrays, profiles.pop()
+
+
+def _fmu_error(t: float, component: str, message: str) -> str:
+    """A lane's error, worded as the FMU engine's: the master's failed step, the FMU's log."""
+    return (
+        f"at t = {t:g} s: FMICallException: fmi2DoStep failed with status 3 (error). "
+        f"(logged: {component}: {message})"
+    )
+
+
+def run_chunk(
+    controller: str,
+    samples: list[dict],
+    parameters: list[dict],
+    data,
+    stop_time_s: float,
+    step_s: float,
+) -> list[dict]:
+    """Run ``samples`` (with their FMU parameters) as lanes; one record per sample, in order.
+
+    Each record is the FMU engine's: ``{"status", "error", "metrics", "wall_time_s",
+    "worker"}``; ``data`` is the controller design the controller FMU carries.
+    """
+    from morphsim.analysis.metrics import departure
+    from morphsim.runner import measure
+    from morphsim.scenario import Run
+
+    wall = time.perf_counter()
+    n_lanes = len(samples)
+    params = load_parameters()
+    law = _law(controller, data, parameters, step_s)
+    x, perturbation = _initial_states(params, parameters)
+    sched, profile = _schedules(parameters)
+    master, clocks, n = _times(stop_time_s, step_s)
+    record = {name: np.empty((n + 1, n_lanes)) for name in _RECORDED}
+    error: list[str | None] = [None] * n_lanes
+    alive = np.ones(n_lanes, bool)
+    terms_key, terms = None, None
+    with np.errstate(all="ignore"):  # failed lanes are masked, not warned about
+        for k in range(n + 1):
+            t, clock = float(master[k]), float(clocks[k])
+            morph = morph_at(ARRAY, clock, sched["start_time_s"], sched["duration_s"],
+                             sched["from_sweep_ratio"], sched["from_span_ratio"],
+                             sched["to_sweep_ratio"], sched["to_span_ratio"], profile)  # fmt: skip
+            morph = [np.broadcast_to(v, (n_lanes,)).astype(float) for v in morph]
+            outputs = (x[0], x[1] * (1 / DEG), x[2] * (1 / DEG), x[3] * (1 / DEG), x[4])
+            y = (outputs[0], outputs[1] * DEG, outputs[2] * DEG, outputs[3] * DEG, outputs[4])
+            sample = law.evaluate(clock, step_s, y, morph[0], morph[1])
+            elevator_deg, throttle = sample.elevator_rad / DEG, sample.throttle_pct
+            for name, value in zip(_RECORDED, (*outputs, elevator_deg, throttle, morph[0],
+                                               morph[1]), strict=True):  # fmt: skip
+                record[name][k] = value
+            for lane, why in law.faults.items():
+                if alive[lane]:
+                    alive[lane] = False
+                    error[lane] = _fmu_error(t, "controller", f"doStep at t = {t:g} s failed: "
+                                             f"sample at t = {t:g} s failed: {why}")  # fmt: skip
+            if k == n or not alive.any():
+                break
+            dt = float(master[k + 1] - master[k]) if k + 1 < n else float(clocks[k + 1] - t)
+            elevator = elevator_deg * DEG
+            # The aircraft FMU's range check of its input (the controller's limits may be wider).
+            bad = ~((elevator_deg >= params.elevator_min_deg) &
+                    (elevator_deg <= params.elevator_max_deg))  # fmt: skip
+            for lane in np.flatnonzero(bad & alive):
+                alive[lane] = False
+                error[lane] = _fmu_error(t, "aircraft", f"rejected elevator_deg = "
+                                         f"{float(elevator_deg[lane])!r} is outside "
+                                         f"[{params.elevator_min_deg:g}, "
+                                         f"{params.elevator_max_deg:g}]")  # fmt: skip
+            key = tuple(v.tobytes() for v in morph)
+            if key != terms_key:  # level flight before and after a morph: the same terms
+                from morphsim.aircraft.dynamics import shape_terms
+
+                terms = shape_terms(params, MorphingState(*morph), perturbation, ns=ARRAY)
+                terms_key = key
+            new = rk4_held(ARRAY, terms, x, dt, elevator, throttle)
+            ok = state_ok(new) & alive
+            for lane in np.flatnonzero(alive & ~ok):
+                lane_state = [float(v[lane]) for v in new]
+                alive[lane] = False
+                error[lane] = _fmu_error(t, "aircraft", f"doStep at t = {t:g} s failed: the step "
+                                         f"from t = {t:g} s gave the state {np.array(lane_state)}"
+                                         f": {state_fault(lane_state)}")  # fmt: skip
+            x = [np.where(ok, a, b) for a, b in zip(new, x, strict=True)]
+            law.commit(sample)
+    share = (time.perf_counter() - wall) / n_lanes
+    out = []
+    for lane, s in enumerate(samples):
+        rec = {"status": "failed", "error": error[lane], "metrics": None, "worker": os.getpid(),
+               "wall_time_s": share}  # fmt: skip
+        if error[lane] is None:
+            run = Run(s["id"], controller, s["id"], parameters[lane])
+            table = LaneTable(master, {name: a[:, lane] for name, a in record.items()})
+            try:
+                rec["metrics"] = measure(table, run, data)
+            except Exception as exc:
+                rec.update(error=f"{type(exc).__name__}: {exc}")
+            else:
+                departed = departure(rec["metrics"])
+                rec.update(status="failed" if departed else "ok", error=departed)
+        out.append(rec)
+    return out
+
+
+#: The outputs the metrics read, by the column names of a co-simulation's table.
+_RECORDED = (
+    "aircraft.V_mps",
+    "aircraft.alpha_deg",
+    "aircraft.q_degps",
+    "aircraft.theta_deg",
+    "aircraft.h_m",
+    "controller.elevator_deg",
+    "controller.throttle_pct",
+    "schedule.sweep_ratio",
+    "schedule.span_ratio",
+)
