@@ -1,8 +1,9 @@
 """The *algorithms*: how a loaded :class:`~morphsim.cosim.system.System` exchanges and steps.
 
 An algorithm (:class:`Algorithm`) has a :attr:`~Algorithm.name`, an
-:meth:`~Algorithm.exchange` that propagates every connection once and a
-:meth:`~Algorithm.step` that advances every FMU over one communication step from the same time.
+:meth:`~Algorithm.exchange` that propagates every connection once, a
+:meth:`~Algorithm.step` that advances every FMU over one communication step from the same time,
+and the :attr:`~Algorithm.readings` its exchange fetched (:mod:`morphsim.cosim.exchange`).
 
 * :class:`GaussSeidel` (default): the connections are propagated in dependency order (an output
   is read only after the inputs it depends on, per the FMU's ModelStructure, have been set).
@@ -12,36 +13,43 @@ An algorithm (:class:`Algorithm`) has a :attr:`~Algorithm.name`, an
   direct-feedthrough output lags its inputs by one step (libcosim's fixed-step algorithm
   exchanges this way). Algebraic loops are not refused.
 
-Both move the values in batches (:func:`batches`): consecutive connections of one FMI type
-between the same two components travel in one get/set pair of that type (fmi2GetReal/SetReal,
-...Integer, ...Boolean, ...String), since the exchange runs every step and each FMI call costs
-far more than its payload. A Real connection's SSP LinearTransformation is applied on the way.
+Each FMI call costs far more than its payload, so an exchange makes as few as its order allows
+(:func:`gauss_seidel_steps`, :func:`jacobi_steps`): one get per FMU and type of all the outputs
+it needs, one set per FMU and type of all its inputs, more only where a component's outputs
+depend on inputs fed from outputs read after others of its own (a get per such level). With
+``record`` the gets fetch every other output too, each once the inputs it depends on are set,
+so that a :class:`~morphsim.cosim.observers.Recorder` copies them from the readings instead of
+asking the FMUs again. A Real connection's SSP LinearTransformation is applied on the way.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+import itertools
+import math
+from collections.abc import Callable
 from typing import NamedTuple, Protocol
 
-from morphsim.cosim.system import Connection, CosimInputError, System, texts
+from morphsim.cosim.exchange import (
+    FUNCTIONS,
+    Get,
+    Put,
+    Readings,
+    compile_steps,
+    get_steps,
+    get_type,
+)
+from morphsim.cosim.system import Connection, CosimInputError, System
 
 __all__ = [
     "ALGORITHMS",
     "Algorithm",
-    "Batch",
     "GaussSeidel",
     "Jacobi",
     "Termination",
-    "batches",
+    "dependency_order",
+    "gauss_seidel_steps",
+    "jacobi_steps",
 ]
-
-#: The FMI 2.0 get/set pair of each connection type, by method name on an fmpy FMU2Slave.
-_ACCESSORS = {
-    "Real": ("getReal", "setReal"),
-    "Integer": ("getInteger", "setInteger"),
-    "Boolean": ("getBoolean", "setBoolean"),
-    "String": ("getString", "setString"),
-}
 
 
 class Algorithm(Protocol):
@@ -49,6 +57,8 @@ class Algorithm(Protocol):
 
     #: A human-readable name, recorded in the run's metadata.
     name: str
+    #: What the last exchange fetched (current until the next step).
+    readings: Readings
 
     def exchange(self) -> None:
         """Propagate every connection once (outputs to inputs)."""
@@ -56,71 +66,6 @@ class Algorithm(Protocol):
     def step(self, t: float, h: float) -> Termination | None:
         """Advance every FMU from ``t`` (s) by ``h`` (s); a :class:`Termination` when one asks
         to end the run, else None."""
-
-
-class Batch(NamedTuple):
-    """One get/set pair: ``set(target_vrs, get(source_vrs))``."""
-
-    get: Callable[[list[int]], list]
-    source_vrs: list[int]
-    set: Callable[[list[int], list], None]
-    target_vrs: list[int]
-
-
-def batches(system: System, connections: Sequence[Connection], merge_self: bool) -> list[Batch]:
-    """Consecutive ``connections`` of one type between the same two components, merged.
-
-    Parameters
-    ----------
-    system
-        The loaded system whose FMUs the connections join.
-    connections
-        In exchange order.
-    merge_self
-        Merge consecutive connections of a component to itself too. Only safe when every get
-        precedes every set (Jacobi): otherwise a later output may depend on an earlier input.
-
-    Returns
-    -------
-    list of Batch
-        In the order of ``connections``.
-    """
-    groups: list[tuple[Connection, list[Connection]]] = []
-    last: tuple[int, int, str] | None = None
-    for c in connections:
-        key = (c.source, c.target, c.type)
-        if key == last and (merge_self or c.source != c.target):
-            groups[-1][1].append(c)
-        else:
-            groups.append((c, [c]))
-        last = key
-    return [_batch(system, first, members) for first, members in groups]
-
-
-def _batch(system: System, first: Connection, members: list[Connection]) -> Batch:
-    """The get/set pair of connections of one type between two components."""
-    get_name, set_name = _ACCESSORS[first.type]
-    get = getattr(system.slaves[first.source].fmu, get_name)
-    if first.type == "String":  # fmpy returns bytes; setString takes str
-        raw_strings = get
-
-        def get(vrs):
-            return texts(raw_strings(vrs))
-
-    factors = [c.factor for c in members]
-    offsets = [c.offset for c in members]
-    if any(f != 1.0 for f in factors) or any(o != 0.0 for o in offsets):
-        raw = get
-
-        def get(vrs):
-            return [f * v + o for f, v, o in zip(factors, raw(vrs), offsets, strict=True)]
-
-    return Batch(
-        get,
-        [c.source_vr for c in members],
-        getattr(system.slaves[first.target].fmu, set_name),
-        [c.target_vr for c in members],
-    )
 
 
 class Termination(NamedTuple):
@@ -160,10 +105,17 @@ class _FixedStep:
 
     name = ""
 
-    def __init__(self, system: System) -> None:
+    def __init__(self, system: System, steps: list[Get | Put]) -> None:
         self.system = system
+        self.steps = steps
+        self._exchange = compile_steps(system, steps)
+        self.readings = self._exchange.readings
+
+    def exchange(self) -> None:
+        self._exchange()
 
     def step(self, t: float, h: float) -> Termination | None:
+        self.readings.current = False  # the outputs move on; the readings do not
         for s in self.system.slaves:
             try:
                 s.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
@@ -180,38 +132,37 @@ class GaussSeidel(_FixedStep):
 
     The order (:attr:`order`) is computed once: nodes are connections; a connection into
     component C's input must precede every connection out of an output of C that depends on
-    that input.
+    that input. The exchange's gets and sets (:attr:`steps`, :func:`gauss_seidel_steps`)
+    respect it.
+
+    Parameters
+    ----------
+    system
+        The loaded system.
+    record
+        Also fetch every output that no connection reads, for a
+        :class:`~morphsim.cosim.observers.Recorder`.
     """
 
     name = "Gauss-Seidel in dependency order"
 
-    def __init__(self, system: System) -> None:
-        super().__init__(system)
+    def __init__(self, system: System, record: bool = False) -> None:
         self.order = dependency_order(system)
-        # A component feeding itself is not merged: its next output may depend on that input.
-        self._batches = batches(system, self.order, merge_self=False)
-
-    def exchange(self) -> None:
-        for get, svrs, set_, dvrs in self._batches:
-            set_(dvrs, get(svrs))
+        super().__init__(system, gauss_seidel_steps(system, self.order, record))
 
 
 class Jacobi(_FixedStep):
     """Read every connected output, then set every input: no ordering, one-step feedthrough lag.
 
-    Algebraic loops are not refused (each exchange reads values set at the previous one).
+    Algebraic loops are not refused (each exchange reads values set at the previous one). With
+    ``record``, the outputs that depend on a connected input are read once more after the sets
+    (:func:`jacobi_steps`), so that the record holds what the FMUs show after the exchange.
     """
 
     name = "Jacobi"
 
-    def __init__(self, system: System) -> None:
-        super().__init__(system)
-        self._batches = batches(system, system.connections, merge_self=True)
-
-    def exchange(self) -> None:
-        values = [get(svrs) for get, svrs, _, _ in self._batches]
-        for (_, _, set_, dvrs), v in zip(self._batches, values, strict=True):
-            set_(dvrs, v)
+    def __init__(self, system: System, record: bool = False) -> None:
+        super().__init__(system, jacobi_steps(system, record))
 
 
 def dependency_order(system: System) -> list[Connection]:
@@ -250,8 +201,151 @@ def dependency_order(system: System) -> list[Connection]:
     return [conns[i] for i in order]
 
 
+def _fetched(system: System, record: bool) -> list[list[str]]:
+    """Per slave, the outputs an exchange fetches, in the slave's order: every connected one,
+    and with ``record`` every other one too."""
+    connected = {(c.source, c.source_variable) for c in system.connections}
+    return [
+        [o for o in s.outputs if record or (i, o) in connected] for i, s in enumerate(system.slaves)
+    ]
+
+
+def _puts(connections: list[Connection]) -> list[Put]:
+    """One Put per target slave and type of ``connections`` (each in the order given)."""
+    groups: dict[tuple[int, str], list[Connection]] = {}
+    for c in connections:
+        groups.setdefault((c.target, c.type), []).append(c)
+    return [Put(t, kind, groups[t, kind]) for t, kind in sorted(groups, key=_slave_type)]
+
+
+def _slave_type(key: tuple[int, str]) -> tuple[int, int]:
+    return key[0], list(FUNCTIONS).index(key[1])
+
+
+def jacobi_steps(system: System, record: bool = False) -> list[Get | Put]:
+    """Jacobi's exchange: every fetched output read, then every input set, one call per slave
+    and type each; with ``record``, then the outputs that depend on a connected input again
+    (their values after the sets)."""
+    fetched = _fetched(system, record)
+    fed = {(c.target, c.target_variable) for c in system.connections}
+    connected = {(c.source, c.source_variable) for c in system.connections}
+    before, after = [], []
+    for i, names in enumerate(fetched):
+        depends = system.slaves[i].depends
+        moves = {o for o in names if any((i, d) in fed for d in depends.get(o, ()))}
+        before.append([o for o in names if (i, o) in connected or o not in moves])
+        after.append([o for o in names if o in moves] if record else [])
+    return [*get_steps(system, before), *_puts(system.connections), *get_steps(system, after)]
+
+
+def gauss_seidel_steps(
+    system: System, order: list[Connection], record: bool = False
+) -> list[Get | Put]:
+    """The Gauss-Seidel exchange in as few gets and sets as ``order`` allows.
+
+    Every fetched output has a *level*: 0 when it depends on no connected input, else one more
+    than the highest level of the outputs feeding the inputs it depends on. A stage per level
+    sets the inputs its gets need, then gets the level's outputs, one call per slave and type;
+    a last stage sets the inputs that no fetched output depends on. Levels are then merged
+    where a slave's outputs can be read together without reading one before an input it
+    depends on is set, or after an input it feeds needs it (so a slave whose outputs all depend
+    on nothing is read once). Each input is set, one call per slave and type, at the latest
+    stage before the first get that needs it.
+
+    Parameters
+    ----------
+    system
+        The loaded system.
+    order
+        Its connections in dependency order (:func:`dependency_order`, which refuses
+        algebraic loops).
+    record
+        Also fetch the outputs no connection reads (each once its inputs are set).
+    """
+    slaves = system.slaves
+    fetched = _fetched(system, record)
+    into: dict[tuple[int, str], list[Connection]] = {}
+    for c in order:
+        into.setdefault((c.target, c.target_variable), []).append(c)
+    nodes = [(i, o) for i, names in enumerate(fetched) for o in names]
+    # Outputs feeding an output (through the inputs it depends on), and fed by it.
+    pred: dict[tuple[int, str], set[tuple[int, str]]] = {n: set() for n in nodes}
+    succ: dict[tuple[int, str], set[tuple[int, str]]] = {n: set() for n in nodes}
+    for i, o in nodes:
+        for d in slaves[i].depends.get(o, ()):
+            for c in into.get((i, d), ()):
+                pred[i, o].add((c.source, c.source_variable))
+                succ[c.source, c.source_variable].add((i, o))
+    level: dict[tuple[int, str], int] = {}
+
+    def visit(node: tuple[int, str]) -> int:
+        # Acyclic: a cycle would be an algebraic loop, which dependency_order refused.
+        if node not in level:
+            level[node] = 1 + max((visit(p) for p in pred[node]), default=-1)
+        return level[node]
+
+    for node in nodes:
+        visit(node)
+    _merge_levels(system, nodes, pred, succ, level)
+    # Each connection is set at a stage in [its source's level + 1, the first level that needs
+    # it]; per target slave and type, as few stages as cover them all (earliest deadline first).
+    need = []
+    for c in order:
+        users = [level[c.target, o] for o in fetched[c.target]
+                 if c.target_variable in slaves[c.target].depends.get(o, ())]  # fmt: skip
+        need.append(min(users, default=math.inf))
+    stage_of: list[float] = [math.inf] * len(order)
+    groups: dict[tuple[int, str], list[int]] = {}
+    for k, c in enumerate(order):
+        groups.setdefault((c.target, c.type), []).append(k)
+    for members in groups.values():
+        pending = sorted(members, key=need.__getitem__)
+        while pending:
+            stage = need[pending[0]]
+            for k in pending:
+                if level[order[k].source, order[k].source_variable] < stage:
+                    stage_of[k] = stage
+            pending = [k for k in pending if stage_of[k] != stage]
+    steps: list[Get | Put] = []
+    for stage in sorted({*level.values(), *stage_of}):
+        steps += _puts([c for k, c in enumerate(order) if stage_of[k] == stage])
+        at = [[o for o in names if level.get((i, o)) == stage] for i, names in enumerate(fetched)]
+        steps += get_steps(system, at)
+    return steps
+
+
+def _merge_levels(system: System, nodes: list, pred: dict, succ: dict, level: dict) -> None:
+    """Move a slave's outputs of one type and level to another level of that slave and type
+    where that breaks no dependency, while a move merges two groups (one get fewer)."""
+    groups: dict[tuple[int, str], dict[int, list]] = {}
+    for node in nodes:
+        key = (node[0], get_type(system.slaves[node[0]].types[node[1]]))
+        groups.setdefault(key, {}).setdefault(level[node], []).append(node)
+
+    def fits(members: list, at: int) -> bool:
+        return all(
+            all(level[p] < at for p in pred[n]) and all(level[q] > at for q in succ[n])
+            for n in members
+        )
+
+    def merge_one() -> bool:
+        for by_level in groups.values():
+            for low, high in itertools.pairwise(sorted(by_level)):
+                for source, target in ((low, high), (high, low)):
+                    if fits(by_level[source], target):
+                        for n in by_level[source]:
+                            level[n] = target
+                        by_level[target] += by_level.pop(source)
+                        return True
+        return False
+
+    while merge_one():
+        pass
+
+
 #: The algorithms by the name :func:`morphsim.cosim.execution.simulate` takes.
-ALGORITHMS: dict[str, Callable[[System], Algorithm]] = {
+#: Each takes the system and ``record`` (also fetch every output, for a Recorder).
+ALGORITHMS: dict[str, Callable[..., Algorithm]] = {
     "gauss-seidel": GaussSeidel,
     "jacobi": Jacobi,
 }

@@ -138,10 +138,15 @@ def simulate(
     if not (math.isfinite(h) and h > 0):
         raise CosimInputError(f"communication step {step!r} s must be a finite number > 0")
     n = math.ceil((t_end - t0) / h - 1e-9)
-    coupling = ALGORITHMS[algorithm](system)
     observers = [Recorder()] if observers is None else list(observers)
+    # With a Recorder the exchange fetches every output, and the Recorder copies them from it.
+    recording = any(isinstance(o, Recorder) for o in observers)
+    coupling = ALGORITHMS[algorithm](system, record=recording)
     for observer in observers:
-        observer.start(system, n + 1)
+        if isinstance(observer, Recorder):
+            observer.start(system, n + 1, coupling.readings)
+        else:
+            observer.start(system, n + 1)
     status, error, last_good = "ok", None, t0
     end = None
     t = t0

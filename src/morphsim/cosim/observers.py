@@ -6,17 +6,20 @@ input is set and every output current (:meth:`~Observer.observe`). It must not s
 
 :class:`Recorder`, the default, keeps every output of every component (Real, Integer and
 Boolean in one preallocated array, String apart); :func:`~morphsim.cosim.execution.simulate`
-builds its result from the first one.
+builds its result from the first one. Given the algorithm's
+:class:`~morphsim.cosim.exchange.Readings`, it copies the values the exchange fetched (which
+then fetches every output, each once the inputs it depends on are set) instead of asking the
+FMUs again; alone, it fetches them itself, one get per component and type.
 """
 
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Protocol
 
 import numpy as np
 
+from morphsim.cosim.exchange import Readings, compile_steps, get_steps
 from morphsim.cosim.system import System, texts
 
 __all__ = ["NUMERIC_TYPES", "Observer", "Recorder"]
@@ -36,8 +39,6 @@ class Observer(Protocol):
 #: Output types a :class:`Recorder` keeps as numbers in :attr:`Recorder.values` (Boolean as 0/1,
 #: an Enumeration as its item's value).
 NUMERIC_TYPES = ("Real", "Integer", "Boolean", "Enumeration")
-#: The FMI 2.0 getter of each recorded type (an Enumeration is read as an Integer).
-_GETTERS = {"Enumeration": "getInteger"}
 
 
 class Recorder:
@@ -72,39 +73,82 @@ class Recorder:
         self.text_columns: list[str] = []
         self.texts: list[list[str]] = []
         self.count = 0
-        self._numeric: list[tuple[Callable[[list[int]], list], list[int], int, int]] = []
-        self._text: list[tuple[Callable[[list[int]], list], list[int]]] = []
+        self._readings = Readings()
+        self._own = True  # fetch at every point (no exchange fills the readings)
+        # (columns, array, places): values[k, columns] = array[places], a slice of each
+        self._copies: list[tuple[slice, np.ndarray, slice]] = []
+        self._text_places: list[int] = []
 
-    def start(self, system: System, points: int) -> None:
+    def start(self, system: System, points: int, readings: Readings | None = None) -> None:
+        """Before the run, as :meth:`Observer.start`.
+
+        Parameters
+        ----------
+        system, points
+            As for :meth:`Observer.start`.
+        readings
+            The algorithm's readings (:attr:`~morphsim.cosim.algorithms.Algorithm.readings`) of
+            an exchange that fetches every output (``record``): copied instead of fetched.
+        """
         self.columns, self.types, self.text_columns = [], [], []
-        self._numeric, self._text = [], []
-        for s in system.slaves:
+        numeric: list[tuple[int, str]] = []
+        text: list[tuple[int, str]] = []
+        for i, s in enumerate(system.slaves):
             for kind in (*NUMERIC_TYPES, "String"):
                 names = [o for o in s.outputs if s.types.get(o) == kind]
-                if not names:
-                    continue
-                get = getattr(s.fmu, _GETTERS.get(kind, f"get{kind}"))
-                vrs = [s.vr[o] for o in names]
                 if kind == "String":
-                    self._text.append((get, vrs))
+                    text += [(i, o) for o in names]
                     self.text_columns += [f"{s.name}.{o}" for o in names]
                     continue
-                self._numeric.append((get, vrs, len(self.columns), len(self.columns) + len(vrs)))
+                numeric += [(i, o) for o in names]
                 self.columns += [f"{s.name}.{o}" for o in names]
                 self.types += [kind] * len(names)
+        wanted = numeric + text
+        self._own = readings is None or any(w not in readings.latest for w in wanted)
+        if self._own:
+            readings = self._fetcher(system, wanted)
+        self._readings = readings
+        self._copies = _copies([readings.latest[w] for w in numeric], readings)
+        self._text_places = [readings.latest[w][1] for w in text]
         self.times = np.full(points, math.nan)
         self.values = np.full((points, len(self.columns)), math.nan)
         self.texts = []
         self.count = 0
 
+    @staticmethod
+    def _fetcher(system: System, wanted: list[tuple[int, str]]) -> Readings:
+        """Readings of ``wanted`` filled by one get per component and type of its own."""
+        outputs: list[list[str]] = [[] for _ in system.slaves]
+        for i, o in wanted:
+            outputs[i].append(o)
+        for i, s in enumerate(system.slaves):  # in the component's order of outputs
+            outputs[i].sort(key=s.outputs.index)
+        return compile_steps(system, get_steps(system, outputs)).readings
+
     def observe(self, t: float) -> None:
         k = self.count
+        readings = self._readings
+        if self._own or not readings.current:
+            readings.refresh()
         self.times[k] = t
-        for get, vrs, a, b in self._numeric:
-            self.values[k, a:b] = get(vrs)
-        if self._text:
-            row: list[str] = []
-            for get, vrs in self._text:
-                row += texts(get(vrs))
-            self.texts.append(row)
+        row = self.values[k]
+        for columns, array, places in self._copies:
+            row[columns] = array[places]
+        if self._text_places:
+            text = readings.text
+            self.texts.append(texts([text[p] for p in self._text_places]))
         self.count += 1
+
+
+def _copies(places: list[tuple[str, int]], readings: Readings) -> list:
+    """``(columns, array, places)`` copies from ``readings`` to a row of the numeric columns
+    whose readings are at ``places``: one per run of consecutive places in one array."""
+    copies = []
+    start = 0
+    for j in range(1, len(places) + 1):
+        if j < len(places) and places[j] == (places[j - 1][0], places[j - 1][1] + 1):
+            continue
+        array, first = places[start]
+        copies.append((slice(start, j), getattr(readings, array), slice(first, first + j - start)))
+        start = j
+    return copies
