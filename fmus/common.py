@@ -7,8 +7,10 @@ This file is bundled into every FMU under the FMU's own package name (``build_fm
 from __future__ import annotations
 
 import math
+import operator
 import traceback
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
+from typing import NamedTuple
 
 import numpy as np
 from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
@@ -58,6 +60,28 @@ def decode_state(value):
     return value
 
 
+class _RealVariable(NamedTuple):
+    """A Real that :meth:`MorphsimSlave.real` registered: what a get or set plan needs of it."""
+
+    name: str
+    output: bool
+    compute: Callable[[], float] | None  # an output's computation
+    low: float
+    high: float
+    on_set: Callable[[], None] | None
+    setter: Callable[[object], None] | None  # an input's or parameter's checked setter
+
+
+#: Plans kept per slave at most (a host asks for a few fixed sets of value references).
+_PLANS = 256
+
+
+def _compiled(source: str, scope: dict, name: str) -> Callable:
+    """The function ``name`` that ``source`` defines, with ``scope`` as its globals."""
+    exec(compile(source, f"<plan {name}>", "exec"), scope)
+    return scope[name]
+
+
 class MorphsimSlave(Fmi2Slave):
     """Base adapter: registers checked real variables and turns failures into FMI statuses.
 
@@ -71,6 +95,13 @@ class MorphsimSlave(Fmi2Slave):
     valid value), and every doStep returns fmi2Discard until a valid value is set. A failure
     while computing an output is logged the same way; the output keeps its last valid value
     (never NaN) and doStep returns fmi2Discard.
+
+    fmi2GetReal and fmi2SetReal go through a plan made once per tuple of value references
+    (:meth:`get_real`, :meth:`set_real`): the outputs' computations called in one pass, then
+    their finiteness checked at once; the values to set checked for type, range and
+    finiteness at once and stored together. Only when that check fails does a value go through
+    the per-variable path, with its message. A subclass may make reading several outputs at once
+    cheaper with :meth:`output_block`.
     """
 
     def __init__(self, **kwargs) -> None:
@@ -82,6 +113,12 @@ class MorphsimSlave(Fmi2Slave):
         self.failure: str | None = None  # a computation that failed, until the next success
         self.changed = True  # a value was set since the subclass last looked (cache key)
         self._last_output: dict[str, float] = {}
+        self._reals: dict[int, _RealVariable] = {}  # value reference -> how it was registered
+        # names -> the values a get plan last read, not yet in _last_output (cheaper than
+        # noting each value at each read)
+        self._recent: dict[tuple[str, ...], list[float]] = {}
+        self._get_plans: dict[tuple, Callable[[], list]] = {}
+        self._set_plans: dict[tuple, Callable[[Sequence], None]] = {}
 
     # Variables ---------------------------------------------------------------------------------
     def real(
@@ -96,7 +133,12 @@ class MorphsimSlave(Fmi2Slave):
         getter: Callable[[], float] | None = None,
         on_set: Callable[[], None] | None = None,
     ) -> None:
-        """Register a Real; inputs and parameters are checked against [low, high] when set."""
+        """Register a Real; inputs and parameters are checked against [low, high] when set.
+
+        ``getter`` computes an output; ``on_set`` is called after a valid value is stored
+        (once per fmi2SetReal, after all its values are stored, when several of the variables
+        it sets share one ``on_set``).
+        """
         kinds = {
             "input": (Fmi2Causality.input, Fmi2Variability.continuous, None),
             "parameter": (Fmi2Causality.parameter, Fmi2Variability.fixed, Fmi2Initial.exact),
@@ -130,17 +172,169 @@ class MorphsimSlave(Fmi2Slave):
             def getter(name=name):
                 return self.output(name, compute)
 
-        self.register_variable(
-            Real(
-                name,
-                causality=causality_,
-                variability=variability,
-                initial=initial,
-                description=description,
-                getter=getter or (lambda name=name: self.values[name]),
-                setter=None if causality == "output" else set_value,
-            )
+        variable = Real(
+            name,
+            causality=causality_,
+            variability=variability,
+            initial=initial,
+            description=description,
+            getter=getter or (lambda name=name: self.values[name]),
+            setter=None if causality == "output" else set_value,
         )
+        self.register_variable(variable)
+        output = causality == "output"
+        self._reals[variable.value_reference] = _RealVariable(
+            name,
+            output,
+            compute if output else None,
+            low,
+            high,
+            on_set,
+            None if output else set_value,
+        )
+        self._get_plans.clear()
+        self._set_plans.clear()
+
+    # FMI get and set of Reals ------------------------------------------------------------------
+    def get_real(self, vrs: Sequence[int]) -> list[float]:
+        """The values of ``vrs``, through the plan for them (made at the first such call)."""
+        key = tuple(vrs)
+        plan = self._get_plans.get(key)
+        if plan is None:
+            plan = self._get_plan(key)
+        return plan()
+
+    def set_real(self, vrs: Sequence[int], values: Sequence) -> None:
+        """Set ``values`` on ``vrs``, through the plan for them (made at the first such call)."""
+        key = tuple(vrs)
+        plan = self._set_plans.get(key)
+        if plan is None:
+            plan = self._set_plan(key)
+        plan(values)
+
+    def output_block(self, names: tuple[str, ...]) -> Callable[[], Sequence[float]] | None:
+        """A function computing the outputs ``names`` together, in that order, or None.
+
+        A hook for subclasses whose outputs are cheaper to compute together (a slice of one
+        state vector, say). It must return what the outputs' getters would, one by one: those
+        still serve whenever a value is not finite or the block raises. The default: None,
+        each output's getter.
+        """
+        return None
+
+    def _keep(self, plans: dict, key: tuple, plan: Callable) -> Callable:
+        if len(plans) >= _PLANS:  # a host asking for ever new sets: do not grow without bound
+            plans.clear()
+        plans[key] = plan
+        return plan
+
+    def _get_plan(self, key: tuple) -> Callable[[], list]:
+        reals = [self._reals.get(vr) for vr in key]
+        if not key or None in reals:  # another type, or a Real registered otherwise: pythonfmu
+            return self._keep(self._get_plans, key, lambda: Fmi2Slave.get_real(self, list(key)))
+        names = tuple(r.name for r in reals)
+        if not all(r.output for r in reals):  # inputs or parameters (not what a master reads)
+            getters = [self.vars[vr].getter for vr in key]
+            return self._keep(
+                self._get_plans, key, lambda: list(map(float, map(operator.call, getters)))
+            )
+        computes = [r.compute for r in reals]
+        block = self.output_block(names)
+        output, recent = self.output, self._recent
+
+        def one_by_one() -> list[float]:
+            # Logs each failure and keeps that output's last valid value (never NaN).
+            return list(map(output, names, computes))
+
+        if block is not None:
+
+            def read_block() -> list[float]:
+                try:
+                    values = list(map(float, block()))
+                    total = sum(values)
+                except Exception:
+                    return one_by_one()
+                # inf or NaN among them (or a sum that overflows), or a wrong count
+                if total - total != 0.0 or len(values) != len(names):
+                    return one_by_one()
+                recent.pop(names, None)  # the most recent last, for _flush_outputs
+                recent[names] = values
+                return values
+
+            return self._keep(self._get_plans, key, read_block)
+        # Straight-line code: a loop over the outputs would cost several times their getters.
+        n = range(len(names))
+        values = ", ".join(f"v{i}" for i in n)
+        source = (
+            "def read():\n"
+            "    try:\n"
+            + "".join(f"        v{i} = float(c{i}())\n" for i in n)
+            + "    except Exception:\n"
+            "        return one_by_one()\n"
+            f"    total = {' + '.join(f'v{i}' for i in n)}\n"
+            "    if total - total != 0.0:  # inf or NaN among them, or a sum that overflows\n"
+            "        return one_by_one()\n"
+            f"    values = [{values}]\n"
+            "    recent.pop(names, None)  # the most recent last, for _flush_outputs\n"
+            "    recent[names] = values\n"
+            "    return values\n"
+        )
+        scope = {f"c{i}": c for i, c in enumerate(computes)}
+        scope.update(float=float, one_by_one=one_by_one, recent=recent, names=names)
+        return self._keep(self._get_plans, key, _compiled(source, scope, "read"))
+
+    def _set_plan(self, key: tuple) -> Callable[[Sequence], None]:
+        reals = [self._reals.get(vr) for vr in key]
+        if not key or None in reals or any(r.output for r in reals):
+            # another type, a Real registered otherwise, or an output: pythonfmu's loop (and
+            # its TypeError for a variable that cannot be set)
+            return self._keep(
+                self._set_plans, key, lambda values: Fmi2Slave.set_real(self, list(key), values)
+            )
+        setters = tuple(r.setter for r in reals)
+        # Each distinct callback once, in the order of its first variable.
+        callbacks = tuple({id(r.on_set): r.on_set for r in reals if r.on_set}.values())
+        # The test of set_value's fast path, for every value at once, in straight-line code:
+        # a plain float within its range and finite (NaN fails a comparison; with an
+        # infinite bound, inf fails the subtraction).
+        tests = []
+        for i, r in enumerate(reals):
+            test = f"type(v{i}) is float"
+            if r.low > -math.inf or r.high < math.inf:
+                test += f" and lo{i} <= v{i} <= hi{i}"
+            if not (math.isfinite(r.low) and math.isfinite(r.high)):
+                test += f" and v{i} - v{i} == 0.0"
+            tests.append(test)
+        n = range(len(reals))
+        source = (
+            "def write(values):\n"
+            "    if len(values) == count:\n"
+            f"        {', '.join(f'v{i}' for i in n)}, = values\n"
+            f"        if {' and '.join(tests)}:\n"
+            "            store = slave.values\n"
+            + "".join(f"            store[{reals[i].name!r}] = v{i}\n" for i in n)
+            + "            if slave.rejected:\n"
+            "                for name in names:\n"
+            "                    slave.rejected.pop(name, None)\n"
+            "            slave.changed = True\n"
+            + "".join(f"            callback{j}()\n" for j in range(len(callbacks)))
+            + "            return\n"
+            "    for setter, value in zip(setters, values):  # one by one, with the messages\n"
+            "        setter(value)\n"
+        )
+        scope = {f"lo{i}": r.low for i, r in enumerate(reals)}
+        scope.update({f"hi{i}": r.high for i, r in enumerate(reals)})
+        scope.update({f"callback{j}": c for j, c in enumerate(callbacks)})
+        scope.update(
+            slave=self,
+            count=len(reals),
+            names=tuple(r.name for r in reals),
+            setters=setters,
+            type=type,
+            float=float,
+            zip=zip,
+        )
+        return self._keep(self._set_plans, key, _compiled(source, scope, "write"))
 
     def reject(self, name: str, why: str) -> None:
         """Refuse a value set on ``name``: log it at fmi2Error; doStep discards until fixed."""
@@ -152,6 +346,8 @@ class MorphsimSlave(Fmi2Slave):
 
     def output(self, name: str, compute: Callable[[], float]) -> float:
         """``compute()``, or the last valid value with the failure logged (never NaN)."""
+        if self._recent:
+            self._flush_outputs()
         try:
             value = float(compute())
             if value - value != 0.0:  # NaN or inf
@@ -161,6 +357,12 @@ class MorphsimSlave(Fmi2Slave):
             return self._last_output.get(name, 0.0)
         self._last_output[name] = value
         return value
+
+    def _flush_outputs(self) -> None:
+        """Note the outputs that get plans read as their last valid values (oldest first)."""
+        for names, values in self._recent.items():
+            self._last_output.update(zip(names, values, strict=True))
+        self._recent.clear()
 
     def blocked(self) -> str | None:
         """Why the next doStep must be discarded (a refused value or a failure), or None."""
