@@ -171,3 +171,20 @@ def test_law_lanes_equal_one_run_per_lane(controller_data, key):
         for name, value in law.get_state().items():
             if value is not None:
                 _close(np.asarray(state[name], dtype=float)[..., n], np.asarray(value, float))
+
+
+@pytest.mark.parametrize("key", ["aismc", "ismc", "smc", "hinf"])
+def test_one_run_stays_on_python_floats(controller_data, key):
+    """A numpy scalar leaking into one run's arithmetic makes every later operation a numpy
+    call (twice the cost of the sample): the float mode must stay on floats and bools."""
+    from morphsim.control.registry import make_law
+
+    data = controller_data
+    law = make_law(key, data)
+    a = data.trim(0.3, 0.5)[0]
+    for k in range(3):
+        sample = law.evaluate(k * 0.002, 0.002, [171.0, a, 0.01, a, data.h0_m], 0.3, 0.5)
+        law.commit(sample)
+    assert type(sample.elevator_rad) is float and type(sample.throttle_pct) is float
+    assert all(type(v) is float for v in sample.diagnostics["x"])
+    assert all(type(v) is bool for v in sample.diagnostics["saturated"])

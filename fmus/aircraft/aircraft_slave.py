@@ -43,6 +43,8 @@ class MorphingAircraftSlave(MorphsimSlave):
         self._stepper: AircraftStepper | None = None
         self._derived: dict | None = None
         self._held = None
+        self._morph_key: tuple | None = None
+        self._morph: MorphingState | None = None
         self.time_s = 0.0
 
         def invalidate():
@@ -164,7 +166,7 @@ class MorphingAircraftSlave(MorphsimSlave):
             ("theta_deg", "deg", "Pitch angle theta", 3, 1 / DEG),
             ("h_m", "m", "Altitude h", 4, 1.0),
         ):
-            output(name, unit, text, lambda i=index, k=scale: float(self.stepper.state[i]) * k)
+            output(name, unit, text, lambda i=index, k=scale: self.stepper.state_values()[i] * k)
         for name, unit, text, key, scale in (
             ("mach", "1", "Mach number", "mach", 1.0),
             (
@@ -211,7 +213,7 @@ class MorphingAircraftSlave(MorphsimSlave):
 
     def _inputs(self) -> tuple[float, float, MorphingState]:
         v = self.values
-        morph = MorphingState(
+        key = (
             v["sweep_ratio"],
             v["span_ratio"],
             v["sweep_rate_per_s"],
@@ -219,7 +221,9 @@ class MorphingAircraftSlave(MorphsimSlave):
             v["sweep_accel_per_s2"],
             v["span_accel_per_s2"],
         )
-        return v["elevator_deg"] * DEG, v["throttle_pct"], morph
+        if key != self._morph_key:  # a new morphing state only while morphing
+            self._morph, self._morph_key = MorphingState(*key), key
+        return v["elevator_deg"] * DEG, v["throttle_pct"], self._morph
 
     @property
     def derived(self) -> dict:

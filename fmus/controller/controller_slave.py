@@ -13,6 +13,7 @@ before the sample) and committed by doStep; between samples the outputs hold.
 
 from __future__ import annotations
 
+import operator
 from dataclasses import replace
 from pathlib import Path
 
@@ -36,6 +37,12 @@ MEASUREMENTS = (
     ("q_degps", "deg/s", "Pitch rate q", DEG),
     ("theta_deg", "deg", "Pitch angle theta", DEG),
     ("h_m", "m", "Altitude h", 1.0),
+)
+
+
+#: The inputs of a sample, in the order the law takes them, from the values dict at once.
+_INPUTS = operator.itemgetter(
+    *(m[0] for m in MEASUREMENTS), "sweep_ratio", "span_ratio", "V_ref_mps", "h_ref_m"
 )
 
 
@@ -229,9 +236,7 @@ class ControllerSlave(MorphsimSlave):
         return self.time_s >= self._next_sample - 1e-9 * self.values["sample_period_s"]
 
     def _inputs(self) -> tuple:
-        v = self.values
-        names = (*(m[0] for m in MEASUREMENTS), "sweep_ratio", "span_ratio", "V_ref_mps", "h_ref_m")
-        return tuple(v[n] for n in names)
+        return _INPUTS(self.values)
 
     def _evaluate(self) -> dict:
         """The sample at the current time from the current inputs (cached until they change)."""

@@ -34,13 +34,20 @@ def _clip(x, low, high):
 
 def _branch(condition, if_true, if_false, x):
     """``if_true(x)`` where ``condition`` holds, else ``if_false(x)``: a scalar evaluates one
-    branch only (the other may overflow)."""
+    branch only (the other may overflow); a branch may return a tuple of values."""
     return if_true(x) if condition else if_false(x)
 
 
 def _array_branch(condition, if_true, if_false, x):
+    if condition.all():  # every lane on one side: only that branch is evaluated
+        return if_true(x)
+    if not condition.any():
+        return if_false(x)
     with np.errstate(all="ignore"):  # each lane keeps only its own branch's value
-        return np.where(condition, if_true(x), if_false(x))
+        a, b = if_true(x), if_false(x)
+        if isinstance(a, tuple):
+            return tuple(np.where(condition, u, v) for u, v in zip(a, b, strict=True))
+        return np.where(condition, a, b)
 
 
 #: Python floats: ``math``; ``where`` picks one of two already computed values.

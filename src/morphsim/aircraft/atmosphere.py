@@ -99,13 +99,7 @@ def isa(ns, altitude_m):
     """ISA temperature (K) and pressure (Pa): the kernel over a math namespace
     (:mod:`morphsim.numerics`), without the range check; the branch follows the real part."""
     tropo = ns.real(altitude_m) <= H_TROPOPAUSE_M
-    if ns.name != "array":
-        return _troposphere(altitude_m) if tropo else _stratosphere(altitude_m, ns.exp)
-    temperature = ns.branch(tropo, lambda h: _troposphere(h)[0], lambda h: T_STRAT_K + 0.0 * h,
-                            altitude_m)  # fmt: skip
-    pressure = ns.branch(tropo, lambda h: _troposphere(h)[1],
-                         lambda h: _stratosphere(h, ns.exp)[1], altitude_m)  # fmt: skip
-    return temperature, pressure
+    return ns.branch(tropo, _troposphere, lambda h: _stratosphere(h, ns.exp), altitude_m)
 
 
 def isa_density(ns, altitude_m):

@@ -333,10 +333,13 @@ def loads(ns, c: ShapeTerms, V, alpha, h, elevator_rad, throttle_pct):
     )
 
 
-def forces(ns, c: ShapeTerms, V, alpha, q, theta, h, elevator_rad, throttle_pct):
-    """The right-hand side F + W of eq. (11), eqs. (13)-(14), as five values."""
+def forces(ns, c: ShapeTerms, V, alpha, q, theta, h, elevator_rad, throttle_pct, trig=None):
+    """The right-hand side F + W of eq. (11), eqs. (13)-(14), as five values.
+
+    ``trig``: ``(sin(alpha), cos(alpha))`` if the caller has them (:func:`derivative` does).
+    """
     T, D, L, M, _ = loads(ns, c, V, alpha, h, elevator_rad, throttle_pct)
-    sa, ca = ns.sin(alpha), ns.cos(alpha)
+    sa, ca = trig or (ns.sin(alpha), ns.cos(alpha))
     gamma = theta - alpha
     m_t, e, g = c.m_t, c.e, c.g
     weight = m_t * g
@@ -359,8 +362,8 @@ def derivative(ns, c: ShapeTerms, V, alpha, q, theta, h, elevator_rad, throttle_
     m_t) / (E33 - e^2 / m_t)``, where ``E33 - e^2 / m_t`` is the pitch inertia about the
     aircraft's CG (positive).
     """
-    r1, r2, r3, r4, r5 = forces(ns, c, V, alpha, q, theta, h, elevator_rad, throttle_pct)
     sa, ca = ns.sin(alpha), ns.cos(alpha)
+    r1, r2, r3, r4, r5 = forces(ns, c, V, alpha, q, theta, h, elevator_rad, throttle_pct, (sa, ca))
     m_t, e = c.m_t, c.e
     dq = (r3 - e * (sa * r1 + ca * r2) / m_t) / (c.E33 - e * e / m_t)
     return (r1 - sa * e * dq) / m_t, (r2 - ca * e * dq) / (m_t * V), dq, r4, r5

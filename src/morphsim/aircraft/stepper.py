@@ -207,6 +207,7 @@ class AircraftStepper:
     def __post_init__(self) -> None:
         self._terms_key: tuple | None = None
         self._terms: ShapeTerms | None = None
+        self._values_of: np.ndarray | None = None
         p = self.params
         self._elevator_limits_rad = (
             math.radians(p.elevator_min_deg),
@@ -280,8 +281,16 @@ class AircraftStepper:
                 f"{state_fault(x)}"
             )
         self.state = np.array(x)
+        self._values, self._values_of = x, self.state
         self.time_s += h
         return self.state
+
+    def state_values(self) -> list[float]:
+        """The state as a list of floats (what an FMU's outputs read, without numpy
+        indexing); follows :attr:`state` when that is replaced."""
+        if self._values_of is not self.state:
+            self._values, self._values_of = self.state.tolist(), self.state
+        return self._values
 
     def terms(self, morph: MorphingState) -> ShapeTerms:
         """The float shape terms of ``morph``; the last ones are reused while the shape and its
@@ -301,7 +310,7 @@ class AircraftStepper:
         ``n = V gamma' / g0 + cos(gamma)`` with ``gamma = theta - alpha`` and
         ``gamma' = q - alpha'``: the load factor normal to the flight path.
         """
-        V, alpha, q, theta, h = x = self.state.tolist()
+        V, alpha, q, theta, h = x = self.state_values()
         gamma = theta - alpha
         alpha_rate = derivative(FLOAT, self.terms(morph), *x, elevator_rad, throttle_pct)[1]
         load = V * (q - alpha_rate) / G_MPS2 + math.cos(gamma)

@@ -186,6 +186,23 @@ class ControllerData:
         put(self, "_lower", np.array([self.elevator_limits_rad[0], self.throttle_limits_pct[0]]))
         put(self, "_upper", np.array([self.elevator_limits_rad[1], self.throttle_limits_pct[1]]))
 
+    @property
+    def fingerprint(self) -> str:
+        """A digest of everything a law schedules from (the schedule table, B2, C, F, S and
+        the limits): equal for equal designs, computed once."""
+        known = self.__dict__.get("_fingerprint")
+        if known is None:
+            import hashlib
+
+            digest = hashlib.sha1()
+            for a in (self._schedule_table, self.B2, self.C, self.F, self.smc_surface):
+                digest.update(np.ascontiguousarray(a).tobytes())
+            digest.update(repr((self.elevator_limits_rad, self.throttle_limits_pct,
+                                self.V0_mps, self.h0_m)).encode())  # fmt: skip
+            known = digest.hexdigest()
+            object.__setattr__(self, "_fingerprint", known)
+        return known
+
     # Construction ------------------------------------------------------------------------------
     @classmethod
     def from_design(
@@ -324,7 +341,8 @@ class ControllerData:
     def schedule(self, sweep_ratio, span_ratio) -> Scheduled:
         """The :class:`Scheduled` model and trim at (lambda, xi), or at arrays of lanes."""
         A, B, K, trim = self._interpolated(sweep_ratio, span_ratio)
-        return Scheduled(sweep_ratio, span_ratio, A, B, K, trim[..., 0], trim[..., 1:], {})
+        alpha = trim[..., 0] if trim.ndim > 1 else float(trim[0])  # a float at one point
+        return Scheduled(sweep_ratio, span_ratio, A, B, K, alpha, trim[..., 1:], {})
 
     @classmethod
     def from_controller_artefact(cls, path) -> ControllerData:

@@ -137,6 +137,13 @@ def checked_inverse(ns, M, what: str, p, max_condition: float, faults: dict | No
     return ((d / det, -b / det), (-c / det, a / det))
 
 
+#: Scheduled values shared by every law of one configuration in the process (keyed by
+#: :meth:`ControlLaw._configuration`, then by shape): a sweep's runs fly the same morph, and a
+#: shape's values cost ~50 us (a 7x7 solve) against a lookup. Bounded: a few MB per law.
+_SCHEDULES: dict[tuple, dict] = {}
+_SCHEDULES_PER_LAW = 10_000
+
+
 class Sample(NamedTuple):
     """One evaluated sample: its commands, diagnostics and the law state after the period.
 
@@ -195,6 +202,7 @@ class ControlLaw(ABC):
         self.max_condition = finite_number("max_condition", max_condition)
         self._key = None
         self._sched: Scheduled | None = None
+        self._config: tuple | None = None
         self.reset()
 
     # State -------------------------------------------------------------------------------------
@@ -211,6 +219,7 @@ class ControlLaw(ABC):
             raise InputError(f"lanes = {lanes!r} must be an integer >= 1 or None")
         self.lanes = lanes
         self.ns = FLOAT if lanes is None else ARRAY
+        self._limits = (self.data._lower.tolist(), self.data._upper.tolist())
         self._zero = 0.0 if lanes is None else np.zeros(lanes)
         self._integrals = tuple(float(v) + self._zero for v in start)
         self._key, self._sched = None, None
@@ -260,6 +269,11 @@ class ControlLaw(ABC):
             key = (sweep_ratio, span_ratio)
             if key == self._key:
                 return self._sched
+            shared = _SCHEDULES.setdefault(self._configuration(), {})
+            sched = shared.get(key)
+            if sched is not None:
+                self._key, self._sched = key, sched
+                return sched
         else:
             key = (np.array(sweep_ratio, float), np.array(span_ratio, float))
             if self._key is not None and all(
@@ -277,7 +291,16 @@ class ControlLaw(ABC):
         sched.extra.update(extra)
         sched.rows.update(extra)
         self._key, self._sched = key, sched
+        if not lanes and len(shared) < _SCHEDULES_PER_LAW:
+            shared[key] = sched
         return sched
+
+    def _configuration(self) -> tuple:
+        """What the law's scheduled values depend on besides the shape: its class, its
+        design data and its own per-shape settings (a key of the shared schedule cache)."""
+        if self._config is None:
+            self._config = (type(self).__name__, self.data.fingerprint, self.max_condition)
+        return self._config
 
     def _extra(self, sched: Scheduled) -> dict:
         """The law's own per-shape values, as the kernels take them (rows, floats, lanes)."""
@@ -367,7 +390,7 @@ class ControlLaw(ABC):
         du, work = self._control(x, dt, sched)
         u_trim = sched.rows["u_trim"]
         u_cmd = (u_trim[0] + du[0], u_trim[1] + du[1])
-        (e_lo, t_lo), (e_hi, t_hi) = d._lower.tolist(), d._upper.tolist()
+        (e_lo, t_lo), (e_hi, t_hi) = self._limits
         hi = (u_cmd[0] > e_hi, u_cmd[1] > t_hi)
         lo = (u_cmd[0] < e_lo, u_cmd[1] < t_lo)
         increment = (dt * x[0], dt * x[4])

@@ -140,6 +140,8 @@ def morph_at(ns, t, start_s, duration_s, l0, x0, l1, x1, profile: str) -> tuple:
     at time ``t`` (s); the schedule's values may be lane arrays (a batch of schedules)."""
     tau = (t - start_s) / duration_s
     before, after = tau <= 0.0, tau >= 1.0
+    if ns.name != "array" and (before or after):  # one schedule, held: its end shapes
+        return (l0, x0, 0.0, 0.0, 0.0, 0.0) if before else (l1, x1, 0.0, 0.0, 0.0, 0.0)
     s, ds, dds = _progress(profile, ns.clip(tau, 0.0, 1.0))
     dl, dx = l1 - l0, x1 - x0
     r1, r2 = 1.0 / duration_s, 1.0 / duration_s**2

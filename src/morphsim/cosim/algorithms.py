@@ -24,21 +24,27 @@ asking the FMUs again. A Real connection's SSP LinearTransformation is applied o
 
 from __future__ import annotations
 
+import ctypes
 import itertools
 import math
 from collections.abc import Callable
 from typing import NamedTuple, Protocol
 
 from morphsim.cosim.exchange import (
+    FMI2_WARNING,
     FUNCTIONS,
     Get,
     Put,
     Readings,
+    c_function,
     compile_steps,
+    failed,
     get_steps,
     get_type,
 )
 from morphsim.cosim.system import Connection, CosimInputError, System
+
+_FMI2_TRUE = 1
 
 __all__ = [
     "ALGORITHMS",
@@ -110,19 +116,26 @@ class _FixedStep:
         self.steps = steps
         self._exchange = compile_steps(system, steps)
         self.readings = self._exchange.readings
+        # fmi2DoStep called directly, as the exchange calls get and set: fmpy's wrapper
+        # converts and checks its arguments in Python at every step.
+        self._do_steps = [
+            (s, c_function(s.fmu, "fmi2DoStep"), ctypes.c_void_p(s.fmu.component))
+            for s in system.slaves
+        ]
 
     def exchange(self) -> None:
         self._exchange()
 
     def step(self, t: float, h: float) -> Termination | None:
         self.readings.current = False  # the outputs move on; the readings do not
-        for s in self.system.slaves:
-            try:
-                s.fmu.doStep(currentCommunicationPoint=t, communicationStepSize=h)
-            except Exception as exc:
+        at, by = ctypes.c_double(t), ctypes.c_double(h)
+        for s, do_step, component in self._do_steps:
+            status = do_step(component, at, by, _FMI2_TRUE)  # no FMU state set before t
+            if status > FMI2_WARNING:
+                exc = failed("fmi2DoStep", status)
                 end = _termination(s, t, exc)
                 if end is None:
-                    raise
+                    raise exc
                 return end  # the FMUs after it do not step: the run ends here
         return None
 

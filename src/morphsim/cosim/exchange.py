@@ -57,7 +57,7 @@ _C_TYPES = {
 }
 #: Which array of :class:`Readings` holds each type.
 _ARRAY = {"Real": "real", "Integer": "integer", "Boolean": "integer", "String": "text"}
-_WARNING = 1  # fmi2Warning: the worst status that is not a failure
+FMI2_WARNING = 1  # fmi2Warning: the worst status that is not a failure
 
 
 class Get(NamedTuple):
@@ -136,7 +136,8 @@ def c_function(fmu, name: str):
     return function
 
 
-def _failed(name: str, status: int) -> Exception:
+def failed(name: str, status: int) -> Exception:
+    """fmpy's exception for a failed call: the status and message its wrappers give."""
     from fmpy.fmi1 import FMICallException
 
     return FMICallException(function=name, status=status)
@@ -222,8 +223,8 @@ def _get(system: System, step: Get, place: list[int], readings: Readings) -> Cal
 
         def get_text() -> None:
             status = function(component, vrs, n, buffer)
-            if status > _WARNING:
-                raise _failed(name, status)
+            if status > FMI2_WARNING:
+                raise failed(name, status)
             text[a:b] = buffer[:]
 
         return get_text
@@ -234,8 +235,8 @@ def _get(system: System, step: Get, place: list[int], readings: Readings) -> Cal
 
     def get() -> None:
         status = function(component, vrs, n, buffer)
-        if status > _WARNING:
-            raise _failed(name, status)
+        if status > FMI2_WARNING:
+            raise failed(name, status)
 
     return get
 
@@ -256,8 +257,8 @@ def _put(system: System, step: Put, sources: list[int], readings: Readings) -> C
             for j, k in pairs:
                 buffer[j] = text[k] or b""  # an FMU's NULL string goes on as ""
             status = function(component, vrs, n, buffer)
-            if status > _WARNING:
-                raise _failed(name, status)
+            if status > FMI2_WARNING:
+                raise failed(name, status)
 
         return put_text
     ctype = _C_TYPES[step.type]
@@ -273,8 +274,8 @@ def _put(system: System, step: Put, sources: list[int], readings: Readings) -> C
         def put() -> None:
             take(index, out=view, mode="clip")  # "clip": no bounds pass; the places are valid
             status = function(component, vrs, n, buffer)
-            if status > _WARNING:
-                raise _failed(name, status)
+            if status > FMI2_WARNING:
+                raise failed(name, status)
 
         return put
     rows = np.array(scaled, dtype=np.intp)
@@ -286,7 +287,7 @@ def _put(system: System, step: Put, sources: list[int], readings: Readings) -> C
         # factor * value + offset, rounded twice, as in float arithmetic (no fused multiply-add)
         view[rows] = view[rows] * factor + offset
         status = function(component, vrs, n, buffer)
-        if status > _WARNING:
-            raise _failed(name, status)
+        if status > FMI2_WARNING:
+            raise failed(name, status)
 
     return put_scaled

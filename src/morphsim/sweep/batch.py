@@ -41,9 +41,10 @@ from morphsim.util import DEG
 
 __all__ = ["CHUNK_LANES", "LaneTable", "run_chunk"]
 
-#: Lanes per chunk: numpy's per-call overhead is spread over this many runs (0.9 us per aircraft
-#: step at 256 lanes against 2.8 at 64), while a chunk stays a small share of a sweep's work.
-CHUNK_LANES = 128
+#: Lanes per chunk: numpy's per-call overhead is spread over this many runs (4.5 us per lane
+#: and step at 256 lanes, 3.3 at 512: bench/sweep_throughput.py), while the chunks of a large
+#: sweep still spread over the workers.
+CHUNK_LANES = 512
 #: The aircraft FMU's default largest RK4 sub-step, s: the batch engine takes one per step.
 _MAX_SUBSTEP_S = 0.002
 _PERTURBATIONS = ("delta_CL", "delta_CD", "delta_CM", "delta_Q", "delta_mass")
@@ -205,7 +206,6 @@ def run_chunk(
             morph = morph_at(ARRAY, clock, sched["start_time_s"], sched["duration_s"],
                              sched["from_sweep_ratio"], sched["from_span_ratio"],
                              sched["to_sweep_ratio"], sched["to_span_ratio"], profile)  # fmt: skip
-            morph = [np.broadcast_to(v, (n_lanes,)).astype(float) for v in morph]
             outputs = (x[0], x[1] * (1 / DEG), x[2] * (1 / DEG), x[3] * (1 / DEG), x[4])
             y = (outputs[0], outputs[1] * DEG, outputs[2] * DEG, outputs[3] * DEG, outputs[4])
             sample = law.evaluate(clock, step_s, y, morph[0], morph[1])

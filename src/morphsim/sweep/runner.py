@@ -288,11 +288,18 @@ def run_sweep(
         client = cluster = None
         try:
             client, cluster = _client(workers, scheduler)
-            stream = _stream if engine == "fmu" else _stream_batch
-            if todo:
-                stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
-            if engine == "batch":
-                summary["validation"] = _validate(client, spec, samples, table, blobs, digest)
+            if engine == "fmu":
+                if todo:
+                    _stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
+            else:
+                # The validation runs go to the cluster first, so that they share the workers
+                # with the batch chunks instead of following them.
+                chosen = _validation_samples(spec, samples)
+                checks = _submit_fmu_runs(client, spec, chosen, blobs, digest, "validate")
+                if todo:
+                    _stream_batch(client, spec, todo, blobs, digest, table, summary, progress,
+                                  t0)  # fmt: skip
+                summary["validation"] = _compare(chosen, client.gather(checks), table)
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
         finally:
@@ -362,10 +369,11 @@ def _stream(
         raise
 
 
-def _chunks(spec: SweepSpec, todo: list) -> list[list]:
+def _chunks(spec: SweepSpec, todo: list, workers: int) -> list[list]:
     """The samples in batch chunks: one controller, one set of controller parameters and
     schedule profile per chunk (a law's gains are the same on every lane), at most
-    :data:`~morphsim.sweep.batch.CHUNK_LANES` lanes."""
+    :data:`~morphsim.sweep.batch.CHUNK_LANES` lanes, and small enough that every worker
+    gets one."""
     from morphsim.sweep.batch import CHUNK_LANES
 
     groups: dict[str, list] = {}
@@ -374,7 +382,8 @@ def _chunks(spec: SweepSpec, todo: list) -> list[list]:
         key = json.dumps([s.controller, p["controller"], p["schedule"].get("profile")],
                          sort_keys=True)  # fmt: skip
         groups.setdefault(key, []).append(s)
-    return [g[i : i + CHUNK_LANES] for g in groups.values() for i in range(0, len(g), CHUNK_LANES)]
+    size = min(CHUNK_LANES, max(1, math.ceil(len(todo) / max(workers, 1))))
+    return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
 
 
 def _stream_batch(
@@ -396,7 +405,7 @@ def _stream_batch(
     futures = {}
     try:
         shared = client.scatter(blobs, broadcast=True)
-        for chunk in _chunks(spec, todo):
+        for chunk in _chunks(spec, todo, sum(client.nthreads().values())):
             future = client.submit(
                 run_chunk,
                 chunk[0].controller,
@@ -446,23 +455,20 @@ def _appended(table: Path):
         yield f
 
 
-def _validate(client, spec: SweepSpec, samples: list, table: Path, blobs, digest) -> dict:
-    """Re-run a random subset of the batch rows through the FMU co-simulation and compare.
+def _validation_samples(spec: SweepSpec, samples: list) -> list:
+    """The samples a batch sweep re-runs through the FMUs: a random 2 % (at least 3, at most
+    all), drawn with the spec's seed, so that a resumed sweep validates the same ones."""
+    count = min(len(samples), max(VALIDATION_MIN_RUNS,
+                                  math.ceil(VALIDATION_FRACTION * len(samples))))  # fmt: skip
+    rng = np.random.default_rng([spec.seed, 17])
+    return [samples[i] for i in sorted(rng.choice(len(samples), size=count, replace=False))]
 
-    ``{"runs", "ids", "tolerance", "largest_difference", "largest_relative_difference",
-    "mismatches", "passed"}``: the largest difference of every metric over the subset, and
-    every disagreement beyond :data:`VALIDATION_TOLERANCE` (a status, an error, a metric).
-    """
+
+def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag: str) -> list:
     from morphsim.sweep.worker import run_sample
 
-    rows = {r["id"]: r for r in read_table(table)}
-    have = [s for s in samples if s.id in rows and not _lost_to_a_worker(rows[s.id])]
-    wanted = max(VALIDATION_MIN_RUNS, math.ceil(VALIDATION_FRACTION * len(samples)))
-    count = min(len(have), wanted)
-    rng = np.random.default_rng([spec.seed, 17])
-    chosen = [have[i] for i in sorted(rng.choice(len(have), size=count, replace=False))]
     shared = client.scatter(blobs, broadcast=True)
-    futures = [
+    return [
         client.submit(
             run_sample,
             s.to_dict(),
@@ -472,17 +478,30 @@ def _validate(client, spec: SweepSpec, samples: list, table: Path, blobs, digest
             spec.stop_time_s,
             spec.step_s,
             pure=False,
-            key=f"validate-{s.id}-{digest}",
+            key=f"{tag}-{s.id}-{digest}",
             retries=0,
         )
-        for s in chosen
+        for s in samples
     ]
+
+
+def _compare(chosen: list, fmu_records: list[dict], table: Path) -> dict:
+    """The batch rows of ``chosen`` against their FMU runs.
+
+    ``{"runs", "ids", "tolerance", "largest_difference", "largest_relative_difference",
+    "mismatches", "passed"}``: the largest difference of every metric over the runs, and every
+    disagreement beyond :data:`VALIDATION_TOLERANCE` (a status, an error, a metric).
+    """
+    rows = {r["id"]: r for r in read_table(table)}
     rtol, atol = VALIDATION_TOLERANCE["rtol"], VALIDATION_TOLERANCE["atol"]
     largest = dict.fromkeys((*METRIC_KEYS, *DIAGNOSTICS[1:]), 0.0)
     relative = dict(largest)
     mismatches = []
-    for s, fmu in zip(chosen, client.gather(futures), strict=True):
-        row = rows[s.id]
+    for s, fmu in zip(chosen, fmu_records, strict=True):
+        row = rows.get(s.id)
+        if row is None:
+            mismatches.append(f"{s.id}: no batch row")
+            continue
         if fmu["status"] != row["status"] or (fmu.get("error") or "") != row["error"]:
             theirs = f"FMUs {fmu['status']} ({fmu.get('error') or 'no error'})"
             mismatches.append(
@@ -500,7 +519,7 @@ def _validate(client, spec: SweepSpec, samples: list, table: Path, blobs, digest
             if not diff <= rtol * abs(b) + atol:
                 mismatches.append(f"{s.id}: {key} batch {a!r}, FMUs {b!r} (difference {diff:.3g})")
     return {
-        "runs": count,
+        "runs": len(chosen),
         "ids": [s.id for s in chosen],
         "tolerance": dict(VALIDATION_TOLERANCE),
         "largest_difference": largest,
