@@ -25,18 +25,22 @@ from __future__ import annotations
 import math
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 import numpy as np
 
-from morphsim.aircraft.dynamics import MorphingState
+from morphsim.aircraft.dynamics import MorphingState, shape_terms
 from morphsim.aircraft.parameters import load_parameters
 from morphsim.aircraft.stepper import AircraftStepper, rk4_held, state_fault, state_ok
 from morphsim.aircraft.trim import H0_M, V0_MPS
+from morphsim.analysis.metrics import departure
 from morphsim.control.registry import law_spec
 from morphsim.control.schedule import morph_at
 from morphsim.errors import InputError
 from morphsim.numerics import ARRAY
+from morphsim.runner import measure
+from morphsim.scenario import Run
 from morphsim.util import DEG
 
 __all__ = ["CHUNK_LANES", "LaneTable", "run_chunk"]
@@ -126,30 +130,40 @@ def _law(controller: str, data, parameters: list[dict], step_s: float):
 
 
 def _initial_states(params, parameters: list[dict]):
-    """Each lane's trim at its initial shape, as the aircraft FMU starts."""
-    states, trims = [], []
-    for p in parameters:
-        a = p["aircraft"]
-        from morphsim.aircraft.dynamics import Perturbation
+    """Each lane's trim at its initial shape, as the aircraft FMU starts, and the lanes that
+    have none (they go to the FMU engine, for its error)."""
+    from morphsim.aircraft.dynamics import Perturbation
 
-        perturbation = Perturbation(*(a.get(k, 0.0) for k in _PERTURBATIONS))
-        _, point = AircraftStepper.trimmed(
-            params,
-            a.get("initial_sweep_ratio", 0.0),
-            a.get("initial_span_ratio", 0.8),
-            a.get("trim_V_mps", V0_MPS),
-            a.get("trim_h_m", H0_M),
-            perturbation,
-        )
+    states, trims, untrimmed = [], [], set()
+    for lane, p in enumerate(parameters):
+        a = p["aircraft"]
         if a.get("max_substep_s", _MAX_SUBSTEP_S) != _MAX_SUBSTEP_S:
             raise InputError("the batch engine runs the aircraft's default max_substep_s only")
+        try:
+            perturbation = Perturbation(*(a.get(k, 0.0) for k in _PERTURBATIONS))
+            _, point = AircraftStepper.trimmed(
+                params,
+                a.get("initial_sweep_ratio", 0.0),
+                a.get("initial_span_ratio", 0.8),
+                a.get("trim_V_mps", V0_MPS),
+                a.get("trim_h_m", H0_M),
+                perturbation,
+            )
+        except ValueError:  # no trim, or parameters the FMU refuses: the FMU engine's error
+            untrimmed.add(lane)
+            continue
         states.append(point.state)
         trims.append(perturbation)
+    if not states:
+        return None, None, untrimmed
+    for lane in sorted(untrimmed):  # a stand-in lane, masked from the start
+        states.insert(lane, states[0])
+        trims.insert(lane, trims[0])
     x = [np.array(v, dtype=float) for v in zip(*states, strict=True)]
     lanes = _LanePerturbation(
         *(np.array([getattr(p, f) for p in trims]) for f in ("CL", "CD", "CM", "Q", "mass"))
     )
-    return x, lanes
+    return x, lanes, untrimmed
 
 
 def _schedules(parameters: list[dict]) -> tuple[dict, str]:
@@ -165,9 +179,9 @@ def _schedules(parameters: list[dict]) -> tuple[dict, str]:
 
 
 def _fmu_error(t: float, component: str, message: str) -> str:
-    """A lane's error, worded as the FMU engine's: the master's failed step, the FMU's log."""
+    """A lane's error, worded as the FMU engine's: the master's discarded step, the FMU's log."""
     return (
-        f"at t = {t:g} s: FMICallException: fmi2DoStep failed with status 3 (error). "
+        f"at t = {t:g} s: FMICallException: fmi2DoStep failed with status 2 (discard). "
         f"(logged: {component}: {message})"
     )
 
@@ -179,26 +193,32 @@ def run_chunk(
     data,
     stop_time_s: float,
     step_s: float,
+    fallback: Callable[[dict, dict], dict] | None = None,
 ) -> list[dict]:
     """Run ``samples`` (with their FMU parameters) as lanes; one record per sample, in order.
 
     Each record is the FMU engine's: ``{"status", "error", "metrics", "wall_time_s",
-    "worker"}``; ``data`` is the controller design the controller FMU carries.
+    "worker"}``; ``data`` is the controller design the controller FMU carries. A lane that
+    fails for a reason other than its state leaving the model's domain (no initial trim, an
+    ill-conditioned law) is run again by ``fallback(sample, parameters)``, the FMU engine, so
+    that its error is the FMU engine's own; without a fallback it fails with the batch
+    engine's message.
     """
-    from morphsim.analysis.metrics import departure
-    from morphsim.runner import measure
-    from morphsim.scenario import Run
-
     wall = time.perf_counter()
     n_lanes = len(samples)
     params = load_parameters()
     law = _law(controller, data, parameters, step_s)
-    x, perturbation = _initial_states(params, parameters)
+    x, perturbation, untrimmed = _initial_states(params, parameters)
+    if x is None:  # no lane has a trim
+        return [_delegated(fallback, s, p, "the aircraft has no initial trim")
+                for s, p in zip(samples, parameters, strict=True)]  # fmt: skip
     sched, profile = _schedules(parameters)
     master, clocks, n = _times(stop_time_s, step_s)
     record = {name: np.empty((n + 1, n_lanes)) for name in _RECORDED}
     error: list[str | None] = [None] * n_lanes
     alive = np.ones(n_lanes, bool)
+    delegated = set(untrimmed)
+    alive[list(untrimmed)] = False
     terms_key, terms = None, None
     with np.errstate(all="ignore"):  # failed lanes are masked, not warned about
         for k in range(n + 1):
@@ -216,8 +236,8 @@ def run_chunk(
             for lane, why in law.faults.items():
                 if alive[lane]:
                     alive[lane] = False
-                    error[lane] = _fmu_error(t, "controller", f"doStep at t = {t:g} s failed: "
-                                             f"sample at t = {t:g} s failed: {why}")  # fmt: skip
+                    delegated.add(lane)
+                    error[lane] = f"at t = {t:g} s: the controller failed: {why}"
             if k == n or not alive.any():
                 break
             dt = float(master[k + 1] - master[k]) if k + 1 < n else float(clocks[k + 1] - t)
@@ -233,8 +253,6 @@ def run_chunk(
                                          f"{params.elevator_max_deg:g}]")  # fmt: skip
             key = tuple(v.tobytes() for v in morph)
             if key != terms_key:  # level flight before and after a morph: the same terms
-                from morphsim.aircraft.dynamics import shape_terms
-
                 terms = shape_terms(params, MorphingState(*morph), perturbation, ns=ARRAY)
                 terms_key = key
             new = rk4_held(ARRAY, terms, x, dt, elevator, throttle)
@@ -250,6 +268,10 @@ def run_chunk(
     share = (time.perf_counter() - wall) / n_lanes
     out = []
     for lane, s in enumerate(samples):
+        if lane in delegated:
+            out.append(_delegated(fallback, s, parameters[lane], error[lane] or
+                                  "the aircraft has no initial trim"))  # fmt: skip
+            continue
         rec = {"status": "failed", "error": error[lane], "metrics": None, "worker": os.getpid(),
                "wall_time_s": share}  # fmt: skip
         if error[lane] is None:
@@ -264,6 +286,14 @@ def run_chunk(
                 rec.update(status="failed" if departed else "ok", error=departed)
         out.append(rec)
     return out
+
+
+def _delegated(fallback, sample: dict, parameters: dict, why: str) -> dict:
+    """The FMU engine's record of a lane the batch engine does not finish, or a failure."""
+    if fallback is not None:
+        return fallback(sample, parameters)
+    return {"status": "failed", "error": why, "metrics": None, "worker": os.getpid(),
+            "wall_time_s": 0.0}  # fmt: skip
 
 
 #: The outputs the metrics read, by the column names of a co-simulation's table.

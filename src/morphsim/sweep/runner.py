@@ -19,6 +19,7 @@ import io
 import json
 import math
 import os
+import re
 import sys
 import time
 from contextlib import contextmanager
@@ -41,18 +42,20 @@ __all__ = [
     "local_cluster",
     "read_table",
     "run_sweep",
+    "same_error",
 ]
 
 #: How a sweep runs its samples: through the FMU co-simulation, or as vectorized lanes of the
 #: same kernels (:mod:`morphsim.sweep.batch`), validated against the FMUs on a random subset.
 ENGINES = ("fmu", "batch")
 #: The batch engine's agreement with the FMU engine, per metric: ``|batch - fmu| <= rtol *
-#: |fmu| + atol``. Both take the same steps with the same kernels; they differ by the rounding
-#: of numpy's elementwise functions against math's (1e-16 relative per operation), which a
-#: stable loop keeps near 1e-12 over 20,000 steps. rtol 1e-6 leaves six orders for the
-#: bang-bang episodes of saturated runs, where a sample can land on the other side of a limit;
-#: atol covers metrics that are zero up to rounding (a settled deviation of 1e-13 m).
-VALIDATION_TOLERANCE = {"rtol": 1e-6, "atol": 1e-9}
+#: |fmu| + atol``. Both take the same steps with the same kernels and the same unit
+#: conversions; they differ by the rounding of numpy's elementwise functions against math's
+#: (1e-16 relative per operation). Measured over 20,000-step runs, saturated ones included:
+#: 1e-13 relative on the deviations, 1e-11 on the chattering index (docs/sweeps.md). rtol 1e-8
+#: leaves three orders beyond that for bang-bang episodes, where round-off grows; atol covers
+#: metrics that are zero up to rounding (a settled deviation of 1e-13 m).
+VALIDATION_TOLERANCE = {"rtol": 1e-8, "atol": 1e-9}
 #: Samples each batch sweep re-runs through the FMUs: at least 3, or 2 % of the sweep.
 VALIDATION_MIN_RUNS, VALIDATION_FRACTION = 3, 0.02
 
@@ -455,6 +458,21 @@ def _appended(table: Path):
         yield f
 
 
+_NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
+
+
+def same_error(a: str, b: str, rtol: float = VALIDATION_TOLERANCE["rtol"]) -> bool:
+    """Whether two errors say the same, their numbers equal to ``rtol``: a failed run's message
+    prints its last state, whose last digits are the engines' round-off (a lane that diverges
+    for 35 s ends 3e-14 apart)."""
+    if a == b:
+        return True
+    if _NUMBER.split(a) != _NUMBER.split(b):
+        return False
+    pairs = zip(_NUMBER.findall(a), _NUMBER.findall(b), strict=True)
+    return all(abs(float(x) - float(y)) <= rtol * abs(float(y)) for x, y in pairs)
+
+
 def _validation_samples(spec: SweepSpec, samples: list) -> list:
     """The samples a batch sweep re-runs through the FMUs: a random 2 % (at least 3, at most
     all), drawn with the spec's seed, so that a resumed sweep validates the same ones."""
@@ -502,7 +520,7 @@ def _compare(chosen: list, fmu_records: list[dict], table: Path) -> dict:
         if row is None:
             mismatches.append(f"{s.id}: no batch row")
             continue
-        if fmu["status"] != row["status"] or (fmu.get("error") or "") != row["error"]:
+        if fmu["status"] != row["status"] or not same_error(row["error"], fmu.get("error") or ""):
             theirs = f"FMUs {fmu['status']} ({fmu.get('error') or 'no error'})"
             mismatches.append(
                 f"{s.id}: batch {row['status']} ({row['error'] or 'no error'}), {theirs}"

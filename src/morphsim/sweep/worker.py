@@ -104,6 +104,14 @@ def run_sample(
     step_s: float,
 ) -> dict:
     """Run one sample; returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
+    if os.environ.get(CRASH_ENV) == sample["id"]:
+        os._exit(3)
+    with _lock:
+        return _run_one(sample, parameters, blobs, digest, stop_time_s, step_s)
+
+
+def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s) -> dict:
+    """:func:`run_sample`'s body, the lock held by the caller."""
     import time
 
     from morphsim.analysis.metrics import departure
@@ -111,39 +119,36 @@ def run_sample(
     from morphsim.runner import measure
     from morphsim.scenario import Run
 
-    if os.environ.get(CRASH_ENV) == sample["id"]:
-        os._exit(3)
-    with _lock:
-        wall = time.perf_counter()
-        record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
-        controller = sample["controller"]
+    wall = time.perf_counter()
+    record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
+    controller = sample["controller"]
+    try:
+        state = _prepared(blobs, digest)
+        system = _system(state, controller)
         try:
-            state = _prepared(blobs, digest)
+            system.reset(parameters)
+        except Exception:
+            # A system left broken by an earlier run: load it again once.
+            system.close()
+            state["systems"].pop(controller, None)
             system = _system(state, controller)
-            try:
-                system.reset(parameters)
-            except Exception:
-                # A system left broken by an earlier run: load it again once.
-                system.close()
-                state["systems"].pop(controller, None)
-                system = _system(state, controller)
-                system.reset(parameters)
-            result = simulate(system, stop_time_s, step_s)
-            record.update(status=result.status, error=result.error)
-            if result.status == "ok":
-                run = Run(sample["id"], controller, sample["id"], parameters)
-                record["metrics"] = measure(result, run, _design(state, controller))
-                departed = departure(record["metrics"])
-                if departed:
-                    record.update(status="failed", error=departed)
-        except Exception as exc:  # a metric that cannot be measured fails the run too
-            record.update(
-                status="failed",
-                error=f"{type(exc).__name__}: {exc}",
-                metrics=None,
-                traceback=traceback.format_exc(limit=5),
-            )
-        record["wall_time_s"] = time.perf_counter() - wall
+            system.reset(parameters)
+        result = simulate(system, stop_time_s, step_s)
+        record.update(status=result.status, error=result.error)
+        if result.status == "ok":
+            run = Run(sample["id"], controller, sample["id"], parameters)
+            record["metrics"] = measure(result, run, _design(state, controller))
+            departed = departure(record["metrics"])
+            if departed:
+                record.update(status="failed", error=departed)
+    except Exception as exc:  # a metric that cannot be measured fails the run too
+        record.update(
+            status="failed",
+            error=f"{type(exc).__name__}: {exc}",
+            metrics=None,
+            traceback=traceback.format_exc(limit=5),
+        )
+    record["wall_time_s"] = time.perf_counter() - wall
     return record
 
 
@@ -168,7 +173,13 @@ def run_chunk(
         wall = time.perf_counter()
         try:
             data = _design(_prepared(blobs, digest), controller)
-            return batch.run_chunk(controller, samples, parameters, data, stop_time_s, step_s)
+
+            def fallback(sample: dict, params: dict) -> dict:
+                return _run_one(sample, params, blobs, digest, stop_time_s, step_s)
+
+            return batch.run_chunk(
+                controller, samples, parameters, data, stop_time_s, step_s, fallback
+            )
         except Exception as exc:
             share = (time.perf_counter() - wall) / max(len(samples), 1)
             return [
