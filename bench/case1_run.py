@@ -9,7 +9,7 @@ Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc
 * libcosim (libcosimpy) on the same archive.
 
 Each is timed ``--repeats`` times in alternation and the median is kept; the ratios to the
-in-process loop are printed against the targets (our master <= 2x in-process, and faster than
+in-process loop are printed against the targets (our master <= 1.5x in-process, and faster than
 the other two). The trajectories are compared too: our master against in-process, and
 libcosim against our master with Jacobi coupling (libcosim's). ``--case2`` also times
 ``morphsim run scenarios/case2.toml`` with 1 and with 2 workers.
@@ -28,7 +28,7 @@ from pathlib import Path
 import numpy as np
 
 ROOT = Path(__file__).resolve().parents[1]
-TARGET = 2.0
+TARGET = 1.5
 
 
 def _in_process(design: Path, law_name: str):

@@ -7,6 +7,7 @@ import math
 import numpy as np
 import pytest
 
+from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.sweep.runner import (
     VALIDATION_TOLERANCE,
     _chunks,
@@ -16,16 +17,7 @@ from morphsim.sweep.runner import (
 )
 from morphsim.sweep.spec import parse_sweep
 
-METRICS = (
-    "max_abs_dV_mps",
-    "max_abs_dH_m",
-    "max_abs_dalpha_deg",
-    "max_abs_dq_degps",
-    "settling_time_s",
-    "control_effort",
-    "chattering_index",
-    "saturation_time_s",
-)
+METRICS = METRIC_KEYS
 
 
 def _spec(**changes):

@@ -26,7 +26,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from morphsim.cosim.system import Connection, System
+from morphsim.cosim.system import Connection, CosimInputError, System
 
 __all__ = [
     "FUNCTIONS",
@@ -185,7 +185,7 @@ def compile_steps(system: System, steps: Sequence[Get | Put]) -> Exchange:
             where = []
             for c in step.connections:
                 if (c.source, c.source_variable) not in latest:
-                    raise ValueError(f"{c} is set before its output is fetched")
+                    raise CosimInputError(f"{c} is set before its output is fetched")
                 where.append(latest[(c.source, c.source_variable)])
             places.append(None)
             sources.append(where)

@@ -325,47 +325,74 @@ def _stream(
     progress: bool,
     t0: float,
 ) -> None:
-    """Submit ``todo`` and append a row to ``table`` as each run finishes."""
+    """Submit ``todo`` one run per task and append a row to ``table`` as each run finishes."""
+    futures = {f: [s] for f, s in zip(_submit_fmu_runs(client, spec, todo, blobs, digest, "run"),
+                                      todo, strict=True)}  # fmt: skip
+    _collect(client, futures, table, summary, progress, t0, len(todo))
+
+
+def _stream_batch(
+    client,
+    spec: SweepSpec,
+    todo: list,
+    blobs: dict,
+    digest: str,
+    table: Path,
+    summary: dict,
+    progress: bool,
+    t0: float,
+) -> None:
+    """Submit ``todo`` in batch chunks and append their rows as each chunk finishes."""
+    from morphsim.sweep.worker import run_chunk
+
+    shared = client.scatter(blobs, broadcast=True)
+    futures = {}
+    for chunk in _chunks(spec, todo, sum(client.nthreads().values())):
+        future = client.submit(
+            run_chunk,
+            chunk[0].controller,
+            [s.to_dict() for s in chunk],
+            [spec.run_parameters(s) for s in chunk],
+            shared,
+            digest,
+            spec.stop_time_s,
+            spec.step_s,
+            pure=False,
+            key=f"batch-{chunk[0].id}-{len(chunk)}-{digest}",
+            retries=0,
+        )
+        futures[future] = chunk
+    _collect(client, futures, table, summary, progress, t0, len(todo))
+
+
+def _collect(client, futures: dict, table: Path, summary, progress, t0, total: int) -> None:
+    """Append the rows of each finished task (future -> its samples; a task returns one record
+    or a list, one per sample) to ``table`` as it finishes; Ctrl-C cancels the rest."""
     from distributed import as_completed
 
-    from morphsim.sweep.worker import run_sample
-
-    futures = {}
     try:
-        shared = client.scatter(blobs, broadcast=True)
-        for s in todo:
-            future = client.submit(
-                run_sample,
-                s.to_dict(),
-                spec.run_parameters(s),
-                shared,
-                digest,
-                spec.stop_time_s,
-                spec.step_s,
-                pure=False,
-                key=f"run-{s.id}-{digest}",
-                retries=0,
-            )
-            futures[future] = s
+        done = 0
         with _appended(table) as f:
-            for n, future in enumerate(as_completed(futures), start=1):
-                s = futures[future]
+            for future in as_completed(futures):
+                samples = futures[future]
                 try:
-                    record = future.result()
+                    records = future.result()
                 except KeyboardInterrupt:
                     raise
                 except BaseException as exc:  # the worker died, the task was lost or cancelled
-                    record = {
-                        "status": "failed",
-                        "worker": "",
-                        "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}",
-                    }
-                f.write(_row(s.to_dict(), record))
+                    lost = {"status": "failed", "worker": "",
+                            "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
+                    records = [lost] * len(samples)
+                if isinstance(records, dict):
+                    records = [records]
+                f.write("".join(_row(s.to_dict(), r) for s, r in zip(samples, records,
+                                                                     strict=True)))  # fmt: skip
                 f.flush()
                 os.fsync(f.fileno())
-                summary["ran"] += 1
-                summary["failed"] += record["status"] != "ok"
-                _progress(progress, n, len(todo), t0)
+                done += len(samples)
+                summary["ran"] += len(samples)
+                summary["failed"] += sum(r["status"] != "ok" for r in records)
+                _progress(progress, done, total, t0)
     except KeyboardInterrupt:
         if futures:
             client.cancel(list(futures))
@@ -387,65 +414,6 @@ def _chunks(spec: SweepSpec, todo: list, workers: int) -> list[list]:
         groups.setdefault(key, []).append(s)
     size = min(CHUNK_LANES, max(1, math.ceil(len(todo) / max(workers, 1))))
     return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
-
-
-def _stream_batch(
-    client,
-    spec: SweepSpec,
-    todo: list,
-    blobs: dict,
-    digest: str,
-    table: Path,
-    summary: dict,
-    progress: bool,
-    t0: float,
-) -> None:
-    """Submit ``todo`` in batch chunks and append their rows as each chunk finishes."""
-    from distributed import as_completed
-
-    from morphsim.sweep.worker import run_chunk
-
-    futures = {}
-    try:
-        shared = client.scatter(blobs, broadcast=True)
-        for chunk in _chunks(spec, todo, sum(client.nthreads().values())):
-            future = client.submit(
-                run_chunk,
-                chunk[0].controller,
-                [s.to_dict() for s in chunk],
-                [spec.run_parameters(s) for s in chunk],
-                shared,
-                digest,
-                spec.stop_time_s,
-                spec.step_s,
-                pure=False,
-                key=f"batch-{chunk[0].id}-{len(chunk)}-{digest}",
-                retries=0,
-            )
-            futures[future] = chunk
-        done = 0
-        with _appended(table) as f:
-            for future in as_completed(futures):
-                chunk = futures[future]
-                try:
-                    records = future.result()
-                except KeyboardInterrupt:
-                    raise
-                except BaseException as exc:  # the worker died, the task was lost or cancelled
-                    lost = {"status": "failed", "worker": "",
-                            "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
-                    records = [lost] * len(chunk)
-                f.write("".join(_row(s.to_dict(), r) for s, r in zip(chunk, records, strict=True)))
-                f.flush()
-                os.fsync(f.fileno())
-                done += len(chunk)
-                summary["ran"] += len(chunk)
-                summary["failed"] += sum(r["status"] != "ok" for r in records)
-                _progress(progress, done, len(todo), t0)
-    except KeyboardInterrupt:
-        if futures:
-            client.cancel(list(futures))
-        raise
 
 
 @contextmanager
