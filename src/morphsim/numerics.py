@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import cmath
 import math
+import operator
 from types import SimpleNamespace
 
 import numpy as np
@@ -64,6 +65,7 @@ FLOAT = SimpleNamespace(
     clip=_clip,
     maximum=max,
     minimum=min,
+    logical_not=operator.not_,
     real=float,
 )
 
@@ -81,6 +83,7 @@ COMPLEX = SimpleNamespace(
     clip=None,  # not analytic
     maximum=None,
     minimum=None,
+    logical_not=operator.not_,
     real=lambda z: z.real,
 )
 
@@ -98,6 +101,7 @@ ARRAY = SimpleNamespace(
     clip=np.clip,
     maximum=np.maximum,
     minimum=np.minimum,
+    logical_not=np.logical_not,
     real=np.real,
 )
 

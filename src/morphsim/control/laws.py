@@ -822,7 +822,8 @@ class AISMCLaw(ISMCLaw):
 
     def _update(self, x, dt, sched, hi, lo, work):
         state = super()._update(x, dt, sched, hi, lo, work)
-        adapt = self.adapt_when_saturated | ~_any4(hi[0], hi[1], lo[0], lo[1])
+        saturated = hi[0] | hi[1] | lo[0] | lo[1]
+        adapt = self.adapt_when_saturated | self.ns.logical_not(saturated)
         s_norm, Ex_norm = work["s_norm"], work["Ex_norm"]
         gains, ns = self.gains, self.ns
         state["A_hat"] = self.A_hat + ns.where(adapt, dt * gains.eta * s_norm * Ex_norm, 0.0)
@@ -831,8 +832,3 @@ class AISMCLaw(ISMCLaw):
         )
         state["_Ex_norm"] = Ex_norm
         return state
-
-
-def _any4(a, b, c, d):
-    """``a | b | c | d`` as a numpy bool (scalar or lanes), so that ``~`` negates it."""
-    return np.bool_(a | b | c | d) if isinstance(a, bool) else a | b | c | d
