@@ -92,3 +92,21 @@ def test_non_finite_jacobian_is_reported(params, monkeypatch):
         ValueError, match=r"non-finite Jacobian sample at \(lambda, xi\) = \(0.2, 0.3\)"
     ):
         lpv.sample_point(params, 0.2, 0.3)
+
+
+def test_validation_samples_are_cached_by_points_and_parameters(params, tmp_path, monkeypatch):
+    from morphsim.design import lpv
+
+    points = np.array([[0.1, 0.2], [0.5, 0.7]])
+    S, trimmed = lpv.sample_points(params, points, tmp_path)
+    assert len(list(tmp_path.glob("points-*.npz"))) == 1
+
+    def fail(*args, **kwargs):
+        raise AssertionError("recomputed although cached")
+
+    monkeypatch.setattr(lpv, "sample_point", fail)
+    again, flags = lpv.sample_points(params, points, tmp_path)
+    np.testing.assert_array_equal(again, S)
+    np.testing.assert_array_equal(flags, trimmed)
+    with pytest.raises(AssertionError, match="recomputed"):  # other points: computed
+        lpv.sample_points(params, points[:1], tmp_path)

@@ -275,7 +275,10 @@ def _print_sweep(name: str, summary: dict) -> None:
             )
     validation = summary.get("validation")
     if validation:
-        worst = max(validation["largest_relative_difference"].items(), key=lambda kv: kv[1])
+        from morphsim.analysis.metrics import METRIC_KEYS
+
+        relative = validation["largest_relative_difference"]
+        worst = max(((k, relative[k]) for k in METRIC_KEYS), key=lambda kv: kv[1])
         verdict = "agree" if validation["passed"] else "DISAGREE"
         print(
             f"validation: {validation['runs']} samples re-run through the FMUs {verdict}; "

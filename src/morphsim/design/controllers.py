@@ -184,6 +184,7 @@ def design_controllers(
 
 
 #: The packages whose source decides a design: editing any of their modules invalidates a saved one.
+_DESIGN_MODULES = ("numerics.py", "util.py", "checks.py", "errors.py")
 _DESIGN_PACKAGES = ("aircraft", "design", "control")
 
 
@@ -206,6 +207,8 @@ def design_key(
     for package in _DESIGN_PACKAGES:
         for source in sorted((root / package).rglob("*.py")):
             h.update(source.relative_to(root).as_posix().encode() + source.read_bytes())
+    for name in _DESIGN_MODULES:  # the top-level modules the design's kernels run on
+        h.update(name.encode() + (root / name).read_bytes())
     return h.hexdigest()[:20]
 
 

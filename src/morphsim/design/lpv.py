@@ -18,7 +18,16 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.aircraft import aerodynamics, atmosphere, dynamics, linearize, parameters, trim
+from morphsim import numerics
+from morphsim.aircraft import (
+    aerodynamics,
+    atmosphere,
+    differentiation,
+    dynamics,
+    linearize,
+    parameters,
+    trim,
+)
 from morphsim.aircraft.linearize import augment, nonlinear_jacobians
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.aircraft.trim import operating_point
@@ -36,7 +45,8 @@ __all__ = [
 ]
 
 #: Modules whose source defines the sampled model; editing any of them invalidates the cache.
-_MODEL_MODULES = (aerodynamics, atmosphere, dynamics, linearize, parameters, trim)
+_MODEL_MODULES = (aerodynamics, atmosphere, differentiation, dynamics, linearize, numerics,
+                  parameters, trim)  # fmt: skip
 _CACHE_FORMAT = 1
 
 
@@ -83,19 +93,37 @@ def sample_point(params: AircraftParameters, sweep_ratio: float, span_ratio: flo
     return S, point
 
 
-def sample_points(params: AircraftParameters, points) -> tuple[np.ndarray, np.ndarray]:
-    """S = [A B] at arbitrary shapes ``points`` (n, 2): (n, 7, 9), and the trimmed flags (n,)."""
+def sample_points(
+    params: AircraftParameters, points, cache_dir: str | Path | None = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """S = [A B] at arbitrary shapes ``points`` (n, 2): (n, 7, 9), and the trimmed flags (n,).
+
+    Cached like :func:`sample_lpv` (keyed by the parameters, the points and the model source):
+    the design's validation samples, 2,000 random shapes and the offset grid, cost as much as
+    the grid itself.
+    """
     points = np.asarray(points, dtype=float)
+    key = model_key(params, *points.shape, extra=points.tobytes())
+    path = Path(cache_dir or default_cache_dir()) / f"points-{key}.npz"
+    if path.exists():
+        try:
+            with np.load(path) as data:
+                return data["S"], data["trimmed"]
+        except (OSError, ValueError, KeyError):
+            pass  # a damaged cache file is recomputed and overwritten
     pairs = [sample_point(params, lam, xi) for lam, xi in points]
-    return np.array([S for S, _ in pairs]), np.array([p.converged for _, p in pairs])
+    S, trimmed = np.array([S for S, _ in pairs]), np.array([p.converged for _, p in pairs])
+    atomic_write(path, lambda f: np.savez(f, S=S, trimmed=trimmed))
+    return S, trimmed
 
 
-def model_key(params: AircraftParameters, n_sweep: int, n_span: int) -> str:
-    """Hash of the parameter set, the grid and the model source."""
+def model_key(params: AircraftParameters, n_sweep: int, n_span: int, extra: bytes = b"") -> str:
+    """Hash of the parameter set, the grid (or the points, ``extra``) and the model source."""
     h = hashlib.sha256()
     data = {k: v for k, v in params.to_dict().items() if k != "provenance"}
     h.update(json.dumps(data, sort_keys=True).encode())
     h.update(f"{n_sweep}x{n_span}/format{_CACHE_FORMAT}".encode())
+    h.update(extra)
     for module in _MODEL_MODULES:
         h.update(Path(module.__file__).read_bytes())
     return h.hexdigest()[:20]

@@ -130,7 +130,7 @@ def build_design_model(
     t0 = time.perf_counter()
     samples = lpv.sample_lpv(params, config.n_sweep, config.n_span, cache_dir)
     points = validation_points(config)
-    reference, trimmed = lpv.sample_points(params, points)
+    reference, trimmed = lpv.sample_points(params, points, cache_dir)
     timings["sampling_s"] = time.perf_counter() - t0
 
     t = time.perf_counter()

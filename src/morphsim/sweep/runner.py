@@ -51,11 +51,11 @@ ENGINES = ("fmu", "batch")
 #: The batch engine's agreement with the FMU engine, per metric: ``|batch - fmu| <= rtol *
 #: |fmu| + atol``. Both take the same steps with the same kernels and the same unit
 #: conversions; they differ by the rounding of numpy's elementwise functions against math's
-#: (1e-16 relative per operation). Measured over 20,000-step runs, saturated ones included:
-#: 1e-13 relative on the deviations, 1e-11 on the chattering index (docs/sweeps.md). rtol 1e-8
-#: leaves three orders beyond that for bang-bang episodes, where round-off grows; atol covers
-#: metrics that are zero up to rounding (a settled deviation of 1e-13 m).
-VALIDATION_TOLERANCE = {"rtol": 1e-8, "atol": 1e-9}
+#: (1e-16 relative per operation). Measured (bench/sweep_engines.py, 24 robustness runs of 40 s):
+#: 1e-13 relative on runs that never saturate, up to 2.6e-7 on runs with bang-bang saturation
+#: episodes, where a sample lands on the other side of a limit. rtol 1e-6 leaves a factor 4
+#: over that; atol covers metrics that are zero up to rounding (a settled deviation of 1e-13 m).
+VALIDATION_TOLERANCE = {"rtol": 1e-6, "atol": 1e-9}
 #: Samples each batch sweep re-runs through the FMUs: at least 3, or 2 % of the sweep.
 VALIDATION_MIN_RUNS, VALIDATION_FRACTION = 3, 0.02
 
