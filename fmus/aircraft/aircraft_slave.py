@@ -24,6 +24,26 @@ from morphsim.util import DEG
 __all__ = ["MorphingAircraftSlave"]
 
 
+#: The state outputs: name, unit, description, state index and scale.
+_STATES = (
+    ("V_mps", "m/s", "True airspeed V", 0, 1.0),
+    ("alpha_deg", "deg", "Angle of attack alpha", 1, 1 / DEG),
+    ("q_degps", "deg/s", "Pitch rate q", 2, 1 / DEG),
+    ("theta_deg", "deg", "Pitch angle theta", 3, 1 / DEG),
+    ("h_m", "m", "Altitude h", 4, 1.0),
+)
+#: The derived outputs: name, unit, description, key of derived_outputs and scale.
+_DERIVED = (
+    ("mach", "1", "Mach number", "mach", 1.0),
+    ("flight_path_angle_deg", "deg", "Flight-path angle gamma = theta - alpha",
+     "flight_path_angle_rad", 1 / DEG),
+    ("load_factor", "1", "Load factor normal to the flight path, V gamma'/g0 + cos gamma",
+     "load_factor", 1.0),
+)  # fmt: skip
+_STATE_OUTPUTS = {name: (index, scale) for name, _, _, index, scale in _STATES}
+_DERIVED_OUTPUTS = {name: (key, scale) for name, _, _, key, scale in _DERIVED}
+
+
 class MorphingAircraftSlave(MorphsimSlave):
     """The morphing aircraft (Firebee-like, sweep 0-45 deg, span extension) for co-simulation."""
 
@@ -159,32 +179,33 @@ class MorphingAircraftSlave(MorphsimSlave):
             # Outputs are computed on demand, so they have no start value.
             self.real(name, "output", None, unit, text, getter=getter)
 
-        for name, unit, text, index, scale in (
-            ("V_mps", "m/s", "True airspeed V", 0, 1.0),
-            ("alpha_deg", "deg", "Angle of attack alpha", 1, 1 / DEG),
-            ("q_degps", "deg/s", "Pitch rate q", 2, 1 / DEG),
-            ("theta_deg", "deg", "Pitch angle theta", 3, 1 / DEG),
-            ("h_m", "m", "Altitude h", 4, 1.0),
-        ):
+        for name, unit, text, index, scale in _STATES:
             output(name, unit, text, lambda i=index, k=scale: self.stepper.state_values()[i] * k)
-        for name, unit, text, key, scale in (
-            ("mach", "1", "Mach number", "mach", 1.0),
-            (
-                "flight_path_angle_deg",
-                "deg",
-                "Flight-path angle gamma = theta - alpha",
-                "flight_path_angle_rad",
-                1 / DEG,
-            ),
-            (
-                "load_factor",
-                "1",
-                "Load factor normal to the flight path, V gamma'/g0 + cos gamma",
-                "load_factor",
-                1.0,
-            ),
-        ):
+        for name, unit, text, key, scale in _DERIVED:
             output(name, unit, text, lambda key=key, k=scale: self.derived[key] * k)
+
+    def output_block(self, names):
+        """The requested outputs from one read of the state (and of the derived outputs when
+        one of those is asked): what their getters give, one by one."""
+        plan = [_STATE_OUTPUTS.get(n) or _DERIVED_OUTPUTS.get(n) for n in names]
+        if None in plan:
+            return None
+        states = [(k, i, scale) for k, (i, scale) in enumerate(plan) if isinstance(i, int)]
+        derived = [(k, key, scale) for k, (key, scale) in enumerate(plan) if isinstance(key, str)]
+        size = len(names)
+
+        def block() -> list[float]:
+            out = [0.0] * size
+            x = self.stepper.state_values()
+            for k, i, scale in states:
+                out[k] = x[i] * scale
+            if derived:
+                d = self.derived
+                for k, key, scale in derived:
+                    out[k] = d[key] * scale
+            return out
+
+        return block
 
     # The model ---------------------------------------------------------------------------------
     def _trim(self) -> None:

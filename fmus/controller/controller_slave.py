@@ -264,6 +264,19 @@ class ControllerSlave(MorphsimSlave):
     def _output(self, name: str) -> float:
         return self._evaluate()[name] if self._due() else self._held[name]
 
+    def output_block(self, names):
+        """The requested commands and diagnostics from one sample (or the held ones)."""
+        if not set(names) <= set(self._held):
+            return None
+        pick = operator.itemgetter(*names)
+        single = len(names) == 1
+
+        def block():
+            values = pick(self._evaluate() if self._due() else self._held)
+            return [values] if single else values
+
+        return block
+
     # FMI ---------------------------------------------------------------------------------------
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.time_s = self._next_sample = self._start_s = float(start_time)

@@ -8,6 +8,8 @@ point; they depend on time only. The default is the paper's manoeuvre, (0, 0.8) 
 
 from __future__ import annotations
 
+import operator
+
 from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, String
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
@@ -15,6 +17,18 @@ from morphsim.control.schedule import PROFILES, MorphingSchedule
 from morphsim.fmu_common import MorphsimSlave
 
 __all__ = ["MorphingScheduleSlave"]
+
+
+#: The outputs: name, unit, description, and the MorphingState field each reads.
+_OUTPUTS = (
+    ("sweep_ratio", "1", "Sweep ratio lambda", "sweep_ratio"),
+    ("sweep_rate_per_s", "1/s", "dlambda/dt", "sweep_rate"),
+    ("sweep_accel_per_s2", "1/s2", "d2lambda/dt2", "sweep_accel"),
+    ("span_ratio", "1", "Span ratio xi", "span_ratio"),
+    ("span_rate_per_s", "1/s", "dxi/dt", "span_rate"),
+    ("span_accel_per_s2", "1/s2", "d2xi/dt2", "span_accel"),
+)
+_FIELDS = {name: attr for name, _, _, attr in _OUTPUTS}
 
 
 class MorphingScheduleSlave(MorphsimSlave):
@@ -99,14 +113,7 @@ class MorphingScheduleSlave(MorphsimSlave):
         )
         self.units["profile"] = ""
 
-        for name, unit, text, attr in (
-            ("sweep_ratio", "1", "Sweep ratio lambda", "sweep_ratio"),
-            ("sweep_rate_per_s", "1/s", "dlambda/dt", "sweep_rate"),
-            ("sweep_accel_per_s2", "1/s2", "d2lambda/dt2", "sweep_accel"),
-            ("span_ratio", "1", "Span ratio xi", "span_ratio"),
-            ("span_rate_per_s", "1/s", "dxi/dt", "span_rate"),
-            ("span_accel_per_s2", "1/s2", "d2xi/dt2", "span_accel"),
-        ):
+        for name, unit, text, attr in _OUTPUTS:
             self.real(
                 name,
                 "output",
@@ -115,6 +122,16 @@ class MorphingScheduleSlave(MorphsimSlave):
                 text,
                 getter=lambda a=attr: getattr(self._state(), a),
             )
+
+    def output_block(self, names):
+        """The requested outputs from one evaluation of the schedule (the getters' values)."""
+        fields = [_FIELDS.get(n) for n in names]
+        if None in fields:
+            return None
+        pick = operator.attrgetter(*fields)
+        if len(fields) == 1:
+            return lambda: [pick(self._state())]
+        return lambda: pick(self._state())
 
     def _state(self):
         """The schedule's state at the current time, evaluated once per time and schedule."""

@@ -400,15 +400,11 @@ class ControlLaw(ABC):
             ints[0] + ns.where(frozen[0], 0.0, increment[0]),
             ints[1] + ns.where(frozen[1], 0.0, increment[1]),
         )
-        diag = {
-            **work["diagnostics"],
-            "x": x,
-            "du": du,
-            "u_command": u_cmd,
-            "saturated": (hi[0] | lo[0], hi[1] | lo[1]),
-            "integrators_frozen": frozen,
-            **self._late_diagnostics(state),
-        }
+        diag = work["diagnostics"]  # the law's own, then the common ones
+        diag["x"], diag["du"], diag["u_command"] = x, du, u_cmd
+        diag["saturated"] = (hi[0] | lo[0], hi[1] | lo[1])
+        diag["integrators_frozen"] = frozen
+        self._late_diagnostics(state, diag)
         return Sample(ns.clip(u_cmd[0], e_lo, e_hi), ns.clip(u_cmd[1], t_lo, t_hi), diag, state)
 
     def _checked(self, t, dt, measurements, sweep_ratio, span_ratio, V_ref, h_ref):
@@ -451,9 +447,8 @@ class ControlLaw(ABC):
         """The law's own states after the period (a dict of attribute values)."""
         return {}
 
-    def _late_diagnostics(self, state: dict) -> dict:
-        """Diagnostics known only after :meth:`_update`."""
-        return {}
+    def _late_diagnostics(self, state: dict, diag: dict) -> None:  # noqa: B027 (optional hook)
+        """Add to ``diag`` the diagnostics known only after :meth:`_update`."""
 
 
 def _number(name: str, value) -> float:
@@ -711,16 +706,10 @@ class ISMCLaw(ControlLaw):
         du = (Kx[0] + reach[0], Kx[1] + reach[1])
         s_norm = ns.hypot(s[0], s[1])
         work.update(P=P, J=J, s=s, g=g, x0=x0, s_norm=s_norm)
-        work["diagnostics"] = {
-            "s": s,
-            "s_norm": s_norm,
-            "switching_gain": f,
-            "reaching_gain": g,
-            "reaching_rate": rate,
-            "gain_clipped": clipped,
-            "E_norm": ex["E_norm"],
-            **work.get("diagnostics", {}),
-        }
+        diag = work.setdefault("diagnostics", {})
+        diag["s"], diag["s_norm"], diag["switching_gain"] = s, s_norm, f
+        diag["reaching_gain"], diag["reaching_rate"], diag["gain_clipped"] = g, rate, clipped
+        diag["E_norm"] = ex["E_norm"]
         return du, work
 
     def _update(self, x, dt, sched, hi, lo, work):
@@ -747,8 +736,8 @@ class ISMCLaw(ControlLaw):
             "_reseat": self.reseat_when_saturated & (hi[0] | hi[1] | lo[0] | lo[1]),
         }
 
-    def _late_diagnostics(self, state):
-        return {"surface_integral": state["_J"], "surface_integral_frozen": state["_J_frozen"]}
+    def _late_diagnostics(self, state, diag):
+        diag["surface_integral"], diag["surface_integral_frozen"] = state["_J"], state["_J_frozen"]
 
     @property
     def sliding_variable(self) -> np.ndarray:
