@@ -137,6 +137,10 @@ def test_sweep_resumes_isolates_failures_and_is_deterministic(fmu_dir, tmp_path,
     # Then an interrupted write (a partial last line, rows lost).
     lines = (out / "results.csv").read_text().splitlines(keepends=True)
     kept = [line for line in lines if killed.id not in line and impossible.id not in line]
+    # The run whose row is cut: every row of it goes (a run lost with a dying worker along
+    # with another is run again in the same sweep, so it may have two rows).
+    cut = kept[-1].split(",")[0]
+    kept = [line for line in kept[:-1] if not line.startswith(cut + ",")] + [kept[-1]]
     (out / "results.csv").write_text("".join(kept[:-1]) + kept[-1][:25])
     lost = {s.id for s in samples} - {r["id"] for r in read_table(out / "results.csv")}
     assert len(lost) == 3

@@ -217,8 +217,15 @@ def local_cluster(workers: int | None = None):
 
     n = workers or os.cpu_count() or 1
     # One task per worker at a time (runs are long, so nothing is lost by not queueing ahead):
-    # a worker that dies then takes only the run it was running with it.
-    with dask.config.set({"distributed.scheduler.worker-saturation": 1.0}):
+    # a worker that dies then takes only the run it was running with it. And a run whose worker
+    # dies is not tried again on another (allowed-failures 0): a run that kills its worker would
+    # kill every worker in turn, and with them the scattered FMUs the other runs need (they
+    # were then cancelled); it fails as the worker's, and a resumed sweep tries it again.
+    config = {
+        "distributed.scheduler.worker-saturation": 1.0,
+        "distributed.scheduler.allowed-failures": 0,
+    }
+    with dask.config.set(config):
         # The scheduler's HTTP server (health routes) on a free port, not 8787.
         return LocalCluster(
             n_workers=n,
@@ -294,14 +301,15 @@ def run_sweep(
             if engine == "fmu":
                 if todo:
                     _stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
+                    _retry_lost(client, spec, blobs, digest, table, summary, t0)
             else:
                 # The validation runs go to the cluster first, so that they share the workers
                 # with the batch chunks instead of following them.
                 chosen = _validation_samples(spec, samples)
                 checks = _submit_fmu_runs(client, spec, chosen, blobs, digest, "validate")
                 if todo:
-                    _stream_batch(client, spec, todo, blobs, digest, table, summary, progress,
-                                  t0)  # fmt: skip
+                    _stream(client, spec, todo, blobs, digest, table, summary, progress, t0,
+                            batch=True)  # fmt: skip
                 summary["validation"] = _compare(chosen, client.gather(checks), table)
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
@@ -324,25 +332,16 @@ def _stream(
     summary: dict,
     progress: bool,
     t0: float,
+    batch: bool = False,
+    tag: str = "run",
 ) -> None:
-    """Submit ``todo`` one run per task and append a row to ``table`` as each run finishes."""
-    futures = {f: [s] for f, s in zip(_submit_fmu_runs(client, spec, todo, blobs, digest, "run"),
-                                      todo, strict=True)}  # fmt: skip
-    _collect(client, futures, table, summary, progress, t0, len(todo))
-
-
-def _stream_batch(
-    client,
-    spec: SweepSpec,
-    todo: list,
-    blobs: dict,
-    digest: str,
-    table: Path,
-    summary: dict,
-    progress: bool,
-    t0: float,
-) -> None:
-    """Submit ``todo`` in batch chunks and append their rows as each chunk finishes."""
+    """Submit ``todo``, one run per task (FMU engine) or in batch chunks, and append the rows
+    to ``table`` as each task finishes (``tag`` names the tasks: a retry needs new keys)."""
+    if not batch:
+        tasks = _submit_fmu_runs(client, spec, todo, blobs, digest, tag)
+        _collect(client, {f: [s] for f, s in zip(tasks, todo, strict=True)}, table, summary,
+                 progress, t0, len(todo))  # fmt: skip
+        return
     from morphsim.sweep.worker import run_chunk
 
     shared = client.scatter(blobs, broadcast=True)
@@ -365,6 +364,18 @@ def _stream_batch(
     _collect(client, futures, table, summary, progress, t0, len(todo))
 
 
+def _retry_lost(client, spec: SweepSpec, blobs, digest, table: Path, summary, t0) -> None:
+    """Run once more, one at a time, the runs a dying worker took with it: a run that kills its
+    worker can take a run the scheduler had just given that worker along; alone, that run
+    completes, and the one that kills its worker is lost again (a resumed sweep retries it)."""
+    lost = summary.pop("lost", [])
+    for sample in lost:
+        summary["ran"] -= 1
+        summary["failed"] -= 1
+        _stream(client, spec, [sample], blobs, digest, table, summary, False, t0, tag="retry")
+    summary.pop("lost", None)
+
+
 def _collect(client, futures: dict, table: Path, summary, progress, t0, total: int) -> None:
     """Append the rows of each finished task (future -> its samples; a task returns one record
     or a list, one per sample) to ``table`` as it finishes; Ctrl-C cancels the rest."""
@@ -383,6 +394,7 @@ def _collect(client, futures: dict, table: Path, summary, progress, t0, total: i
                     lost = {"status": "failed", "worker": "",
                             "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
                     records = [lost] * len(samples)
+                    summary.setdefault("lost", []).extend(samples)
                 if isinstance(records, dict):
                     records = [records]
                 f.write("".join(_row(s.to_dict(), r) for s, r in zip(samples, records,
