@@ -302,16 +302,11 @@ class ControllerData:
 
     def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
-        return self._weights_in(self._cell(sweep_ratio, span_ratio))
-
-    def _weights_in(self, cell) -> np.ndarray:
-        """Flat vertex weights (N,) of a cell, or (lanes, N) of lane cells."""
-        (i, s), (j, t) = cell
-        s, t = np.asarray(s)[..., None], np.asarray(t)[..., None]
+        (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
         wl, wx = self.weights_lambda, self.weights_xi
         w_l = (1.0 - s) * wl[i] + s * wl[i + 1]
         w_x = (1.0 - t) * wx[j] + t * wx[j + 1]
-        return (w_l[..., :, None] * w_x[..., None, :]).reshape(*w_l.shape[:-1], -1)
+        return np.outer(w_l, w_x).ravel()
 
     def scheduled(self, sweep_ratio, span_ratio):
         """``A(p), B(p), K(p)``: (7, 7), (7, 2), (2, 7), the weighted sums of the vertices;

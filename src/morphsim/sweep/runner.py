@@ -300,8 +300,9 @@ def run_sweep(
             client, cluster = _client(workers, scheduler)
             if engine == "fmu":
                 if todo:
-                    _stream(client, spec, todo, blobs, digest, table, summary, progress, t0)
-                    _retry_lost(client, spec, blobs, digest, table, summary, t0)
+                    lost = _stream(client, spec, todo, blobs, digest, table, summary,
+                                   progress, t0)  # fmt: skip
+                    _retry_lost(client, spec, lost, blobs, digest, table, summary, t0)
             else:
                 # The validation runs go to the cluster first, so that they share the workers
                 # with the batch chunks instead of following them.
@@ -334,14 +335,14 @@ def _stream(
     t0: float,
     batch: bool = False,
     tag: str = "run",
-) -> None:
+) -> list:
     """Submit ``todo``, one run per task (FMU engine) or in batch chunks, and append the rows
-    to ``table`` as each task finishes (``tag`` names the tasks: a retry needs new keys)."""
+    to ``table`` as each task finishes (``tag`` names the tasks: a retry needs new keys).
+    Returns the samples lost with their worker."""
     if not batch:
         tasks = _submit_fmu_runs(client, spec, todo, blobs, digest, tag)
-        _collect(client, {f: [s] for f, s in zip(tasks, todo, strict=True)}, table, summary,
-                 progress, t0, len(todo))  # fmt: skip
-        return
+        return _collect(client, {f: [s] for f, s in zip(tasks, todo, strict=True)}, table,
+                        summary, progress, t0, len(todo))  # fmt: skip
     from morphsim.sweep.worker import run_chunk
 
     shared = client.scatter(blobs, broadcast=True)
@@ -361,26 +362,27 @@ def _stream(
             retries=0,
         )
         futures[future] = chunk
-    _collect(client, futures, table, summary, progress, t0, len(todo))
+    return _collect(client, futures, table, summary, progress, t0, len(todo))
 
 
-def _retry_lost(client, spec: SweepSpec, blobs, digest, table: Path, summary, t0) -> None:
+def _retry_lost(client, spec: SweepSpec, lost: list, blobs, digest, table: Path, summary,
+                t0) -> None:  # fmt: skip
     """Run once more, one at a time, the runs a dying worker took with it: a run that kills its
     worker can take a run the scheduler had just given that worker along; alone, that run
     completes, and the one that kills its worker is lost again (a resumed sweep retries it)."""
-    lost = summary.pop("lost", [])
     for sample in lost:
-        summary["ran"] -= 1
+        summary["ran"] -= 1  # the retry's row replaces the lost one
         summary["failed"] -= 1
         _stream(client, spec, [sample], blobs, digest, table, summary, False, t0, tag="retry")
-    summary.pop("lost", None)
 
 
-def _collect(client, futures: dict, table: Path, summary, progress, t0, total: int) -> None:
+def _collect(client, futures: dict, table: Path, summary, progress, t0, total: int) -> list:
     """Append the rows of each finished task (future -> its samples; a task returns one record
-    or a list, one per sample) to ``table`` as it finishes; Ctrl-C cancels the rest."""
+    or a list, one per sample) to ``table`` as it finishes; Ctrl-C cancels the rest. Returns
+    the samples of the tasks lost with their worker."""
     from distributed import as_completed
 
+    lost_samples: list = []
     try:
         done = 0
         with _appended(table) as f:
@@ -394,7 +396,7 @@ def _collect(client, futures: dict, table: Path, summary, progress, t0, total: i
                     lost = {"status": "failed", "worker": "",
                             "error": f"{WORKER_ERROR}{type(exc).__name__}: {exc}"}  # fmt: skip
                     records = [lost] * len(samples)
-                    summary.setdefault("lost", []).extend(samples)
+                    lost_samples.extend(samples)
                 if isinstance(records, dict):
                     records = [records]
                 f.write("".join(_row(s.to_dict(), r) for s, r in zip(samples, records,
@@ -409,6 +411,7 @@ def _collect(client, futures: dict, table: Path, summary, progress, t0, total: i
         if futures:
             client.cancel(list(futures))
         raise
+    return lost_samples
 
 
 def _chunks(spec: SweepSpec, todo: list, workers: int) -> list[list]:
