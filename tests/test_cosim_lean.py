@@ -357,6 +357,43 @@ def test_case1_is_bit_identical_to_a_call_per_connection_with_pythonfmus_get_set
     assert _same_bits(result.values, reference)
 
 
+def test_a_recorder_of_named_outputs_fetches_only_those_and_records_the_same_values(
+    fmu_dir, tmp_path
+):
+    """A sweep's Recorder(MEASURED_COLUMNS): the exchange then reads no output that nothing
+    connects or records (the aircraft's derived outputs, the law's diagnostics), and its
+    columns hold the full record's values bit for bit; an unknown name is refused."""
+    from morphsim.cosim.algorithms import GaussSeidel
+    from morphsim.cosim.observers import Recorder
+    from morphsim.runner import MEASURED_COLUMNS
+    from morphsim.scenario import export_ssp, load_scenario
+
+    case1 = load_scenario(ROOT / "scenarios" / "case1.toml")
+    ssp = dict((r.controller, p) for r, p in export_ssp(case1, fmu_dir, tmp_path))["aismc"]
+    system = load(ssp)
+    try:
+        fetched = {
+            f"{system.slaves[step.slave].name}.{o}"
+            for step in GaussSeidel(system, record=frozenset(MEASURED_COLUMNS)).steps
+            if isinstance(step, Get)
+            for o in step.outputs
+        }
+        assert {"aircraft.mach", "aircraft.load_factor", "controller.s_norm"}.isdisjoint(fetched)
+        assert set(MEASURED_COLUMNS) <= fetched
+        full = simulate(system, stop_time=10.4, step=0.002)
+        system.reset()
+        named = simulate(system, stop_time=10.4, step=0.002,
+                         observers=[Recorder(MEASURED_COLUMNS)])  # fmt: skip
+        assert sorted(named.columns) == sorted(MEASURED_COLUMNS)
+        for name in MEASURED_COLUMNS:
+            assert _same_bits(named.column(name), full.column(name)), name
+        system.reset()
+        with pytest.raises(CosimInputError, match=r"\['aircraft.nope'\] are not outputs"):
+            simulate(system, stop_time=1.0, step=0.002, observers=[Recorder(["aircraft.nope"])])
+    finally:
+        system.close()
+
+
 # The adapter's plans ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def common():

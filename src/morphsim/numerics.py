@@ -33,19 +33,19 @@ def _clip(x, low, high):
     return min(max(x, low), high)  # NaN stays NaN, as with np.clip
 
 
-def _branch(condition, if_true, if_false, x):
-    """``if_true(x)`` where ``condition`` holds, else ``if_false(x)``: a scalar evaluates one
-    branch only (the other may overflow); a branch may return a tuple of values."""
-    return if_true(x) if condition else if_false(x)
+def _branch(condition, if_true, if_false, *args):
+    """``if_true(*args)`` where ``condition`` holds, else ``if_false(*args)``: a scalar evaluates
+    one branch only (the other may overflow); a branch may return a tuple of values."""
+    return if_true(*args) if condition else if_false(*args)
 
 
-def _array_branch(condition, if_true, if_false, x):
+def _array_branch(condition, if_true, if_false, *args):
     if condition.all():  # every lane on one side: only that branch is evaluated
-        return if_true(x)
+        return if_true(*args)
     if not condition.any():
-        return if_false(x)
+        return if_false(*args)
     with np.errstate(all="ignore"):  # each lane keeps only its own branch's value
-        a, b = if_true(x), if_false(x)
+        a, b = if_true(*args), if_false(*args)
         if isinstance(a, tuple):
             return tuple(np.where(condition, u, v) for u, v in zip(a, b, strict=True))
         return np.where(condition, a, b)

@@ -25,6 +25,7 @@ from morphsim.util import atomic_write
 
 __all__ = [
     "DEVIATION_COLUMNS",
+    "MEASURED_COLUMNS",
     "RESULT_FORMATS",
     "design_of",
     "measure",
@@ -110,9 +111,25 @@ def measure_csv(csv: str | Path, run, controller_fmu: str | Path, band_scale: fl
     return measure(_Table(csv), run, design_of(Path(controller_fmu)), band_scale)
 
 
+#: The columns of a run's table that :func:`measure` reads (theta besides, for the record): a
+#: run that only needs its metrics records these (a sweep's runs do).
+MEASURED_COLUMNS = (
+    "aircraft.V_mps",
+    "aircraft.alpha_deg",
+    "aircraft.q_degps",
+    "aircraft.theta_deg",
+    "aircraft.h_m",
+    "controller.elevator_deg",
+    "controller.throttle_pct",
+    "schedule.sweep_ratio",
+    "schedule.span_ratio",
+)
+
+
 def measure(result, run, data, band_scale: float = 1.0) -> dict:
     """The metrics (:func:`~morphsim.analysis.metrics.run_metrics`) of a completed co-simulation
-    ``result`` of ``run``, with the trims of the controller data ``data``."""
+    ``result`` of ``run``, with the trims of the controller data ``data``; it reads the
+    :data:`MEASURED_COLUMNS`."""
     c = result.column
     lam, xi = c("schedule.sweep_ratio"), c("schedule.span_ratio")
     trims = data.trims(lam, xi)

@@ -146,6 +146,10 @@ def coefficients(d: AeroDerivatives, alpha_deg, elevator_deg):
     return cd, cl, cm
 
 
+#: Degrees per radian (the coefficients of eq. (17) take angles in degrees).
+DEG_PER_RAD = 180.0 / np.pi
+
+
 def degrees(angle_rad):
     """Radians to degrees; complex-step safe."""
-    return angle_rad * (180.0 / np.pi)
+    return angle_rad * DEG_PER_RAD

@@ -85,21 +85,21 @@ def check_altitude(altitude_m: float) -> None:
         )
 
 
-def _troposphere(h):
+def _troposphere(h, ns):
     temperature = T0_K - LAPSE_K_PER_M * h
     return temperature, P0_PA * (temperature / T0_K) ** (G0_MPS2 / (R_AIR * LAPSE_K_PER_M))
 
 
-def _stratosphere(h, exp):
+def _stratosphere(h, ns):
     exponent = -G0_MPS2 * (h - H_TROPOPAUSE_M) / (R_AIR * T_STRAT_K)
-    return T_STRAT_K + 0.0 * h, _P_TROPOPAUSE_PA * exp(exponent)
+    return T_STRAT_K + 0.0 * h, _P_TROPOPAUSE_PA * ns.exp(exponent)
 
 
 def isa(ns, altitude_m):
     """ISA temperature (K) and pressure (Pa): the kernel over a math namespace
     (:mod:`morphsim.numerics`), without the range check; the branch follows the real part."""
     tropo = ns.real(altitude_m) <= H_TROPOPAUSE_M
-    return ns.branch(tropo, _troposphere, lambda h: _stratosphere(h, ns.exp), altitude_m)
+    return ns.branch(tropo, _troposphere, _stratosphere, altitude_m, ns)
 
 
 def isa_density(ns, altitude_m):
@@ -139,6 +139,10 @@ def dynamic_pressure(airspeed_mps, altitude_m):
 def mach_number(airspeed_mps: float, altitude_m: float) -> float:
     """Mach number of a true airspeed at an altitude."""
     check_altitude(altitude_m)
-    ns = namespace_for(airspeed_mps, altitude_m)
+    return mach(namespace_for(airspeed_mps, altitude_m), airspeed_mps, altitude_m)
+
+
+def mach(ns, airspeed_mps, altitude_m):
+    """The kernel of :func:`mach_number`, without the range check."""
     temperature, _ = isa(ns, altitude_m)
     return airspeed_mps / ns.sqrt(GAMMA_AIR * R_AIR * temperature)

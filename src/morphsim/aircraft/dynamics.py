@@ -23,7 +23,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import astuple, dataclass, fields
+from dataclasses import dataclass, fields
 from typing import Literal, NamedTuple
 
 import numpy as np
@@ -73,6 +73,12 @@ class MorphingState:
     span_rate: float = 0.0
     sweep_accel: float = 0.0
     span_accel: float = 0.0
+
+    def values(self) -> tuple:
+        """The six values, in field order (as ``dataclasses.astuple``, without its deep copy
+        of lane arrays)."""
+        return (self.sweep_ratio, self.span_ratio, self.sweep_rate, self.span_rate,
+                self.sweep_accel, self.span_accel)  # fmt: skip
 
     @classmethod
     def frozen(cls, sweep_ratio: float, span_ratio: float) -> MorphingState:
@@ -284,7 +290,7 @@ def shape_terms(
     ``ns`` is the math namespace (:mod:`morphsim.numerics`), by default the one of the morphing
     state's values: arrays of lanes give arrays of terms.
     """
-    ns = ns or namespace_for(*astuple(morph))
+    ns = ns or namespace_for(*morph.values())
     bodies = mass_properties(params, morph, perturbation, ns)
     lam, xi = morph.sweep_ratio, morph.span_ratio
     d = aero.derivatives(lam, xi)
@@ -323,7 +329,8 @@ def loads(ns, c: ShapeTerms, V, alpha, h, elevator_rad, throttle_pct):
     The kernel of :func:`aero_loads`; no range checks (its callers check the state).
     """
     rho_V2 = isa_density(ns, h) * V * V
-    drag, lift, moment = aero.coefficients(c.aero, aero.degrees(alpha), aero.degrees(elevator_rad))
+    per_rad = aero.DEG_PER_RAD
+    drag, lift, moment = aero.coefficients(c.aero, alpha * per_rad, elevator_rad * per_rad)
     return (
         c.thrust_per_pct * throttle_pct,
         rho_V2 * drag,
@@ -391,7 +398,7 @@ def morphing_terms(
     * W_3, wing inertias: d/dt of the pitch inertia 2 (J_2 + J_3) sin^2 Lambda gives
       ``4 q Lambda' (J_2 + J_3) sin cos``; the paper prints 2.
     """
-    ns = namespace_for(alpha, q, *astuple(morph))
+    ns = namespace_for(alpha, q, *morph.values())
     w_a, w_b, w_c, w_d = _morphing_coefficients(ns, bodies, params, morph, form)
     sa, ca = ns.sin(alpha), ns.cos(alpha)
     return -ca * w_a - q * sa * w_b, sa * w_a - q * ca * w_c, -q * w_d
@@ -409,7 +416,7 @@ def aero_loads(
 ) -> AeroLoads:
     """Eq. (16)-(17) with the ISA dynamic pressure and the perturbations of eq. (72)."""
     check_altitude(h)
-    ns = namespace_for(V, alpha, h, elevator_rad, throttle_pct, *astuple(morph))
+    ns = namespace_for(V, alpha, h, elevator_rad, throttle_pct, *morph.values())
     c = shape_terms(params, morph, perturbation, ns=ns)
     return AeroLoads(*loads(ns, c, V, alpha, h, elevator_rad, throttle_pct))
 
@@ -433,7 +440,7 @@ def generalized_forces(
 def _kernel_terms(state, elevator_rad, throttle_pct, params, morph, perturbation, form):
     """The namespace, the shape terms and the state as the kernels take them."""
     check_altitude(state[4])
-    ns = namespace_for(*state, elevator_rad, throttle_pct, *astuple(morph))
+    ns = namespace_for(*state, elevator_rad, throttle_pct, *morph.values())
     if ns is FLOAT:  # numpy scalars to Python floats: math is faster on them
         state = [float(v) for v in state]
     return ns, shape_terms(params, morph, perturbation, form, ns), state

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from morphsim.aircraft.atmosphere import H_MAX_M, H_MIN_M, mach_number
+from morphsim.aircraft.atmosphere import H_MAX_M, H_MIN_M, mach
 from morphsim.aircraft.dynamics import (
     NOMINAL,
     MorphingState,
@@ -298,8 +298,7 @@ class AircraftStepper:
         rates stay the same (level flight before and after a morph)."""
         if morph is self._terms_morph:  # the caller's own reuse of an unchanged state
             return self._terms
-        m = morph
-        key = (m.sweep_ratio, m.span_ratio, m.sweep_rate, m.span_rate, m.sweep_accel, m.span_accel)
+        key = morph.values()
         if key != self._terms_key:
             self._terms = shape_terms(self.params, morph, self.perturbation, self.form, FLOAT)
             self._terms_key = key
@@ -319,7 +318,7 @@ class AircraftStepper:
         alpha_rate = derivative(FLOAT, self.terms(morph), *x, elevator_rad, throttle_pct)[1]
         load = V * (q - alpha_rate) / G_MPS2 + math.cos(gamma)
         return {
-            "mach": float(mach_number(V, h)),
+            "mach": mach(FLOAT, V, h),  # the state is in the domain (checked by each step)
             "flight_path_angle_rad": gamma,
             "load_factor": load,
         }

@@ -46,7 +46,7 @@ from typing import ClassVar, Literal, NamedTuple
 
 import numpy as np
 
-from morphsim.aircraft.parameters import check_shape
+from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, check_shape
 from morphsim.checks import finite_number
 from morphsim.control.data import ControllerData, Scheduled
 from morphsim.errors import ComputationError, InputError
@@ -83,6 +83,9 @@ def matvec(M, x) -> tuple:
     """``M x`` for a matrix given as rows and a vector of components (the laws' matrices
     have two rows: that case avoids a generator, since it runs several times a sample)."""
     if len(M) == 2:
+        if len(x) == 2:  # 2 x 2: the same sums as below (0 + a + b), without the calls
+            (a, b), (c, d) = M
+            return 0 + a * x[0] + b * x[1], 0 + c * x[0] + d * x[1]
         return sum(map(mul, M[0], x)), sum(map(mul, M[1], x))
     return tuple(sum(map(mul, row, x)) for row in M)
 
@@ -409,6 +412,31 @@ class ControlLaw(ABC):
 
     def _checked(self, t, dt, measurements, sweep_ratio, span_ratio, V_ref, h_ref):
         """The sample's inputs of one run as floats, or ``ValueError`` naming the bad one."""
+        d = self.data
+        V_ref = d.V0_mps if V_ref is None else V_ref
+        h_ref = d.h0_m if h_ref is None else h_ref
+        if (
+            type(t) is float
+            and type(dt) is float
+            and type(sweep_ratio) is float
+            and type(span_ratio) is float
+            and type(V_ref) is float
+            and type(h_ref) is float
+            and type(measurements) is list
+            and len(measurements) == 5
+        ):  # the common case, every sample: one sum tests them all (NaN and inf spoil it)
+            try:
+                total = t + dt + V_ref + h_ref + sum(measurements)
+            except (TypeError, OverflowError):  # not numbers: the checks below name them
+                total = None
+            if (
+                type(total) is float
+                and total - total == 0.0
+                and dt > 0.0
+                and SWEEP_RATIO_RANGE[0] <= sweep_ratio <= SWEEP_RATIO_RANGE[1]
+                and SPAN_RATIO_RANGE[0] <= span_ratio <= SPAN_RATIO_RANGE[1]
+            ):
+                return measurements, sweep_ratio, span_ratio, V_ref, h_ref
         _number("time t", t)
         dt = _number("sample period dt", dt)
         if not dt > 0.0:
@@ -428,9 +456,7 @@ class ControlLaw(ABC):
         lam = _number("sweep ratio lambda", sweep_ratio)
         xi = _number("span ratio xi", span_ratio)
         check_shape(lam, xi)
-        d = self.data
-        V_ref = d.V0_mps if V_ref is None else _number("V_ref", V_ref)
-        h_ref = d.h0_m if h_ref is None else _number("h_ref", h_ref)
+        V_ref, h_ref = _number("V_ref", V_ref), _number("h_ref", h_ref)
         return y, lam, xi, V_ref, h_ref
 
     @abstractmethod
@@ -633,14 +659,17 @@ class ISMCLaw(ControlLaw):
         self._F = d.F.tolist()
         self._F_inv = np.linalg.inv(d.F).tolist()
         self._C = d.C.tolist()
+        self._FC_T = (d.F @ d.C).T
 
     def _extra(self, sched: Scheduled) -> dict:
         d, ns = self.data, self.ns
-        FC = d.F @ d.C
         # E (A + B K) = F C, solved as (A + B K)^T E^T = (F C)^T (every lane at once).
         closed = sched.A + sched.B @ sched.K
         try:
-            E = np.swapaxes(np.linalg.solve(np.swapaxes(closed, -1, -2), FC.T), -1, -2)
+            if closed.ndim == 2:  # one shape: no axes to swap
+                E = np.linalg.solve(closed.T, self._FC_T).T
+            else:
+                E = np.swapaxes(np.linalg.solve(np.swapaxes(closed, -1, -2), self._FC_T), -1, -2)
         except np.linalg.LinAlgError:
             raise IllConditionedError(
                 f"A + B K is singular at (lambda, xi) = ({sched.sweep_ratio}, "

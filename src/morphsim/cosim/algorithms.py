@@ -44,6 +44,10 @@ from morphsim.cosim.exchange import (
 )
 from morphsim.cosim.system import Connection, CosimInputError, System
 
+#: What an exchange fetches besides the connected outputs: every other output (True), none
+#: (False), or the ``component.variable`` names in a set.
+Record = bool | frozenset[str]
+
 _FMI2_TRUE = 1
 
 __all__ = [
@@ -153,13 +157,13 @@ class GaussSeidel(_FixedStep):
     system
         The loaded system.
     record
-        Also fetch every output that no connection reads, for a
-        :class:`~morphsim.cosim.observers.Recorder`.
+        Also fetch every output that no connection reads (True), or those named
+        (``component.variable``), for a :class:`~morphsim.cosim.observers.Recorder`.
     """
 
     name = "Gauss-Seidel in dependency order"
 
-    def __init__(self, system: System, record: bool = False) -> None:
+    def __init__(self, system: System, record: Record = False) -> None:
         self.order = dependency_order(system)
         super().__init__(system, gauss_seidel_steps(system, self.order, record))
 
@@ -174,7 +178,7 @@ class Jacobi(_FixedStep):
 
     name = "Jacobi"
 
-    def __init__(self, system: System, record: bool = False) -> None:
+    def __init__(self, system: System, record: Record = False) -> None:
         super().__init__(system, jacobi_steps(system, record))
 
 
@@ -214,13 +218,17 @@ def dependency_order(system: System) -> list[Connection]:
     return [conns[i] for i in order]
 
 
-def _fetched(system: System, record: bool) -> list[list[str]]:
+def _fetched(system: System, record: Record) -> list[list[str]]:
     """Per slave, the outputs an exchange fetches, in the slave's order: every connected one,
-    and with ``record`` every other one too."""
+    and with ``record`` every other one too (True), or those it names."""
     connected = {(c.source, c.source_variable) for c in system.connections}
-    return [
-        [o for o in s.outputs if record or (i, o) in connected] for i, s in enumerate(system.slaves)
-    ]
+
+    def fetched(i: int, name: str, o: str) -> bool:
+        if record is True or (i, o) in connected:
+            return True
+        return bool(record) and f"{name}.{o}" in record
+
+    return [[o for o in s.outputs if fetched(i, s.name, o)] for i, s in enumerate(system.slaves)]
 
 
 def _puts(connections: list[Connection]) -> list[Put]:
@@ -235,7 +243,7 @@ def _slave_type(key: tuple[int, str]) -> tuple[int, int]:
     return key[0], list(FUNCTIONS).index(key[1])
 
 
-def jacobi_steps(system: System, record: bool = False) -> list[Get | Put]:
+def jacobi_steps(system: System, record: Record = False) -> list[Get | Put]:
     """Jacobi's exchange: every fetched output read, then every input set, one call per slave
     and type each; with ``record``, then the outputs that depend on a connected input again
     (their values after the sets)."""
@@ -252,7 +260,7 @@ def jacobi_steps(system: System, record: bool = False) -> list[Get | Put]:
 
 
 def gauss_seidel_steps(
-    system: System, order: list[Connection], record: bool = False
+    system: System, order: list[Connection], record: Record = False
 ) -> list[Get | Put]:
     """The Gauss-Seidel exchange in as few gets and sets as ``order`` allows.
 
@@ -273,7 +281,8 @@ def gauss_seidel_steps(
         Its connections in dependency order (:func:`dependency_order`, which refuses
         algebraic loops).
     record
-        Also fetch the outputs no connection reads (each once its inputs are set).
+        Also fetch the outputs no connection reads (each once its inputs are set): every one
+        (True), or those named (``component.variable``).
     """
     slaves = system.slaves
     fetched = _fetched(system, record)

@@ -97,6 +97,19 @@ def run(
     return result
 
 
+def _recorded(system: System, observers: list) -> bool | frozenset[str]:
+    """What the exchange fetches for the recorders: every output (True), nothing beyond the
+    connections (False), or the ``component.variable`` names they keep."""
+    kept: set[str] = set()
+    for observer in observers:
+        if isinstance(observer, Recorder):
+            wanted = observer.wanted(system)
+            if wanted is None:
+                return True
+            kept |= wanted
+    return frozenset(kept) if kept else False
+
+
 def simulate(
     system: System,
     stop_time: float | None = None,
@@ -139,9 +152,9 @@ def simulate(
         raise CosimInputError(f"communication step {step!r} s must be a finite number > 0")
     n = math.ceil((t_end - t0) / h - 1e-9)
     observers = [Recorder()] if observers is None else list(observers)
-    # With a Recorder the exchange fetches every output, and the Recorder copies them from it.
-    recording = any(isinstance(o, Recorder) for o in observers)
-    coupling = ALGORITHMS[algorithm](system, record=recording)
+    # With a Recorder the exchange fetches the outputs it keeps (every one, by default), and
+    # the Recorder copies them from it.
+    coupling = ALGORITHMS[algorithm](system, record=_recorded(system, observers))
     for observer in observers:
         if isinstance(observer, Recorder):
             observer.start(system, n + 1, coupling.readings)

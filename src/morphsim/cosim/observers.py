@@ -15,12 +15,13 @@ FMUs again; alone, it fetches them itself, one get per component and type.
 from __future__ import annotations
 
 import math
+from collections.abc import Iterable
 from typing import Protocol
 
 import numpy as np
 
 from morphsim.cosim.exchange import Readings, compile_steps, get_steps
-from morphsim.cosim.system import System, texts
+from morphsim.cosim.system import CosimInputError, System, texts
 
 __all__ = ["NUMERIC_TYPES", "Observer", "Recorder"]
 
@@ -42,10 +43,19 @@ NUMERIC_TYPES = ("Real", "Integer", "Boolean", "Enumeration")
 
 
 class Recorder:
-    """Every output of every component at every communication point.
+    """Every output of every component at every communication point, or the ``variables``
+    named.
 
     Real, Integer, Boolean and Enumeration outputs are numbers in one array (an Integer is exact
     up to 2^53, a Boolean is 0 or 1); String outputs are kept apart, as text.
+
+    Parameters
+    ----------
+    variables
+        ``component.variable`` names of the outputs to keep; default every output. An output
+        that nothing reads is then not fetched at all, so an FMU that computes it on demand (a
+        derived output, say) does not compute it: a sweep that needs a few columns for its
+        metrics runs faster.
 
     Attributes
     ----------
@@ -65,7 +75,8 @@ class Recorder:
         The points recorded so far.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, variables: Iterable[str] | None = None) -> None:
+        self.variables = None if variables is None else frozenset(variables)
         self.columns: list[str] = []
         self.types: list[str] = []
         self.times = np.empty(0)
@@ -93,9 +104,11 @@ class Recorder:
         self.columns, self.types, self.text_columns = [], [], []
         numeric: list[tuple[int, str]] = []
         text: list[tuple[int, str]] = []
+        kept = self.wanted(system)
         for i, s in enumerate(system.slaves):
             for kind in (*NUMERIC_TYPES, "String"):
-                names = [o for o in s.outputs if s.types.get(o) == kind]
+                names = [o for o in s.outputs if s.types.get(o) == kind
+                         and (kept is None or f"{s.name}.{o}" in kept)]  # fmt: skip
                 if kind == "String":
                     text += [(i, o) for o in names]
                     self.text_columns += [f"{s.name}.{o}" for o in names]
@@ -114,6 +127,21 @@ class Recorder:
         self.values = np.full((points, len(self.columns)), math.nan)
         self.texts = []
         self.count = 0
+
+    def wanted(self, system: System) -> frozenset[str] | None:
+        """The ``component.variable`` names kept in ``system`` (None: every output), or
+        :class:`~morphsim.cosim.system.CosimInputError` naming an unknown one and the valid
+        ones."""
+        if self.variables is None:
+            return None
+        known = {f"{s.name}.{o}" for s in system.slaves for o in s.outputs}
+        unknown = sorted(self.variables - known)
+        if unknown:
+            raise CosimInputError(
+                f"Recorder variables {unknown} are not outputs of the system; its outputs are "
+                f"{sorted(known)}"
+            )
+        return self.variables
 
     @staticmethod
     def _fetcher(system: System, wanted: list[tuple[int, str]]) -> Readings:

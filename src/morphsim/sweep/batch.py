@@ -39,7 +39,7 @@ from morphsim.control.registry import law_spec
 from morphsim.control.schedule import morph_at
 from morphsim.errors import InputError
 from morphsim.numerics import ARRAY
-from morphsim.runner import measure
+from morphsim.runner import MEASURED_COLUMNS, measure
 from morphsim.scenario import Run
 from morphsim.util import DEG
 
@@ -214,7 +214,7 @@ def run_chunk(
                 for s, p in zip(samples, parameters, strict=True)]  # fmt: skip
     sched, profile = _schedules(parameters)
     master, clocks, n = _times(stop_time_s, step_s)
-    record = {name: np.empty((n + 1, n_lanes)) for name in _RECORDED}
+    record = {name: np.empty((n + 1, n_lanes)) for name in MEASURED_COLUMNS}
     error: list[str | None] = [None] * n_lanes
     alive = np.ones(n_lanes, bool)
     delegated = set(untrimmed)
@@ -230,7 +230,7 @@ def run_chunk(
             y = (outputs[0], outputs[1] * DEG, outputs[2] * DEG, outputs[3] * DEG, outputs[4])
             sample = law.evaluate(clock, step_s, y, morph[0], morph[1])
             elevator_deg, throttle = sample.elevator_rad / DEG, sample.throttle_pct
-            for name, value in zip(_RECORDED, (*outputs, elevator_deg, throttle, morph[0],
+            for name, value in zip(MEASURED_COLUMNS, (*outputs, elevator_deg, throttle, morph[0],
                                                morph[1]), strict=True):  # fmt: skip
                 record[name][k] = value
             for lane, why in law.faults.items():
@@ -294,17 +294,3 @@ def _delegated(fallback, sample: dict, parameters: dict, why: str) -> dict:
         return fallback(sample, parameters)
     return {"status": "failed", "error": why, "metrics": None, "worker": os.getpid(),
             "wall_time_s": 0.0}  # fmt: skip
-
-
-#: The outputs the metrics read, by the column names of a co-simulation's table.
-_RECORDED = (
-    "aircraft.V_mps",
-    "aircraft.alpha_deg",
-    "aircraft.q_degps",
-    "aircraft.theta_deg",
-    "aircraft.h_m",
-    "controller.elevator_deg",
-    "controller.throttle_pct",
-    "schedule.sweep_ratio",
-    "schedule.span_ratio",
-)

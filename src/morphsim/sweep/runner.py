@@ -224,6 +224,8 @@ def local_cluster(workers: int | None = None):
     config = {
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.scheduler.allowed-failures": 0,
+        "distributed.worker.profile.enabled": False,
+        "distributed.admin.system-monitor.gil.enabled": False,
     }
     with dask.config.set(config):
         # The scheduler's HTTP server (health routes) on a free port, not 8787.

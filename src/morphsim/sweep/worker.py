@@ -116,7 +116,8 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s) -> dict:
 
     from morphsim.analysis.metrics import departure
     from morphsim.cosim.execution import simulate
-    from morphsim.runner import measure
+    from morphsim.cosim.observers import Recorder
+    from morphsim.runner import MEASURED_COLUMNS, measure
     from morphsim.scenario import Run
 
     wall = time.perf_counter()
@@ -133,7 +134,8 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s) -> dict:
             state["systems"].pop(controller, None)
             system = _system(state, controller)
             system.reset(parameters)
-        result = simulate(system, stop_time_s, step_s)
+        # Only the columns the metrics read: the outputs nothing reads are not computed.
+        result = simulate(system, stop_time_s, step_s, observers=[Recorder(MEASURED_COLUMNS)])
         record.update(status=result.status, error=result.error)
         if result.status == "ok":
             run = Run(sample["id"], controller, sample["id"], parameters)
