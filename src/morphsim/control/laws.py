@@ -38,6 +38,7 @@ a model error.
 
 from __future__ import annotations
 
+import copy
 import math
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -206,6 +207,7 @@ class ControlLaw(ABC):
         self._key = None
         self._sched: Scheduled | None = None
         self._config: tuple | None = None
+        self._single: ControlLaw | None = None  # one run's twin, for lanes at one shape
         self.reset()
 
     # State -------------------------------------------------------------------------------------
@@ -283,6 +285,23 @@ class ControlLaw(ABC):
                 np.array_equal(a, b) for a, b in zip(key, self._key, strict=True)
             ):
                 return self._sched
+            lam, xi = key
+            if lam.size > 1 and (lam == lam.flat[0]).all() and (xi == xi.flat[0]).all():
+                # Every lane at one shape (a sweep that varies the plant or the gains, not
+                # the morph): computed once and repeated (the same numbers, bit for bit).
+                sched = self._shared(lam, xi)
+            else:
+                sched = self._scheduled(lam, xi)
+            self._key, self._sched = key, sched
+            return sched
+        sched = self._scheduled(sweep_ratio, span_ratio)
+        self._key, self._sched = key, sched
+        if len(shared) < _SCHEDULES_PER_LAW:
+            shared[key] = sched
+        return sched
+
+    def _scheduled(self, sweep_ratio, span_ratio) -> Scheduled:
+        """:meth:`schedule` computed: the design's model and trim, then the law's rows."""
         sched = self.data.schedule(sweep_ratio, span_ratio)
         lanes = self.lanes is not None
         u = sched.u_trim
@@ -293,10 +312,44 @@ class ControlLaw(ABC):
         extra = self._extra(sched)
         sched.extra.update(extra)
         sched.rows.update(extra)
-        self._key, self._sched = key, sched
-        if not lanes and len(shared) < _SCHEDULES_PER_LAW:
-            shared[key] = sched
         return sched
+
+    def _shared(self, lam: np.ndarray, xi: np.ndarray) -> Scheduled:
+        """The schedule of lanes that all sit at one shape: one run's (floats, from the shared
+        cache), each value repeated over the lanes. Where one run's law refuses the shape (an
+        ill-conditioned matrix), the lanes' own computation at it, its faults every lane's."""
+        if self._single is None or self._single.lanes is not None:
+            single = copy.copy(self)
+            single._single = None
+            single.reset()  # one run on floats, of the same configuration
+            self._single = single
+        n, single = lam.size, True
+        try:
+            one = self._single.schedule(float(lam.flat[0]), float(xi.flat[0]))
+        except IllConditionedError:
+            single = False
+            faults, self.faults = self.faults, {}
+            try:
+                one = self._scheduled(lam[:1], xi[:1])
+            finally:
+                found, self.faults = self.faults, faults
+            for message in found.values():
+                for lane in range(n):
+                    faults.setdefault(lane, message)
+
+        def lanes(v, last: bool) -> np.ndarray:
+            # A nested sequence of floats at once, as one array (the kernels index it alike).
+            v = np.asarray(v, dtype=float)
+            if single:
+                v = v[..., None] if last else v[None]
+            return np.repeat(v, n, axis=-1 if last else 0)
+
+        rows = {k: lanes(v, True) for k, v in one.rows.items()}
+        return Scheduled(
+            lam, xi, *(lanes(a, False) for a in (one.A, one.B, one.K, one.alpha_trim,
+                                                  one.u_trim)),
+            {k: rows[k] for k in one.extra}, rows,
+        )  # fmt: skip
 
     def _configuration(self) -> tuple:
         """What the law's scheduled values depend on besides the shape: its class, its
