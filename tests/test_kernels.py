@@ -132,14 +132,16 @@ def controller_data(design_dir):
     return ControllerData.from_controller_artefact(design_dir[1])
 
 
+@pytest.mark.parametrize("shared", [False, True], ids=["own-shapes", "one-shape"])
 @pytest.mark.parametrize("key", ["aismc", "ismc", "smc", "hinf"])
-def test_law_lanes_equal_one_run_per_lane(controller_data, key):
-    """A law on three lanes (different shapes, moving, and measurements that saturate one
-    lane) gives each lane's one-run samples to 1e-12, diagnostics and state included."""
+def test_law_lanes_equal_one_run_per_lane(controller_data, key, shared):
+    """A law on three lanes (different shapes, or one shape for all, moving, and measurements
+    that saturate one lane) gives each lane's one-run samples to 1e-12, diagnostics and state
+    included. Lanes at one shape take one run's schedule, repeated."""
     from morphsim.control.registry import make_law
 
     data = controller_data
-    shapes = [(0.0, 0.8), (0.4, 0.3), (1.0, 0.0)]
+    shapes = [(0.4, 0.3)] * 3 if shared else [(0.0, 0.8), (0.4, 0.3), (1.0, 0.0)]
     offsets = [(0.3, 0.001), (-2.0, -0.004), (60.0, 0.05)]  # the last lane saturates
     batch = make_law(key, data)
     batch.reset(lanes=3)
@@ -188,3 +190,21 @@ def test_one_run_stays_on_python_floats(controller_data, key):
     assert type(sample.elevator_rad) is float and type(sample.throttle_pct) is float
     assert all(type(v) is float for v in sample.diagnostics["x"])
     assert all(type(v) is bool for v in sample.diagnostics["saturated"])
+
+
+def test_lanes_at_one_shape_fail_together_where_one_run_refuses_it(controller_data):
+    """An ill-conditioned E B at the lanes' common shape faults every lane, with the
+    message the lanes' own computation gives."""
+    from morphsim.control.laws import AISMCLaw
+
+    law = AISMCLaw(controller_data, max_condition=1.0)  # every E B is "ill-conditioned"
+    law.reset(lanes=3)
+    lam, xi = np.full(3, 0.4), np.full(3, 0.3)
+    sched = law.schedule(lam, xi)
+    assert sorted(law.faults) == [0, 1, 2]
+    assert all("E B" in m and "condition number" in m for m in law.faults.values())
+    assert np.isnan(np.asarray(sched.rows["EB_inv"], dtype=float)).all()
+    own = AISMCLaw(controller_data, max_condition=1.0)
+    own.reset(lanes=3)
+    own.schedule(np.array([0.4, 0.4, 0.4000001]), xi)  # distinct: each lane its own
+    assert sorted(own.faults) == [0, 1, 2]
