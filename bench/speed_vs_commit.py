@@ -7,8 +7,14 @@ Run: ``python bench/speed_vs_commit.py [--base acf4aea] [--design DIR] [--repeat
 For each side (the base commit, in a git worktree, and this checkout) the FMUs are built by
 that side's own ``build_fmus.py`` from the same design artefact, and each run is a fresh child
 process with that side's package on ``PYTHONPATH``: export the case-1 SSP, then time
-``morphsim.cosim.run`` on it (load, simulate with the recorder on, free). The sides alternate,
-``--repeats`` times per controller, and the medians are compared. Exits 1 if a ratio misses
+``morphsim.cosim.run`` on it (load, simulate with the recorder on, free).
+
+This machine's speed swings by up to 2x within minutes, so runs one after the other compare
+different machines. By default (``--mode concurrent``) each base run is started together with
+``--count`` runs of ours back to back on the other core, and the ratio is the median of ours
+that ran within the base run over that base run: both sides on the same machine at the same
+time. ``--mode alternate`` runs them one after the other. Either way ``--repeats`` times per
+controller; the ratio is the median of the repeats' ratios. Exits 1 if a ratio misses
 ``--target`` (this checkout's time over the base's; the issue's target is 1/5).
 """
 
@@ -29,7 +35,7 @@ ROOT = Path(__file__).resolve().parents[1]
 CHILD = r"""
 import json, os, sys, tempfile, time
 from pathlib import Path
-root, fmus, law = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3]
+root, fmus, law, count = Path(sys.argv[1]), Path(sys.argv[2]), sys.argv[3], int(sys.argv[4])
 try:
     from morphsim.cosim import run
 except ImportError:  # older layouts
@@ -38,12 +44,14 @@ from morphsim.scenario import export_ssp, load_scenario
 with tempfile.TemporaryDirectory() as tmp:
     runs = export_ssp(load_scenario(root / "scenarios" / "case1.toml"), fmus, tmp)
     ssp = {r.controller: p for r, p in runs}[law]
-    t0 = time.perf_counter()
-    result = run(ssp, step=0.002)
-    wall = time.perf_counter() - t0
-    V = result.column("aircraft.V_mps")
-    print(json.dumps({"wall_s": wall, "status": result.status, "V_end": float(V[-1]),
-                      "V_max_dev": float(abs(V - V[0]).max())}))
+    for _ in range(count):
+        start, t0 = time.time(), time.perf_counter()
+        result = run(ssp, step=0.002)
+        wall = time.perf_counter() - t0
+        V = result.column("aircraft.V_mps")
+        print(json.dumps({"wall_s": wall, "start": start, "end": time.time(),
+                          "status": result.status, "V_end": float(V[-1]),
+                          "V_max_dev": float(abs(V - V[0]).max())}), flush=True)
 sys.stdout.flush()
 os._exit(0)  # an FMU with pythonfmu's stock binary may crash in its exit-time teardown
 """
@@ -61,11 +69,36 @@ def _build(side: Path, out: Path, design: Path) -> None:
                     str(design)], check=True, capture_output=True, env=env, cwd=side)  # fmt: skip
 
 
-def _timed(side: Path, fmus: Path, law: str) -> dict:
+def _child(side: Path, fmus: Path, law: str, count: int) -> subprocess.Popen:
     env = {**os.environ, "PYTHONPATH": str(side / "src")}
-    done = subprocess.run([sys.executable, "-c", CHILD, str(side), str(fmus), law], env=env,
-                          capture_output=True, text=True, check=True, cwd=side)  # fmt: skip
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    return subprocess.Popen([sys.executable, "-c", CHILD, str(side), str(fmus), law,
+                             str(count)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True, cwd=side)  # fmt: skip
+
+
+def _runs(child: subprocess.Popen) -> list[dict]:
+    out, err = child.communicate()
+    if child.returncode != 0:
+        raise RuntimeError(f"benchmark child failed ({child.returncode}): {err[-2000:]}")
+    return [json.loads(line) for line in out.splitlines() if line.startswith("{")]
+
+
+def _timed(side: Path, fmus: Path, law: str) -> dict:
+    return _runs(_child(side, fmus, law, 1))[-1]
+
+
+def _concurrent(base: tuple, ours: tuple, law: str, count: int) -> tuple[dict, list[dict]]:
+    """One base run, and ``count`` of ours back to back on the other core, started together:
+    both sides see the same machine at the same time. Ours that ran wholly within the base
+    run are returned (at least one: else the one that overlapped it most)."""
+    slow = _child(*base, law, 1)
+    fast = _child(*ours, law, count)
+    theirs, mine = _runs(slow)[-1], _runs(fast)
+    inside = [r for r in mine if r["start"] >= theirs["start"] and r["end"] <= theirs["end"]]
+    if not inside:
+        inside = [max(mine, key=lambda r: min(r["end"], theirs["end"])
+                      - max(r["start"], theirs["start"]))]  # fmt: skip
+    return theirs, inside
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -76,6 +109,13 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--controllers", nargs="+", default=["aismc", "hinf"])
     parser.add_argument("--target", type=float, default=0.2, help="largest time ratio")
+    parser.add_argument("--mode", choices=("concurrent", "alternate"), default="concurrent",
+                        help="concurrent (default): each base run beside runs of ours on the "
+                        "other core, so that both see the same machine; alternate: one after "
+                        "the other")  # fmt: skip
+    parser.add_argument(
+        "--count", type=int, default=6, help="runs of ours beside each base run (concurrent mode)"
+    )
     args = parser.parse_args(argv)
     if not (args.design / "controller_design.npz").is_file():
         print(f"no design in {args.design}: run `morphsim design --out {args.design}`",
@@ -90,15 +130,29 @@ def main(argv: list[str] | None = None) -> int:
             fmus[name] = tmp / f"fmus-{len(fmus)}"
             _build(side, fmus[name], args.design.resolve())
         times: dict[tuple[str, str], list[float]] = {}
+        ratios: dict[str, list[float]] = {}
         ends = {}
+        base_name, ours_name = list(sides)
         for _ in range(args.repeats):
             for law in args.controllers:
-                for name, side in sides.items():
-                    out = _timed(side, fmus[name], law)
-                    times.setdefault((law, name), []).append(out["wall_s"])
-                    ends[(law, name)] = out
-        print(f"case 1, 40 s at 2 ms through the FMUs (our master, recorder on), median of "
-              f"{args.repeats}, sides alternating:")  # fmt: skip
+                if args.mode == "alternate":
+                    pair = {n: [_timed(side, fmus[n], law)] for n, side in sides.items()}
+                else:
+                    theirs, mine = _concurrent((base, fmus[base_name]), (ROOT, fmus[ours_name]),
+                                               law, args.count)  # fmt: skip
+                    pair = {base_name: [theirs], ours_name: mine}
+                for name, outs in pair.items():
+                    times.setdefault((law, name), []).extend(o["wall_s"] for o in outs)
+                    ends[(law, name)] = outs[-1]
+                ours_s = statistics.median(o["wall_s"] for o in pair[ours_name])
+                ratios.setdefault(law, []).append(ours_s / pair[base_name][0]["wall_s"])
+        how = (
+            "sides alternating"
+            if args.mode == "alternate"
+            else f"sides concurrent: each base run beside {args.count} of ours on the other core"
+        )
+        print(f"case 1, 40 s at 2 ms through the FMUs (our master, recorder on), "
+              f"{args.repeats} repeats, {how}:")  # fmt: skip
         print(f"{'controller':<12}{'side':<18}{'wall s':>9}{'runs':>30}")
         ok = True
         for law in args.controllers:
@@ -109,7 +163,10 @@ def main(argv: list[str] | None = None) -> int:
                 shown = " ".join(f"{t:.2f}" for t in runs)
                 print(f"{law:<12}{name:<18}{medians[name]:>9.2f}{shown:>30}")
             base_s, ours = medians[f"base {args.base}"], medians["this checkout"]
-            ratio = ours / base_s
+            # The median of the repeats' ratios: each compares runs on the same machine state.
+            ratio = statistics.median(ratios[law])
+            print(f"{law:<12}{'repeat ratios':<18}{'':>9}"
+                  f"{' '.join(f'{r:.3f}' for r in ratios[law]):>30}")  # fmt: skip
             hit = ratio <= args.target
             ok &= hit
             dev = [ends[(law, n)]["V_max_dev"] for n in sides]

@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import operator
 from dataclasses import replace
+from operator import mul
 from pathlib import Path
 
 import numpy as np
@@ -40,6 +41,9 @@ MEASUREMENTS = (
 )
 
 
+#: The measurements' factors to the law's SI units.
+_TO_SI = tuple(m[3] for m in MEASUREMENTS)
+
 #: The inputs of a sample, in the order the law takes them, from the values dict at once.
 _INPUTS = operator.itemgetter(
     *(m[0] for m in MEASUREMENTS), "sweep_ratio", "span_ratio", "V_ref_mps", "h_ref_m"
@@ -61,6 +65,7 @@ class ControllerSlave(MorphsimSlave):
         super().__init__(**kwargs)
         # The law's gains, outputs and name all come from its registry entry.
         self.spec: LawSpec = law_spec(self.law)
+        self._diagnostics = tuple((d.name, d.key) for d in self.spec.diagnostics)
         self.description = (
             f"{self.spec.display_name} controller of the morphing aircraft (design artefact in "
             "resources); direct feedthrough from the measurements to the commands"
@@ -248,16 +253,13 @@ class ControllerSlave(MorphsimSlave):
             return self._pending[1]
         # The law's state stays the one before the sample until doStep commits it, so a
         # re-evaluation (an input set again) starts from the same state: no snapshot needed.
-        y = [inputs[i] * MEASUREMENTS[i][3] for i in range(5)]
-        sample = self.control_law.evaluate(
-            self.time_s, self.values["sample_period_s"], y, *inputs[5:9]
-        )
+        y = list(map(mul, inputs[:5], _TO_SI))
+        law = self._law or self.control_law
+        sample = law.evaluate(self.time_s, self.values["sample_period_s"], y, *inputs[5:9])
         diag = sample.diagnostics
-        out = {
-            "elevator_deg": sample.elevator_rad / DEG,
-            "throttle_pct": sample.throttle_pct,
-            **{d.name: float(diag[d.key]) for d in self.spec.diagnostics},
-        }
+        out = {"elevator_deg": sample.elevator_rad / DEG, "throttle_pct": sample.throttle_pct}
+        for name, key in self._diagnostics:
+            out[name] = float(diag[key])
         self._pending = (inputs, out, sample)
         return out
 

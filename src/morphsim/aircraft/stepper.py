@@ -113,8 +113,9 @@ def rk4_step(
     return np.array(rk4(f, 0.0, x, dt))
 
 
-def rk4(f: Callable[[float, Sequence], Sequence], t: float, x: Sequence, dt: float) -> list:
-    """One classic fourth-order Runge-Kutta step of ``xdot = f(t, x)`` from ``x`` at time ``t``.
+def rk4(f: Callable[..., Sequence], t: float, x: Sequence, dt: float, *args) -> list:
+    """One classic fourth-order Runge-Kutta step of ``xdot = f(t, x, *args)`` from ``x`` at time
+    ``t``.
 
     The one RK4 of the project: :func:`rk4_step` (inputs held),
     :func:`morphsim.aircraft.simulate.simulate` (inputs sampled at the stage times ``t``,
@@ -125,11 +126,13 @@ def rk4(f: Callable[[float, Sequence], Sequence], t: float, x: Sequence, dt: flo
     Parameters
     ----------
     f
-        Right-hand side, called as ``f(t, x)``; returns a sequence like ``x``.
+        Right-hand side, called as ``f(t, x, *args)``; returns a sequence as long as ``x``.
     t, x
         Time (s) and state at the start of the step.
     dt
         Step size, s.
+    args
+        Passed on to ``f`` (held inputs, say: no closure per step).
 
     Returns
     -------
@@ -137,26 +140,28 @@ def rk4(f: Callable[[float, Sequence], Sequence], t: float, x: Sequence, dt: flo
         The state components at ``t + dt``.
     """
     half = 0.5 * dt
-    k1 = f(t, x)
-    k2 = f(t + half, [a + half * b for a, b in zip(x, k1, strict=True)])
-    k3 = f(t + half, [a + half * b for a, b in zip(x, k2, strict=True)])
-    k4 = f(t + dt, [a + dt * b for a, b in zip(x, k3, strict=True)])
+    # zip without strict: f returns as many components as it is given (a check per stage
+    # would cost more than the stage's arithmetic on floats).
+    k1 = f(t, x, *args)
+    k2 = f(t + half, [a + half * b for a, b in zip(x, k1, strict=False)], *args)
+    k3 = f(t + half, [a + half * b for a, b in zip(x, k2, strict=False)], *args)
+    k4 = f(t + dt, [a + dt * b for a, b in zip(x, k3, strict=False)], *args)
     w = dt / 6.0
     return [
         a + w * (b1 + 2.0 * b2 + 2.0 * b3 + b4)
-        for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=True)
+        for a, b1, b2, b3, b4 in zip(x, k1, k2, k3, k4, strict=False)
     ]
+
+
+def _held(_t, y: Sequence, ns, terms: ShapeTerms, elevator_rad, throttle_pct):
+    return derivative(ns, terms, *y, elevator_rad, throttle_pct)
 
 
 def rk4_held(ns, terms: ShapeTerms, x: Sequence, dt: float, elevator_rad, throttle_pct) -> list:
     """One :func:`rk4` step of the :func:`~morphsim.aircraft.dynamics.derivative` kernel with
     the controls and the shape terms held: what one run (``ns`` = FLOAT) and a batch of lanes
     (``ns`` = ARRAY) integrate. No checks; the caller checks the result."""
-
-    def f(_t, y):
-        return derivative(ns, terms, *y, elevator_rad, throttle_pct)
-
-    return rk4(f, 0.0, x, dt)
+    return rk4(_held, 0.0, x, dt, ns, terms, elevator_rad, throttle_pct)
 
 
 def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
@@ -269,7 +274,7 @@ class AircraftStepper:
         check_shape(morph.sweep_ratio, morph.span_ratio)
         n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
         dt = h / n
-        x = self.state.tolist()
+        x = self.state_values()
         try:
             for k in range(n):
                 m = morph if k == 0 else extrapolate(morph, k * dt)
@@ -282,13 +287,15 @@ class AircraftStepper:
                 f"{state_fault(x)}"
             )
         self.state = np.array(x)
+        self.state.flags.writeable = False  # replaced, not edited: state_values follows it
         self._values, self._values_of = x, self.state
         self.time_s += h
         return self.state
 
     def state_values(self) -> list[float]:
         """The state as a list of floats (what an FMU's outputs read, without numpy
-        indexing); follows :attr:`state` when that is replaced."""
+        indexing); follows :attr:`state` when that is replaced (a stepped state is read-only,
+        so it cannot be edited in place unseen)."""
         if self._values_of is not self.state:
             self._values, self._values_of = self.state.tolist(), self.state
         return self._values
