@@ -3,7 +3,10 @@
 Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc]
 [--repeats 3] [--case2]``.
 
-* in-process: the core model and law, no FMI (``run_closed_loop``), the reference;
+* in-process: the core model and law, no FMI (``run_closed_loop``), the reference; its
+  repeats reuse the law's shared schedule cache of the first run;
+* in-process, 1st run: the same with that cache emptied before each run, as each run of our
+  master starts (its FMUs, with their code, are loaded afresh);
 * our master: ``morphsim.cosim.run`` on the run's SSP archive (``morphsim export-ssp``);
 * ``fmpy.ssp.simulation.simulate_ssp`` on the same archive;
 * libcosim (libcosimpy) on the same archive.
@@ -31,8 +34,11 @@ ROOT = Path(__file__).resolve().parents[1]
 TARGET = 1.5
 
 
-def _in_process(design: Path, law_name: str):
+def _in_process(design: Path, law_name: str, first: bool = False):
+    """The in-process loop; ``first``: as the first run of a process (the law's shared
+    schedule cache emptied), as each run of our master is: its FMUs are loaded afresh."""
     from morphsim.aircraft.parameters import load_parameters
+    from morphsim.control import laws
     from morphsim.control.closed_loop import run_closed_loop
     from morphsim.control.data import ControllerData
     from morphsim.control.registry import make_law
@@ -42,6 +48,8 @@ def _in_process(design: Path, law_name: str):
     law = make_law(law_name, data)
 
     def run():
+        if first:
+            laws._SCHEDULES.clear()
         return run_closed_loop(params, law, MorphingSchedule(), 40.0, 0.002, data=data)
 
     return run
@@ -159,6 +167,7 @@ def main(argv: list[str] | None = None) -> int:
         ssp = pairs[args.controller]
         runs = {
             "in-process": _in_process(args.design, args.controller),
+            "in-process, 1st run": _in_process(args.design, args.controller, first=True),
             "our master": lambda: master_run(ssp, step=0.002),
             "fmpy simulate_ssp": _fmpy_ssp(ssp),
             "libcosim": _libcosim(ssp),
@@ -170,6 +179,11 @@ def main(argv: list[str] | None = None) -> int:
         for name, wall in medians.items():
             print(f"{name:<20}{wall:>9.2f}{wall / base:>14.2f}")
         ours = medians["our master"]
+        first = medians["in-process, 1st run"]
+        print(
+            f"our master against the in-process loop's first run in a process (both build "
+            f"the law's schedule at every shape of the morph): {ours / first:.2f}x"
+        )
         checks = {
             f"our master <= {TARGET}x in-process": ours <= TARGET * base,
             "our master faster than fmpy simulate_ssp": ours < medians["fmpy simulate_ssp"],

@@ -63,9 +63,12 @@ STATE_UNITS = ("m/s", "rad", "rad/s", "rad", "m")
 MorphingTerms = Literal["derived", "printed"]
 
 
-@dataclass(frozen=True)
-class MorphingState:
-    """Shape (lambda, xi) and its time derivatives (1/s, 1/s^2)."""
+class MorphingState(NamedTuple):
+    """Shape (lambda, xi) and its time derivatives (1/s, 1/s^2).
+
+    A named tuple, not a dataclass: one is made at every step of a morph, in the schedule and
+    the aircraft, and a tuple costs a fifth of a frozen dataclass to make.
+    """
 
     sweep_ratio: float
     span_ratio: float
@@ -75,10 +78,8 @@ class MorphingState:
     span_accel: float = 0.0
 
     def values(self) -> tuple:
-        """The six values, in field order (as ``dataclasses.astuple``, without its deep copy
-        of lane arrays)."""
-        return (self.sweep_ratio, self.span_ratio, self.sweep_rate, self.span_rate,
-                self.sweep_accel, self.span_accel)  # fmt: skip
+        """The six values, in field order, as a plain tuple."""
+        return tuple(self)
 
     @classmethod
     def frozen(cls, sweep_ratio: float, span_ratio: float) -> MorphingState:

@@ -123,6 +123,9 @@ def checked_inverse(ns, M, what: str, p, max_condition: float, faults: dict | No
     (a, b), (c, d) = M
     s_max, s_min = singular_values_2(ns, M)
     cond = ns.where(s_min > 0.0, s_max / ns.where(s_min > 0.0, s_min, 1.0), math.inf)
+    if type(cond) is float and cond <= max_condition:  # one run, well conditioned (common)
+        det = a * d - b * c
+        return ((d / det, -b / det), (-c / det, a / det))
     bad = ~(np.asarray(cond) <= max_condition)
     if bad.any():
         lanes = np.flatnonzero(bad) if bad.ndim else [None]
@@ -740,8 +743,12 @@ class ISMCLaw(ControlLaw):
             EB2_norm = ns.sqrt(E_B2[0][0] * E_B2[0][0] + E_B2[1][0] * E_B2[1][0])
         E_rows = self._rows(E)
         F = self._F
-        G_J = tuple(tuple(sum(EB_inv[j][k] * F[k][i] for k in (0, 1)) for i in (0, 1))
-                    for j in (0, 1))  # fmt: skip
+        (a, b), (c, d) = EB_inv
+        # (E B)^-1 F, the sums in the order sum() takes them (0 + first + second)
+        G_J = (
+            (0 + a * F[0][0] + b * F[1][0], 0 + a * F[0][1] + b * F[1][1]),
+            (0 + c * F[0][0] + d * F[1][0], 0 + c * F[0][1] + d * F[1][1]),
+        )
         return {
             "E": E_rows,
             "EB_inv": EB_inv,
