@@ -394,6 +394,29 @@ def test_a_recorder_of_named_outputs_fetches_only_those_and_records_the_same_val
         system.close()
 
 
+def test_fmu_instances_in_one_process_share_their_law_schedules(fmu_dir, tmp_path):
+    """Each instantiation imports the FMU's code afresh, yet a second run in the process finds
+    the shapes of the morph the first one scheduled (the cache lives in sys, keyed by the
+    code's digest), and flies the same."""
+    from morphsim.scenario import export_ssp, load_scenario
+
+    case1 = load_scenario(ROOT / "scenarios" / "case1.toml")
+    ssp = dict((r.controller, p) for r, p in export_ssp(case1, fmu_dir, tmp_path))["aismc"]
+    shared = sys.__dict__.setdefault("_morphsim_law_schedules", {})
+    shared.clear()  # a cache: emptied, so that what the first run adds is seen
+    results, sizes = [], []
+    for _ in range(2):
+        system = load(ssp)
+        try:
+            results.append(simulate(system, stop_time=10.2, step=0.002))
+        finally:
+            system.close()
+        sizes.append({k: len(v) for k, v in shared.items() if k[0] == "AISMCLaw"})
+    (key, count), = sizes[0].items()  # one configuration: both instances share it
+    assert count >= 100 and sizes[1] == sizes[0]  # the second run added no shape
+    assert _same_bits(results[0].values, results[1].values)
+
+
 # The adapter's plans ---------------------------------------------------------------------------
 @pytest.fixture(scope="module")
 def common():

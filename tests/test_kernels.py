@@ -208,3 +208,23 @@ def test_lanes_at_one_shape_fail_together_where_one_run_refuses_it(controller_da
     own.reset(lanes=3)
     own.schedule(np.array([0.4, 0.4, 0.4000001]), xi)  # distinct: each lane its own
     assert sorted(own.faults) == [0, 1, 2]
+
+
+def test_the_shared_schedule_cache_is_keyed_by_the_code_that_computes_it(controller_data):
+    """One dict per process (in sys, for every copy of the package an FMU imports), and a
+    law's key holds a digest of the source of the modules its scheduled values come from."""
+    import hashlib
+    import sys
+    from pathlib import Path
+
+    from morphsim.control import laws, smc
+
+    assert sys._morphsim_law_schedules is laws._SCHEDULES
+    names = ["morphsim.control.data", "morphsim.control.laws", "morphsim.control.smc",
+             "morphsim.numerics", "morphsim.util"]  # fmt: skip
+    h = hashlib.sha1()
+    for name in names:
+        h.update(Path(sys.modules[name].__file__).read_bytes())
+    law = smc.SMCLaw(controller_data)
+    assert law._configuration()[:2] == ("SMCLaw", h.hexdigest()[:16])
+    assert laws._code_digest(laws.AISMCLaw) != laws._code_digest(smc.SMCLaw)

@@ -39,19 +39,24 @@ a model error.
 from __future__ import annotations
 
 import copy
+import hashlib
 import math
+import sys
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
 from operator import mul, sub
+from pathlib import Path
 from typing import ClassVar, Literal, NamedTuple
 
 import numpy as np
 
+from morphsim import numerics
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, check_shape
 from morphsim.checks import finite_number
 from morphsim.control.data import ControllerData, Scheduled
 from morphsim.errors import ComputationError, InputError
 from morphsim.numerics import ARRAY, FLOAT
+from morphsim.util import bilinear
 
 __all__ = [
     "MAX_CONDITION",
@@ -95,7 +100,9 @@ def _rows(M: np.ndarray, lanes: bool):
     """A scheduled matrix as the kernels take it: rows of floats, or of lane arrays
     (``M`` then has the lanes first)."""
     if not lanes:
-        return M.tolist()
+        # Tuples, not lists: a tuple of floats leaves the garbage collector's care, and the
+        # shared schedule cache keeps thousands of these.
+        return tuple(map(tuple, M.tolist()))
     return np.moveaxis(M, 0, -1)
 
 
@@ -147,8 +154,33 @@ def checked_inverse(ns, M, what: str, p, max_condition: float, faults: dict | No
 #: Scheduled values shared by every law of one configuration in the process (keyed by
 #: :meth:`ControlLaw._configuration`, then by shape): a sweep's runs fly the same morph, and a
 #: shape's values cost ~50 us (a 7x7 solve) against a lookup. Bounded: a few MB per law.
-_SCHEDULES: dict[tuple, dict] = {}
+#: The dict lives in ``sys``, so that every copy of this module shares it: each FMU carries its
+#: own copy of the package and imports it afresh at each instantiation, and a host that runs
+#: the FMU again in one process (a scenario's runs in a worker, a benchmark) would otherwise
+#: compute every shape again. The key holds a digest of the code that computes the values
+#: (:func:`_code_digest`), so copies of different code never share an entry.
+_SCHEDULES: dict[tuple, dict] = sys.__dict__.setdefault("_morphsim_law_schedules", {})
 _SCHEDULES_PER_LAW = 10_000
+_DIGESTS: dict[type, str] = {}
+
+
+def _code_digest(law_class: type) -> str:
+    """A digest of the source of the modules a law's scheduled values come from (this one,
+    the design data, the interpolation, the math namespaces and the law's own module); a
+    unique name where a source cannot be read (no sharing then)."""
+    digest = _DIGESTS.get(law_class)
+    if digest is None:
+        names = {__name__, ControllerData.__module__, bilinear.__module__, numerics.__name__,
+                 law_class.__module__}  # fmt: skip
+        h = hashlib.sha1()
+        try:
+            for name in sorted(names):
+                h.update(Path(sys.modules[name].__file__).read_bytes())
+            digest = h.hexdigest()[:16]
+        except (OSError, TypeError, KeyError, AttributeError):
+            digest = f"unread-{id(law_class):x}"
+        _DIGESTS[law_class] = digest
+    return digest
 
 
 class Sample(NamedTuple):
@@ -358,7 +390,8 @@ class ControlLaw(ABC):
         """What the law's scheduled values depend on besides the shape: its class, its
         design data and its own per-shape settings (a key of the shared schedule cache)."""
         if self._config is None:
-            self._config = (type(self).__name__, self.data.fingerprint, self.max_condition)
+            self._config = (type(self).__name__, _code_digest(type(self)),
+                            self.data.fingerprint, self.max_condition)  # fmt: skip
         return self._config
 
     def _extra(self, sched: Scheduled) -> dict:
