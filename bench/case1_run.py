@@ -3,11 +3,12 @@
 Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc]
 [--repeats 3] [--case2]``.
 
-* in-process: the core model and law, no FMI (``run_closed_loop``), the reference; its
-  repeats reuse the law's shared schedule cache of the first run;
-* in-process, 1st run: the same with that cache emptied before each run, as each run of our
-  master starts (its FMUs, with their code, are loaded afresh);
+* in-process: the core model and law, no FMI (``run_closed_loop``), the reference;
 * our master: ``morphsim.cosim.run`` on the run's SSP archive (``morphsim export-ssp``);
+  both reuse the law's process-wide schedule cache (``morphsim.control.laws._SCHEDULES``,
+  which the FMUs' copies of the law share) from their earlier repeats;
+* in-process, 1st run and our master, 1st run: the same with that cache emptied before each
+  run, as in a fresh process;
 * ``fmpy.ssp.simulation.simulate_ssp`` on the same archive;
 * libcosim (libcosimpy) on the same archive.
 
@@ -143,6 +144,7 @@ def _case2(fmus: Path, workers: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
+    from morphsim.control import laws
     from morphsim.control.registry import AISMC, LAWS
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -165,10 +167,16 @@ def main(argv: list[str] | None = None) -> int:
         case1 = load_scenario(ROOT / "scenarios" / "case1.toml")
         pairs = dict((r.controller, p) for r, p in export_ssp(case1, fmus, Path(tmp) / "ssp"))
         ssp = pairs[args.controller]
+
+        def first_master():
+            laws._SCHEDULES.clear()  # as in a fresh process (the cache is process-wide)
+            return master_run(ssp, step=0.002)
+
         runs = {
             "in-process": _in_process(args.design, args.controller),
-            "in-process, 1st run": _in_process(args.design, args.controller, first=True),
             "our master": lambda: master_run(ssp, step=0.002),
+            "in-process, 1st run": _in_process(args.design, args.controller, first=True),
+            "our master, 1st run": first_master,
             "fmpy simulate_ssp": _fmpy_ssp(ssp),
             "libcosim": _libcosim(ssp),
         }
@@ -179,11 +187,9 @@ def main(argv: list[str] | None = None) -> int:
         for name, wall in medians.items():
             print(f"{name:<20}{wall:>9.2f}{wall / base:>14.2f}")
         ours = medians["our master"]
-        first = medians["in-process, 1st run"]
-        print(
-            f"our master against the in-process loop's first run in a process (both build "
-            f"the law's schedule at every shape of the morph): {ours / first:.2f}x"
-        )
+        first = medians["our master, 1st run"] / medians["in-process, 1st run"]
+        print(f"first runs in a process (each builds the law's schedule at every shape of the "
+              f"morph): our master {first:.2f}x the in-process loop")  # fmt: skip
         checks = {
             f"our master <= {TARGET}x in-process": ours <= TARGET * base,
             "our master faster than fmpy simulate_ssp": ours < medians["fmpy simulate_ssp"],
