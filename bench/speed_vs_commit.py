@@ -11,10 +11,11 @@ process with that side's package on ``PYTHONPATH``: export the case-1 SSP, then 
 
 This machine's speed swings by up to 2x within minutes, so runs one after the other compare
 different machines. By default (``--mode concurrent``) each base run is started together with
-``--count`` runs of ours back to back on the other core, and the ratio is the median of ours
-that ran within the base run over that base run: both sides on the same machine at the same
-time. ``--mode alternate`` runs them one after the other. Either way ``--repeats`` times per
-controller; the ratio is the median of the repeats' ratios. Exits 1 if a ratio misses
+runs of ours one after another on the other core (each a fresh process, a first run as the
+base's), and the ratio is the median of ours that ran within the base run over that base run:
+both sides on the same machine at the same time. ``--mode alternate`` runs them one after the
+other. Either way ``--repeats`` times per controller; the ratio is the median of the repeats'
+ratios. Exits 1 if a ratio misses
 ``--target`` (this checkout's time over the base's; the issue's target is 1/5).
 """
 
@@ -87,13 +88,16 @@ def _timed(side: Path, fmus: Path, law: str) -> dict:
     return _runs(_child(side, fmus, law, 1))[-1]
 
 
-def _concurrent(base: tuple, ours: tuple, law: str, count: int) -> tuple[dict, list[dict]]:
-    """One base run, and ``count`` of ours back to back on the other core, started together:
-    both sides see the same machine at the same time. Ours that ran wholly within the base
-    run are returned (at least one: else the one that overlapped it most)."""
+def _concurrent(base: tuple, ours: tuple, law: str) -> tuple[dict, list[dict]]:
+    """One base run, and runs of ours one after another on the other core while it lasts,
+    each in a fresh process (a first run, as the base's): both sides see the same machine at
+    the same time. Ours that ran wholly within the base run are returned (at least one: else
+    the one that overlapped it most)."""
     slow = _child(*base, law, 1)
-    fast = _child(*ours, law, count)
-    theirs, mine = _runs(slow)[-1], _runs(fast)
+    mine = []
+    while slow.poll() is None:
+        mine += _runs(_child(*ours, law, 1))
+    theirs = _runs(slow)[-1]
     inside = [r for r in mine if r["start"] >= theirs["start"] and r["end"] <= theirs["end"]]
     if not inside:
         inside = [max(mine, key=lambda r: min(r["end"], theirs["end"])
@@ -113,9 +117,6 @@ def main(argv: list[str] | None = None) -> int:
                         help="concurrent (default): each base run beside runs of ours on the "
                         "other core, so that both see the same machine; alternate: one after "
                         "the other")  # fmt: skip
-    parser.add_argument(
-        "--count", type=int, default=6, help="runs of ours beside each base run (concurrent mode)"
-    )
     args = parser.parse_args(argv)
     if not (args.design / "controller_design.npz").is_file():
         print(f"no design in {args.design}: run `morphsim design --out {args.design}`",
@@ -139,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
                     pair = {n: [_timed(side, fmus[n], law)] for n, side in sides.items()}
                 else:
                     theirs, mine = _concurrent((base, fmus[base_name]), (ROOT, fmus[ours_name]),
-                                               law, args.count)  # fmt: skip
+                                               law)  # fmt: skip
                     pair = {base_name: [theirs], ours_name: mine}
                 for name, outs in pair.items():
                     times.setdefault((law, name), []).extend(o["wall_s"] for o in outs)
@@ -149,7 +150,7 @@ def main(argv: list[str] | None = None) -> int:
         how = (
             "sides alternating"
             if args.mode == "alternate"
-            else f"sides concurrent: each base run beside {args.count} of ours on the other core"
+            else "sides concurrent: each base run beside runs of ours on the other core"
         )
         print(f"case 1, 40 s at 2 ms through the FMUs (our master, recorder on), "
               f"{args.repeats} repeats, {how}:")  # fmt: skip
