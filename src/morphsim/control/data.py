@@ -295,10 +295,8 @@ class ControllerData:
 
     def _cell(self, sweep_ratio: float, span_ratio: float) -> tuple[tuple[int, float], ...]:
         """Grid cell and fractions of (lambda, xi): ``((i, s), (j, t))``, clamped to the grid."""
-        return tuple(
-            grid_position(g, float(v))
-            for g, v in zip(self._grids, (sweep_ratio, span_ratio), strict=True)
-        )
+        sweeps, spans = self._grids
+        return grid_position(sweeps, float(sweep_ratio)), grid_position(spans, float(span_ratio))
 
     def weights(self, sweep_ratio: float, span_ratio: float) -> np.ndarray:
         """Flat vertex weights (N,) at (lambda, xi); equals ``DesignArtefact.weights``."""
@@ -364,7 +362,7 @@ class ControllerData:
         )
 
 
-@dataclass(frozen=True)
+@dataclass(eq=False)  # not frozen: one is made per shape of a morph, and frozen costs 2x
 class Scheduled:
     """The scheduled model and trim at one shape (or at lanes' shapes, lanes first), plus the
     law's own matrices (``extra``) and the matrices as the law kernels take them (``rows``:
