@@ -88,6 +88,7 @@ class Recorder:
         self._own = True  # fetch at every point (no exchange fills the readings)
         # (columns, array, places): values[k, columns] = array[places], a slice of each
         self._copies: list[tuple[slice, np.ndarray, slice]] = []
+        self._take: np.ndarray | None = None
         self._text_places: list[int] = []
 
     def start(self, system: System, points: int, readings: Readings | None = None) -> None:
@@ -121,7 +122,14 @@ class Recorder:
         if self._own:
             readings = self._fetcher(system, wanted)
         self._readings = readings
-        self._copies = _copies([readings.latest[w] for w in numeric], readings)
+        places = [readings.latest[w] for w in numeric]
+        self._copies = _copies(places, readings)
+        # Every number a Real (the common case): one take of their places per point.
+        self._take = (
+            np.array([i for _, i in places], dtype=np.intp)
+            if places and all(a == "real" for a, _ in places)
+            else None
+        )
         self._text_places = [readings.latest[w][1] for w in text]
         self.times = np.full(points, math.nan)
         self.values = np.full((points, len(self.columns)), math.nan)
@@ -160,8 +168,11 @@ class Recorder:
             readings.refresh()
         self.times[k] = t
         row = self.values[k]
-        for columns, array, places in self._copies:
-            row[columns] = array[places]
+        if self._take is not None:
+            readings.real.take(self._take, out=row, mode="clip")  # the places are valid
+        else:
+            for columns, array, places in self._copies:
+                row[columns] = array[places]
         if self._text_places:
             text = readings.text
             self.texts.append(texts([text[p] for p in self._text_places]))
