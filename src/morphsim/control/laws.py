@@ -199,6 +199,11 @@ class Sample(NamedTuple):
 _NOT_FROZEN = (False, False)
 
 
+def unsaturated(hi, lo) -> bool:
+    """One run with no channel beyond a limit (bools; lanes are never "unsaturated" here)."""
+    return type(hi[0]) is bool and not (hi[0] or hi[1] or lo[0] or lo[1])
+
+
 def pushes_further(G, increment, hi, lo) -> tuple:
     """Per integrator i: would its increment move a saturated channel j further out?
 
@@ -486,7 +491,11 @@ class ControlLaw(ABC):
         hi = (u_cmd[0] > e_hi, u_cmd[1] > t_hi)
         lo = (u_cmd[0] < e_lo, u_cmd[1] < t_lo)
         increment = (dt * x[0], dt * x[4])
-        frozen = pushes_further(self._integral_sensitivity(x, sched), increment, hi, lo)
+        frozen = (
+            _NOT_FROZEN  # the gains are not even looked up then: the common case
+            if unsaturated(hi, lo)
+            else pushes_further(self._integral_sensitivity(x, sched), increment, hi, lo)
+        )
         state = self._update(x, dt, sched, hi, lo, work)
         state["_integrals"] = (
             ints[0] + ns.where(frozen[0], 0.0, increment[0]),
@@ -838,9 +847,12 @@ class ISMCLaw(ControlLaw):
         ns, g = self.ns, work["g"]
         e = matvec(self._C, x)
         increment = (dt * e[0], dt * e[1])
-        G = sched.rows["G_J"]
-        frozen = pushes_further(((g * G[0][0], g * G[0][1]), (g * G[1][0], g * G[1][1])),
-                                increment, hi, lo)  # fmt: skip
+        if unsaturated(hi, lo):
+            frozen = _NOT_FROZEN
+        else:
+            G = sched.rows["G_J"]
+            frozen = pushes_further(((g * G[0][0], g * G[0][1]), (g * G[1][0], g * G[1][1])),
+                                    increment, hi, lo)  # fmt: skip
         J0, J1 = work["J"]
         J = (
             J0 + ns.where(frozen[0], 0.0, increment[0]),
