@@ -287,7 +287,7 @@ class MorphingAircraftSlave(MorphsimSlave):
     # FMU state: the integrator state and time besides the variables -----------------------------
     def whole_state(self) -> dict:
         s = self.stepper
-        held = None if self._held is None else (*self._held[:2], self._held[2].values())
+        held = None if self._held is None else (*self._held[:2], tuple(self._held[2]))
         return {**super().whole_state(), "x": s.state.copy(), "t": s.time_s, "held": held}
 
     def restore_state(self, state: dict) -> None:

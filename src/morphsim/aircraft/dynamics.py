@@ -77,10 +77,6 @@ class MorphingState(NamedTuple):
     sweep_accel: float = 0.0
     span_accel: float = 0.0
 
-    def values(self) -> tuple:
-        """The six values, in field order, as a plain tuple."""
-        return tuple(self)
-
     @classmethod
     def frozen(cls, sweep_ratio: float, span_ratio: float) -> MorphingState:
         """A shape held constant."""
@@ -291,7 +287,7 @@ def shape_terms(
     ``ns`` is the math namespace (:mod:`morphsim.numerics`), by default the one of the morphing
     state's values: arrays of lanes give arrays of terms.
     """
-    ns = ns or namespace_for(*morph.values())
+    ns = ns or namespace_for(*morph)
     bodies = mass_properties(params, morph, perturbation, ns)
     lam, xi = morph.sweep_ratio, morph.span_ratio
     d = aero.derivatives(lam, xi)
@@ -399,7 +395,7 @@ def morphing_terms(
     * W_3, wing inertias: d/dt of the pitch inertia 2 (J_2 + J_3) sin^2 Lambda gives
       ``4 q Lambda' (J_2 + J_3) sin cos``; the paper prints 2.
     """
-    ns = namespace_for(alpha, q, *morph.values())
+    ns = namespace_for(alpha, q, *morph)
     w_a, w_b, w_c, w_d = _morphing_coefficients(ns, bodies, params, morph, form)
     sa, ca = ns.sin(alpha), ns.cos(alpha)
     return -ca * w_a - q * sa * w_b, sa * w_a - q * ca * w_c, -q * w_d
@@ -417,7 +413,7 @@ def aero_loads(
 ) -> AeroLoads:
     """Eq. (16)-(17) with the ISA dynamic pressure and the perturbations of eq. (72)."""
     check_altitude(h)
-    ns = namespace_for(V, alpha, h, elevator_rad, throttle_pct, *morph.values())
+    ns = namespace_for(V, alpha, h, elevator_rad, throttle_pct, *morph)
     c = shape_terms(params, morph, perturbation, ns=ns)
     return AeroLoads(*loads(ns, c, V, alpha, h, elevator_rad, throttle_pct))
 
@@ -441,7 +437,7 @@ def generalized_forces(
 def _kernel_terms(state, elevator_rad, throttle_pct, params, morph, perturbation, form):
     """The namespace, the shape terms and the state as the kernels take them."""
     check_altitude(state[4])
-    ns = namespace_for(*state, elevator_rad, throttle_pct, *morph.values())
+    ns = namespace_for(*state, elevator_rad, throttle_pct, *morph)
     if ns is FLOAT:  # numpy scalars to Python floats: math is faster on them
         state = [float(v) for v in state]
     return ns, shape_terms(params, morph, perturbation, form, ns), state

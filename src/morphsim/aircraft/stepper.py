@@ -212,7 +212,6 @@ class AircraftStepper:
     def __post_init__(self) -> None:
         self._terms_key: tuple | None = None
         self._terms: ShapeTerms | None = None
-        self._terms_morph: MorphingState | None = None
         self._values_of: np.ndarray | None = None
         p = self.params
         self._elevator_limits_rad = (
@@ -303,13 +302,9 @@ class AircraftStepper:
     def terms(self, morph: MorphingState) -> ShapeTerms:
         """The float shape terms of ``morph``; the last ones are reused while the shape and its
         rates stay the same (level flight before and after a morph)."""
-        if morph is self._terms_morph:  # the caller's own reuse of an unchanged state
-            return self._terms
-        key = morph.values()
-        if key != self._terms_key:
+        if morph != self._terms_key:  # a tuple: equal values (or the same one), the same terms
             self._terms = shape_terms(self.params, morph, self.perturbation, self.form, FLOAT)
-            self._terms_key = key
-        self._terms_morph = morph
+            self._terms_key = morph
         return self._terms
 
     def derived_outputs(

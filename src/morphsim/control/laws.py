@@ -51,7 +51,7 @@ from typing import ClassVar, Literal, NamedTuple
 import numpy as np
 
 from morphsim import numerics
-from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, check_shape
+from morphsim.aircraft.parameters import check_shape
 from morphsim.checks import finite_number
 from morphsim.control.data import ControllerData, Scheduled
 from morphsim.errors import ComputationError, InputError
@@ -210,7 +210,7 @@ def pushes_further(G, increment, hi, lo) -> tuple:
     ``G[j][i]`` is the gain from integrator i to channel j; ``hi``, ``lo`` flag the channels
     above and below their limits. Bools, or lane masks.
     """
-    if type(hi[0]) is bool and not (hi[0] or hi[1] or lo[0] or lo[1]):
+    if unsaturated(hi, lo):
         return _NOT_FROZEN  # one run, nothing saturated: the common case
     out = []
     for i in (0, 1):
@@ -363,11 +363,11 @@ class ControlLaw(ABC):
             single._single = None
             single.reset()  # one run on floats, of the same configuration
             self._single = single
-        n, single = lam.size, True
+        n, floats = lam.size, True
         try:
             one = self._single.schedule(float(lam.flat[0]), float(xi.flat[0]))
         except IllConditionedError:
-            single = False
+            floats = False  # one lane's arrays, below
             faults, self.faults = self.faults, {}
             try:
                 one = self._scheduled(lam[:1], xi[:1])
@@ -380,7 +380,7 @@ class ControlLaw(ABC):
         def lanes(v, last: bool) -> np.ndarray:
             # A nested sequence of floats at once, as one array (the kernels index it alike).
             v = np.asarray(v, dtype=float)
-            if single:
+            if floats:  # no lane axis yet
                 v = v[..., None] if last else v[None]
             return np.repeat(v, n, axis=-1 if last else 0)
 
@@ -527,13 +527,8 @@ class ControlLaw(ABC):
                 total = t + dt + V_ref + h_ref + sum(measurements)
             except (TypeError, OverflowError):  # not numbers: the checks below name them
                 total = None
-            if (
-                type(total) is float
-                and total - total == 0.0
-                and dt > 0.0
-                and SWEEP_RATIO_RANGE[0] <= sweep_ratio <= SWEEP_RATIO_RANGE[1]
-                and SPAN_RATIO_RANGE[0] <= span_ratio <= SPAN_RATIO_RANGE[1]
-            ):
+            if type(total) is float and total - total == 0.0 and dt > 0.0:
+                check_shape(sweep_ratio, span_ratio)
                 return measurements, sweep_ratio, span_ratio, V_ref, h_ref
         _number("time t", t)
         dt = _number("sample period dt", dt)

@@ -86,9 +86,8 @@ class Recorder:
         self.count = 0
         self._readings = Readings()
         self._own = True  # fetch at every point (no exchange fills the readings)
-        # (columns, array, places): values[k, columns] = array[places], a slice of each
-        self._copies: list[tuple[slice, np.ndarray, slice]] = []
-        self._take: np.ndarray | None = None
+        # (columns, array, places): values[k, columns] = array[places], one per source array
+        self._copies: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
         self._text_places: list[int] = []
 
     def start(self, system: System, points: int, readings: Readings | None = None) -> None:
@@ -122,14 +121,7 @@ class Recorder:
         if self._own:
             readings = self._fetcher(system, wanted)
         self._readings = readings
-        places = [readings.latest[w] for w in numeric]
-        self._copies = _copies(places, readings)
-        # Every number a Real (the common case): one take of their places per point.
-        self._take = (
-            np.array([i for _, i in places], dtype=np.intp)
-            if places and all(a == "real" for a, _ in places)
-            else None
-        )
+        self._copies = _copies([readings.latest[w] for w in numeric], readings)
         self._text_places = [readings.latest[w][1] for w in text]
         self.times = np.full(points, math.nan)
         self.values = np.full((points, len(self.columns)), math.nan)
@@ -168,11 +160,8 @@ class Recorder:
             readings.refresh()
         self.times[k] = t
         row = self.values[k]
-        if self._take is not None:
-            readings.real.take(self._take, out=row, mode="clip")  # the places are valid
-        else:
-            for columns, array, places in self._copies:
-                row[columns] = array[places]
+        for columns, array, places in self._copies:
+            row[columns] = array.take(places)
         if self._text_places:
             text = readings.text
             self.texts.append(texts([text[p] for p in self._text_places]))
@@ -181,13 +170,14 @@ class Recorder:
 
 def _copies(places: list[tuple[str, int]], readings: Readings) -> list:
     """``(columns, array, places)`` copies from ``readings`` to a row of the numeric columns
-    whose readings are at ``places``: one per run of consecutive places in one array."""
-    copies = []
-    start = 0
-    for j in range(1, len(places) + 1):
-        if j < len(places) and places[j] == (places[j - 1][0], places[j - 1][1] + 1):
-            continue
-        array, first = places[start]
-        copies.append((slice(start, j), getattr(readings, array), slice(first, first + j - start)))
-        start = j
-    return copies
+    whose readings are at ``places``: one per source array (Reals, and the integer types), as
+    index arrays, so that a point costs one take and one store per array."""
+    groups: dict[str, tuple[list[int], list[int]]] = {}
+    for column, (array, place) in enumerate(places):
+        columns, where = groups.setdefault(array, ([], []))
+        columns.append(column)
+        where.append(place)
+    return [
+        (np.array(columns, dtype=np.intp), getattr(readings, array), np.array(where, dtype=np.intp))
+        for array, (columns, where) in groups.items()
+    ]

@@ -224,9 +224,9 @@ def local_cluster(workers: int | None = None):
     config = {
         "distributed.scheduler.worker-saturation": 1.0,
         "distributed.scheduler.allowed-failures": 0,
-        # A worker's event loop wakes its thread every few ms for housekeeping, and each
-        # wake-up takes the GIL from the run: measured, a 20 ms tick alone slows a run by
-        # 8-20 %, and the worker's defaults by 50 %. Runs are long: wake up seldom.
+        # A worker's event loop wakes up every few ms for housekeeping, and each wake-up
+        # takes the GIL from the run (measured: one 20 ms asyncio tick beside a run slowed it
+        # by 8-20 %). Runs are long: wake up seldom.
         "distributed.worker.profile.enabled": False,
         "distributed.admin.system-monitor.gil.enabled": False,
         "distributed.admin.tick.interval": "1s",
