@@ -29,6 +29,8 @@ artefact ``controller_design.npz``. After pythonfmu has written an FMU, the buil
   which promotes libpython to the global symbol scope, so that a native FMI host that does not
   embed Python can load the FMU with plain ``dlopen(RTLD_LOCAL)`` and exit normally;
 * writes ``documentation/index.html``: the one platform (linux64) and what a host needs;
+* adds the bundled modules' hash-checked bytecode for the building Python, so that a load does
+  not compile them again (another Python compiles the sources);
 * declares ``canGetAndSetFMUstate`` and ``canSerializeFMUstate`` true: the adapters save their
   whole internal state (integrators, surfaces, adaptive estimates), not just the variables.
 
@@ -41,8 +43,10 @@ from __future__ import annotations
 
 import argparse
 import hashlib
+import importlib.util
 import json
 import os
+import py_compile
 import re
 import shutil
 import subprocess
@@ -429,10 +433,32 @@ def documentation(model: str, description: str, libpython: Path | None) -> str:
     )
 
 
+def _bytecode(name: str, source: bytes) -> tuple[str, bytes]:
+    """The ``__pycache__`` entry of a bundled module for this Python: hash-checked bytecode.
+
+    A host unpacks the FMU into a fresh folder at each load, so without it every load compiles
+    the bundled package again (about 50 ms of a three-FMU system's load). A hash-checked pyc
+    stays valid whatever the unpacked files' times, and Python compiles the source as before
+    where the source differs or the host's Python is another version (another cache tag).
+    """
+    with tempfile.TemporaryDirectory(prefix="morphsim_pyc_") as tmp:
+        src, pyc = Path(tmp) / "module.py", Path(tmp) / "module.pyc"
+        src.write_bytes(source)
+        py_compile.compile(
+            str(src),
+            cfile=str(pyc),
+            dfile=name,
+            doraise=True,
+            invalidation_mode=py_compile.PycInvalidationMode.CHECKED_HASH,
+        )
+        return importlib.util.cache_from_source(name), pyc.read_bytes()
+
+
 def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], binary: Path) -> None:
     """Rewrite the FMU archive: annotated modelDescription, ``binary`` as its only binary
     (pythonfmu's prebuilt ones, win64 included, are dropped: they carry the teardown defect and
-    nothing here builds or tests them), and ``documentation/index.html``."""
+    nothing here builds or tests them), the bundled modules' bytecode (:func:`_bytecode`) and
+    ``documentation/index.html``."""
     tmp = fmu.with_name(fmu.name + ".tmp")
     description = unit.model
     with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
@@ -444,6 +470,8 @@ def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], binary: Path) -> 
                 data = annotate(data, units, feedthrough=unit.design)
                 description = ET.fromstring(data).get("description") or unit.model
             dst.writestr(info, data)
+            if info.filename.startswith("resources/") and info.filename.endswith(".py"):
+                dst.writestr(*_bytecode(info.filename, data))
         dst.write(binary, f"binaries/{PLATFORM}/{unit.model}.so")
         page = documentation(unit.model, description, _libpython())
         dst.writestr("documentation/index.html", page)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import json
 import math
 import subprocess
@@ -104,6 +105,43 @@ def test_fmu_is_self_contained_and_names_its_modules_apart(fmu_dir, model, tmp_p
     bundled = json.loads(done.stdout)
     assert bundled and all(name.startswith("_morphsim_fmu_") for name in bundled)
     assert module.startswith("morphsim_") and module.endswith("_fmu")
+
+
+_COMPILED = (
+    "import importlib._bootstrap_external as be, json, sys\n"
+    "compiled = []\n"
+    "source_to_code = be.SourceLoader.source_to_code\n"
+    "def counted(self, data, path, *args, **kwargs):\n"
+    "    compiled.append(path)\n"
+    "    return source_to_code(self, data, path, *args, **kwargs)\n"
+    "be.SourceLoader.source_to_code = counted\n"
+    "sys.path.insert(0, sys.argv[1])\n"
+    "__import__(sys.argv[2])\n"
+    "print(json.dumps(compiled))\n"
+)
+
+
+def test_fmu_loads_its_bundled_modules_from_bytecode_checked_against_the_source(
+    fmu_dir, tmp_path
+):
+    """Nothing bundled is compiled at a load; a source edited after the build is (the bytecode
+    is hash-checked, not trusted by time)."""
+    where = extract(str(fmu_dir / "AISMC.fmu"), str(tmp_path / "AISMC"))
+    resources = Path(where) / "resources"
+    module = (resources / "slavemodule.txt").read_text().strip()
+    sources = list(resources.rglob("*.py"))
+    assert all(Path(importlib.util.cache_from_source(str(p))).is_file() for p in sources)
+
+    def compiled() -> list[str]:
+        done = subprocess.run([sys.executable, "-I", "-B", "-c", _COMPILED, str(resources),
+                               module], capture_output=True, text=True)  # fmt: skip
+        assert done.returncode == 0, done.stderr
+        return json.loads(done.stdout)
+
+    assert compiled() == []
+    laws = next(p for p in sources if p.name == "laws.py")
+    laws.write_text(laws.read_text() + "\n# edited after the build\n")
+    assert compiled() == [str(laws)]
 
 
 def test_all_six_in_one_process_with_two_instances_of_one_controller(fmu_dir, design_dir):
