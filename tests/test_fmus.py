@@ -121,9 +121,7 @@ _COMPILED = (
 )
 
 
-def test_fmu_loads_its_bundled_modules_from_bytecode_checked_against_the_source(
-    fmu_dir, tmp_path
-):
+def test_fmu_loads_its_bundled_modules_from_hash_checked_bytecode(fmu_dir, tmp_path):
     """Nothing bundled is compiled at a load; a source edited after the build is (the bytecode
     is hash-checked, not trusted by time)."""
     where = extract(str(fmu_dir / "AISMC.fmu"), str(tmp_path / "AISMC"))
