@@ -412,7 +412,7 @@ def test_fmu_instances_in_one_process_share_their_law_schedules(fmu_dir, tmp_pat
         finally:
             system.close()
         sizes.append({k: len(v) for k, v in shared.items() if k[0] == "AISMCLaw"})
-    (key, count), = sizes[0].items()  # one configuration: both instances share it
+    ((key, count),) = sizes[0].items()  # one configuration: both instances share it
     assert count >= 100 and sizes[1] == sizes[0]  # the second run added no shape
     assert _same_bits(results[0].values, results[1].values)
 

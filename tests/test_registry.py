@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import ast
 import math
+import subprocess
+import sys
 from dataclasses import FrozenInstanceError
 from pathlib import Path
 
@@ -147,3 +149,15 @@ def test_the_law_names_are_string_literals_in_the_registry_only():
         if found:
             where[path.relative_to(root).as_posix()] = sorted(found)
     assert list(where) == ["src/morphsim/control/registry.py"], where
+
+
+def test_the_schedule_imports_without_the_laws():
+    """The package re-exports the registry lazily: the schedule FMU's import stays small."""
+    code = (
+        "import sys, morphsim.control.schedule\n"
+        "assert 'morphsim.control.laws' not in sys.modules, 'laws imported'\n"
+        "from morphsim.control import LAWS\n"
+        "assert 'morphsim.control.laws' in sys.modules and 'aismc' in LAWS\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
