@@ -41,6 +41,7 @@ from __future__ import annotations
 import copy
 import hashlib
 import math
+import operator
 import sys
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
@@ -218,6 +219,30 @@ def pushes_further(G, increment, hi, lo) -> tuple:
         out.append((hi[0] & (e0 > 0.0)) | (lo[0] & (e0 < 0.0)) | (hi[1] & (e1 > 0.0)) |
                    (lo[1] & (e1 < 0.0)))  # fmt: skip
     return tuple(out)
+
+
+def integrated(ns, values: tuple, increment: tuple, frozen: tuple) -> tuple:
+    """Two integrators advanced by ``increment`` unless ``frozen`` (bools, or lane masks)."""
+    if frozen is _NOT_FROZEN:  # one run, nothing frozen: the common case, without selects
+        return values[0] + increment[0], values[1] + increment[1]
+    return (
+        values[0] + ns.where(frozen[0], 0.0, increment[0]),
+        values[1] + ns.where(frozen[1], 0.0, increment[1]),
+    )
+
+
+def unit_rows(M: np.ndarray):
+    """``M x`` as a picker of components where every row of ``M`` is a unit row (one 1, the
+    rest 0: an output matrix that selects states), else None. Exact: ``1 x_k`` plus zeros is
+    ``x_k`` (to the sign of a zero)."""
+    picks = []
+    for row in np.asarray(M, float):
+        ones = np.flatnonzero(row)
+        if ones.size != 1 or row[ones[0]] != 1.0:
+            return None
+        picks.append(int(ones[0]))
+    pick = operator.itemgetter(*picks)
+    return pick if len(picks) > 1 else (lambda x: (pick(x),))
 
 
 class ControlLaw(ABC):
@@ -497,10 +522,7 @@ class ControlLaw(ABC):
             else pushes_further(self._integral_sensitivity(x, sched), increment, hi, lo)
         )
         state = self._update(x, dt, sched, hi, lo, work)
-        state["_integrals"] = (
-            ints[0] + ns.where(frozen[0], 0.0, increment[0]),
-            ints[1] + ns.where(frozen[1], 0.0, increment[1]),
-        )
+        state["_integrals"] = integrated(ns, ints, increment, frozen)
         diag = work["diagnostics"]  # the law's own, then the common ones
         diag["x"], diag["du"], diag["u_command"] = x, du, u_cmd
         diag["saturated"] = (hi[0] | lo[0], hi[1] | lo[1])
@@ -752,6 +774,7 @@ class ISMCLaw(ControlLaw):
         self._F = d.F.tolist()
         self._F_inv = np.linalg.inv(d.F).tolist()
         self._C = d.C.tolist()
+        self._C_pick = unit_rows(d.C)  # e = C x: the paper's C picks the error integrals
         self._FC_T = (d.F @ d.C).T
 
     def _extra(self, sched: Scheduled) -> dict:
@@ -840,7 +863,7 @@ class ISMCLaw(ControlLaw):
 
     def _update(self, x, dt, sched, hi, lo, work):
         ns, g = self.ns, work["g"]
-        e = matvec(self._C, x)
+        e = self._C_pick(x) if self._C_pick is not None else matvec(self._C, x)
         increment = (dt * e[0], dt * e[1])
         if unsaturated(hi, lo):
             frozen = _NOT_FROZEN
@@ -848,11 +871,7 @@ class ISMCLaw(ControlLaw):
             G = sched.rows["G_J"]
             frozen = pushes_further(((g * G[0][0], g * G[0][1]), (g * G[1][0], g * G[1][1])),
                                     increment, hi, lo)  # fmt: skip
-        J0, J1 = work["J"]
-        J = (
-            J0 + ns.where(frozen[0], 0.0, increment[0]),
-            J1 + ns.where(frozen[1], 0.0, increment[1]),
-        )
+        J = integrated(ns, work["J"], increment, frozen)
         return {
             "_P": work["P"],
             "_J": J,
@@ -941,12 +960,15 @@ class AISMCLaw(ISMCLaw):
     def _update(self, x, dt, sched, hi, lo, work):
         state = super()._update(x, dt, sched, hi, lo, work)
         saturated = hi[0] | hi[1] | lo[0] | lo[1]
-        adapt = self.adapt_when_saturated | self.ns.logical_not(saturated)
+        ns = self.ns
+        adapt = self.adapt_when_saturated | ns.logical_not(saturated)
         s_norm, Ex_norm = work["s_norm"], work["Ex_norm"]
-        gains, ns = self.gains, self.ns
-        state["A_hat"] = self.A_hat + ns.where(adapt, dt * gains.eta * s_norm * Ex_norm, 0.0)
-        state["w_hat"] = self.w_hat + ns.where(
-            adapt, dt * gains.epsilon * s_norm * sched.extra["EB2_norm"], 0.0
+        gains = self.gains
+        rates = (
+            dt * gains.eta * s_norm * Ex_norm,
+            dt * gains.epsilon * s_norm * sched.extra["EB2_norm"],
         )
+        held = _NOT_FROZEN if adapt is True else (ns.logical_not(adapt),) * 2  # True: common
+        state["A_hat"], state["w_hat"] = integrated(ns, (self.A_hat, self.w_hat), rates, held)
         state["_Ex_norm"] = Ex_norm
         return state
