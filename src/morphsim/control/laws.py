@@ -817,9 +817,10 @@ class ISMCLaw(ControlLaw):
             "E_norm": ns.sqrt(sum(sum(map(mul, row, row)) for row in E_rows)),
         }
 
-    def _switching_gain(self, x: tuple, sched: Scheduled) -> tuple:
-        """``f`` of eq. (52)/(65) and its work entries; constant mu without adaptation."""
-        return self.gains.mu + self._zero, {}
+    def _switching_gain(self, x: tuple, sched: Scheduled, diag: dict):
+        """``f`` of eq. (52)/(65), its own diagnostics put in ``diag``; constant mu without
+        adaptation."""
+        return self.gains.mu + self._zero
 
     def _control(self, x, dt, sched):
         ns, rows, ex = self.ns, sched.rows, sched.extra
@@ -843,7 +844,8 @@ class ISMCLaw(ControlLaw):
             J = (ns.where(self._reseat, seated[0], J[0]), ns.where(self._reseat, seated[1], J[1]))
         FJ = matvec(self._F, J)
         s = (FJ[0] - P[0], FJ[1] - P[1])
-        f, work = self._switching_gain(x, sched)
+        diag = {}
+        f = self._switching_gain(x, sched, diag)
         rate = f * self.gains.delta
         g, clipped = reaching_gain(rate, dt, self.reaching, self.max_gain_dt, ns)
         # Eq. (52), (E B)^-1 [-E A x + F e + g s], rewritten with E (A + B K) = F C, which E
@@ -854,12 +856,10 @@ class ISMCLaw(ControlLaw):
         reach = matvec(rows["EB_inv"], (g * s[0], g * s[1]))
         du = (Kx[0] + reach[0], Kx[1] + reach[1])
         s_norm = ns.hypot(s[0], s[1])
-        work.update(P=P, J=J, s=s, g=g, x0=x0, s_norm=s_norm)
-        diag = work.setdefault("diagnostics", {})
         diag["s"], diag["s_norm"], diag["switching_gain"] = s, s_norm, f
         diag["reaching_gain"], diag["reaching_rate"], diag["gain_clipped"] = g, rate, clipped
         diag["E_norm"] = ex["E_norm"]
-        return du, work
+        return du, {"diagnostics": diag, "P": P, "J": J, "s": s, "g": g, "x0": x0}
 
     def _update(self, x, dt, sched, hi, lo, work):
         ns, g = self.ns, work["g"]
@@ -950,19 +950,19 @@ class AISMCLaw(ISMCLaw):
         self.w_hat = self._zero
         self._Ex_norm = self._zero
 
-    def _switching_gain(self, x, sched):
+    def _switching_gain(self, x, sched, diag):
         Ex = matvec(sched.rows["E"], x)
         Ex_norm = self.ns.hypot(Ex[0], Ex[1])
-        f = self.gains.mu + self.A_hat * Ex_norm + self.w_hat * sched.extra["EB2_norm"]
-        diag = {"A_hat": self.A_hat, "w_hat": self.w_hat, "Ex_norm": Ex_norm}
-        return f, {"Ex_norm": Ex_norm, "diagnostics": diag}
+        diag["A_hat"], diag["w_hat"], diag["Ex_norm"] = self.A_hat, self.w_hat, Ex_norm
+        return self.gains.mu + self.A_hat * Ex_norm + self.w_hat * sched.extra["EB2_norm"]
 
     def _update(self, x, dt, sched, hi, lo, work):
         state = super()._update(x, dt, sched, hi, lo, work)
         saturated = hi[0] | hi[1] | lo[0] | lo[1]
         ns = self.ns
         adapt = self.adapt_when_saturated | ns.logical_not(saturated)
-        s_norm, Ex_norm = work["s_norm"], work["Ex_norm"]
+        diag = work["diagnostics"]
+        s_norm, Ex_norm = diag["s_norm"], diag["Ex_norm"]
         gains = self.gains
         rates = (
             dt * gains.eta * s_norm * Ex_norm,
