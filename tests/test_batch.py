@@ -169,3 +169,28 @@ def test_errors_are_the_same_up_to_the_round_off_of_their_numbers():
     assert not same_error(
         "departed: max_abs_dV_mps = 281 > 50", "departed: max_abs_dV_mps = 282 > 50"
     )
+
+
+def test_lanes_of_one_morph_share_its_trims_and_keep_their_metrics(design_dir, monkeypatch):
+    """The trims along a recorded morph are interpolated once for the lanes that fly it, and
+    each lane's metrics are those measure() gives it alone."""
+    from morphsim.control.data import ControllerData
+    from morphsim.runner import measure
+    from morphsim.sweep import batch
+
+    data = ControllerData.from_controller_artefact(design_dir[1])
+    spec = _spec(axes={"delta_CM": {"values": [0.0, -0.1, 0.1]},
+                       "direction": {"values": ["forward", "reverse"]}})  # fmt: skip
+    samples = spec.draw()
+    calls, tables = [], []
+    trims = type(data).trims
+    monkeypatch.setattr(type(data), "trims", lambda self, *a: calls.append(1) or trims(self, *a))
+    real = batch.measure
+    monkeypatch.setattr(batch, "measure", lambda t, *a, **k: tables.append(t) or real(t, *a, **k))
+    out = batch.run_chunk("aismc", [s.to_dict() for s in samples],
+                          [spec.run_parameters(s) for s in samples], data, 8.0, 0.002)  # fmt: skip
+    assert len(samples) == 6 and len(calls) == 2  # two morphs: forward and reverse
+    for rec, table, sample in zip(out, tables, samples, strict=True):
+        alone = measure(table, batch.Run(sample.id, "aismc", sample.id,
+                                         spec.run_parameters(sample)), data)  # fmt: skip
+        assert rec["metrics"] == alone

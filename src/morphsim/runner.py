@@ -126,13 +126,14 @@ MEASURED_COLUMNS = (
 )
 
 
-def measure(result, run, data, band_scale: float = 1.0) -> dict:
+def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None = None) -> dict:
     """The metrics (:func:`~morphsim.analysis.metrics.run_metrics`) of a completed co-simulation
     ``result`` of ``run``, with the trims of the controller data ``data``; it reads the
-    :data:`MEASURED_COLUMNS`."""
+    :data:`MEASURED_COLUMNS`. ``trims``: ``data.trims`` at the run's recorded shapes, when the
+    caller has them already (runs of one morph share them)."""
     c = result.column
-    lam, xi = c("schedule.sweep_ratio"), c("schedule.span_ratio")
-    trims = data.trims(lam, xi)
+    if trims is None:
+        trims = data.trims(c("schedule.sweep_ratio"), c("schedule.span_ratio"))
     deg = 180.0 / np.pi
     sched = run.parameters["schedule"]
     start = float(sched.get("start_time_s", 10.0))

@@ -22,6 +22,7 @@ This module runs inside sweep workers; :mod:`morphsim.sweep.runner` submits its 
 
 from __future__ import annotations
 
+import hashlib
 import math
 import os
 import time
@@ -266,6 +267,7 @@ def run_chunk(
             x = [np.where(ok, a, b) for a, b in zip(new, x, strict=True)]
             law.commit(sample)
     share = (time.perf_counter() - wall) / n_lanes
+    trims: dict[bytes, np.ndarray] = {}  # the trims along each distinct recorded morph
     out = []
     for lane, s in enumerate(samples):
         if lane in delegated:
@@ -277,8 +279,13 @@ def run_chunk(
         if error[lane] is None:
             run = Run(s["id"], controller, s["id"], parameters[lane])
             table = LaneTable(master, {name: a[:, lane] for name, a in record.items()})
+            shapes = np.stack([table.column("schedule.sweep_ratio"),
+                               table.column("schedule.span_ratio")])  # fmt: skip
+            key = hashlib.sha1(shapes.tobytes()).digest()
             try:
-                rec["metrics"] = measure(table, run, data)
+                if key not in trims:
+                    trims[key] = data.trims(shapes[0], shapes[1])
+                rec["metrics"] = measure(table, run, data, trims=trims[key])
             except Exception as exc:
                 rec.update(error=f"{type(exc).__name__}: {exc}")
             else:
