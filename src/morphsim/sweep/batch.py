@@ -215,7 +215,9 @@ def run_chunk(
                 for s, p in zip(samples, parameters, strict=True)]  # fmt: skip
     sched, profile = _schedules(parameters)
     master, clocks, n = _times(stop_time_s, step_s)
-    record = {name: np.empty((n + 1, n_lanes)) for name in MEASURED_COLUMNS}
+    # Lanes first: each lane's history is contiguous for its metrics (columns strided over the
+    # lanes cost 5x in measure), and a step's writes stay within a few cache lines per lane.
+    record = {name: np.empty((n_lanes, n + 1)) for name in MEASURED_COLUMNS}
     error: list[str | None] = [None] * n_lanes
     alive = np.ones(n_lanes, bool)
     delegated = set(untrimmed)
@@ -233,7 +235,7 @@ def run_chunk(
             elevator_deg, throttle = sample.elevator_rad / DEG, sample.throttle_pct
             for name, value in zip(MEASURED_COLUMNS, (*outputs, elevator_deg, throttle, morph[0],
                                                morph[1]), strict=True):  # fmt: skip
-                record[name][k] = value
+                record[name][:, k] = value
             for lane, why in law.faults.items():
                 if alive[lane]:
                     alive[lane] = False
@@ -278,7 +280,7 @@ def run_chunk(
                "wall_time_s": share}  # fmt: skip
         if error[lane] is None:
             run = Run(s["id"], controller, s["id"], parameters[lane])
-            table = LaneTable(master, {name: a[:, lane] for name, a in record.items()})
+            table = LaneTable(master, {name: a[lane] for name, a in record.items()})
             shapes = np.stack([table.column("schedule.sweep_ratio"),
                                table.column("schedule.span_ratio")])  # fmt: skip
             key = hashlib.sha1(shapes.tobytes()).digest()
