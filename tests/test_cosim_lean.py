@@ -395,26 +395,31 @@ def test_a_recorder_of_named_outputs_fetches_only_those_and_records_the_same_val
 
 
 def test_fmu_instances_in_one_process_share_their_law_schedules(fmu_dir, tmp_path):
-    """Each instantiation imports the FMU's code afresh, yet a second run in the process finds
-    the shapes of the morph the first one scheduled (the cache lives in sys, keyed by the
-    code's digest), and flies the same."""
+    """Each instantiation imports the FMU's code afresh, yet later runs in the process find
+    the shapes of the morph earlier ones scheduled (the cache lives in sys, keyed by the
+    code's digest), and fly the same. A shape is kept once computed twice: the first run only
+    marks its shapes, the second keeps them, the third computes none."""
     from morphsim.scenario import export_ssp, load_scenario
 
     case1 = load_scenario(ROOT / "scenarios" / "case1.toml")
     ssp = dict((r.controller, p) for r, p in export_ssp(case1, fmu_dir, tmp_path))["aismc"]
     shared = sys.__dict__.setdefault("_morphsim_law_schedules", {})
     shared.clear()  # a cache: emptied, so that what the first run adds is seen
-    results, sizes = [], []
-    for _ in range(2):
+    results, kept = [], []
+    for _ in range(3):
         system = load(ssp)
         try:
             results.append(simulate(system, stop_time=10.2, step=0.002))
         finally:
             system.close()
-        sizes.append({k: len(v) for k, v in shared.items() if k[0] == "AISMCLaw"})
-    ((key, count),) = sizes[0].items()  # one configuration: both instances share it
-    assert count >= 100 and sizes[1] == sizes[0]  # the second run added no shape
+        (entries,) = [v for k, v in shared.items() if k[0] == "AISMCLaw"]  # one configuration
+        kept.append(({k for k, v in entries.items() if v is not True}, len(entries)))
+    (first, marked), (second, known), (third, _) = kept
+    assert not first and marked >= 100  # a lone run stores nothing but its marks
+    assert len(second) == known == marked  # the second keeps every shape it computes again
+    assert third == second  # the third finds them all
     assert _same_bits(results[0].values, results[1].values)
+    assert _same_bits(results[0].values, results[2].values)
 
 
 # The adapter's plans ---------------------------------------------------------------------------

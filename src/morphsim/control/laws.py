@@ -162,6 +162,7 @@ def checked_inverse(ns, M, what: str, p, max_condition: float, faults: dict | No
 #: (:func:`_code_digest`), so copies of different code never share an entry.
 _SCHEDULES: dict[tuple, dict] = sys.__dict__.setdefault("_morphsim_law_schedules", {})
 _SCHEDULES_PER_LAW = 10_000
+_SEEN = True  # the mark of a shape computed once (a singleton: every copy of this module agrees)
 _DIGESTS: dict[type, str] = {}
 
 
@@ -341,7 +342,7 @@ class ControlLaw(ABC):
                 return self._sched
             shared = _SCHEDULES.setdefault(self._configuration(), {})
             sched = shared.get(key)
-            if sched is not None:
+            if sched is not None and sched is not _SEEN:
                 self._key, self._sched = key, sched
                 return sched
         else:
@@ -362,7 +363,11 @@ class ControlLaw(ABC):
         sched = self._scheduled(sweep_ratio, span_ratio)
         self._key, self._sched = key, sched
         if len(shared) < _SCHEDULES_PER_LAW:
-            shared[key] = sched
+            # Kept once computed a second time (a later run of the morph, in a sweep): a lone
+            # run would pay to store what it never reads again, about 2 % of it (the
+            # collector's passes over thousands of kept objects), so the first computation
+            # only marks the shape as seen.
+            shared[key] = sched if key in shared else _SEEN
         return sched
 
     def _scheduled(self, sweep_ratio, span_ratio) -> Scheduled:
