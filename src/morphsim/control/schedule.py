@@ -149,6 +149,8 @@ def morph_at(ns, t, start_s, duration_s, l0, x0, l1, x1, profile: str) -> tuple:
     lam = ns.clip(l0 + dl * s, ns.minimum(l0, l1), ns.maximum(l0, l1))
     xi = ns.clip(x0 + dx * s, ns.minimum(x0, x1), ns.maximum(x0, x1))
     moving = [dl * ds * r1, dx * ds * r1, dl * dds * r2, dx * dds * r2]
+    if ns.name != "array":  # one schedule, moving (held ones returned above)
+        return (lam, xi, *moving)
     held = before | after
 
     def pick(value, first, last):
