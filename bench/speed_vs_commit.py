@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> int:
         )
         print(f"case 1, 40 s at 2 ms through the FMUs (our master, recorder on), "
               f"{args.repeats} repeats, {how}:")  # fmt: skip
-        print(f"{'controller':<12}{'side':<18}{'wall s':>9}{'runs':>30}")
+        print(f"{'controller':<12}{'side':<18}{'wall s':>9}  runs")
         ok = True
         for law in args.controllers:
             medians = {}
@@ -162,12 +162,12 @@ def main(argv: list[str] | None = None) -> int:
                 runs = times[(law, name)]
                 medians[name] = statistics.median(runs)
                 shown = " ".join(f"{t:.2f}" for t in runs)
-                print(f"{law:<12}{name:<18}{medians[name]:>9.2f}{shown:>30}")
+                print(f"{law:<12}{name:<18}{medians[name]:>9.2f}  {shown}")
             base_s, ours = medians[f"base {args.base}"], medians["this checkout"]
             # The median of the repeats' ratios: each compares runs on the same machine state.
             ratio = statistics.median(ratios[law])
-            print(f"{law:<12}{'repeat ratios':<18}{'':>9}"
-                  f"{' '.join(f'{r:.3f}' for r in ratios[law]):>30}")  # fmt: skip
+            print(f"{law:<12}{'repeat ratios':<18}{'':>9}  "
+                  f"{' '.join(f'{r:.3f}' for r in ratios[law])}")  # fmt: skip
             hit = ratio <= args.target
             ok &= hit
             dev = [ends[(law, n)]["V_max_dev"] for n in sides]
