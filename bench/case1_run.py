@@ -6,10 +6,11 @@ Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc
 * in-process: the core model and law, no FMI (``run_closed_loop``), the reference;
 * our master: ``morphsim.cosim.run`` on the run's SSP archive (``morphsim export-ssp``);
   both reuse the law's process-wide schedule cache (``morphsim.control.laws._SCHEDULES``,
-  which the FMUs' copies of the law share) from two untimed runs before (a shape is kept
-  once computed twice) and their earlier repeats;
-* in-process, 1st run and our master, 1st run: the same with that cache emptied before each
-  run, as in a fresh process;
+  which the FMUs' copies of the law share), warmed by two untimed runs of each (a shape is
+  kept once computed twice);
+* in-process, 1st run and our master, 1st run: the same with that cache empty, as in a fresh
+  process, and restored after each, so that the warm runs stay warm (before, emptying it left
+  the in-process loop's later "warm" runs cold);
 * ``fmpy.ssp.simulation.simulate_ssp`` on the same archive;
 * libcosim (libcosimpy) on the same archive.
 
@@ -36,11 +37,26 @@ ROOT = Path(__file__).resolve().parents[1]
 TARGET = 1.5
 
 
-def _in_process(design: Path, law_name: str, first: bool = False):
-    """The in-process loop; ``first``: as the first run of a process (the law's shared
-    schedule cache emptied), as each run of our master is: its FMUs are loaded afresh."""
-    from morphsim.aircraft.parameters import load_parameters
+def _as_first_run(fn):
+    """``fn`` run as in a fresh process: with the law's process-wide schedule cache empty, and
+    the cache restored after it, so that the warm runs timed beside it stay warm."""
     from morphsim.control import laws
+
+    def run():
+        kept = {k: dict(v) for k, v in laws._SCHEDULES.items()}
+        laws._SCHEDULES.clear()
+        try:
+            return fn()
+        finally:
+            laws._SCHEDULES.clear()
+            laws._SCHEDULES.update(kept)
+
+    return run
+
+
+def _in_process(design: Path, law_name: str):
+    """The in-process loop (its law built once, as an FMU builds it at each load)."""
+    from morphsim.aircraft.parameters import load_parameters
     from morphsim.control.closed_loop import run_closed_loop
     from morphsim.control.data import ControllerData
     from morphsim.control.registry import make_law
@@ -50,8 +66,6 @@ def _in_process(design: Path, law_name: str, first: bool = False):
     law = make_law(law_name, data)
 
     def run():
-        if first:
-            laws._SCHEDULES.clear()
         return run_closed_loop(params, law, MorphingSchedule(), 40.0, 0.002, data=data)
 
     return run
@@ -145,7 +159,6 @@ def _case2(fmus: Path, workers: int) -> float:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from morphsim.control import laws
     from morphsim.control.registry import AISMC, LAWS
 
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
@@ -169,15 +182,14 @@ def main(argv: list[str] | None = None) -> int:
         pairs = dict((r.controller, p) for r, p in export_ssp(case1, fmus, Path(tmp) / "ssp"))
         ssp = pairs[args.controller]
 
-        def first_master():
-            laws._SCHEDULES.clear()  # as in a fresh process (the cache is process-wide)
+        def master():
             return master_run(ssp, step=0.002)
 
         runs = {
             "in-process": _in_process(args.design, args.controller),
-            "our master": lambda: master_run(ssp, step=0.002),
-            "in-process, 1st run": _in_process(args.design, args.controller, first=True),
-            "our master, 1st run": first_master,
+            "our master": master,
+            "in-process, 1st run": _as_first_run(_in_process(args.design, args.controller)),
+            "our master, 1st run": _as_first_run(master),
             "fmpy simulate_ssp": _fmpy_ssp(ssp),
             "libcosim": _libcosim(ssp),
         }
