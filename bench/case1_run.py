@@ -15,10 +15,15 @@ Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc
 * libcosim (libcosimpy) on the same archive.
 
 Each is timed ``--repeats`` times in alternation and the median is kept; the ratios to the
-in-process loop are printed against the targets (our master <= 1.5x in-process, and faster than
-the other two). The trajectories are compared too: our master against in-process, and
-libcosim against our master with Jacobi coupling (libcosim's). ``--case2`` also times
-``morphsim run scenarios/case2.toml`` with 1 and with 2 workers.
+in-process loop are printed against the targets (our master <= 1.5x in-process, warm against
+warm and first run against first run, and faster than the other two; exit 1 on a miss). The
+trajectories are compared too: our master against in-process, and libcosim against our master
+with Jacobi coupling (libcosim's). ``--case2`` also times ``morphsim run scenarios/case2.toml``
+with 1 and with 2 workers.
+
+The runs share one process, whose state moves them: after the fmpy and libcosim runs the same
+warm in-process run has taken 1.04 s and 1.44 s in two repeats. A run in a fresh process is the
+steadier measure (``bench/speed_vs_commit.py``).
 """
 
 from __future__ import annotations
@@ -207,7 +212,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"first runs in a process (each builds the law's schedule at every shape of the "
               f"morph): our master {first:.2f}x the in-process loop")  # fmt: skip
         checks = {
-            f"our master <= {TARGET}x in-process": ours <= TARGET * base,
+            f"our master <= {TARGET}x in-process, both warm": ours <= TARGET * base,
+            f"our master <= {TARGET}x in-process, both first runs": first <= TARGET,
             "our master faster than fmpy simulate_ssp": ours < medians["fmpy simulate_ssp"],
             "our master faster than libcosim": ours < medians["libcosim"],
         }
