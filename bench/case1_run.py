@@ -21,9 +21,10 @@ trajectories are compared too: our master against in-process, and libcosim again
 with Jacobi coupling (libcosim's). ``--case2`` also times ``morphsim run scenarios/case2.toml``
 with 1 and with 2 workers.
 
-The runs share one process, whose state moves them: after the fmpy and libcosim runs the same
-warm in-process run has taken 1.04 s and 1.44 s in two repeats. A run in a fresh process is the
-steadier measure (``bench/speed_vs_commit.py``).
+The runs share one process, whose state moves them: the same warm in-process run has taken
+1.04 s before the fmpy and libcosim runs and 1.44 s after them (114 ms of it in the collector's
+full passes over their heap). A run in a fresh process is the steadier measure
+(``bench/speed_vs_commit.py``).
 """
 
 from __future__ import annotations
