@@ -142,3 +142,18 @@ def test_a_saved_design_is_reused_only_for_its_own_key(artefact, tmp_path, capsy
     assert summary["design_key"] == key and summary["artefact"] == str(out / ARTEFACT)
     assert code == (1 if summary["acceptance_failures"] else 0)
     assert (out / ARTEFACT).stat().st_mtime_ns == before
+
+
+def test_the_route_comparison_runs_at_a_decay_below_the_first_fallback():
+    """`morphsim design --compare` compares the routes at 0.05 1/s too, below the default
+    fallbacks' first (0.2): those at or above the bound are dropped, not refused."""
+    from morphsim.design.controllers import COMPARISON_DECAYS, at_decay
+    from morphsim.design.synthesis import SynthesisSettings
+
+    settings = SynthesisSettings()
+    for decay in (*COMPARISON_DECAYS, settings.decay):
+        slower = at_decay(settings, decay)
+        assert slower.decay == decay and slower.decays == (decay, *slower.decay_fallbacks)
+        assert all(d < decay for d in slower.decay_fallbacks)
+    assert at_decay(settings, 0.05).decay_fallbacks == (0.01, 0.002)
+    assert at_decay(settings, settings.decay) == settings

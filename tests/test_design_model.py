@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -129,3 +130,23 @@ def test_cli_bad_arguments(capsys):
         main(["design-model", "--keep", "4"])
     assert exc.value.code == 2
     assert "keep '4' must be two integers" in capsys.readouterr().err
+
+
+def test_cli_no_cache_computes_every_time_and_leaves_no_cache(tmp_path, monkeypatch):
+    """``--no-cache`` hands the design model an empty cache of its own at every run (before,
+    a second run reused OUT/.nocache), and leaves nothing behind."""
+    import morphsim.design.model as model_module
+
+    seen = []
+    build = model_module.build_design_model
+
+    def spy(params, config, cache_dir=None):
+        seen.append((Path(cache_dir), sorted(Path(cache_dir).iterdir())))
+        return build(params, config, cache_dir=cache_dir)
+
+    monkeypatch.setattr(model_module, "build_design_model", spy)
+    args = ["design-model", "--out", str(tmp_path), "--grid", "7,5", "--no-cache", "--json"]
+    assert main(args) == 0 and main(args) == 0
+    assert [files for _, files in seen] == [[], []]  # nothing to reuse, either time
+    assert not any(folder.exists() for folder, _ in seen)
+    assert not (tmp_path / ".nocache").exists()

@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 from pathlib import Path
 
 from morphsim.cli.arguments import (
@@ -99,8 +100,10 @@ def _design_model(args: argparse.Namespace) -> int:
         hull=args.hull,
         fit_degrees=args.degrees,
     )
-    cache = None if not args.no_cache else Path(args.out) / ".nocache"
-    model = build_design_model(params(args), config, cache_dir=cache)
+    with tempfile.TemporaryDirectory(prefix="morphsim_nocache_") as empty:
+        # --no-cache: an empty cache of this run's own, gone after it (the shared one untouched)
+        cache = Path(empty) if args.no_cache else None
+        model = build_design_model(params(args), config, cache_dir=cache)
     npz, summary_path = save_design_model(model, args.out)
     figure = plot_weights(
         model.tp.grids, model.tp.weights, Path(args.out) / "tp_weights.png", hull=config.hull

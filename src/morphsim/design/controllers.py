@@ -38,6 +38,7 @@ __all__ = [
     "ControllerConfig",
     "ControllerDesign",
     "acceptance_failures",
+    "at_decay",
     "compare_routes",
     "design_controllers",
     "design_key",
@@ -349,14 +350,21 @@ COMPARISON_DECAYS = (0.05,)
 def compare_routes(model: DesignModel, settings: sy.SynthesisSettings | None = None) -> list[dict]:
     """PDC (common Q) and LFR (scaled small gain) on the envelope and on lambda <= 0.4, at the
     deployed decay bound and at those of COMPARISON_DECAYS (a ``decay_per_s`` column)."""
-    from dataclasses import replace
-
     settings = settings or sy.SynthesisSettings()
     rows = []
     for decay in sorted({*COMPARISON_DECAYS, settings.decay}):
-        for row in _compare_at(model, replace(settings, decay=decay)):
+        for row in _compare_at(model, at_decay(settings, decay)):
             rows.append({"decay_per_s": decay, **row})
     return rows
+
+
+def at_decay(settings: sy.SynthesisSettings, decay: float) -> sy.SynthesisSettings:
+    """``settings`` with the decay bound ``decay`` (1/s) and only the fallbacks below it (the
+    settings refuse a fallback at or above the bound)."""
+    from dataclasses import replace
+
+    below = tuple(d for d in settings.decay_fallbacks if d < decay)
+    return replace(settings, decay=decay, decay_fallbacks=below)
 
 
 def _compare_at(model: DesignModel, settings: sy.SynthesisSettings) -> list[dict]:
