@@ -362,12 +362,14 @@ class ControlLaw(ABC):
             return sched
         sched = self._scheduled(sweep_ratio, span_ratio)
         self._key, self._sched = key, sched
-        if len(shared) < _SCHEDULES_PER_LAW:
-            # Kept once computed a second time (a later run of the morph, in a sweep): a lone
-            # run would pay to store what it never reads again, about 2 % of it (the
-            # collector's passes over thousands of kept objects), so the first computation
-            # only marks the shape as seen.
-            shared[key] = sched if key in shared else _SEEN
+        # Kept once computed a second time (a later run of the morph, in a sweep): a lone run
+        # would pay to store what it never reads again, about 2 % of it (the collector's
+        # passes over thousands of kept objects), so the first computation only marks the
+        # shape as seen. A mark is replaced in place; new marks stop at the bound.
+        if key in shared:
+            shared[key] = sched
+        elif len(shared) < _SCHEDULES_PER_LAW:
+            shared[key] = _SEEN
         return sched
 
     def _scheduled(self, sweep_ratio, span_ratio) -> Scheduled:
