@@ -210,10 +210,9 @@ def pushes_further(G, increment, hi, lo) -> tuple:
     """Per integrator i: would its increment move a saturated channel j further out?
 
     ``G[j][i]`` is the gain from integrator i to channel j; ``hi``, ``lo`` flag the channels
-    above and below their limits. Bools, or lane masks.
+    above and below their limits. Bools, or lane masks. The callers skip it, and the gains,
+    when one run is :func:`unsaturated` (the common case: nothing frozen).
     """
-    if unsaturated(hi, lo):
-        return _NOT_FROZEN  # one run, nothing saturated: the common case
     out = []
     for i in (0, 1):
         e0, e1 = G[0][i] * increment[i], G[1][i] * increment[i]
@@ -234,16 +233,15 @@ def integrated(ns, values: tuple, increment: tuple, frozen: tuple) -> tuple:
 
 def unit_rows(M: np.ndarray):
     """``M x`` as a picker of components where every row of ``M`` is a unit row (one 1, the
-    rest 0: an output matrix that selects states), else None. Exact: ``1 x_k`` plus zeros is
-    ``x_k`` (to the sign of a zero)."""
+    rest 0: an output matrix that selects states) of two rows or more, else None. Exact:
+    ``1 x_k`` plus zeros is ``x_k`` (to the sign of a zero)."""
     picks = []
     for row in np.asarray(M, float):
         ones = np.flatnonzero(row)
         if ones.size != 1 or row[ones[0]] != 1.0:
             return None
         picks.append(int(ones[0]))
-    pick = operator.itemgetter(*picks)
-    return pick if len(picks) > 1 else (lambda x: (pick(x),))
+    return operator.itemgetter(*picks) if len(picks) > 1 else None  # one row: a bare value
 
 
 class ControlLaw(ABC):
