@@ -461,7 +461,9 @@ def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], binary: Path) -> 
     ``documentation/index.html``."""
     tmp = fmu.with_name(fmu.name + ".tmp")
     description = unit.model
-    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as dst:
+    # Stored, not deflated: a host unpacks an FMU at every load, and the modules' bytecode and
+    # the binary would add 0.2 MB unpacked to the 1 MB archive but cost zlib time at each load.
+    with zipfile.ZipFile(fmu) as src, zipfile.ZipFile(tmp, "w", zipfile.ZIP_STORED) as dst:
         for info in src.infolist():
             if info.filename.startswith(("binaries/", "documentation/")):
                 continue

@@ -125,7 +125,6 @@ def _stubbed(fmus: Path, controller: str, folder: str) -> dict:
 
     def advance(self, h, elevator_rad, throttle_pct, morph):
         self.time_s += h
-        return self.state
 
     stepper.AircraftStepper.advance = advance
     schedule.MorphingSchedule.__call__ = _first(schedule.MorphingSchedule.__call__)

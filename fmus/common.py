@@ -196,21 +196,27 @@ class MorphsimSlave(Fmi2Slave):
         self._set_plans.clear()
 
     # FMI get and set of Reals ------------------------------------------------------------------
+    def real_reader(self, vrs: Sequence[int]) -> Callable[[], list[float]]:
+        """The plan of :meth:`get_real` for ``vrs``: a function of no arguments returning their
+        values. The FMU's binary asks for it at the first fmi2GetReal of an array of value
+        references and calls it at the next ones (the plan never goes stale: variables are
+        registered only while the slave is constructed)."""
+        key = tuple(vrs)
+        return self._get_plans.get(key) or self._get_plan(key)
+
+    def real_writer(self, vrs: Sequence[int]) -> Callable[[Sequence], None]:
+        """The plan of :meth:`set_real` for ``vrs``: a function taking their values (as
+        :meth:`real_reader` is for reading)."""
+        key = tuple(vrs)
+        return self._set_plans.get(key) or self._set_plan(key)
+
     def get_real(self, vrs: Sequence[int]) -> list[float]:
         """The values of ``vrs``, through the plan for them (made at the first such call)."""
-        key = tuple(vrs)
-        plan = self._get_plans.get(key)
-        if plan is None:
-            plan = self._get_plan(key)
-        return plan()
+        return self.real_reader(vrs)()
 
     def set_real(self, vrs: Sequence[int], values: Sequence) -> None:
         """Set ``values`` on ``vrs``, through the plan for them (made at the first such call)."""
-        key = tuple(vrs)
-        plan = self._set_plans.get(key)
-        if plan is None:
-            plan = self._set_plan(key)
-        plan(values)
+        self.real_writer(vrs)(values)
 
     def output_block(self, names: tuple[str, ...]) -> Callable[[], Sequence[float]] | None:
         """A function computing the outputs ``names`` together, in that order, or None.

@@ -349,6 +349,9 @@ def test_case1_is_bit_identical_to_a_call_per_connection_with_pythonfmus_get_set
         for adapter in adapters:
             monkeypatch.setattr(adapter, "get_real", get_real)
             monkeypatch.setattr(adapter, "set_real", set_real)
+            # no plans for the binary to call: it falls back to get_real and set_real
+            monkeypatch.delattr(adapter, "real_reader")
+            monkeypatch.delattr(adapter, "real_writer")
         reference = _reference(system, 10.2, 0.002, "gauss-seidel")
     finally:
         system.close()

@@ -7,6 +7,7 @@ tests run whole simulations.
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import textwrap
@@ -67,30 +68,29 @@ PROBE = textwrap.dedent('''
 ''')
 
 
-@pytest.fixture(scope="module")
-def probe(tmp_path_factory) -> dict:
-    """The toy FMU with morphsim's binary, unpacked: what FMU2Slave needs."""
+def _toy_fmu(where: Path, module: str, source: str, model: str) -> dict:
+    """A toy FMU written by pythonfmu's builder with morphsim's binary, unpacked: what
+    FMU2Slave needs."""
     from pythonfmu.builder import FmuBuilder
 
     from morphsim.paper import load_build_fmus
 
     build_fmus = load_build_fmus()
-    where = tmp_path_factory.mktemp("probe")
     src = where / "src"
     src.mkdir()
-    (src / "mtest_probe.py").write_text(PROBE)
+    (src / f"{module}.py").write_text(source)
     options = {"canGetAndSetFMUstate": True, "canSerializeFMUstate": True}
-    fmu = Path(FmuBuilder.build_FMU(src / "mtest_probe.py", dest=src, **options))
-    sys.modules.pop("mtest_probe", None)
+    fmu = Path(FmuBuilder.build_FMU(src / f"{module}.py", dest=src, **options))
+    sys.modules.pop(module, None)
     while str(src) in sys.path:
         sys.path.remove(str(src))
     binary = build_fmus.compile_binary(where)
-    ours = where / "Probe.fmu"
+    ours = where / f"{model}.fmu"
     with zipfile.ZipFile(fmu) as a, zipfile.ZipFile(ours, "w") as b:
         for info in a.infolist():
             if not info.filename.startswith("binaries/"):
                 b.writestr(info, a.read(info.filename))
-        b.write(binary, "binaries/linux64/Probe.so")
+        b.write(binary, f"binaries/linux64/{model}.so")
     md = read_model_description(str(ours))
     return {
         "guid": md.guid,
@@ -98,6 +98,12 @@ def probe(tmp_path_factory) -> dict:
         "modelIdentifier": md.coSimulation.modelIdentifier,
         "vr": {v.name: v.valueReference for v in md.modelVariables},
     }
+
+
+@pytest.fixture(scope="module")
+def probe(tmp_path_factory) -> dict:
+    """The toy FMU of PROBE, a plain pythonfmu slave."""
+    return _toy_fmu(tmp_path_factory.mktemp("probe"), "mtest_probe", PROBE, "Probe")
 
 
 class Probe:
@@ -273,6 +279,95 @@ def test_two_instances_are_independent_and_one_can_fail_to_instantiate(probe, tm
     ((status, _, message),) = log
     assert status == 3 and message.startswith("fmi2Instantiate: the Python slave raised")
     assert message.endswith(f"No such file or directory: '{folder / 'resources'}/slavemodule.txt'")
+
+
+PLANNED = textwrap.dedent('''
+    import json
+
+    from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+
+
+    class Planned(Fmi2Slave):
+        """Reals r0..r19 with the optional real_reader / real_writer of morphsim's slaves;
+        ``made`` (a String output) reports the plans made and how often they were called."""
+
+        description = "probe of the FMI layer's plans"
+
+        def __init__(self, **kwargs):
+            super().__init__(**kwargs)
+            self.made, self.calls = [], 0
+            for i in range(20):
+                setattr(self, f"r{i}", float(i))
+                self.register_variable(Real(f"r{i}", causality=Fmi2Causality.parameter,
+                                            variability=Fmi2Variability.tunable))
+            self.register_variable(String("made", causality=Fmi2Causality.output,
+                                          variability=Fmi2Variability.discrete,
+                                          getter=lambda: json.dumps([self.made, self.calls])))
+
+        def _plan(self, kind, vrs, call):
+            vrs = list(vrs)
+            self.made.append([kind, vrs])
+            if self.r19 < 0.0:  # asked to fail
+                raise RuntimeError("no plan today")
+
+            def plan(*values):
+                self.calls += 1
+                return call(self, vrs, *values)
+
+            return plan
+
+        def do_step(self, t, h):
+            return True
+
+        def real_reader(self, vrs):
+            return self._plan("reader", vrs, Fmi2Slave.get_real)
+
+        def real_writer(self, vrs):
+            return self._plan("writer", vrs, Fmi2Slave.set_real)
+''')
+
+
+@pytest.fixture(scope="module")
+def planned(tmp_path_factory) -> dict:
+    """The toy FMU of PLANNED, a slave that makes plans."""
+    return _toy_fmu(tmp_path_factory.mktemp("planned"), "mtest_planned", PLANNED, "Planned")
+
+
+def _made(p: Probe) -> list:
+    return json.loads(p.fmu.getString([p.vr["made"]])[0])
+
+
+def test_a_plan_is_made_once_per_array_and_called_at_each_get_and_set(planned):
+    p = Probe(planned).start()
+    r = [p.vr[f"r{i}"] for i in range(20)]
+    assert p.fmu.getReal(r[:2]) == [0.0, 1.0]
+    p.fmu.setReal(r[:1], [5.0])
+    p.fmu.setReal(r[:1], [6.0])
+    assert p.fmu.getReal(r[:2]) == [6.0, 1.0]
+    assert p.fmu.getReal(r[1:2]) == [1.0]
+    assert _made(p) == [[["reader", r[:2]], ["writer", r[:1]], ["reader", r[1:2]]], 5]
+    # Beyond 16 arrays of one kind, the plain path: the same values, no more plans.
+    values = [p.fmu.getReal([v])[0] for v in reversed(r)]
+    assert values == [float(i) for i in range(19, 0, -1)] + [6.0]
+    made, calls = _made(p)
+    assert len(made) == 3 + 14 and calls == 5 + 14 + 1  # r1's plan was made already
+    # fmi2Reset constructs a new slave: the old one's plans are forgotten, not called.
+    p.fmu.reset()
+    assert p.fmu.getReal(r[:2]) == [0.0, 1.0]
+    assert _made(p) == [[["reader", r[:2]]], 1]
+    p.free()
+
+
+def test_a_slave_whose_plan_fails_is_called_the_plain_way(planned):
+    p = Probe(planned).start()
+    r19 = p.vr["r19"]
+    p.fmu.setReal([r19], [-1.0])  # the first plan, then fails from now on
+    p.fmu.setReal([p.vr["r0"], r19], [7.0, -2.0])  # its plan fails: set_real
+    assert p.fmu.getReal([p.vr["r0"], r19]) == [7.0, -2.0]
+    made, calls = _made(p)
+    assert [m[0] for m in made] == ["writer", "writer"] and calls == 1
+    assert p.messages(3) == []  # nothing for the host to see
+    p.free()
 
 
 def test_the_layer_compiles_without_warnings(tmp_path):

@@ -4,7 +4,9 @@
  * (binaries/linux64/<model>.so). The model itself is a Python class, a subclass of
  * pythonfmu.Fmi2Slave, in the FMU's resources folder; this layer is the FMI side of that class.
  * It was written here for morphsim (docs/fmus.md); it calls the Python class through the
- * protocol of pythonfmu 0.7's Fmi2Slave (its method names and arguments), nothing else.
+ * protocol of pythonfmu 0.7's Fmi2Slave (its method names and arguments), and through two
+ * optional methods of morphsim's slaves, real_reader(vrs) and real_writer(vrs): the plan that
+ * each fmi2GetReal / fmi2SetReal of that array of value references then calls directly.
  *
  * fmi2Instantiate
  *   starts the embedded interpreter if the process has none (a native host); inside a Python
@@ -135,6 +137,8 @@ enum {
     M_STATE_TO_BYTES,
     M_STATE_FROM_BYTES,
     M_GET_LOG_QUEUE,
+    M_REAL_READER, /* optional: morphsim's slaves make a plan per array of Reals */
+    M_REAL_WRITER,
     A_STATUS, /* the attributes of a logged message (pythonfmu's LogMsg) */
     A_CATEGORY,
     A_MSG,
@@ -148,11 +152,24 @@ static const char *const METHOD_NAMES[N_NAMES] = {
     "set_real",         "set_integer",               "set_boolean",
     "set_string",       "_get_fmu_state",            "_set_fmu_state",
     "_fmu_state_to_bytes", "_fmu_state_from_bytes",  "_get_log_queue",
+    "real_reader",      "real_writer",
     "status",           "category",                  "msg",
 };
 
 #define INSTANCE_MAGIC 0x6d664932u /* "mfI2": a component this layer made */
 #define STATE_MAGIC 0x6d665332u    /* "mfS2": an FMU state this layer made */
+
+/* A slave's plan for one array of Real value references: the callable its real_reader(vrs)
+ * (a get: no arguments, returns the values) or real_writer(vrs) (a set: takes the values) made
+ * once, called at every fmi2GetReal or fmi2SetReal of the same array instead of
+ * get_real(vrs) or set_real(vrs, values): no list of references, no lookup per call. */
+#define N_PLANS 16 /* per kind and instance; beyond them, the plain path */
+enum { READER, WRITER };
+typedef struct {
+    size_t nvr;
+    fmi2ValueReference *vr; /* a copy */
+    PyObject *plan;
+} Plan;
 
 typedef struct {
     unsigned magic;
@@ -171,6 +188,9 @@ typedef struct {
     char *strings;            /* what the last fmi2GetString returned points into */
     fmi2Real last_successful_time;
     int terminated; /* a doStep returned False: fmi2GetBooleanStatus(fmi2Terminated) */
+    Plan plans[2][N_PLANS]; /* [READER], [WRITER]: the slave's, while it lives */
+    int n_plans[2];
+    int no_plans; /* the slave has no real_reader / real_writer (not one of morphsim's) */
 } Instance;
 
 typedef struct {
@@ -420,6 +440,34 @@ static PyObject *vr_list(const fmi2ValueReference vr[], size_t nvr) {
     return list;
 }
 
+/* The slave's plan of kind READER or WRITER for these value references (a borrowed reference),
+ * made at the first call with this array; NULL, with no exception set, when the slave makes
+ * none or the table is full. A slave whose real_reader or real_writer is missing or fails is
+ * called the plain way from then on (which reports any real problem). GIL held. */
+static PyObject *real_plan(Instance *in, int kind, const fmi2ValueReference vr[], size_t nvr) {
+    Plan *plans = in->plans[kind];
+    for (int i = 0; i < in->n_plans[kind]; i++)
+        if (plans[i].nvr == nvr && memcmp(plans[i].vr, vr, nvr * sizeof *vr) == 0)
+            return plans[i].plan;
+    if (in->no_plans || in->n_plans[kind] == N_PLANS) return NULL;
+    PyObject *vrs = vr_list(vr, nvr), *plan = NULL;
+    if (vrs != NULL) {
+        plan = invoke(in, kind == READER ? M_REAL_READER : M_REAL_WRITER, &vrs, 1);
+        Py_DECREF(vrs);
+    }
+    fmi2ValueReference *copy = plan != NULL ? malloc(nvr * sizeof *vr) : NULL;
+    if (copy == NULL) {
+        /* no such method (a plain pythonfmu slave), or it failed: the plain path from now on */
+        in->no_plans = 1;
+        PyErr_Clear();
+        Py_XDECREF(plan);
+        return NULL;
+    }
+    memcpy(copy, vr, nvr * sizeof *vr);
+    plans[in->n_plans[kind]++] = (Plan){nvr, copy, plan};
+    return plan;
+}
+
 /* The value at index i of an FMI array as a Python object (new reference, or NULL with an
  * exception set). */
 typedef PyObject *(*ToPython)(const void *values, size_t i);
@@ -464,16 +512,23 @@ static fmi2Status set_values(fmi2Component c, const char *function, int method,
     Instance *in = value_call(c, function, vr, nvr, values, &status);
     if (in == NULL) return status;
     PyGILState_STATE gil = PyGILState_Ensure();
-    PyObject *args[2] = {vr_list(vr, nvr), PyList_New((Py_ssize_t)nvr)};
+    PyObject *plan = method == M_SET_REAL ? real_plan(in, WRITER, vr, nvr) : NULL;
+    PyObject *args[2] = {plan != NULL ? NULL : vr_list(vr, nvr), PyList_New((Py_ssize_t)nvr)};
     PyObject *result = NULL;
-    if (args[0] != NULL && args[1] != NULL) {
+    if ((plan != NULL || args[0] != NULL) && args[1] != NULL) {
         size_t i = 0;
         for (; i < nvr; i++) {
             PyObject *v = convert(values, i);
             if (v == NULL) break;
             PyList_SET_ITEM(args[1], (Py_ssize_t)i, v);
         }
-        if (i == nvr) result = invoke(in, method, args, 2);
+        if (i == nvr && plan != NULL) {
+            Py_INCREF(plan); /* the call cannot free it, whatever it does */
+            result = PyObject_CallOneArg(plan, args[1]);
+            Py_DECREF(plan);
+        } else if (i == nvr) {
+            result = invoke(in, method, args, 2);
+        }
     }
     Py_XDECREF(args[0]);
     Py_XDECREF(args[1]);
@@ -486,10 +541,17 @@ static fmi2Status set_values(fmi2Component c, const char *function, int method,
  * exception set. GIL held. */
 static PyObject *get_values(Instance *in, int method, const fmi2ValueReference vr[],
                             size_t nvr) {
-    PyObject *vrs = vr_list(vr, nvr);
-    if (vrs == NULL) return NULL;
-    PyObject *result = invoke(in, method, &vrs, 1);
-    Py_DECREF(vrs);
+    PyObject *result, *plan = method == M_GET_REAL ? real_plan(in, READER, vr, nvr) : NULL;
+    if (plan != NULL) {
+        Py_INCREF(plan);
+        result = PyObject_CallNoArgs(plan);
+        Py_DECREF(plan);
+    } else {
+        PyObject *vrs = vr_list(vr, nvr);
+        if (vrs == NULL) return NULL;
+        result = invoke(in, method, &vrs, 1);
+        Py_DECREF(vrs);
+    }
     if (result == NULL) return NULL;
     PyObject *seq = PySequence_Fast(result, "the getter did not return a sequence");
     Py_DECREF(result);
@@ -811,8 +873,21 @@ done:
     return rc;
 }
 
+/* Forgets the slave's plans (the slave is replaced or released). GIL held. */
+static void forget_plans(Instance *in) {
+    for (int k = 0; k < 2; k++) {
+        for (int i = 0; i < in->n_plans[k]; i++) {
+            Py_CLEAR(in->plans[k][i].plan);
+            free(in->plans[k][i].vr);
+        }
+        in->n_plans[k] = 0;
+    }
+    in->no_plans = 0;
+}
+
 /* Releases the instance's Python objects, each once. GIL held. */
 static void release_python(Instance *in) {
+    forget_plans(in);
     Py_CLEAR(in->log_queue);
     Py_CLEAR(in->slave);
     Py_CLEAR(in->kwargs);
@@ -823,6 +898,8 @@ static void release_python(Instance *in) {
 /* Frees the instance's C memory (its Python objects are released already, or gone with a
  * finalized interpreter). */
 static void destroy(Instance *in) {
+    for (int k = 0; k < 2; k++) /* left only by a finalized interpreter, which took the plans */
+        for (int i = 0; i < in->n_plans[k]; i++) free(in->plans[k][i].vr);
     for (size_t i = 0; i < in->n_categories; i++) free(in->categories[i]);
     free(in->categories);
     free(in->strings);
@@ -980,6 +1057,7 @@ fmi2Status fmi2Reset(fmi2Component c) {
     if (make_slave(in, &slave, &queue) != 0) {
         status = python_failed(in, "fmi2Reset");
     } else {
+        forget_plans(in); /* they are the old slave's */
         Py_SETREF(in->slave, slave);
         Py_SETREF(in->log_queue, queue);
         in->terminated = 0;

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
 
 import numpy as np
 
@@ -183,7 +182,6 @@ def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
     return MorphingState(lam, xi, lam_d, xi_d, lam_dd, xi_dd)
 
 
-@dataclass
 class AircraftStepper:
     """The nonlinear aircraft advanced over communication steps with RK4 sub-steps.
 
@@ -200,29 +198,53 @@ class AircraftStepper:
         sub-steps.
     time_s
         Current time, s.
+    form
+        The morphing terms' form (:func:`~morphsim.aircraft.dynamics.shape_terms`).
     """
 
-    params: AircraftParameters
-    state: np.ndarray
-    perturbation: Perturbation = NOMINAL
-    max_substep_s: float = 0.002
-    time_s: float = 0.0
-    form: MorphingTerms = "derived"
-
-    def __post_init__(self) -> None:
+    def __init__(
+        self,
+        params: AircraftParameters,
+        state,
+        perturbation: Perturbation = NOMINAL,
+        max_substep_s: float = 0.002,
+        time_s: float = 0.0,
+        form: MorphingTerms = "derived",
+    ) -> None:
+        if not (math.isfinite(max_substep_s) and 0.0 < max_substep_s <= 0.1):
+            raise InputError(f"max_substep_s = {max_substep_s!r} s must be in (0, 0.1] s")
+        self.params = params
+        self.perturbation = perturbation
+        self.max_substep_s = max_substep_s
+        self.time_s = time_s
+        self.form = form
+        self.state = state
         self._terms_key: tuple | None = None
         self._terms: ShapeTerms | None = None
-        self._values_of: np.ndarray | None = None
-        p = self.params
+        self._step_s = math.nan  # the last step size, checked and split (NaN: none yet)
+        self._substeps, self._substep_s = 1, math.nan
         self._elevator_limits_rad = (
-            math.radians(p.elevator_min_deg),
-            math.radians(p.elevator_max_deg),
+            math.radians(params.elevator_min_deg),
+            math.radians(params.elevator_max_deg),
         )
-        self.state = np.array(self.state, dtype=float)
-        if self.state.shape != (5,) or not np.all(np.isfinite(self.state)):
-            raise InputError(f"state {self.state!r} must be 5 finite numbers {STATE_NAMES}")
-        if not (math.isfinite(self.max_substep_s) and 0.0 < self.max_substep_s <= 0.1):
-            raise InputError(f"max_substep_s = {self.max_substep_s!r} s must be in (0, 0.1] s")
+
+    def __repr__(self) -> str:
+        return f"AircraftStepper(state={self._values!r}, time_s={self.time_s!r})"
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state as a read-only array (built when read: a step keeps it as floats)."""
+        if self._array is None:
+            self._array = np.array(self._values)
+            self._array.flags.writeable = False  # replaced, never edited in place
+        return self._array
+
+    @state.setter
+    def state(self, value) -> None:
+        x = np.asarray(value, dtype=float)
+        if x.shape != (5,) or not np.all(np.isfinite(x)):
+            raise InputError(f"state {value!r} must be 5 finite numbers {STATE_NAMES}")
+        self._values, self._array = x.tolist(), None
 
     @classmethod
     def trimmed(
@@ -260,49 +282,59 @@ class AircraftStepper:
 
     def advance(
         self, h: float, elevator_rad: float, throttle_pct: float, morph: MorphingState
-    ) -> np.ndarray:
+    ) -> list[float]:
         """Advance over ``h`` seconds with held controls; ``morph`` is the shape at the start.
 
         The state is only replaced when the whole step succeeds, so a failed step leaves the
-        stepper where it was. Raises ``ValueError`` naming the bad value.
+        stepper where it was. Raises ``ValueError`` naming the bad value. Returns the new state
+        as floats (:meth:`state_values`).
         """
-        h = float(h)
-        if not (math.isfinite(h) and h > 0.0):
-            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
+        if h != self._step_s:  # a new step size (or NaN): checked and split once
+            self._split(h)
         self.check_controls(elevator_rad, throttle_pct)
-        check_shape(morph.sweep_ratio, morph.span_ratio)
-        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
-        dt = h / n
-        x = self.state_values()
+        x = self._values
         try:
-            for k in range(n):
-                m = morph if k == 0 else extrapolate(morph, k * dt)
-                x = rk4_held(FLOAT, self.terms(m), x, dt, elevator_rad, throttle_pct)
+            if self._substeps == 1:  # the common case: no extrapolated shape
+                x = rk4_held(
+                    FLOAT, self.terms(morph), x, self._substep_s, elevator_rad, throttle_pct
+                )
+            else:
+                dt = self._substep_s
+                for k in range(self._substeps):
+                    m = morph if k == 0 else extrapolate(morph, k * dt)
+                    x = rk4_held(FLOAT, self.terms(m), x, dt, elevator_rad, throttle_pct)
         except (ArithmeticError, ValueError) as exc:  # float math: overflow, V = 0, ...
+            if isinstance(exc, InputError):  # a shape outside the envelope: as it is
+                raise
             raise InputError(f"the step from t = {self.time_s:g} s failed: {exc}") from None
         if not state_ok(x):
             raise InputError(
                 f"the step from t = {self.time_s:g} s gave the state {np.array(x)}: "
                 f"{state_fault(x)}"
             )
-        self.state = np.array(x)
-        self.state.flags.writeable = False  # replaced, not edited: state_values follows it
-        self._values, self._values_of = x, self.state
-        self.time_s += h
-        return self.state
+        self._values, self._array = x, None
+        self.time_s += self._step_s
+        return x
+
+    def _split(self, h: float) -> None:
+        """Check a communication step size and split it into equal RK4 sub-steps."""
+        h = float(h)
+        if not (math.isfinite(h) and h > 0.0):
+            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
+        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
+        self._step_s, self._substeps, self._substep_s = h, n, h / n
 
     def state_values(self) -> list[float]:
         """The state as a list of floats (what an FMU's outputs read, without numpy
-        indexing); follows :attr:`state` when that is replaced (a stepped state is read-only,
-        so it cannot be edited in place unseen)."""
-        if self._values_of is not self.state:
-            self._values, self._values_of = self.state.tolist(), self.state
+        indexing). Not to be edited: it is the stepper's own."""
         return self._values
 
     def terms(self, morph: MorphingState) -> ShapeTerms:
-        """The float shape terms of ``morph``; the last ones are reused while the shape and its
-        rates stay the same (level flight before and after a morph)."""
+        """The float shape terms of ``morph``, checked inside the envelope; the last ones are
+        reused while the shape and its rates stay the same (level flight before and after a
+        morph)."""
         if morph != self._terms_key:  # a tuple: equal values (or the same one), the same terms
+            check_shape(morph.sweep_ratio, morph.span_ratio)
             self._terms = shape_terms(self.params, morph, self.perturbation, self.form, FLOAT)
             self._terms_key = morph
         return self._terms

@@ -26,7 +26,7 @@ from typing import Literal
 import numpy as np
 
 from morphsim.aircraft.dynamics import NOMINAL, MorphingState, Perturbation
-from morphsim.aircraft.parameters import AircraftParameters, check_shape
+from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.stepper import AircraftStepper, rk4_held, state_fault, state_ok
 from morphsim.aircraft.trim import trim
 from morphsim.control.data import ControllerData
@@ -208,13 +208,12 @@ def run_closed_loop(
         if dev is not None:
             x = x + dev
         x = x.tolist()
-        terms = AircraftStepper(params, x, perturbation).terms  # float shape terms, cached
+        terms = AircraftStepper(params, x, perturbation).terms  # checked float shape terms, cached
 
         def advance(t: float, u, morph: MorphingState) -> None:
             nonlocal x
             for m in range(substeps):
                 ms = morph if m == 0 else schedule(t + m * h)
-                check_shape(ms.sweep_ratio, ms.span_ratio)
                 x = rk4_held(FLOAT, terms(ms), x, h, u[0], u[1])
             if not state_ok(x):
                 raise InputError(f"the plant left its domain: {state_fault(x)}")
