@@ -40,9 +40,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 STEP_S, END_S = 0.002, 40.0
+DERIVED = ("mach", "flight_path_angle_deg", "load_factor")  # the aircraft's, from a derivative
 MODES = (
     "in-process",
     "our master",
+    "our master, no derived outputs",
     "kernels stubbed",
     "in-process, timed",
     "our master, timed",
@@ -87,12 +89,17 @@ def _loaded(fmus: Path, controller: str, folder: str):
     return loaded, time.perf_counter() - t0
 
 
-def _our_master(fmus: Path, controller: str, folder: str) -> dict:
+def _our_master(fmus: Path, controller: str, folder: str, derived: bool = True) -> dict:
     from morphsim.cosim.execution import simulate
+    from morphsim.cosim.observers import Recorder
 
     loaded, load_s = _loaded(fmus, controller, folder)
+    observers = None  # the default: a recorder of every output
+    if not derived:
+        names = {f"{s.name}.{o}" for s in loaded.slaves for o in s.outputs}
+        observers = [Recorder(names - {f"aircraft.{o}" for o in DERIVED})]
     t0 = time.perf_counter()
-    simulate(loaded, stop_time=END_S, step=STEP_S)
+    simulate(loaded, stop_time=END_S, step=STEP_S, observers=observers)
     t1 = time.perf_counter()
     loaded.close()
     t2 = time.perf_counter()
@@ -222,6 +229,8 @@ def _child(mode: str, fmus: Path, design: Path, controller: str) -> None:
             out = _in_process(design, controller)
         elif mode == "our master":
             out = _our_master(fmus, controller, folder)
+        elif mode == "our master, no derived outputs":
+            out = _our_master(fmus, controller, folder, derived=False)
         elif mode == "kernels stubbed":
             out = _stubbed(fmus, controller, folder)
         elif mode == "in-process, timed":
@@ -263,7 +272,8 @@ def main(argv: list[str] | None = None) -> int:
     ip, master = median("in-process", "total"), median("our master", "total")
     load, stub = median("our master", "load"), median("kernels stubbed", "simulate")
     n = round(END_S / STEP_S)
-    timed = {m: {k: median(m, k) for k in samples[m][0]} for m in MODES[3:]}
+    timed = {m: {k: median(m, k) for k in samples[m][0]} for m in MODES[4:]}
+    lean = median("our master, no derived outputs", "total")
     ours, theirs = timed["our master, timed"], timed["in-process, timed"]
     print(f"{args.controller}, case 1 ({END_S:g} s at {STEP_S * 1e3:g} ms): first runs in fresh "
           f"processes, medians of {args.repeats}")  # fmt: skip
@@ -272,6 +282,11 @@ def main(argv: list[str] | None = None) -> int:
           f"(the target, 1.5x, is {1.5 * ip:.3f} s)")  # fmt: skip
     for key in ("load", "simulate", "close"):
         print(f"    {key:<30} {median('our master', key):6.3f} s")
+    print(
+        f"  our master, no derived outputs   {lean:6.3f} s = {lean / ip:.2f}x (recording what "
+        "the in-process loop records: the aircraft's mach, flight_path_angle_deg and "
+        "load_factor left out)"
+    )
     print("with the kernels timed (the timers add their own cost; no collector)")
     print(f"  {'':<32} {'in-process':>10} {'our master':>11}")
     for key in ("law", "aircraft step", "schedule", "derived outputs", "total"):
