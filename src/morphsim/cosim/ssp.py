@@ -249,7 +249,9 @@ def write_ssp(
             with zipfile.ZipFile(archive, "w", zipfile.ZIP_DEFLATED) as z:
                 for f in sorted(folder.rglob("*")):
                     if f.is_file():
-                        z.write(f, f.relative_to(folder).as_posix())
+                        # An FMU is an archive already: stored, it is not inflated at each load.
+                        kind = zipfile.ZIP_STORED if f.suffix == ".fmu" else zipfile.ZIP_DEFLATED
+                        z.write(f, f.relative_to(folder).as_posix(), compress_type=kind)
             os.replace(archive, dest)
         else:
             if dest.exists():
