@@ -22,9 +22,11 @@ from morphsim.errors import InputError
 from morphsim.util import atomic_write
 
 __all__ = [
+    "H0_M",
     "PARAMETER_FILE",
     "SPAN_RATIO_RANGE",
     "SWEEP_RATIO_RANGE",
+    "V0_MPS",
     "AircraftParameters",
     "check_shape",
     "load_parameters",
@@ -33,6 +35,9 @@ __all__ = [
 
 SWEEP_RATIO_RANGE = (0.0, 1.0)
 SPAN_RATIO_RANGE = (0.0, 0.8)
+#: The paper's operating point (Section III): h0 = 9144 m, V0 = 170.15 m/s.
+V0_MPS = 170.15
+H0_M = 9144.0
 PARAMETER_FILE = "aircraft_parameters.json"
 
 

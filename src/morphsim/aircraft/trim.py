@@ -23,7 +23,7 @@ from morphsim.aircraft.dynamics import (
     mass_properties,
     state_derivative,
 )
-from morphsim.aircraft.parameters import AircraftParameters, check_shape
+from morphsim.aircraft.parameters import H0_M, V0_MPS, AircraftParameters, check_shape
 from morphsim.errors import ComputationError, InputError
 
 __all__ = [
@@ -37,9 +37,6 @@ __all__ = [
     "trim_residual",
 ]
 
-#: The paper's operating point (Section III): h0 = 9144 m, V0 = 170.15 m/s.
-V0_MPS = 170.15
-H0_M = 9144.0
 
 
 class TrimError(ComputationError):

@@ -19,8 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.aircraft.parameters import AircraftParameters, load_parameters
-from morphsim.aircraft.trim import H0_M, V0_MPS, operating_point
+from morphsim.aircraft.parameters import H0_M, V0_MPS, AircraftParameters, load_parameters
 from morphsim.errors import InputError
 from morphsim.util import DEG, bilinear, grid_position, interpolate_table
 
@@ -240,6 +239,9 @@ class ControllerData:
         :func:`morphsim.aircraft.trim.operating_point` on the grid (about 1 ms a point), the
         points the LPV samples were linearized about.
         """
+        # Here, not at the top: a controller FMU, which loads a finished design, never trims.
+        from morphsim.aircraft.trim import operating_point
+
         params = params or load_parameters()
         a = artefact.arrays
         lam, xi = np.asarray(a["sweep_grid"], float), np.asarray(a["span_grid"], float)
