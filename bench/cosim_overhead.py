@@ -119,13 +119,21 @@ def _first(method):
     return stand_in
 
 
+def _kernels(fmus: Path, controller: str, folder: str):
+    """The loaded system and its FMUs' copies of the law, stepper and schedule modules."""
+    loaded, _ = _loaded(fmus, controller, folder)
+    return (
+        loaded,
+        _fmu_module("control.laws", f"_morphsim_fmu_{controller}"),
+        _fmu_module("aircraft.stepper", "_morphsim_fmu_aircraft"),
+        _fmu_module("control.schedule", "_morphsim_fmu_schedule"),
+    )
+
+
 def _stubbed(fmus: Path, controller: str, folder: str) -> dict:
     from morphsim.cosim.execution import simulate
 
-    loaded, _ = _loaded(fmus, controller, folder)
-    laws = _fmu_module("control.laws", f"_morphsim_fmu_{controller}")
-    stepper = _fmu_module("aircraft.stepper", "_morphsim_fmu_aircraft")
-    schedule = _fmu_module("control.schedule", "_morphsim_fmu_schedule")
+    loaded, laws, stepper, schedule = _kernels(fmus, controller, folder)
     laws.ControlLaw.evaluate = _first(laws.ControlLaw.evaluate)
     laws.ControlLaw.commit = lambda self, sample: None
     stepper.AircraftStepper.derived_outputs = _first(stepper.AircraftStepper.derived_outputs)
@@ -157,10 +165,7 @@ def _timer(method, totals: dict, key: str, calls: list | None = None):
 def _attribution(fmus: Path, controller: str, folder: str) -> dict:
     from morphsim.cosim.execution import simulate
 
-    loaded, _ = _loaded(fmus, controller, folder)
-    laws = _fmu_module("control.laws", f"_morphsim_fmu_{controller}")
-    stepper = _fmu_module("aircraft.stepper", "_morphsim_fmu_aircraft")
-    schedule = _fmu_module("control.schedule", "_morphsim_fmu_schedule")
+    loaded, laws, stepper, schedule = _kernels(fmus, controller, folder)
     totals: dict[str, float] = {}
     calls: list = []
     evaluate, commit = laws.ControlLaw.evaluate, laws.ControlLaw.commit
