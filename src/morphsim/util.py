@@ -43,6 +43,7 @@ FMU_CORE = (
     "aircraft/atmosphere.py",
     "aircraft/differentiation.py",
     "aircraft/dynamics.py",
+    "aircraft/lpv_plant.py",
     "aircraft/parameters.py",
     "aircraft/stepper.py",
     "aircraft/trim.py",

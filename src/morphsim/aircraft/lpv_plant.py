@@ -1,0 +1,360 @@
+"""The LPV model of eqs. (18)-(20) flown as a plant: the design model, about the scheduled trim.
+
+The paper designs its controllers on the LPV model (18) and says that its case 1 assumes that
+model "established accurately". This module flies it: numpy only, so that an FMU can carry it.
+
+The model
+---------
+At each shape p = (lambda, xi) the design linearized eq. (11) about the operating point
+``x*(p) = [V0, alpha*(p), 0, theta*(p), h0]``, ``u*(p) = [elevator*(p), throttle*(p)]``:
+``A(p) = df/dx``, ``B(p) = df/du`` there. The plant keeps the aircraft block of (19), the first
+five rows and columns (``[V, alpha, q, theta, h]``; the two error integrals are the
+controller's), and flies
+
+    x' = A(p) (x - x*(p)) + B(p) (u - u*(p)),                                   (1)
+
+in the absolute state x, with p = p(t) the shape the morphing inputs give.
+
+Why it is written in the absolute state: the morph-induced forcing
+-------------------------------------------------------------------
+In the deviation ``z = x - x*(p(t))`` of (18), the chain rule gives
+
+    z' = x' - (dx*/dp) p' = A(p) z + B(p) (u - u*(p)) - (dx*/dp) p',           (2)
+
+so a morph drives the deviation model through the rate of the scheduled trim: the forcing
+``-(dalpha*/dp) p'`` on the alpha row and ``-(dtheta*/dp) p'`` on the theta row (V*, q* and h*
+do not move). (1) and (2) are the same model. Integrated in x, (1) needs no derivative of the
+trim tables, whose bilinear interpolation has a gradient that jumps at every cell boundary;
+:func:`trim_rate` gives that forcing for (2), and the tests check that both forms agree.
+
+Where A and B come from (``source``)
+------------------------------------
+* ``"samples"`` (default): the Jacobians sampled at the design grid's nodes
+  (``design_model.npz``: ``sample_A``, ``sample_B``), interpolated bilinearly in each cell;
+* ``"tp"``: the TP model of eq. (22), ``sum_k w_k(p) (A_k, B_k)`` over the 12 vertices, the
+  model the polytopic design used. Its weights are linear in each cell, so it too is bilinear
+  in its values at the nodes, which is how it is tabulated here (the same numbers).
+
+The trims are the controller design's tables (``controller_design.npz``), the operating points
+the samples were taken about; in the band where eq. (17) has no trim within the elevator's
+limits they are the elevator-saturated balances, about which the linearization is no longer an
+equilibrium's (docs/design_model.md).
+
+The shape and the inputs are held, and the shape extrapolated, as :mod:`morphsim.aircraft.stepper`
+does for the nonlinear plant: RK4 sub-steps with the controls held and the shape from its
+second-order Taylor expansion at each stage time.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphsim.aircraft.atmosphere import mach
+from morphsim.aircraft.dynamics import MorphingState
+from morphsim.aircraft.parameters import H0_M, V0_MPS, check_shape
+from morphsim.aircraft.stepper import G_MPS2, STATE_NAMES, extrapolate, rk4, state_fault, state_ok
+from morphsim.errors import InputError
+from morphsim.numerics import FLOAT
+from morphsim.util import bilinear, grid_position
+
+__all__ = ["LPV_SOURCES", "LPVPlantData", "LPVStepper", "trim_rate"]
+
+LPV_SOURCES = ("samples", "tp")
+_N = 5  # the aircraft's states
+# One table row per node: A (25), B (10), x*'s alpha and theta, u* (2).
+_A, _B, _TRIM = slice(0, 25), slice(25, 35), slice(35, 39)
+
+
+def _table(name: str, value, shape: tuple) -> np.ndarray:
+    a = np.array(value, dtype=float)
+    if a.shape != shape:
+        raise InputError(f"{name} has shape {a.shape}; expected {shape}")
+    if not np.all(np.isfinite(a)):
+        raise InputError(f"{name} holds non-finite values")
+    a.setflags(write=False)
+    return a
+
+
+@dataclass(frozen=True, eq=False)
+class LPVPlantData:
+    """A(p), B(p) and the trim x*(p), u*(p) on the design grid.
+
+    Attributes
+    ----------
+    sweep_grid, span_grid
+        The grid in lambda (n1,) and xi (n2,), strictly increasing.
+    A, B
+        The aircraft block at the nodes, (n1, n2, 5, 5) and (n1, n2, 5, 2); per second, with the
+        states in SI units (m/s, rad, rad/s, rad, m) and the controls in rad and %.
+    trim_alpha_rad, trim_theta_rad, trim_elevator_rad, trim_throttle_pct
+        The operating points at the nodes, (n1, n2).
+    V0_mps, h0_m
+        The trim's airspeed and altitude (the same at every shape).
+    source
+        Where A and B came from: ``"samples"`` or ``"tp"`` (module docstring).
+    """
+
+    sweep_grid: np.ndarray
+    span_grid: np.ndarray
+    A: np.ndarray
+    B: np.ndarray
+    trim_alpha_rad: np.ndarray
+    trim_theta_rad: np.ndarray
+    trim_elevator_rad: np.ndarray
+    trim_throttle_pct: np.ndarray
+    V0_mps: float = V0_MPS
+    h0_m: float = H0_M
+    source: str = "samples"
+
+    def __post_init__(self) -> None:
+        put = object.__setattr__
+        for name in ("sweep_grid", "span_grid"):
+            g = np.array(getattr(self, name), dtype=float)
+            if g.ndim != 1 or g.size < 2 or not np.all(np.diff(g) > 0.0):
+                raise InputError(f"{name} must hold at least 2 strictly increasing values")
+            put(self, name, g)
+        n1, n2 = self.sweep_grid.size, self.span_grid.size
+        put(self, "A", _table("A", self.A, (n1, n2, _N, _N)))
+        put(self, "B", _table("B", self.B, (n1, n2, _N, 2)))
+        trims = ("trim_alpha_rad", "trim_theta_rad", "trim_elevator_rad", "trim_throttle_pct")
+        for name in trims:
+            put(self, name, _table(name, getattr(self, name), (n1, n2)))
+        for name in ("V0_mps", "h0_m"):
+            v = float(getattr(self, name))
+            if not math.isfinite(v):
+                raise InputError(f"{name} = {v!r} must be finite")
+            put(self, name, v)
+        if self.source not in LPV_SOURCES:
+            raise InputError(f"source = {self.source!r} is not one of {LPV_SOURCES}")
+        stack = [self.A.reshape(n1, n2, -1), self.B.reshape(n1, n2, -1)]
+        stack += [getattr(self, name)[..., None] for name in trims]
+        put(self, "_table", np.concatenate(stack, axis=-1))
+        put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
+
+    @classmethod
+    def from_artefacts(
+        cls,
+        design_model: Mapping[str, np.ndarray],
+        controller: Mapping[str, np.ndarray],
+        source: str = "samples",
+    ) -> LPVPlantData:
+        """The plant of a design: ``design_model.npz``'s arrays (the samples and the TP model)
+        and ``controller_design.npz``'s (the trims), which must share one grid."""
+        if source not in LPV_SOURCES:
+            raise InputError(f"source = {source!r} is not one of {LPV_SOURCES}")
+        for name in ("sweep_grid", "span_grid"):
+            a, b = np.asarray(design_model[name]), np.asarray(controller[name])
+            if a.shape != b.shape or not np.array_equal(a, b):
+                raise InputError(
+                    f"the design model's {name} ({a.size} nodes) and the controller design's "
+                    f"({b.size} nodes) differ: they must come from one design"
+                )
+        if source == "samples":
+            A, B = design_model["sample_A"], design_model["sample_B"]
+        else:
+            nodes = np.einsum("ia,jb->ijab", design_model["weights_lambda"],
+                              design_model["weights_xi"])  # fmt: skip
+            n1, n2 = nodes.shape[:2]
+            nodes = nodes.reshape(n1, n2, -1)
+            A = np.einsum("ijk,kab->ijab", nodes, design_model["vertex_A"])
+            B = np.einsum("ijk,kab->ijab", nodes, design_model["vertex_B"])
+        return cls(
+            design_model["sweep_grid"],
+            design_model["span_grid"],
+            np.asarray(A)[..., :_N, :_N],
+            np.asarray(B)[..., :_N, :],
+            controller["trim_alpha_rad"],
+            controller["trim_theta_rad"],
+            controller["trim_elevator_rad"],
+            controller["trim_throttle_pct"],
+            source=source,
+        )
+
+    @classmethod
+    def from_design(cls, folder, source: str = "samples") -> LPVPlantData:
+        """The plant of the design in ``folder`` (``design_model.npz`` and
+        ``controller_design.npz``, as ``morphsim design`` writes them)."""
+        from pathlib import Path
+
+        arrays = []
+        for name in ("design_model.npz", "controller_design.npz"):
+            path = Path(folder) / name
+            if not path.is_file():
+                raise InputError(f"{path} not found: the LPV plant needs a design folder")
+            with np.load(path) as npz:
+                arrays.append({k: npz[k] for k in npz.files})
+        return cls.from_artefacts(*arrays, source=source)
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        """The plant as named arrays (``np.savez``); :meth:`from_arrays` reads them back."""
+        names = ("sweep_grid", "span_grid", "A", "B", "trim_alpha_rad", "trim_theta_rad",
+                 "trim_elevator_rad", "trim_throttle_pct")  # fmt: skip
+        out = {name: getattr(self, name) for name in names}
+        out.update(V0_mps=np.array(self.V0_mps), h0_m=np.array(self.h0_m))
+        out["source"] = np.array(self.source)
+        return out
+
+    @classmethod
+    def from_arrays(cls, arrays: Mapping[str, np.ndarray]) -> LPVPlantData:
+        """The inverse of :meth:`arrays`."""
+        kwargs = {k: arrays[k] for k in arrays if k not in ("V0_mps", "h0_m", "source")}
+        return cls(**kwargs, V0_mps=float(arrays["V0_mps"]), h0_m=float(arrays["h0_m"]),
+                   source=str(arrays["source"]))  # fmt: skip
+
+    def _cell(self, sweep_ratio: float, span_ratio: float):
+        sweeps, spans = self._grids
+        return grid_position(sweeps, float(sweep_ratio)), grid_position(spans, float(span_ratio))
+
+    def point(self, sweep_ratio: float, span_ratio: float) -> LPVPoint:
+        """A, B, x* and u* at (lambda, xi): one bilinear interpolation of the node table."""
+        (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
+        row = bilinear(self._table, i, s, j, t)
+        alpha, theta, elevator, throttle = row[_TRIM].tolist()
+        x_trim = (self.V0_mps, alpha, 0.0, theta, self.h0_m)
+        return LPVPoint(row[_A].reshape(_N, _N), row[_B].reshape(_N, 2), x_trim,
+                        (elevator, throttle))  # fmt: skip
+
+
+@dataclass(frozen=True, eq=False)
+class LPVPoint:
+    """The LPV model at one shape: A (5, 5), B (5, 2), the trim state and controls."""
+
+    A: np.ndarray
+    B: np.ndarray
+    x_trim: tuple[float, float, float, float, float]
+    u_trim: tuple[float, float]
+
+    def derivative(self, x: Sequence[float], elevator_rad: float, throttle_pct: float) -> list:
+        """Eq. (1) of the module: ``A (x - x*) + B (u - u*)``, as five floats."""
+        dx = np.subtract(x, self.x_trim)
+        du = np.array([elevator_rad - self.u_trim[0], throttle_pct - self.u_trim[1]])
+        return (self.A @ dx + self.B @ du).tolist()
+
+
+def trim_rate(data: LPVPlantData, morph: MorphingState) -> np.ndarray:
+    """``(dx*/dp) p'`` at ``morph``: the rate of the scheduled trim, the forcing of the deviation
+    form (2) (module docstring), from the gradient of the bilinear trim tables in the cell
+    that holds the shape (one-sided at a cell boundary: the cell ``grid_position`` picks)."""
+    (i, s), (j, t) = data._cell(morph.sweep_ratio, morph.span_ratio)
+    dl = data.sweep_grid[i + 1] - data.sweep_grid[i]
+    dx = data.span_grid[j + 1] - data.span_grid[j]
+    rate = np.zeros(_N)
+    for row, table in ((1, data.trim_alpha_rad), (3, data.trim_theta_rad)):
+        c = table[i : i + 2, j : j + 2]
+        d_lambda = ((1.0 - t) * (c[1, 0] - c[0, 0]) + t * (c[1, 1] - c[0, 1])) / dl
+        d_xi = ((1.0 - s) * (c[0, 1] - c[0, 0]) + s * (c[1, 1] - c[1, 0])) / dx
+        rate[row] = d_lambda * morph.sweep_rate + d_xi * morph.span_rate
+    return rate
+
+
+class LPVStepper:
+    """The LPV plant advanced over communication steps: :class:`~morphsim.aircraft.stepper.
+    AircraftStepper`'s interface, so that the aircraft FMU's adapter flies either plant.
+
+    Parameters
+    ----------
+    data
+        The plant.
+    state
+        ``[V (m/s), alpha (rad), q (rad/s), theta (rad), h (m)]``, absolute.
+    max_substep_s
+        Largest RK4 step, s.
+    time_s
+        Current time, s.
+    """
+
+    def __init__(
+        self, data: LPVPlantData, state, max_substep_s: float = 0.002, time_s: float = 0.0
+    ) -> None:
+        if not (math.isfinite(max_substep_s) and 0.0 < max_substep_s <= 0.1):
+            raise InputError(f"max_substep_s = {max_substep_s!r} s must be in (0, 0.1] s")
+        self.data = data
+        self.max_substep_s = max_substep_s
+        self.time_s = time_s
+        self.state = state
+        self._points: dict = {}  # shape -> LPVPoint, for the stage times of one step
+
+    @classmethod
+    def trimmed(
+        cls, data: LPVPlantData, sweep_ratio: float, span_ratio: float, **kwargs
+    ) -> tuple[LPVStepper, LPVPoint]:
+        """A stepper at the scheduled trim of a shape, and the model there."""
+        check_shape(sweep_ratio, span_ratio)
+        point = data.point(sweep_ratio, span_ratio)
+        return cls(data, point.x_trim, **kwargs), point
+
+    @property
+    def state(self) -> np.ndarray:
+        """The absolute state, a read-only array."""
+        out = np.array(self._values)
+        out.flags.writeable = False
+        return out
+
+    @state.setter
+    def state(self, value) -> None:
+        x = np.asarray(value, dtype=float)
+        if x.shape != (_N,) or not np.all(np.isfinite(x)):
+            raise InputError(f"state {value!r} must be 5 finite numbers {STATE_NAMES}")
+        self._values = x.tolist()
+
+    def state_values(self) -> list[float]:
+        """The absolute state as floats (not to be edited)."""
+        return self._values
+
+    def _point(self, morph: MorphingState) -> LPVPoint:
+        key = (morph.sweep_ratio, morph.span_ratio)
+        point = self._points.get(key)
+        if point is None:
+            check_shape(*key)
+            if len(self._points) > 8:  # the stage shapes of one step, and the last step's
+                self._points.clear()
+            point = self._points[key] = self.data.point(*key)
+        return point
+
+    def _rate(self, tau: float, x, morph: MorphingState, elevator_rad, throttle_pct):
+        m = morph if tau == 0.0 else extrapolate(morph, tau)
+        return self._point(m).derivative(x, elevator_rad, throttle_pct)
+
+    def advance(
+        self, h: float, elevator_rad: float, throttle_pct: float, morph: MorphingState
+    ) -> list[float]:
+        """Advance over ``h`` seconds with held controls; ``morph`` is the shape at the start,
+        extrapolated to each RK4 stage time. A failed step leaves the stepper where it was."""
+        h = float(h)
+        if not (math.isfinite(h) and h > 0.0):
+            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
+        for name, value in (("elevator", elevator_rad), ("throttle", throttle_pct)):
+            if not math.isfinite(value):
+                raise InputError(f"{name} = {value!r} is not finite")
+        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
+        dt = h / n
+        x = self._values
+        for k in range(n):
+            m = morph if k == 0 else extrapolate(morph, k * dt)
+            x = rk4(self._rate, 0.0, x, dt, m, elevator_rad, throttle_pct)
+        if not state_ok(x):
+            raise InputError(
+                f"the step from t = {self.time_s:g} s gave the state {np.array(x)}: "
+                f"{state_fault(x)}"
+            )
+        self._values = x
+        self.time_s += h
+        return x
+
+    def derived_outputs(
+        self, elevator_rad: float, throttle_pct: float, morph: MorphingState
+    ) -> dict[str, float]:
+        """Mach number, flight-path angle (rad) and normal load factor (g), as
+        :meth:`AircraftStepper.derived_outputs` defines them, with alpha' from the LPV model."""
+        V, alpha, q, theta, h = x = self._values
+        gamma = theta - alpha
+        alpha_rate = self._point(morph).derivative(x, elevator_rad, throttle_pct)[1]
+        return {
+            "mach": mach(FLOAT, V, h),
+            "flight_path_angle_rad": gamma,
+            "load_factor": V * (q - alpha_rate) / G_MPS2 + math.cos(gamma),
+        }

@@ -1,0 +1,118 @@
+"""The LPV plant (morphsim.aircraft.lpv_plant): the design model flown as a plant."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from morphsim.aircraft.dynamics import MorphingState
+from morphsim.aircraft.lpv_plant import LPVPlantData, LPVStepper, trim_rate
+from morphsim.aircraft.simulate import open_loop_check
+from morphsim.aircraft.stepper import extrapolate, rk4
+from morphsim.design.model import load_design_model
+from morphsim.errors import InputError
+
+DEVIATION = np.array([1.0, math.radians(0.5), 0.0, 0.0, 0.0])
+
+
+@pytest.fixture(scope="module")
+def plants(design_dir):
+    out = design_dir[1]
+    return {source: LPVPlantData.from_design(out, source) for source in ("samples", "tp")}
+
+
+def test_samples_are_the_design_jacobians_and_tp_the_tp_model(plants, design_dir):
+    model = load_design_model(design_dir[1])
+    a = model.arrays
+    samples, tp = plants["samples"], plants["tp"]
+    i, j = 3, 5
+    lam, xi = float(a["sweep_grid"][i]), float(a["span_grid"][j])
+    p = samples.point(lam, xi)
+    np.testing.assert_array_equal(p.A, a["sample_A"][i, j, :5, :5])
+    np.testing.assert_array_equal(p.B, a["sample_B"][i, j, :5, :])
+    # The TP model is bilinear in each cell: its table gives it between the nodes too.
+    for at in ((lam, xi), (0.537, 0.219), (0.05, 0.79)):
+        A, B = model.system(*at)
+        q = tp.point(*at)
+        np.testing.assert_allclose(q.A, A[:5, :5], rtol=1e-12, atol=1e-12 * np.abs(A).max())
+        np.testing.assert_allclose(q.B, B[:5, :], rtol=1e-12, atol=1e-12 * np.abs(B).max())
+    # Between nodes the samples are interpolated bilinearly.
+    mid = samples.point(0.5 * (a["sweep_grid"][i] + a["sweep_grid"][i + 1]), xi)
+    expected = 0.5 * (a["sample_A"][i, j, :5, :5] + a["sample_A"][i + 1, j, :5, :5])
+    np.testing.assert_allclose(mid.A, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_the_scheduled_trim_is_an_equilibrium(plants):
+    stepper, point = LPVStepper.trimmed(plants["samples"], 0.42, 0.31)
+    still = MorphingState(0.42, 0.31)
+    for _ in range(500):
+        stepper.advance(0.002, *point.u_trim, still)
+    assert stepper.state_values() == list(point.x_trim)
+    assert stepper.time_s == pytest.approx(1.0)
+
+
+@pytest.mark.parametrize("shape", [(0.0, 0.0), (0.0, 0.8)])
+def test_a_small_deviation_follows_the_nonlinear_plant_as_the_linearization_does(
+    plants, params, shape
+):
+    """1 m/s and 0.5 deg, trim controls held, 10 s: the LPV plant at a design node is the
+    linearization that `morphsim openloop` compares (its bound: below 2 % at these shapes)."""
+    check = open_loop_check(params, *shape, DEVIATION, 10.0, 0.01)
+    stepper, point = LPVStepper.trimmed(plants["samples"], *shape, max_substep_s=0.01)
+    stepper.state = np.add(point.x_trim, DEVIATION)
+    rows = [stepper.state_values()]
+    for _ in range(len(check.times) - 1):
+        rows.append(stepper.advance(0.01, *point.u_trim, MorphingState(*shape)))
+    lpv = np.array(rows) - np.array(point.x_trim)
+    scale = np.abs(check.linear).max(axis=0)
+    assert np.all(np.abs(lpv - check.linear).max(axis=0) <= 1e-4 * scale)  # RK4 at 10 ms
+    relative = np.max(np.abs(lpv - check.nonlinear), axis=0) / check.max_abs_deviation
+    assert np.all(relative[[0, 1, 3, 4]] < 0.02) and relative[2] < 0.02
+
+
+def test_the_deviation_form_with_the_trim_rate_is_the_same_model(plants):
+    """Eq. (2) of the module, integrated on its own with the trim's rate as forcing, against
+    the absolute form the stepper flies, across cells of the grid during a morph."""
+    data = plants["samples"]
+    morph = MorphingState(0.1, 0.7, 0.05, -0.04, 0.0, 0.0)  # constant rates for 4 s
+    stepper, point = LPVStepper.trimmed(data, morph.sweep_ratio, morph.span_ratio)
+    u = point.u_trim
+    dt, n = 0.002, 2000
+
+    def deviation_rate(tau, z, m0):
+        m = extrapolate(m0, tau)
+        p = data.point(m.sweep_ratio, m.span_ratio)
+        x = np.add(z, p.x_trim)
+        return (np.array(p.derivative(x, *u)) - trim_rate(data, m)).tolist()
+
+    z = [0.0] * 5
+    worst = 0.0
+    for k in range(n):
+        m = extrapolate(morph, k * dt)
+        stepper.advance(dt, *u, m)
+        z = rk4(deviation_rate, 0.0, z, dt, m)
+        m1 = extrapolate(morph, (k + 1) * dt)
+        x_trim = data.point(m1.sweep_ratio, m1.span_ratio).x_trim
+        worst = max(worst, np.max(np.abs(np.subtract(stepper.state_values(), x_trim) - z)))
+    swing = np.max(np.abs(z))
+    assert swing > 1e-4  # the morph does drive the deviation
+    assert worst < 1e-5 * swing
+
+
+def test_bad_inputs_name_the_value(plants, design_dir):
+    data = plants["samples"]
+    stepper, point = LPVStepper.trimmed(data, 0.0, 0.8)
+    with pytest.raises(InputError, match=r"sweep ratio lambda = 1\.2 is outside the envelope"):
+        stepper.advance(0.002, *point.u_trim, MorphingState(1.2, 0.8))
+    with pytest.raises(InputError, match=r"communication step h = 0\.0 s"):
+        stepper.advance(0.0, *point.u_trim, MorphingState(0.0, 0.8))
+    with pytest.raises(InputError, match=r"elevator = nan is not finite"):
+        stepper.advance(0.002, math.nan, 50.0, MorphingState(0.0, 0.8))
+    with pytest.raises(InputError, match=r"source = 'exact' is not one of \('samples', 'tp'\)"):
+        LPVPlantData.from_design(design_dir[1], "exact")
+    with pytest.raises(InputError, match=r"design_model\.npz not found"):
+        LPVPlantData.from_design(design_dir[1] / "nowhere")
+    again = LPVPlantData.from_arrays(data.arrays())
+    assert again.point(0.3, 0.3).x_trim == data.point(0.3, 0.3).x_trim
