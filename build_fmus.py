@@ -1,4 +1,4 @@
-"""Build the project's six FMI 2.0 co-simulation FMUs (pythonfmu's builder, our FMI binary).
+"""Build the project's seven FMI 2.0 co-simulation FMUs (pythonfmu's builder, our FMI binary).
 
 ``python build_fmus.py [--out DIR] [--design DIR] [--force]`` builds
 
@@ -6,6 +6,7 @@
 FMU (model identifier)    adapter                                bundled package
 ========================  =====================================  ==========================
 MorphingAircraft          fmus/aircraft/aircraft_slave.py         _morphsim_fmu_aircraft
+MorphingAircraftLPV       fmus/aircraft/aircraft_slave.py         _morphsim_fmu_aircraft_lpv
 MorphingSchedule          fmus/schedule/schedule_slave.py         _morphsim_fmu_schedule
 AISMC, ISMC, SMC,         fmus/controller/controller_slave.py     _morphsim_fmu_<law>
 LFRHinf
@@ -17,11 +18,13 @@ registers that law's tuning parameters and only the outputs that law computes.
 Each FMU is self-contained: its resources hold a copy of the numpy-only core modules it needs,
 under a package name of its own (``morphsim`` imports rewritten), because the FMUs in one
 process share one interpreter and one ``sys.modules``; a controller FMU also holds the design
-artefact ``controller_design.npz``. After pythonfmu has written an FMU, the build
+artefact ``controller_design.npz``, and the LPV aircraft that and ``design_model.npz`` (the
+design's LPV samples and TP model). After pythonfmu has written an FMU, the build
 
 * writes units (``UnitDefinitions`` and ``unit=``) and the ModelStructure dependencies into
-  ``modelDescription.xml`` (pythonfmu writes neither): aircraft and schedule outputs depend on no
-  input, controller commands depend on every input (direct feedthrough);
+  ``modelDescription.xml`` (pythonfmu writes neither): the aircraft's (both plants') and the
+  schedule's outputs depend on no input, controller commands depend on every input (direct
+  feedthrough);
 * replaces pythonfmu's prebuilt binaries with morphsim's own FMI 2.0 export layer,
   ``fmus/native/fmi2_python.c``, compiled here with gcc for linux64 only (pythonfmu's prebuilt
   binary corrupts the heap at process exit: docs/fmus.md); the binary links ``libpython``
@@ -79,10 +82,18 @@ class Unit:
         adapter: str,
         base: str,
         body: str = "pass",
-        design: bool = False,
+        resources: tuple[str, ...] = (),
+        feedthrough: bool = False,
     ) -> None:
         self.key, self.model, self.adapter, self.base = key, model, adapter, base
-        self.body, self.design = body, design
+        #: Files of the design folder the FMU carries in its resources, and whether its outputs
+        #: depend directly on its inputs (a controller's do; a plant's do not).
+        self.body, self.resources, self.feedthrough = body, resources, feedthrough
+
+    @property
+    def design(self) -> bool:
+        """Whether the FMU carries files of the design."""
+        return bool(self.resources)
 
     @property
     def package(self) -> str:
@@ -97,6 +108,13 @@ class Unit:
 #: the unit and is the slave's ``law``, its FMU model names the FMU.
 UNITS = (
     Unit("aircraft", "MorphingAircraft", "aircraft/aircraft_slave.py", "MorphingAircraftSlave"),
+    Unit(
+        "aircraft_lpv",
+        "MorphingAircraftLPV",
+        "aircraft/aircraft_slave.py",
+        "MorphingAircraftLPVSlave",
+        resources=("design_model.npz", "controller_design.npz"),
+    ),
     Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
     *(
         Unit(
@@ -105,7 +123,8 @@ UNITS = (
             "controller/controller_slave.py",
             "ControllerSlave",
             f'law = "{law.key}"',
-            design=True,
+            resources=("controller_design.npz",),
+            feedthrough=True,
         )
         for law in LAWS.values()
     ),
@@ -169,8 +188,8 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
             model=unit.model, module=module, base=unit.base, package=unit.package, body=unit.body
         )
     )
-    if unit.design:
-        shutil.copy2(design_file, where / "controller_design.npz")
+    for name in unit.resources:
+        shutil.copy2(design_file.with_name(name), where / name)
     return script
 
 
@@ -183,8 +202,7 @@ def _fingerprint(unit: Unit, design_file: Path | None) -> str:
         *sorted(_fmi_headers().glob("fmi2*.h")),
         Path(__file__),
     ]
-    if unit.design:
-        files.append(design_file)
+    files += [design_file.with_name(name) for name in unit.resources]
     for f in files:
         h.update(f.read_bytes())
     h.update(f"{unit.key}|{sys.version}|{_libpython()}".encode())
@@ -469,7 +487,7 @@ def _postprocess(fmu: Path, unit: Unit, units: dict[str, str], binary: Path) -> 
                 continue
             data = src.read(info.filename)
             if info.filename == "modelDescription.xml":
-                data = annotate(data, units, feedthrough=unit.design)
+                data = annotate(data, units, feedthrough=unit.feedthrough)
                 description = ET.fromstring(data).get("description") or unit.model
             dst.writestr(info, data)
             if info.filename.startswith("resources/") and info.filename.endswith(".py"):
@@ -578,7 +596,9 @@ def out_of_date(out: Path, design_dir: Path | None = None) -> tuple[list[str], P
         fmu, stamp = out / f"{unit.model}.fmu", out / f".{unit.model}.fingerprint"
         if not fmu.exists():
             stale.append(unit.model)
-        elif not stamp.exists() or (unit.design and not artefact.exists()):
+        elif not stamp.exists() or any(
+            not artefact.with_name(name).exists() for name in unit.resources
+        ):
             continue  # built elsewhere, or no design to judge it against
         elif not _up_to_date(unit, out, artefact):
             stale.append(unit.model)
@@ -613,8 +633,7 @@ def _build_one(unit: Unit, out: Path, design_file: Path | None, binary: Path, bu
         script = stage(unit, Path(where), design_file)
         units_of = _check_isolated(script, unit)
         project = [Path(where) / unit.package]
-        if unit.design:
-            project.append(Path(where) / "controller_design.npz")
+        project += [Path(where) / name for name in unit.resources]
         try:
             built = builder.build_FMU(
                 script,

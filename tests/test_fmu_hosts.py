@@ -17,7 +17,7 @@ from morphsim.cosim.ssp import Component, write_ssp
 from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
 from morphsim.scenario import connections
 
-MODELS = ("MorphingAircraft", "MorphingSchedule", *CONTROLLERS.values())
+MODELS = ("MorphingAircraft", "MorphingAircraftLPV", "MorphingSchedule", *CONTROLLERS.values())
 HERE = Path(__file__).resolve().parent
 
 
@@ -91,7 +91,7 @@ def test_fmu_runs_in_a_native_host_that_exits_normally(fmu_dir, c_host, tmp_path
     leaves = [LEAVES[run % len(LEAVES)] for run in range(RUNS)]
     results = [_run_host(c_host, "forward", leave, instance) for leave in leaves]
     assert all(r == results[0] for r in results)
-    if model == "MorphingAircraft":  # 1 s from trim: still at V0
+    if model in ("MorphingAircraft", "MorphingAircraftLPV"):  # 1 s from trim: still at V0
         (values,) = results[0]
         assert abs(values[names.index("V_mps")] - 170.15) < 0.01
 

@@ -1,4 +1,4 @@
-"""The six FMUs built by build_fmus.py: FMI hygiene, isolation, state, bad input, co-simulation."""
+"""The seven FMUs of build_fmus.py: FMI hygiene, isolation, state, bad input, co-simulation."""
 
 from __future__ import annotations
 
@@ -24,7 +24,7 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
 from morphsim.scenario import MEASUREMENTS, SHAPE
 
-MODELS = ("MorphingAircraft", "MorphingSchedule", *CONTROLLERS.values())
+MODELS = ("MorphingAircraft", "MorphingAircraftLPV", "MorphingSchedule", *CONTROLLERS.values())
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -142,14 +142,14 @@ def test_fmu_loads_its_bundled_modules_from_hash_checked_bytecode(fmu_dir, tmp_p
     assert compiled() == [str(laws)]
 
 
-def test_all_six_in_one_process_with_two_instances_of_one_controller(fmu_dir, design_dir):
+def test_all_seven_in_one_process_with_two_instances_of_one_controller(fmu_dir, design_dir):
     """Each AISMC instance keeps its own state; every FMU loads beside the others."""
     units = {m: Instance(fmu_dir / f"{m}.fmu", m) for m in MODELS}
     twin = Instance(fmu_dir / "AISMC.fmu", "AISMC-2")
     try:
         modules = {(Path(u.dir) / "resources" / "slavemodule.txt").read_text() for u in
                    units.values()}  # fmt: skip
-        assert len(modules) == 6
+        assert len(modules) == 7
         a, b = units["AISMC"], twin
         for u in (a, b):
             u.start()

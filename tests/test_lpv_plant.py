@@ -116,3 +116,52 @@ def test_bad_inputs_name_the_value(plants, design_dir):
         LPVPlantData.from_design(design_dir[1] / "nowhere")
     again = LPVPlantData.from_arrays(data.arrays())
     assert again.point(0.3, 0.3).x_trim == data.point(0.3, 0.3).x_trim
+
+
+# The LPV aircraft FMU ------------------------------------------------------------------------
+def test_the_lpv_fmu_flies_the_core_plant_step_for_step(fmu_dir, design_dir):
+    """AISMC on MorphingAircraftLPV through a 2 s morph, through fmpy: the FMU's outputs are
+    the core LPVStepper's, driven by the same commands and shapes."""
+    from fmu_helpers import Instance, closed_loop
+    from morphsim.control.schedule import MorphingSchedule
+    from morphsim.util import DEG
+
+    schedule = Instance(fmu_dir / "MorphingSchedule.fmu", "schedule")
+    aircraft = Instance(fmu_dir / "MorphingAircraftLPV.fmu", "aircraft")
+    controller = Instance(fmu_dir / "AISMC.fmu", "controller")
+    schedule.set(("start_time_s", "duration_s"), (0.5, 2.0))
+    try:
+        times, Y, U = closed_loop(schedule, aircraft, controller, 3.0, 0.002)
+    finally:
+        for unit in (schedule, aircraft, controller):
+            unit.close()
+    data = LPVPlantData.from_design(design_dir[1])
+    stepper, _ = LPVStepper.trimmed(data, 0.0, 0.8)
+    morph = MorphingSchedule(start_s=0.5, duration_s=2.0)
+    rows = [stepper.state_values()]
+    for k in range(len(times) - 1):
+        e, T = U[k]
+        rows.append(stepper.advance(0.002, e * DEG, T, morph(times[k])))
+    scale = np.array([1.0, 1 / DEG, 1 / DEG, 1 / DEG, 1.0])
+    np.testing.assert_allclose(Y, np.array(rows) * scale, rtol=1e-12, atol=1e-9)
+    dV, dh = np.abs(Y[:, 0] - data.V0_mps).max(), np.abs(Y[:, 4] - data.h0_m).max()
+    assert 0.0 < dV < 1.0 and 0.0 < dh < 2.0  # a 2 s morph moves it; AISMC holds it
+
+
+def test_the_lpv_fmu_takes_its_source_and_refuses_another(fmu_dir):
+    from fmu_helpers import Instance
+
+    aircraft = Instance(fmu_dir / "MorphingAircraftLPV.fmu", "aircraft")
+    try:
+        source = aircraft.vr["lpv_source"]
+        assert aircraft.fmu.getString([source]) == [b"samples"]
+        aircraft.fmu.setString([source], ["exact"])
+        assert "lpv_source = 'exact' is not one of samples, tp" in aircraft.log_text()
+        aircraft.fmu.setString([source], ["tp"])
+        aircraft.start()
+        aircraft.fmu.exitInitializationMode()
+        assert aircraft.fmu.getString([source]) == [b"tp"]
+        aircraft.fmu.doStep(0.0, 0.002)  # fmi2OK (fmpy raises otherwise): the refusal cleared
+        assert aircraft.get(["V_mps"]) == [pytest.approx(170.15, abs=1e-9)]
+    finally:
+        aircraft.close()

@@ -1,5 +1,7 @@
-"""MorphingAircraft: the nonlinear longitudinal model of the morphing aircraft as an FMI 2.0
-co-simulation slave, over :class:`morphsim.aircraft.stepper.AircraftStepper`.
+"""The aircraft as FMI 2.0 co-simulation slaves: MorphingAircraft, the nonlinear longitudinal
+model over :class:`morphsim.aircraft.stepper.AircraftStepper`, and MorphingAircraftLPV, the
+design's LPV model over :class:`morphsim.aircraft.lpv_plant.LPVStepper`, with the same inputs,
+outputs and units.
 
 Inputs are held over a communication step (the shape follows its Taylor expansion from the
 morphing inputs, see the stepper); outputs are the state at the end of the step, so no output
@@ -11,16 +13,22 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from pythonfmu import DefaultExperiment
+from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, String
 
 from morphsim.aircraft.dynamics import MorphingState, Perturbation
-from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
+from morphsim.aircraft.lpv_plant import LPV_SOURCES, LPVPlantData, LPVStepper
+from morphsim.aircraft.parameters import (
+    H0_M,
+    SPAN_RATIO_RANGE,
+    SWEEP_RATIO_RANGE,
+    V0_MPS,
+    load_parameters,
+)
 from morphsim.aircraft.stepper import AircraftStepper
-from morphsim.aircraft.trim import H0_M, V0_MPS
 from morphsim.fmu_common import MorphsimSlave
 from morphsim.util import DEG
 
-__all__ = ["MorphingAircraftSlave"]
+__all__ = ["MorphingAircraftLPVSlave", "MorphingAircraftSlave"]
 
 
 #: The state outputs: name, unit, description, state index and scale.
@@ -58,7 +66,6 @@ class MorphingAircraftSlave(MorphsimSlave):
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
         self.params = load_parameters()
-        p = self.params
         self._stepper: AircraftStepper | None = None
         self._derived: dict | None = None
         self._held = None
@@ -69,25 +76,15 @@ class MorphingAircraftSlave(MorphsimSlave):
         def invalidate():
             self._stepper = None
 
+        self._parameters(invalidate)
+        self._trim()  # start values of the inputs and outputs are the trim's
+        self._inputs_and_outputs()
+
+    def _parameters(self, invalidate: Callable[[], None]) -> None:
+        """The plant's parameters: the initial shape, the trim condition, the perturbations of
+        eq. (72) and the RK4 sub-step."""
+        self._shape_parameters(invalidate)
         par = self.real
-        par(
-            "initial_sweep_ratio",
-            "parameter",
-            0.0,
-            "1",
-            "Initial (and trim) sweep ratio lambda",
-            *SWEEP_RATIO_RANGE,
-            on_set=invalidate,
-        )
-        par(
-            "initial_span_ratio",
-            "parameter",
-            0.8,
-            "1",
-            "Initial (and trim) span ratio xi",
-            *SPAN_RATIO_RANGE,
-            on_set=invalidate,
-        )
         par(
             "trim_V_mps",
             "parameter",
@@ -125,6 +122,28 @@ class MorphingAircraftSlave(MorphsimSlave):
                 high,
                 on_set=invalidate,
             )
+
+    def _shape_parameters(self, invalidate: Callable[[], None]) -> None:
+        """The parameters both plants have: the initial shape and the RK4 sub-step."""
+        par = self.real
+        par(
+            "initial_sweep_ratio",
+            "parameter",
+            0.0,
+            "1",
+            "Initial (and trim) sweep ratio lambda",
+            *SWEEP_RATIO_RANGE,
+            on_set=invalidate,
+        )
+        par(
+            "initial_span_ratio",
+            "parameter",
+            0.8,
+            "1",
+            "Initial (and trim) span ratio xi",
+            *SPAN_RATIO_RANGE,
+            on_set=invalidate,
+        )
         par(
             "max_substep_s",
             "parameter",
@@ -136,8 +155,8 @@ class MorphingAircraftSlave(MorphsimSlave):
             on_set=invalidate,
         )
 
-        self._trim()  # start values of the inputs and outputs are the trim's
-        point = self._point
+    def _inputs_and_outputs(self) -> None:
+        p, point = self.params, self._point
         inp = self.real
         inp(
             "elevator_deg",
@@ -298,3 +317,72 @@ class MorphingAircraftSlave(MorphsimSlave):
         held = state["held"]
         self._held = None if held is None else (held[0], held[1], MorphingState(*held[2]))
         self._derived = None
+
+
+class MorphingAircraftLPVSlave(MorphingAircraftSlave):
+    """The design's LPV model (eqs. 18-20) as a plant, in the nonlinear aircraft's place: the
+    same inputs, outputs and units (:mod:`morphsim.aircraft.lpv_plant`). Its trim is the
+    design's, at the design's airspeed and altitude; its A(p), B(p) are the design's samples
+    or its TP model (``lpv_source``)."""
+
+    default_experiment = DefaultExperiment(start_time=0.0, stop_time=40.0, step_size=0.002)
+
+    description = (
+        "LPV model of the morphing aircraft (the controller design's A(p), B(p) about the "
+        "scheduled trim), RK4 with sub-steps; same interface as MorphingAircraft"
+    )
+
+    def _parameters(self, invalidate: Callable[[], None]) -> None:
+        """The initial shape, the RK4 sub-step and where A and B come from."""
+        self._shape_parameters(invalidate)
+        self.lpv_source = LPV_SOURCES[0]
+        self._plants: dict[str, LPVPlantData] = {}
+
+        def set_source(value):
+            if value not in LPV_SOURCES:
+                why = f"lpv_source = {value!r} is not one of {', '.join(LPV_SOURCES)}"
+                self.reject("lpv_source", why)
+                return
+            self.rejected.pop("lpv_source", None)
+            self.lpv_source = value
+            invalidate()
+
+        self.register_variable(
+            String(
+                "lpv_source",
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description="A(p), B(p): samples (the design's Jacobians at the grid nodes, "
+                "bilinear between them) or tp (the 12-vertex TP model)",
+                getter=lambda: self.lpv_source,
+                setter=set_source,
+            )
+        )
+        self.units["lpv_source"] = ""
+
+    def _plant(self) -> LPVPlantData:
+        data = self._plants.get(self.lpv_source)
+        if data is None:
+            data = self._plants[self.lpv_source] = LPVPlantData.from_design(
+                self.resources, self.lpv_source
+            )
+        return data
+
+    def _trim(self) -> None:
+        v = self.values
+        self._stepper, self._point = LPVStepper.trimmed(
+            self._plant(),
+            v["initial_sweep_ratio"],
+            v["initial_span_ratio"],
+            max_substep_s=v["max_substep_s"],
+            time_s=self.time_s,
+        )
+        self._derived = None
+        self._held = None
+
+    def whole_state(self) -> dict:
+        return {**super().whole_state(), "lpv_source": self.lpv_source}
+
+    def restore_state(self, state: dict) -> None:
+        self.lpv_source = state["lpv_source"]
+        super().restore_state(state)

@@ -228,6 +228,16 @@ class LPVPoint:
     x_trim: tuple[float, float, float, float, float]
     u_trim: tuple[float, float]
 
+    @property
+    def elevator_rad(self) -> float:
+        """The trim elevator (rad), as :class:`~morphsim.aircraft.trim.TrimPoint` names it."""
+        return self.u_trim[0]
+
+    @property
+    def throttle_pct(self) -> float:
+        """The trim throttle (%)."""
+        return self.u_trim[1]
+
     def derivative(self, x: Sequence[float], elevator_rad: float, throttle_pct: float) -> list:
         """Eq. (1) of the module: ``A (x - x*) + B (u - u*)``, as five floats."""
         dx = np.subtract(x, self.x_trim)

@@ -38,7 +38,6 @@ __all__ = [
 ]
 
 
-
 class TrimError(ComputationError):
     """No trim exists, or the solver failed to find it."""
 
