@@ -7,6 +7,7 @@ import os
 import shutil
 import subprocess
 import sysconfig
+import zipfile
 from pathlib import Path
 
 import numpy as np
@@ -188,7 +189,14 @@ def _libcosim_run(ssp: Path, names: list[str], stop_s: float, step_s: float) -> 
             for name, (i, r) in where.items()}  # fmt: skip
 
 
-def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, tmp_path):
+SHORT_LPV = SHORT_RUNS.replace("[system]\n", '[system]\nplant = "lpv"\n', 1).replace(
+    'name = "C+20"\naircraft = { delta_CL = 0.2, delta_CD = 0.2, delta_CM = 0.2 }',
+    'name = "nominal"',
+)
+
+
+@pytest.mark.parametrize("scenario", [SHORT_RUNS, SHORT_LPV], ids=["nonlinear", "lpv"])
+def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, tmp_path, scenario):
     """An archive from `morphsim export-ssp`, unchanged, in libcosim and in our master.
 
     libcosim's fixed-step algorithm exchanges Jacobi-style (every output read, then every input
@@ -200,12 +208,15 @@ def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, t
     from morphsim.scenario import export_ssp, load_scenario
 
     path = tmp_path / "short.toml"
-    path.write_text(SHORT_RUNS)
+    path.write_text(scenario)
     # The aircraft's outputs, not the controllers' commands: libcosim's observer reads a
     # direct-feedthrough output right after doStep, before the exchange gives it new inputs,
     # while our recorder reads it after the exchange (identical loops, different sampling).
     names = [f"aircraft.{m}" for m in ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")]
     for _, ssp in export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp"):
+        with zipfile.ZipFile(ssp) as z:
+            lpv = "resources/MorphingAircraftLPV.fmu" in z.namelist()
+        assert lpv == (scenario is SHORT_LPV)
         theirs = _libcosim_run(ssp, names, 6.0, 0.002)
         jacobi = run(ssp, step=0.002, algorithm="jacobi")
         assert jacobi.status == "ok"

@@ -59,6 +59,7 @@ def test_paper_scenarios_expand_to_the_papers_runs():
         ("[system.schedule]\nfrom = [0.0, 0.9]", "xi = 0.9 is outside the envelope [0, 0.8]"),
         ("[system.schedule]\nduration_s = 0", "duration_s = 0.0 s must be > 0"),
         ('[system.schedule]\nprofile = "sine"', "profile = 'sine' is not one of"),
+        ('[system]\nplant = "linear"', "system.plant = 'linear' is not one of 'nonlinear', 'lpv'"),
     ],
 )
 def test_bad_scenarios_name_the_key(tmp_path, text, message):
@@ -84,6 +85,27 @@ def test_export_writes_standard_ssp_archives(fmu_dir, tmp_path):
 
     ssd = read_ssd(str(pairs[0][1]), validate=True)  # against the SSP 1.0 schema
     assert {e.name for e in ssd.system.elements} == {"schedule", "aircraft", "controller"}
+
+
+def test_the_plant_switch_puts_the_lpv_aircraft_in_the_archive(fmu_dir, tmp_path):
+    case1_lpv = load_scenario(ROOT / "scenarios" / "case1_lpv.toml")
+    case1 = load_scenario(ROOT / "scenarios" / "case1.toml")
+    assert (case1.plant, case1_lpv.plant) == ("nonlinear", "lpv")
+    assert [r.name for r in case1_lpv.runs()] == [r.name for r in case1.runs()]
+    path = tmp_path / "short_lpv.toml"
+    nominal = SHORT[: SHORT.index('[[variations]]\nname = "impossible"')]
+    path.write_text(nominal.replace("[system]\n", '[system]\nplant = "lpv"\n', 1))
+    pairs = export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp")
+    with zipfile.ZipFile(pairs[0][1]) as z:
+        names = set(z.namelist())
+    assert "resources/MorphingAircraftLPV.fmu" in names
+    assert "resources/MorphingAircraft.fmu" not in names
+    # The nonlinear plant's parameters are not the LPV plant's: named, before any run.
+    path.write_text(
+        path.read_text() + '[[variations]]\nname = "p"\naircraft = { delta_CL = 0.1 }\n'
+    )
+    with pytest.raises(ScenarioError, match=r"delta_CL is not a parameter of MorphingAircraftLPV"):
+        export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp2")
 
 
 def test_runner_isolates_a_failed_run_and_reports_every_metric(fmu_dir, tmp_path, capsys):

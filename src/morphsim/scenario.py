@@ -60,6 +60,7 @@ __all__ = [
     "CONTROLLER_FMUS",
     "KEYS",
     "MEASUREMENTS",
+    "PLANT_FMUS",
     "SHAPE",
     "Run",
     "Scenario",
@@ -86,10 +87,12 @@ MEASUREMENTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
 COMMANDS = ("elevator_deg", "throttle_pct")
 #: component -> its FMU (the controller's is the run's law, CONTROLLER_FMUS)
 COMPONENT_FMUS = {"schedule": "MorphingSchedule", "aircraft": "MorphingAircraft"}
+#: ``[system] plant`` -> the aircraft's FMU: the nonlinear model, or the design's LPV model
+PLANT_FMUS = {"nonlinear": "MorphingAircraft", "lpv": "MorphingAircraftLPV"}
 #: table -> the keys it may hold
 KEYS = {
     "the top level": {"name", "description", "system", "experiment", "variations"},
-    "[system]": {"controllers", "schedule", "aircraft", "controller"},
+    "[system]": {"controllers", "plant", "schedule", "aircraft", "controller"},
     "[system.schedule]": {"start_time_s", "duration_s", "from", "to", "profile"},
     "[experiment]": {"stop_time_s", "step_s"},
     "[[variations]]": {"name", "aircraft", "controller"},
@@ -149,6 +152,12 @@ class Scenario:
     controller: dict[str, float]
     variations: tuple[dict, ...]
     source: Path | None = None
+    plant: str = "nonlinear"
+
+    @property
+    def aircraft_fmu(self) -> str:
+        """The aircraft's FMU model: :data:`PLANT_FMUS` of :attr:`plant`."""
+        return PLANT_FMUS[self.plant]
 
     @property
     def morph_start_s(self) -> float:
@@ -279,6 +288,14 @@ def load_scenario(path: str | Path) -> Scenario:
         raise ScenarioError(f"scenario file {path}: {exc}") from None
 
 
+def _plant(value) -> str:
+    if value not in PLANT_FMUS:
+        raise ScenarioError(
+            f"system.plant = {value!r} is not one of {', '.join(map(repr, PLANT_FMUS))}"
+        )
+    return value
+
+
 def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
     """Check a scenario (the TOML as a dict); raises :class:`ScenarioError` naming the key."""
     _table("the top level", data)
@@ -300,6 +317,7 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
         controller=_numbers("system.controller", system.get("controller", {})),
         variations=_variations(data.get("variations", [{"name": "nominal"}])),
         source=source,
+        plant=_plant(system.get("plant", "nonlinear")),
     )
     try:  # the core schedule checks the shapes' ranges, the duration and the profile
         morph = scenario.runs()[0].schedule()
@@ -335,13 +353,13 @@ def check_parameters(scenario: Scenario, fmu_dir: str | Path) -> None:
 
     checks = [
         ("system.schedule", COMPONENT_FMUS["schedule"], scenario.schedule),
-        ("system.aircraft", COMPONENT_FMUS["aircraft"], scenario.aircraft),
+        ("system.aircraft", scenario.aircraft_fmu, scenario.aircraft),
     ]
     for law in scenario.controllers:
         checks.append(("system.controller", CONTROLLER_FMUS[law], scenario.controller))
     for i, var in enumerate(scenario.variations):
         where = f"variations[{i}] ({var['name']})"
-        checks.append((f"{where}.aircraft", COMPONENT_FMUS["aircraft"], var.get("aircraft", {})))
+        checks.append((f"{where}.aircraft", scenario.aircraft_fmu, var.get("aircraft", {})))
         for law in scenario.controllers:
             checks.append((f"{where}.controller", CONTROLLER_FMUS[law], var.get("controller", {})))
     for where, model, values in checks:
@@ -376,7 +394,7 @@ def export_ssp(
     fmu_dir, out = Path(fmu_dir), Path(out)
     needed = [
         "MorphingSchedule",
-        "MorphingAircraft",
+        scenario.aircraft_fmu,
         *(CONTROLLER_FMUS[c] for c in scenario.controllers),
     ]
     missing = [m for m in needed if not (fmu_dir / f"{m}.fmu").is_file()]
@@ -392,7 +410,7 @@ def export_ssp(
         params["controller"].setdefault("sample_period_s", step)
         comps = [
             Component("schedule", fmu_dir / "MorphingSchedule.fmu", params["schedule"]),
-            Component("aircraft", fmu_dir / "MorphingAircraft.fmu", params["aircraft"]),
+            Component("aircraft", fmu_dir / f"{scenario.aircraft_fmu}.fmu", params["aircraft"]),
             Component(
                 "controller",
                 fmu_dir / f"{CONTROLLER_FMUS[run.controller]}.fmu",
