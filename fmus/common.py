@@ -13,7 +13,7 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
 from morphsim.checks import finite_number
@@ -194,6 +194,39 @@ class MorphsimSlave(Fmi2Slave):
         )
         self._get_plans.clear()
         self._set_plans.clear()
+
+    def choice(
+        self,
+        name: str,
+        choices: Sequence[str],
+        description: str,
+        on_set: Callable[[], None] | None = None,
+    ) -> None:
+        """Register a fixed String parameter kept as the attribute ``name``, which must be one
+        of ``choices`` (the first is its start value). Another value is refused: logged at
+        fmi2Error naming the valid ones and not applied, like a Real out of its range."""
+        setattr(self, name, choices[0])
+
+        def set_choice(value):
+            if value not in choices:
+                self.reject(name, f"{name} = {value!r} is not one of {', '.join(choices)}")
+                return
+            self.rejected.pop(name, None)
+            setattr(self, name, value)
+            if on_set is not None:
+                on_set()
+
+        self.register_variable(
+            String(
+                name,
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description=description,
+                getter=lambda: getattr(self, name),
+                setter=set_choice,
+            )
+        )
+        self.units[name] = ""
 
     # FMI get and set of Reals ------------------------------------------------------------------
     def real_reader(self, vrs: Sequence[int]) -> Callable[[], list[float]]:

@@ -13,7 +13,7 @@ from __future__ import annotations
 
 from collections.abc import Callable
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, String
+from pythonfmu import DefaultExperiment
 
 from morphsim.aircraft.dynamics import MorphingState, Perturbation
 from morphsim.aircraft.lpv_plant import LPV_SOURCES, LPVPlantData, LPVStepper
@@ -335,30 +335,14 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
     def _parameters(self, invalidate: Callable[[], None]) -> None:
         """The initial shape, the RK4 sub-step and where A and B come from."""
         self._shape_parameters(invalidate)
-        self.lpv_source = LPV_SOURCES[0]
         self._plants: dict[str, LPVPlantData] = {}
-
-        def set_source(value):
-            if value not in LPV_SOURCES:
-                why = f"lpv_source = {value!r} is not one of {', '.join(LPV_SOURCES)}"
-                self.reject("lpv_source", why)
-                return
-            self.rejected.pop("lpv_source", None)
-            self.lpv_source = value
-            invalidate()
-
-        self.register_variable(
-            String(
-                "lpv_source",
-                causality=Fmi2Causality.parameter,
-                variability=Fmi2Variability.fixed,
-                description="A(p), B(p): samples (the design's Jacobians at the grid nodes, "
-                "bilinear between them) or tp (the 12-vertex TP model)",
-                getter=lambda: self.lpv_source,
-                setter=set_source,
-            )
+        self.choice(
+            "lpv_source",
+            LPV_SOURCES,
+            "A(p), B(p): samples (the design's Jacobians at the grid nodes, bilinear between "
+            "them) or tp (the 12-vertex TP model)",
+            invalidate,
         )
-        self.units["lpv_source"] = ""
 
     def _plant(self) -> LPVPlantData:
         data = self._plants.get(self.lpv_source)

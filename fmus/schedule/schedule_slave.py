@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import operator
 
-from pythonfmu import DefaultExperiment, Fmi2Causality, Fmi2Variability, String
+from pythonfmu import DefaultExperiment
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
 from morphsim.control.schedule import PROFILES, MorphingSchedule
@@ -47,7 +47,6 @@ class MorphingScheduleSlave(MorphsimSlave):
         # communication point, so the schedule is evaluated once per point, not once per output.
         self._at: tuple | None = None
         self.time_s = 0.0
-        self.profile = "quintic"
 
         def invalidate():
             self._schedule = None
@@ -93,25 +92,9 @@ class MorphingScheduleSlave(MorphsimSlave):
                 on_set=invalidate,
             )
 
-        def set_profile(value):
-            if value not in PROFILES:
-                self.reject("profile", f"profile = {value!r} is not one of {', '.join(PROFILES)}")
-                return
-            self.rejected.pop("profile", None)
-            self.profile = value
-            invalidate()
-
-        self.register_variable(
-            String(
-                "profile",
-                causality=Fmi2Causality.parameter,
-                variability=Fmi2Variability.fixed,
-                description=f"Progress profile: {', '.join(PROFILES)} (C2, C1, C0)",
-                getter=lambda: self.profile,
-                setter=set_profile,
-            )
+        self.choice(
+            "profile", PROFILES, f"Progress profile: {', '.join(PROFILES)} (C2, C1, C0)", invalidate
         )
-        self.units["profile"] = ""
 
         for name, unit, text, attr in _OUTPUTS:
             self.real(

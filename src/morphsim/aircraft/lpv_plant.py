@@ -56,12 +56,12 @@ import numpy as np
 from morphsim.aircraft.atmosphere import mach
 from morphsim.aircraft.dynamics import MorphingState
 from morphsim.aircraft.parameters import H0_M, V0_MPS, check_shape
-from morphsim.aircraft.stepper import G_MPS2, STATE_NAMES, extrapolate, rk4, state_fault, state_ok
+from morphsim.aircraft.stepper import G_MPS2, Stepper, extrapolate, rk4
 from morphsim.errors import InputError
 from morphsim.numerics import FLOAT
 from morphsim.util import bilinear, grid_position
 
-__all__ = ["LPV_SOURCES", "LPVPlantData", "LPVStepper", "trim_rate"]
+__all__ = ["LPV_SOURCES", "LPVPlantData", "LPVPoint", "LPVStepper", "trim_rate"]
 
 LPV_SOURCES = ("samples", "tp")
 _N = 5  # the aircraft's states
@@ -261,7 +261,7 @@ def trim_rate(data: LPVPlantData, morph: MorphingState) -> np.ndarray:
     return rate
 
 
-class LPVStepper:
+class LPVStepper(Stepper):
     """The LPV plant advanced over communication steps: :class:`~morphsim.aircraft.stepper.
     AircraftStepper`'s interface, so that the aircraft FMU's adapter flies either plant.
 
@@ -271,21 +271,15 @@ class LPVStepper:
         The plant.
     state
         ``[V (m/s), alpha (rad), q (rad/s), theta (rad), h (m)]``, absolute.
-    max_substep_s
-        Largest RK4 step, s.
-    time_s
-        Current time, s.
+    max_substep_s, time_s
+        As for :class:`~morphsim.aircraft.stepper.Stepper`.
     """
 
     def __init__(
         self, data: LPVPlantData, state, max_substep_s: float = 0.002, time_s: float = 0.0
     ) -> None:
-        if not (math.isfinite(max_substep_s) and 0.0 < max_substep_s <= 0.1):
-            raise InputError(f"max_substep_s = {max_substep_s!r} s must be in (0, 0.1] s")
+        super().__init__(state, max_substep_s, time_s)
         self.data = data
-        self.max_substep_s = max_substep_s
-        self.time_s = time_s
-        self.state = state
         self._points: dict = {}  # shape -> LPVPoint, for the stage times of one step
 
     @classmethod
@@ -296,24 +290,6 @@ class LPVStepper:
         check_shape(sweep_ratio, span_ratio)
         point = data.point(sweep_ratio, span_ratio)
         return cls(data, point.x_trim, **kwargs), point
-
-    @property
-    def state(self) -> np.ndarray:
-        """The absolute state, a read-only array."""
-        out = np.array(self._values)
-        out.flags.writeable = False
-        return out
-
-    @state.setter
-    def state(self, value) -> None:
-        x = np.asarray(value, dtype=float)
-        if x.shape != (_N,) or not np.all(np.isfinite(x)):
-            raise InputError(f"state {value!r} must be 5 finite numbers {STATE_NAMES}")
-        self._values = x.tolist()
-
-    def state_values(self) -> list[float]:
-        """The absolute state as floats (not to be edited)."""
-        return self._values
 
     def _point(self, morph: MorphingState) -> LPVPoint:
         key = (morph.sweep_ratio, morph.span_ratio)
@@ -334,26 +310,16 @@ class LPVStepper:
     ) -> list[float]:
         """Advance over ``h`` seconds with held controls; ``morph`` is the shape at the start,
         extrapolated to each RK4 stage time. A failed step leaves the stepper where it was."""
-        h = float(h)
-        if not (math.isfinite(h) and h > 0.0):
-            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
+        if h != self._step_s:  # a new step size (or NaN): checked and split once
+            self._split(h)
         for name, value in (("elevator", elevator_rad), ("throttle", throttle_pct)):
             if not math.isfinite(value):
                 raise InputError(f"{name} = {value!r} is not finite")
-        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
-        dt = h / n
-        x = self._values
-        for k in range(n):
+        dt, x = self._substep_s, self._values
+        for k in range(self._substeps):
             m = morph if k == 0 else extrapolate(morph, k * dt)
             x = rk4(self._rate, 0.0, x, dt, m, elevator_rad, throttle_pct)
-        if not state_ok(x):
-            raise InputError(
-                f"the step from t = {self.time_s:g} s gave the state {np.array(x)}: "
-                f"{state_fault(x)}"
-            )
-        self._values = x
-        self.time_s += h
-        return x
+        return self._stepped(x)
 
     def derived_outputs(
         self, elevator_rad: float, throttle_pct: float, morph: MorphingState

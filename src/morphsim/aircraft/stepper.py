@@ -45,6 +45,7 @@ __all__ = [
     "G_MPS2",
     "STATE_NAMES",
     "AircraftStepper",
+    "Stepper",
     "extrapolate",
     "rk4",
     "rk4_held",
@@ -182,7 +183,74 @@ def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
     return MorphingState(lam, xi, lam_d, xi_d, lam_dd, xi_dd)
 
 
-class AircraftStepper:
+class Stepper:
+    """What both plants' steppers share: the state, kept as floats, and the step's split into
+    RK4 sub-steps (:class:`AircraftStepper`, :class:`morphsim.aircraft.lpv_plant.LPVStepper`).
+
+    Parameters
+    ----------
+    state
+        ``[V (m/s), alpha (rad), q (rad/s), theta (rad), h (m)]``.
+    max_substep_s
+        Largest RK4 step, s: a communication step ``h`` takes ``ceil(h / max_substep_s)`` equal
+        sub-steps.
+    time_s
+        Current time, s.
+    """
+
+    def __init__(self, state, max_substep_s: float = 0.002, time_s: float = 0.0) -> None:
+        if not (math.isfinite(max_substep_s) and 0.0 < max_substep_s <= 0.1):
+            raise InputError(f"max_substep_s = {max_substep_s!r} s must be in (0, 0.1] s")
+        self.max_substep_s = max_substep_s
+        self.time_s = time_s
+        self.state = state
+        self._step_s = math.nan  # the last step size, checked and split (NaN: none yet)
+        self._substeps, self._substep_s = 1, math.nan
+
+    def __repr__(self) -> str:
+        return f"{type(self).__name__}(state={self._values!r}, time_s={self.time_s!r})"
+
+    @property
+    def state(self) -> np.ndarray:
+        """The state as a read-only array (built when read: a step keeps it as floats)."""
+        if self._array is None:
+            self._array = np.array(self._values)
+            self._array.flags.writeable = False  # replaced, never edited in place
+        return self._array
+
+    @state.setter
+    def state(self, value) -> None:
+        x = np.asarray(value, dtype=float)
+        if x.shape != (5,) or not np.all(np.isfinite(x)):
+            raise InputError(f"state {value!r} must be 5 finite numbers {STATE_NAMES}")
+        self._values, self._array = x.tolist(), None
+
+    def state_values(self) -> list[float]:
+        """The state as a list of floats (what an FMU's outputs read, without numpy
+        indexing). Not to be edited: it is the stepper's own."""
+        return self._values
+
+    def _split(self, h: float) -> None:
+        """Check a communication step size and split it into equal RK4 sub-steps."""
+        h = float(h)
+        if not (math.isfinite(h) and h > 0.0):
+            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
+        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
+        self._step_s, self._substeps, self._substep_s = h, n, h / n
+
+    def _stepped(self, x: list) -> list:
+        """Take ``x``, the state after the step, when it lies in the model's domain."""
+        if not state_ok(x):
+            raise InputError(
+                f"the step from t = {self.time_s:g} s gave the state {np.array(x)}: "
+                f"{state_fault(x)}"
+            )
+        self._values, self._array = x, None
+        self.time_s += self._step_s
+        return x
+
+
+class AircraftStepper(Stepper):
     """The nonlinear aircraft advanced over communication steps with RK4 sub-steps.
 
     Parameters
@@ -211,40 +279,16 @@ class AircraftStepper:
         time_s: float = 0.0,
         form: MorphingTerms = "derived",
     ) -> None:
-        if not (math.isfinite(max_substep_s) and 0.0 < max_substep_s <= 0.1):
-            raise InputError(f"max_substep_s = {max_substep_s!r} s must be in (0, 0.1] s")
+        super().__init__(state, max_substep_s, time_s)
         self.params = params
         self.perturbation = perturbation
-        self.max_substep_s = max_substep_s
-        self.time_s = time_s
         self.form = form
-        self.state = state
         self._terms_key: tuple | None = None
         self._terms: ShapeTerms | None = None
-        self._step_s = math.nan  # the last step size, checked and split (NaN: none yet)
-        self._substeps, self._substep_s = 1, math.nan
         self._elevator_limits_rad = (
             math.radians(params.elevator_min_deg),
             math.radians(params.elevator_max_deg),
         )
-
-    def __repr__(self) -> str:
-        return f"AircraftStepper(state={self._values!r}, time_s={self.time_s!r})"
-
-    @property
-    def state(self) -> np.ndarray:
-        """The state as a read-only array (built when read: a step keeps it as floats)."""
-        if self._array is None:
-            self._array = np.array(self._values)
-            self._array.flags.writeable = False  # replaced, never edited in place
-        return self._array
-
-    @state.setter
-    def state(self, value) -> None:
-        x = np.asarray(value, dtype=float)
-        if x.shape != (5,) or not np.all(np.isfinite(x)):
-            raise InputError(f"state {value!r} must be 5 finite numbers {STATE_NAMES}")
-        self._values, self._array = x.tolist(), None
 
     @classmethod
     def trimmed(
@@ -307,27 +351,7 @@ class AircraftStepper:
             if isinstance(exc, InputError):  # a shape outside the envelope: as it is
                 raise
             raise InputError(f"the step from t = {self.time_s:g} s failed: {exc}") from None
-        if not state_ok(x):
-            raise InputError(
-                f"the step from t = {self.time_s:g} s gave the state {np.array(x)}: "
-                f"{state_fault(x)}"
-            )
-        self._values, self._array = x, None
-        self.time_s += self._step_s
-        return x
-
-    def _split(self, h: float) -> None:
-        """Check a communication step size and split it into equal RK4 sub-steps."""
-        h = float(h)
-        if not (math.isfinite(h) and h > 0.0):
-            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
-        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
-        self._step_s, self._substeps, self._substep_s = h, n, h / n
-
-    def state_values(self) -> list[float]:
-        """The state as a list of floats (what an FMU's outputs read, without numpy
-        indexing). Not to be edited: it is the stepper's own."""
-        return self._values
+        return self._stepped(x)
 
     def terms(self, morph: MorphingState) -> ShapeTerms:
         """The float shape terms of ``morph``, checked inside the envelope; the last ones are
