@@ -165,3 +165,61 @@ def test_the_lpv_fmu_takes_its_source_and_refuses_another(fmu_dir):
         assert aircraft.get(["V_mps"]) == [pytest.approx(170.15, abs=1e-9)]
     finally:
         aircraft.close()
+
+
+# Delta A of eq. (72) -------------------------------------------------------------------------
+PERTURBATIONS = [
+    {"CL": 0.3, "CD": 0.3, "CM": 0.3},
+    {"CL": -0.5, "CD": -0.5, "CM": -0.5},
+    {"Q": 0.25},
+    {"Q": -0.15},
+    {"mass": 0.05},
+    {"mass": -0.05},
+    {"CL": 0.2, "CD": -0.1, "CM": 0.4, "Q": -0.25, "mass": 0.05},  # all at once
+]
+
+
+def _central_jacobian(f, x0, h):
+    """Central finite differences, column by column, with the steps ``h``."""
+    cols = []
+    for j in range(len(x0)):
+        e = np.zeros(len(x0))
+        e[j] = h[j]
+        cols.append((f(x0 + e) - f(x0 - e)) / (2.0 * h[j]))
+    return np.column_stack(cols)
+
+
+@pytest.mark.parametrize("shape", [(0.0, 0.8), (0.5, 0.4), (1.0, 0.0)])
+@pytest.mark.parametrize("change", PERTURBATIONS, ids=lambda c: ",".join(c))
+def test_delta_A_entry_by_entry_against_finite_differences_of_the_perturbed_model(
+    params, shape, change
+):
+    """A + Delta A, B + Delta B and the forcing d, from the four parts and the weights of
+    eq. (72), against central differences of the perturbed nonlinear model at the nominal
+    trim: every entry of A and B, and d exactly."""
+    from morphsim.aircraft.dynamics import Perturbation, state_derivative
+    from morphsim.aircraft.linearize import nonlinear_jacobians, perturbation_parts
+    from morphsim.aircraft.lpv_plant import perturbation_weights
+    from morphsim.aircraft.trim import operating_point
+
+    point = operating_point(params, *shape)
+    A0, B0 = nonlinear_jacobians(point, params)
+    A_parts, B_parts, f_parts = perturbation_parts(point, params)
+    p = Perturbation(**change)
+    w = perturbation_weights(p)
+    A = A0 + np.tensordot(w, A_parts, 1)
+    B = B0 + np.tensordot(w, B_parts, 1)
+    d = np.tensordot(w, f_parts, 1)
+    x0, u0 = point.state, np.array([point.elevator_rad, point.throttle_pct])
+
+    def f(x, u):
+        return state_derivative(x, u[0], u[1], params, point.morphing, p)
+
+    A_fd = _central_jacobian(lambda x: f(x, u0), x0, [1e-3, 1e-6, 1e-6, 1e-6, 1e-2])
+    B_fd = _central_jacobian(lambda u: f(x0, u), u0, [1e-6, 1e-4])
+    for mine, theirs in ((A, A_fd), (B, B_fd)):
+        scale = np.abs(theirs).max(axis=1, keepdims=True)  # per row: its own units
+        assert np.all(np.abs(mine - theirs) <= 1e-6 * scale + 1e-12), np.abs(mine - theirs)
+    np.testing.assert_allclose(d, f(x0, u0), rtol=1e-9, atol=1e-12 * np.abs(f_parts).max())
+    # The kinematic rows carry no load: theta' = q and h' = V sin(gamma) stay as they are.
+    assert np.all(A_parts[:, 3:, :] == 0.0) and np.all(B_parts[:, 3:, :] == 0.0)

@@ -43,6 +43,7 @@ __all__ = [
     "linearize",
     "measurement_matrices",
     "nonlinear_jacobians",
+    "perturbation_parts",
 ]
 
 STATE = ("dV", "dalpha", "dq", "dtheta", "dh", "int_eV", "int_eh")
@@ -194,6 +195,38 @@ def nonlinear_jacobians(
     A = complex_step_jacobian(lambda x: f(x, u0), x0)
     B = complex_step_jacobian(lambda u: f(x0, u), u0)
     return A, B
+
+
+def perturbation_parts(
+    point: TrimPoint, params: AircraftParameters
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The drag, lift, moment and thrust parts of the 5-state Jacobians and of the state
+    derivative at an operating point: ``(A_parts (4, 5, 5), B_parts (4, 5, 2), f_parts (4, 5))``,
+    what the perturbations of eq. (72) scale
+    (:func:`morphsim.aircraft.lpv_plant.perturbation_weights` has the derivation).
+
+    ``x' = E^-1 (F + W)`` is affine in each of D, L and M, which the perturbations scale by
+    ``(1 + Delta C_i)(1 + Delta Q)``, and a mass perturbation scales E, the weight and every
+    inertial load alike, so that it divides the aerodynamic and thrust parts by ``1 + Delta m``
+    and leaves the rest. Each part is therefore a difference of two linearizations of the
+    perturbed model at the same point: ``Delta C_D = 1`` against nominal gives the drag part,
+    and so on; ``Delta m = 1`` halves the aerodynamic and thrust parts, which gives the thrust
+    part. Complex-step Jacobians make these differences exact to rounding.
+    """
+    x0 = point.state
+    u0 = np.array([point.elevator_rad, point.throttle_pct])
+
+    def at(perturbation: Perturbation):
+        A, B = nonlinear_jacobians(point, params, perturbation)
+        f = state_derivative(x0, u0[0], u0[1], params, point.morphing, perturbation)
+        return np.concatenate([A, B, f[:, None]], axis=1)
+
+    nominal = at(NOMINAL)
+    drag, lift, moment = (at(Perturbation(**{name: 1.0})) - nominal for name in ("CD", "CL", "CM"))
+    # Delta m = 1: (aero + thrust) / 2 instead of aero + thrust.
+    thrust = -2.0 * (at(Perturbation(mass=1.0)) - nominal) - drag - lift - moment
+    parts = np.stack([drag, lift, moment, thrust])
+    return parts[:, :, :5], parts[:, :, 5:7], parts[:, :, 7]
 
 
 def augment(A5: np.ndarray, B5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -54,14 +54,22 @@ from dataclasses import dataclass
 import numpy as np
 
 from morphsim.aircraft.atmosphere import mach
-from morphsim.aircraft.dynamics import MorphingState
+from morphsim.aircraft.dynamics import MorphingState, Perturbation
 from morphsim.aircraft.parameters import H0_M, V0_MPS, check_shape
 from morphsim.aircraft.stepper import G_MPS2, Stepper, extrapolate, rk4
 from morphsim.errors import InputError
 from morphsim.numerics import FLOAT
 from morphsim.util import bilinear, grid_position
 
-__all__ = ["LPV_SOURCES", "LPVPlantData", "LPVPoint", "LPVStepper", "trim_rate"]
+__all__ = [
+    "LPV_SOURCES",
+    "PARTS",
+    "LPVPlantData",
+    "LPVPoint",
+    "LPVStepper",
+    "perturbation_weights",
+    "trim_rate",
+]
 
 LPV_SOURCES = ("samples", "tp")
 _N = 5  # the aircraft's states
@@ -259,6 +267,39 @@ def trim_rate(data: LPVPlantData, morph: MorphingState) -> np.ndarray:
         d_xi = ((1.0 - s) * (c[0, 1] - c[0, 0]) + s * (c[1, 1] - c[1, 0])) / dx
         rate[row] = d_lambda * morph.sweep_rate + d_xi * morph.span_rate
     return rate
+
+
+#: The loads the perturbations of eq. (72) scale, in the order of the parts' first axis.
+PARTS = ("drag", "lift", "moment", "thrust")
+
+
+def perturbation_weights(perturbation: Perturbation) -> np.ndarray:
+    """The weights (4,) of the drag, lift, moment and thrust parts in ``Delta A``, ``Delta B``
+    and the forcing that eq. (72) adds to the LPV model about the nominal trim.
+
+    Derivation. With the perturbations, eq. (11) is ``x' = E_m^-1 (F_m + W_m)`` where every
+    mass and inertia is ``k = 1 + Delta m`` times the nominal one: ``E_m = k E``, and the weight,
+    the inertial and the morphing loads of ``F + W`` are k times theirs, while the drag, lift and
+    moment are ``c_i = (1 + Delta C_i)(1 + Delta Q)`` times theirs and the thrust is unchanged.
+    So ``x' = E^-1 R + sum_i (c_i / k) E^-1 F_i + (1 / k) E^-1 F_T``, with R the mass-borne loads
+    and ``F_i`` the drag, lift and moment columns of F: affine in ``c_i / k`` and ``1 / k``, at
+    every state. Differentiated at the nominal trim, the perturbed model's A, B and its
+    state derivative there (zero for the nominal model) are the nominal ones plus
+
+        Delta A = sum_i w_i A_i,   Delta B = sum_i w_i B_i,   d = sum_i w_i f_i,
+
+    with ``w = (c_D / k - 1, c_L / k - 1, c_M / k - 1, 1 / k - 1)`` and ``A_i``, ``B_i``,
+    ``f_i`` the parts of :func:`morphsim.aircraft.linearize.perturbation_parts`. Every entry of
+    A that the drag, lift or moment feeds (the aerodynamic derivatives, through E^-1 also in the
+    q row) scales with its ``c_i / k``; the thrust entries with ``1 / k``; the gravity, inertial
+    and kinematic entries (``-g``, ``1``, ``V0``) not at all. ``d`` is the perturbed plant's
+    acceleration at the nominal trim: a perturbation moves the trim, which the plant then has to
+    be flown to.
+    """
+    p = perturbation
+    k, q = 1.0 + p.mass, 1.0 + p.Q
+    return np.array([q * (1.0 + p.CD) / k - 1.0, q * (1.0 + p.CL) / k - 1.0,
+                     q * (1.0 + p.CM) / k - 1.0, 1.0 / k - 1.0])  # fmt: skip
 
 
 class LPVStepper(Stepper):
