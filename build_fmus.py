@@ -84,11 +84,14 @@ class Unit:
         body: str = "pass",
         resources: tuple[str, ...] = (),
         feedthrough: bool = False,
+        generated: tuple[str, ...] = (),
     ) -> None:
         self.key, self.model, self.adapter, self.base = key, model, adapter, base
         #: Files of the design folder the FMU carries in its resources, and whether its outputs
         #: depend directly on its inputs (a controller's do; a plant's do not).
         self.body, self.resources, self.feedthrough = body, resources, feedthrough
+        #: Resources the build computes from the design (:data:`GENERATORS`).
+        self.generated = generated
 
     @property
     def design(self) -> bool:
@@ -114,6 +117,7 @@ UNITS = (
         "aircraft/aircraft_slave.py",
         "MorphingAircraftLPVSlave",
         resources=("design_model.npz", "controller_design.npz"),
+        generated=("lpv_parts.npz",),
     ),
     Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
     *(
@@ -190,7 +194,28 @@ def stage(unit: Unit, where: Path, design_file: Path | None) -> Path:
     )
     for name in unit.resources:
         shutil.copy2(design_file.with_name(name), where / name)
+    for name in unit.generated:
+        GENERATORS[name](design_file, where / name)
     return script
+
+
+def _lpv_parts(design_file: Path, out: Path) -> None:
+    """The LPV model's perturbation parts at the design's nodes (eq. 72; about 3 s)."""
+    import numpy as np
+
+    from morphsim.aircraft.linearize import grid_perturbation_parts
+    from morphsim.aircraft.parameters import load_parameters
+
+    with np.load(design_file) as design:
+        parts = grid_perturbation_parts(
+            load_parameters(), design["sweep_grid"], design["span_grid"],
+            design["trim_alpha_rad"],
+        )  # fmt: skip
+    np.savez(out, **parts)
+
+
+#: Generated resource -> the function that writes it from the design artefact.
+GENERATORS = {"lpv_parts.npz": _lpv_parts}
 
 
 def _fingerprint(unit: Unit, design_file: Path | None) -> str:
@@ -203,6 +228,8 @@ def _fingerprint(unit: Unit, design_file: Path | None) -> str:
         Path(__file__),
     ]
     files += [design_file.with_name(name) for name in unit.resources]
+    if unit.generated:  # what the generators compute with
+        files += [SRC / "aircraft" / "linearize.py"]
     for f in files:
         h.update(f.read_bytes())
     h.update(f"{unit.key}|{sys.version}|{_libpython()}".encode())
@@ -633,7 +660,7 @@ def _build_one(unit: Unit, out: Path, design_file: Path | None, binary: Path, bu
         script = stage(unit, Path(where), design_file)
         units_of = _check_isolated(script, unit)
         project = [Path(where) / unit.package]
-        project += [Path(where) / name for name in unit.resources]
+        project += [Path(where) / name for name in (*unit.resources, *unit.generated)]
         try:
             built = builder.build_FMU(
                 script,

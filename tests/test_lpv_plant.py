@@ -45,7 +45,9 @@ def test_samples_are_the_design_jacobians_and_tp_the_tp_model(plants, design_dir
 
 
 def test_the_scheduled_trim_is_an_equilibrium(plants):
-    stepper, point = LPVStepper.trimmed(plants["samples"], 0.42, 0.31)
+    stepper, start = LPVStepper.trimmed(plants["samples"], 0.42, 0.31)
+    point = plants["samples"].point(0.42, 0.31)
+    assert start == (point.x_trim, point.u_trim)
     still = MorphingState(0.42, 0.31)
     for _ in range(500):
         stepper.advance(0.002, *point.u_trim, still)
@@ -61,6 +63,7 @@ def test_a_small_deviation_follows_the_nonlinear_plant_as_the_linearization_does
     linearization that `morphsim openloop` compares (its bound: below 2 % at these shapes)."""
     check = open_loop_check(params, *shape, DEVIATION, 10.0, 0.01)
     stepper, point = LPVStepper.trimmed(plants["samples"], *shape, max_substep_s=0.01)
+    point = plants["samples"].point(*shape)
     stepper.state = np.add(point.x_trim, DEVIATION)
     rows = [stepper.state_values()]
     for _ in range(len(check.times) - 1):
@@ -77,8 +80,8 @@ def test_the_deviation_form_with_the_trim_rate_is_the_same_model(plants):
     the absolute form the stepper flies, across cells of the grid during a morph."""
     data = plants["samples"]
     morph = MorphingState(0.1, 0.7, 0.05, -0.04, 0.0, 0.0)  # constant rates for 4 s
-    stepper, point = LPVStepper.trimmed(data, morph.sweep_ratio, morph.span_ratio)
-    u = point.u_trim
+    stepper, start = LPVStepper.trimmed(data, morph.sweep_ratio, morph.span_ratio)
+    u = start.u
     dt, n = 0.002, 2000
 
     def deviation_rate(tau, z, m0):
@@ -104,6 +107,7 @@ def test_the_deviation_form_with_the_trim_rate_is_the_same_model(plants):
 def test_bad_inputs_name_the_value(plants, design_dir):
     data = plants["samples"]
     stepper, point = LPVStepper.trimmed(data, 0.0, 0.8)
+    point = data.point(0.0, 0.8)
     with pytest.raises(InputError, match=r"sweep ratio lambda = 1\.2 is outside the envelope"):
         stepper.advance(0.002, *point.u_trim, MorphingState(1.2, 0.8))
     with pytest.raises(InputError, match=r"communication step h = 0\.0 s"):
@@ -223,3 +227,82 @@ def test_delta_A_entry_by_entry_against_finite_differences_of_the_perturbed_mode
     np.testing.assert_allclose(d, f(x0, u0), rtol=1e-9, atol=1e-12 * np.abs(f_parts).max())
     # The kinematic rows carry no load: theta' = q and h' = V sin(gamma) stay as they are.
     assert np.all(A_parts[:, 3:, :] == 0.0) and np.all(B_parts[:, 3:, :] == 0.0)
+
+
+def test_the_perturbed_plant_starts_at_its_own_equilibrium_and_is_a_plus_delta_a(
+    plants, params, design_dir, tmp_path
+):
+    import shutil
+
+    from morphsim.aircraft.dynamics import Perturbation
+    from morphsim.aircraft.linearize import grid_perturbation_parts
+    from morphsim.aircraft.lpv_plant import PARTS_FILE, perturbation_weights
+
+    p = Perturbation(CL=-0.3, CD=-0.3, CM=-0.3)
+    with pytest.raises(InputError, match=r"needs the LPV model's perturbation parts"):
+        plants["samples"].perturbed(p)
+    folder = tmp_path / "design"
+    shutil.copytree(design_dir[1], folder)
+    data = plants["samples"]
+    np.savez(folder / PARTS_FILE, **grid_perturbation_parts(
+        params, data.sweep_grid, data.span_grid, data.trim_alpha_rad))  # fmt: skip
+    full = LPVPlantData.from_design(folder)
+    assert full.perturbed(Perturbation()) is full
+    perturbed = full.perturbed(p)
+    w = perturbation_weights(p)
+    i, j = 2, 7
+    np.testing.assert_allclose(
+        perturbed.A[i, j],
+        full.A[i, j] + np.tensordot(w, full.A_parts[i, j], 1),
+        rtol=1e-12,
+        atol=1e-12 * np.abs(full.A[i, j]).max(),
+    )
+    forcing = np.tensordot(w, full.f_parts[i, j], 1)
+    np.testing.assert_allclose(perturbed.forcing[i, j], forcing, atol=1e-12 * np.abs(forcing).max())
+    stepper, start = LPVStepper.trimmed(perturbed, 0.0, 0.8)
+    assert start.u != full.point(0.0, 0.8).u_trim  # the perturbation moved the trim
+    here = perturbed.point(0.0, 0.8)
+    assert np.abs(here.derivative(stepper.state_values(), *start.u)).max() < 1e-12
+    for _ in range(100):
+        stepper.advance(0.002, *start.u, MorphingState(0.0, 0.8))
+    np.testing.assert_allclose(stepper.state_values(), start.x, rtol=0, atol=1e-9)
+    with pytest.raises(InputError, match=r"its span_grid is not the design's"):
+        np.savez(folder / PARTS_FILE, **{**dict(np.load(folder / PARTS_FILE)),
+                                         "span_grid": data.span_grid + 0.01})  # fmt: skip
+        LPVPlantData.from_design(folder)
+
+
+def test_the_perturbed_lpv_fmu_starts_at_its_equilibrium(fmu_dir, design_dir, params):
+    """The delta_* parameters reach the LPV plant: it starts at the perturbed model's
+    equilibrium (the same state as the core plant's, with the build's parts)."""
+    from fmu_helpers import Instance
+    from morphsim.aircraft.dynamics import Perturbation
+    from morphsim.aircraft.linearize import grid_perturbation_parts
+    from morphsim.util import DEG
+
+    def initial(changes: dict) -> list[float]:
+        aircraft = Instance(fmu_dir / "MorphingAircraftLPV.fmu", "aircraft")
+        try:
+            aircraft.set(list(changes), list(changes.values()))
+            aircraft.start()
+            aircraft.fmu.exitInitializationMode()
+            return aircraft.get(["V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m"])
+        finally:
+            aircraft.close()
+
+    nominal = initial({})
+    perturbed = initial({"delta_CL": 0.2, "delta_CD": 0.2, "delta_CM": 0.2})
+    data = LPVPlantData.from_design(design_dir[1])
+    parts = grid_perturbation_parts(params, data.sweep_grid, data.span_grid)
+    core = replace_parts(data, parts).perturbed(Perturbation(CL=0.2, CD=0.2, CM=0.2))
+    _, start = LPVStepper.trimmed(core, 0.0, 0.8)
+    scale = np.array([1.0, 1 / DEG, 1 / DEG, 1 / DEG, 1.0])
+    np.testing.assert_allclose(perturbed, np.array(start.x) * scale, rtol=1e-12, atol=1e-12)
+    assert nominal[1] == pytest.approx(data.point(0.0, 0.8).x_trim[1] / DEG, abs=1e-12)
+    assert abs(perturbed[1] - nominal[1]) > 0.01  # deg: the perturbation moved the trim
+
+
+def replace_parts(data: LPVPlantData, parts: dict) -> LPVPlantData:
+    from dataclasses import replace
+
+    return replace(data, **{k: parts[k] for k in ("A_parts", "B_parts", "f_parts")})

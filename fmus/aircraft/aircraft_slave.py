@@ -105,6 +105,10 @@ class MorphingAircraftSlave(MorphsimSlave):
             11000.0,
             on_set=invalidate,
         )
+        self._perturbation_parameters(invalidate)
+
+    def _perturbation_parameters(self, invalidate: Callable[[], None]) -> None:
+        """The perturbations of eq. (72), as fractions."""
         for name, what, low, high in (
             ("delta_CL", "lift coefficient", -0.9, 1.0),
             ("delta_CD", "drag coefficient", -0.9, 1.0),
@@ -112,7 +116,7 @@ class MorphingAircraftSlave(MorphsimSlave):
             ("delta_Q", "dynamic pressure", -0.9, 1.0),
             ("delta_mass", "masses and inertias", -0.5, 0.5),
         ):
-            par(
+            self.real(
                 name,
                 "parameter",
                 0.0,
@@ -122,6 +126,12 @@ class MorphingAircraftSlave(MorphsimSlave):
                 high,
                 on_set=invalidate,
             )
+
+    def _perturbation(self) -> Perturbation:
+        v = self.values
+        return Perturbation(
+            v["delta_CL"], v["delta_CD"], v["delta_CM"], v["delta_Q"], v["delta_mass"]
+        )
 
     def _shape_parameters(self, invalidate: Callable[[], None]) -> None:
         """The parameters both plants have: the initial shape and the RK4 sub-step."""
@@ -228,9 +238,7 @@ class MorphingAircraftSlave(MorphsimSlave):
     # The model ---------------------------------------------------------------------------------
     def _trim(self) -> None:
         v = self.values
-        perturbation = Perturbation(
-            v["delta_CL"], v["delta_CD"], v["delta_CM"], v["delta_Q"], v["delta_mass"]
-        )
+        perturbation = self._perturbation()
         self._stepper, self._point = AircraftStepper.trimmed(
             self.params,
             v["initial_sweep_ratio"],
@@ -333,8 +341,10 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
     )
 
     def _parameters(self, invalidate: Callable[[], None]) -> None:
-        """The initial shape, the RK4 sub-step and where A and B come from."""
+        """The initial shape, the RK4 sub-step, where A and B come from and the
+        perturbations of eq. (72), applied as Delta A, Delta B and their forcing."""
         self._shape_parameters(invalidate)
+        self._perturbation_parameters(invalidate)
         self._plants: dict[str, LPVPlantData] = {}
         self.choice(
             "lpv_source",
@@ -355,7 +365,7 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
     def _trim(self) -> None:
         v = self.values
         self._stepper, self._point = LPVStepper.trimmed(
-            self._plant(),
+            self._plant().perturbed(self._perturbation()),
             v["initial_sweep_ratio"],
             v["initial_span_ratio"],
             max_substep_s=v["max_substep_s"],

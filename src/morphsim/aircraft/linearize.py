@@ -27,6 +27,7 @@ from morphsim.aircraft.differentiation import complex_step_jacobian
 from morphsim.aircraft.dynamics import NOMINAL, Perturbation, state_derivative
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, trim
+from morphsim.errors import InputError
 
 if TYPE_CHECKING:
     import control
@@ -40,6 +41,7 @@ __all__ = [
     "UNITS",
     "LinearModel",
     "augment",
+    "grid_perturbation_parts",
     "linearize",
     "measurement_matrices",
     "nonlinear_jacobians",
@@ -227,6 +229,36 @@ def perturbation_parts(
     thrust = -2.0 * (at(Perturbation(mass=1.0)) - nominal) - drag - lift - moment
     parts = np.stack([drag, lift, moment, thrust])
     return parts[:, :, :5], parts[:, :, 5:7], parts[:, :, 7]
+
+
+def grid_perturbation_parts(
+    params: AircraftParameters, sweep_grid, span_grid, trim_alpha_rad=None
+) -> dict[str, np.ndarray]:
+    """:func:`perturbation_parts` at the operating point of every node of a design grid:
+    ``{"sweep_grid", "span_grid", "A_parts" (n1, n2, 4, 5, 5), "B_parts", "f_parts"}``, what
+    :class:`morphsim.aircraft.lpv_plant.LPVPlantData` perturbs the LPV model with.
+
+    ``trim_alpha_rad`` (n1, n2), the design's trim table, if given, is checked against the
+    operating points found here, so that parts are never put beside a design made from other
+    aircraft parameters (``ValueError`` naming the node).
+    """
+    from morphsim.aircraft.trim import operating_point
+
+    lam, xi = np.asarray(sweep_grid, float), np.asarray(span_grid, float)
+    A = np.empty((lam.size, xi.size, 4, 5, 5))
+    B = np.empty((lam.size, xi.size, 4, 5, 2))
+    f = np.empty((lam.size, xi.size, 4, 5))
+    for i, l_ in enumerate(lam):
+        for j, x_ in enumerate(xi):
+            point = operating_point(params, float(l_), float(x_))
+            if trim_alpha_rad is not None and abs(point.alpha_rad - trim_alpha_rad[i, j]) > 1e-9:
+                raise InputError(
+                    f"the design's trim alpha at (lambda, xi) = ({l_:g}, {x_:g}) is "
+                    f"{trim_alpha_rad[i, j]!r} rad, these parameters give {point.alpha_rad!r}: "
+                    "the design was made from other aircraft parameters"
+                )
+            A[i, j], B[i, j], f[i, j] = perturbation_parts(point, params)
+    return {"sweep_grid": lam, "span_grid": xi, "A_parts": A, "B_parts": B, "f_parts": f}
 
 
 def augment(A5: np.ndarray, B5: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

@@ -49,7 +49,8 @@ from __future__ import annotations
 
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
+from typing import NamedTuple
 
 import numpy as np
 
@@ -66,15 +67,18 @@ __all__ = [
     "PARTS",
     "LPVPlantData",
     "LPVPoint",
+    "LPVStart",
     "LPVStepper",
     "perturbation_weights",
     "trim_rate",
 ]
 
 LPV_SOURCES = ("samples", "tp")
+#: The perturbation parts beside the design (``build_fmus.py`` writes them for the LPV FMU).
+PARTS_FILE = "lpv_parts.npz"
 _N = 5  # the aircraft's states
-# One table row per node: A (25), B (10), x*'s alpha and theta, u* (2).
-_A, _B, _TRIM = slice(0, 25), slice(25, 35), slice(35, 39)
+# One table row per node: A (25), B (10), x*'s alpha and theta, u* (2), the forcing (5).
+_A, _B, _TRIM, _FORCING = slice(0, 25), slice(25, 35), slice(35, 39), slice(39, 44)
 
 
 def _table(name: str, value, shape: tuple) -> np.ndarray:
@@ -117,6 +121,14 @@ class LPVPlantData:
     V0_mps: float = V0_MPS
     h0_m: float = H0_M
     source: str = "samples"
+    #: The parts of eq. (72) at the nodes (:func:`morphsim.aircraft.linearize.perturbation_parts`):
+    #: (n1, n2, 4, 5, 5), (n1, n2, 4, 5, 2), (n1, n2, 4, 5); None: the plant cannot be perturbed.
+    A_parts: np.ndarray | None = None
+    B_parts: np.ndarray | None = None
+    f_parts: np.ndarray | None = None
+    #: The perturbed plant's acceleration at the nominal trim, (n1, n2, 5): d of
+    #: :func:`perturbation_weights` (zero for the nominal plant).
+    forcing: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         put = object.__setattr__
@@ -138,8 +150,18 @@ class LPVPlantData:
             put(self, name, v)
         if self.source not in LPV_SOURCES:
             raise InputError(f"source = {self.source!r} is not one of {LPV_SOURCES}")
+        parts = {"A_parts": (4, _N, _N), "B_parts": (4, _N, 2), "f_parts": (4, _N)}
+        given = [getattr(self, name) is not None for name in parts]
+        if any(given) and not all(given):
+            raise InputError("A_parts, B_parts and f_parts come together, or not at all")
+        for name, shape in parts.items():
+            if getattr(self, name) is not None:
+                put(self, name, _table(name, getattr(self, name), (n1, n2, *shape)))
+        forcing = np.zeros((n1, n2, _N)) if self.forcing is None else self.forcing
+        put(self, "forcing", _table("forcing", forcing, (n1, n2, _N)))
         stack = [self.A.reshape(n1, n2, -1), self.B.reshape(n1, n2, -1)]
         stack += [getattr(self, name)[..., None] for name in trims]
+        stack.append(self.forcing)
         put(self, "_table", np.concatenate(stack, axis=-1))
         put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
 
@@ -195,7 +217,34 @@ class LPVPlantData:
                 raise InputError(f"{path} not found: the LPV plant needs a design folder")
             with np.load(path) as npz:
                 arrays.append({k: npz[k] for k in npz.files})
-        return cls.from_artefacts(*arrays, source=source)
+        data = cls.from_artefacts(*arrays, source=source)
+        parts = Path(folder) / PARTS_FILE
+        if not parts.is_file():
+            return data
+        with np.load(parts) as npz:
+            for name in ("sweep_grid", "span_grid"):
+                if not np.array_equal(npz[name], getattr(data, name)):
+                    raise InputError(f"{parts}: its {name} is not the design's")
+            return replace(data, **{k: npz[k] for k in ("A_parts", "B_parts", "f_parts")})
+
+    def perturbed(self, perturbation: Perturbation) -> LPVPlantData:
+        """The plant with the perturbations of eq. (72): ``A + Delta A``, ``B + Delta B`` and
+        the forcing d at every node (:func:`perturbation_weights`), which the bilinear
+        interpolation carries between the nodes (the weights are the same everywhere)."""
+        if perturbation == Perturbation():
+            return self
+        if self.A_parts is None:
+            raise InputError(
+                f"perturbation {perturbation} needs the LPV model's perturbation parts "
+                f"({PARTS_FILE}, written by build_fmus.py beside the design)"
+            )
+        w = perturbation_weights(perturbation)
+        return replace(
+            self,
+            A=self.A + np.tensordot(self.A_parts, w, axes=([2], [0])),
+            B=self.B + np.tensordot(self.B_parts, w, axes=([2], [0])),
+            forcing=np.tensordot(self.f_parts, w, axes=([2], [0])),
+        )
 
     def arrays(self) -> dict[str, np.ndarray]:
         """The plant as named arrays (``np.savez``); :meth:`from_arrays` reads them back."""
@@ -224,7 +273,7 @@ class LPVPlantData:
         alpha, theta, elevator, throttle = row[_TRIM].tolist()
         x_trim = (self.V0_mps, alpha, 0.0, theta, self.h0_m)
         return LPVPoint(row[_A].reshape(_N, _N), row[_B].reshape(_N, 2), x_trim,
-                        (elevator, throttle))  # fmt: skip
+                        (elevator, throttle), row[_FORCING])  # fmt: skip
 
 
 @dataclass(frozen=True, eq=False)
@@ -235,22 +284,31 @@ class LPVPoint:
     B: np.ndarray
     x_trim: tuple[float, float, float, float, float]
     u_trim: tuple[float, float]
-
-    @property
-    def elevator_rad(self) -> float:
-        """The trim elevator (rad), as :class:`~morphsim.aircraft.trim.TrimPoint` names it."""
-        return self.u_trim[0]
-
-    @property
-    def throttle_pct(self) -> float:
-        """The trim throttle (%)."""
-        return self.u_trim[1]
+    forcing: np.ndarray  # (5,): d, the perturbed plant's acceleration at the trim
 
     def derivative(self, x: Sequence[float], elevator_rad: float, throttle_pct: float) -> list:
         """Eq. (1) of the module: ``A (x - x*) + B (u - u*)``, as five floats."""
         dx = np.subtract(x, self.x_trim)
         du = np.array([elevator_rad - self.u_trim[0], throttle_pct - self.u_trim[1]])
-        return (self.A @ dx + self.B @ du).tolist()
+        return (self.A @ dx + self.B @ du + self.forcing).tolist()
+
+    def equilibrium(self) -> tuple[list[float], tuple[float, float]]:
+        """The level-flight equilibrium of the model at this shape, at V0 and h0: the trim
+        itself for the nominal plant; with a forcing, the alpha, theta, elevator and throttle
+        that null the V, alpha, q and h rows (q = 0 nulls the theta row)."""
+        if not np.any(self.forcing):
+            return list(self.x_trim), self.u_trim
+        columns = np.column_stack([self.A[:, 1], self.A[:, 3], self.B])  # alpha, theta, u
+        rows = [0, 1, 2, 4]
+        try:
+            da, dth, de, dT = np.linalg.solve(columns[rows], -self.forcing[rows])
+        except np.linalg.LinAlgError:
+            raise InputError(
+                "the perturbed LPV model has no level-flight equilibrium at this shape "
+                "(singular in alpha, theta, elevator and throttle)"
+            ) from None
+        V, a, q, th, h = self.x_trim
+        return [V, a + da, q, th + dth, h], (self.u_trim[0] + de, self.u_trim[1] + dT)
 
 
 def trim_rate(data: LPVPlantData, morph: MorphingState) -> np.ndarray:
@@ -302,6 +360,21 @@ def perturbation_weights(perturbation: Perturbation) -> np.ndarray:
                      q * (1.0 + p.CM) / k - 1.0, 1.0 / k - 1.0])  # fmt: skip
 
 
+class LPVStart(NamedTuple):
+    """Where an :class:`LPVStepper` starts: the state and the controls that hold it there."""
+
+    x: tuple[float, ...]
+    u: tuple[float, float]
+
+    @property
+    def elevator_rad(self) -> float:
+        return self.u[0]
+
+    @property
+    def throttle_pct(self) -> float:
+        return self.u[1]
+
+
 class LPVStepper(Stepper):
     """The LPV plant advanced over communication steps: :class:`~morphsim.aircraft.stepper.
     AircraftStepper`'s interface, so that the aircraft FMU's adapter flies either plant.
@@ -326,11 +399,12 @@ class LPVStepper(Stepper):
     @classmethod
     def trimmed(
         cls, data: LPVPlantData, sweep_ratio: float, span_ratio: float, **kwargs
-    ) -> tuple[LPVStepper, LPVPoint]:
-        """A stepper at the scheduled trim of a shape, and the model there."""
+    ) -> tuple[LPVStepper, LPVStart]:
+        """A stepper at the level-flight equilibrium of a shape (the scheduled trim, for the
+        nominal plant), and where it starts."""
         check_shape(sweep_ratio, span_ratio)
-        point = data.point(sweep_ratio, span_ratio)
-        return cls(data, point.x_trim, **kwargs), point
+        x, u = data.point(sweep_ratio, span_ratio).equilibrium()
+        return cls(data, x, **kwargs), LPVStart(tuple(x), u)
 
     def _point(self, morph: MorphingState) -> LPVPoint:
         key = (morph.sweep_ratio, morph.span_ratio)
