@@ -102,9 +102,11 @@ def test_the_plant_switch_puts_the_lpv_aircraft_in_the_archive(fmu_dir, tmp_path
     assert "resources/MorphingAircraft.fmu" not in names
     # The nonlinear plant's parameters are not the LPV plant's: named, before any run.
     path.write_text(
-        path.read_text() + '[[variations]]\nname = "p"\naircraft = { delta_CL = 0.1 }\n'
+        path.read_text() + '[[variations]]\nname = "p"\naircraft = { trim_V_mps = 180.0 }\n'
     )
-    with pytest.raises(ScenarioError, match=r"delta_CL is not a parameter of MorphingAircraftLPV"):
+    with pytest.raises(
+        ScenarioError, match=r"trim_V_mps is not a parameter of MorphingAircraftLPV"
+    ):
         export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp2")
 
 
