@@ -306,3 +306,19 @@ def replace_parts(data: LPVPlantData, parts: dict) -> LPVPlantData:
     from dataclasses import replace
 
     return replace(data, **{k: parts[k] for k in ("A_parts", "B_parts", "f_parts")})
+
+
+def test_the_open_loop_check_through_the_fmus_gives_the_in_process_figures(fmu_dir, params):
+    """`morphsim openloop --fmus`: MorphingAircraft against MorphingAircraftLPV from 1 m/s and
+    0.5 deg, trim controls held, at the five shapes; at (0, 0) and (0, 0.8), over 10 s, within
+    1.6 % (the issue's bound), and every figure that of the in-process check."""
+    from morphsim.analysis import openloop
+
+    through = openloop.fmu_cases(params, fmu_dir)
+    alone = openloop.run_cases(params)
+    assert [(c.sweep_ratio, c.span_ratio) for c in through] == [c[:2] for c in openloop.CASES]
+    for fmus, core in zip(through, alone, strict=True):
+        assert len(fmus.times) == len(core.times)
+        np.testing.assert_allclose(fmus.relative_error, core.relative_error, atol=2e-4)
+    for fmus in through[:2]:
+        assert fmus.times[-1] == pytest.approx(10.0) and fmus.relative_error.max() <= 0.0162

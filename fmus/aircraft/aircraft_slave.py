@@ -134,8 +134,18 @@ class MorphingAircraftSlave(MorphsimSlave):
         )
 
     def _shape_parameters(self, invalidate: Callable[[], None]) -> None:
-        """The parameters both plants have: the initial shape and the RK4 sub-step."""
+        """The parameters both plants have: the initial shape, a deviation from the initial
+        trim (an open-loop check's perturbation) and the RK4 sub-step."""
         par = self.real
+        for name, unit, text, _, _ in _STATES:
+            par(
+                f"initial_d{name}",
+                "parameter",
+                0.0,
+                unit,
+                f"Initial deviation from the trim: {text}",
+                on_set=invalidate,
+            )
         par(
             "initial_sweep_ratio",
             "parameter",
@@ -249,8 +259,17 @@ class MorphingAircraftSlave(MorphsimSlave):
             max_substep_s=v["max_substep_s"],
             time_s=self.time_s,
         )
+        self._deviate()
         self._derived = None
         self._held = None
+
+    def _deviate(self) -> None:
+        """Start the stepper ``initial_d*`` off its trim (SI units inside)."""
+        v = self.values
+        deviation = [v[f"initial_d{name}"] / scale for name, _, _, _, scale in _STATES]
+        if any(deviation):  # no arithmetic on the trim otherwise: it stays bit for bit
+            x = self._stepper.state_values()
+            self._stepper.state = [a + b for a, b in zip(x, deviation, strict=True)]
 
     @property
     def stepper(self) -> AircraftStepper:
@@ -371,6 +390,7 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
             max_substep_s=v["max_substep_s"],
             time_s=self.time_s,
         )
+        self._deviate()
         self._derived = None
         self._held = None
 

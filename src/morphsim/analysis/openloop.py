@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -10,8 +11,18 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.simulate import OpenLoopCheck, open_loop_check
 from morphsim.analysis.figures import save_png, subplots
+from morphsim.util import DEG
 
-__all__ = ["CASES", "DEVIATION", "STATE_LABELS", "plot", "run_cases", "summary"]
+__all__ = [
+    "CASES",
+    "DEVIATION",
+    "STATE_LABELS",
+    "FmuOpenLoop",
+    "fmu_cases",
+    "plot",
+    "run_cases",
+    "summary",
+]
 
 #: Shapes and horizons (s): 10 s where the short period is stable, 1 s where it diverges.
 CASES: tuple[tuple[float, float, float], ...] = (
@@ -30,6 +41,62 @@ def run_cases(params: AircraftParameters, dt_s: float = 0.01) -> list[OpenLoopCh
     return [
         open_loop_check(params, lam, xi, DEVIATION, horizon, dt_s) for lam, xi, horizon in CASES
     ]
+
+
+#: The aircraft FMUs' outputs, in the state's order.
+_OUTPUTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
+
+
+@dataclass(frozen=True)
+class FmuOpenLoop:
+    """The open-loop check through the FMUs at one shape: MorphingAircraft against
+    MorphingAircraftLPV from the same deviation, the trim controls held.
+
+    ``nonlinear`` and ``lpv`` are the outputs' deviations from the trim (m/s, deg, deg/s, deg,
+    m) at ``times``; ``relative_error`` is ``max |nonlinear - lpv| / max |nonlinear|`` per
+    state, the figure :func:`summary` gives for the in-process check.
+    """
+
+    sweep_ratio: float
+    span_ratio: float
+    times: np.ndarray
+    nonlinear: np.ndarray
+    lpv: np.ndarray
+
+    @property
+    def relative_error(self) -> np.ndarray:
+        return np.abs(self.nonlinear - self.lpv).max(axis=0) / np.abs(self.nonlinear).max(axis=0)
+
+
+def fmu_cases(
+    params: AircraftParameters, fmu_dir: str | Path, dt_s: float = 0.01
+) -> list[FmuOpenLoop]:
+    """:data:`CASES` through the two aircraft FMUs in ``fmu_dir`` (fmpy): each starts at the
+    shape's trim plus :data:`DEVIATION` (its ``initial_d*`` parameters), with the trim's
+    controls on its inputs and ``max_substep_s = dt_s``, and runs the horizon at ``dt_s``."""
+    from fmpy import simulate_fmu
+
+    from morphsim.aircraft.trim import operating_point
+
+    out = []
+    deviation = np.array([1.0, 1.0 / DEG, 1.0 / DEG, 1.0 / DEG, 1.0]) * DEVIATION
+    for lam, xi, horizon in CASES:
+        point = operating_point(params, lam, xi)
+        start = {
+            "initial_sweep_ratio": lam, "initial_span_ratio": xi, "sweep_ratio": lam,
+            "span_ratio": xi, "elevator_deg": point.elevator_rad / DEG,
+            "throttle_pct": point.throttle_pct, "max_substep_s": dt_s,
+            **{f"initial_d{name}": float(d) for name, d in zip(_OUTPUTS, deviation, strict=True)},
+        }  # fmt: skip
+        trim = point.state * np.array([1.0, 1.0 / DEG, 1.0 / DEG, 1.0 / DEG, 1.0])
+        runs = []
+        for model in ("MorphingAircraft", "MorphingAircraftLPV"):
+            r = simulate_fmu(str(Path(fmu_dir) / f"{model}.fmu"), stop_time=horizon,
+                             step_size=dt_s, output_interval=dt_s, start_values=start,
+                             output=list(_OUTPUTS))  # fmt: skip
+            runs.append(np.column_stack([r[name] for name in _OUTPUTS]) - trim)
+        out.append(FmuOpenLoop(lam, xi, np.asarray(r["time"]), runs[0], runs[1]))
+    return out
 
 
 def summary(checks: list[OpenLoopCheck]) -> list[dict]:

@@ -113,7 +113,7 @@ def _print_records(
             print(line(record))
 
 
-def _ensure_fmus(args: argparse.Namespace) -> None:
+def ensure_fmus(args: argparse.Namespace) -> None:
     """Build the FMUs in ``args.fmus`` that are missing or out of date, and say so on stderr
     (FMUs built elsewhere, without our fingerprints, are used as they are)."""
     from morphsim.paper import load_build_fmus
@@ -140,7 +140,7 @@ def _export_ssp(args: argparse.Namespace) -> int:
     from morphsim.scenario import export_ssp, load_scenario
 
     scenario = load_scenario(args.scenario)
-    _ensure_fmus(args)
+    ensure_fmus(args)
     pairs = export_ssp(scenario, args.fmus, args.out)
     listing = [{"run": run.name, "ssp": str(path)} for run, path in pairs]
     _print_records(args, "ssp", listing, lambda item: f"{item['run']}: {item['ssp']}")
@@ -162,7 +162,7 @@ def _run(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = args.out or f"results/{scenario.name}"
-    _ensure_fmus(args)
+    ensure_fmus(args)
     runs = run_scenario(
         scenario,
         args.fmus,
@@ -215,7 +215,7 @@ def _sweep(args: argparse.Namespace) -> int:
 
     spec = load_sweep(args.spec)
     out = Path(args.out or f"results/sweeps/{spec.name}")
-    _ensure_fmus(args)
+    ensure_fmus(args)
     summary = run_sweep(
         spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler, engine=args.engine
     )
@@ -307,7 +307,7 @@ def _check_steps(args: argparse.Namespace) -> int:
 
     scenario = load_scenario(args.scenario)
     out = args.out or f"results/{scenario.name}-steps"
-    _ensure_fmus(args)
+    ensure_fmus(args)
     summary = step_convergence(scenario, args.fmus, out, workers=args.workers, step=args.step)
     if args.json:
         print(json.dumps(summary))

@@ -172,6 +172,12 @@ def add_openloop(sub: Subcommands) -> None:
         "--dt", type=_OPENLOOP_DT, default=0.01, help="integration step, s (default 0.01)"
     )
     p.add_argument("--out", default=None, help="write openloop.png here")
+    p.add_argument(
+        "--fmus",
+        default=None,
+        help="also run the check through MorphingAircraft and MorphingAircraftLPV in this "
+        "folder (built when missing or out of date)",
+    )
     add_params_option(p)
     add_json_option(p)
 
@@ -181,16 +187,27 @@ def _openloop(args: argparse.Namespace) -> int:
 
     checks = openloop.run_cases(params(args), args.dt)
     rows = openloop.summary(checks)
+    fmu_rows = None
+    if args.fmus:
+        from morphsim.cli.cosim_commands import ensure_fmus
+
+        ensure_fmus(args)
+        fmu_rows = [
+            {"sweep_ratio": c.sweep_ratio, "span_ratio": c.span_ratio,
+             "horizon_s": float(c.times[-1]),
+             "relative_error": dict(zip(openloop.STATE_LABELS, c.relative_error.tolist(),
+                                        strict=True))}
+            for c in openloop.fmu_cases(params(args), args.fmus, args.dt)
+        ]  # fmt: skip
     figure = None
     if args.out:
         Path(args.out).mkdir(parents=True, exist_ok=True)
         figure = str(openloop.plot(checks, Path(args.out) / "openloop.png"))
     if args.json:
-        print(
-            json.dumps(
-                {"deviation": "dV = 1 m/s, dalpha = 0.5 deg", "cases": rows, "figure": figure}
-            )
-        )
+        out = {"deviation": "dV = 1 m/s, dalpha = 0.5 deg", "cases": rows, "figure": figure}
+        if fmu_rows is not None:
+            out["fmus"] = fmu_rows
+        print(json.dumps(out))
         return 0
     print("open loop from dV = 1 m/s, dalpha = 0.5 deg, trim controls held: nonlinear vs linear")
     print("max |error| / max |deviation| per state (and max |error| in m/s, deg, deg/s, deg, m)")
@@ -204,6 +221,13 @@ def _openloop(args: argparse.Namespace) -> int:
             for s in openloop.STATE_LABELS
         )
         print(f"({r['sweep_ratio']:4.2f}, {r['span_ratio']:4.2f}) {r['horizon_s']:7.1f}s {cells}")
+    if fmu_rows is not None:
+        print("through the FMUs: MorphingAircraft against MorphingAircraftLPV, as above")
+        for r in fmu_rows:
+            errors = r["relative_error"]
+            cells = " ".join(f"{100 * errors[s]:16.2f}%" for s in openloop.STATE_LABELS)
+            shape = f"({r['sweep_ratio']:4.2f}, {r['span_ratio']:4.2f})"
+            print(f"{shape} {r['horizon_s']:7.1f}s {cells}")
     if figure:
         print(f"wrote {figure}")
     return 0
