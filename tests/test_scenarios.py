@@ -211,3 +211,33 @@ def test_paper_report_puts_the_published_values_beside_ours(tmp_path):
     assert "| 0.1 / 0.1 m = 1 | **fail** |" in text
     assert "| 4 of 4 (aismc, ismc, smc, hinf) | pass |" in text
     assert "## Verdicts" in text and "claims hold" in text
+
+
+def test_paper_report_sets_both_plants_beside_the_paper(tmp_path):
+    from morphsim.paper import write_report
+
+    metrics = {k: 0.1 for k in METRIC_KEYS} | {"settled": True}
+
+    def record(law, variation, **changes):
+        return {"name": f"{law}-{variation}", "controller": law, "variation": variation,
+                "status": "ok", "error": None, "metrics": {**metrics, **changes}}  # fmt: skip
+
+    case1 = [record(c, "nominal", max_abs_dV_mps=0.09) for c in ("aismc", "hinf")]
+    case1_lpv = [record(c, "nominal", max_abs_dV_mps=0.0003) for c in ("aismc", "hinf")]
+    case2 = [record(c, "C+10", max_abs_dV_mps=0.5) for c in ("aismc", "hinf")]
+    case2_lpv = [record("aismc", "C+10", max_abs_dV_mps=0.015),
+                 record("hinf", "C+10", max_abs_dV_mps=0.3)]  # fmt: skip
+    results = {"case1": case1, "case2": case2, "case1_lpv": case1_lpv, "case2_lpv": case2_lpv}
+    text = write_report(tmp_path, results, {"design": 1.0}).read_text()
+    assert "## Both plants: the nonlinear model and the design's LPV model" in text
+    assert (
+        "| case1 | aismc | 1 of 1 | 0.09 | 0.1 | 1 of 1 | 0.0003 | 0.1 | < 0.0004 | < 0.014 |"
+        in text
+    )
+    assert (
+        "- case1, aismc, max_abs_dV_mps (< 0.0004): fits the LPV plant "
+        "(nonlinear 225x, LPV 0.75x the paper's)"
+    ) in text
+    assert "- case2, aismc, max_abs_dV_mps (about 0.01): fits the LPV plant" in text
+    assert "- case2, hinf, max_abs_dV_mps (about 0.2): fits the LPV plant" in text
+    assert "- case1, aismc, max_abs_dH_m (< 0.014): fits neither plant" in text

@@ -117,6 +117,70 @@ def case2_table(runs: list[dict]) -> str:
     return table(["controller (worst case)", "completed", *KEYS], rows)
 
 
+#: The published values the two plants are set against: (case, law, metric) -> (value, bound);
+#: ``bound`` marks the paper's "<" (case 1), else the value is its "about".
+PUBLISHED = {
+    ("case1", AISMC.key, "max_abs_dV_mps"): (0.0004, True),
+    ("case1", AISMC.key, "max_abs_dH_m"): (0.014, True),
+    **{("case2", law, key): (PAPER_CASE2[law][key], False)
+       for law in (AISMC.key, HINF.key) for key in ("max_abs_dV_mps", "max_abs_dH_m")},
+}  # fmt: skip
+#: Within this factor of a published "about" value, a plant's figure is said to fit it.
+FITS_WITHIN = 2.0
+
+
+def _worst(runs: list[dict], law: str, key: str) -> tuple[float, int, int]:
+    """The largest ``key`` over ``law``'s completed runs, their count and the runs'."""
+    mine = [r for r in runs if r["controller"] == law]
+    ok = [r["metrics"][key] for r in mine if r["status"] == "ok" and r["metrics"]]
+    return max(ok, default=math.nan), len(ok), len(mine)
+
+
+def plants_table(results: dict[str, list[dict]]) -> str:
+    """Case 1 and case 2 on the nonlinear plant and on the design's LPV model, side by side:
+    each law's worst |dV| and |dH| over its completed runs, and the paper's values."""
+    rows = []
+    for case in ("case1", "case2"):
+        lpv = results.get(f"{case}_lpv")
+        if not lpv:
+            continue
+        for law in dict.fromkeys(r["controller"] for r in results[case]):
+            cells = [case, law]
+            for runs in (results[case], lpv):
+                dV, done, n = _worst(runs, law, "max_abs_dV_mps")
+                dH = _worst(runs, law, "max_abs_dH_m")[0]
+                cells += [f"{done} of {n}", _fmt(dV), _fmt(dH)]
+            for key in ("max_abs_dV_mps", "max_abs_dH_m"):
+                value = PUBLISHED.get((case, law, key))
+                cells.append("" if value is None else ("< " if value[1] else "") + _fmt(value[0]))
+            rows.append(cells)
+    heads = ["case", "controller", "nonlinear: completed", "|dV| m/s", "|dH| m",
+             "LPV: completed", "|dV| m/s", "|dH| m", "paper |dV| m/s", "paper |dH| m"]  # fmt: skip
+    return table(heads, rows)
+
+
+def _fits(ours: float, value: float, bound: bool) -> bool:
+    return ours <= value if bound else 1 / FITS_WITHIN <= ours / value <= FITS_WITHIN
+
+
+def readings(results: dict[str, list[dict]]) -> list[str]:
+    """For each published value, which plant's figure fits it (a "<" bound: at or below it; an
+    "about": within a factor :data:`FITS_WITHIN`), and how far each is, as a ratio."""
+    lines = []
+    for (case, law, key), (value, bound) in PUBLISHED.items():
+        if not results.get(f"{case}_lpv"):
+            continue
+        ours = {plant: _worst(results[name], law, key)[0]
+                for plant, name in (("nonlinear", case), ("LPV", f"{case}_lpv"))}  # fmt: skip
+
+        fitting = [plant for plant, v in ours.items() if _fits(v, value, bound)]
+        verdict = f"fits the {' and the '.join(fitting)} plant" if fitting else "fits neither plant"
+        ratios = ", ".join(f"{plant} {v / value:.3g}x" for plant, v in ours.items())
+        sign = "< " if bound else "about "
+        lines.append(f"- {case}, {law}, {key} ({sign}{value:g}): {verdict} ({ratios} the paper's)")
+    return lines
+
+
 def trim_feasibility(scenario, params=None) -> list[dict]:
     """Per variation of ``scenario``: how long its morph has no trim within the limits."""
     from morphsim.aircraft.parameters import load_parameters
@@ -555,6 +619,25 @@ def write_report(
             "",
         ]
     paired, _ = paired_table(case2)
+    plants = []
+    if results.get("case1_lpv") or results.get("case2_lpv"):
+        plants = [
+            "## Both plants: the nonlinear model and the design's LPV model",
+            "",
+            'The paper says its case 1 assumes the LPV model (20) "established accurately", and',
+            "its case 2 perturbs (20) through Delta A. `scenarios/case1_lpv.toml` and",
+            "`case2_lpv.toml` fly the same runs on the design's LPV model about the scheduled",
+            "trim (MorphingAircraftLPV, docs/fmus.md), perturbed by Delta A, Delta B and the",
+            "forcing of eq. (72). Each law's worst case over its completed runs:",
+            "",
+            plants_table(results),
+            "",
+            f'Which reading each published value fits (within {FITS_WITHIN:g}x of an "about",',
+            'at or below a "<"):',
+            "",
+            *readings(results),
+            "",
+        ]
     lines = [
         "# morphsim: the paper's Section V, reproduced through FMU co-simulation",
         "",
@@ -596,6 +679,7 @@ def write_report(
         "",
         *evidence,
         *_figures(out, "case2"),
+        *plants,
         "## Timings",
         "",
         *(f"- {k}: {v:.1f} s" for k, v in timings.items()),
@@ -611,7 +695,7 @@ def run_paper(
     out: str | Path = "results", workers: int = 2, progress=None, result_format: str = "csv"
 ) -> dict:
     """Design (reused if ``out/design`` holds one of the same inputs and code), FMUs, case 1,
-    case 2 and the report.
+    case 2, both again on the design's LPV model, and the report.
 
     ``progress`` is a :class:`morphsim.progress.Reporter` (default: a silent one); every stage
     is logged through it, and the runs and the design's node solves count through it.
@@ -654,7 +738,7 @@ def run_paper(
     say.log(f"FMUs: {notes['FMUs']}")
     timings["FMUs"] = time.perf_counter() - t
     results = {}
-    for case in ("case1", "case1_1ms", "case2"):
+    for case in ("case1", "case1_1ms", "case2", "case1_lpv", "case2_lpv"):
         t = time.perf_counter()
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
         with say.stage(f"{case}: {len(scenario.runs())} runs on {workers} workers"):
