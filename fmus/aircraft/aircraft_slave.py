@@ -247,9 +247,17 @@ class MorphingAircraftSlave(MorphsimSlave):
 
     # The model ---------------------------------------------------------------------------------
     def _trim(self) -> None:
+        """A new stepper at the initial trim (plus the initial deviation)."""
+        self._stepper, self._point = self._trimmed()
+        self._deviate()
+        self._derived = None
+        self._held = None
+
+    def _trimmed(self):
+        """The plant's stepper at its initial trim, and that trim (its controls)."""
         v = self.values
         perturbation = self._perturbation()
-        self._stepper, self._point = AircraftStepper.trimmed(
+        return AircraftStepper.trimmed(
             self.params,
             v["initial_sweep_ratio"],
             v["initial_span_ratio"],
@@ -259,9 +267,6 @@ class MorphingAircraftSlave(MorphsimSlave):
             max_substep_s=v["max_substep_s"],
             time_s=self.time_s,
         )
-        self._deviate()
-        self._derived = None
-        self._held = None
 
     def _deviate(self) -> None:
         """Start the stepper ``initial_d*`` off its trim (SI units inside)."""
@@ -381,18 +386,15 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
             )
         return data
 
-    def _trim(self) -> None:
+    def _trimmed(self):
         v = self.values
-        self._stepper, self._point = LPVStepper.trimmed(
+        return LPVStepper.trimmed(
             self._plant().perturbed(self._perturbation()),
             v["initial_sweep_ratio"],
             v["initial_span_ratio"],
             max_substep_s=v["max_substep_s"],
             time_s=self.time_s,
         )
-        self._deviate()
-        self._derived = None
-        self._held = None
 
     def whole_state(self) -> dict:
         return {**super().whole_state(), "lpv_source": self.lpv_source}
