@@ -50,6 +50,7 @@ import tomllib
 from dataclasses import dataclass
 from pathlib import Path
 
+from morphsim.aircraft.lpv_plant import LPV_SOURCES
 from morphsim.control.registry import AISMC, LAWS
 from morphsim.cosim.ssp import Component, Connection, read_fmu_description, write_ssp
 from morphsim.errors import InputError
@@ -89,6 +90,8 @@ COMMANDS = ("elevator_deg", "throttle_pct")
 COMPONENT_FMUS = {"schedule": "MorphingSchedule", "aircraft": "MorphingAircraft"}
 #: ``[system] plant`` -> the aircraft's FMU: the nonlinear model, or the design's LPV model
 PLANT_FMUS = {"nonlinear": "MorphingAircraft", "lpv": "MorphingAircraftLPV"}
+#: The FMUs' text parameters a scenario may set, and their choices (the LPV plant's source).
+CHOICES = {"lpv_source": LPV_SOURCES}
 #: table -> the keys it may hold
 KEYS = {
     "the top level": {"name", "description", "system", "experiment", "variations"},
@@ -219,10 +222,22 @@ def _schedule(table) -> dict[str, float | str]:
     return out
 
 
-def _numbers(where: str, table) -> dict[str, float]:
+def _numbers(where: str, table) -> dict[str, float | str]:
+    """A table of FMU parameters: numbers, and the few text parameters of :data:`CHOICES`,
+    each one of its choices."""
     if not isinstance(table, dict):
         raise ScenarioError(f"{where} must be a table of parameter = number")
-    return {k: _number(f"{where}.{k}", v) for k, v in table.items()}
+    out: dict[str, float | str] = {}
+    for k, v in table.items():
+        if k in CHOICES:
+            if v not in CHOICES[k]:
+                raise ScenarioError(
+                    f"{where}.{k} = {v!r} is not one of {', '.join(map(repr, CHOICES[k]))}"
+                )
+            out[k] = v
+        else:
+            out[k] = _number(f"{where}.{k}", v)
+    return out
 
 
 def read_toml(path: Path, error: type[ValueError], what: str) -> dict:
