@@ -60,6 +60,7 @@ def test_paper_scenarios_expand_to_the_papers_runs():
         ("[system.schedule]\nduration_s = 0", "duration_s = 0.0 s must be > 0"),
         ('[system.schedule]\nprofile = "sine"', "profile = 'sine' is not one of"),
         ('[system]\nplant = "linear"', "system.plant = 'linear' is not one of 'nonlinear', 'lpv'"),
+        ('[system.aircraft]\nlpv_source = "exact"', "lpv_source = 'exact' is not one of 'samples'"),
     ],
 )
 def test_bad_scenarios_name_the_key(tmp_path, text, message):
@@ -100,6 +101,17 @@ def test_the_plant_switch_puts_the_lpv_aircraft_in_the_archive(fmu_dir, tmp_path
         names = set(z.namelist())
     assert "resources/MorphingAircraftLPV.fmu" in names
     assert "resources/MorphingAircraft.fmu" not in names
+    # The TP model, set from the scenario, reaches the FMU's String parameter.
+    tp = path.read_text().replace(
+        "[experiment]", '[system.aircraft]\nlpv_source = "tp"\n[experiment]'
+    )
+    (tmp_path / "tp.toml").write_text(tp)
+    (_, archive), *_ = export_ssp(load_scenario(tmp_path / "tp.toml"), fmu_dir, tmp_path / "tp")
+    with zipfile.ZipFile(archive) as z:
+        assert '<ssv:String value="tp"' in z.read("resources/aircraft.ssv").decode()
+    from morphsim.cosim.execution import run
+
+    assert run(archive, stop_time=0.1, step=0.002).status == "ok"
     # The nonlinear plant's parameters are not the LPV plant's: named, before any run.
     path.write_text(
         path.read_text() + '[[variations]]\nname = "p"\naircraft = { trim_V_mps = 180.0 }\n'
