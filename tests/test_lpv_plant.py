@@ -249,6 +249,9 @@ def test_the_perturbed_plant_starts_at_its_own_equilibrium_and_is_a_plus_delta_a
     full = LPVPlantData.from_design(folder)
     assert full.perturbed(Perturbation()) is full
     perturbed = full.perturbed(p)
+    again = LPVPlantData.from_arrays(perturbed.arrays())  # the parts and forcing go along
+    assert again.point(0.3, 0.3).forcing.tolist() == perturbed.point(0.3, 0.3).forcing.tolist()
+    assert np.array_equal(again.A_parts, full.A_parts)
     w = perturbation_weights(p)
     i, j = 2, 7
     np.testing.assert_allclose(

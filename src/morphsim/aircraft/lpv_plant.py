@@ -251,6 +251,10 @@ class LPVPlantData:
         names = ("sweep_grid", "span_grid", "A", "B", "trim_alpha_rad", "trim_theta_rad",
                  "trim_elevator_rad", "trim_throttle_pct")  # fmt: skip
         out = {name: getattr(self, name) for name in names}
+        out["forcing"] = self.forcing
+        for name in ("A_parts", "B_parts", "f_parts"):
+            if getattr(self, name) is not None:
+                out[name] = getattr(self, name)
         out.update(V0_mps=np.array(self.V0_mps), h0_m=np.array(self.h0_m))
         out["source"] = np.array(self.source)
         return out
