@@ -108,10 +108,9 @@ def case1_table(runs: list[dict], paper_row: bool = True) -> str:
 def case2_table(runs: list[dict]) -> str:
     rows = []
     for law in sorted({r["controller"] for r in runs}):
-        mine = [r for r in runs if r["controller"] == law]
-        ok = [r["metrics"] for r in mine if r["status"] == "ok" and r["metrics"]]
-        worst = {k: max((m[k] for m in ok), default=math.nan) for k in KEYS}
-        rows.append([law, f"{len(ok)} of {len(mine)}", *(_fmt(worst[k]) for k in KEYS)])
+        worst = {k: _worst(runs, law, k) for k in KEYS}
+        _, done, n = worst[KEYS[0]]
+        rows.append([law, f"{done} of {n}", *(_fmt(worst[k][0]) for k in KEYS)])
         paper = PAPER_CASE2.get(law, {})
         rows.append([f"paper {law}", "", *(_fmt(paper.get(k)) for k in KEYS)])
     return table(["controller (worst case)", "completed", *KEYS], rows)

@@ -151,8 +151,8 @@ class Scenario:
     stop_time_s: float
     step_s: float
     schedule: dict[str, float | str]
-    aircraft: dict[str, float]
-    controller: dict[str, float]
+    aircraft: dict[str, float | str]
+    controller: dict[str, float | str]
     variations: tuple[dict, ...]
     source: Path | None = None
     plant: str = "nonlinear"
@@ -222,7 +222,7 @@ def _schedule(table) -> dict[str, float | str]:
     return out
 
 
-def _numbers(where: str, table) -> dict[str, float | str]:
+def _parameters(where: str, table) -> dict[str, float | str]:
     """A table of FMU parameters: numbers, and the few text parameters of :data:`CHOICES`,
     each one of its choices."""
     if not isinstance(table, dict):
@@ -269,7 +269,7 @@ def _variations(value) -> tuple[dict, ...]:
             raise ScenarioError(f"variations: the name {name!r} appears twice")
         names.add(name)
         changes = {
-            comp: _numbers(f"variations[{i}].{comp}", var[comp])
+            comp: _parameters(f"variations[{i}].{comp}", var[comp])
             for comp in ("aircraft", "controller")
             if comp in var
         }
@@ -328,8 +328,8 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
         stop_time_s=stop,
         step_s=step,
         schedule=_schedule(system.get("schedule", {})),
-        aircraft=_numbers("system.aircraft", system.get("aircraft", {})),
-        controller=_numbers("system.controller", system.get("controller", {})),
+        aircraft=_parameters("system.aircraft", system.get("aircraft", {})),
+        controller=_parameters("system.controller", system.get("controller", {})),
         variations=_variations(data.get("variations", [{"name": "nominal"}])),
         source=source,
         plant=_plant(system.get("plant", "nonlinear")),

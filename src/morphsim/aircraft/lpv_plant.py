@@ -50,21 +50,19 @@ from __future__ import annotations
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, replace
+from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
 
-from morphsim.aircraft.atmosphere import mach
 from morphsim.aircraft.dynamics import MorphingState, Perturbation
 from morphsim.aircraft.parameters import H0_M, V0_MPS, check_shape
-from morphsim.aircraft.stepper import G_MPS2, Stepper, extrapolate, rk4
+from morphsim.aircraft.stepper import Stepper, extrapolate, rk4
 from morphsim.errors import InputError
-from morphsim.numerics import FLOAT
 from morphsim.util import bilinear, grid_position
 
 __all__ = [
     "LPV_SOURCES",
-    "PARTS",
     "LPVPlantData",
     "LPVPoint",
     "LPVStart",
@@ -208,8 +206,6 @@ class LPVPlantData:
     def from_design(cls, folder, source: str = "samples") -> LPVPlantData:
         """The plant of the design in ``folder`` (``design_model.npz`` and
         ``controller_design.npz``, as ``morphsim design`` writes them)."""
-        from pathlib import Path
-
         arrays = []
         for name in ("design_model.npz", "controller_design.npz"):
             path = Path(folder) / name
@@ -331,10 +327,6 @@ def trim_rate(data: LPVPlantData, morph: MorphingState) -> np.ndarray:
     return rate
 
 
-#: The loads the perturbations of eq. (72) scale, in the order of the parts' first axis.
-PARTS = ("drag", "lift", "moment", "thrust")
-
-
 def perturbation_weights(perturbation: Perturbation) -> np.ndarray:
     """The weights (4,) of the drag, lift, moment and thrust parts in ``Delta A``, ``Delta B``
     and the forcing that eq. (72) adds to the LPV model about the nominal trim.
@@ -440,16 +432,5 @@ class LPVStepper(Stepper):
             x = rk4(self._rate, 0.0, x, dt, m, elevator_rad, throttle_pct)
         return self._stepped(x)
 
-    def derived_outputs(
-        self, elevator_rad: float, throttle_pct: float, morph: MorphingState
-    ) -> dict[str, float]:
-        """Mach number, flight-path angle (rad) and normal load factor (g), as
-        :meth:`AircraftStepper.derived_outputs` defines them, with alpha' from the LPV model."""
-        V, alpha, q, theta, h = x = self._values
-        gamma = theta - alpha
-        alpha_rate = self._point(morph).derivative(x, elevator_rad, throttle_pct)[1]
-        return {
-            "mach": mach(FLOAT, V, h),
-            "flight_path_angle_rad": gamma,
-            "load_factor": V * (q - alpha_rate) / G_MPS2 + math.cos(gamma),
-        }
+    def _alpha_rate(self, elevator_rad: float, throttle_pct: float, morph: MorphingState):
+        return self._point(morph).derivative(self._values, elevator_rad, throttle_pct)[1]

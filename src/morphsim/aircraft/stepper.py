@@ -238,6 +238,28 @@ class Stepper:
         n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
         self._step_s, self._substeps, self._substep_s = h, n, h / n
 
+    def derived_outputs(
+        self, elevator_rad: float, throttle_pct: float, morph: MorphingState
+    ) -> dict[str, float]:
+        """Mach number, flight-path angle (rad) and normal load factor (g) at the current state.
+
+        ``n = V gamma' / g0 + cos(gamma)`` with ``gamma = theta - alpha`` and
+        ``gamma' = q - alpha'``: the load factor normal to the flight path, alpha' from the
+        plant's own model (:meth:`_alpha_rate`).
+        """
+        V, alpha, q, theta, h = self._values
+        gamma = theta - alpha
+        load = V * (q - self._alpha_rate(elevator_rad, throttle_pct, morph)) / G_MPS2
+        return {
+            "mach": mach(FLOAT, V, h),  # the state is in the domain (checked by each step)
+            "flight_path_angle_rad": gamma,
+            "load_factor": load + math.cos(gamma),
+        }
+
+    def _alpha_rate(self, elevator_rad: float, throttle_pct: float, morph: MorphingState):
+        """alpha' (rad/s) at the current state, controls and shape."""
+        raise NotImplementedError
+
     def _stepped(self, x: list) -> list:
         """Take ``x``, the state after the step, when it lies in the model's domain."""
         if not state_ok(x):
@@ -336,20 +358,16 @@ class AircraftStepper(Stepper):
         if h != self._step_s:  # a new step size (or NaN): checked and split once
             self._split(h)
         self.check_controls(elevator_rad, throttle_pct)
-        x = self._values
+        terms = self.terms(morph)  # checks a new shape; the extrapolated ones are clamped
+        x, dt = self._values, self._substep_s
         try:
             if self._substeps == 1:  # the common case: no extrapolated shape
-                x = rk4_held(
-                    FLOAT, self.terms(morph), x, self._substep_s, elevator_rad, throttle_pct
-                )
+                x = rk4_held(FLOAT, terms, x, dt, elevator_rad, throttle_pct)
             else:
-                dt = self._substep_s
                 for k in range(self._substeps):
-                    m = morph if k == 0 else extrapolate(morph, k * dt)
-                    x = rk4_held(FLOAT, self.terms(m), x, dt, elevator_rad, throttle_pct)
+                    at = terms if k == 0 else self.terms(extrapolate(morph, k * dt))
+                    x = rk4_held(FLOAT, at, x, dt, elevator_rad, throttle_pct)
         except (ArithmeticError, ValueError) as exc:  # float math: overflow, V = 0, ...
-            if isinstance(exc, InputError):  # a shape outside the envelope: as it is
-                raise
             raise InputError(f"the step from t = {self.time_s:g} s failed: {exc}") from None
         return self._stepped(x)
 
@@ -363,23 +381,9 @@ class AircraftStepper(Stepper):
             self._terms_key = morph
         return self._terms
 
-    def derived_outputs(
-        self, elevator_rad: float, throttle_pct: float, morph: MorphingState
-    ) -> dict[str, float]:
-        """Mach number, flight-path angle (rad) and normal load factor (g) at the current state.
-
-        ``n = V gamma' / g0 + cos(gamma)`` with ``gamma = theta - alpha`` and
-        ``gamma' = q - alpha'``: the load factor normal to the flight path.
-        """
-        V, alpha, q, theta, h = x = self.state_values()
-        gamma = theta - alpha
-        alpha_rate = derivative(FLOAT, self.terms(morph), *x, elevator_rad, throttle_pct)[1]
-        load = V * (q - alpha_rate) / G_MPS2 + math.cos(gamma)
-        return {
-            "mach": mach(FLOAT, V, h),  # the state is in the domain (checked by each step)
-            "flight_path_angle_rad": gamma,
-            "load_factor": load,
-        }
+    def _alpha_rate(self, elevator_rad: float, throttle_pct: float, morph: MorphingState):
+        x = self._values
+        return derivative(FLOAT, self.terms(morph), *x, elevator_rad, throttle_pct)[1]
 
 
 def state_ok(x: Sequence):

@@ -79,7 +79,8 @@ def fmu_cases(
     from morphsim.aircraft.trim import operating_point
 
     out = []
-    deviation = np.array([1.0, 1.0 / DEG, 1.0 / DEG, 1.0 / DEG, 1.0]) * DEVIATION
+    to_outputs = np.array([1.0, 1.0 / DEG, 1.0 / DEG, 1.0 / DEG, 1.0])  # SI to m/s, deg, m
+    deviation = to_outputs * DEVIATION
     for lam, xi, horizon in CASES:
         point = operating_point(params, lam, xi)
         start = {
@@ -88,7 +89,7 @@ def fmu_cases(
             "throttle_pct": point.throttle_pct, "max_substep_s": dt_s,
             **{f"initial_d{name}": float(d) for name, d in zip(_OUTPUTS, deviation, strict=True)},
         }  # fmt: skip
-        trim = point.state * np.array([1.0, 1.0 / DEG, 1.0 / DEG, 1.0 / DEG, 1.0])
+        trim = point.state * to_outputs
         runs = []
         for model in ("MorphingAircraft", "MorphingAircraftLPV"):
             r = simulate_fmu(str(Path(fmu_dir) / f"{model}.fmu"), stop_time=horizon,
