@@ -253,3 +253,47 @@ def test_paper_report_sets_both_plants_beside_the_paper(tmp_path):
     assert "- case2, aismc, max_abs_dV_mps (about 0.01): fits the LPV plant" in text
     assert "- case2, hinf, max_abs_dV_mps (about 0.2): fits the LPV plant" in text
     assert "- case1, aismc, max_abs_dH_m (< 0.014): fits neither plant" in text
+
+
+def test_paper_report_says_when_each_plant_leaves_the_published_values(tmp_path):
+    """The time the first of a law's completed runs leaves a published value, read from the
+    runs' tables: the earliest run wins, a failed run does not count, a run that stays within
+    it is the whole run, and a missing table is said, not guessed."""
+    import math
+
+    from morphsim.paper import held_until, write_report
+
+    def record(law, variation, dV, dH=None, status="ok"):
+        csv = tmp_path / f"{law}-{variation}.csv"
+        times = [0.0, 0.5, 1.0, 1.5, 2.0]
+        dH = dH or [0.0] * len(times)
+        csv.write_text("time,dV_mps,dH_m\n" + "".join(
+            f"{t},{v},{h}\n" for t, v, h in zip(times, dV, dH, strict=True)))  # fmt: skip
+        return {"name": f"{law}-{variation}", "controller": law, "variation": variation,
+                "status": status, "error": None, "csv": str(csv),
+                "metrics": {k: 0.1 for k in METRIC_KEYS} | {"settled": True}}  # fmt: skip
+
+    late = record("aismc", "nominal", [0.0, 1e-4, -3e-4, -5e-4, 0.0])  # leaves 4e-4 at 1.5 s
+    early = record("aismc", "C+10", [0.0, 0.03, 0.0, 0.0, 0.0])  # leaves 2 x 0.01 at 0.5 s
+    failed = record("aismc", "C-50", [1.0] * 5, status="failed")
+    calm = record("hinf", "nominal", [0.0] * 5)
+    assert held_until([late], "aismc", "max_abs_dV_mps", 4e-4) == (1.5, "aismc-nominal")
+    assert held_until([late, early, failed], "aismc", "max_abs_dV_mps", 0.02) == (
+        0.5, "aismc-C+10")  # fmt: skip
+    assert held_until([calm], "hinf", "max_abs_dV_mps", 0.4) == (math.inf, "")
+    gone = {**calm, "csv": str(tmp_path / "nowhere.csv")}
+    assert held_until([gone], "hinf", "max_abs_dV_mps", 0.4) is None
+
+    results = {"case1": [late, calm], "case1_lpv": [early, calm],
+               "case2": [late, early, failed, calm], "case2_lpv": [failed, gone]}  # fmt: skip
+    text = write_report(tmp_path, results, {}, crossings=[(2.0, 0.65, 0.28)]).read_text()
+    assert "### When each plant leaves the published values" in text
+    assert "at t = 2.00 s, (lambda, xi) = (0.650, 0.280)" in text
+    assert (
+        "| case1 | aismc | max_abs_dV_mps | < 0.0004 | 0.0004 | 1.50 s (aismc-nominal, "
+        "crossing -0.50 s) | 0.50 s (aismc-C+10, crossing -1.50 s) |"
+    ) in text
+    assert "| case1 | aismc | max_abs_dH_m | < 0.014 | 0.014 | the whole run | the whole run |" in (
+        text
+    )
+    assert "| case2 | hinf | max_abs_dV_mps | about 0.2 | 0.4 | the whole run | no tables |" in text

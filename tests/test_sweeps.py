@@ -78,6 +78,7 @@ def test_grid_and_manoeuvre_axes_become_fmu_parameters():
         ({"schedule": {"from": [True, 0.5]}}, "schedule.from[0] (lambda) = True must be a number"),
         ({"schedule": {"to": [0.5, 0.9]}}, "schedule.to[1] (xi) = 0.9 must be a number in"),
         ({"schedule": {"profile": "sine"}}, "schedule.profile = 'sine' is not one of"),
+        ({"plant": "linear"}, "plant = 'linear' is not one of 'nonlinear', 'lpv'"),
         (
             {"axes": {"duration_s": {"values": [2.0, 5.0]}}},
             "stop_time_s = 4 ends before the longest morph does (start 1 s + 5 s)",
@@ -274,6 +275,45 @@ def test_a_folder_of_another_experiment_is_refused(fmu_dir, tmp_path):
         run_sweep(spec, fmu_dir, out, progress=False)
     (out / "results.csv").write_text(table)
     assert run_sweep(spec, fmu_dir, out, progress=False)["skipped"] == 1
+
+
+def test_plant_lpv_flies_the_lpv_fmu_as_the_scenario_runner_does(fmu_dir, tmp_path):
+    """``plant = "lpv"``: the runs fly MorphingAircraftLPV. Each row equals the same run made
+    by the scenario runner (another path: an exported SSP archive per run) and differs from
+    the nonlinear plant's; the folder records its plant, and the batch engine, which replays
+    the nonlinear plant's kernels, refuses it by name."""
+    from morphsim.runner import run_scenario
+    from morphsim.scenario import parse_scenario
+
+    axes = {"delta_CM": {"values": [0.0, 0.2]}}
+    lpv = _spec(controllers=["aismc"], plant="lpv", sampling={"method": "grid"}, axes=axes)
+    assert lpv.aircraft_fmu == "MorphingAircraftLPV"
+    assert run_sweep(lpv, fmu_dir, tmp_path / "lpv", workers=1, progress=False)["ran"] == 2
+    held = json.loads((tmp_path / "lpv" / "experiment.json").read_text())
+    assert held["plant"] == "lpv" and "MorphingAircraftLPV.fmu" in held["fmus"]
+    rows = {float(r["delta_CM"]): r for r in read_table(tmp_path / "lpv" / "results.csv")}
+    assert all(r["status"] == "ok" for r in rows.values()), rows
+
+    scenario = parse_scenario({
+        "name": "lpv", "system": {"controllers": ["aismc"], "plant": "lpv",
+                                  "schedule": SHORT["schedule"]},
+        "experiment": {"stop_time_s": 4.0, "step_s": 0.002},
+        "variations": [{"name": "nominal"}, {"name": "cm", "aircraft": {"delta_CM": 0.2}}],
+    })  # fmt: skip
+    runs = run_scenario(scenario, fmu_dir, tmp_path / "scenario", figures=False)
+    for record, cm in zip(runs, (0.0, 0.2), strict=True):
+        for key in ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dq_degps"):
+            assert float(rows[cm][key]) == pytest.approx(record["metrics"][key], rel=1e-9), key
+
+    nonlinear = _spec(controllers=["aismc"], sampling={"method": "grid"}, axes=axes)
+    run_sweep(nonlinear, fmu_dir, tmp_path / "nonlinear", workers=1, progress=False)
+    other = {float(r["delta_CM"]): r for r in read_table(tmp_path / "nonlinear" / "results.csv")}
+    for cm in rows:
+        assert float(other[cm]["max_abs_dV_mps"]) != float(rows[cm]["max_abs_dV_mps"])
+    with pytest.raises(SweepError, match="holds the results of another experiment"):
+        run_sweep(nonlinear, fmu_dir, tmp_path / "lpv", progress=False)
+    with pytest.raises(ValueError, match=r"engine = 'batch' replays the nonlinear plant"):
+        run_sweep(lpv, fmu_dir, tmp_path / "batch", engine="batch", progress=False)
 
 
 def test_ctrl_c_leaves_a_readable_table_that_the_next_run_completes(fmu_dir, tmp_path):

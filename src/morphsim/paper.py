@@ -26,6 +26,8 @@ __all__ = [
     "case1_table",
     "case2_table",
     "feasibility_table",
+    "held_table",
+    "held_until",
     "load_build_fmus",
     "mechanism",
     "paired_table",
@@ -178,6 +180,60 @@ def readings(results: dict[str, list[dict]]) -> list[str]:
         sign = "< " if bound else "about "
         lines.append(f"- {case}, {law}, {key} ({sign}{value:g}): {verdict} ({ratios} the paper's)")
     return lines
+
+
+#: The column of a run's table whose largest magnitude each published metric is.
+SIGNALS = {"max_abs_dV_mps": "dV_mps", "max_abs_dH_m": "dH_m"}
+
+
+def held_until(runs: list[dict], law: str, key: str, level: float) -> tuple[float, str] | None:
+    """The earliest time at which one of ``law``'s completed runs has ``|signal| > level``
+    (:data:`SIGNALS` of ``key``, from the run's table), and that run's name: ``(inf, "")``
+    when every run stays within ``level``; None when a run's table cannot be read."""
+    import numpy as np
+
+    from morphsim.runner import _Table
+
+    first, which = math.inf, ""
+    for r in runs:
+        if r["controller"] != law or r["status"] != "ok":
+            continue
+        csv = r.get("csv")
+        if not csv or not Path(csv).is_file():
+            return None
+        t = _Table(csv)
+        over = np.flatnonzero(np.abs(t.column(SIGNALS[key])) > level)
+        if over.size and t.times[over[0]] < first:
+            first, which = float(t.times[over[0]]), r["name"]
+    return first, which
+
+
+def _held_cell(held: tuple[float, str] | None, crossing_s: float | None) -> str:
+    if held is None:
+        return "no tables"
+    t, run = held
+    if math.isinf(t):
+        return "the whole run"
+    where = "" if crossing_s is None else f", crossing {t - crossing_s:+.2f} s"
+    return f"{t:.2f} s ({run}{where})"
+
+
+def held_table(results: dict[str, list[dict]], crossing_s: float | None = None) -> str:
+    """For each published value, how long each plant's runs stay within it: the time the
+    first of the law's runs leaves (a "<" bound: the value; an "about": :data:`FITS_WITHIN`
+    times it), the run, and that time against the singular-curve crossing ``crossing_s``."""
+    rows = []
+    for (case, law, key), (value, bound) in PUBLISHED.items():
+        if not results.get(f"{case}_lpv"):
+            continue
+        level = value if bound else FITS_WITHIN * value
+        cells = [case, law, key, ("< " if bound else "about ") + _fmt(value), _fmt(level)]
+        for name in (case, f"{case}_lpv"):
+            cells.append(_held_cell(held_until(results[name], law, key, level), crossing_s))
+        rows.append(cells)
+    heads = ["case", "controller", "metric", "paper", "level", "nonlinear: within until",
+             "LPV: within until"]  # fmt: skip
+    return table(heads, rows)
 
 
 def trim_feasibility(scenario, params=None) -> list[dict]:
@@ -571,16 +627,45 @@ def _design_summary(out: Path) -> dict | None:
         return None
 
 
+def _held_section(
+    results: dict[str, list[dict]], crossings: list[tuple[float, float, float]] | None
+) -> list[str]:
+    crossing_s = crossings[0][0] if crossings else None
+    at = [
+        f"at t = {t:.2f} s, (lambda, xi) = ({lam:.3f}, {xi:.3f})" for t, lam, xi in crossings or ()
+    ]
+    where = (
+        "The morph crosses the singular trim curve of eq. (17) (docs/aircraft_model.md) "
+        f"{', '.join(at)}; the trim the laws are scheduled on moves fastest next to it."
+        if at
+        else "The morph does not cross the singular trim curve."
+    )
+    return [
+        "### When each plant leaves the published values",
+        "",
+        "A worst case over a whole run says nothing of where in the morph it comes. Below, for",
+        "each published value: the time at which the first of the law's runs leaves it (for an",
+        f'"about", {FITS_WITHIN:g}x the value), which run, and that time against the crossing.',
+        where,
+        "",
+        held_table(results, crossing_s),
+        "",
+    ]
+
+
 def write_report(
     out: Path,
     results: dict[str, list[dict]],
     timings: dict,
     feasibility: list[dict] | None = None,
     notes: dict[str, str] | None = None,
+    crossings: list[tuple[float, float, float]] | None = None,
 ) -> Path:
     """``out/report.md`` from the runs of ``results["case1"]``, ``["case2"]`` and (optional)
-    ``["case1_1ms"]``, with the trim-feasibility evidence when given, and the design's L2 gain
-    from ``out/design/controller_design.json`` when there is one."""
+    ``["case1_1ms"]``, ``["case1_lpv"]``, ``["case2_lpv"]``, with the trim-feasibility evidence
+    when given, the paper's morph's crossings of the singular trim curve
+    (:func:`morphsim.analysis.path_trim.singular_crossings`) when given, and the design's L2
+    gain from ``out/design/controller_design.json`` when there is one."""
     case1, case2 = results["case1"], results["case2"]
     judged = verdicts(results, _design_summary(out))
     failing = sum(v.passed is False for v in judged)
@@ -636,6 +721,7 @@ def write_report(
             "",
             *readings(results),
             "",
+            *_held_section(results, crossings),
         ]
     lines = [
         "# morphsim: the paper's Section V, reproduced through FMU co-simulation",
@@ -754,7 +840,11 @@ def run_paper(
     with say.stage("trim along the 17 case-2 morphs"):
         feasibility = trim_feasibility(load_scenario(ROOT / "scenarios" / "case2.toml"))
     timings["trim along the case-2 morphs"] = time.perf_counter() - t
-    report = write_report(out, results, timings, feasibility, notes=notes)
+    from morphsim.analysis.path_trim import singular_crossings
+
+    case1_morph = load_scenario(ROOT / "scenarios" / "case1.toml").runs()[0].schedule()
+    report = write_report(out, results, timings, feasibility, notes=notes,
+                          crossings=singular_crossings(case1_morph))  # fmt: skip
     say.log(f"report: {report}")
     summary = {
         "report": str(report),

@@ -23,7 +23,7 @@ from morphsim.aircraft.trim import TrimError, trim
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import InputError
 
-__all__ = ["MAX_TRIM_ALPHA_DEG", "PathTrim", "trim_along_schedule"]
+__all__ = ["MAX_TRIM_ALPHA_DEG", "PathTrim", "singular_crossings", "trim_along_schedule"]
 
 #: A trim with a larger angle of attack is a spurious Newton branch, not level flight.
 MAX_TRIM_ALPHA_DEG = 30.0
@@ -118,3 +118,42 @@ def trim_along_schedule(
             and params.throttle_min_pct <= throttle[k] <= params.throttle_max_pct
         )
     return PathTrim(times, lam, xi, elevator, throttle, feasible)
+
+
+def singular_crossings(
+    schedule: MorphingSchedule, samples: int = 2001
+) -> list[tuple[float, float, float]]:
+    """Where the morph crosses the singular trim curve of eq. (17).
+
+    The curve is where :func:`morphsim.analysis.envelope.control_determinant` vanishes (the
+    alpha and elevator columns of ``[C_L; C_M]`` parallel); it depends on the aerodynamics only,
+    not on the masses, the perturbations or the design. The determinant is sampled at
+    ``samples`` instants of the morphing window and each sign change refined by Brent's
+    method to 1e-9 s.
+
+    Returns
+    -------
+    list of (time_s, sweep_ratio, span_ratio)
+        One per crossing, in time order; empty when the morph stays on one side.
+    """
+    from scipy.optimize import brentq
+
+    from morphsim.analysis.envelope import control_determinant
+
+    if not isinstance(samples, int) or samples < 2:
+        raise InputError(f"samples = {samples!r} must be an integer >= 2")
+
+    def det(t: float) -> float:
+        shape = schedule(float(t))
+        return control_determinant(shape.sweep_ratio, shape.span_ratio)
+
+    times = np.linspace(schedule.start_s, schedule.start_s + schedule.duration_s, samples)
+    values = [det(t) for t in times]
+    out = []
+    for k in range(samples - 1):
+        if values[k] == 0.0 or values[k] * values[k + 1] < 0.0:
+            t = float(times[k]) if values[k] == 0.0 else brentq(det, times[k], times[k + 1],
+                                                                 xtol=1e-9)  # fmt: skip
+            shape = schedule(t)
+            out.append((t, shape.sweep_ratio, shape.span_ratio))
+    return out

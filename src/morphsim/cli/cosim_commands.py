@@ -247,7 +247,8 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _print_sweep(name: str, summary: dict) -> None:
     print(
-        f"{name}: {summary['total']} samples, {summary['skipped']} already done, "
+        f"{name} ({summary['plant']} plant): {summary['total']} samples, "
+        f"{summary['skipped']} already done, "
         f"{summary['ran']} run ({summary['failed']} failed) in "
         f"{summary['wall_time_s']:.1f} s; table {summary['table']}"
     )

@@ -115,10 +115,15 @@ def _row(sample: dict, record: dict) -> str:
 
 def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> None:
     """Refuse to resume into a folder that holds another experiment (stop time, step, base
-    schedule, or another build of an FMU both use; ``fmus`` maps names to digests): a sample's
-    id names only its controller and axis values, so the rows would mix. A controller added to
-    the sweep is fine."""
-    experiment = {"stop_time_s": spec.stop_time_s, "step_s": spec.step_s, "schedule": spec.schedule}
+    schedule, plant, or another build of an FMU both use; ``fmus`` maps names to digests): a
+    sample's id names only its controller and axis values, so the rows would mix. A controller
+    added to the sweep is fine."""
+    experiment = {
+        "stop_time_s": spec.stop_time_s,
+        "step_s": spec.step_s,
+        "schedule": spec.schedule,
+        "plant": spec.plant,
+    }
     path, table = out_dir / "experiment.json", out_dir / "results.csv"
     if table.is_file() and table.stat().st_size:
         with open(table, newline="") as f:
@@ -131,6 +136,7 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
     if path.is_file() and table.is_file():
         held = json.loads(path.read_text())
         held_fmus = held.pop("fmus", {})
+        held.setdefault("plant", "nonlinear")  # a folder from before sweeps had a plant
         if held != json.loads(json.dumps(experiment)):
             raise SweepError(
                 f"{out_dir} holds the results of another experiment ({held}); this "
@@ -150,7 +156,7 @@ def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], dict[str, 
     """The FMUs the sweep needs, as bytes, and a digest of each."""
     names = [
         "MorphingSchedule.fmu",
-        "MorphingAircraft.fmu",
+        f"{spec.aircraft_fmu}.fmu",
         *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers),
     ]
     blobs = {}
@@ -278,6 +284,11 @@ def run_sweep(
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     if engine not in ENGINES:
         raise InputError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
+    if engine == "batch" and spec.plant != "nonlinear":
+        raise InputError(
+            f"engine = 'batch' replays the nonlinear plant's kernels only; plant = "
+            f"{spec.plant!r} runs with engine = 'fmu'"
+        )
     if workers is not None and scheduler:
         raise InputError(
             "workers and scheduler exclude each other: an existing cluster has its own workers"
@@ -299,6 +310,7 @@ def run_sweep(
         "interrupted": False,
         "table": str(table),
         "engine": engine,
+        "plant": spec.plant,
     }
     t0 = time.perf_counter()
     if todo or engine == "batch":
@@ -487,6 +499,7 @@ def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag:
             digest,
             spec.stop_time_s,
             spec.step_s,
+            spec.plant,
             pure=False,
             key=f"{tag}-{s.id}-{digest}",
             retries=0,

@@ -6,6 +6,7 @@ of perturbations, manoeuvres and controller gains::
     name = "robustness"
     controllers = ["aismc", "hinf"]
     seed = 7
+    plant = "nonlinear"          # or "lpv": the design's LPV model (MorphingAircraftLPV)
 
     [experiment]                 # optional; defaults 40 s, 2 ms
     stop_time_s = 40.0
@@ -51,7 +52,7 @@ import numpy as np
 
 from morphsim.control.registry import AISMC, LAWS
 from morphsim.errors import InputError
-from morphsim.scenario import read_toml
+from morphsim.scenario import PLANT_FMUS, read_toml
 
 __all__ = [
     "AXES",
@@ -131,6 +132,13 @@ class SweepSpec:
     schedule: dict
     axes: tuple[Axis, ...]
     source: Path | None = None
+    #: The aircraft the runs fly: a key of :data:`morphsim.scenario.PLANT_FMUS`.
+    plant: str = "nonlinear"
+
+    @property
+    def aircraft_fmu(self) -> str:
+        """The aircraft's FMU model, ``MorphingAircraft`` or ``MorphingAircraftLPV``."""
+        return PLANT_FMUS[self.plant]
 
     def draw(self) -> list[Sample]:
         """Every distinct sample, controller by controller, in a fixed order.
@@ -300,7 +308,7 @@ def _schedule(table) -> dict:
 
 def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     """Check a sweep spec (the TOML as a dict); raises :class:`SweepError` naming the bad key."""
-    known = {"name", "controllers", "seed", "experiment", "schedule", "sampling", "axes"}
+    known = {"name", "controllers", "seed", "plant", "experiment", "schedule", "sampling", "axes"}
     if set(data) - known:
         raise SweepError(f"unknown keys {sorted(set(data) - known)}; known: {sorted(known)}")
     controllers = data.get("controllers", [AISMC.key])
@@ -311,6 +319,9 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
             raise SweepError(f"controllers: {c!r} is not one of {list(LAWS)}")
     if len(set(controllers)) != len(controllers):
         raise SweepError(f"controllers = {controllers!r} names a controller twice")
+    plant = data.get("plant", "nonlinear")
+    if plant not in PLANT_FMUS:
+        raise SweepError(f"plant = {plant!r} is not one of {', '.join(map(repr, PLANT_FMUS))}")
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SweepError(f"seed = {seed!r} must be an integer >= 0")
@@ -358,4 +369,5 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
         schedule,
         axes,
         source,
+        plant,
     )

@@ -65,17 +65,17 @@ def _prepared(blobs: dict[str, bytes], digest: str) -> dict:
     return state
 
 
-def _system(state: dict, controller: str):
+def _system(state: dict, controller: str, plant: str = "nonlinear"):
     from morphsim.cosim.ssp import Component, write_ssp
     from morphsim.cosim.system import load
-    from morphsim.scenario import CONTROLLER_FMUS, connections
+    from morphsim.scenario import CONTROLLER_FMUS, PLANT_FMUS, connections
 
     system = state["systems"].get(controller)
     if system is None:
         folder = state["dir"]
         comps = [
             Component("schedule", folder / "MorphingSchedule.fmu"),
-            Component("aircraft", folder / "MorphingAircraft.fmu"),
+            Component("aircraft", folder / f"{PLANT_FMUS[plant]}.fmu"),
             Component("controller", folder / f"{CONTROLLER_FMUS[controller]}.fmu"),
         ]
         ssp = write_ssp(
@@ -102,15 +102,17 @@ def run_sample(
     digest: str,
     stop_time_s: float,
     step_s: float,
+    plant: str = "nonlinear",
 ) -> dict:
-    """Run one sample; returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
+    """Run one sample on ``plant`` (a key of :data:`morphsim.scenario.PLANT_FMUS`, whose FMU
+    ``blobs`` hold); returns ``{"status", "error", "metrics", "wall_time_s", "worker"}``."""
     if os.environ.get(CRASH_ENV) == sample["id"]:
         os._exit(3)
     with _lock:
-        return _run_one(sample, parameters, blobs, digest, stop_time_s, step_s)
+        return _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant)
 
 
-def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s) -> dict:
+def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonlinear") -> dict:
     """:func:`run_sample`'s body, the lock held by the caller."""
     import time
 
@@ -125,14 +127,14 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s) -> dict:
     controller = sample["controller"]
     try:
         state = _prepared(blobs, digest)
-        system = _system(state, controller)
+        system = _system(state, controller, plant)
         try:
             system.reset(parameters)
         except Exception:
             # A system left broken by an earlier run: load it again once.
             system.close()
             state["systems"].pop(controller, None)
-            system = _system(state, controller)
+            system = _system(state, controller, plant)
             system.reset(parameters)
         # Only the columns the metrics read: the outputs nothing reads are not computed.
         result = simulate(system, stop_time_s, step_s, observers=[Recorder(MEASURED_COLUMNS)])
