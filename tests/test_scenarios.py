@@ -297,3 +297,28 @@ def test_paper_report_says_when_each_plant_leaves_the_published_values(tmp_path)
         text
     )
     assert "| case2 | hinf | max_abs_dV_mps | about 0.2 | 0.4 | the whole run | no tables |" in text
+
+
+def test_plant_and_controllers_from_the_command_line_override_the_file(fmu_dir, tmp_path, capsys):
+    """``--plant`` and ``--controllers`` replace the file's, checked as its keys are, and the
+    scenario's name (so its default folder) says what changed."""
+    case2 = load_scenario(ROOT / "scenarios" / "case2.toml")
+    moved = case2.overridden("lpv", ["ismc"])
+    assert (moved.name, moved.plant, moved.controllers) == ("case2_lpv_ismc", "lpv", ("ismc",))
+    assert [r.name for r in moved.runs()][:2] == ["ismc-nominal", "ismc-C+10"]
+    assert case2.overridden("nonlinear", list(case2.controllers)) is case2  # nothing changed
+    with pytest.raises(ScenarioError, match=r"system\.plant = 'linear' is not one of"):
+        case2.overridden("linear")
+    with pytest.raises(ScenarioError, match="names a controller twice"):
+        case2.overridden(controllers=["ismc", "ismc"])
+    path = tmp_path / "short.toml"
+    path.write_text(SHORT[: SHORT.index('[[variations]]\nname = "impossible"')])
+    args = ["--plant", "lpv", "--controllers", "smc", "--out", str(tmp_path / "ssp"), "--json"]
+    assert main(["export-ssp", str(path), "--fmus", str(fmu_dir), *args]) == 0
+    (item,) = json.loads(capsys.readouterr().out)["ssp"]
+    assert item["run"] == "smc-nominal" and item["ssp"].endswith("short_lpv_smc-smc-nominal.ssp")
+    with zipfile.ZipFile(item["ssp"]) as z:
+        assert {"resources/MorphingAircraftLPV.fmu", "resources/SMC.fmu"} <= set(z.namelist())
+    with pytest.raises(SystemExit):
+        main(["run", str(path), "--controllers", "aismc,pid"])
+    assert "'pid' is not one of aismc, ismc, smc, hinf" in capsys.readouterr().err

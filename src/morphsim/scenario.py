@@ -47,7 +47,8 @@ from __future__ import annotations
 import difflib
 import math
 import tomllib
-from dataclasses import dataclass
+from collections.abc import Sequence
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from morphsim.aircraft.lpv_plant import LPV_SOURCES
@@ -161,6 +162,22 @@ class Scenario:
     def aircraft_fmu(self) -> str:
         """The aircraft's FMU model: :data:`PLANT_FMUS` of :attr:`plant`."""
         return PLANT_FMUS[self.plant]
+
+    def overridden(
+        self, plant: str | None = None, controllers: Sequence[str] | None = None
+    ) -> Scenario:
+        """This scenario on another plant or with other controllers, checked as the file's
+        keys are. The name gains what changed (``case2`` on the LPV plant with ISMC only is
+        ``case2_lpv_ismc``), so that its default results folder is not the file's."""
+        changes: dict = {}
+        name = self.name
+        if plant is not None and plant != self.plant:
+            changes["plant"] = _plant(plant)
+            name += f"_{plant}"
+        if controllers is not None and tuple(controllers) != self.controllers:
+            changes["controllers"] = _controllers(list(controllers))
+            name += "_" + "-".join(controllers)
+        return replace(self, name=name, **changes) if changes else self
 
     @property
     def morph_start_s(self) -> float:

@@ -40,6 +40,7 @@ __all__ = [
     "params",
     "ranged_float",
     "ranged_int",
+    "scenario_of",
 ]
 
 #: What a subcommand runs: the parsed arguments in, the exit status out.
@@ -193,9 +194,50 @@ def params(args: argparse.Namespace) -> AircraftParameters:
 
 
 def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
-    """The scenario file and ``--fmus``, where its runs find the FMUs."""
+    """The scenario file, ``--plant`` and ``--controllers`` over its own, and ``--fmus``, where
+    its runs find the FMUs."""
+    from morphsim.scenario import CONTROLLER_FMUS, PLANT_FMUS
+
     p.add_argument("scenario", help="scenario file (TOML), e.g. scenarios/case1.toml")
+    p.add_argument(
+        "--plant",
+        choices=tuple(PLANT_FMUS),
+        default=None,
+        help="fly this plant instead of the scenario's [system] plant (the name, and so the "
+        "default output folder, gains _PLANT)",
+    )
+    p.add_argument(
+        "--controllers",
+        type=_names(tuple(CONTROLLER_FMUS)),
+        default=None,
+        metavar="LIST",
+        help=f"comma-separated, of {', '.join(CONTROLLER_FMUS)}: these instead of the "
+        "scenario's (the name gains _LIST)",
+    )
     add_fmus_option(p)
+
+
+def _names(choices: tuple[str, ...]):
+    """An argument type: a comma-separated list of ``choices``, each named when it is not."""
+
+    def parse(text: str) -> list[str]:
+        names = [n.strip() for n in text.split(",") if n.strip()]
+        bad = [n for n in names if n not in choices]
+        if not names or bad:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: {', '.join(map(repr, bad)) or 'no name'} is not one of "
+                f"{', '.join(choices)}"
+            )
+        return names
+
+    return parse
+
+
+def scenario_of(args: argparse.Namespace):
+    """The scenario file of ``args`` with its ``--plant`` and ``--controllers``."""
+    from morphsim.scenario import load_scenario
+
+    return load_scenario(args.scenario).overridden(args.plant, args.controllers)
 
 
 def add_run_options(p: argparse.ArgumentParser, out: str, step_help: str) -> None:

@@ -26,6 +26,7 @@ from morphsim.cli.arguments import (
     add_workers_option,
     command,
     ranged_float,
+    scenario_of,
 )
 
 __all__ = [
@@ -137,9 +138,9 @@ def add_export_ssp(sub: Subcommands) -> None:
 
 
 def _export_ssp(args: argparse.Namespace) -> int:
-    from morphsim.scenario import export_ssp, load_scenario
+    from morphsim.scenario import export_ssp
 
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_of(args)
     ensure_fmus(args)
     pairs = export_ssp(scenario, args.fmus, args.out)
     listing = [{"run": run.name, "ssp": str(path)} for run, path in pairs]
@@ -158,9 +159,8 @@ def add_run(sub: Subcommands) -> None:
 def _run(args: argparse.Namespace) -> int:
     from morphsim.progress import Reporter
     from morphsim.runner import run_scenario
-    from morphsim.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_of(args)
     out = args.out or f"results/{scenario.name}"
     ensure_fmus(args)
     runs = run_scenario(
@@ -304,9 +304,8 @@ def add_check_steps(sub: Subcommands) -> None:
 
 def _check_steps(args: argparse.Namespace) -> int:
     from morphsim.convergence import step_convergence
-    from morphsim.scenario import load_scenario
 
-    scenario = load_scenario(args.scenario)
+    scenario = scenario_of(args)
     out = args.out or f"results/{scenario.name}-steps"
     ensure_fmus(args)
     summary = step_convergence(scenario, args.fmus, out, workers=args.workers, step=args.step)
