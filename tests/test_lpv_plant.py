@@ -315,6 +315,8 @@ def test_the_open_loop_check_through_the_fmus_gives_the_in_process_figures(fmu_d
     """`morphsim openloop --fmus`: MorphingAircraft against MorphingAircraftLPV from 1 m/s and
     0.5 deg, trim controls held, at the five shapes; at (0, 0) and (0, 0.8), over 10 s, within
     1.6 % (the issue's bound), and every figure that of the in-process check."""
+    from dataclasses import replace
+
     from morphsim.analysis import openloop
 
     through = openloop.fmu_cases(params, fmu_dir)
@@ -322,6 +324,10 @@ def test_the_open_loop_check_through_the_fmus_gives_the_in_process_figures(fmu_d
     assert [(c.sweep_ratio, c.span_ratio) for c in through] == [c[:2] for c in openloop.CASES]
     for fmus, core in zip(through, alone, strict=True):
         assert len(fmus.times) == len(core.times)
-        np.testing.assert_allclose(fmus.relative_error, core.relative_error, atol=2e-4)
+    assert openloop.fmu_disagreements(alone, through) == []
+    # The check the command exits on names what is off: an LPV response 1 % too large.
+    off = [replace(through[0], lpv=1.01 * through[0].lpv), *through[1:]]
+    (line, *_) = openloop.fmu_disagreements(alone, off)
+    assert line.startswith("(0.00, 0.00) V: through the FMUs") and "tolerance 0.02 %" in line
     for fmus in through[:2]:
         assert fmus.times[-1] == pytest.approx(10.0) and fmus.relative_error.max() <= 0.0162

@@ -16,9 +16,11 @@ from morphsim.util import DEG
 __all__ = [
     "CASES",
     "DEVIATION",
+    "FMU_AGREEMENT",
     "STATE_LABELS",
     "FmuOpenLoop",
     "fmu_cases",
+    "fmu_disagreements",
     "plot",
     "run_cases",
     "summary",
@@ -97,6 +99,29 @@ def fmu_cases(
                              output=list(_OUTPUTS))  # fmt: skip
             runs.append(np.column_stack([r[name] for name in _OUTPUTS]) - trim)
         out.append(FmuOpenLoop(lam, xi, np.asarray(r["time"]), runs[0], runs[1]))
+    return out
+
+
+#: How far a figure through the FMUs may lie from the in-process one (a fraction of the state's
+#: largest deviation): they integrate the same models on the same grid, the FMUs in their
+#: output units and with the LPV plant's bilinear tables, the in-process check exactly.
+FMU_AGREEMENT = 2e-4
+
+
+def fmu_disagreements(
+    checks: list[OpenLoopCheck], through: list[FmuOpenLoop], tol: float = FMU_AGREEMENT
+) -> list[str]:
+    """Every figure of ``through`` (:func:`fmu_cases`) farther than ``tol`` from the same
+    figure of ``checks`` (:func:`run_cases`), named by shape and state; empty when all agree."""
+    out = []
+    for core, fmus in zip(checks, through, strict=True):
+        for label, a, b in zip(STATE_LABELS, fmus.relative_error, core.relative_error,
+                               strict=True):  # fmt: skip
+            if not abs(a - b) <= tol:
+                out.append(
+                    f"({fmus.sweep_ratio:.2f}, {fmus.span_ratio:.2f}) {label}: through the FMUs "
+                    f"{100 * a:.3f} %, in process {100 * b:.3f} % (tolerance {100 * tol:g} %)"
+                )
     return out
 
 

@@ -187,17 +187,19 @@ def _openloop(args: argparse.Namespace) -> int:
 
     checks = openloop.run_cases(params(args), args.dt)
     rows = openloop.summary(checks)
-    fmu_rows = None
+    fmu_rows, disagree = None, []
     if args.fmus:
         from morphsim.cli.cosim_commands import ensure_fmus
 
         ensure_fmus(args)
+        through = openloop.fmu_cases(params(args), args.fmus, args.dt)
+        disagree = openloop.fmu_disagreements(checks, through)
         fmu_rows = [
             {"sweep_ratio": c.sweep_ratio, "span_ratio": c.span_ratio,
              "horizon_s": float(c.times[-1]),
              "relative_error": dict(zip(openloop.STATE_LABELS, c.relative_error.tolist(),
                                         strict=True))}
-            for c in openloop.fmu_cases(params(args), args.fmus, args.dt)
+            for c in through
         ]  # fmt: skip
     figure = None
     if args.out:
@@ -207,8 +209,9 @@ def _openloop(args: argparse.Namespace) -> int:
         out = {"deviation": "dV = 1 m/s, dalpha = 0.5 deg", "cases": rows, "figure": figure}
         if fmu_rows is not None:
             out["fmus"] = fmu_rows
+            out["fmus_disagree"] = disagree
         print(json.dumps(out))
-        return 0
+        return 1 if disagree else 0
     print("open loop from dV = 1 m/s, dalpha = 0.5 deg, trim controls held: nonlinear vs linear")
     print("max |error| / max |deviation| per state (and max |error| in m/s, deg, deg/s, deg, m)")
     print(
@@ -228,9 +231,15 @@ def _openloop(args: argparse.Namespace) -> int:
             cells = " ".join(f"{100 * errors[s]:16.2f}%" for s in openloop.STATE_LABELS)
             shape = f"({r['sweep_ratio']:4.2f}, {r['span_ratio']:4.2f})"
             print(f"{shape} {r['horizon_s']:7.1f}s {cells}")
+        tol = 100 * openloop.FMU_AGREEMENT
+        if disagree:
+            print(f"FAIL: {len(disagree)} figure(s) through the FMUs off the in-process check:")
+            print("\n".join(f"  {line}" for line in disagree))
+        else:
+            print(f"pass: every figure through the FMUs within {tol:g} % of the in-process one")
     if figure:
         print(f"wrote {figure}")
-    return 0
+    return 1 if disagree else 0
 
 
 def add_simulate(sub: Subcommands) -> None:
