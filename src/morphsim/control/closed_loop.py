@@ -13,6 +13,10 @@
   evaluated at the stage times, or ``lpv_method="euler"`` (forward Euler at the substep, the
   discretization the laws use internally). The law sees the measurements
   ``(V0 + dV, alpha_trim(p) + dalpha, dq, alpha_trim(p) + dtheta, h0 + dh)``.
+  This is the design model alone: without ``d`` a morph does not move it. The plant
+  ``MorphingAircraftLPV`` flies (:mod:`morphsim.aircraft.lpv_plant`) is the same model about the
+  moving trim, which adds the morph-induced forcing ``-(dx*/dp) p'`` on the alpha and theta
+  rows; give that as ``disturbance`` for the same reading here.
 """
 
 from __future__ import annotations
