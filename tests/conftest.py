@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import importlib.util
+from pathlib import Path
+
 import pytest
 
 from morphsim.aircraft.parameters import AircraftParameters, load_parameters
@@ -54,3 +57,17 @@ def fmu_dir(design_dir, tmp_path_factory):
     records = load_build_fmus().build_all(out, design_dir[1])
     assert [r["status"] for r in records] == ["built"] * 7
     return out
+
+
+@pytest.fixture(scope="session")
+def load_tool():
+    """A loader of ``tools/<name>.py`` as a module (the tools are scripts, not the package)."""
+    return _load_tool
+
+
+def _load_tool(name: str):
+    path = Path(__file__).resolve().parents[1] / "tools" / f"{name}.py"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module

@@ -3,22 +3,16 @@
 from __future__ import annotations
 
 import csv
-import importlib.util
 from pathlib import Path
 
 import pytest
 
 from morphsim.sweep.runner import COLUMNS
 
-TOOL = Path(__file__).resolve().parents[1] / "tools" / "compare_sweeps.py"
-
 
 @pytest.fixture(scope="module")
-def tool():
-    spec = importlib.util.spec_from_file_location("compare_sweeps", TOOL)
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
+def tool(load_tool):
+    return load_tool("compare_sweeps")
 
 
 def _sweep(folder: Path, rows: list[tuple]) -> Path:
