@@ -288,7 +288,12 @@ def test_plant_lpv_flies_the_lpv_fmu_as_the_scenario_runner_does(fmu_dir, tmp_pa
     axes = {"delta_CM": {"values": [0.0, 0.2]}}
     lpv = _spec(controllers=["aismc"], plant="lpv", sampling={"method": "grid"}, axes=axes)
     assert lpv.aircraft_fmu == "MorphingAircraftLPV"
-    assert run_sweep(lpv, fmu_dir, tmp_path / "lpv", workers=1, progress=False)["ran"] == 2
+    seen = []
+    assert run_sweep(lpv, fmu_dir, tmp_path / "lpv", workers=1,
+                     progress=lambda *a: seen.append(a))["ran"] == 2  # fmt: skip
+    label = "short: runs (fmu engine, lpv plant)"
+    assert seen[0] == ("short: 2 of 2 samples to run; starting a local cluster",)
+    assert seen[1:] == [(label, 0, 2), (label, 1, 2), (label, 2, 2)]  # counted as they finish
     held = json.loads((tmp_path / "lpv" / "experiment.json").read_text())
     assert held["plant"] == "lpv" and "MorphingAircraftLPV.fmu" in held["fmus"]
     rows = {float(r["delta_CM"]): r for r in read_table(tmp_path / "lpv" / "results.csv")}

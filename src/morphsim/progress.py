@@ -17,7 +17,7 @@ from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from typing import TextIO
 
-__all__ = ["ReportFn", "Reporter", "silent"]
+__all__ = ["ReportFn", "Reporter", "report_function", "silent"]
 
 #: What the core calls: ``report("H-infinity nodes", 120, 1353)`` or ``report("message")``.
 ReportFn = Callable[..., None]
@@ -135,3 +135,11 @@ class Reporter:
 
 def silent(label: str, done: int | None = None, total: int | None = None) -> None:
     """A report function that reports nothing (the core's default)."""
+
+
+def report_function(progress: ReportFn | bool | None) -> ReportFn:
+    """What a ``progress`` argument means: a report function as it is, True for a
+    :class:`Reporter` on stderr, False or None for :func:`silent`."""
+    if progress is True:
+        return Reporter()
+    return progress or silent

@@ -248,11 +248,9 @@ def run_scenario(
                 result_format,
             )
         )
-    if progress is True:
-        from morphsim.progress import Reporter
+    from morphsim.progress import report_function
 
-        progress = Reporter()
-    report = progress or (lambda *_args: None)
+    report = report_function(progress)
     label = f"{scenario.name}: runs ({workers} worker{'s' if workers > 1 else ''})"
     records: list[dict | None] = [None] * len(jobs)
     report(label, 0, len(jobs))

@@ -209,6 +209,7 @@ def add_sweep(sub: Subcommands) -> None:
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    from morphsim.progress import Reporter
     from morphsim.sweep.runner import read_table, run_sweep
     from morphsim.sweep.spec import load_sweep
     from morphsim.sweep.summary import robustness_maps, summarize
@@ -216,9 +217,8 @@ def _sweep(args: argparse.Namespace) -> int:
     spec = load_sweep(args.spec)
     out = Path(args.out or f"results/sweeps/{spec.name}")
     ensure_fmus(args)
-    summary = run_sweep(
-        spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler, engine=args.engine
-    )
+    summary = run_sweep(spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler,
+                        engine=args.engine, progress=Reporter("sweep"))  # fmt: skip
     ids = {s.id for s in spec.draw()}  # the table may hold runs of an earlier, wider spec
     rows = [r for r in read_table(out / "results.csv") if r["id"] in ids]
     summary["controllers"] = summarize(spec, rows)

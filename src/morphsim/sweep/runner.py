@@ -20,8 +20,8 @@ import json
 import math
 import os
 import re
-import sys
 import time
+from collections.abc import Callable
 from contextlib import contextmanager
 from pathlib import Path
 
@@ -252,35 +252,26 @@ def local_cluster(workers: int | None = None):
         )
 
 
-def _progress(show: bool, done: int, total: int, t0: float) -> None:
-    if not show or total == 0:
-        return
-    elapsed = time.perf_counter() - t0
-    eta = elapsed / max(done, 1) * (total - done)
-    bar = "#" * int(30 * done / total)
-    print(
-        f"\r[{bar:<30}] {done}/{total} runs, {elapsed:.0f} s, ETA {eta:.0f} s",
-        end="" if done < total else "\n",
-        file=sys.stderr,
-        flush=True,
-    )
-
-
 def run_sweep(
     spec: SweepSpec,
     fmu_dir: str | Path,
     out_dir: str | Path,
     workers: int | None = None,
     scheduler: str | None = None,
-    progress: bool | None = None,
+    progress=None,
     engine: str = "fmu",
 ) -> dict:
     """Run every sample of ``spec`` not yet in ``out_dir/results.csv``; returns a summary.
 
-    ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table", "engine"}``,
-    and for the batch engine ``"validation"`` (:func:`_validate`). Ctrl-C cancels the pending
-    runs and returns with ``interrupted`` true; the table stays valid.
+    ``{"total", "skipped", "ran", "failed", "interrupted", "wall_time_s", "table", "engine",
+    "plant"}``, and for the batch engine ``"validation"`` (:func:`_compare`). Ctrl-C cancels
+    the pending runs and returns with ``interrupted`` true; the table stays valid.
+    ``progress``: a report function ``(label, done, total)`` (:mod:`morphsim.progress`), True
+    for the default reporter on stderr, False or None for none; it counts the runs as they
+    finish and logs the cluster's start and the batch engine's validation.
     """
+    from morphsim.progress import report_function
+
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     if engine not in ENGINES:
         raise InputError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
@@ -315,23 +306,31 @@ def run_sweep(
     t0 = time.perf_counter()
     if todo or engine == "batch":
         _repair(table)
-        progress = sys.stderr.isatty() if progress is None else progress
+        report = report_function(progress)
+        label = f"{spec.name}: runs ({engine} engine, {spec.plant} plant)"
         client = cluster = None
         try:
+            where = f"connecting to {scheduler}" if scheduler else "starting a local cluster"
+            report(f"{spec.name}: {len(todo)} of {len(samples)} samples to run; {where}")
             client, cluster = _client(workers, scheduler)
+
+            def count(done: int, total: int) -> None:
+                report(label, done, total)
+
             if engine == "fmu":
                 if todo:
                     lost = _stream(client, spec, todo, blobs, digest, table, summary,
-                                   progress, t0)  # fmt: skip
-                    _retry_lost(client, spec, lost, blobs, digest, table, summary, t0)
+                                   count)  # fmt: skip
+                    _retry_lost(client, spec, lost, blobs, digest, table, summary)
             else:
                 # The validation runs go to the cluster first, so that they share the workers
                 # with the batch chunks instead of following them.
                 chosen = _validation_samples(spec, samples)
                 checks = _submit_fmu_runs(client, spec, chosen, blobs, digest, "validate")
                 if todo:
-                    _stream(client, spec, todo, blobs, digest, table, summary, progress, t0,
+                    _stream(client, spec, todo, blobs, digest, table, summary, count,
                             batch=True)  # fmt: skip
+                report(f"{spec.name}: checking {len(chosen)} batch runs against the FMUs")
                 summary["validation"] = _compare(chosen, client.gather(checks), table)
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
@@ -352,8 +351,7 @@ def _stream(
     digest: str,
     table: Path,
     summary: dict,
-    progress: bool,
-    t0: float,
+    count: Callable[[int, int], None] | None,
     batch: bool = False,
     tag: str = "run",
 ) -> list:
@@ -363,7 +361,7 @@ def _stream(
     if not batch:
         tasks = _submit_fmu_runs(client, spec, todo, blobs, digest, tag)
         return _collect(client, {f: [s] for f, s in zip(tasks, todo, strict=True)}, table,
-                        summary, progress, t0, len(todo))  # fmt: skip
+                        summary, count, len(todo))  # fmt: skip
     from morphsim.sweep.worker import run_chunk
 
     shared = client.scatter(blobs, broadcast=True)
@@ -383,27 +381,28 @@ def _stream(
             retries=0,
         )
         futures[future] = chunk
-    return _collect(client, futures, table, summary, progress, t0, len(todo))
+    return _collect(client, futures, table, summary, count, len(todo))
 
 
-def _retry_lost(client, spec: SweepSpec, lost: list, blobs, digest, table: Path, summary,
-                t0) -> None:  # fmt: skip
+def _retry_lost(client, spec: SweepSpec, lost: list, blobs, digest, table: Path, summary) -> None:
     """Run once more, one at a time, the runs a dying worker took with it: a run that kills its
     worker can take a run the scheduler had just given that worker along; alone, that run
     completes, and the one that kills its worker is lost again (a resumed sweep retries it)."""
     for sample in lost:
         summary["ran"] -= 1  # the retry's row replaces the lost one
         summary["failed"] -= 1
-        _stream(client, spec, [sample], blobs, digest, table, summary, False, t0, tag="retry")
+        _stream(client, spec, [sample], blobs, digest, table, summary, None, tag="retry")
 
 
-def _collect(client, futures: dict, table: Path, summary, progress, t0, total: int) -> list:
+def _collect(client, futures: dict, table: Path, summary, count, total: int) -> list:
     """Append the rows of each finished task (future -> its samples; a task returns one record
     or a list, one per sample) to ``table`` as it finishes; Ctrl-C cancels the rest. Returns
     the samples of the tasks lost with their worker."""
     from distributed import as_completed
 
     lost_samples: list = []
+    if count is not None:
+        count(0, total)  # the clock of the ETA starts here
     try:
         done = 0
         with _appended(table) as f:
@@ -427,7 +426,8 @@ def _collect(client, futures: dict, table: Path, summary, progress, t0, total: i
                 done += len(samples)
                 summary["ran"] += len(samples)
                 summary["failed"] += sum(r["status"] != "ok" for r in records)
-                _progress(progress, done, total, t0)
+                if count is not None:
+                    count(done, total)
     except KeyboardInterrupt:
         if futures:
             client.cancel(list(futures))
