@@ -194,3 +194,28 @@ def test_lanes_of_one_morph_share_its_trims_and_keep_their_metrics(design_dir, m
         alone = measure(table, batch.Run(sample.id, "aismc", sample.id,
                                          spec.run_parameters(sample)), data)  # fmt: skip
         assert rec["metrics"] == alone
+
+
+def test_lpv_lanes_give_the_lpv_fmu_rows_and_fail_as_it_does(fmu_dir, tmp_path):
+    """On the LPV plant: forward and reverse morphs, nominal and perturbed (Delta A, Delta B and
+    the forcing of eq. (72) on each lane), give the LPV FMU's metrics to round-off; SMC on a
+    -90 % lift and dynamic pressure fails as the FMU engine does, beside lanes that fly."""
+    spec = _spec(plant="lpv", axes={"delta_CM": {"values": [0.0, -0.2]},
+                                    "direction": {"values": ["forward", "reverse"]}})  # fmt: skip
+    batch, _, rows, ref = _both(spec, fmu_dir, tmp_path / "fly")
+    for sid, row in rows.items():
+        assert row["status"] == "ok", row
+        for key in METRICS:
+            a, b = float(row[key]), float(ref[sid][key])
+            assert abs(a - b) <= 1e-9 * max(abs(b), 1e-3), (key, a, b)
+    assert batch["validation"]["passed"] and batch["plant"] == "lpv"
+    hard = _spec(plant="lpv", controllers=["smc"], experiment={"stop_time_s": 40.0},
+                 schedule={"start_time_s": 10.0, "duration_s": 10.0, "from": [0.0, 0.8],
+                           "to": [1.0, 0.0]},
+                 axes={"delta_CL": {"values": [-0.9, 0.0]},
+                       "delta_Q": {"values": [-0.9, 0.0]}})  # fmt: skip
+    _, _, rows, ref = _both(hard, fmu_dir, tmp_path / "fail")
+    statuses = sorted(r["status"] for r in ref.values())
+    assert "ok" in statuses and "failed" in statuses
+    for sid, row in rows.items():
+        _agree(row, ref[sid])

@@ -280,8 +280,8 @@ def test_a_folder_of_another_experiment_is_refused(fmu_dir, tmp_path):
 def test_plant_lpv_flies_the_lpv_fmu_as_the_scenario_runner_does(fmu_dir, tmp_path):
     """``plant = "lpv"``: the runs fly MorphingAircraftLPV. Each row equals the same run made
     by the scenario runner (another path: an exported SSP archive per run) and differs from
-    the nonlinear plant's; the folder records its plant, and the batch engine, which replays
-    the nonlinear plant's kernels, refuses it by name."""
+    the nonlinear plant's; the folder records its plant. The batch engine flies the LPV plant
+    on lanes and gives the FMU engine's rows, perturbed and not, its validation passing."""
     from morphsim.runner import run_scenario
     from morphsim.scenario import parse_scenario
 
@@ -317,8 +317,13 @@ def test_plant_lpv_flies_the_lpv_fmu_as_the_scenario_runner_does(fmu_dir, tmp_pa
         assert float(other[cm]["max_abs_dV_mps"]) != float(rows[cm]["max_abs_dV_mps"])
     with pytest.raises(SweepError, match="holds the results of another experiment"):
         run_sweep(nonlinear, fmu_dir, tmp_path / "lpv", progress=False)
-    with pytest.raises(ValueError, match=r"engine = 'batch' replays the nonlinear plant"):
-        run_sweep(lpv, fmu_dir, tmp_path / "batch", engine="batch", progress=False)
+    batch = run_sweep(lpv, fmu_dir, tmp_path / "batch", workers=1, engine="batch", progress=False)
+    assert batch["validation"]["passed"], batch["validation"]
+    lanes = {float(r["delta_CM"]): r for r in read_table(tmp_path / "batch" / "results.csv")}
+    for cm, row in rows.items():
+        assert lanes[cm]["status"] == "ok"
+        for key in ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dq_degps", "control_effort"):
+            assert float(lanes[cm][key]) == pytest.approx(float(row[key]), rel=1e-9), (cm, key)
 
 
 def test_ctrl_c_leaves_a_readable_table_that_the_next_run_completes(fmu_dir, tmp_path):

@@ -45,6 +45,17 @@ def design_of(controller_fmu: Path):
         return ControllerData.from_controller_artefact(Path(tmp) / "resources")
 
 
+def lpv_plant_of(lpv_fmu: Path, source: str = "samples"):
+    """The LPV plant the FMU carries (its resources' design and perturbation parts)."""
+    from morphsim.aircraft.lpv_plant import PARTS_FILE, LPVPlantData
+
+    names = ("design_model.npz", "controller_design.npz", PARTS_FILE)
+    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(lpv_fmu) as z:
+        for name in names:
+            z.extract(f"resources/{name}", tmp)
+        return LPVPlantData.from_design(Path(tmp) / "resources", source)
+
+
 #: How a run's recorded outputs are written: CSV (one row per macro step, every FMU output,
 #: 17 significant digits) or compressed npz (the same numbers, about a quarter of the size).
 RESULT_FORMATS = ("csv", "npz")

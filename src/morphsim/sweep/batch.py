@@ -9,7 +9,10 @@ replays the co-simulation the FMU engine runs, step for step:
   ``lanes``), fed the aircraft's outputs through the same unit conversions as the FMUs
   (degrees out, radians in), sampled and committed as the controller FMU does;
 * the aircraft: :func:`morphsim.aircraft.stepper.rk4_held` on lane arrays with the shape terms
-  of each lane's morph and perturbation, from each lane's own trim.
+  of each lane's morph and perturbation, from each lane's own trim; or, for a sweep on the LPV
+  plant, :class:`morphsim.aircraft.lpv_plant.LPVStepper`'s RK4 on lanes (:class:`_LPVLanes`):
+  A(p), B(p), the trim and each lane's Delta A, Delta B and forcing of eq. (72) interpolated at
+  the stage shapes, from each lane's own equilibrium.
 
 The kernels are the ones the FMUs run on floats (:mod:`morphsim.numerics`), so a lane differs
 from its FMU run only by the rounding of numpy's elementwise functions against ``math``'s
@@ -31,9 +34,10 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-from morphsim.aircraft.dynamics import MorphingState, shape_terms
-from morphsim.aircraft.parameters import load_parameters
-from morphsim.aircraft.stepper import AircraftStepper, rk4_held, state_fault, state_ok
+from morphsim.aircraft.dynamics import MorphingState, Perturbation, shape_terms
+from morphsim.aircraft.lpv_plant import LPVPlantData, LPVStepper, perturbation_weights
+from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
+from morphsim.aircraft.stepper import AircraftStepper, rk4, rk4_held, state_fault, state_ok
 from morphsim.aircraft.trim import H0_M, V0_MPS
 from morphsim.analysis.metrics import departure
 from morphsim.control.registry import law_spec
@@ -42,7 +46,7 @@ from morphsim.errors import InputError
 from morphsim.numerics import ARRAY
 from morphsim.runner import MEASURED_COLUMNS, measure
 from morphsim.scenario import Run
-from morphsim.util import DEG
+from morphsim.util import DEG, interpolate_table
 
 __all__ = ["CHUNK_LANES", "LaneTable", "run_chunk"]
 
@@ -133,13 +137,10 @@ def _law(controller: str, data, parameters: list[dict], step_s: float):
 def _initial_states(params, parameters: list[dict]):
     """Each lane's trim at its initial shape, as the aircraft FMU starts, and the lanes that
     have none (they go to the FMU engine, for its error)."""
-    from morphsim.aircraft.dynamics import Perturbation
-
     states, trims, untrimmed = [], [], set()
     for lane, p in enumerate(parameters):
         a = p["aircraft"]
-        if a.get("max_substep_s", _MAX_SUBSTEP_S) != _MAX_SUBSTEP_S:
-            raise InputError("the batch engine runs the aircraft's default max_substep_s only")
+        _substep_check(a)
         try:
             perturbation = Perturbation(*(a.get(k, 0.0) for k in _PERTURBATIONS))
             _, point = AircraftStepper.trimmed(
@@ -165,6 +166,130 @@ def _initial_states(params, parameters: list[dict]):
         *(np.array([getattr(p, f) for p in trims]) for f in ("CL", "CD", "CM", "Q", "mass"))
     )
     return x, lanes, untrimmed
+
+
+def _substep_check(a: dict) -> None:
+    if a.get("max_substep_s", _MAX_SUBSTEP_S) != _MAX_SUBSTEP_S:
+        raise InputError("the batch engine runs the aircraft's default max_substep_s only")
+
+
+class _NonlinearLanes:
+    """The nonlinear aircraft on lanes: the FMU's kernel, with each lane's shape terms held
+    over the step (the terms are made again only when the lanes' shapes move)."""
+
+    def __init__(self, params, parameters: list[dict]) -> None:
+        self.params = params
+        self.x, self._perturbation, self.untrimmed = _initial_states(params, parameters)
+        self._key, self._terms = None, None
+
+    def step(self, x: list, dt: float, elevator, throttle, morph: tuple) -> list:
+        key = tuple(v.tobytes() for v in morph)
+        if key != self._key:  # level flight before and after a morph: the same terms
+            self._terms = shape_terms(self.params, MorphingState(*morph), self._perturbation,
+                                      ns=ARRAY)  # fmt: skip
+            self._key = key
+        return rk4_held(ARRAY, self._terms, x, dt, elevator, throttle)
+
+
+def _extrapolated(morph: tuple, tau: float) -> tuple:
+    """:func:`morphsim.aircraft.stepper.extrapolate` on lanes: the shape ``tau`` s on, clamped
+    to the envelope with the rate and acceleration of a clamped coordinate zeroed."""
+    out = []
+    axes = ((morph[0], morph[2], morph[4], SWEEP_RATIO_RANGE),
+            (morph[1], morph[3], morph[5], SPAN_RATIO_RANGE))  # fmt: skip
+    for x, rate, accel, (low, high) in axes:
+        y = x + tau * (rate + 0.5 * tau * accel)
+        inside = (low <= y) & (y <= high)
+        clamped = np.clip(y, low, high)
+        out.append((np.where(inside, y, clamped), np.where(inside, rate + tau * accel, 0.0),
+                    np.where(inside, accel, 0.0)))  # fmt: skip
+    (lam, lam_d, lam_dd), (xi, xi_d, xi_dd) = out
+    return lam, xi, lam_d, xi_d, lam_dd, xi_dd
+
+
+class _LPVLanes:
+    """The LPV plant on lanes, as :class:`~morphsim.aircraft.lpv_plant.LPVStepper` flies it:
+    RK4 sub-steps with the controls held and the shape extrapolated to the stage times, each
+    lane from its own equilibrium. A lane's model is the nominal node table plus its weights
+    (:func:`~morphsim.aircraft.lpv_plant.perturbation_weights`) times the perturbation parts,
+    both interpolated at the lane's shape: the FMU weights the node tables first, so the two
+    differ by rounding (the interpolation is linear)."""
+
+    def __init__(self, data: LPVPlantData, parameters: list[dict]) -> None:
+        self.data = data
+        starts, weights, self.untrimmed = [], [], set()
+        for lane, p in enumerate(parameters):
+            a = p["aircraft"]
+            _substep_check(a)
+            try:
+                perturbation = Perturbation(*(a.get(k, 0.0) for k in _PERTURBATIONS))
+                _, start = LPVStepper.trimmed(data.perturbed(perturbation),
+                                              a.get("initial_sweep_ratio", 0.0),
+                                              a.get("initial_span_ratio", 0.8))  # fmt: skip
+            except ValueError:  # no equilibrium, no parts, a bad shape: the FMU engine's error
+                self.untrimmed.add(lane)
+                continue
+            starts.append(start.x)
+            weights.append(perturbation_weights(perturbation))
+        self.x = None
+        if starts:
+            for lane in sorted(self.untrimmed):  # a stand-in lane, masked from the start
+                starts.insert(lane, starts[0])
+                weights.insert(lane, weights[0])
+            self.x = [np.array(v, dtype=float) for v in zip(*starts, strict=True)]
+        self._weights = np.array(weights)  # (lanes, 4)
+        self._perturbed = bool(np.any(self._weights))
+        if self._perturbed:
+            n1, n2 = data.sweep_grid.size, data.span_grid.size
+            self._parts = np.concatenate([data.A_parts.reshape(n1, n2, 4, 25),
+                                          data.B_parts.reshape(n1, n2, 4, 10),
+                                          data.f_parts], axis=-1)  # fmt: skip
+        self._points: dict = {}
+
+    def _point(self, lam: np.ndarray, xi: np.ndarray) -> tuple:
+        """A (lanes, 25), B (lanes, 10), the trim (lanes, 4) and the forcing (lanes, 5)."""
+        key = lam.tobytes() + xi.tobytes()
+        point = self._points.get(key)
+        if point is not None:
+            return point
+        d, n = self.data, lam.size
+        one = lam.min() == lam.max() and xi.min() == xi.max()  # a sweep without manoeuvres
+        at = (lam[:1], xi[:1]) if one else (lam, xi)
+        row = interpolate_table(d.sweep_grid, d.span_grid, d._table, *at)
+        if one:
+            row = np.broadcast_to(row, (n, row.shape[1]))
+        A, B, trim, forcing = row[:, :25], row[:, 25:35], row[:, 35:39], row[:, 39:44]
+        if self._perturbed:
+            parts = interpolate_table(d.sweep_grid, d.span_grid, self._parts, *at)
+            extra = (self._weights @ parts[0] if one
+                     else np.einsum("lk,lkc->lc", self._weights, parts))  # fmt: skip
+            A, B, forcing = A + extra[:, :25], B + extra[:, 25:35], forcing + extra[:, 35:]
+        if len(self._points) > 8:  # the stage shapes of one step, and the last step's
+            self._points.clear()
+        point = self._points[key] = (A, B, trim, forcing)
+        return point
+
+    def _rate(self, tau: float, x: list, morph: tuple, elevator, throttle) -> list:
+        m = morph if tau == 0.0 else _extrapolated(morph, tau)
+        A, B, trim, forcing = self._point(m[0], m[1])
+        dx = (x[0] - self.data.V0_mps, x[1] - trim[:, 0], x[2], x[3] - trim[:, 1],
+              x[4] - self.data.h0_m)  # fmt: skip
+        de, dT = elevator - trim[:, 2], throttle - trim[:, 3]
+        return [
+            sum(A[:, 5 * r + c] * dx[c] for c in range(5))
+            + B[:, 2 * r] * de
+            + B[:, 2 * r + 1] * dT
+            + forcing[:, r]
+            for r in range(5)
+        ]
+
+    def step(self, x: list, dt: float, elevator, throttle, morph: tuple) -> list:
+        n = max(1, math.ceil(dt / _MAX_SUBSTEP_S - 1e-9))
+        h = dt / n
+        for k in range(n):
+            m = morph if k == 0 else _extrapolated(morph, k * h)
+            x = rk4(self._rate, 0.0, x, h, m, elevator, throttle)
+        return x
 
 
 def _schedules(parameters: list[dict]) -> tuple[dict, str]:
@@ -195,8 +320,12 @@ def run_chunk(
     stop_time_s: float,
     step_s: float,
     fallback: Callable[[dict, dict], dict] | None = None,
+    lpv: LPVPlantData | None = None,
 ) -> list[dict]:
     """Run ``samples`` (with their FMU parameters) as lanes; one record per sample, in order.
+
+    The lanes fly the nonlinear aircraft, or with ``lpv`` (the plant the LPV FMU carries) the
+    LPV plant.
 
     Each record is the FMU engine's: ``{"status", "error", "metrics", "wall_time_s",
     "worker"}``; ``data`` is the controller design the controller FMU carries. A lane that
@@ -209,7 +338,8 @@ def run_chunk(
     n_lanes = len(samples)
     params = load_parameters()
     law = _law(controller, data, parameters, step_s)
-    x, perturbation, untrimmed = _initial_states(params, parameters)
+    plant = _NonlinearLanes(params, parameters) if lpv is None else _LPVLanes(lpv, parameters)
+    x, untrimmed = plant.x, plant.untrimmed
     if x is None:  # no lane has a trim
         return [_delegated(fallback, s, p, "the aircraft has no initial trim")
                 for s, p in zip(samples, parameters, strict=True)]  # fmt: skip
@@ -222,7 +352,6 @@ def run_chunk(
     alive = np.ones(n_lanes, bool)
     delegated = set(untrimmed)
     alive[list(untrimmed)] = False
-    terms_key, terms = None, None
     with np.errstate(all="ignore"):  # failed lanes are masked, not warned about
         for k in range(n + 1):
             t, clock = float(master[k]), float(clocks[k])
@@ -254,11 +383,7 @@ def run_chunk(
                                          f"{float(elevator_deg[lane])!r} is outside "
                                          f"[{params.elevator_min_deg:g}, "
                                          f"{params.elevator_max_deg:g}]")  # fmt: skip
-            key = tuple(v.tobytes() for v in morph)
-            if key != terms_key:  # level flight before and after a morph: the same terms
-                terms = shape_terms(params, MorphingState(*morph), perturbation, ns=ARRAY)
-                terms_key = key
-            new = rk4_held(ARRAY, terms, x, dt, elevator, throttle)
+            new = plant.step(x, dt, elevator, throttle, morph)
             ok = state_ok(new) & alive
             for lane in np.flatnonzero(alive & ~ok):
                 lane_state = [float(v[lane]) for v in new]

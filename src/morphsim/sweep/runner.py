@@ -275,11 +275,6 @@ def run_sweep(
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     if engine not in ENGINES:
         raise InputError(f"engine = {engine!r} is not one of {', '.join(ENGINES)}")
-    if engine == "batch" and spec.plant != "nonlinear":
-        raise InputError(
-            f"engine = 'batch' replays the nonlinear plant's kernels only; plant = "
-            f"{spec.plant!r} runs with engine = 'fmu'"
-        )
     if workers is not None and scheduler:
         raise InputError(
             "workers and scheduler exclude each other: an existing cluster has its own workers"
@@ -376,6 +371,7 @@ def _stream(
             digest,
             spec.stop_time_s,
             spec.step_s,
+            spec.plant,
             pure=False,
             key=f"batch-{chunk[0].id}-{len(chunk)}-{digest}",
             retries=0,

@@ -156,6 +156,15 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
     return record
 
 
+def _lpv_plant(state: dict):
+    from morphsim.runner import lpv_plant_of
+    from morphsim.scenario import PLANT_FMUS
+
+    if "lpv" not in state["data"]:
+        state["data"]["lpv"] = lpv_plant_of(state["dir"] / f"{PLANT_FMUS['lpv']}.fmu")
+    return state["data"]["lpv"]
+
+
 def run_chunk(
     controller: str,
     samples: list[dict],
@@ -164,11 +173,12 @@ def run_chunk(
     digest: str,
     stop_time_s: float,
     step_s: float,
+    plant: str = "nonlinear",
 ) -> list[dict]:
-    """Run samples of one controller as lanes of the batch engine
-    (:func:`morphsim.sweep.batch.run_chunk`) with the design its controller FMU carries;
-    one record per sample, as :func:`run_sample` returns. Never raises: a chunk that cannot
-    run at all is a failed record per sample."""
+    """Run samples of one controller on ``plant`` as lanes of the batch engine
+    (:func:`morphsim.sweep.batch.run_chunk`) with the design its controller FMU carries (and
+    the LPV plant the LPV FMU carries); one record per sample, as :func:`run_sample` returns.
+    Never raises: a chunk that cannot run at all is a failed record per sample."""
     import time
 
     from morphsim.sweep import batch
@@ -176,13 +186,15 @@ def run_chunk(
     with _lock:
         wall = time.perf_counter()
         try:
-            data = _design(_prepared(blobs, digest), controller)
+            state = _prepared(blobs, digest)
+            data = _design(state, controller)
+            lpv = _lpv_plant(state) if plant == "lpv" else None
 
             def fallback(sample: dict, params: dict) -> dict:
-                return _run_one(sample, params, blobs, digest, stop_time_s, step_s)
+                return _run_one(sample, params, blobs, digest, stop_time_s, step_s, plant)
 
             return batch.run_chunk(
-                controller, samples, parameters, data, stop_time_s, step_s, fallback
+                controller, samples, parameters, data, stop_time_s, step_s, fallback, lpv
             )
         except Exception as exc:
             share = (time.perf_counter() - wall) / max(len(samples), 1)
