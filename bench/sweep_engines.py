@@ -1,7 +1,7 @@
 """Benchmark: the batch engine against the FMU engine on a robustness sweep, side by side.
 
 Run: ``python bench/sweep_engines.py [--fmus DIR] [--samples 1000] [--fmu-samples 1000]
-[--compare 24] [--workers 2]``.
+[--compare 24] [--workers 2] [--plant nonlinear|lpv]``.
 
 The sweep is ``scenarios/sweeps/robustness.toml`` widened to ``--samples`` Latin-hypercube
 samples (half AISMC, half LFR-H-infinity; 40 s runs on the paper's morph):
@@ -12,8 +12,10 @@ samples (half AISMC, half LFR-H-infinity; 40 s runs on the paper's morph):
   co-simulation); the time for ``--samples`` is that wall scaled by the run count when fewer;
 * the first ``--compare`` samples of each engine are compared metric by metric.
 
-Targets (issue 17): 1000 runs on 2 workers in <= 1 min with the batch engine and <= 15 min
-with the FMU engine; every compared metric within the validation tolerance. Exits 1 on a miss.
+Targets (issue 17, the nonlinear plant): 1000 runs on 2 workers in <= 1 min with the batch
+engine and <= 15 min with the FMU engine; every compared metric within the validation
+tolerance. Exits 1 on a miss. ``--plant lpv`` flies the same samples on the LPV plant against
+the same targets.
 """
 
 from __future__ import annotations
@@ -29,7 +31,7 @@ ROOT = Path(__file__).resolve().parents[1]
 BATCH_TARGET_S, FMU_TARGET_S = 60.0, 900.0
 
 
-def _spec(samples: int, controllers: list[str]):
+def _spec(samples: int, controllers: list[str], plant: str = "nonlinear"):
     import tomllib
 
     from morphsim.sweep.spec import parse_sweep
@@ -37,6 +39,7 @@ def _spec(samples: int, controllers: list[str]):
     data = tomllib.loads((ROOT / "scenarios" / "sweeps" / "robustness.toml").read_text())
     data["sampling"]["samples"] = math.ceil(samples / len(controllers))
     data["controllers"] = controllers
+    data["plant"] = plant
     return parse_sweep(data)
 
 
@@ -50,8 +53,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--fmu-samples", type=int, default=1000)
     parser.add_argument("--compare", type=int, default=24)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--plant", choices=("nonlinear", "lpv"), default="nonlinear")
     args = parser.parse_args(argv)
-    spec = _spec(args.samples, ["aismc", "hinf"])
+    spec = _spec(args.samples, ["aismc", "hinf"], args.plant)
+    print(f"the robustness sweep on the {args.plant} plant")
     samples = spec.draw()
     ok = True
     with tempfile.TemporaryDirectory() as tmp:
