@@ -72,6 +72,10 @@ def main(argv: list[str] | None = None) -> int:
             f"{batch_s:.1f} s (validation included: {check['runs']} FMU runs, {verdict}); "
             f"{batch['failed']} failed"
         )
+        for line in check["ill_conditioned"]:
+            print(f"  beyond the tolerance on an ill-conditioned run: {line}")
+        for line in check["mismatches"]:
+            print(f"  mismatch: {line}")
         ok &= check["passed"] and batch_s <= BATCH_TARGET_S
         hit = "ok" if batch_s <= BATCH_TARGET_S else "MISS"
         print(f"  target <= {BATCH_TARGET_S:.0f} s: {hit}")

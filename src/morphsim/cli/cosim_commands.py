@@ -286,6 +286,12 @@ def _print_sweep(name: str, summary: dict) -> None:
             f"largest relative difference {worst[1]:.3g} ({worst[0]}), tolerance "
             f"rtol {validation['tolerance']['rtol']:g}, atol {validation['tolerance']['atol']:g}"
         )
+        conditioned = validation.get("ill_conditioned", [])
+        if conditioned:
+            print(f"  {len(conditioned)} metric(s) beyond it on ill-conditioned runs (the FMU "
+                  "engine moves as far itself for a round-off nudge of the start):")  # fmt: skip
+            for line in conditioned[:10]:
+                print(f"    {line}")
     if summary["interrupted"]:
         print(
             f"interrupted: {summary['skipped'] + summary['ran']} of {summary['total']} "

@@ -35,8 +35,10 @@ from morphsim.util import atomic_write
 
 __all__ = [
     "COLUMNS",
+    "CONDITIONING_FACTOR",
     "DIAGNOSTICS",
     "ENGINES",
+    "NUDGE_MPS",
     "VALIDATION_TOLERANCE",
     "WORKER_ERROR",
     "local_cluster",
@@ -56,6 +58,14 @@ ENGINES = ("fmu", "batch")
 #: episodes, where a sample lands on the other side of a limit. rtol 1e-6 leaves a factor 4
 #: over that; atol covers metrics that are zero up to rounding (a settled deviation of 1e-13 m).
 VALIDATION_TOLERANCE = {"rtol": 1e-6, "atol": 1e-9}
+#: Not every run is well conditioned: a sliding law through the band near the singular trim
+#: curve can turn round-off into percent (docs/sweeps.md). A validation run with a metric beyond
+#: the tolerance is run through the FMUs once more with its start nudged by ``NUDGE_MPS`` on the
+#: airspeed (``initial_dV_mps``, round-off of V); the metric is the run's own conditioning, not
+#: an engine's error, when the engines differ by at most ``CONDITIONING_FACTOR`` times what
+#: that nudge moves it in the FMU engine itself. A well-conditioned run moves by round-off, so
+#: a real disagreement still fails.
+NUDGE_MPS, CONDITIONING_FACTOR = 1e-12, 10.0
 #: Samples each batch sweep re-runs through the FMUs: at least 3, or 2 % of the sweep.
 VALIDATION_MIN_RUNS, VALIDATION_FRACTION = 3, 0.02
 
@@ -326,7 +336,17 @@ def run_sweep(
                     _stream(client, spec, todo, blobs, digest, table, summary, count,
                             batch=True)  # fmt: skip
                 report(f"{spec.name}: checking {len(chosen)} batch runs against the FMUs")
-                summary["validation"] = _compare(chosen, client.gather(checks), table)
+                records = client.gather(checks)
+                check = _compare(chosen, records, table)
+                beyond = [s for s in chosen if s.id in check["beyond"]]
+                if beyond:
+                    report(f"{spec.name}: {len(beyond)} beyond the tolerance; their own "
+                           f"conditioning, with the start nudged by {NUDGE_MPS:g} m/s")  # fmt: skip
+                    again = _submit_fmu_runs(client, spec, beyond, blobs, digest, "nudge",
+                                             nudge_mps=NUDGE_MPS)  # fmt: skip
+                    nudged = dict(zip((s.id for s in beyond), client.gather(again), strict=True))
+                    check = _compare(chosen, records, table, nudged)
+                summary["validation"] = check
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
         finally:
@@ -482,7 +502,15 @@ def _validation_samples(spec: SweepSpec, samples: list) -> list:
     return [samples[i] for i in sorted(rng.choice(len(samples), size=count, replace=False))]
 
 
-def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag: str) -> list:
+def _nudged(parameters: dict, dV_mps: float) -> dict:
+    """``parameters`` with the aircraft's start moved by ``dV_mps`` on the airspeed."""
+    aircraft = dict(parameters["aircraft"])
+    aircraft["initial_dV_mps"] = aircraft.get("initial_dV_mps", 0.0) + dV_mps
+    return {**parameters, "aircraft": aircraft}
+
+
+def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag: str,
+                     nudge_mps: float = 0.0) -> list:  # fmt: skip
     from morphsim.sweep.worker import run_sample
 
     shared = client.scatter(blobs, broadcast=True)
@@ -490,7 +518,7 @@ def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag:
         client.submit(
             run_sample,
             s.to_dict(),
-            spec.run_parameters(s),
+            _nudged(spec.run_parameters(s), nudge_mps) if nudge_mps else spec.run_parameters(s),
             shared,
             digest,
             spec.stop_time_s,
@@ -504,18 +532,25 @@ def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag:
     ]
 
 
-def _compare(chosen: list, fmu_records: list[dict], table: Path) -> dict:
+def _compare(
+    chosen: list, fmu_records: list[dict], table: Path, nudged: dict[str, dict] | None = None
+) -> dict:
     """The batch rows of ``chosen`` against their FMU runs.
 
     ``{"runs", "ids", "tolerance", "largest_difference", "largest_relative_difference",
-    "mismatches", "passed"}``: the largest difference of every metric over the runs, and every
-    disagreement beyond :data:`VALIDATION_TOLERANCE` (a status, an error, a metric).
+    "mismatches", "beyond", "ill_conditioned", "passed"}``: the largest difference of every
+    metric over the runs, every disagreement beyond :data:`VALIDATION_TOLERANCE` (a status, an
+    error, a metric), and the ids with a metric beyond it. ``nudged`` maps some of those ids to
+    their FMU run with the start nudged by :data:`NUDGE_MPS`: a metric within
+    :data:`CONDITIONING_FACTOR` times the nudge's own change goes to ``ill_conditioned``
+    instead of ``mismatches``.
     """
+    nudged = nudged or {}
     rows = {r["id"]: r for r in read_table(table)}
     rtol, atol = VALIDATION_TOLERANCE["rtol"], VALIDATION_TOLERANCE["atol"]
     largest = dict.fromkeys((*METRIC_KEYS, *DIAGNOSTICS[1:]), 0.0)
     relative = dict(largest)
-    mismatches = []
+    mismatches, beyond, conditioned = [], set(), []
     for s, fmu in zip(chosen, fmu_records, strict=True):
         row = rows.get(s.id)
         if row is None:
@@ -535,8 +570,16 @@ def _compare(chosen: list, fmu_records: list[dict], table: Path) -> dict:
             largest[key] = max(largest[key], diff)
             ratio = diff / abs(b) if b else (0.0 if a == b else math.inf)
             relative[key] = max(relative[key], ratio)
-            if not diff <= rtol * abs(b) + atol:
-                mismatches.append(f"{s.id}: {key} batch {a!r}, FMUs {b!r} (difference {diff:.3g})")
+            if diff <= rtol * abs(b) + atol:
+                continue
+            beyond.add(s.id)
+            text = f"{s.id}: {key} batch {a!r}, FMUs {b!r} (difference {diff:.3g})"
+            own = _own_change(nudged.get(s.id), fmu, key)
+            if own is not None and diff <= CONDITIONING_FACTOR * own:
+                conditioned.append(f"{text}; the FMU run itself moves {own:.3g} for a "
+                                   f"{NUDGE_MPS:g} m/s nudge of its start")  # fmt: skip
+            else:
+                mismatches.append(text)
     return {
         "runs": len(chosen),
         "ids": [s.id for s in chosen],
@@ -544,8 +587,18 @@ def _compare(chosen: list, fmu_records: list[dict], table: Path) -> dict:
         "largest_difference": largest,
         "largest_relative_difference": relative,
         "mismatches": mismatches,
+        "beyond": sorted(beyond),
+        "ill_conditioned": conditioned,
         "passed": not mismatches,
     }
+
+
+def _own_change(nudged: dict | None, fmu: dict, key: str) -> float | None:
+    """How far the nudged FMU run moved ``key`` from the FMU run (None: no comparable run)."""
+    if nudged is None or nudged["status"] != fmu["status"]:
+        return None
+    value, reference = (nudged.get("metrics") or {}).get(key), (fmu.get("metrics") or {})[key]
+    return None if value is None else abs(float(value) - float(reference))
 
 
 def _repair(table: Path) -> None:
