@@ -105,16 +105,19 @@ def test_validation_flags_a_metric_status_or_error_beyond_the_tolerance(tmp_path
     assert "max_abs_dH_m" in check["mismatches"][0] and "FMUs failed" in check["mismatches"][1]
     assert check["largest_difference"]["max_abs_dH_m"] == pytest.approx(5e-5)
     assert check["beyond"] == [samples[1].id]
-    # The same 5e-5 on a run that its own FMU run moves by 4e-5 for a nudge of the start is
-    # that run's conditioning; a run the nudge does not move, or a status, stays a mismatch.
+    # The same 5e-5 on a run that its own FMU run moves by 4e-5 for one of the two nudges of
+    # the start is that run's conditioning; a run the nudges do not move, or a status, stays a
+    # mismatch.
     moved = {**record, "metrics": {**metrics, "max_abs_dH_m": 0.5 * (1 + 2e-5)}}
-    check = _compare(samples, off, table, {samples[1].id: moved})
+    check = _compare(samples, off, table, {samples[1].id: [off[1], moved]})
     assert len(check["mismatches"]) == 1 and "FMUs failed" in check["mismatches"][0]
     (line,) = check["ill_conditioned"]
     assert line.startswith(f"{samples[1].id}: max_abs_dH_m batch 0.5, FMUs 0.50005")
-    assert "moves 4e-05 for a 1e-12 m/s nudge of its start" in line
-    still = _compare(samples, off, table, {samples[1].id: off[1]})  # the nudge moved nothing
+    assert "moves 4e-05 for a +-1e-12 m/s nudge of its start" in line
+    still = _compare(samples, off, table, {samples[1].id: [off[1], off[1]]})  # nothing moved
     assert len(still["mismatches"]) == 2 and not still["ill_conditioned"]
+    failed = {**record, "status": "failed", "error": "departed"}  # a nudge that ends otherwise
+    assert len(_compare(samples, off, table, {samples[1].id: [moved, failed]})["mismatches"]) == 2
 
 
 def test_chunks_keep_one_controller_and_gain_set_and_feed_every_worker():

@@ -60,11 +60,13 @@ ENGINES = ("fmu", "batch")
 VALIDATION_TOLERANCE = {"rtol": 1e-6, "atol": 1e-9}
 #: Not every run is well conditioned: a sliding law through the band near the singular trim
 #: curve can turn round-off into percent (docs/sweeps.md). A validation run with a metric beyond
-#: the tolerance is run through the FMUs once more with its start nudged by ``NUDGE_MPS`` on the
-#: airspeed (``initial_dV_mps``, round-off of V); the metric is the run's own conditioning, not
-#: an engine's error, when the engines differ by at most ``CONDITIONING_FACTOR`` times what
-#: that nudge moves it in the FMU engine itself. A well-conditioned run moves by round-off, so
-#: a real disagreement still fails.
+#: the tolerance is run through the FMUs twice more with its start nudged by -NUDGE_MPS and
+#: +NUDGE_MPS on the airspeed (``initial_dV_mps``, round-off of V); the metric is the run's own
+#: conditioning, not an engine's error, when the engines differ by at most
+#: ``CONDITIONING_FACTOR`` times the larger change those nudges make in the FMU engine itself
+#: (one nudge alone is a poor estimate: on an ill-conditioned run -1e-12 m/s moved a metric
+#: 30x more than +1e-12 m/s). A well-conditioned run moves by round-off, so a real
+#: disagreement still fails.
 NUDGE_MPS, CONDITIONING_FACTOR = 1e-12, 10.0
 #: Samples each batch sweep re-runs through the FMUs: at least 3, or 2 % of the sweep.
 VALIDATION_MIN_RUNS, VALIDATION_FRACTION = 3, 0.02
@@ -335,18 +337,8 @@ def run_sweep(
                 if todo:
                     _stream(client, spec, todo, blobs, digest, table, summary, count,
                             batch=True)  # fmt: skip
-                report(f"{spec.name}: checking {len(chosen)} batch runs against the FMUs")
-                records = client.gather(checks)
-                check = _compare(chosen, records, table)
-                beyond = [s for s in chosen if s.id in check["beyond"]]
-                if beyond:
-                    report(f"{spec.name}: {len(beyond)} beyond the tolerance; their own "
-                           f"conditioning, with the start nudged by {NUDGE_MPS:g} m/s")  # fmt: skip
-                    again = _submit_fmu_runs(client, spec, beyond, blobs, digest, "nudge",
-                                             nudge_mps=NUDGE_MPS)  # fmt: skip
-                    nudged = dict(zip((s.id for s in beyond), client.gather(again), strict=True))
-                    check = _compare(chosen, records, table, nudged)
-                summary["validation"] = check
+                summary["validation"] = _validate(client, spec, chosen, checks, blobs, digest,
+                                                  table, report)  # fmt: skip
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
         finally:
@@ -502,6 +494,25 @@ def _validation_samples(spec: SweepSpec, samples: list) -> list:
     return [samples[i] for i in sorted(rng.choice(len(samples), size=count, replace=False))]
 
 
+def _validate(client, spec: SweepSpec, chosen: list, checks: list, blobs, digest, table: Path,
+              report) -> dict:  # fmt: skip
+    """The batch rows of ``chosen`` against their FMU runs (the futures ``checks``), with the
+    conditioning of those beyond the tolerance measured by nudged FMU runs (:func:`_compare`)."""
+    report(f"{spec.name}: checking {len(chosen)} batch runs against the FMUs")
+    records = client.gather(checks)
+    check = _compare(chosen, records, table)
+    beyond = [s for s in chosen if s.id in check["beyond"]]
+    if not beyond:
+        return check
+    report(f"{spec.name}: {len(beyond)} beyond the tolerance; their own conditioning, with the "
+           f"start nudged by +-{NUDGE_MPS:g} m/s")  # fmt: skip
+    futures = [_submit_fmu_runs(client, spec, beyond, blobs, digest, f"nudge{sign:+d}",
+                                nudge_mps=sign * NUDGE_MPS) for sign in (-1, 1)]  # fmt: skip
+    below, above = (client.gather(f) for f in futures)
+    nudged = {s.id: [b, a] for s, b, a in zip(beyond, below, above, strict=True)}
+    return _compare(chosen, records, table, nudged)
+
+
 def _nudged(parameters: dict, dV_mps: float) -> dict:
     """``parameters`` with the aircraft's start moved by ``dV_mps`` on the airspeed."""
     aircraft = dict(parameters["aircraft"])
@@ -541,9 +552,9 @@ def _compare(
     "mismatches", "beyond", "ill_conditioned", "passed"}``: the largest difference of every
     metric over the runs, every disagreement beyond :data:`VALIDATION_TOLERANCE` (a status, an
     error, a metric), and the ids with a metric beyond it. ``nudged`` maps some of those ids to
-    their FMU run with the start nudged by :data:`NUDGE_MPS`: a metric within
-    :data:`CONDITIONING_FACTOR` times the nudge's own change goes to ``ill_conditioned``
-    instead of ``mismatches``.
+    their FMU runs with the start nudged (by -:data:`NUDGE_MPS` and +:data:`NUDGE_MPS`): a metric
+    within :data:`CONDITIONING_FACTOR` times the larger of the nudges' own changes goes to
+    ``ill_conditioned`` instead of ``mismatches``.
     """
     nudged = nudged or {}
     rows = {r["id"]: r for r in read_table(table)}
@@ -577,7 +588,7 @@ def _compare(
             own = _own_change(nudged.get(s.id), fmu, key)
             if own is not None and diff <= CONDITIONING_FACTOR * own:
                 conditioned.append(f"{text}; the FMU run itself moves {own:.3g} for a "
-                                   f"{NUDGE_MPS:g} m/s nudge of its start")  # fmt: skip
+                                   f"+-{NUDGE_MPS:g} m/s nudge of its start")  # fmt: skip
             else:
                 mismatches.append(text)
     return {
@@ -593,12 +604,16 @@ def _compare(
     }
 
 
-def _own_change(nudged: dict | None, fmu: dict, key: str) -> float | None:
-    """How far the nudged FMU run moved ``key`` from the FMU run (None: no comparable run)."""
-    if nudged is None or nudged["status"] != fmu["status"]:
-        return None
-    value, reference = (nudged.get("metrics") or {}).get(key), (fmu.get("metrics") or {})[key]
-    return None if value is None else abs(float(value) - float(reference))
+def _own_change(nudged: list[dict] | None, fmu: dict, key: str) -> float | None:
+    """How far the nudged FMU runs moved ``key`` from the FMU run, the larger (None: no
+    comparable run: a nudged run that ended otherwise, or none)."""
+    reference, changes = float((fmu.get("metrics") or {})[key]), []
+    for run in nudged or ():
+        value = (run.get("metrics") or {}).get(key)
+        if run["status"] != fmu["status"] or value is None:
+            return None
+        changes.append(abs(float(value) - reference))
+    return max(changes, default=None)
 
 
 def _repair(table: Path) -> None:
