@@ -269,28 +269,60 @@ class LPVPlantData:
     def point(self, sweep_ratio: float, span_ratio: float) -> LPVPoint:
         """A, B, x* and u* at (lambda, xi): one bilinear interpolation of the node table."""
         (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
-        row = bilinear(self._table, i, s, j, t)
-        alpha, theta, elevator, throttle = row[_TRIM].tolist()
-        x_trim = (self.V0_mps, alpha, 0.0, theta, self.h0_m)
-        return LPVPoint(row[_A].reshape(_N, _N), row[_B].reshape(_N, 2), x_trim,
-                        (elevator, throttle), row[_FORCING])  # fmt: skip
+        return LPVPoint(bilinear(self._table, i, s, j, t).tolist(), self.V0_mps, self.h0_m)
 
 
-@dataclass(frozen=True, eq=False)
 class LPVPoint:
-    """The LPV model at one shape: A (5, 5), B (5, 2), the trim state and controls."""
+    """The LPV model at one shape: A (5, 5), B (5, 2), the forcing d (5,), the trim state and
+    controls, all read from one interpolated row of the node table.
 
-    A: np.ndarray
-    B: np.ndarray
-    x_trim: tuple[float, float, float, float, float]
-    u_trim: tuple[float, float]
-    forcing: np.ndarray  # (5,): d, the perturbed plant's acceleration at the trim
+    A plain class with the row as floats: the plant makes three of these at every step, and
+    the arrays are built only when read (:meth:`equilibrium`, the tests).
+    """
+
+    __slots__ = ("u_trim", "values", "x_trim")
+
+    def __init__(self, values: list[float], V0_mps: float, h0_m: float) -> None:
+        #: The row as floats: A (row-major), B, the trim (alpha, theta, elevator, throttle)
+        #: and the forcing; what :meth:`derivative` reads.
+        self.values = values
+        alpha, theta, elevator, throttle = values[_TRIM]
+        self.x_trim = (V0_mps, alpha, 0.0, theta, h0_m)
+        self.u_trim = (elevator, throttle)
+
+    @property
+    def A(self) -> np.ndarray:
+        return np.array(self.values[_A]).reshape(_N, _N)
+
+    @property
+    def B(self) -> np.ndarray:
+        return np.array(self.values[_B]).reshape(_N, 2)
+
+    @property
+    def forcing(self) -> np.ndarray:
+        """d, the perturbed plant's acceleration at the trim (zero for the nominal plant)."""
+        return np.array(self.values[_FORCING])
 
     def derivative(self, x: Sequence[float], elevator_rad: float, throttle_pct: float) -> list:
-        """Eq. (1) of the module: ``A (x - x*) + B (u - u*)``, as five floats."""
-        dx = np.subtract(x, self.x_trim)
-        du = np.array([elevator_rad - self.u_trim[0], throttle_pct - self.u_trim[1]])
-        return (self.A @ dx + self.B @ du + self.forcing).tolist()
+        """Eq. (1) of the module: ``A (x - x*) + B (u - u*) + d``, as five floats.
+
+        Float arithmetic on :attr:`values`, each row summed left to right (the A terms, then
+        the B terms, then d): 4x faster than numpy on 5 x 5, and the order the batch engine's
+        lanes sum in (:mod:`morphsim.sweep.batch`)."""
+        v, (x0, _, _, _, x4) = self.values, self.x_trim
+        d0, d1, d2, d3, d4 = x[0] - x0, x[1] - v[35], x[2], x[3] - v[36], x[4] - x4
+        de, dT = elevator_rad - v[37], throttle_pct - v[38]
+        return [
+            v[k] * d0
+            + v[k + 1] * d1
+            + v[k + 2] * d2
+            + v[k + 3] * d3
+            + v[k + 4] * d4
+            + v[25 + 2 * r] * de
+            + v[26 + 2 * r] * dT
+            + v[39 + r]
+            for r, k in enumerate(range(0, 25, 5))
+        ]
 
     def equilibrium(self) -> tuple[list[float], tuple[float, float]]:
         """The level-flight equilibrium of the model at this shape, at V0 and h0: the trim
