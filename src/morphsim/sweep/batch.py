@@ -269,26 +269,26 @@ class _LPVLanes:
         point = self._points[key] = (A, B, trim, forcing)
         return point
 
-    def _rate(self, tau: float, x: list, morph: tuple, elevator, throttle) -> list:
-        m = morph if tau == 0.0 else _extrapolated(morph, tau)
+    def _rate(self, tau: float, x: list, stages: dict, elevator, throttle) -> list:
+        m = stages[tau]
         A, B, trim, forcing = self._point(m[0], m[1])
-        dx = (x[0] - self.data.V0_mps, x[1] - trim[:, 0], x[2], x[3] - trim[:, 1],
-              x[4] - self.data.h0_m)  # fmt: skip
-        de, dT = elevator - trim[:, 2], throttle - trim[:, 3]
-        return [
-            sum(A[:, 5 * r + c] * dx[c] for c in range(5))
-            + B[:, 2 * r] * de
-            + B[:, 2 * r + 1] * dT
-            + forcing[:, r]
-            for r in range(5)
-        ]
+        dx = np.stack((x[0] - self.data.V0_mps, x[1] - trim[:, 0], x[2], x[3] - trim[:, 1],
+                       x[4] - self.data.h0_m))  # fmt: skip
+        # Each row summed left to right, as LPVPoint.derivative sums it: the A terms, then B, d.
+        terms = A.T.reshape(5, 5, -1) * dx  # [row, column, lane]
+        rows = terms[:, 0] + terms[:, 1] + terms[:, 2] + terms[:, 3] + terms[:, 4]
+        Bt = B.T.reshape(5, 2, -1)
+        rows = rows + Bt[:, 0] * (elevator - trim[:, 2]) + Bt[:, 1] * (throttle - trim[:, 3])
+        return list(rows + forcing.T)
 
     def step(self, x: list, dt: float, elevator, throttle, morph: tuple) -> list:
         n = max(1, math.ceil(dt / _MAX_SUBSTEP_S - 1e-9))
         h = dt / n
         for k in range(n):
             m = morph if k == 0 else _extrapolated(morph, k * h)
-            x = rk4(self._rate, 0.0, x, h, m, elevator, throttle)
+            # The shapes at rk4's stage times (0, h/2, h), each extrapolated once.
+            stages = {0.0: m, 0.5 * h: _extrapolated(m, 0.5 * h), h: _extrapolated(m, h)}
+            x = rk4(self._rate, 0.0, x, h, stages, elevator, throttle)
         return x
 
 
