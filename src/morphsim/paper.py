@@ -164,16 +164,21 @@ def _fits(ours: float, value: float, bound: bool) -> bool:
     return ours <= value if bound else 1 / FITS_WITHIN <= ours / value <= FITS_WITHIN
 
 
+def _on_both_plants(results: dict[str, list[dict]]):
+    """The published values whose case ran on both plants: ``(case, law, key, value, bound,
+    plants)``, ``plants`` the (label, runs) of the nonlinear and of the LPV plant."""
+    for (case, law, key), (value, bound) in PUBLISHED.items():
+        if results.get(f"{case}_lpv"):
+            plants = (("nonlinear", results[case]), ("LPV", results[f"{case}_lpv"]))
+            yield case, law, key, value, bound, plants
+
+
 def readings(results: dict[str, list[dict]]) -> list[str]:
     """For each published value, which plant's figure fits it (a "<" bound: at or below it; an
     "about": within a factor :data:`FITS_WITHIN`), and how far each is, as a ratio."""
     lines = []
-    for (case, law, key), (value, bound) in PUBLISHED.items():
-        if not results.get(f"{case}_lpv"):
-            continue
-        ours = {plant: _worst(results[name], law, key)[0]
-                for plant, name in (("nonlinear", case), ("LPV", f"{case}_lpv"))}  # fmt: skip
-
+    for case, law, key, value, bound, plants in _on_both_plants(results):
+        ours = {plant: _worst(runs, law, key)[0] for plant, runs in plants}
         fitting = [plant for plant, v in ours.items() if _fits(v, value, bound)]
         verdict = f"fits the {' and the '.join(fitting)} plant" if fitting else "fits neither plant"
         ratios = ", ".join(f"{plant} {v / value:.3g}x" for plant, v in ours.items())
@@ -223,13 +228,11 @@ def held_table(results: dict[str, list[dict]], crossing_s: float | None = None) 
     first of the law's runs leaves (a "<" bound: the value; an "about": :data:`FITS_WITHIN`
     times it), the run, and that time against the singular-curve crossing ``crossing_s``."""
     rows = []
-    for (case, law, key), (value, bound) in PUBLISHED.items():
-        if not results.get(f"{case}_lpv"):
-            continue
+    for case, law, key, value, bound, plants in _on_both_plants(results):
         level = value if bound else FITS_WITHIN * value
         cells = [case, law, key, ("< " if bound else "about ") + _fmt(value), _fmt(level)]
-        for name in (case, f"{case}_lpv"):
-            cells.append(_held_cell(held_until(results[name], law, key, level), crossing_s))
+        for _, runs in plants:
+            cells.append(_held_cell(held_until(runs, law, key, level), crossing_s))
         rows.append(cells)
     heads = ["case", "controller", "metric", "paper", "level", "nonlinear: within until",
              "LPV: within until"]  # fmt: skip

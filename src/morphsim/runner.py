@@ -36,13 +36,20 @@ __all__ = [
 ]
 
 
+def _from_resources(fmu: Path, names: tuple[str, ...], read):
+    """``read(folder)`` of a folder holding the FMU's resources ``names`` (a temporary one)."""
+    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(fmu) as z:
+        for name in names:
+            z.extract(f"resources/{name}", tmp)
+        return read(Path(tmp) / "resources")
+
+
 def design_of(controller_fmu: Path):
     """The controller design the FMU carries (its resources/controller_design.npz)."""
     from morphsim.control.data import ControllerData
 
-    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(controller_fmu) as z:
-        z.extract("resources/controller_design.npz", tmp)
-        return ControllerData.from_controller_artefact(Path(tmp) / "resources")
+    names = ("controller_design.npz",)
+    return _from_resources(controller_fmu, names, ControllerData.from_controller_artefact)
 
 
 def lpv_plant_of(lpv_fmu: Path, source: str = "samples"):
@@ -50,10 +57,7 @@ def lpv_plant_of(lpv_fmu: Path, source: str = "samples"):
     from morphsim.aircraft.lpv_plant import PARTS_FILE, LPVPlantData
 
     names = ("design_model.npz", "controller_design.npz", PARTS_FILE)
-    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(lpv_fmu) as z:
-        for name in names:
-            z.extract(f"resources/{name}", tmp)
-        return LPVPlantData.from_design(Path(tmp) / "resources", source)
+    return _from_resources(lpv_fmu, names, lambda folder: LPVPlantData.from_design(folder, source))
 
 
 #: How a run's recorded outputs are written: CSV (one row per macro step, every FMU output,

@@ -63,6 +63,10 @@ from morphsim.util import bilinear, grid_position
 
 __all__ = [
     "LPV_SOURCES",
+    "ROW_A",
+    "ROW_B",
+    "ROW_FORCING",
+    "ROW_TRIM",
     "LPVPlantData",
     "LPVPoint",
     "LPVStart",
@@ -75,8 +79,9 @@ LPV_SOURCES = ("samples", "tp")
 #: The perturbation parts beside the design (``build_fmus.py`` writes them for the LPV FMU).
 PARTS_FILE = "lpv_parts.npz"
 _N = 5  # the aircraft's states
-# One table row per node: A (25), B (10), x*'s alpha and theta, u* (2), the forcing (5).
-_A, _B, _TRIM, _FORCING = slice(0, 25), slice(25, 35), slice(35, 39), slice(39, 44)
+#: The layout of a row of :attr:`LPVPlantData.node_table`, one per node: A (25, row-major),
+#: B (10), the trim (alpha, theta, elevator, throttle) and the forcing (5).
+ROW_A, ROW_B, ROW_TRIM, ROW_FORCING = slice(0, 25), slice(25, 35), slice(35, 39), slice(39, 44)
 
 
 def _table(name: str, value, shape: tuple) -> np.ndarray:
@@ -106,6 +111,9 @@ class LPVPlantData:
         The trim's airspeed and altitude (the same at every shape).
     source
         Where A and B came from: ``"samples"`` or ``"tp"`` (module docstring).
+    node_table
+        Derived: A, B, the trims and the forcing, one row of 44 per node (:data:`ROW_A` ...),
+        what :meth:`point` interpolates.
     """
 
     sweep_grid: np.ndarray
@@ -160,7 +168,7 @@ class LPVPlantData:
         stack = [self.A.reshape(n1, n2, -1), self.B.reshape(n1, n2, -1)]
         stack += [getattr(self, name)[..., None] for name in trims]
         stack.append(self.forcing)
-        put(self, "_table", np.concatenate(stack, axis=-1))
+        put(self, "node_table", np.concatenate(stack, axis=-1))
         put(self, "_grids", (tuple(self.sweep_grid.tolist()), tuple(self.span_grid.tolist())))
 
     @classmethod
@@ -269,7 +277,7 @@ class LPVPlantData:
     def point(self, sweep_ratio: float, span_ratio: float) -> LPVPoint:
         """A, B, x* and u* at (lambda, xi): one bilinear interpolation of the node table."""
         (i, s), (j, t) = self._cell(sweep_ratio, span_ratio)
-        return LPVPoint(bilinear(self._table, i, s, j, t).tolist(), self.V0_mps, self.h0_m)
+        return LPVPoint(bilinear(self.node_table, i, s, j, t).tolist(), self.V0_mps, self.h0_m)
 
 
 class LPVPoint:
@@ -286,22 +294,22 @@ class LPVPoint:
         #: The row as floats: A (row-major), B, the trim (alpha, theta, elevator, throttle)
         #: and the forcing; what :meth:`derivative` reads.
         self.values = values
-        alpha, theta, elevator, throttle = values[_TRIM]
+        alpha, theta, elevator, throttle = values[ROW_TRIM]
         self.x_trim = (V0_mps, alpha, 0.0, theta, h0_m)
         self.u_trim = (elevator, throttle)
 
     @property
     def A(self) -> np.ndarray:
-        return np.array(self.values[_A]).reshape(_N, _N)
+        return np.array(self.values[ROW_A]).reshape(_N, _N)
 
     @property
     def B(self) -> np.ndarray:
-        return np.array(self.values[_B]).reshape(_N, 2)
+        return np.array(self.values[ROW_B]).reshape(_N, 2)
 
     @property
     def forcing(self) -> np.ndarray:
         """d, the perturbed plant's acceleration at the trim (zero for the nominal plant)."""
-        return np.array(self.values[_FORCING])
+        return np.array(self.values[ROW_FORCING])
 
     def derivative(self, x: Sequence[float], elevator_rad: float, throttle_pct: float) -> list:
         """Eq. (1) of the module: ``A (x - x*) + B (u - u*) + d``, as five floats.
@@ -328,12 +336,14 @@ class LPVPoint:
         """The level-flight equilibrium of the model at this shape, at V0 and h0: the trim
         itself for the nominal plant; with a forcing, the alpha, theta, elevator and throttle
         that null the V, alpha, q and h rows (q = 0 nulls the theta row)."""
-        if not np.any(self.forcing):
+        forcing = self.forcing
+        if not np.any(forcing):
             return list(self.x_trim), self.u_trim
-        columns = np.column_stack([self.A[:, 1], self.A[:, 3], self.B])  # alpha, theta, u
+        A = self.A
+        columns = np.column_stack([A[:, 1], A[:, 3], self.B])  # alpha, theta, u
         rows = [0, 1, 2, 4]
         try:
-            da, dth, de, dT = np.linalg.solve(columns[rows], -self.forcing[rows])
+            da, dth, de, dT = np.linalg.solve(columns[rows], -forcing[rows])
         except np.linalg.LinAlgError:
             raise InputError(
                 "the perturbed LPV model has no level-flight equilibrium at this shape "
@@ -444,9 +454,9 @@ class LPVStepper(Stepper):
             point = self._points[key] = self.data.point(*key)
         return point
 
-    def _rate(self, tau: float, x, morph: MorphingState, elevator_rad, throttle_pct):
-        m = morph if tau == 0.0 else extrapolate(morph, tau)
-        return self._point(m).derivative(x, elevator_rad, throttle_pct)
+    @staticmethod
+    def _rate(tau: float, x, stages: dict, elevator_rad, throttle_pct):
+        return stages[tau].derivative(x, elevator_rad, throttle_pct)
 
     def advance(
         self, h: float, elevator_rad: float, throttle_pct: float, morph: MorphingState
@@ -459,9 +469,13 @@ class LPVStepper(Stepper):
             if not math.isfinite(value):
                 raise InputError(f"{name} = {value!r} is not finite")
         dt, x = self._substep_s, self._values
+        half = 0.5 * dt
         for k in range(self._substeps):
             m = morph if k == 0 else extrapolate(morph, k * dt)
-            x = rk4(self._rate, 0.0, x, dt, m, elevator_rad, throttle_pct)
+            # The model at rk4's stage times (0, dt/2, dt), each shape extrapolated once.
+            stages = {0.0: self._point(m), half: self._point(extrapolate(m, half)),
+                      dt: self._point(extrapolate(m, dt))}  # fmt: skip
+            x = rk4(self._rate, 0.0, x, dt, stages, elevator_rad, throttle_pct)
         return self._stepped(x)
 
     def _alpha_rate(self, elevator_rad: float, throttle_pct: float, morph: MorphingState):

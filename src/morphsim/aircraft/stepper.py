@@ -50,6 +50,7 @@ __all__ = [
     "rk4",
     "rk4_held",
     "rk4_step",
+    "shape_ahead",
     "state_fault",
     "state_ok",
 ]
@@ -164,23 +165,30 @@ def rk4_held(ns, terms: ShapeTerms, x: Sequence, dt: float, elevator_rad, thrott
     return rk4(_held, 0.0, x, dt, ns, terms, elevator_rad, throttle_pct)
 
 
-def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
-    """The shape ``tau`` seconds on, by its second-order Taylor expansion, clamped to the envelope.
+def shape_ahead(ns, morph: Sequence, tau: float) -> tuple:
+    """The shape ``tau`` seconds on, by its second-order Taylor expansion, clamped to the
+    envelope: ``(lambda, xi, their rates, their accelerations)`` over a math namespace
+    (:mod:`morphsim.numerics`), so one source serves a run (floats) and a batch (lanes).
 
     A clamped coordinate has its rate and acceleration set to zero: the wing is at its stop.
     """
-    values = []
+    out = []
     for x, rate, accel, (low, high) in (
-        (morph.sweep_ratio, morph.sweep_rate, morph.sweep_accel, SWEEP_RATIO_RANGE),
-        (morph.span_ratio, morph.span_rate, morph.span_accel, SPAN_RATIO_RANGE),
+        (morph[0], morph[2], morph[4], SWEEP_RATIO_RANGE),
+        (morph[1], morph[3], morph[5], SPAN_RATIO_RANGE),
     ):
         y = x + tau * (rate + 0.5 * tau * accel)
-        if low <= y <= high:
-            values.append((y, rate + tau * accel, accel))
-        else:
-            values.append((min(max(y, low), high), 0.0, 0.0))
-    (lam, lam_d, lam_dd), (xi, xi_d, xi_dd) = values
-    return MorphingState(lam, xi, lam_d, xi_d, lam_dd, xi_dd)
+        inside = (low <= y) & (y <= high)
+        clamped = ns.clip(y, low, high)
+        out.append((ns.where(inside, y, clamped), ns.where(inside, rate + tau * accel, 0.0),
+                    ns.where(inside, accel, 0.0)))  # fmt: skip
+    (lam, lam_d, lam_dd), (xi, xi_d, xi_dd) = out
+    return lam, xi, lam_d, xi_d, lam_dd, xi_dd
+
+
+def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
+    """:func:`shape_ahead` of one shape, as a :class:`MorphingState`."""
+    return MorphingState(*shape_ahead(FLOAT, morph, tau))
 
 
 class Stepper:

@@ -185,14 +185,15 @@ def add_openloop(sub: Subcommands) -> None:
 def _openloop(args: argparse.Namespace) -> int:
     from morphsim.analysis import openloop
 
-    checks = openloop.run_cases(params(args), args.dt)
+    aircraft = params(args)
+    checks = openloop.run_cases(aircraft, args.dt)
     rows = openloop.summary(checks)
     fmu_rows, disagree = None, []
     if args.fmus:
         from morphsim.cli.cosim_commands import ensure_fmus
 
         ensure_fmus(args)
-        through = openloop.fmu_cases(params(args), args.fmus, args.dt)
+        through = openloop.fmu_cases(aircraft, args.fmus, args.dt)
         disagree = openloop.fmu_disagreements(checks, through)
         fmu_rows = [
             {"sweep_ratio": c.sweep_ratio, "span_ratio": c.span_ratio,

@@ -35,9 +35,24 @@ from dataclasses import dataclass, replace
 import numpy as np
 
 from morphsim.aircraft.dynamics import MorphingState, Perturbation, shape_terms
-from morphsim.aircraft.lpv_plant import LPVPlantData, LPVStepper, perturbation_weights
-from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
-from morphsim.aircraft.stepper import AircraftStepper, rk4, rk4_held, state_fault, state_ok
+from morphsim.aircraft.lpv_plant import (
+    ROW_A,
+    ROW_B,
+    ROW_FORCING,
+    ROW_TRIM,
+    LPVPlantData,
+    LPVStepper,
+    perturbation_weights,
+)
+from morphsim.aircraft.parameters import load_parameters
+from morphsim.aircraft.stepper import (
+    AircraftStepper,
+    rk4,
+    rk4_held,
+    shape_ahead,
+    state_fault,
+    state_ok,
+)
 from morphsim.aircraft.trim import H0_M, V0_MPS
 from morphsim.analysis.metrics import departure
 from morphsim.control.registry import law_spec
@@ -191,22 +206,6 @@ class _NonlinearLanes:
         return rk4_held(ARRAY, self._terms, x, dt, elevator, throttle)
 
 
-def _extrapolated(morph: tuple, tau: float) -> tuple:
-    """:func:`morphsim.aircraft.stepper.extrapolate` on lanes: the shape ``tau`` s on, clamped
-    to the envelope with the rate and acceleration of a clamped coordinate zeroed."""
-    out = []
-    axes = ((morph[0], morph[2], morph[4], SWEEP_RATIO_RANGE),
-            (morph[1], morph[3], morph[5], SPAN_RATIO_RANGE))  # fmt: skip
-    for x, rate, accel, (low, high) in axes:
-        y = x + tau * (rate + 0.5 * tau * accel)
-        inside = (low <= y) & (y <= high)
-        clamped = np.clip(y, low, high)
-        out.append((np.where(inside, y, clamped), np.where(inside, rate + tau * accel, 0.0),
-                    np.where(inside, accel, 0.0)))  # fmt: skip
-    (lam, lam_d, lam_dd), (xi, xi_d, xi_dd) = out
-    return lam, xi, lam_d, xi_d, lam_dd, xi_dd
-
-
 class _LPVLanes:
     """The LPV plant on lanes, as :class:`~morphsim.aircraft.lpv_plant.LPVStepper` flies it:
     RK4 sub-steps with the controls held and the shape extrapolated to the stage times, each
@@ -241,6 +240,7 @@ class _LPVLanes:
         self._perturbed = bool(np.any(self._weights))
         if self._perturbed:
             n1, n2 = data.sweep_grid.size, data.span_grid.size
+            # Each part's A, B and f: a node-table row without the trims (f from ROW_B.stop).
             self._parts = np.concatenate([data.A_parts.reshape(n1, n2, 4, 25),
                                           data.B_parts.reshape(n1, n2, 4, 10),
                                           data.f_parts], axis=-1)  # fmt: skip
@@ -255,15 +255,16 @@ class _LPVLanes:
         d, n = self.data, lam.size
         one = lam.min() == lam.max() and xi.min() == xi.max()  # a sweep without manoeuvres
         at = (lam[:1], xi[:1]) if one else (lam, xi)
-        row = interpolate_table(d.sweep_grid, d.span_grid, d._table, *at)
+        row = interpolate_table(d.sweep_grid, d.span_grid, d.node_table, *at)
         if one:
             row = np.broadcast_to(row, (n, row.shape[1]))
-        A, B, trim, forcing = row[:, :25], row[:, 25:35], row[:, 35:39], row[:, 39:44]
+        A, B, trim, forcing = row[:, ROW_A], row[:, ROW_B], row[:, ROW_TRIM], row[:, ROW_FORCING]
         if self._perturbed:
             parts = interpolate_table(d.sweep_grid, d.span_grid, self._parts, *at)
             extra = (self._weights @ parts[0] if one
                      else np.einsum("lk,lkc->lc", self._weights, parts))  # fmt: skip
-            A, B, forcing = A + extra[:, :25], B + extra[:, 25:35], forcing + extra[:, 35:]
+            A, B = A + extra[:, ROW_A], B + extra[:, ROW_B]
+            forcing = forcing + extra[:, ROW_B.stop :]
         if len(self._points) > 8:  # the stage shapes of one step, and the last step's
             self._points.clear()
         point = self._points[key] = (A, B, trim, forcing)
@@ -285,9 +286,9 @@ class _LPVLanes:
         n = max(1, math.ceil(dt / _MAX_SUBSTEP_S - 1e-9))
         h = dt / n
         for k in range(n):
-            m = morph if k == 0 else _extrapolated(morph, k * h)
+            m = morph if k == 0 else shape_ahead(ARRAY, morph, k * h)
             # The shapes at rk4's stage times (0, h/2, h), each extrapolated once.
-            stages = {0.0: m, 0.5 * h: _extrapolated(m, 0.5 * h), h: _extrapolated(m, h)}
+            stages = {0.0: m, 0.5 * h: shape_ahead(ARRAY, m, 0.5 * h), h: shape_ahead(ARRAY, m, h)}
             x = rk4(self._rate, 0.0, x, h, stages, elevator, throttle)
         return x
 
