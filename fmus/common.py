@@ -13,10 +13,10 @@ from collections.abc import Callable, Sequence
 from typing import NamedTuple
 
 import numpy as np
-from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Real, String
+from pythonfmu import Fmi2Causality, Fmi2Slave, Fmi2Variability, Integer, Real, String
 from pythonfmu.enums import Fmi2Initial, Fmi2Status
 
-from morphsim.checks import finite_number
+from morphsim.checks import choice_legend, finite_number
 from morphsim.errors import InputError
 
 __all__ = ["FmuInputError", "MorphsimSlave", "checked", "decode_state", "encode_state"]
@@ -58,6 +58,19 @@ def decode_state(value):
     if isinstance(value, list):
         return [decode_state(v) for v in value]
     return value
+
+
+class _BoundedInteger(Integer):
+    """An Integer whose modelDescription entry states its valid range (``min``, ``max``)."""
+
+    def __init__(self, name: str, low: int, high: int, **kwargs) -> None:
+        super().__init__(name, **kwargs)
+        self._bounds = {"min": str(low), "max": str(high)}
+
+    def to_xml(self):
+        element = super().to_xml()
+        element.find("Integer").attrib.update(self._bounds)
+        return element
 
 
 class _RealVariable(NamedTuple):
@@ -119,6 +132,8 @@ class MorphsimSlave(Fmi2Slave):
         self._recent: dict[tuple[str, ...], list[float]] = {}
         self._get_plans: dict[tuple, Callable[[], list]] = {}
         self._set_plans: dict[tuple, Callable[[Sequence], None]] = {}
+        # choice parameter -> (its choices, the Integer's code, the String alias or "")
+        self._choices: dict[str, tuple[Sequence[str], int, str]] = {}
 
     # Variables ---------------------------------------------------------------------------------
     def real(
@@ -202,31 +217,78 @@ class MorphsimSlave(Fmi2Slave):
         description: str,
         on_set: Callable[[], None] | None = None,
     ) -> None:
-        """Register a fixed String parameter kept as the attribute ``name``, which must be one
-        of ``choices`` (the first is its start value). Another value is refused: logged at
-        fmi2Error naming the valid ones and not applied, like a Real out of its range."""
-        setattr(self, name, choices[0])
+        """Register a fixed parameter that chooses among ``choices``, kept as the attribute
+        ``name`` (the chosen text; the first choice to start with).
 
-        def set_choice(value):
-            if value not in choices:
-                self.reject(name, f"{name} = {value!r} is not one of {', '.join(choices)}")
-                return
+        Two variables set it, so that every engine can (some ignore ``ssv:String``):
+
+        * ``name``, an Integer: 1 for the first choice, 2 for the next, ... (start 1);
+        * ``{name}_name``, a String alias: a choice's text, start ``""`` (unset). Where it is
+          set, it wins over the Integer, whatever order the two are set in; set back to
+          ``""``, the Integer chooses again.
+
+        A value outside the choices is refused: logged at fmi2Error naming the valid ones and
+        not applied, like a Real out of its range.
+        """
+        self._choices[name] = (choices, 1, "")
+        setattr(self, name, choices[0])
+        legend = choice_legend(choices)
+
+        def apply(code: int, alias: str) -> None:
+            self._choices[name] = (choices, code, alias)
             self.rejected.pop(name, None)
-            setattr(self, name, value)
+            self.rejected.pop(f"{name}_name", None)
+            setattr(self, name, alias or choices[code - 1])
+            self.changed = True
             if on_set is not None:
                 on_set()
 
+        def set_code(value):
+            if (
+                isinstance(value, bool)
+                or not isinstance(value, int)
+                or not (1 <= value <= len(choices))
+            ):
+                self.reject(name, f"{name} = {value!r} is not one of {legend}")
+                return
+            apply(value, self._choices[name][2])
+
+        def set_alias(value):
+            if value != "" and value not in choices:
+                self.reject(
+                    f"{name}_name",
+                    f"{name}_name = {value!r} is not one of {', '.join(map(repr, choices))}"
+                    " or '' (unset: the Integer chooses)",
+                )
+                return
+            apply(self._choices[name][1], value)
+
         self.register_variable(
-            String(
+            _BoundedInteger(
                 name,
+                start=1,
+                low=1,
+                high=len(choices),
                 causality=Fmi2Causality.parameter,
                 variability=Fmi2Variability.fixed,
-                description=description,
-                getter=lambda: getattr(self, name),
-                setter=set_choice,
+                description=f"{description}: {legend}",
+                getter=lambda: self._choices[name][1],
+                setter=set_code,
+            )
+        )
+        self.register_variable(
+            String(
+                f"{name}_name",
+                causality=Fmi2Causality.parameter,
+                variability=Fmi2Variability.fixed,
+                description=f"{name} by name ({', '.join(choices)}); wins over {name} where "
+                "it is set (default: unset)",
+                getter=lambda: self._choices[name][2],
+                setter=set_alias,
             )
         )
         self.units[name] = ""
+        self.units[f"{name}_name"] = ""
 
     # FMI get and set of Reals ------------------------------------------------------------------
     def real_reader(self, vrs: Sequence[int]) -> Callable[[], list[float]]:
@@ -433,10 +495,15 @@ class MorphsimSlave(Fmi2Slave):
     # State -------------------------------------------------------------------------------------
     def whole_state(self) -> dict:
         """Everything the instance needs to resume: values plus the subclass's own state."""
-        return {"values": dict(self.values)}
+        choices = {name: [code, alias] for name, (_, code, alias) in self._choices.items()}
+        return {"values": dict(self.values), "choices": choices}
 
     def restore_state(self, state: dict) -> None:
         self.values.update(state["values"])
+        for name, (code, alias) in state["choices"].items():
+            choices = self._choices[name][0]
+            self._choices[name] = (choices, code, alias)
+            setattr(self, name, alias or choices[code - 1])
 
     def _get_fmu_state(self) -> dict:
         return encode_state(self.whole_state())

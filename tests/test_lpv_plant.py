@@ -157,14 +157,18 @@ def test_the_lpv_fmu_takes_its_source_and_refuses_another(fmu_dir):
 
     aircraft = Instance(fmu_dir / "MorphingAircraftLPV.fmu", "aircraft")
     try:
-        source = aircraft.vr["lpv_source"]
-        assert aircraft.fmu.getString([source]) == [b"samples"]
-        aircraft.fmu.setString([source], ["exact"])
-        assert "lpv_source = 'exact' is not one of samples, tp" in aircraft.log_text()
-        aircraft.fmu.setString([source], ["tp"])
+        code, alias = aircraft.vr["lpv_source"], aircraft.vr["lpv_source_name"]
+        assert aircraft.fmu.getInteger([code]) == [1]  # 1 = samples, 2 = tp
+        assert aircraft.fmu.getString([alias]) == [b""]  # the alias: unset
+        aircraft.fmu.setInteger([code], [3])
+        assert "lpv_source = 3 is not one of 1 = samples, 2 = tp" in aircraft.log_text()
+        aircraft.fmu.setString([alias], ["exact"])
+        assert "lpv_source_name = 'exact' is not one of 'samples', 'tp'" in aircraft.log_text()
+        aircraft.fmu.setInteger([code], [2])
+        aircraft.fmu.setString([alias], [""])
         aircraft.start()
         aircraft.fmu.exitInitializationMode()
-        assert aircraft.fmu.getString([source]) == [b"tp"]
+        assert aircraft.fmu.getInteger([code]) == [2]
         aircraft.fmu.doStep(0.0, 0.002)  # fmi2OK (fmpy raises otherwise): the refusal cleared
         assert aircraft.get(["V_mps"]) == [pytest.approx(170.15, abs=1e-9)]
     finally:

@@ -101,14 +101,15 @@ def test_the_plant_switch_puts_the_lpv_aircraft_in_the_archive(fmu_dir, tmp_path
         names = set(z.namelist())
     assert "resources/MorphingAircraftLPV.fmu" in names
     assert "resources/MorphingAircraft.fmu" not in names
-    # The TP model, set from the scenario, reaches the FMU's String parameter.
+    # The TP model, named in the scenario, reaches the FMU as its Integer code (2 = tp).
     tp = path.read_text().replace(
         "[experiment]", '[system.aircraft]\nlpv_source = "tp"\n[experiment]'
     )
     (tmp_path / "tp.toml").write_text(tp)
     (_, archive), *_ = export_ssp(load_scenario(tmp_path / "tp.toml"), fmu_dir, tmp_path / "tp")
     with zipfile.ZipFile(archive) as z:
-        assert '<ssv:String value="tp"' in z.read("resources/aircraft.ssv").decode()
+        ssv = z.read("resources/aircraft.ssv").decode()
+        assert '<ssv:Parameter name="lpv_source">\n      <ssv:Integer value="2"' in ssv
     from morphsim.cosim.execution import run
 
     assert run(archive, stop_time=0.1, step=0.002).status == "ok"

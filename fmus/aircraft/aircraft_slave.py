@@ -396,9 +396,3 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
             time_s=self.time_s,
         )
 
-    def whole_state(self) -> dict:
-        return {**super().whole_state(), "lpv_source": self.lpv_source}
-
-    def restore_state(self, state: dict) -> None:
-        self.lpv_source = state["lpv_source"]
-        super().restore_state(state)

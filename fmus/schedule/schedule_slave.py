@@ -92,9 +92,7 @@ class MorphingScheduleSlave(MorphsimSlave):
                 on_set=invalidate,
             )
 
-        self.choice(
-            "profile", PROFILES, f"Progress profile: {', '.join(PROFILES)} (C2, C1, C0)", invalidate
-        )
+        self.choice("profile", PROFILES, "Progress profile (C2, C1, C0)", invalidate)
 
         for name, unit, text, attr in _OUTPUTS:
             self.real(
@@ -152,8 +150,8 @@ class MorphingScheduleSlave(MorphsimSlave):
         return True
 
     def whole_state(self) -> dict:
-        return {**super().whole_state(), "t": self.time_s, "profile": self.profile}
+        return {**super().whole_state(), "t": self.time_s}
 
     def restore_state(self, state: dict) -> None:
         super().restore_state(state)
-        self.time_s, self.profile, self._schedule = float(state["t"]), state["profile"], None
+        self.time_s, self._schedule = float(state["t"]), None

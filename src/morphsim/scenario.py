@@ -52,8 +52,16 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from morphsim.aircraft.lpv_plant import LPV_SOURCES
+from morphsim.checks import choice_code
 from morphsim.control.registry import AISMC, LAWS
-from morphsim.cosim.ssp import Component, Connection, read_fmu_description, write_ssp
+from morphsim.control.schedule import PROFILES
+from morphsim.cosim.ssp import (
+    Component,
+    Connection,
+    identifier,
+    read_fmu_description,
+    write_ssp,
+)
 from morphsim.errors import InputError
 
 __all__ = [
@@ -70,6 +78,7 @@ __all__ = [
     "check_parameters",
     "connections",
     "export_ssp",
+    "fmu_parameters",
     "load_scenario",
     "parse_scenario",
     "read_toml",
@@ -91,8 +100,9 @@ COMMANDS = ("elevator_deg", "throttle_pct")
 COMPONENT_FMUS = {"schedule": "MorphingSchedule", "aircraft": "MorphingAircraft"}
 #: ``[system] plant`` -> the aircraft's FMU: the nonlinear model, or the design's LPV model
 PLANT_FMUS = {"nonlinear": "MorphingAircraft", "lpv": "MorphingAircraftLPV"}
-#: The FMUs' text parameters a scenario may set, and their choices (the LPV plant's source).
-CHOICES = {"lpv_source": LPV_SOURCES}
+#: The FMUs' parameters that choose, and their choices: a scenario names a choice, the FMUs
+#: take its Integer code (:func:`fmu_parameters`; 1 for the first choice, docs/fmus.md).
+CHOICES = {"lpv_source": LPV_SOURCES, "profile": PROFILES}
 #: table -> the keys it may hold
 KEYS = {
     "the top level": {"name", "description", "system", "experiment", "variations"},
@@ -235,8 +245,16 @@ def _schedule(table) -> dict[str, float | str]:
             out[f"{prefix}_sweep_ratio"] = _number(f"system.schedule.{key}[0]", pair[0])
             out[f"{prefix}_span_ratio"] = _number(f"system.schedule.{key}[1]", pair[1])
     if "profile" in table:
-        out["profile"] = str(table["profile"])
+        out["profile"] = _choice("system.schedule", "profile", table["profile"])
     return out
+
+
+def _choice(where: str, key: str, value) -> str:
+    if value not in CHOICES[key]:
+        raise ScenarioError(
+            f"{where}.{key} = {value!r} is not one of {', '.join(map(repr, CHOICES[key]))}"
+        )
+    return value
 
 
 def _parameters(where: str, table) -> dict[str, float | str]:
@@ -247,11 +265,7 @@ def _parameters(where: str, table) -> dict[str, float | str]:
     out: dict[str, float | str] = {}
     for k, v in table.items():
         if k in CHOICES:
-            if v not in CHOICES[k]:
-                raise ScenarioError(
-                    f"{where}.{k} = {v!r} is not one of {', '.join(map(repr, CHOICES[k]))}"
-                )
-            out[k] = v
+            out[k] = _choice(where, k, v)
         else:
             out[k] = _number(f"{where}.{k}", v)
     return out
@@ -414,6 +428,36 @@ def connections() -> list[Connection]:
     return conns
 
 
+def fmu_parameters(parameters: dict[str, dict]) -> dict[str, dict]:
+    """``component -> name -> value`` as the FMUs take them: each choice (:data:`CHOICES`,
+    named in scenarios) as its FMI Integer code, because some engines ignore ``ssv:String``;
+    numbers as they are."""
+    return {
+        component: {
+            k: choice_code(f"{component}.{k}", CHOICES[k], v) if k in CHOICES else v
+            for k, v in values.items()
+        }
+        for component, values in parameters.items()
+    }
+
+
+def ssd_names(scenario: Scenario, runs: Sequence[Run]) -> list[str]:
+    """The SSD system name of each run: ``<scenario>_<law>_<variation>``, each part spelled
+    as an identifier (:func:`~morphsim.cosim.ssp.identifier`: ``case2-aismc-C-10`` is
+    ``case2_aismc_Cm10``, ``C+10`` gives ``Cp10``), distinct across the runs, or a
+    :class:`ScenarioError` naming the two runs that meet."""
+    names, seen = [], {}
+    for run in runs:
+        name = "_".join(identifier(p) for p in (scenario.name, run.controller, run.variation))
+        if seen.setdefault(name, run.name) != run.name:
+            raise ScenarioError(
+                f"scenario {scenario.source or scenario.name}: runs {seen[name]!r} and "
+                f"{run.name!r} both become the SSD name {name!r}; rename a variation"
+            )
+        names.append(name)
+    return names
+
+
 def export_ssp(
     scenario: Scenario, fmu_dir: str | Path, out: str | Path, step_s: float | None = None
 ) -> list[tuple[Run, Path]]:
@@ -437,8 +481,9 @@ def export_ssp(
     check_parameters(scenario, fmu_dir)
     step = step_s or scenario.step_s
     pairs = []
-    for run in scenario.runs():
-        params = {k: dict(v) for k, v in run.parameters.items()}
+    runs = scenario.runs()
+    for run, ssd_name in zip(runs, ssd_names(scenario, runs), strict=True):
+        params = fmu_parameters(run.parameters)
         params["controller"].setdefault("sample_period_s", step)
         comps = [
             Component("schedule", fmu_dir / "MorphingSchedule.fmu", params["schedule"]),
@@ -451,12 +496,13 @@ def export_ssp(
         ]
         path = write_ssp(
             out / f"{scenario.name}-{run.name}.ssp",
-            f"{scenario.name}-{run.name}",
+            ssd_name,
             comps,
             connections(),
             0.0,
             scenario.stop_time_s,
             step,
+            description=f"{scenario.name}-{run.name}",
         )
         pairs.append((run, path))
     return pairs

@@ -37,6 +37,7 @@ FMU_CORE = (
     "checks.py",
     "errors.py",
     "numerics.py",
+    "records.py",
     "util.py",
     "aircraft/__init__.py",
     "aircraft/aerodynamics.py",

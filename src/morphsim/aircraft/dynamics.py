@@ -33,6 +33,7 @@ from morphsim.aircraft.atmosphere import check_altitude, isa_density
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.errors import InputError
 from morphsim.numerics import FLOAT, namespace_for
+from morphsim.records import value_equality
 
 __all__ = [
     "NOMINAL",
@@ -131,6 +132,7 @@ def _paper_case2() -> dict[str, Perturbation]:
 PAPER_CASE2: dict[str, Perturbation] = _paper_case2()
 
 
+@value_equality
 @dataclass(frozen=True)
 class MassProperties:
     """Mass properties at one shape (after the mass perturbation); kg, m, kg m^2."""
@@ -204,6 +206,7 @@ def generalized_mass_matrix(
     return E
 
 
+@value_equality
 @dataclass(frozen=True)
 class AeroLoads:
     """Thrust T, drag D, lift L (N) and pitching moment M_y (N m), eq. (16)."""

@@ -28,6 +28,7 @@ from morphsim.aircraft.dynamics import NOMINAL, Perturbation, state_derivative
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import H0_M, V0_MPS, TrimPoint, trim
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 
 if TYPE_CHECKING:
     import control
@@ -86,6 +87,7 @@ def measurement_matrices() -> tuple[np.ndarray, np.ndarray]:
     return np.eye(len(OUTPUT), len(STATE)), np.zeros((len(OUTPUT), len(INPUT)))
 
 
+@value_equality
 @dataclass(frozen=True)
 class LinearModel:
     """``xdot = A x + B u``, ``y = C x + D u`` about ``trim_point``, in deviations from trim.

@@ -33,6 +33,7 @@ from morphsim.aircraft.parameters import AircraftParameters, check_shape
 from morphsim.aircraft.stepper import rk4, rk4_step  # noqa: F401 (rk4_step: re-exported)
 from morphsim.aircraft.trim import TrimPoint
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 
 __all__ = [
     "MorphingSignal",
@@ -48,6 +49,7 @@ Signal = float | Callable[[float], float]
 MorphingSignal = MorphingState | Callable[[float], MorphingState]
 
 
+@value_equality
 @dataclass(frozen=True)
 class SimulationResult:
     """A sampled trajectory: ``times`` (n,) in s and ``states`` (n, n_x).
@@ -232,6 +234,7 @@ def linear_response(A, B, x0, t_end_s: float, dt_s: float, u=None) -> Simulation
     return SimulationResult(times=times, states=states)
 
 
+@value_equality
 @dataclass(frozen=True)
 class OpenLoopCheck:
     """Nonlinear against linear open-loop response about a trim.

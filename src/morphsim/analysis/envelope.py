@@ -21,6 +21,7 @@ from morphsim.aircraft.linearize import nonlinear_jacobians
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.analysis.figures import save_png, subplots
+from morphsim.records import value_equality
 
 __all__ = [
     "EnvelopeMaps",
@@ -32,6 +33,7 @@ __all__ = [
 ]
 
 
+@value_equality
 @dataclass(frozen=True)
 class EnvelopeMaps:
     """Arrays over a (lambda, xi) grid, indexed [i_lambda, j_xi]; angles in degrees."""

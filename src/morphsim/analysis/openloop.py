@@ -11,6 +11,7 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.simulate import OpenLoopCheck, open_loop_check
 from morphsim.analysis.figures import save_png, subplots
+from morphsim.records import value_equality
 from morphsim.util import DEG
 
 __all__ = [
@@ -49,6 +50,7 @@ def run_cases(params: AircraftParameters, dt_s: float = 0.01) -> list[OpenLoopCh
 _OUTPUTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
 
 
+@value_equality
 @dataclass(frozen=True)
 class FmuOpenLoop:
     """The open-loop check through the FMUs at one shape: MorphingAircraft against

@@ -22,6 +22,7 @@ from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 
 __all__ = ["MAX_TRIM_ALPHA_DEG", "PathTrim", "singular_crossings", "trim_along_schedule"]
 
@@ -29,6 +30,7 @@ __all__ = ["MAX_TRIM_ALPHA_DEG", "PathTrim", "singular_crossings", "trim_along_s
 MAX_TRIM_ALPHA_DEG = 30.0
 
 
+@value_equality
 @dataclass(frozen=True)
 class PathTrim:
     """Trim feasibility along a morph, sampled in time over the morphing window."""

@@ -39,6 +39,7 @@ from morphsim.control.registry import spec_of
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError, InputError
 from morphsim.numerics import FLOAT
+from morphsim.records import value_equality
 from morphsim.util import DEG
 
 __all__ = ["ClosedLoopError", "ClosedLoopResult", "Plant", "run_closed_loop"]
@@ -50,6 +51,7 @@ class ClosedLoopError(ComputationError):
     """The closed loop failed (non-finite values, a state out of the model's domain, ...)."""
 
 
+@value_equality
 @dataclass(frozen=True)
 class ClosedLoopResult:
     """A closed-loop run, sampled at the controller instants ``times = k dt``.

@@ -196,6 +196,7 @@ def simulate(
             error += f" (logged: {logged})"
     metadata = {
         "system": system.name,
+        "description": system.description,
         "source": system.source,
         "start_time": t0,
         "stop_time": t_end,

@@ -4,9 +4,24 @@ Generic: a system is a list of FMU components, their parameter values and the co
 between their variables; nothing here knows what the FMUs model. :func:`write_ssp` writes a
 folder or a ``.ssp`` zip archive that SSP tools (libcosim, OMSimulator, FMPy's reader) open.
 
-SSP 1.0's DefaultExperiment has only a start and a stop time; the communication step travels in
-the annotation libcosim reads (:data:`OSP_ANNOTATION`)::
+Every name in the SSD (the root, the system, the elements, the connectors) is an identifier,
+``[A-Za-z_][A-Za-z0-9_]*``: OpenModelica's OMSimulator refuses any other. :func:`identifier`
+maps a free text onto one; the text itself goes into the system's ``description``.
 
+SSP 1.0's DefaultExperiment has only a start and a stop time; the communication step travels in
+the annotations the engines read: libcosim's (:data:`OSP_ANNOTATION`) on the DefaultExperiment
+and OMSimulator's (:data:`OMS_ANNOTATION`, a fixed-step master) on the system::
+
+    <ssd:System name="case1_aismc_nominal" description="case1-aismc-nominal">
+      ...
+      <ssd:Annotations>
+        <ssc:Annotation type="org.openmodelica">
+          <oms:Annotations><oms:SimulationInformation>
+            <oms:FixedStepMaster description="oms-ma" stepSize="0.002"/>
+          </oms:SimulationInformation></oms:Annotations>
+        </ssc:Annotation>
+      </ssd:Annotations>
+    </ssd:System>
     <ssd:DefaultExperiment startTime="0.0" stopTime="40.0">
       <ssd:Annotations>
         <ssc:Annotation type="com.opensimulationplatform">
@@ -14,12 +29,17 @@ the annotation libcosim reads (:data:`OSP_ANNOTATION`)::
         </ssc:Annotation>
       </ssd:Annotations>
     </ssd:DefaultExperiment>
+
+Parameter values are written with their FMI type (``ssv:Real``, ``ssv:Integer``,
+``ssv:Boolean``, ``ssv:String``): a parameter that chooses among options should be an Integer
+of its FMU, since some engines (OMSimulator's C++ reader) ignore ``ssv:String``.
 """
 
 from __future__ import annotations
 
 import math
 import os
+import re
 import shutil
 import tempfile
 import zipfile
@@ -30,6 +50,9 @@ from xml.etree import ElementTree as ET
 from morphsim.errors import InputError
 
 __all__ = [
+    "IDENTIFIER",
+    "OMS",
+    "OMS_ANNOTATION",
     "OSP",
     "OSP_ANNOTATION",
     "SSC",
@@ -37,6 +60,7 @@ __all__ = [
     "SSV",
     "Component",
     "Connection",
+    "identifier",
     "read_fmu_description",
     "system_structure",
     "write_ssp",
@@ -53,6 +77,41 @@ ET.register_namespace("ssc", SSC)
 ET.register_namespace("ssv", SSV)
 # libcosim matches the prefixes literally ("osp:Algorithm"), so the prefix is part of the format.
 ET.register_namespace("osp", OSP)
+#: OpenModelica's annotations (OMSimulator's command line builds a system only with its master).
+OMS = "https://raw.githubusercontent.com/OpenModelica/OMSimulator/master/schema/oms.xsd"
+OMS_ANNOTATION = "org.openmodelica"
+ET.register_namespace("oms", OMS)
+#: What every SSD name must match (OMSimulator's ``ComRef`` identifiers).
+IDENTIFIER = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+#: :func:`identifier`'s spelling of the characters an identifier may not hold: a sign in a
+#: variation's name (``C+10``, ``C-10``) must not vanish, and words stay apart.
+_SPELLED = {"+": "p", "-": "m", ".": "d", " ": "_"}
+
+
+def identifier(text: str) -> str:
+    """``text`` as an SSD name matching :data:`IDENTIFIER`, readably and one to one.
+
+    Letters, digits and ``_`` stay; ``+``, ``-`` and ``.`` become ``p``, ``m`` and ``d``
+    (``C+10`` -> ``Cp10``, ``C-10`` -> ``Cm10``, ``0.5`` -> ``0d5``), a space ``_``, any
+    other character ``x`` and its code point in hex between ``_`` (``a/b`` -> ``a_x2f_b``), and
+    a leading digit gains a ``_``. Two texts can still meet (``Cp10`` and ``C+10``): a caller
+    naming several systems checks that their identifiers differ.
+    """
+    if not isinstance(text, str) or not text:
+        raise InputError(f"a system or element name must be a non-empty text; got {text!r}")
+    out = "".join(
+        c if c.isascii() and (c.isalnum() or c == "_") else _SPELLED.get(c, f"_x{ord(c):x}_")
+        for c in text
+    )
+    return f"_{out}" if out[0].isdigit() else out
+
+
+def _check_identifier(name: str, what: str) -> None:
+    if not isinstance(name, str) or not IDENTIFIER.fullmatch(name):
+        raise InputError(
+            f"{what} {name!r} is not an SSD identifier ([A-Za-z_][A-Za-z0-9_]*, which "
+            f"OMSimulator requires); morphsim.cosim.ssp.identifier() makes one"
+        )
 
 
 @dataclass(frozen=True)
@@ -138,6 +197,7 @@ def _connectors(element: ET.Element, fmu: Path) -> None:
     connectors = ET.SubElement(element, f"{{{SSD}}}Connectors")
     for v in md.modelVariables:
         if v.causality in ("input", "output"):
+            _check_identifier(v.name, f"connector of {Path(fmu).name}")
             c = ET.SubElement(connectors, f"{{{SSD}}}Connector", name=v.name, kind=v.causality)
             ET.SubElement(c, f"{{{SSC}}}{_TYPES.get(v.type, 'Real')}")
 
@@ -149,20 +209,30 @@ def system_structure(
     start_time: float = 0.0,
     stop_time: float | None = None,
     step_size: float | None = None,
+    description: str | None = None,
 ) -> bytes:
     """The ``SystemStructure.ssd`` of a flat system; FMUs live in ``resources/``.
 
-    ``step_size`` (s), when given, is written as the DefaultExperiment's fixed-step annotation.
+    ``name`` names the root and the system and, like every component's name, must be an
+    identifier (:func:`identifier`); ``description`` (the system's, and the root's) may be
+    any text: the human-readable name. ``step_size`` (s), when given, is written as the
+    fixed-step annotations of libcosim and OMSimulator.
     """
+    _check_identifier(name, "system name")
     names = [c.name for c in components]
     if len(set(names)) != len(names):
         raise InputError(f"component names must be unique; got {names}")
+    for n in names:
+        _check_identifier(n, "component name")
+    if step_size is not None and not (math.isfinite(step_size) and step_size > 0):
+        raise InputError(f"step size {step_size!r} s must be a finite number > 0")
     for c in connections:
         for element in (c.start, c.end):
             if element not in names:
                 raise InputError(f"connection {c} names an unknown component {element!r}")
-    root = ET.Element(f"{{{SSD}}}SystemStructureDescription", version="1.0", name=name)
-    system = ET.SubElement(root, f"{{{SSD}}}System", name=name)
+    described = {} if description is None else {"description": description}
+    root = ET.Element(f"{{{SSD}}}SystemStructureDescription", version="1.0", name=name, **described)
+    system = ET.SubElement(root, f"{{{SSD}}}System", name=name, **described)
     elements = ET.SubElement(system, f"{{{SSD}}}Elements")
     for comp in components:
         el = ET.SubElement(
@@ -196,13 +266,13 @@ def system_structure(
                 factor=repr(float(factor)),
                 offset=repr(float(offset)),
             )
+    if step_size is not None:
+        _oms_master(system, step_size)
     experiment = {"startTime": repr(float(start_time))}
     if stop_time is not None:
         experiment["stopTime"] = repr(float(stop_time))
     default = ET.SubElement(root, f"{{{SSD}}}DefaultExperiment", experiment)
     if step_size is not None:
-        if not (math.isfinite(step_size) and step_size > 0):
-            raise InputError(f"step size {step_size!r} s must be a finite number > 0")
         annotations = ET.SubElement(default, f"{{{SSD}}}Annotations")
         osp = ET.SubElement(annotations, f"{{{SSC}}}Annotation", type=OSP_ANNOTATION)
         ET.SubElement(
@@ -214,6 +284,22 @@ def system_structure(
     return ET.tostring(root, encoding="UTF-8", xml_declaration=True)
 
 
+def _oms_master(system: ET.Element, step_size: float) -> None:
+    """OMSimulator's fixed-step master with the step, as the system's last child (SSP 1.0
+    puts a system's Annotations after its Connections)."""
+    annotation = ET.SubElement(
+        ET.SubElement(system, f"{{{SSD}}}Annotations"),
+        f"{{{SSC}}}Annotation",
+        type=OMS_ANNOTATION,
+    )
+    info = ET.SubElement(
+        ET.SubElement(annotation, f"{{{OMS}}}Annotations"), f"{{{OMS}}}SimulationInformation"
+    )
+    ET.SubElement(
+        info, f"{{{OMS}}}FixedStepMaster", description="oms-ma", stepSize=repr(float(step_size))
+    )
+
+
 def write_ssp(
     dest: str | Path,
     name: str,
@@ -222,15 +308,19 @@ def write_ssp(
     start_time: float = 0.0,
     stop_time: float | None = None,
     step_size: float | None = None,
+    description: str | None = None,
 ) -> Path:
     """Write the system to ``dest``: a ``.ssp`` archive if the name ends so, else a folder.
 
-    ``step_size`` (s) is the communication step recorded for hosts that run the system without
-    being given one (:func:`system_structure`). The result appears atomically (written beside
-    ``dest``, then renamed), so a failure never leaves a half-written system behind.
+    ``name`` is the system's identifier and ``description`` its human-readable name
+    (:func:`system_structure`). ``step_size`` (s) is the communication step recorded for hosts
+    that run the system without being given one. The result appears atomically (written
+    beside ``dest``, then renamed), so a failure never leaves a half-written system behind.
     """
     dest = Path(dest)
-    ssd = system_structure(name, components, connections, start_time, stop_time, step_size)
+    ssd = system_structure(
+        name, components, connections, start_time, stop_time, step_size, description
+    )
     dest.parent.mkdir(parents=True, exist_ok=True)
     with tempfile.TemporaryDirectory(dir=dest.parent, prefix=f".{dest.name}.") as work:
         folder = Path(work) / "system"

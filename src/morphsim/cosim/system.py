@@ -128,7 +128,8 @@ class System:
     source: str
     guids: dict[str, str] = field(default_factory=dict)
     tools: dict[str, str] = field(default_factory=dict)
-    step_size: float | None = None  # the SSD's communication step (OSP annotation), if any
+    step_size: float | None = None  # the SSD's communication step (OSP or OMS annotation)
+    description: str | None = None  # the SSD system's description (a human-readable name)
 
     def reset(self, parameters: dict[str, dict[str, object]] | None = None) -> None:
         """Back to the state after loading, for another run.
@@ -216,10 +217,11 @@ def _seconds(where: str, text: str | None, positive: bool = False) -> float:
 
 def _default_experiment(path: Path, ssd: bytes) -> dict[str, float]:
     """The SSD's DefaultExperiment (fmpy's reader skips it): ``startTime``, ``stopTime`` and
-    ``step``, the OSP fixed-step annotation's ``baseStepSize``; each only if present."""
+    ``step``, the OSP fixed-step annotation's ``baseStepSize`` or, without one, the system's
+    OpenModelica fixed-step master's ``stepSize``; each only if present."""
     from xml.etree import ElementTree as ET
 
-    from morphsim.cosim.ssp import OSP, OSP_ANNOTATION, SSC, SSD
+    from morphsim.cosim.ssp import OMS, OMS_ANNOTATION, OSP, OSP_ANNOTATION, SSC, SSD
 
     try:
         root = ET.fromstring(ssd)
@@ -227,15 +229,24 @@ def _default_experiment(path: Path, ssd: bytes) -> dict[str, float]:
         raise CosimInputError(
             f"{path}: SystemStructure.ssd is not well-formed XML ({exc})"
         ) from None
+    oms = f"{{{SSD}}}Annotations/{{{SSC}}}Annotation[@type='{OMS_ANNOTATION}']"
+    master = root.find(
+        f"{{{SSD}}}System/{oms}/{{{OMS}}}Annotations/{{{OMS}}}SimulationInformation/"
+        f"{{{OMS}}}FixedStepMaster"
+    )
+    step = {}
+    if master is not None and master.get("stepSize") is not None:
+        where = f"{path}: System FixedStepMaster stepSize"
+        step["step"] = _seconds(where, master.get("stepSize"), positive=True)
     element = root.find(f"{{{SSD}}}DefaultExperiment")
     if element is None:
-        return {}
+        return step
     where = f"{path}: DefaultExperiment"
     out = {
         key: _seconds(f"{where} {key}", element.get(key))
         for key in ("startTime", "stopTime")
         if key in element.attrib
-    }
+    } | step
     for annotation in element.iterfind(f"{{{SSD}}}Annotations/{{{SSC}}}Annotation"):
         if annotation.get("type") == OSP_ANNOTATION:
             fixed = annotation.find(f"{{{OSP}}}Algorithm/{{{OSP}}}FixedStepAlgorithm")
@@ -483,6 +494,7 @@ def load(path: str | Path, start_time: float | None = None) -> System:
             {s.name: s.md.guid for s in slaves},
             {s.name: str(s.md.generationTool) for s in slaves},
             experiment.get("step"),
+            system.description,
         )
     except Exception:
         for s in slaves:

@@ -27,6 +27,7 @@ from morphsim.design.frozen import SOLVER_THREAD_ENV, FrozenDesign, frozen_desig
 from morphsim.design.model import DesignConfig, DesignModel, build_design_model, save_design_model
 from morphsim.design.sliding import integral_surface, sliding_dynamics_check, smc_surface
 from morphsim.design.verify import verify_closed_loops
+from morphsim.records import value_equality
 from morphsim.util import atomic_write, bilinear_weights
 
 __all__ = [
@@ -71,6 +72,7 @@ class ControllerConfig:
     path_knots: int = 1001
 
 
+@value_equality
 @dataclass(frozen=True)
 class ControllerDesign:
     model: DesignModel

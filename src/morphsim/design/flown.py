@@ -42,6 +42,7 @@ import numpy as np
 
 from morphsim.aircraft.dynamics import NOMINAL, Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.records import value_equality
 from morphsim.util import atomic_write, bilinear_weights, interpolate_table
 
 __all__ = [
@@ -174,6 +175,7 @@ def path_plants(params, schedule, shapes, perturbations, knots: int, workers: in
 
 
 # The check --------------------------------------------------------------------------------------
+@value_equality
 @dataclass(frozen=True)
 class LoopCheck:
     """Frozen loops ``A + B K`` at a set of points, against the pole region and gamma_max."""

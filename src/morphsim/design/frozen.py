@@ -37,6 +37,7 @@ from morphsim.design.synthesis import (
     _region,
     _solve,
 )
+from morphsim.records import value_equality
 from morphsim.util import bilinear, grid_position
 
 __all__ = [
@@ -50,6 +51,7 @@ __all__ = [
 ]
 
 
+@value_equality
 @dataclass(frozen=True)
 class NodeSolution:
     """The gain of one frozen (A, B) and how it was found (physical units)."""
@@ -171,6 +173,7 @@ class _FrozenProblem:
         )
 
 
+@value_equality
 @dataclass(frozen=True)
 class FrozenDesign:
     """Gains designed at every node of a (lambda, xi) grid; K(p) interpolates bilinearly."""

@@ -32,6 +32,7 @@ from morphsim.aircraft.linearize import augment, nonlinear_jacobians
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, AircraftParameters
 from morphsim.aircraft.trim import operating_point
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 from morphsim.util import atomic_write
 
 __all__ = [
@@ -50,6 +51,7 @@ _MODEL_MODULES = (aerodynamics, atmosphere, differentiation, dynamics, linearize
 _CACHE_FORMAT = 1
 
 
+@value_equality
 @dataclass(frozen=True)
 class LPVSamples:
     """A, B (7x7, 7x2) and the operating points on a (lambda, xi) grid, indexed [i, j]."""

@@ -22,6 +22,7 @@ from morphsim.design import lpv, polyfit, tp
 from morphsim.design.controllability import controllability
 from morphsim.design.wellposed import well_posedness
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 from morphsim.util import atomic_write
 
 __all__ = [
@@ -273,6 +274,7 @@ def save_design_model(model: DesignModel, out_dir: str | Path) -> tuple[Path, Pa
     return npz, js
 
 
+@value_equality
 @dataclass(frozen=True)
 class DesignArtefact:
     """The serialized design model, read back with numpy only (the FMUs use this)."""

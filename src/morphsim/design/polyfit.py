@@ -22,6 +22,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 
 __all__ = [
     "FitErrors",
@@ -205,6 +206,7 @@ class PolynomialFit:
         return np.array(keys, dtype=np.int64), np.array([terms[k] for k in keys])
 
 
+@value_equality
 @dataclass(frozen=True)
 class FitErrors:
     """Relative Frobenius errors ``||P(p) - fit(p)||_F / ||P(p)||_F`` over a sample set.

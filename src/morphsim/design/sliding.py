@@ -65,6 +65,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import null_space
 
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 
 __all__ = [
     "DEGREE_INPUT_SCALE",
@@ -156,6 +157,7 @@ def integral_surface(
     return np.swapaxes(np.linalg.solve(np.swapaxes(Acl, -1, -2), np.swapaxes(FC, -1, -2)), -1, -2)
 
 
+@value_equality
 @dataclass(frozen=True)
 class SurfaceChecks:
     """Result of :func:`surface_checks`."""
@@ -317,6 +319,7 @@ def _sign_change(values: np.ndarray) -> tuple[int, int] | None:
 
 
 # Conventional sliding surface (SMC baseline) -----------------------------------------------------
+@value_equality
 @dataclass(frozen=True)
 class SMCSurface:
     """A fixed sliding surface ``s = S x`` designed at polytope vertices (:func:`smc_surface`).
@@ -574,6 +577,7 @@ def _infeasible_message(status, A, B, Bb, idx, tx, tu, decay) -> str:
     return msg
 
 
+@value_equality
 @dataclass(frozen=True)
 class SlidingCheck:
     """Result of :func:`sliding_dynamics_check` over a grid."""

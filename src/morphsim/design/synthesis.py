@@ -43,6 +43,7 @@ import cvxpy as cp
 import numpy as np
 
 from morphsim.errors import ComputationError, InputError
+from morphsim.records import value_equality
 from morphsim.util import DEG
 
 __all__ = [
@@ -84,6 +85,7 @@ def default_C() -> np.ndarray:
     return C
 
 
+@value_equality
 @dataclass(frozen=True)
 class SynthesisSettings:
     """Choices of the H-infinity synthesis; SI units unless named."""
@@ -161,6 +163,7 @@ class SynthesisSettings:
         return (self.decay, *self.decay_fallbacks)
 
 
+@value_equality
 @dataclass(frozen=True)
 class Scaling:
     Tx: np.ndarray
@@ -184,6 +187,7 @@ class Scaling:
         return np.diag(1.0 / np.diag(self.Tx)) @ settings.B2, settings.C @ self.Tx
 
 
+@value_equality
 @dataclass(frozen=True)
 class SynthesisResult:
     """What a route produced. Gains are in physical units (rad, %, SI states)."""

@@ -17,10 +17,12 @@ from numpy.polynomial import chebyshev as cheb
 
 from morphsim.design.lfr import _CHUNK_ENTRIES, LFR
 from morphsim.design.polyfit import _as_bounds
+from morphsim.records import value_equality
 
 __all__ = ["WellPosedness", "well_posedness"]
 
 
+@value_equality
 @dataclass(frozen=True)
 class WellPosedness:
     """Invertibility of ``I - M22 Lam`` over a parameter box.

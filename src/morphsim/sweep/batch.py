@@ -59,6 +59,7 @@ from morphsim.control.registry import law_spec
 from morphsim.control.schedule import morph_at
 from morphsim.errors import InputError
 from morphsim.numerics import ARRAY
+from morphsim.records import value_equality
 from morphsim.runner import MEASURED_COLUMNS, measure
 from morphsim.scenario import Run
 from morphsim.util import DEG, interpolate_table
@@ -74,6 +75,7 @@ _MAX_SUBSTEP_S = 0.002
 _PERTURBATIONS = ("delta_CL", "delta_CD", "delta_CM", "delta_Q", "delta_mass")
 
 
+@value_equality
 @dataclass(frozen=True)
 class _LanePerturbation:
     """Eq. (72)'s perturbations as lane arrays (the fields :class:`Perturbation` has)."""

@@ -79,7 +79,7 @@ def _system(state: dict, controller: str, plant: str = "nonlinear"):
             Component("controller", folder / f"{CONTROLLER_FMUS[controller]}.fmu"),
         ]
         ssp = write_ssp(
-            folder / f"{controller}.ssp", f"sweep-{controller}", comps, connections(), 0.0, 40.0
+            folder / f"{controller}.ssp", f"sweep_{controller}", comps, connections(), 0.0, 40.0
         )
         system = state["systems"][controller] = load(ssp)
     return system
@@ -120,7 +120,7 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
     from morphsim.cosim.execution import simulate
     from morphsim.cosim.observers import Recorder
     from morphsim.runner import MEASURED_COLUMNS, measure
-    from morphsim.scenario import Run
+    from morphsim.scenario import Run, fmu_parameters
 
     wall = time.perf_counter()
     record = {"status": "failed", "error": None, "metrics": None, "worker": os.getpid()}
@@ -128,14 +128,15 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
     try:
         state = _prepared(blobs, digest)
         system = _system(state, controller, plant)
+        values = fmu_parameters(parameters)
         try:
-            system.reset(parameters)
+            system.reset(values)
         except Exception:
             # A system left broken by an earlier run: load it again once.
             system.close()
             state["systems"].pop(controller, None)
             system = _system(state, controller, plant)
-            system.reset(parameters)
+            system.reset(values)
         # Only the columns the metrics read: the outputs nothing reads are not computed.
         result = simulate(system, stop_time_s, step_s, observers=[Recorder(MEASURED_COLUMNS)])
         record.update(status=result.status, error=result.error)
