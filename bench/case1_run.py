@@ -5,7 +5,7 @@ Run: ``python bench/case1_run.py [--fmus DIR] [--design DIR] [--controller aismc
 
 * in-process: the core model and law, no FMI (``run_closed_loop``), the reference;
 * our master: ``morphsim.cosim.run`` on the run's SSP archive (``morphsim export-ssp``);
-  both reuse the law's process-wide schedule cache (``morphsim.control.laws._SCHEDULES``,
+  both reuse the law's process-wide schedule cache (``morphsim.control.base._SCHEDULES``,
   which the FMUs' copies of the law share), warmed by two untimed runs of each (a shape is
   kept once computed twice);
 * in-process, 1st run and our master, 1st run: the same with that cache empty, as in a fresh
@@ -46,16 +46,16 @@ TARGET = 1.5
 def _as_first_run(fn):
     """``fn`` run as in a fresh process: with the law's process-wide schedule cache empty, and
     the cache restored after it, so that the warm runs timed beside it stay warm."""
-    from morphsim.control import laws
+    from morphsim.control import base
 
     def run():
-        kept = {k: dict(v) for k, v in laws._SCHEDULES.items()}
-        laws._SCHEDULES.clear()
+        kept = {k: dict(v) for k, v in base._SCHEDULES.items()}
+        base._SCHEDULES.clear()
         try:
             return fn()
         finally:
-            laws._SCHEDULES.clear()
-            laws._SCHEDULES.update(kept)
+            base._SCHEDULES.clear()
+            base._SCHEDULES.update(kept)
 
     return run
 

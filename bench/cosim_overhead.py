@@ -120,11 +120,11 @@ def _first(method):
 
 
 def _kernels(fmus: Path, controller: str, folder: str):
-    """The loaded system and its FMUs' copies of the law, stepper and schedule modules."""
+    """The loaded system and its FMUs' copies of the law base, stepper and schedule modules."""
     loaded, _ = _loaded(fmus, controller, folder)
     return (
         loaded,
-        _fmu_module("control.laws", f"_morphsim_fmu_{controller}"),
+        _fmu_module("control.base", f"_morphsim_fmu_{controller}"),
         _fmu_module("aircraft.stepper", "_morphsim_fmu_aircraft"),
         _fmu_module("control.schedule", "_morphsim_fmu_schedule"),
     )
@@ -133,9 +133,9 @@ def _kernels(fmus: Path, controller: str, folder: str):
 def _stubbed(fmus: Path, controller: str, folder: str) -> dict:
     from morphsim.cosim.execution import simulate
 
-    loaded, laws, stepper, schedule = _kernels(fmus, controller, folder)
-    laws.ControlLaw.evaluate = _first(laws.ControlLaw.evaluate)
-    laws.ControlLaw.commit = lambda self, sample: None
+    loaded, base, stepper, schedule = _kernels(fmus, controller, folder)
+    base.ControlLaw.evaluate = _first(base.ControlLaw.evaluate)
+    base.ControlLaw.commit = lambda self, sample: None
     stepper.AircraftStepper.derived_outputs = _first(stepper.AircraftStepper.derived_outputs)
 
     def advance(self, h, elevator_rad, throttle_pct, morph):
@@ -165,12 +165,12 @@ def _timer(method, totals: dict, key: str, calls: list | None = None):
 def _attribution(fmus: Path, controller: str, folder: str) -> dict:
     from morphsim.cosim.execution import simulate
 
-    loaded, laws, stepper, schedule = _kernels(fmus, controller, folder)
+    loaded, base, stepper, schedule = _kernels(fmus, controller, folder)
     totals: dict[str, float] = {}
     calls: list = []
-    evaluate, commit = laws.ControlLaw.evaluate, laws.ControlLaw.commit
-    laws.ControlLaw.evaluate = _timer(evaluate, totals, "law", calls)
-    laws.ControlLaw.commit = _timer(commit, totals, "law", calls)
+    evaluate, commit = base.ControlLaw.evaluate, base.ControlLaw.commit
+    base.ControlLaw.evaluate = _timer(evaluate, totals, "law", calls)
+    base.ControlLaw.commit = _timer(commit, totals, "law", calls)
     S = stepper.AircraftStepper
     S.advance = _timer(S.advance, totals, "aircraft step")
     S.derived_outputs = _timer(S.derived_outputs, totals, "derived outputs")
@@ -181,9 +181,9 @@ def _attribution(fmus: Path, controller: str, folder: str) -> dict:
     simulate(loaded, stop_time=END_S, step=STEP_S)
     totals["total"] = time.perf_counter() - t0
     # The same calls on the same law, outside the loop, its schedule cache empty again.
-    law = next(o for o in gc.get_objects() if isinstance(o, laws.ControlLaw))
-    laws._SCHEDULES.clear()
-    laws.ControlLaw.evaluate, laws.ControlLaw.commit = evaluate, commit
+    law = next(o for o in gc.get_objects() if isinstance(o, base.ControlLaw))
+    base._SCHEDULES.clear()
+    base.ControlLaw.evaluate, base.ControlLaw.commit = evaluate, commit
     law.reset()
     replay, sample, clock = 0.0, None, time.perf_counter
     for args in calls:
@@ -200,7 +200,7 @@ def _attribution(fmus: Path, controller: str, folder: str) -> dict:
 def _in_process_attribution(design: Path, controller: str) -> dict:
     from morphsim.aircraft.parameters import load_parameters
     from morphsim.aircraft.stepper import AircraftStepper
-    from morphsim.control import closed_loop, laws
+    from morphsim.control import base, closed_loop
     from morphsim.control.data import ControllerData
     from morphsim.control.registry import make_law
     from morphsim.control.schedule import MorphingSchedule
@@ -208,8 +208,8 @@ def _in_process_attribution(design: Path, controller: str) -> dict:
     params, data = load_parameters(), ControllerData.from_controller_artefact(design)
     law = make_law(controller, data)
     totals: dict[str, float] = {}
-    laws.ControlLaw.evaluate = _timer(laws.ControlLaw.evaluate, totals, "law")
-    laws.ControlLaw.commit = _timer(laws.ControlLaw.commit, totals, "law")
+    base.ControlLaw.evaluate = _timer(base.ControlLaw.evaluate, totals, "law")
+    base.ControlLaw.commit = _timer(base.ControlLaw.commit, totals, "law")
     held, clock = closed_loop.rk4_held, time.perf_counter
 
     def rk4_held(*args):

@@ -212,19 +212,30 @@ def test_lanes_at_one_shape_fail_together_where_one_run_refuses_it(controller_da
 
 def test_the_shared_schedule_cache_is_keyed_by_the_code_that_computes_it(controller_data):
     """One dict per process (in sys, for every copy of the package an FMU imports), and a
-    law's key holds a digest of the source of the modules its scheduled values come from."""
+    law's key holds a digest of the source of the modules its scheduled values come from: the
+    shared machinery and every module of the law's class hierarchy."""
     import hashlib
     import sys
     from pathlib import Path
 
-    from morphsim.control import laws, smc
+    from morphsim.control import base, ismc, smc
 
-    assert sys._morphsim_law_schedules is laws._SCHEDULES
-    names = ["morphsim.control.data", "morphsim.control.laws", "morphsim.control.smc",
-             "morphsim.numerics", "morphsim.util"]  # fmt: skip
+    assert sys._morphsim_law_schedules is base._SCHEDULES
+    names = ["morphsim.control.antiwindup", "morphsim.control.base", "morphsim.control.data",
+             "morphsim.control.linalg", "morphsim.control.smc", "morphsim.numerics",
+             "morphsim.util"]  # fmt: skip
     h = hashlib.sha1()
     for name in names:
         h.update(Path(sys.modules[name].__file__).read_bytes())
     law = smc.SMCLaw(controller_data)
     assert law._configuration()[:2] == ("SMCLaw", h.hexdigest()[:16])
-    assert laws._code_digest(laws.AISMCLaw) != laws._code_digest(smc.SMCLaw)
+    assert base._code_digest(ismc.AISMCLaw) != base._code_digest(smc.SMCLaw)
+
+    class Tuned(ismc.AISMCLaw):  # a subclass elsewhere: its module and each base's count
+        pass
+
+    shared = [n for n in names if n != "morphsim.control.smc"]
+    h = hashlib.sha1()
+    for name in sorted([*shared, "morphsim.control.ismc", Tuned.__module__]):
+        h.update(Path(sys.modules[name].__file__).read_bytes())
+    assert base._code_digest(Tuned) == h.hexdigest()[:16]

@@ -1,7 +1,7 @@
 """The conventional sliding-mode baseline (the paper's ref. [7]): a constant surface, no integral.
 
 :class:`SMCLaw` acts on the same 7-state deviation model, sampling, saturation and anti-windup as
-the laws of :mod:`morphsim.control.laws`; its surface ``S`` comes from
+every law (:mod:`morphsim.control.base`); its surface ``S`` comes from
 :func:`morphsim.design.sliding.smc_surface`.
 
 This module is part of the numpy-only core that the FMUs carry (:mod:`morphsim.util`).
@@ -12,8 +12,9 @@ from __future__ import annotations
 from operator import mul
 
 from morphsim.checks import finite_number
+from morphsim.control.base import ControlLaw
 from morphsim.control.data import ControllerData
-from morphsim.control.laws import MAX_CONDITION, ControlLaw, checked_inverse, matvec
+from morphsim.control.linalg import MAX_CONDITION, checked_inverse, matvec
 from morphsim.errors import InputError
 
 __all__ = ["SMCLaw"]
