@@ -22,10 +22,19 @@ This module is part of the numpy-only core that the FMUs carry (:mod:`morphsim.u
 
 from __future__ import annotations
 
+# Every name laws.py held before the split, importable here still; the helpers outside
+# __all__ are re-exported as ``name as name``.
+from morphsim.control.antiwindup import integrated as integrated
+from morphsim.control.antiwindup import pushes_further as pushes_further
+from morphsim.control.antiwindup import unsaturated as unsaturated
 from morphsim.control.base import MEASUREMENT_NAMES, N_INPUTS, N_STATES, ControlLaw, Sample
 from morphsim.control.hinf import HInfLaw
 from morphsim.control.ismc import PAPER_AISMC, AISMCGains, AISMCLaw, ISMCLaw, reaching_gain
+from morphsim.control.ismc import Reaching as Reaching
+from morphsim.control.ismc import Surface as Surface
 from morphsim.control.linalg import MAX_CONDITION, IllConditionedError, checked_inverse, matvec
+from morphsim.control.linalg import singular_values_2 as singular_values_2
+from morphsim.control.linalg import unit_rows as unit_rows
 from morphsim.control.smc import SMCLaw
 
 __all__ = [
