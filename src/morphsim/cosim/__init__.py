@@ -13,13 +13,14 @@ Generic: nothing here knows what the FMUs model. The roles are kept apart, as in
   :meth:`~morphsim.cosim.system.System.reset` sets before a run (no overrides during one);
 * the *execution* (:mod:`~morphsim.cosim.execution`): :func:`simulate`, the run loop and its
   fault handling on a loaded system, and :func:`run`, which loads, simulates, frees and writes;
-* the results on disk (:mod:`~morphsim.cosim.results`): :func:`write_results`, CSV and metadata.
+* the results (:mod:`~morphsim.cosim.results`): :class:`RunResult`, and on disk
+  :func:`write_results`, CSV and metadata.
 
 :mod:`~morphsim.cosim.ssp` writes the systems.
 """
 
-from morphsim.cosim.execution import RunResult, run, simulate
-from morphsim.cosim.results import write_results
+from morphsim.cosim.execution import run, simulate
+from morphsim.cosim.results import RunResult, write_results
 from morphsim.cosim.system import CosimError, CosimInputError, fmus_loaded, load
 
 __all__ = [

@@ -21,42 +21,19 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Sequence
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from morphsim.cosim.algorithms import ALGORITHMS
 from morphsim.cosim.observers import Observer, Recorder
-from morphsim.cosim.results import git_revision, write_results
+from morphsim.cosim.results import RunResult, git_revision, write_results  # RunResult re-exported
 from morphsim.cosim.system import CosimInputError, System, fmus_loaded, load
 
 __all__ = ["DEFAULT_STEP_S", "RunResult", "fmus_loaded", "run", "simulate"]
 
 #: The communication step (s) of a system whose SSD gives none and whose caller names none.
 DEFAULT_STEP_S = 1e-3
-
-
-@dataclass
-class RunResult:
-    """One run: its outcome, what the first :class:`~morphsim.cosim.observers.Recorder`
-    recorded and the metadata :func:`~morphsim.cosim.results.write_results` writes."""
-
-    status: str  # "ok", "terminated" (an FMU ended the run, FMI 2.0's normal end) or "failed"
-    error: str | None
-    last_good_time: float
-    times: np.ndarray
-    columns: list[str]
-    values: np.ndarray
-    wall_time_s: float
-    metadata: dict
-    types: list[str] = field(default_factory=list)  # the FMI type of each of columns
-    text_columns: list[str] = field(default_factory=list)  # String outputs
-    texts: list[list[str]] = field(default_factory=list)  # texts[k][i]: text_columns[i] at k
-
-    def column(self, name: str) -> np.ndarray:
-        """The recorded values of output ``name`` (``component.variable``)."""
-        return self.values[:, self.columns.index(name)]
 
 
 def _check_algorithm(algorithm: str) -> None:

@@ -1,4 +1,5 @@
-"""The results on disk: a run's CSV and the metadata JSON beside it, each written atomically.
+"""A run's results: :class:`RunResult` (what the execution returns) and, on disk, its CSV and
+the metadata JSON beside it, each written atomically.
 
 The CSV holds ``time`` then one ``component.variable`` column per recorded output: Real outputs
 as ``repr`` of their float (17 significant digits, so a reread is exact), Integer outputs as
@@ -11,15 +12,37 @@ from __future__ import annotations
 import functools
 import json
 import subprocess
+from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING
+
+import numpy as np
 
 from morphsim.util import atomic_write
 
-if TYPE_CHECKING:
-    from morphsim.cosim.execution import RunResult
+__all__ = ["RunResult", "git_revision", "write_results"]
 
-__all__ = ["git_revision", "write_results"]
+
+@dataclass
+class RunResult:
+    """One run: its outcome, what the first :class:`~morphsim.cosim.observers.Recorder`
+    recorded and the metadata :func:`write_results` writes. Defined here, below the execution
+    that makes it, so that the writers need not import the run loop."""
+
+    status: str  # "ok", "terminated" (an FMU ended the run, FMI 2.0's normal end) or "failed"
+    error: str | None
+    last_good_time: float
+    times: np.ndarray
+    columns: list[str]
+    values: np.ndarray
+    wall_time_s: float
+    metadata: dict
+    types: list[str] = field(default_factory=list)  # the FMI type of each of columns
+    text_columns: list[str] = field(default_factory=list)  # String outputs
+    texts: list[list[str]] = field(default_factory=list)  # texts[k][i]: text_columns[i] at k
+
+    def column(self, name: str) -> np.ndarray:
+        """The recorded values of output ``name`` (``component.variable``)."""
+        return self.values[:, self.columns.index(name)]
 
 
 @functools.lru_cache(maxsize=1)
