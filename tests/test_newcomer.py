@@ -14,7 +14,8 @@ from morphsim import paper
 from morphsim.cli import build_parser, main
 from morphsim.cosim.execution import RunResult
 from morphsim.progress import Reporter
-from morphsim.runner import DEVIATION_COLUMNS, _Table, with_deviations, write_run
+from morphsim.run_tables import RunTable, write_run
+from morphsim.runner import DEVIATION_COLUMNS, with_deviations
 
 
 # Progress ----------------------------------------------------------------------------------------
@@ -162,7 +163,7 @@ def test_run_tables_carry_the_deviations_and_read_back_exactly(tmp_path, fmt):
     path = write_run(result, tmp_path / "runs" / "aismc-nominal.csv", fmt)
     assert path.suffix == f".{fmt}" and path.with_suffix(".json").is_file()
     assert json.loads(path.with_suffix(".json").read_text())["wall_time_s"] == 0.5
-    back = _Table(path)
+    back = RunTable(path)
     assert back.columns == result.columns
     np.testing.assert_array_equal(back.times, t)
     np.testing.assert_array_equal(back.column("dV_mps"), V - 170.15)

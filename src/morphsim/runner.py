@@ -20,6 +20,7 @@ import numpy as np
 
 from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metrics
 from morphsim.errors import InputError
+from morphsim.run_tables import RESULT_FORMATS, RunTable, write_run  # the last two re-exported
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
 from morphsim.util import atomic_write
 
@@ -60,30 +61,8 @@ def lpv_plant_of(lpv_fmu: Path, source: str = "samples"):
     return _from_resources(lpv_fmu, names, lambda folder: LPVPlantData.from_design(folder, source))
 
 
-#: How a run's recorded outputs are written: CSV (one row per macro step, every FMU output,
-#: 17 significant digits) or compressed npz (the same numbers, about a quarter of the size).
-RESULT_FORMATS = ("csv", "npz")
 #: Columns the runner adds to every table: the deviations the metrics are about.
 DEVIATION_COLUMNS = ("dV_mps", "dH_m")
-
-
-class _Table:
-    """A run's table (.csv or .npz, as :func:`write_run` writes it) with column access."""
-
-    def __init__(self, path: str | Path) -> None:
-        path = Path(path)
-        if path.suffix == ".npz":
-            with np.load(path) as z:
-                self.columns = [str(c) for c in z["columns"]]
-                self.times, self.values = z["time"], z["values"]
-            return
-        with open(path) as f:
-            self.columns = f.readline().strip().split(",")[1:]
-        values = np.loadtxt(path, delimiter=",", skiprows=1, ndmin=2)
-        self.times, self.values = values[:, 0], values[:, 1:]
-
-    def column(self, name: str) -> np.ndarray:
-        return self.values[:, self.columns.index(name)]
 
 
 def with_deviations(result, V_ref_mps: float, h_ref_m: float):
@@ -102,28 +81,9 @@ def with_deviations(result, V_ref_mps: float, h_ref_m: float):
     return replace(result, **changes)
 
 
-def write_run(result, path: str | Path, fmt: str = "csv") -> Path:
-    """Write a run's table (``fmt`` in :data:`RESULT_FORMATS`) and its metadata JSON beside it,
-    each atomically; returns the table's path (``path`` with the format's suffix)."""
-    from morphsim.cosim.results import write_metadata, write_results
-
-    if fmt not in RESULT_FORMATS:
-        raise InputError(f"result format {fmt!r} is not one of {', '.join(RESULT_FORMATS)}")
-    path = Path(path).with_suffix(f".{fmt}")
-    if fmt == "csv":
-        return write_results(result, path)[0]
-    arrays = {"time": result.times, "values": result.values, "columns": np.array(result.columns)}
-    if result.text_columns:  # String outputs: their own arrays beside the numbers
-        arrays["text_columns"] = np.array(result.text_columns)
-        arrays["texts"] = np.array(result.texts, dtype=str)
-    atomic_write(path, lambda f: np.savez_compressed(f, **arrays))
-    write_metadata(result, path)
-    return path
-
-
 def measure_csv(csv: str | Path, run, controller_fmu: str | Path, band_scale: float = 1.0) -> dict:
     """The metrics of a completed run from its CSV, with the settling bands scaled."""
-    return measure(_Table(csv), run, design_of(Path(controller_fmu)), band_scale)
+    return measure(RunTable(csv), run, design_of(Path(controller_fmu)), band_scale)
 
 
 #: The columns of a run's table that :func:`measure` reads (theta besides, for the record): a

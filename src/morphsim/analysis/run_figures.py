@@ -148,15 +148,15 @@ def _style(law: str) -> LawStyle:
 
 
 def _series(table: Path) -> dict[str, np.ndarray] | None:
-    """A run's table (.csv or .npz, :func:`morphsim.runner.write_run`) by column, with time."""
-    from morphsim.runner import _Table
+    """A run's table (.csv or .npz, :func:`morphsim.run_tables.write_run`) by column, with time."""
+    from morphsim.run_tables import RunTable
 
     if table.suffix == ".csv":
         with open(table) as f:
             f.readline()
             if not f.readline().strip():  # failed before its first communication point
                 return None
-    t = _Table(table)
+    t = RunTable(table)
     if not len(t.times):
         return None
     return {"time": t.times, **{name: t.values[:, i] for i, name in enumerate(t.columns)}}
