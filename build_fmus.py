@@ -225,6 +225,7 @@ def _fingerprint(unit: Unit, design_file: Path | None) -> str:
         FMUS / unit.adapter,
         *NATIVE_SOURCES,
         *sorted(_fmi_headers().glob("fmi2*.h")),
+        DOCUMENTATION,
         Path(__file__),
     ]
     files += [design_file.with_name(name) for name in unit.resources]
@@ -436,28 +437,9 @@ def compile_binary(where: Path) -> Path:
     return out
 
 
-DOCUMENTATION = """<!DOCTYPE html>
-<html lang="en"><head><meta charset="utf-8"><title>{model}</title></head><body>
-<h1>{model}</h1>
-<p>{description}. Built by morphsim {version} (<code>build_fmus.py</code>); interfaces, errors
-and host set-up: <code>docs/fmus.md</code> in the morphsim repository.</p>
-<h2>Platform: linux64 only</h2>
-<p>The one binary is <code>binaries/linux64/{model}.so</code> (x86-64 Linux): morphsim's FMI 2.0
-export layer (<code>fmus/native/fmi2_python.c</code>), compiled by the build, which runs the
-model's Python class (pythonfmu {pythonfmu}'s <code>Fmi2Slave</code>). There is no win64 (or
-other) binary: pythonfmu's prebuilt win64 DLL has pythonfmu's exit-time teardown defect, and no
-Windows build or test exists; <code>docs/fmus.md</code> says what one would need.</p>
-<h2>Host requirements</h2>
-<ul>
-<li>The CPython this FMU was built with, {libpython}, with its standard library (the binary
-links it through its rpath), and numpy importable by that interpreter (put a virtual
-environment's site-packages on <code>PYTHONPATH</code>).</li>
-<li>Nothing else: the host loads the binary with a plain <code>dlopen</code>, frees its instances
-and exits however it likes (return from main, <code>exit()</code>, with or without
-<code>dlclose</code>).</li>
-</ul>
-</body></html>
-"""
+#: The template of every FMU's ``documentation/index.html`` (``str.format`` fields: model,
+#: description, version, pythonfmu, libpython).
+DOCUMENTATION = FMUS / "documentation.html"
 
 
 def documentation(model: str, description: str, libpython: Path | None) -> str:
@@ -469,7 +451,7 @@ def documentation(model: str, description: str, libpython: Path | None) -> str:
     from morphsim import __version__
 
     where = f"<code>{html.escape(str(libpython))}</code>" if libpython else "a static CPython"
-    return DOCUMENTATION.format(
+    return DOCUMENTATION.read_text("utf-8").format(
         model=html.escape(model),
         description=html.escape(description.rstrip(".")),
         version=__version__,

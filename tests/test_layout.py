@@ -15,9 +15,6 @@ import pytest
 ROOT = Path(__file__).resolve().parents[1]
 #: The longest a module may grow before it is split along its concepts.
 MAX_LINES = 700
-#: Modules over :data:`MAX_LINES` that are being split on another branch: each is an expected
-#: failure, strict, so that the exemption has to go when the split lands.
-BEING_SPLIT = {"src/morphsim/control/laws.py"}
 
 
 def _modules(src: Path, package: str) -> dict[str, tuple[Path, bool]]:
@@ -137,18 +134,19 @@ def test_the_cycle_check_sees_imports_in_functions_under_type_checking_and_relat
 
 
 def _sources() -> list[str]:
-    files = [*(ROOT / "src" / "morphsim").rglob("*.py"), *(ROOT / "fmus").rglob("*.py")]
+    files = [
+        *(ROOT / "src" / "morphsim").rglob("*.py"),
+        *(ROOT / "fmus").rglob("*.py"),
+        *ROOT.glob("*.py"),  # build_fmus.py
+        *(ROOT / "bench").glob("*.py"),
+        *(ROOT / "tools").glob("*.py"),
+    ]
     return sorted(p.relative_to(ROOT).as_posix() for p in files)
 
 
 @pytest.mark.parametrize(
     "rel",
-    [
-        pytest.param(rel, marks=pytest.mark.xfail(reason="being split", strict=True))
-        if rel in BEING_SPLIT
-        else rel
-        for rel in _sources()
-    ],
+    _sources(),
 )
 def test_no_module_is_over_the_line_limit(rel):
     lines = len((ROOT / rel).read_text("utf-8").splitlines())

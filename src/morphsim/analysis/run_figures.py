@@ -30,6 +30,7 @@ import numpy as np
 from morphsim.analysis.figures import captioned_grid, save_png
 from morphsim.analysis.metrics import DEPARTURE_LIMITS
 from morphsim.control.registry import AISMC, HINF, ISMC, LAWS, SMC
+from morphsim.records import value_equality
 from morphsim.util import atomic_write
 
 if TYPE_CHECKING:
@@ -128,6 +129,7 @@ class DrawnFigure(NamedTuple):
     axes: dict[str, Axes]  # by the quantity drawn: "dV", "dH", "dV zoom", "dV diverged", ...
 
 
+@value_equality
 @dataclass
 class _Run:
     name: str

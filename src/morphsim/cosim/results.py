@@ -17,11 +17,13 @@ from pathlib import Path
 
 import numpy as np
 
+from morphsim.records import value_equality
 from morphsim.util import atomic_write
 
 __all__ = ["RunResult", "git_revision", "write_results"]
 
 
+@value_equality
 @dataclass
 class RunResult:
     """One run: its outcome, what the first :class:`~morphsim.cosim.observers.Recorder`
