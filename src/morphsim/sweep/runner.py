@@ -229,9 +229,12 @@ def _check_workers(client, address: str) -> None:
 
 def local_cluster(workers: int | None = None):
     """A :class:`distributed.LocalCluster` for sweeps: ``workers`` processes (default one per
-    core) of one thread each, no dashboard."""
+    core) of one thread each, no dashboard, closing without a heartbeat's traceback
+    (:class:`~morphsim.sweep.worker.QuietClose`)."""
     import dask
     from distributed import LocalCluster
+
+    from morphsim.sweep.worker import QuietClose
 
     n = workers or os.cpu_count() or 1
     # One task per worker at a time (runs are long, so nothing is lost by not queueing ahead):
@@ -261,6 +264,7 @@ def local_cluster(workers: int | None = None):
             dashboard_address=None,
             scheduler_kwargs={"dashboard_address": ":0"},
             silence_logs=40,
+            plugins=[QuietClose()],
         )
 
 
@@ -342,10 +346,14 @@ def run_sweep(
         except KeyboardInterrupt:  # also while the cluster starts: the table stays valid
             summary["interrupted"] = True
         finally:
-            if client is not None:
-                client.close()
-            if cluster is not None:
-                cluster.close()
+            # The client first (it leaves the scheduler), then our cluster, even if the client's
+            # close fails: a cluster left open is closed at exit, under its workers' heartbeats.
+            try:
+                if client is not None:
+                    client.close()
+            finally:
+                if cluster is not None:
+                    cluster.close()
     summary["wall_time_s"] = time.perf_counter() - t0
     return summary
 

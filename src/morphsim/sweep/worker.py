@@ -5,19 +5,26 @@ first task in a process writes them to a private folder, builds one SSP system p
 and loads it; later tasks only :meth:`~morphsim.cosim.system.System.reset` the loaded system
 (fmi2Reset and the sample's parameters) and simulate. A task never raises: every failure is a
 ``failed`` record with its error, and a system that failed to reset is loaded afresh.
+
+The workers of :func:`morphsim.sweep.runner.local_cluster` carry :class:`QuietClose`, which lets
+a heartbeat still waiting for the scheduler's reply finish before the worker closes.
 """
 
 from __future__ import annotations
 
+import asyncio
 import atexit
 import os
 import shutil
 import tempfile
 import threading
+import time
 import traceback
 from pathlib import Path
 
-__all__ = ["CRASH_ENV", "ignore_interrupts", "run_chunk", "run_sample"]
+from distributed import WorkerPlugin
+
+__all__ = ["CRASH_ENV", "QuietClose", "ignore_interrupts", "run_chunk", "run_sample"]
 
 #: Fault injection for the tests: a worker process that picks up the sample with this id dies
 #: on the spot (os._exit), as a crashed worker would.
@@ -39,6 +46,30 @@ def _leave_quietly() -> None:
             shutil.rmtree(system.workdir, ignore_errors=True)
         shutil.rmtree(state["dir"], ignore_errors=True)
     exit_now(0)
+
+
+class QuietClose(WorkerPlugin):
+    """Stop the worker's heartbeats and let the one in flight finish before the worker closes.
+
+    ``Worker.close`` stops the heartbeat's periodic callback late and then closes its
+    connections, the one a heartbeat may still be waiting on for the scheduler's reply among
+    them: that heartbeat then fails and logs "Failed to communicate with scheduler during
+    heartbeat" with a traceback, at the end of every sweep whose close meets a heartbeat in
+    flight (a heartbeat every 0.5 s, a reply that takes tens of ms on a loaded machine). A
+    plugin's teardown runs inside ``Worker.close`` before those connections close.
+    """
+
+    name = "morphsim-quiet-close"
+    #: The longest wait for a heartbeat's reply, s: a scheduler that has not replied by then is
+    #: gone, and the worker closes anyway (well within the nanny's 4 s to close it).
+    wait_s = 2.0
+
+    async def teardown(self, worker) -> None:
+        worker.periodic_callbacks["heartbeat"].stop()
+        # A heartbeat in flight holds a connection to the scheduler from the worker's pool.
+        address, deadline = worker.scheduler.addr, time.monotonic() + self.wait_s
+        while worker.rpc.occupied.get(address) and time.monotonic() < deadline:
+            await asyncio.sleep(0.01)
 
 
 def ignore_interrupts() -> None:
