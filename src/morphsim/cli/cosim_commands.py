@@ -195,7 +195,25 @@ def add_sweep(sub: Subcommands) -> None:
     p.add_argument("spec", help="sweep spec (TOML), e.g. scenarios/sweeps/robustness.toml")
     add_fmus_option(p)
     add_workers_option(p, None, "local worker processes (default one per core)", most=256)
-    p.add_argument("--scheduler", default=None, help="address of an existing Dask scheduler")
+    p.add_argument(
+        "--scheduler",
+        default=None,
+        metavar="ADDRESS",
+        help="address of an existing Dask scheduler, tls://HOST:PORT or tcp://HOST:PORT "
+        "(tcp:// is unencrypted: a warning unless on the loopback)",
+    )
+    for flag, what, key in (
+        ("--tls-ca-file", "the CA that signed the cluster's certificates", "ca-file"),
+        ("--tls-cert", "this client's certificate, signed by that CA", "client.cert"),
+        ("--tls-key", "its private key (not needed if in the --tls-cert file)", "client.key"),
+    ):
+        p.add_argument(
+            flag,
+            default=None,
+            metavar="FILE",
+            help=f"tls:// scheduler: {what}, PEM (default: distributed.comm.tls.{key} of "
+            "Dask's configuration)",
+        )
     p.add_argument("--out", default=None, help="output folder (default results/sweeps/<name>)")
     p.add_argument(
         "--engine",
@@ -211,14 +229,21 @@ def add_sweep(sub: Subcommands) -> None:
 def _sweep(args: argparse.Namespace) -> int:
     from morphsim.progress import Reporter
     from morphsim.sweep.runner import read_table, run_sweep
+    from morphsim.sweep.security import cluster_security, unencrypted_warning
     from morphsim.sweep.spec import load_sweep
     from morphsim.sweep.summary import robustness_maps, summarize
 
     spec = load_sweep(args.spec)
     out = Path(args.out or f"results/sweeps/{spec.name}")
+    # The cluster's options before the FMUs are built: a bad one fails at once.
+    security = cluster_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)
+    warning = unencrypted_warning(args.scheduler)
+    if warning:
+        print(f"morphsim sweep: warning: {warning}", file=sys.stderr, flush=True)
     ensure_fmus(args)
     summary = run_sweep(spec, args.fmus, out, workers=args.workers, scheduler=args.scheduler,
-                        engine=args.engine, progress=Reporter("sweep"))  # fmt: skip
+                        engine=args.engine, progress=Reporter("sweep"),
+                        security=security)  # fmt: skip
     ids = {s.id for s in spec.draw()}  # the table may hold runs of an earlier, wider spec
     rows = [r for r in read_table(out / "results.csv") if r["id"] in ids]
     summary["controllers"] = summarize(spec, rows)

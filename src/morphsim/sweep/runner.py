@@ -1,9 +1,11 @@
 """Run a sweep on Dask, streaming one row per finished run into a resumable CSV table.
 
 By default a :class:`distributed.LocalCluster` of worker processes (one per core, one thread
-each: pythonfmu FMUs serialize on the GIL); ``scheduler="tcp://host:port"`` uses an existing
-cluster instead. The FMUs are scattered to every worker once as bytes; each worker process
-loads them once and resets them between runs (:mod:`morphsim.sweep.worker`).
+each: pythonfmu FMUs serialize on the GIL); ``scheduler="tls://host:port"`` (or ``tcp://``)
+uses an existing cluster instead, over TLS with the files of
+:func:`morphsim.sweep.security.cluster_security`. The FMUs are scattered to every worker once
+as bytes; each worker process loads them once and resets them between runs
+(:mod:`morphsim.sweep.worker`).
 
 The table ``results.csv`` gets one line per finished run, written in one call and flushed, so
 that an interrupted sweep (Ctrl-C, a crash) leaves every completed row readable; a trailing
@@ -180,11 +182,16 @@ def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], dict[str, 
     return blobs, {name: hashlib.sha1(data).hexdigest()[:16] for name, data in blobs.items()}
 
 
-def _client(workers: int | None, scheduler: str | None):
+def _client(workers: int | None, scheduler: str | None, security=None):
     from distributed import Client
 
     if scheduler:
-        client = Client(scheduler, timeout="30s")
+        from morphsim.sweep.security import connection_failure
+
+        try:
+            client = Client(scheduler, security=security, timeout="30s")
+        except OSError as exc:  # refused (TLS), unreachable, timed out: one line, no traceback
+            raise ComputationError(connection_failure(scheduler, exc)) from None
         try:
             _check_workers(client, scheduler)
         except BaseException:
@@ -276,6 +283,7 @@ def run_sweep(
     scheduler: str | None = None,
     progress=None,
     engine: str = "fmu",
+    security=None,
 ) -> dict:
     """Run every sample of ``spec`` not yet in ``out_dir/results.csv``; returns a summary.
 
@@ -285,8 +293,12 @@ def run_sweep(
     ``progress``: a report function ``(label, done, total)`` (:mod:`morphsim.progress`), True
     for the default reporter on stderr, False or None for none; it counts the runs as they
     finish and logs the cluster's start and the batch engine's validation.
+    ``security``: the :class:`distributed.security.Security` to connect to ``scheduler`` with
+    (:func:`morphsim.sweep.security.cluster_security`); None: for a ``tls://`` scheduler, the
+    TLS files of Dask's configuration, checked first.
     """
     from morphsim.progress import report_function
+    from morphsim.sweep.security import cluster_security
 
     fmu_dir, out_dir = Path(fmu_dir), Path(out_dir)
     if engine not in ENGINES:
@@ -295,6 +307,10 @@ def run_sweep(
         raise InputError(
             "workers and scheduler exclude each other: an existing cluster has its own workers"
         )
+    if security is not None and not scheduler:
+        raise InputError("security applies to an existing cluster: give its scheduler too")
+    if security is None:
+        security = cluster_security(scheduler)  # a tls:// scheduler's files from the config
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
     blobs, fmus = _blobs(spec, fmu_dir)
@@ -323,7 +339,7 @@ def run_sweep(
         try:
             where = f"connecting to {scheduler}" if scheduler else "starting a local cluster"
             report(f"{spec.name}: {len(todo)} of {len(samples)} samples to run; {where}")
-            client, cluster = _client(workers, scheduler)
+            client, cluster = _client(workers, scheduler, security)
 
             def count(done: int, total: int) -> None:
                 report(label, done, total)
