@@ -395,4 +395,3 @@ class MorphingAircraftLPVSlave(MorphingAircraftSlave):
             max_substep_s=v["max_substep_s"],
             time_s=self.time_s,
         )
-
