@@ -134,9 +134,12 @@ def test_a_sweep_runs_on_a_tls_cluster_and_a_stranger_is_refused(fmu_dir, tmp_pa
         common = ["sweep", str(spec), "--fmus", str(fmu_dir), "--scheduler", address]
 
         # Refused: a certificate another CA signed, or a scheduler this client does not trust.
-        for files, cause in (
-            ({**stranger, "ca": good["ca"]}, "UNKNOWN_CA"),
-            ({**good, "ca": stranger["ca"]}, "certificate verify failed"),
+        # Under TLS 1.3 the scheduler refuses a client's certificate after the client's side of
+        # the handshake is done: the client reads the alert (UNKNOWN_CA) or, when the scheduler
+        # has already closed, a reset connection (seen on CPython 3.13.0's OpenSSL).
+        for files, causes in (
+            ({**stranger, "ca": good["ca"]}, ("UNKNOWN_CA", "Connection reset by peer")),
+            ({**good, "ca": stranger["ca"]}, ("certificate verify failed",)),
         ):
             capfd.readouterr()
             assert main([*common, "--out", str(tmp_path / "refused"), *_tls_options(files)]) == 1
@@ -144,7 +147,8 @@ def test_a_sweep_runs_on_a_tls_cluster_and_a_stranger_is_refused(fmu_dir, tmp_pa
             errors = [line for line in err.splitlines() if "error" in line]
             assert len(errors) == 1 and "Traceback" not in err, err
             head = f"morphsim sweep: error: cannot connect to the Dask scheduler at {address}: "
-            assert errors[0].startswith(head) and cause in errors[0], err
+            assert errors[0].startswith(head), err
+            assert any(cause in errors[0] for cause in causes), err
 
         assert main([*common, "--out", str(tmp_path / "out"), *_tls_options(good), "--engine",
                      "batch", "--json"]) == 0  # fmt: skip
