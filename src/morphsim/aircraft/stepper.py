@@ -53,6 +53,7 @@ __all__ = [
     "shape_ahead",
     "state_fault",
     "state_ok",
+    "substeps",
 ]
 
 G_MPS2 = 9.80665  # standard gravity for the load factor (the model's own g is params.g)
@@ -186,6 +187,16 @@ def shape_ahead(ns, morph: Sequence, tau: float) -> tuple:
     return lam, xi, lam_d, xi_d, lam_dd, xi_dd
 
 
+def substeps(h: float, max_substep_s: float) -> tuple[int, float]:
+    """How a communication step of ``h`` seconds is split: ``ceil(h / max_substep_s)`` equal
+    RK4 sub-steps (at least one) and their length, s. Raises :class:`InputError` for a step
+    that is not a finite number > 0."""
+    if not (math.isfinite(h) and h > 0.0):
+        raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
+    n = max(1, math.ceil(h / max_substep_s - 1e-9))
+    return n, h / n
+
+
 def extrapolate(morph: MorphingState, tau: float) -> MorphingState:
     """:func:`shape_ahead` of one shape, as a :class:`MorphingState`."""
     return MorphingState(*shape_ahead(FLOAT, morph, tau))
@@ -241,10 +252,8 @@ class Stepper:
     def _split(self, h: float) -> None:
         """Check a communication step size and split it into equal RK4 sub-steps."""
         h = float(h)
-        if not (math.isfinite(h) and h > 0.0):
-            raise InputError(f"communication step h = {h!r} s must be a finite number > 0")
-        n = max(1, math.ceil(h / self.max_substep_s - 1e-9))
-        self._step_s, self._substeps, self._substep_s = h, n, h / n
+        n, dt = substeps(h, self.max_substep_s)
+        self._step_s, self._substeps, self._substep_s = h, n, dt
 
     def derived_outputs(
         self, elevator_rad: float, throttle_pct: float, morph: MorphingState
