@@ -135,10 +135,13 @@ def test_a_sweep_runs_on_a_tls_cluster_and_a_stranger_is_refused(fmu_dir, tmp_pa
 
         # Refused: a certificate another CA signed, or a scheduler this client does not trust.
         # Under TLS 1.3 the scheduler refuses a client's certificate after the client's side of
-        # the handshake is done: the client reads the alert (UNKNOWN_CA) or, when the scheduler
-        # has already closed, a reset connection (seen on CPython 3.13.0's OpenSSL).
+        # the handshake is done, so what the client reads depends on timing: the alert
+        # (UNKNOWN_CA), a reset connection or an EOF (all three seen here, on 3.11 to 3.13).
+        # The same client with the cluster's own certificate connects below: the certificate
+        # is the only difference. The client's own check of the scheduler is deterministic.
+        hint = "; check --tls-ca-file, --tls-cert and --tls-key against the cluster's CA"
         for files, causes in (
-            ({**stranger, "ca": good["ca"]}, ("UNKNOWN_CA", "Connection reset by peer")),
+            ({**stranger, "ca": good["ca"]}, ("UNKNOWN_CA", "Connection reset", "EOF")),
             ({**good, "ca": stranger["ca"]}, ("certificate verify failed",)),
         ):
             capfd.readouterr()
@@ -147,7 +150,7 @@ def test_a_sweep_runs_on_a_tls_cluster_and_a_stranger_is_refused(fmu_dir, tmp_pa
             errors = [line for line in err.splitlines() if "error" in line]
             assert len(errors) == 1 and "Traceback" not in err, err
             head = f"morphsim sweep: error: cannot connect to the Dask scheduler at {address}: "
-            assert errors[0].startswith(head), err
+            assert errors[0].startswith(head) and errors[0].endswith(hint), err
             assert any(cause in errors[0] for cause in causes), err
 
         assert main([*common, "--out", str(tmp_path / "out"), *_tls_options(good), "--engine",
