@@ -395,7 +395,7 @@ def _stream(
                         summary, count, len(todo))  # fmt: skip
     from morphsim.sweep.worker import run_chunk
 
-    shared = client.scatter(blobs, broadcast=True)
+    shared = _share(client, blobs)
     futures = {}
     for chunk in _chunks(spec, todo, sum(client.nthreads().values())):
         future = client.submit(
@@ -414,6 +414,17 @@ def _stream(
         )
         futures[future] = chunk
     return _collect(client, futures, table, summary, count, len(todo))
+
+
+def _share(client, blobs: dict[str, bytes]) -> dict:
+    """The FMUs on every worker: ``name -> future``, under keys of this call alone.
+
+    Scattered as a dict, they would be keyed by their names: a retry's scatter would then reuse
+    the keys of FMUs lost with a dead worker, and the scheduler could count the retry's FMUs as
+    that lost data (seen once, in a fresh clone's tests: "computation on lost data ...
+    missing dependency AISMC.fmu"). Unhashed, every scatter's keys are new."""
+    futures = client.scatter(list(blobs.values()), broadcast=True, hash=False)
+    return dict(zip(blobs, futures, strict=True))
 
 
 def _retry_lost(client, spec: SweepSpec, lost: list, blobs, digest, table: Path, summary) -> None:
@@ -548,7 +559,7 @@ def _submit_fmu_runs(client, spec: SweepSpec, samples: list, blobs, digest, tag:
                      nudge_mps: float = 0.0) -> list:  # fmt: skip
     from morphsim.sweep.worker import run_sample
 
-    shared = client.scatter(blobs, broadcast=True)
+    shared = _share(client, blobs)
     return [
         client.submit(
             run_sample,
