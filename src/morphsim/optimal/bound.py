@@ -130,10 +130,9 @@ def solve_bound(
     t0, _ = problem.window()
     K, per = problem.intervals()
     n_steps = K * per
-    W, dt, _ = plant_terms(
+    W, dt, sub = plant_terms(  # sub: RK4 sub-steps per communication step
         p, problem.schedule, t0, problem.step_s, n_steps, pert, problem.max_substep_s
     )
-    sub = W.shape[1] // n_steps  # RK4 sub-steps per communication step
     start = operating_point(p, *problem.schedule.start, perturbation=pert)
     end = operating_point(p, *problem.schedule.end, perturbation=pert)
     if not (start.converged and end.converged):
