@@ -10,6 +10,7 @@ from __future__ import annotations
 import argparse
 
 from morphsim import __version__
+from morphsim.cli import bound_commands as bound
 from morphsim.cli import cosim_commands as cosim
 from morphsim.cli import design_commands as design
 from morphsim.cli import model_commands as model
@@ -33,6 +34,7 @@ _SUBCOMMANDS = (
     cosim.add_sweep,
     cosim.add_check_steps,
     cosim.add_cosim,
+    bound.add_bound,
     model.add_envelope,
 )
 

@@ -34,6 +34,7 @@ __all__ = [
     "flatten_terms",
     "held_controls",
     "plant_terms",
+    "step_jacobians",
     "substep_function",
     "terms_of",
     "trajectory_function",
@@ -115,3 +116,20 @@ def held_controls(controls: Sequence[Sequence[float]], n: int) -> np.ndarray:
     if u.ndim != 2 or u.shape[1] != 2:
         raise InputError(f"controls must be (elevator_rad, throttle_pct) pairs; shape {u.shape}")
     return np.repeat(u, n, axis=0).T
+
+
+def step_jacobians(
+    dt_s: float, n_substeps: int, x: np.ndarray, u: np.ndarray, W: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """``(Phi, Gamma)``: the Jacobians (n, 5, 5) and (n, 5, 2) of n communication steps of
+    ``n_substeps`` RK4 sub-steps each, about the states ``x`` (n, 5) at their starts and the
+    held controls ``u`` (n, 2); ``W`` is :func:`plant_terms`' (N_TERMS x n n_substeps)."""
+    n = len(x)
+    f = substep_function(dt_s).mapaccum("step", n_substeps)
+    xs, us, ws = ca.SX.sym("x", 5), ca.SX.sym("u", 2), ca.SX.sym("w", N_TERMS, n_substeps)
+    end = f(xs, ca.repmat(us, 1, n_substeps), ws)[:, -1]
+    jac = ca.Function("step_jacobians", [xs, us, ws], [ca.jacobian(end, xs), ca.jacobian(end, us)])
+    J_x, J_u = jac.map(n)(np.asarray(x).T, np.asarray(u).T, W)  # blocks side by side
+    Phi = np.asarray(J_x).reshape(5, n, 5).transpose(1, 0, 2)
+    Gamma = np.asarray(J_u).reshape(5, n, 2).transpose(1, 0, 2)
+    return Phi, Gamma

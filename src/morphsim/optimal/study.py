@@ -1,0 +1,382 @@
+"""The bound of every run of a scenario: the problems, the solves, the replay, the cache.
+
+One run per variation (the bound depends on the plant and the morph, not on the law). For the
+nonlinear plant (:mod:`morphsim.optimal.bound`) each run is solved
+
+1. on the FMU's plant from each starting guess (:func:`~morphsim.optimal.bound.guesses`); the
+   lowest converged ``s`` is the bound, each guess's own ``s`` is reported beside it;
+2. polished from itself where the constraint tolerance was coarse against the ``s`` found
+   (:class:`~morphsim.optimal.bound.Tolerances`);
+3. flown in closed loop on the FMU's stepper (:func:`~morphsim.optimal.tracking.replay`).
+
+A coarser plant (10 ms RK4 steps) as a cheap screen of the guesses was tried and dropped: it
+gave the same basins, but at C-50 it took 4x the fine problem's iterations.
+
+For the LPV plant (:mod:`morphsim.optimal.lpv_bound`) the same problem is a linear program,
+whose optimum is global; beside it comes the certificate, the LP over any input at every
+communication step from the run's start, a lower bound for every controller.
+
+Each solved run is cached under a key of the plant, its data, the schedule, the problem, the
+solver's settings and the code, so a repeat takes seconds.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import math
+import os
+import time
+from collections.abc import Callable
+from dataclasses import asdict, astuple, dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.errors import ComputationError, InputError
+from morphsim.optimal.bound import BoundProblem, Tolerances, guesses, solve_bound
+from morphsim.util import atomic_write
+
+__all__ = ["BoundJob", "RunBound", "bound_jobs", "bound_scenario", "solve_job"]
+
+#: The tolerances of ``morphsim bound`` (:class:`~morphsim.optimal.bound.Tolerances`).
+DEFAULT_TOLERANCES = Tolerances()
+_FORMAT = 1  # bump when the cached arrays change meaning
+
+
+@dataclass(frozen=True)
+class BoundJob:
+    """One run to bound: its name, the plant (``"nonlinear"`` or ``"lpv"``, with the LPV
+    plant's data, perturbed) and the problem."""
+
+    name: str
+    plant: str
+    problem: BoundProblem
+    lpv: object | None = None  # LPVPlantData, perturbed (lpv plant only)
+    tolerances: Tolerances = field(default_factory=Tolerances)
+
+
+@dataclass(frozen=True)
+class RunBound:
+    """What a run's bound is, as ``morphsim bound --json`` prints it (SI units)."""
+
+    name: str
+    plant: str
+    bound: float | None
+    converged: bool
+    status: str
+    replay_ratio: float | None
+    replay_max_abs_dV_mps: float | None
+    replay_max_abs_dH_m: float | None
+    guesses: dict[str, float | None]
+    guess: str
+    iterations: int
+    solve_time_s: float
+    certificate: float | None = None  # LPV: the lower bound for any controller
+    cached: bool = False
+    error: str | None = None
+
+    def record(self) -> dict:
+        return asdict(self)
+
+
+def _code_digest() -> str:
+    """The source of the model, the steppers and these solvers."""
+    from morphsim import numerics
+    from morphsim.aircraft import (
+        aerodynamics,
+        atmosphere,
+        differentiation,
+        dynamics,
+        lpv_plant,  # fmt: skip
+        parameters,
+        stepper,
+        trim,
+    )
+    from morphsim.control import schedule
+    from morphsim.optimal import bound, lpv_bound, symbolic, tracking, transcription
+
+    h = hashlib.sha256(f"format{_FORMAT}".encode())
+    modules = (aerodynamics, atmosphere, differentiation, dynamics, lpv_plant, parameters,
+               stepper, trim, schedule, numerics, bound, lpv_bound, symbolic, tracking,
+               transcription)  # fmt: skip
+    for module in (*modules, __import__(__name__, fromlist=["_"])):
+        h.update(Path(module.__file__).read_bytes())
+    return h.hexdigest()
+
+
+def job_key(job: BoundJob) -> str:
+    """The cache key of ``job``: plant, data, schedule, problem, tolerances and code."""
+    import casadi
+
+    p = job.problem
+    described = {
+        "plant": job.plant,
+        "params": {k: v for k, v in p.params.to_dict().items() if k != "provenance"},
+        "schedule": repr(p.schedule),
+        "perturbation": asdict(p.perturbation),
+        "problem": {k: getattr(p, k) for k in ("stop_time_s", "step_s", "max_substep_s",
+                                               "hold_s", "settle_s", "V_ref_mps", "h_ref_m")},
+        "tolerances": asdict(job.tolerances),
+        "casadi": casadi.__version__,
+    }  # fmt: skip
+    h = hashlib.sha256(json.dumps(described, sort_keys=True, default=str).encode())
+    h.update(_code_digest().encode())
+    if job.lpv is not None:
+        for name, a in sorted(job.lpv.arrays().items()):
+            h.update(name.encode() + np.ascontiguousarray(a).tobytes())
+    return h.hexdigest()[:24]
+
+
+def _limits(params: AircraftParameters):
+    return (
+        np.array([math.radians(params.elevator_min_deg), params.throttle_min_pct]),
+        np.array([math.radians(params.elevator_max_deg), params.throttle_max_pct]),
+    )
+
+
+def _replay_nonlinear(problem: BoundProblem, result) -> tuple:
+    from morphsim.aircraft.stepper import AircraftStepper
+    from morphsim.optimal.tracking import replay, tv_lqr
+    from morphsim.optimal.transcription import plant_terms, step_jacobians
+
+    n = len(result.u)
+    W, dt, sub = plant_terms(problem.params, problem.schedule, result.t[0], problem.step_s, n,
+                             problem.perturbation, problem.max_substep_s)  # fmt: skip
+    Phi, Gamma = step_jacobians(dt, sub, result.x[:-1], result.u, W)
+    gains = tv_lqr(Phi, Gamma)
+    _, last = problem.ends()
+    stepper = AircraftStepper(problem.params, result.x[0], problem.perturbation,
+                              problem.max_substep_s)  # fmt: skip
+    low, high = _limits(problem.params)
+    flown = replay(stepper, problem.schedule, result.t, result.x, result.u, gains, low, high,
+                   (last.elevator_rad, last.throttle_pct), problem.stop_time_s,
+                   problem.V_ref_mps, problem.h_ref_m)  # fmt: skip
+    return flown
+
+
+def _solve_nonlinear(job: BoundJob) -> tuple[RunBound, dict]:
+    problem, tol = job.problem, job.tolerances
+    wall = time.perf_counter()
+    found, best, iterations = {}, None, 0
+    for start in guesses(problem):
+        if best is not None:  # the tolerance scaled to the bound found so far
+            start = replace(start, s=min(start.s, best.s))
+        result = solve_bound(problem, start, tol)
+        iterations += result.iterations
+        found[start.name] = result.s
+        if result.converged and (best is None or result.s < best.s):
+            best = result
+    if best is not None and tol.constraint > tol.relative * best.s:
+        # solved at a violation too coarse for this s: polished from itself, scaled to it
+        polished = solve_bound(problem, replace(best.nodes, s=best.s), tol)
+        iterations += polished.iterations
+        if polished.converged:
+            best = polished
+    result = best or result
+    ratio = dV = dH = None
+    if result.converged:
+        flown = _replay_nonlinear(problem, result)
+        dV, dH = float(flown.max_abs_dV_mps), float(flown.max_abs_dH_m)
+        ratio = flown.worst / result.s if result.s > 0 else None
+    summary = RunBound(job.name, job.plant, result.s, result.converged, result.status, ratio,
+                       dV, dH, found, result.guess, iterations,
+                       time.perf_counter() - wall)  # fmt: skip
+    arrays = {"t": result.t, "u": result.u, "x": result.x,
+              "s": np.array(np.nan if result.s is None else result.s),
+              "status": np.array(result.status)}  # fmt: skip
+    return summary, arrays
+
+
+def _solve_lpv(job: BoundJob) -> tuple[RunBound, dict]:
+    from morphsim.aircraft.lpv_plant import LPVStepper
+    from morphsim.optimal.lpv_bound import affine_steps, solve_lp
+    from morphsim.optimal.tracking import replay, tv_lqr
+
+    problem, data = job.problem, job.lpv
+    wall = time.perf_counter()
+    sched = problem.schedule
+    x_start, _ = data.point(*sched.start).equilibrium()
+    x_end, u_end = data.point(*sched.end).equilibrium()
+    n_run = round(problem.stop_time_s / problem.step_s)
+    steps = affine_steps(data, sched, 0.0, problem.step_s, n_run, problem.max_substep_s)
+    t0, _ = problem.window()
+    K, per = problem.intervals()
+    k0 = round(t0 / problem.step_s)
+    span = slice(k0, k0 + K * per)
+    window = replace(steps, t0_s=t0, c=steps.c[span], Phi=steps.Phi[span], Gamma=steps.Gamma[span])
+    low, high = _limits(problem.params)
+    refs = (problem.V_ref_mps, problem.h_ref_m)
+    pinned = solve_lp(window, x_start, low, high, *refs, per=per, x_end=x_end)
+    free = solve_lp(steps, x_start, low, high, *refs, per=1)
+    times = t0 + problem.step_s * np.arange(K * per + 1)
+    ratio = dV = dH = None
+    if pinned.converged:
+        gains = tv_lqr(window.Phi, window.Gamma)
+        stepper = LPVStepper(data, pinned.x[0], problem.max_substep_s)
+        flown = replay(stepper, sched, times, pinned.x, pinned.u, gains, low, high, u_end,
+                       problem.stop_time_s, *refs)  # fmt: skip
+        dV, dH = flown.max_abs_dV_mps, flown.max_abs_dH_m
+        ratio = flown.worst / pinned.s if pinned.s > 0 else None
+    summary = RunBound(job.name, job.plant, pinned.s, pinned.converged, pinned.status, ratio,
+                       dV, dH, {"lp": pinned.s}, "lp", pinned.iterations + free.iterations,
+                       time.perf_counter() - wall,
+                       certificate=free.dual_s if free.converged else None)  # fmt: skip
+    arrays = {"t": times, "u": pinned.u, "x": pinned.x,
+              "s": np.array(np.nan if pinned.s is None else pinned.s),
+              "status": np.array(pinned.status)}  # fmt: skip
+    return summary, arrays
+
+
+def solve_job(job: BoundJob) -> tuple[RunBound, dict]:
+    """Solve one run (module docstring); an error is the run's, named in its summary."""
+    try:
+        return (_solve_lpv if job.plant == "lpv" else _solve_nonlinear)(job)
+    except (InputError, ComputationError, RuntimeError, ValueError) as e:
+        error = _one_line(e)
+        return RunBound(job.name, job.plant, None, False, "error", None, None, None, {}, "",
+                        0, 0.0, error=error), {}  # fmt: skip
+
+
+def _one_line(e: BaseException) -> str:
+    """``e`` as one line: its type and the lines of its message that say something (a CasADi
+    error's first lines only give where it was raised)."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    said = [line for line in lines if not line.startswith(("Error in", ".../"))] or lines
+    return f"{type(e).__name__}: {'; '.join(said)[:400]}"
+
+
+def _cached(path: Path) -> tuple[RunBound, dict] | None:
+    try:
+        with np.load(path) as npz:
+            arrays = {k: npz[k] for k in npz.files if k != "summary"}
+            summary = RunBound(**json.loads(str(npz["summary"])))
+    except (OSError, ValueError, KeyError, TypeError):
+        return None  # missing or damaged: solved again
+    return replace(summary, cached=True), arrays
+
+
+def _cached_or_solved(job: BoundJob, cache_dir: Path) -> tuple[RunBound, dict]:
+    path = cache_dir / f"bound-{job_key(job)}.npz"
+    hit = _cached(path)
+    if hit is not None:
+        return replace(hit[0], name=job.name), hit[1]
+    summary, arrays = solve_job(job)
+    if summary.error is None:  # a failure is not remembered: the next run tries again
+        record = json.dumps(summary.record())
+        atomic_write(path, lambda f: np.savez(f, summary=np.array(record), **arrays))
+    return summary, arrays
+
+
+def _worker_init() -> None:
+    # One thread per process: the runs share the cores, not one run's linear algebra.
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ.setdefault(name, "1")
+
+
+def bound_jobs(
+    scenario,
+    fmu_dir: str | Path | None = None,
+    params=None,
+    tolerances: Tolerances = DEFAULT_TOLERANCES,
+) -> list[BoundJob]:
+    """One job per variation of ``scenario`` on its plant: the schedule, the perturbation
+    (any of delta_CL, delta_CD, delta_CM, delta_Q, delta_mass), the stop time and the
+    communication step of the scenario, and the aircraft's ``max_substep_s``."""
+    from morphsim.aircraft.parameters import load_parameters
+
+    params = params or load_parameters()
+    lpv = None
+    if scenario.plant == "lpv":
+        from morphsim.runner import lpv_plant_of
+
+        fmu = Path(fmu_dir or "results/fmus") / f"{scenario.aircraft_fmu}.fmu"
+        if not fmu.is_file():
+            raise InputError(f"{fmu} not found: the LPV plant's bound reads the LPV FMU's data")
+        source = str(scenario.aircraft.get("lpv_source", "samples"))
+        lpv = lpv_plant_of(fmu, source)
+    jobs, seen = [], set()
+    for run in scenario.runs():
+        if run.variation in seen:
+            continue
+        seen.add(run.variation)
+        a = run.parameters["aircraft"]
+        problem = BoundProblem(
+            params,
+            run.schedule(),
+            run.perturbation(),
+            stop_time_s=scenario.stop_time_s,
+            step_s=scenario.step_s,
+            max_substep_s=float(a.get("max_substep_s", 0.002)),
+        )
+        problem.window()  # a window that is empty is the scenario's error, named now
+        problem.intervals()
+        data = lpv.perturbed(problem.perturbation) if lpv is not None else None
+        jobs.append(BoundJob(run.variation, scenario.plant, problem, data, tolerances))
+    return jobs
+
+
+def bound_scenario(
+    scenario,
+    out: str | Path | None = None,
+    workers: int = 1,
+    fmu_dir: str | Path | None = None,
+    cache_dir: str | Path | None = None,
+    progress: Callable[[RunBound], None] | None = None,
+    tolerances: Tolerances = DEFAULT_TOLERANCES,
+) -> dict:
+    """Bound every variation of ``scenario`` over ``workers`` processes; write
+    ``out/<variation>.npz`` (t, u, x, s, status) and ``out/bounds.json``. One run's failure
+    is its own: the others are kept. Returns ``{"runs": [...], "wall_time_s": ...}``."""
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    from morphsim.design.lpv import default_cache_dir
+
+    wall = time.perf_counter()
+    jobs = bound_jobs(scenario, fmu_dir, tolerances=tolerances)
+    cache = Path(cache_dir or default_cache_dir()) / "bounds"
+    results: dict[str, tuple[RunBound, dict]] = {}
+    if workers > 1 and len(jobs) > 1:
+        _worker_init()  # spawned children inherit the environment
+        with ProcessPoolExecutor(min(workers, len(jobs)), get_context("spawn"),
+                                 initializer=_worker_init) as pool:  # fmt: skip
+            # the largest perturbations first: they take the most iterations, and a long run
+            # started last would leave a core idle
+            order = sorted(jobs, key=lambda j: -sum(map(abs, astuple(j.problem.perturbation))))
+            futures = {pool.submit(_cached_or_solved, j, cache): j.name for j in order}
+            for future in as_completed(futures):
+                name = futures[future]
+                results[name] = _collect(name, future, scenario.plant)
+                if progress:
+                    progress(results[name][0])
+    else:
+        for j in jobs:
+            results[j.name] = _cached_or_solved(j, cache)
+            if progress:
+                progress(results[j.name][0])
+    runs = [results[j.name][0] for j in jobs]
+    if out is not None:
+        out = Path(out)
+        for j in jobs:
+            arrays = results[j.name][1]
+            if arrays:
+                atomic_write(out / f"{j.name}.npz", lambda f, a=arrays: np.savez(f, **a))
+    summary = {
+        "scenario": scenario.name,
+        "plant": scenario.plant,
+        "runs": [r.record() for r in runs],
+        "wall_time_s": time.perf_counter() - wall,
+    }
+    if out is not None:
+        atomic_write(Path(out) / "bounds.json", json.dumps(summary, indent=2))
+    return summary
+
+
+def _collect(name: str, future, plant: str) -> tuple[RunBound, dict]:
+    try:
+        return future.result()
+    except Exception as e:  # a worker that died: this run's failure, not the others'
+        return RunBound(name, plant, None, False, "error", None, None, None, {}, "", 0, 0.0,
+                        error=_one_line(e)), {}  # fmt: skip
