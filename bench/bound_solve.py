@@ -1,40 +1,61 @@
-"""Time the minimax bound (morphsim.optimal.bound) of case-2 plants, side by side.
+"""Is the input grid fine enough? The bound of case-2 plants at two input holds, side by side.
 
-    python bench/bound_solve.py                      # nominal, C-10
-    python bench/bound_solve.py nominal C-50 --hold 0.1 0.05
+    python bench/bound_solve.py                          # nominal, C-10 and C-50
+    python bench/bound_solve.py C+30 --holds 0.1 0.05 0.025
 
-Prints one line per (plant, hold): the bound s (m/s and m), IPOPT's status and iterations,
-and the wall time of the solve. The plants are case 2's (eq. 72) by name.
+For each plant (case 2's, eq. 72, by name) it solves the pinned problem of
+morphsim.optimal.bound at each hold (0.1 s, the default, and 0.05 s), each finer grid
+warm-started from the coarser solution (which it contains: the grids nest). It prints s, the
+change against the first hold in %, IPOPT's status and iterations and the wall time. A finer
+grid can only lower s; the bound is trusted where halving the hold moves it by < 5 %.
+Exits 1 where a solve does not converge or a halving moves s by 5 % or more.
 """
 
 from __future__ import annotations
 
 import argparse
+import sys
 import time
+from dataclasses import replace
 
 from morphsim.aircraft.dynamics import PAPER_CASE2
 from morphsim.aircraft.parameters import load_parameters
 from morphsim.control.schedule import MorphingSchedule
-from morphsim.optimal.bound import BoundProblem, solve_bound
+from morphsim.optimal.bound import BoundProblem, guesses, resampled_guess, solve_bound
 
 
-def main() -> None:
+def main() -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("plants", nargs="*", default=["nominal", "C-10"])
-    parser.add_argument("--hold", nargs="+", type=float, default=[0.1], help="input hold, s")
+    parser.add_argument("plants", nargs="*", default=["nominal", "C-10", "C-50"])
+    parser.add_argument("--holds", nargs="+", type=float, default=[0.1, 0.05], help="s")
     args = parser.parse_args()
-    params = load_parameters()
+    params, bad = load_parameters(), []
     for name in args.plants:
         if name not in PAPER_CASE2:
             raise SystemExit(f"plant {name!r} is not one of {sorted(PAPER_CASE2)}")
-        for hold in args.hold:
-            problem = BoundProblem(params, MorphingSchedule(), PAPER_CASE2[name], hold_s=hold)
+        base = BoundProblem(params, MorphingSchedule(), PAPER_CASE2[name])
+        first = previous = None
+        for hold in args.holds:
+            problem = replace(base, hold_s=hold)
+            start = guesses(problem)[0] if previous is None else resampled_guess(problem, previous)
             wall = time.perf_counter()
-            r = solve_bound(problem)
-            s = "none" if r.s is None else f"{r.s:.4g}"
-            print(f"{name:>8} hold {hold:g} s: s = {s}, {r.status}, {r.iterations} iterations, "
-                  f"{time.perf_counter() - wall:.0f} s")  # fmt: skip
+            r = solve_bound(problem, start)
+            if not r.converged:
+                bad.append(f"{name} at {hold:g} s: {r.status}")
+                print(f"{name:>8} hold {hold:<6g} s: not converged ({r.status})", flush=True)
+                break
+            first = first or r
+            change = 100 * (r.s - first.s) / first.s
+            print(f"{name:>8} hold {hold:<6g} s: s = {r.s:.5g}  change {change:+.2f} %  "
+                  f"{r.status}, {r.iterations} iterations, {time.perf_counter() - wall:.0f} s",
+                  flush=True)  # fmt: skip
+            if previous is not None and abs(r.s - previous.s) >= 0.05 * previous.s:
+                bad.append(f"{name}: halving to {hold:g} s moved s by {change:+.1f} %")
+            previous = r
+    for line in bad:
+        print(f"FAIL {line}", file=sys.stderr)
+    return 1 if bad else 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

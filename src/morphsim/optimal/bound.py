@@ -43,6 +43,7 @@ __all__ = [
     "blend_guess",
     "guesses",
     "path_trim_guess",
+    "resampled_guess",
     "solve_bound",
 ]
 
@@ -238,6 +239,21 @@ def path_trim_guess(problem: BoundProblem) -> Guess:
     X[:, 0], X[:, K] = (_trim_vectors(p)[0] for p in problem.ends())
     low, high = _limits(problem.params)
     return Guess("path_trim", X, np.clip(U[:, :K], low[:, None], high[:, None]), 1.0)
+
+
+def resampled_guess(problem: BoundProblem, result: BoundResult) -> Guess:
+    """A solution of the same window at the same communication step on another input grid,
+    as a starting point for ``problem``: the states at its nodes, the inputs at its
+    intervals' starts (exact where the grids nest, as when the hold is halved)."""
+    K, per = problem.intervals()
+    if len(result.t) != K * per + 1 or result.t[0] != problem.window()[0]:
+        raise InputError(
+            f"the solution has {len(result.t)} points from {result.t[0]:g} s; the problem "
+            f"needs {K * per + 1} from {problem.window()[0]:g} s at the same step"
+        )
+    X = result.x[::per].T
+    U = result.u[::per].T
+    return Guess(f"{result.guess}, resampled", X, U, float(result.s or 1.0))
 
 
 def guesses(problem: BoundProblem) -> list[Guess]:

@@ -12,7 +12,11 @@ from pathlib import Path
 from morphsim.paper.report import write_report
 from morphsim.util import atomic_write
 
-__all__ = ["ROOT", "load_build_fmus", "run_paper", "trim_feasibility"]
+__all__ = ["BOUND_CASES", "ROOT", "load_build_fmus", "paper_bounds", "run_paper",
+           "trim_feasibility"]  # fmt: skip
+
+#: The cases whose runs the report sets against their physical limit (``morphsim bound``).
+BOUND_CASES = ("case1", "case2", "case1_lpv", "case2_lpv")
 
 #: The source checkout: this file is src/morphsim/paper/pipeline.py.
 ROOT = Path(__file__).resolve().parents[3]
@@ -54,6 +58,31 @@ def trim_feasibility(scenario, params=None) -> list[dict]:
         found = trim_along_schedule(params, run.schedule(), run.perturbation(), samples=1001)
         rows.append({"variation": run.variation, **found.summary()})
     return rows
+
+
+def paper_bounds(out: Path, workers: int, say, timings: dict) -> dict[str, dict]:
+    """The bound of every run of :data:`BOUND_CASES` (cached: a repeat takes seconds), in
+    ``out/<case>/bounds``; a case whose bounds fail is logged and left out of the report."""
+    from morphsim.errors import MorphsimError
+    from morphsim.optimal.study import bound_scenario
+    from morphsim.scenario import load_scenario
+
+    bounds = {}
+    for case in BOUND_CASES:
+        t = time.perf_counter()
+        scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+        with say.stage(f"{case}: the physical limit of each run"):
+            try:
+                bounds[case] = bound_scenario(scenario, out / case / "bounds", workers,
+                                              out / "fmus")  # fmt: skip
+            except (MorphsimError, OSError) as e:
+                say.log(f"{case}: no bounds: {e}")
+                continue
+        missed = [r["name"] for r in bounds[case]["runs"] if not r["converged"]]
+        if missed:
+            say.log(f"{case}: no bound found for {', '.join(missed)}")
+        timings[f"{case} bounds ({workers} workers)"] = time.perf_counter() - t
+    return bounds
 
 
 def run_paper(
@@ -116,6 +145,7 @@ def run_paper(
                 result_format=result_format,
             )
         timings[f"{case} ({workers} workers)"] = time.perf_counter() - t
+    bounds = paper_bounds(out, workers, say, timings)
     t = time.perf_counter()
     with say.stage("trim along the 17 case-2 morphs"):
         feasibility = trim_feasibility(load_scenario(ROOT / "scenarios" / "case2.toml"))
@@ -124,13 +154,14 @@ def run_paper(
 
     case1_morph = load_scenario(ROOT / "scenarios" / "case1.toml").runs()[0].schedule()
     report = write_report(out, results, timings, feasibility, notes=notes,
-                          crossings=singular_crossings(case1_morph))  # fmt: skip
+                          crossings=singular_crossings(case1_morph), bounds=bounds)  # fmt: skip
     say.log(f"report: {report}")
     summary = {
         "report": str(report),
         "timings": timings,
         "notes": notes,
         "trim_feasibility": feasibility,
+        "bounds": bounds,
         **results,
     }
     atomic_write(out / "paper.json", json.dumps(summary, indent=2, default=str))

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from morphsim.control.registry import AISMC, HINF
+from morphsim.paper.limits import limit_lines, limit_verdicts
 from morphsim.paper.published import FITS_WITHIN
 from morphsim.paper.tables import (
     case1_table,
@@ -127,14 +128,17 @@ def write_report(
     feasibility: list[dict] | None = None,
     notes: dict[str, str] | None = None,
     crossings: list[tuple[float, float, float]] | None = None,
+    bounds: dict[str, dict] | None = None,
 ) -> Path:
     """``out/report.md`` from the runs of ``results["case1"]``, ``["case2"]`` and (optional)
     ``["case1_1ms"]``, ``["case1_lpv"]``, ``["case2_lpv"]``, with the trim-feasibility evidence
     when given, the paper's morph's crossings of the singular trim curve
-    (:func:`morphsim.analysis.path_trim.singular_crossings`) when given, and the design's L2
-    gain from ``out/design/controller_design.json`` when there is one."""
+    (:func:`morphsim.analysis.path_trim.singular_crossings`) when given, the physical limits
+    of the runs (``bounds``, case -> :func:`morphsim.optimal.study.bound_scenario`'s summary)
+    when given, and the design's L2 gain from ``out/design/controller_design.json`` when
+    there is one."""
     case1, case2 = results["case1"], results["case2"]
-    judged = verdicts(results, _design_summary(out))
+    judged = verdicts(results, _design_summary(out)) + limit_verdicts(bounds or {})
     failing = sum(v.passed is False for v in judged)
     note = sampling_note(results)
     failed = [r for r in case2 if r["status"] != "ok"]
@@ -232,6 +236,7 @@ def write_report(
         *evidence,
         *_figures(out, "case2"),
         *plants,
+        *limit_lines(results, bounds or {}),
         "## Timings",
         "",
         *(f"- {k}: {v:.1f} s" for k, v in timings.items()),

@@ -1,0 +1,155 @@
+"""The report's physical limits: each run's bound (``morphsim bound``), each law's distance to
+it, and which published values lie below it.
+
+A law's distance is ``max(max |dV|, max |dH|) / s``, the figure the bound minimises, in m/s
+and m alike. On the nonlinear plant ``s`` is the best value *found* (a local optimum over
+0.1 s inputs): an upper estimate of the limit, so a published value below it is "below the
+best achievable value found", not impossible. On the LPV plant the problem is a linear
+program and the certificate (any input at every 2 ms step, from the run's start, no end
+condition) is a lower bound for every controller: a published pair whose larger value lies
+below it is impossible on that plant.
+"""
+
+from __future__ import annotations
+
+from morphsim.paper.published import PAPER_CASE1_AISMC, PAPER_CASE2
+from morphsim.paper.tables import cell, completed_metrics
+from morphsim.paper.verdicts import Verdict
+from morphsim.reports import table
+
+__all__ = ["limit_lines", "limit_table", "limit_verdicts", "published_against_limits"]
+
+#: The published pairs (max |dV| m/s, max |dH| m): case 1 AISMC's "<", case 2's "about".
+_PAIRS = {
+    ("case1", "aismc"): (PAPER_CASE1_AISMC["max_abs_dV_mps"], PAPER_CASE1_AISMC["max_abs_dH_m"]),
+    **{("case2", law): (v["max_abs_dV_mps"], v["max_abs_dH_m"]) for law, v in PAPER_CASE2.items()},
+}
+
+
+def _worst(m: dict) -> float:
+    return max(m["max_abs_dV_mps"], m["max_abs_dH_m"])
+
+
+def limit_table(runs: list[dict], bounds: dict) -> str:
+    """Per variation: the bound, its replay ratio (and the certificate on the LPV plant), and
+    each law's ``max(|dV|, |dH|)`` with its ratio to the bound."""
+    ok = completed_metrics(runs)
+    laws = list(dict.fromkeys(r["controller"] for r in runs))
+    lpv = bounds.get("plant") == "lpv"
+    rows = []
+    for b in bounds["runs"]:
+        s = b["bound"]
+        cells = [b["name"], cell(s) if s is not None else f"not found ({b['status']})"]
+        cells.append(cell(b["replay_ratio"]))
+        if lpv:
+            cells.append(cell(b.get("certificate")))
+        for law in laws:
+            m = ok.get(f"{law}-{b['name']}")
+            if m is None:
+                cells += ["", ""]
+                continue
+            cells += [cell(_worst(m)), f"{_worst(m) / s:.3g}x" if s else ""]
+        rows.append(cells)
+    heads = ["run", "bound s", "replay/s", *(["certificate"] if lpv else [])]
+    for law in laws:
+        heads += [f"{law} max(dV, dH)", f"{law}/s"]
+    return table(heads, rows)
+
+
+def published_against_limits(case: str, bounds: dict) -> list[str]:
+    """One sentence per published pair of ``case``: the runs whose bound (or certificate) lies
+    above the pair's larger value."""
+    lines = []
+    lpv = bounds.get("plant") == "lpv"
+    for (c, law), (dV, dH) in _PAIRS.items():
+        if c != case.removesuffix("_lpv"):
+            continue
+        worst = max(dV, dH)
+        above = [b for b in bounds["runs"] if b["bound"] is not None and b["bound"] > worst]
+        proved = [b for b in bounds["runs"] if (b.get("certificate") or 0.0) > worst]
+        pair = f"{law} |dV| {cell(dV)} m/s, |dH| {cell(dH)} m"
+        if proved:
+            names = ", ".join(f"{b['name']} ({cell(b['certificate'])})" for b in proved)
+            lines.append(f"- {pair}: **impossible on the LPV plant** (certificate) at {names}.")
+        elif above:
+            names = ", ".join(f"{b['name']} ({cell(b['bound'])})" for b in above)
+            what = "the LP's global optimum" if lpv else "the best achievable value found"
+            lines.append(f"- {pair}: below {what} at {names}.")
+        else:
+            lines.append(f"- {pair}: at or above every run's bound: reachable in principle.")
+    return lines
+
+
+def limit_lines(results: dict[str, list[dict]], bounds: dict[str, dict]) -> list[str]:
+    """The report's section on the physical limits of the cases in ``bounds``."""
+    if not bounds:
+        return []
+    lines = [
+        "## The physical limit of each run",
+        "",
+        "`morphsim bound` solves, for each run, the minimax optimal control through its morph:",
+        "the smallest s with max |dV| <= s (m/s) and max |dH| <= s (m) over the run, any inputs",
+        "held for 0.1 s within the actuator limits, from the perturbed trim at the first shape",
+        "to the perturbed trim at the last (docs/bound.md). On the nonlinear plant it is",
+        "CasADi multiple shooting with IPOPT from two starting guesses, and s is the best value",
+        "*found*: a local optimum, so an upper estimate of the limit, not a lower bound. On the",
+        "LPV plant it is a linear program, solved to its global optimum, and its certificate",
+        "(any input at every 2 ms step from the run's start, no end condition) is a lower bound",
+        "for every controller that flies the plant at its 2 ms step. replay/s is the plan flown",
+        "in closed loop (time-varying LQR along it) on the FMU's stepper.",
+        "",
+        "Each law's distance to the limit is max(max |dV|, max |dH|) / s.",
+        "",
+    ]
+    for case, b in bounds.items():
+        if case not in results:
+            continue
+        lines += [f"### {case}", "", limit_table(results[case], b), "", "Published values:", ""]
+        lines += [*published_against_limits(case, b), ""]
+    return lines
+
+
+def limit_verdicts(bounds: dict[str, dict]) -> list[Verdict]:
+    """Per published pair and plant: is it at or above every run's limit? Proved impossible
+    (fail) only by a certificate; below the best value found, reported (info)."""
+    out = []
+    for (case, law), (dV, dH) in _PAIRS.items():
+        for plant, key in (("nonlinear", case), ("LPV", f"{case}_lpv")):
+            b = bounds.get(key)
+            if not b:
+                continue
+            worst = max(dV, dH)
+            runs = [r for r in b["runs"] if r["bound"] is not None]
+            proved = [r for r in b["runs"] if (r.get("certificate") or 0.0) > worst]
+            above = [r for r in runs if r["bound"] > worst]
+            top = max(runs, key=lambda r: r["bound"], default=None)
+            measured = "no bound found" if top is None else (
+                f"largest bound {cell(top['bound'])} ({top['name']}); "
+                f"{len(above)} of {len(b['runs'])} runs' bounds above {cell(worst)}"
+            )  # fmt: skip
+            if proved:
+                best = max(proved, key=lambda r: r["certificate"])
+                passed, why = False, (
+                    f"impossible on this plant: the certificate of {best['name']} proves a "
+                    f"largest deviation of at least {cell(best['certificate'])} (m/s or m) for "
+                    "any input"
+                )  # fmt: skip
+            elif above:
+                passed, why = None, (
+                    "below the best achievable value found (a local optimum, so not a proof)"
+                    if plant == "nonlinear"
+                    else "below the LP optimum over 0.1 s inputs, above the certificate"
+                )  # fmt: skip
+            else:
+                passed, why = True, "at or above every run's limit: reachable in principle"
+            out.append(
+                Verdict(
+                    f"{case.capitalize()} {law} published |dV| {cell(dV)} m/s, |dH| {cell(dH)} m "
+                    f"against the physical limit ({plant} plant)",
+                    "max of the pair at or above every run's bound s",
+                    measured,
+                    passed,
+                    why,
+                )
+            )
+    return out
