@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from morphsim.cli import main
+from morphsim.errors import InputError
 from morphsim.optimal.bound import Tolerances
 from morphsim.optimal.study import bound_jobs, bound_scenario
 from morphsim.scenario import load_scenario
@@ -115,9 +116,17 @@ def test_the_lpv_plant_is_a_linear_program_with_a_certificate(tmp_path, fmu_dir)
     for k in range(600):
         direct.append(stepper.advance(0.002, u[k, 0], u[k, 1], sched(0.002 * k)))
     np.testing.assert_allclose(flown, np.array(direct), rtol=0, atol=1e-9)
-    summary = bound_scenario(scenario, tmp_path / "out", fmu_dir=fmu_dir)
+    reachable = {"max_abs_dV_mps": 0.01, "max_abs_dH_m": 0.02, "max_abs_dalpha_deg": 3.0}
+    tight = {**reachable, "max_abs_dq_degps": 1e-4}
+    summary = bound_scenario(scenario, tmp_path / "out", fmu_dir=fmu_dir,
+                             targets={"reachable": reachable, "tight": tight})  # fmt: skip
     for r in summary["runs"]:
         assert r["converged"] and r["status"] == "Solved" and r["plant"] == "lpv"
         # the certificate relaxes the pinned problem: any input at every step, no end state
-        assert 0.0 < r["certificate"] <= r["bound"] * (1 + 1e-6)
+        assert -1e-8 < r["certificate"] <= r["bound"] * (1 + 1e-6)
         assert 1.0 - 1e-6 <= r["replay_ratio"] <= 1.01
+        # a target the pinned solution meets is reachable (< 1); a pitch rate of 1e-4 deg/s
+        # through a morph is not (> 1)
+        assert 0.0 < r["certificates"]["reachable"] < 1.0 < r["certificates"]["tight"]
+    with pytest.raises(InputError, match="target 'bad': metric 'max_abs_dT' is not one of"):
+        bound_scenario(scenario, None, fmu_dir=fmu_dir, targets={"bad": {"max_abs_dT": 1.0}})

@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 
 import clarabel
@@ -40,6 +41,9 @@ __all__ = ["AffineSteps", "LPResult", "affine_steps", "solve_lp"]
 #: rad, %): large against the rounding of the state, small against the model's domain.
 _DIRECTIONS_X = (1.0, 0.01, 0.01, 0.01, 1.0)
 _DIRECTIONS_U = (0.01, 1.0)
+_DEBUG = False
+#: Clarabel's settings: tolerances well below the bounds (1e-4 m/s and m at the least).
+_SETTINGS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 2000}
 
 
 @dataclass(frozen=True)
@@ -125,21 +129,22 @@ def solve_lp(
     x0,
     u_low,
     u_high,
-    V_ref_mps: float,
-    h_ref_m: float,
+    limits: Sequence[tuple[int, object, float]],
     per: int = 1,
     x_end=None,
-    weights: tuple[float, float] = (1.0, 1.0),
 ) -> LPResult:
-    """``min s`` over the inputs, held for ``per`` steps each: ``|V - V_ref| <= w_V s`` (m/s)
-    and ``|h - h_ref| <= w_h s`` (m) at the n + 1 communication points, the inputs within
-    ``[u_low, u_high]``, from ``x0`` and (when given) to ``x_end``."""
+    """``min s`` over the inputs, held for ``per`` steps each: ``|x_i - r_i| <= w s`` at the
+    n + 1 communication points for each ``(i, r, w)`` of ``limits`` (state index, reference
+    (a number or one per point), weight > 0, in the state's SI unit), the inputs within
+    ``[u_low, u_high]``, from ``x0`` and (when given) to ``x_end``.
+
+    The pinned bound is ``limits = [(0, V_ref, 1), (4, h_ref, 1)]``."""
     n = steps.n
     if n % per:
         raise InputError(f"{n} steps are not a whole number of input holds of {per} steps")
-    w_V, w_h = weights
-    if not (w_V > 0 and w_h > 0 and math.isfinite(w_V) and math.isfinite(w_h)):
-        raise InputError(f"weights = {weights!r} must be two finite numbers > 0")
+    for i, _, w in limits:
+        if i not in range(5) or not (math.isfinite(w) and w > 0):
+            raise InputError(f"limit on state {i!r} with weight {w!r}: need 0..4 and a weight > 0")
     K = n // per
     nx, nu = 5 * (n + 1), 2 * K
     ix = lambda k, i: 5 * k + i  # noqa: E731 - the variable index of state i at point k
@@ -171,12 +176,12 @@ def solve_lp(
         for i in range(5):
             row([(ix(n, i), 1.0)], dn[i])
     n_eq = len(b)
-    # inequalities (A z <= b): +-(d_V + x_b,V - V_ref) - w_V s <= 0, likewise h; input limits
-    offsets = ((0, steps.x_base[0] - V_ref_mps, w_V), (4, steps.x_base[4] - h_ref_m, w_h))
-    for k in range(n + 1):
-        for i, off, w in offsets:
-            row([(ix(k, i), 1.0), (i_s, -w)], -off)
-            row([(ix(k, i), -1.0), (i_s, -w)], off)
+    # inequalities (A z <= b): +-(d_i + x_b,i - r_i) - w s <= 0 at every point
+    for i, ref, w in limits:
+        offset = steps.x_base[i] - np.broadcast_to(np.asarray(ref, float), (n + 1,))
+        for k in range(n + 1):
+            row([(ix(k, i), 1.0), (i_s, -w)], -offset[k])
+            row([(ix(k, i), -1.0), (i_s, -w)], offset[k])
     low = np.asarray(u_low, float) - steps.u_base
     high = np.asarray(u_high, float) - steps.u_base
     for j in range(K):
@@ -184,22 +189,30 @@ def solve_lp(
             row([(iu(j, i), 1.0)], high[i])
             row([(iu(j, i), -1.0)], -low[i])
     size = i_s + 1
-    A = sp.csc_matrix((vals, (rows, cols)), shape=(len(b), size))
+    # The variables in units of their scale (a limit's weight, else a typical deviation): a
+    # bound of 2e-6 rad/s on q beside 1 m on h is otherwise too ill-conditioned to solve.
+    scale_x = np.array(_DIRECTIONS_X)
+    for i, _, w in limits:
+        scale_x[i] = min(scale_x[i], w)
+    scale = np.concatenate([np.tile(scale_x, n + 1), np.tile(_DIRECTIONS_U, K), [1.0]])
+    A = sp.csc_matrix((vals, (rows, cols)), shape=(len(b), size)) @ sp.diags(scale)
+    A = sp.csc_matrix(A)
     q = np.zeros(size)
     q[i_s] = 1.0
     settings = clarabel.DefaultSettings()
     settings.verbose = False
-    settings.tol_gap_abs = settings.tol_gap_rel = 1e-10
-    settings.tol_feas = 1e-10
-    settings.max_iter = 500
+    for name, value in _SETTINGS.items():
+        setattr(settings, name, value)
     cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(len(b) - n_eq)]
     wall = time.perf_counter()
     solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), q, A, np.array(b), cones,
                                     settings)  # fmt: skip
     sol = solver.solve()
     status = str(sol.status).split(".")[-1]
+    if _DEBUG:
+        print(f"solve_lp: {status} after {sol.iterations} iterations")
     converged = status in ("Solved", "AlmostSolved")
-    z = np.array(sol.x)
+    z = np.array(sol.x) * scale
     d = z[:nx].reshape(n + 1, 5)
     v = z[nx:i_s].reshape(K, 2)
     dual = getattr(sol, "obj_val_dual", None)

@@ -38,7 +38,7 @@ from morphsim.errors import ComputationError, InputError
 from morphsim.optimal.bound import BoundProblem, Tolerances, guesses, solve_bound
 from morphsim.util import atomic_write
 
-__all__ = ["BoundJob", "RunBound", "bound_jobs", "bound_scenario", "solve_job"]
+__all__ = ["TARGET_METRICS", "BoundJob", "RunBound", "bound_jobs", "bound_scenario", "solve_job"]
 
 #: The tolerances of ``morphsim bound`` (:class:`~morphsim.optimal.bound.Tolerances`).
 DEFAULT_TOLERANCES = Tolerances()
@@ -55,6 +55,8 @@ class BoundJob:
     problem: BoundProblem
     lpv: object | None = None  # LPVPlantData, perturbed (lpv plant only)
     tolerances: Tolerances = field(default_factory=Tolerances)
+    #: LPV plant: ``(name, ((metric, value), ...))`` tuples to certify (:func:`bound_scenario`)
+    targets: tuple = ()
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,9 @@ class RunBound:
     iterations: int
     solve_time_s: float
     certificate: float | None = None  # LPV: the lower bound for any controller
+    #: LPV: per target, the smallest scale of it any input reaches (> 1: the target is
+    #: impossible on this plant)
+    certificates: dict[str, float | None] = field(default_factory=dict)
     cached: bool = False
     error: str | None = None
 
@@ -119,6 +124,7 @@ def job_key(job: BoundJob) -> str:
         "problem": {k: getattr(p, k) for k in ("stop_time_s", "step_s", "max_substep_s",
                                                "hold_s", "settle_s", "V_ref_mps", "h_ref_m")},
         "tolerances": asdict(job.tolerances),
+        "targets": job.targets,
         "casadi": casadi.__version__,
     }  # fmt: skip
     h = hashlib.sha256(json.dumps(described, sort_keys=True, default=str).encode())
@@ -189,6 +195,31 @@ def _solve_nonlinear(job: BoundJob) -> tuple[RunBound, dict]:
     return summary, arrays
 
 
+#: The metrics a certificate target may bound: the state (index) and its unit in SI.
+TARGET_METRICS = {
+    "max_abs_dV_mps": (0, 1.0),
+    "max_abs_dH_m": (4, 1.0),
+    "max_abs_dalpha_deg": (1, math.pi / 180.0),
+    "max_abs_dq_degps": (2, math.pi / 180.0),
+}
+
+
+def _target_limits(job: BoundJob, times: np.ndarray, values: dict[str, float]) -> list:
+    """``solve_lp`` limits for a target: each metric's state, its reference (V_ref, h_ref,
+    the scheduled trim's alpha as the metrics read it, q = 0) and the target as weight."""
+    p, data = job.problem, job.lpv
+    alpha_trim = np.array([data.point(m.sweep_ratio, m.span_ratio).x_trim[1]
+                           for m in map(p.schedule, times)])  # fmt: skip
+    refs = {0: p.V_ref_mps, 4: p.h_ref_m, 1: alpha_trim, 2: 0.0}
+    out = []
+    for metric, value in values.items():
+        if metric not in TARGET_METRICS:
+            raise InputError(f"target metric {metric!r} is not one of {sorted(TARGET_METRICS)}")
+        i, unit = TARGET_METRICS[metric]
+        out.append((i, refs[i], float(value) * unit))
+    return out
+
+
 def _solve_lpv(job: BoundJob) -> tuple[RunBound, dict]:
     from morphsim.aircraft.lpv_plant import LPVStepper
     from morphsim.optimal.lpv_bound import affine_steps, solve_lp
@@ -207,22 +238,29 @@ def _solve_lpv(job: BoundJob) -> tuple[RunBound, dict]:
     span = slice(k0, k0 + K * per)
     window = replace(steps, t0_s=t0, c=steps.c[span], Phi=steps.Phi[span], Gamma=steps.Gamma[span])
     low, high = _limits(problem.params)
-    refs = (problem.V_ref_mps, problem.h_ref_m)
-    pinned = solve_lp(window, x_start, low, high, *refs, per=per, x_end=x_end)
-    free = solve_lp(steps, x_start, low, high, *refs, per=1)
+    deviations = [(0, problem.V_ref_mps, 1.0), (4, problem.h_ref_m, 1.0)]
+    pinned = solve_lp(window, x_start, low, high, deviations, per=per, x_end=x_end)
+    free = solve_lp(steps, x_start, low, high, deviations)
+    run_times = problem.step_s * np.arange(n_run + 1)
+    certificates = {}
+    for name, values in job.targets:
+        limits = _target_limits(job, run_times, dict(values))
+        r = solve_lp(steps, x_start, low, high, limits)
+        certificates[name] = r.dual_s if r.converged else None
     times = t0 + problem.step_s * np.arange(K * per + 1)
     ratio = dV = dH = None
     if pinned.converged:
         gains = tv_lqr(window.Phi, window.Gamma)
         stepper = LPVStepper(data, pinned.x[0], problem.max_substep_s)
         flown = replay(stepper, sched, times, pinned.x, pinned.u, gains, low, high, u_end,
-                       problem.stop_time_s, *refs)  # fmt: skip
-        dV, dH = flown.max_abs_dV_mps, flown.max_abs_dH_m
+                       problem.stop_time_s, problem.V_ref_mps, problem.h_ref_m)  # fmt: skip
+        dV, dH = float(flown.max_abs_dV_mps), float(flown.max_abs_dH_m)
         ratio = flown.worst / pinned.s if pinned.s > 0 else None
     summary = RunBound(job.name, job.plant, pinned.s, pinned.converged, pinned.status, ratio,
                        dV, dH, {"lp": pinned.s}, "lp", pinned.iterations + free.iterations,
                        time.perf_counter() - wall,
-                       certificate=free.dual_s if free.converged else None)  # fmt: skip
+                       certificate=free.dual_s if free.converged else None,
+                       certificates=certificates)  # fmt: skip
     arrays = {"t": times, "u": pinned.u, "x": pinned.x,
               "s": np.array(np.nan if pinned.s is None else pinned.s),
               "status": np.array(pinned.status)}  # fmt: skip
@@ -280,6 +318,7 @@ def bound_jobs(
     fmu_dir: str | Path | None = None,
     params=None,
     tolerances: Tolerances = DEFAULT_TOLERANCES,
+    targets: dict[str, dict[str, float]] | None = None,
 ) -> list[BoundJob]:
     """One job per variation of ``scenario`` on its plant: the schedule, the perturbation
     (any of delta_CL, delta_CD, delta_CM, delta_Q, delta_mass), the stop time and the
@@ -287,6 +326,14 @@ def bound_jobs(
     from morphsim.aircraft.parameters import load_parameters
 
     params = params or load_parameters()
+    for name, values in (targets or {}).items():
+        for metric, value in values.items():
+            if metric not in TARGET_METRICS:
+                raise InputError(
+                    f"target {name!r}: metric {metric!r} is not one of {sorted(TARGET_METRICS)}"
+                )
+            if not (isinstance(value, (int, float)) and math.isfinite(value) and value > 0):
+                raise InputError(f"target {name!r}: {metric} = {value!r} must be a number > 0")
     lpv = None
     if scenario.plant == "lpv":
         from morphsim.runner import lpv_plant_of
@@ -313,7 +360,9 @@ def bound_jobs(
         problem.window()  # a window that is empty is the scenario's error, named now
         problem.intervals()
         data = lpv.perturbed(problem.perturbation) if lpv is not None else None
-        jobs.append(BoundJob(run.variation, scenario.plant, problem, data, tolerances))
+        frozen = tuple((k, tuple(sorted(v.items()))) for k, v in (targets or {}).items())
+        jobs.append(BoundJob(run.variation, scenario.plant, problem, data, tolerances,
+                             frozen if data is not None else ()))  # fmt: skip
     return jobs
 
 
@@ -325,17 +374,23 @@ def bound_scenario(
     cache_dir: str | Path | None = None,
     progress: Callable[[RunBound], None] | None = None,
     tolerances: Tolerances = DEFAULT_TOLERANCES,
+    targets: dict[str, dict[str, float]] | None = None,
 ) -> dict:
     """Bound every variation of ``scenario`` over ``workers`` processes; write
     ``out/<variation>.npz`` (t, u, x, s, status) and ``out/bounds.json``. One run's failure
-    is its own: the others are kept. Returns ``{"runs": [...], "wall_time_s": ...}``."""
+    is its own: the others are kept. Returns ``{"runs": [...], "wall_time_s": ...}``.
+
+    ``targets`` (LPV plant only): name -> {metric: value} of :data:`TARGET_METRICS` (e.g. a
+    published run's max |dV|, |dH|, |dalpha| and |dq|); each run's ``certificates[name]`` is
+    the smallest t for which some input keeps every metric within t times its value, over
+    the whole run with any input at every step: above 1, no controller reaches the target."""
     from concurrent.futures import ProcessPoolExecutor, as_completed
     from multiprocessing import get_context
 
     from morphsim.design.lpv import default_cache_dir
 
     wall = time.perf_counter()
-    jobs = bound_jobs(scenario, fmu_dir, tolerances=tolerances)
+    jobs = bound_jobs(scenario, fmu_dir, tolerances=tolerances, targets=targets)
     cache = Path(cache_dir or default_cache_dir()) / "bounds"
     results: dict[str, tuple[RunBound, dict]] = {}
     if workers > 1 and len(jobs) > 1:

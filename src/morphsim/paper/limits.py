@@ -5,9 +5,9 @@ A law's distance is ``max(max |dV|, max |dH|) / s``, the figure the bound minimi
 and m alike. On the nonlinear plant ``s`` is the best value *found* (a local optimum over
 0.1 s inputs): an upper estimate of the limit, so a published value below it is "below the
 best achievable value found", not impossible. On the LPV plant the problem is a linear
-program and the certificate (any input at every 2 ms step, from the run's start, no end
-condition) is a lower bound for every controller: a published pair whose larger value lies
-below it is impossible on that plant.
+program, and its certificate of a law's published values (any input at every 2 ms step, from
+the run's start, no end condition) is a lower bound for every controller: above 1, the
+published values are impossible on that plant.
 """
 
 from __future__ import annotations
@@ -17,13 +17,30 @@ from morphsim.paper.tables import cell, completed_metrics
 from morphsim.paper.verdicts import Verdict
 from morphsim.reports import table
 
-__all__ = ["limit_lines", "limit_table", "limit_verdicts", "published_against_limits"]
+__all__ = [
+    "CERTIFIED",
+    "PUBLISHED_RUNS",
+    "certificate_targets",
+    "limit_lines",
+    "limit_table",
+    "limit_verdicts",
+    "published_against_limits",
+]
 
-#: The published pairs (max |dV| m/s, max |dH| m): case 1 AISMC's "<", case 2's "about".
-_PAIRS = {
-    ("case1", "aismc"): (PAPER_CASE1_AISMC["max_abs_dV_mps"], PAPER_CASE1_AISMC["max_abs_dH_m"]),
-    **{("case2", law): (v["max_abs_dV_mps"], v["max_abs_dH_m"]) for law, v in PAPER_CASE2.items()},
+#: The metrics a published run's values bound (what the LPV certificate tests together).
+CERTIFIED = ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dalpha_deg", "max_abs_dq_degps")
+#: The published values per (case, law): case 1 AISMC's "<", case 2's "about".
+PUBLISHED_RUNS = {
+    ("case1", "aismc"): dict(PAPER_CASE1_AISMC),
+    **{("case2", law): {k: v[k] for k in CERTIFIED} for law, v in PAPER_CASE2.items()},
 }
+_PAIRS = {key: (v["max_abs_dV_mps"], v["max_abs_dH_m"]) for key, v in PUBLISHED_RUNS.items()}
+
+
+def certificate_targets(case: str) -> dict[str, dict[str, float]]:
+    """The published values of ``case`` (``case1`` or ``case2``) per law, as
+    :func:`morphsim.optimal.study.bound_scenario`'s ``targets``."""
+    return {law: dict(v) for (c, law), v in PUBLISHED_RUNS.items() if c == case}
 
 
 def _worst(m: dict) -> float:
@@ -36,13 +53,14 @@ def limit_table(runs: list[dict], bounds: dict) -> str:
     ok = completed_metrics(runs)
     laws = list(dict.fromkeys(r["controller"] for r in runs))
     lpv = bounds.get("plant") == "lpv"
+    certified = sorted({k for b in bounds["runs"] for k in (b.get("certificates") or {})})
     rows = []
     for b in bounds["runs"]:
         s = b["bound"]
         cells = [b["name"], cell(s) if s is not None else f"not found ({b['status']})"]
         cells.append(cell(b["replay_ratio"]))
         if lpv:
-            cells.append(cell(b.get("certificate")))
+            cells += [cell((b.get("certificates") or {}).get(law)) for law in certified]
         for law in laws:
             m = ok.get(f"{law}-{b['name']}")
             if m is None:
@@ -50,7 +68,7 @@ def limit_table(runs: list[dict], bounds: dict) -> str:
                 continue
             cells += [cell(_worst(m)), f"{_worst(m) / s:.3g}x" if s else ""]
         rows.append(cells)
-    heads = ["run", "bound s", "replay/s", *(["certificate"] if lpv else [])]
+    heads = ["run", "bound s", "replay/s", *(f"certificate {law}" for law in certified)]
     for law in laws:
         heads += [f"{law} max(dV, dH)", f"{law}/s"]
     return table(heads, rows)
@@ -66,10 +84,10 @@ def published_against_limits(case: str, bounds: dict) -> list[str]:
             continue
         worst = max(dV, dH)
         above = [b for b in bounds["runs"] if b["bound"] is not None and b["bound"] > worst]
-        proved = [b for b in bounds["runs"] if (b.get("certificate") or 0.0) > worst]
+        proved = _proved(bounds, law)
         pair = f"{law} |dV| {cell(dV)} m/s, |dH| {cell(dH)} m"
         if proved:
-            names = ", ".join(f"{b['name']} ({cell(b['certificate'])})" for b in proved)
+            names = ", ".join(f"{b['name']} ({cell(b['certificates'][law])}x)" for b in proved)
             lines.append(f"- {pair}: **impossible on the LPV plant** (certificate) at {names}.")
         elif above:
             names = ", ".join(f"{b['name']} ({cell(b['bound'])})" for b in above)
@@ -93,10 +111,13 @@ def limit_lines(results: dict[str, list[dict]], bounds: dict[str, dict]) -> list
         "to the perturbed trim at the last (docs/bound.md). On the nonlinear plant it is",
         "CasADi multiple shooting with IPOPT from two starting guesses, and s is the best value",
         "*found*: a local optimum, so an upper estimate of the limit, not a lower bound. On the",
-        "LPV plant it is a linear program, solved to its global optimum, and its certificate",
-        "(any input at every 2 ms step from the run's start, no end condition) is a lower bound",
-        "for every controller that flies the plant at its 2 ms step. replay/s is the plan flown",
-        "in closed loop (time-varying LQR along it) on the FMU's stepper.",
+        "LPV plant it is a linear program, solved to its global optimum over 0.1 s inputs.",
+        "replay/s is the plan flown in closed loop (time-varying LQR along it) on the FMU's",
+        "stepper. The LPV plant's certificate of a law is the smallest factor t for which some",
+        "input, free at every 2 ms step from the run's start with no end condition, keeps each",
+        "of the law's published values (|dV|, |dH|, and in case 2 |dalpha| and |dq|) within t",
+        "times that value: every controller that flies the plant at its 2 ms step is such an",
+        "input, so above 1 no controller reaches the published values on that plant.",
         "",
         "Each law's distance to the limit is max(max |dV|, max |dH|) / s.",
         "",
@@ -107,6 +128,16 @@ def limit_lines(results: dict[str, list[dict]], bounds: dict[str, dict]) -> list
         lines += [f"### {case}", "", limit_table(results[case], b), "", "Published values:", ""]
         lines += [*published_against_limits(case, b), ""]
     return lines
+
+
+def _proved(bounds: dict, law: str) -> list[dict]:
+    """The runs whose certificate puts the law's published values out of reach (> 1x)."""
+    return [r for r in bounds["runs"] if ((r.get("certificates") or {}).get(law) or 0.0) > 1.0]
+
+
+def _short(metric: str) -> str:
+    return {"max_abs_dV_mps": "dV", "max_abs_dH_m": "dH", "max_abs_dalpha_deg": "dalpha",
+            "max_abs_dq_degps": "dq"}[metric]  # fmt: skip
 
 
 def limit_verdicts(bounds: dict[str, dict]) -> list[Verdict]:
@@ -120,7 +151,7 @@ def limit_verdicts(bounds: dict[str, dict]) -> list[Verdict]:
                 continue
             worst = max(dV, dH)
             runs = [r for r in b["runs"] if r["bound"] is not None]
-            proved = [r for r in b["runs"] if (r.get("certificate") or 0.0) > worst]
+            proved = _proved(b, law)
             above = [r for r in runs if r["bound"] > worst]
             top = max(runs, key=lambda r: r["bound"], default=None)
             measured = "no bound found" if top is None else (
@@ -128,11 +159,11 @@ def limit_verdicts(bounds: dict[str, dict]) -> list[Verdict]:
                 f"{len(above)} of {len(b['runs'])} runs' bounds above {cell(worst)}"
             )  # fmt: skip
             if proved:
-                best = max(proved, key=lambda r: r["certificate"])
+                best = max(proved, key=lambda r: r["certificates"][law])
                 passed, why = False, (
-                    f"impossible on this plant: the certificate of {best['name']} proves a "
-                    f"largest deviation of at least {cell(best['certificate'])} (m/s or m) for "
-                    "any input"
+                    f"impossible on this plant: at {best['name']} no input keeps the published "
+                    f"{', '.join(_short(k) for k in PUBLISHED_RUNS[case, law])} within "
+                    f"{cell(best['certificates'][law])}x their values (certificate)"
                 )  # fmt: skip
             elif above:
                 passed, why = None, (

@@ -65,16 +65,18 @@ def paper_bounds(out: Path, workers: int, say, timings: dict) -> dict[str, dict]
     ``out/<case>/bounds``; a case whose bounds fail is logged and left out of the report."""
     from morphsim.errors import MorphsimError
     from morphsim.optimal.study import bound_scenario
+    from morphsim.paper.limits import certificate_targets
     from morphsim.scenario import load_scenario
 
     bounds = {}
     for case in BOUND_CASES:
         t = time.perf_counter()
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+        targets = certificate_targets(case.removesuffix("_lpv"))
         with say.stage(f"{case}: the physical limit of each run"):
             try:
                 bounds[case] = bound_scenario(scenario, out / case / "bounds", workers,
-                                              out / "fmus")  # fmt: skip
+                                              out / "fmus", targets=targets)  # fmt: skip
             except (MorphsimError, OSError) as e:
                 say.log(f"{case}: no bounds: {e}")
                 continue
