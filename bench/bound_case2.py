@@ -35,7 +35,7 @@ def main() -> int:
         summary = bound_scenario(scenario, out, args.workers, cache_dir=cache)
     bad = []
     print(f"{'run':<8} {'s':>10} {'study':>9} {'s/study':>8} {'replay/s':>9} "
-          f"{'blend':>10} {'path_trim':>10} {'iter':>5} {'time s':>7}")  # fmt: skip
+          f"{'blend 10ms':>10} {'path 10ms':>10} {'iter':>5} {'time s':>7}")  # fmt: skip
     for r in summary["runs"]:
         s, ref = r["bound"], STUDY.get(r["name"])
         g = r["guesses"]
@@ -43,7 +43,7 @@ def main() -> int:
         ratio = "-" if s is None or ref is None else f"{s / ref:.3f}"
         print(f"{r['name']:<8} {fmt(s):>10} {fmt(ref):>9} {ratio:>8} "
               f"{fmt(r['replay_ratio']):>9} {fmt(g.get('blend')):>10} "
-              f"{fmt(g.get('path_trim')):>10} {r['iterations']:>5} "
+              f"{fmt(g.get('path_trim (10 ms screen)')):>10} {r['iterations']:>5} "
               f"{r['solve_time_s']:>7.0f}")  # fmt: skip
         if not r["converged"]:
             bad.append(f"{r['name']} did not converge ({r['status']})")

@@ -48,7 +48,7 @@ def test_a_scenario_is_bounded_once_per_variation_replayed_and_cached(tmp_path):
     assert list(runs) == ["nominal", "mixed"]  # one per variation, not per law
     for r in runs.values():
         assert r["converged"] and r["bound"] > 1e-6, r
-        assert set(r["guesses"]) == {"blend", "path_trim"}
+        assert {"blend (10 ms screen)", "path_trim (10 ms screen)"} <= set(r["guesses"])
         # the optimal inputs, flown in closed loop on the FMU's stepper, reach the bound
         assert 1.0 - 1e-6 <= r["replay_ratio"] <= 1.01
         assert not r["cached"]

@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import casadi as ca
 import numpy as np
@@ -41,6 +41,7 @@ __all__ = [
     "Guess",
     "Tolerances",
     "blend_guess",
+    "coarse",
     "guesses",
     "path_trim_guess",
     "resampled_guess",
@@ -107,14 +108,23 @@ class BoundProblem:
 
 @dataclass(frozen=True)
 class Tolerances:
-    """IPOPT's tolerances. ``constraint`` (m/s and m) is the largest violation of a state or
-    deviation constraint; ``relative`` scales it to the bound: a solve whose guess of ``s`` is
-    ``s0`` uses ``min(constraint, relative * s0)``, so that a bound of 1e-4 m is not decided
-    by a violation of 1e-6 m."""
+    """IPOPT's tolerances.
+
+    ``constraint`` (m/s and m) is the largest violation of a state or deviation constraint;
+    ``relative`` scales it to the bound: a solve whose guess of ``s`` is ``s0`` uses
+    ``min(constraint, relative * s0)``, so that a bound of 1e-4 m is not decided by a
+    violation of 1e-6 m. ``optimality`` is IPOPT's ``tol``. A solve also ends, as
+    Solved_To_Acceptable_Level, once for 15 iterations in a row the constraints hold to 10x
+    their tolerance, the scaled optimality error is below ``acceptable`` and ``s`` changes
+    by less than ``objective_change`` (relative): converged in ``s`` to that many digits,
+    though the multipliers are not (IPOPT's default would accept violations of 1e-2 m/s
+    and m, bigger than the nominal bound)."""
 
     optimality: float = 1e-10
     constraint: float = 1e-9
     relative: float = 1e-5
+    acceptable: float = 1e-6
+    objective_change: float = 1e-7
     max_iter: int = 1500
 
     def ipopt(self, s_guess: float) -> dict:
@@ -122,9 +132,9 @@ class Tolerances:
         return {
             "tol": self.optimality,
             "constr_viol_tol": viol,
-            # "acceptable" stays within 10x of both, never IPOPT's default 1e-2 m/s and m
-            "acceptable_tol": 10 * self.optimality,
+            "acceptable_tol": self.acceptable,
             "acceptable_constr_viol_tol": 10 * viol,
+            "acceptable_obj_change_tol": self.objective_change,
             "max_iter": self.max_iter,
             "print_level": 0,
             "sb": "yes",
@@ -351,3 +361,9 @@ def solve_bound(
         start.name,
         nodes,
     )
+
+
+def coarse(problem: BoundProblem, step_s: float) -> BoundProblem:
+    """``problem`` on a coarser plant: communication and RK4 steps of ``step_s`` (s), the same
+    input intervals. Its solutions are starting points, never bounds."""
+    return replace(problem, step_s=step_s, max_substep_s=step_s)

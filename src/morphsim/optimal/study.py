@@ -3,14 +3,18 @@
 One run per variation (the bound depends on the plant and the morph, not on the law). For the
 nonlinear plant (:mod:`morphsim.optimal.bound`) each run is solved
 
-1. on the FMU's plant from each starting guess (:func:`~morphsim.optimal.bound.guesses`); the
-   lowest converged ``s`` is the bound, each guess's own ``s`` is reported beside it;
-2. polished from itself where the constraint tolerance was coarse against the ``s`` found
-   (:class:`~morphsim.optimal.bound.Tolerances`);
+1. from each starting guess (:func:`~morphsim.optimal.bound.guesses`) on a coarse plant (10 ms
+   RK4 steps, the same 0.1 s inputs; at most 300 iterations): a screen of the basins, about
+   5x cheaper an iteration;
+2. on the FMU's plant from the best screened solution, warm-started with its multipliers
+   (then from the other, then from the guesses themselves, where one does not converge):
+   the bound, polished where the constraint tolerance was coarse against it;
 3. flown in closed loop on the FMU's stepper (:func:`~morphsim.optimal.tracking.replay`).
 
-A coarser plant (10 ms RK4 steps) as a cheap screen of the guesses was tried and dropped: it
-gave the same basins, but at C-50 it took 4x the fine problem's iterations.
+Each guess's screened ``s`` and the final one are reported. Two full solves on the FMU's
+plant per run were measured at 2x the time (about 1 s an iteration, 50 to 280 iterations
+each), and a warm start from a neighbouring plant's solution took more iterations than a
+cold start, so neither is used.
 
 For the LPV plant (:mod:`morphsim.optimal.lpv_bound`) the same problem is a linear program,
 whose optimum is global; beside it comes the certificate, the LP over any input at every
@@ -35,13 +39,16 @@ import numpy as np
 
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.errors import ComputationError, InputError
-from morphsim.optimal.bound import BoundProblem, Tolerances, guesses, solve_bound
+from morphsim.optimal.bound import BoundProblem, Tolerances, coarse, guesses, solve_bound
 from morphsim.util import atomic_write
 
 __all__ = ["TARGET_METRICS", "BoundJob", "RunBound", "bound_jobs", "bound_scenario", "solve_job"]
 
 #: The tolerances of ``morphsim bound`` (:class:`~morphsim.optimal.bound.Tolerances`).
 DEFAULT_TOLERANCES = Tolerances()
+#: Stage 1: the guesses screened on a plant of this step (s), at these tolerances.
+SCREEN_STEP_S = 0.01
+SCREEN_TOLERANCES = Tolerances(optimality=1e-8, constraint=1e-7, relative=1e-4, max_iter=300)
 _FORMAT = 1  # bump when the cached arrays change meaning
 
 
@@ -124,6 +131,7 @@ def job_key(job: BoundJob) -> str:
         "problem": {k: getattr(p, k) for k in ("stop_time_s", "step_s", "max_substep_s",
                                                "hold_s", "settle_s", "V_ref_mps", "h_ref_m")},
         "tolerances": asdict(job.tolerances),
+        "screen": [SCREEN_STEP_S, asdict(SCREEN_TOLERANCES)],
         "targets": job.targets,
         "casadi": casadi.__version__,
     }  # fmt: skip
@@ -165,22 +173,31 @@ def _replay_nonlinear(problem: BoundProblem, result) -> tuple:
 def _solve_nonlinear(job: BoundJob) -> tuple[RunBound, dict]:
     problem, tol = job.problem, job.tolerances
     wall = time.perf_counter()
-    found, best, iterations = {}, None, 0
-    for start in guesses(problem):
-        if best is not None:  # the tolerance scaled to the bound found so far
-            start = replace(start, s=min(start.s, best.s))
+    screen_tol = replace(SCREEN_TOLERANCES, max_iter=min(SCREEN_TOLERANCES.max_iter, tol.max_iter))
+    found, screened, iterations = {}, [], 0
+    for start in guesses(problem):  # stage 1: each guess on the coarse plant
+        r = solve_bound(coarse(problem, SCREEN_STEP_S), start, screen_tol)
+        iterations += r.iterations
+        found[f"{start.name} (10 ms screen)"] = r.s
+        if r.converged:
+            screened.append(r)
+    screened.sort(key=lambda r: r.s)
+    # stage 2: the FMU's plant from the best screened solution (its multipliers too), then
+    # from the others, then from the guesses themselves
+    starts = [replace(r.nodes, s=max(r.s, 1e-9)) for r in screened] + guesses(problem)
+    result = None
+    for start in starts:
         result = solve_bound(problem, start, tol)
         iterations += result.iterations
-        found[start.name] = result.s
-        if result.converged and (best is None or result.s < best.s):
-            best = result
-    if best is not None and tol.constraint > tol.relative * best.s:
+        if result.converged:
+            break
+    found[f"{result.guess} (the FMU's plant)"] = result.s
+    if result.converged and tol.constraint > tol.relative * result.s:
         # solved at a violation too coarse for this s: polished from itself, scaled to it
-        polished = solve_bound(problem, replace(best.nodes, s=best.s), tol)
+        polished = solve_bound(problem, replace(result.nodes, s=result.s), tol)
         iterations += polished.iterations
         if polished.converged:
-            best = polished
-    result = best or result
+            result = polished
     ratio = dV = dH = None
     if result.converged:
         flown = _replay_nonlinear(problem, result)
