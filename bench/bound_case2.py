@@ -2,7 +2,7 @@
 
     python bench/bound_case2.py [--workers 2] [--scenario scenarios/case2.toml]
 
-Solves every run of the scenario (morphsim.optimal.study.bound_scenario) into a temporary
+Solves every run of the scenario (morphsim.bounds.bound_scenario) into a temporary
 cache, so nothing is reused, and prints per run: s, the study's value where it has one and
 the ratio of the two, replay/s, the guesses' values, the iterations and the solve time. Then
 the wall time, the sum of the runs' times and their ratio (the parallel speed-up). Exits 1
@@ -16,7 +16,7 @@ import argparse
 import sys
 import tempfile
 
-from morphsim.optimal.study import bound_scenario
+from morphsim.bounds import bound_scenario
 from morphsim.scenario import load_scenario
 
 #: An independent study's bounds (CasADi multiple shooting, 0.1 s inputs; m-5 stopped early).
@@ -42,7 +42,7 @@ def main() -> int:
         fmt = lambda v: "-" if v is None else f"{v:.4g}"  # noqa: E731
         ratio = "-" if s is None or ref is None else f"{s / ref:.3f}"
         print(f"{r['name']:<8} {fmt(s):>10} {fmt(ref):>9} {ratio:>8} "
-              f"{fmt(r['replay_ratio']):>9} {fmt(g.get('blend')):>10} "
+              f"{fmt(r['replay_ratio']):>9} {fmt(g.get('blend (10 ms screen)')):>10} "
               f"{fmt(g.get('path_trim (10 ms screen)')):>10} {r['iterations']:>5} "
               f"{r['solve_time_s']:>7.0f}")  # fmt: skip
         if not r["converged"]:

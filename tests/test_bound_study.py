@@ -8,10 +8,10 @@ import json
 import numpy as np
 import pytest
 
+from morphsim.bounds import bound_jobs, bound_scenario
 from morphsim.cli import main
 from morphsim.errors import InputError
 from morphsim.optimal.bound import Tolerances
-from morphsim.optimal.study import bound_jobs, bound_scenario
 from morphsim.scenario import load_scenario
 
 TOY = """

@@ -1,7 +1,7 @@
 """``morphsim bound``: the physical limit of every run of a scenario.
 
 This module owns the command's options and what it prints. The solves are
-:mod:`morphsim.optimal.study`'s; CasADi is imported only when a run is solved.
+:mod:`morphsim.bounds`'s; CasADi is imported only when a run is solved.
 """
 
 from __future__ import annotations
@@ -61,8 +61,8 @@ def _line(r: dict) -> str:
 
 
 def _bound(args: argparse.Namespace) -> int:
+    from morphsim.bounds import bound_scenario
     from morphsim.optimal.bound import Tolerances
-    from morphsim.optimal.study import bound_scenario
     from morphsim.scenario import load_scenario
 
     scenario = load_scenario(args.scenario).overridden(args.plant)

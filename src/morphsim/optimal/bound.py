@@ -267,7 +267,7 @@ def resampled_guess(problem: BoundProblem, result: BoundResult) -> Guess:
 
 
 def guesses(problem: BoundProblem) -> list[Guess]:
-    """The starting points :func:`morphsim.optimal.study.solve_run` tries: :func:`blend_guess`
+    """The starting points :func:`morphsim.bounds.solve_run` tries: :func:`blend_guess`
     and :func:`path_trim_guess`."""
     return [blend_guess(problem), path_trim_guess(problem)]
 

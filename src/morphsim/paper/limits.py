@@ -39,7 +39,7 @@ _PAIRS = {key: (v["max_abs_dV_mps"], v["max_abs_dH_m"]) for key, v in PUBLISHED_
 
 def certificate_targets(case: str) -> dict[str, dict[str, float]]:
     """The published values of ``case`` (``case1`` or ``case2``) per law, as
-    :func:`morphsim.optimal.study.bound_scenario`'s ``targets``."""
+    :func:`morphsim.bounds.bound_scenario`'s ``targets``."""
     return {law: dict(v) for (c, law), v in PUBLISHED_RUNS.items() if c == case}
 
 
@@ -122,7 +122,8 @@ def limit_lines(results: dict[str, list[dict]], bounds: dict[str, dict]) -> list
         "Each law's distance to the limit is max(max |dV|, max |dH|) / s.",
         "",
     ]
-    for case, b in bounds.items():
+    for case in sorted(bounds, key=lambda c: (c.endswith("_lpv"), c)):
+        b = bounds[case]
         if case not in results:
             continue
         lines += [f"### {case}", "", limit_table(results[case], b), "", "Published values:", ""]

@@ -15,8 +15,9 @@ from morphsim.util import atomic_write
 __all__ = ["BOUND_CASES", "ROOT", "load_build_fmus", "paper_bounds", "run_paper",
            "trim_feasibility"]  # fmt: skip
 
-#: The cases whose runs the report sets against their physical limit (``morphsim bound``).
-BOUND_CASES = ("case1", "case2", "case1_lpv", "case2_lpv")
+#: The cases whose runs the report sets against their physical limit (``morphsim bound``), in
+#: the order they are solved: case 1's one run is case 2's nominal one, read from the cache.
+BOUND_CASES = ("case2", "case1", "case2_lpv", "case1_lpv")
 
 #: The source checkout: this file is src/morphsim/paper/pipeline.py.
 ROOT = Path(__file__).resolve().parents[3]
@@ -63,8 +64,8 @@ def trim_feasibility(scenario, params=None) -> list[dict]:
 def paper_bounds(out: Path, workers: int, say, timings: dict) -> dict[str, dict]:
     """The bound of every run of :data:`BOUND_CASES` (cached: a repeat takes seconds), in
     ``out/<case>/bounds``; a case whose bounds fail is logged and left out of the report."""
+    from morphsim.bounds import bound_scenario
     from morphsim.errors import MorphsimError
-    from morphsim.optimal.study import bound_scenario
     from morphsim.paper.limits import certificate_targets
     from morphsim.scenario import load_scenario
 

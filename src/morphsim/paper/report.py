@@ -134,7 +134,7 @@ def write_report(
     ``["case1_1ms"]``, ``["case1_lpv"]``, ``["case2_lpv"]``, with the trim-feasibility evidence
     when given, the paper's morph's crossings of the singular trim curve
     (:func:`morphsim.analysis.path_trim.singular_crossings`) when given, the physical limits
-    of the runs (``bounds``, case -> :func:`morphsim.optimal.study.bound_scenario`'s summary)
+    of the runs (``bounds``, case -> :func:`morphsim.bounds.bound_scenario`'s summary)
     when given, and the design's L2 gain from ``out/design/controller_design.json`` when
     there is one."""
     case1, case2 = results["case1"], results["case2"]
