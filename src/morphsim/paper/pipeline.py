@@ -61,6 +61,14 @@ def trim_feasibility(scenario, params=None) -> list[dict]:
     return rows
 
 
+def _bound_line(case: str, run) -> str:
+    s = "not found" if run.bound is None else f"s = {run.bound:.4g}"
+    how = "cached" if run.cached else f"{run.solve_time_s:.0f} s"
+    return f"{case} bound {run.name}: {s}, {run.status} ({how})" + (
+        f": {run.error}" if run.error else ""
+    )
+
+
 def paper_bounds(out: Path, workers: int, say, timings: dict) -> dict[str, dict]:
     """The bound of every run of :data:`BOUND_CASES` (cached: a repeat takes seconds), in
     ``out/<case>/bounds``; a case whose bounds fail is logged and left out of the report."""
@@ -76,8 +84,10 @@ def paper_bounds(out: Path, workers: int, say, timings: dict) -> dict[str, dict]
         targets = certificate_targets(case.removesuffix("_lpv"))
         with say.stage(f"{case}: the physical limit of each run"):
             try:
-                bounds[case] = bound_scenario(scenario, out / case / "bounds", workers,
-                                              out / "fmus", targets=targets)  # fmt: skip
+                bounds[case] = bound_scenario(
+                    scenario, out / case / "bounds", workers, out / "fmus",
+                    progress=lambda r, c=case: say.log(_bound_line(c, r)), targets=targets,
+                )  # fmt: skip
             except (MorphsimError, OSError) as e:
                 say.log(f"{case}: no bounds: {e}")
                 continue
