@@ -335,10 +335,10 @@ def test_paper_report_sets_each_law_against_the_physical_limit(tmp_path):
                 "status": "ok", "error": None,
                 "metrics": {**metrics, "max_abs_dV_mps": dV, "max_abs_dH_m": dH}}  # fmt: skip
 
-    def bound(name, s, status="Solve_Succeeded", certificates=None):
+    def bound(name, s, status="Solve_Succeeded", certificates=None, certificate=None):
         return {"name": name, "bound": s, "converged": s is not None, "status": status,
                 "replay_ratio": None if s is None else 1.02,
-                "certificates": certificates or {}}  # fmt: skip
+                "certificates": certificates or {}, "certificate": certificate}  # fmt: skip
 
     case1 = [record("aismc", "nominal", 0.09, 0.02), record("hinf", "nominal", 0.1, 0.03)]
     case2 = [record(law, v, 1.0, 0.5) for law in ("aismc", "hinf") for v in ("nominal", "C-50")]
@@ -348,8 +348,8 @@ def test_paper_report_sets_each_law_against_the_physical_limit(tmp_path):
         "case2": {"plant": "nonlinear", "runs": [
             bound("nominal", 1e-4), bound("C-50", 0.5), bound("C+10", None, "Infeasible")]},
         "case2_lpv": {"plant": "lpv", "runs": [
-            bound("nominal", 1e-4, certificates={"aismc": 0.2, "hinf": 0.01}),
-            bound("C-50", 0.4, certificates={"aismc": 1.5, "hinf": 0.5})]},
+            bound("nominal", 1e-4, certificates={"aismc": 0.2, "hinf": 0.01}, certificate=0.0),
+            bound("C-50", 0.4, certificates={"aismc": 1.5, "hinf": 0.5}, certificate=0.3)]},
     }  # fmt: skip
     text = write_report(tmp_path, results, {"design": 1.0}, bounds=bounds).read_text()
     assert "## The physical limit of each run" in text
@@ -359,9 +359,13 @@ def test_paper_report_sets_each_law_against_the_physical_limit(tmp_path):
     assert "| run | bound s | replay/s | certificate aismc | certificate hinf | aismc max" in text
     assert "| C-50 | 0.4 | 1.02 | 1.5 | 0.5 | 1 | 2.5x | 1 | 2.5x |" in text
     # the verdicts: below the best found on the nonlinear plant (info), proved on the LPV one
+    assert "At nominal the LPV plant's certificate is about 0: with an input at every" in text
     pair = "- aismc |dV| 0.01 m/s, |dH| 0.02 m:"
     assert f"{pair} below the best achievable value found at C-50 (0.5)." in text
-    assert f"{pair} **impossible on the LPV plant** (certificate) at C-50 (1.5x)." in text
+    assert (
+        f"{pair} **impossible on the LPV plant** (certificate) at C-50 (1.5x). Even |dV| and "
+        "|dH| alone are out of reach at 1 runs: at C-50 every input has max(|dV|, |dH|) >= 0.3."
+    ) in text
     assert "- hinf |dV| 0.2 m/s, |dH| 0.15 m: below the LP's global optimum at C-50 (0.4)." in text
     assert "- aismc |dV| 0.0004 m/s, |dH| 0.014 m: at or above every run's bound" in text
     assert (

@@ -88,7 +88,17 @@ def published_against_limits(case: str, bounds: dict) -> list[str]:
         pair = f"{law} |dV| {cell(dV)} m/s, |dH| {cell(dH)} m"
         if proved:
             names = ", ".join(f"{b['name']} ({cell(b['certificates'][law])}x)" for b in proved)
-            lines.append(f"- {pair}: **impossible on the LPV plant** (certificate) at {names}.")
+            alone = [b for b in bounds["runs"] if (b.get("certificate") or 0.0) > worst]
+            extra = ""
+            if alone:
+                top = max(alone, key=lambda b: b["certificate"])
+                extra = (
+                    f" Even |dV| and |dH| alone are out of reach at {len(alone)} runs: at "
+                    f"{top['name']} every input has max(|dV|, |dH|) >= {cell(top['certificate'])}."
+                )
+            lines.append(
+                f"- {pair}: **impossible on the LPV plant** (certificate) at {names}.{extra}"
+            )
         elif above:
             names = ", ".join(f"{b['name']} ({cell(b['bound'])})" for b in above)
             what = "the LP's global optimum" if lpv else "the best achievable value found"
@@ -128,7 +138,28 @@ def limit_lines(results: dict[str, list[dict]], bounds: dict[str, dict]) -> list
             continue
         lines += [f"### {case}", "", limit_table(results[case], b), "", "Published values:", ""]
         lines += [*published_against_limits(case, b), ""]
+        lines += _grid_limited(bounds.get(case if case.endswith("_lpv") else f"{case}_lpv"))
     return lines
+
+
+def _grid_limited(lpv: dict | None) -> list[str]:
+    """Where the LPV plant's inputs never saturate, its plain certificate is about 0: with
+    inputs at every 2 ms step the limit is about 0, and a bound over 0.1 s inputs is set by
+    that grid (docs/bound.md)."""
+    if not lpv:
+        return []
+    free = [r["name"] for r in lpv["runs"]
+            if r["bound"] and r.get("certificate") is not None
+            and r["certificate"] < 1e-3 * r["bound"]]  # fmt: skip
+    if not free:
+        return []
+    return [
+        f"At {', '.join(free)} the LPV plant's certificate is about 0: with an input at every",
+        "2 ms step, V and h can be held almost exactly, so the bound over 0.1 s inputs is set",
+        "by that grid (`python bench/bound_solve.py` halves it; docs/bound.md has the",
+        "figures), and the laws' ratios there understate their distance from the limit.",
+        "",
+    ]
 
 
 def _proved(bounds: dict, law: str) -> list[dict]:
