@@ -141,6 +141,7 @@ class Tolerances:
         }
 
 
+@value_equality
 @dataclass(frozen=True)
 class Guess:
     """A starting point: the states at the K + 1 nodes (5, K + 1), the inputs of the K

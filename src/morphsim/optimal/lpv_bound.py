@@ -34,6 +34,7 @@ import scipy.sparse as sp
 from morphsim.aircraft.lpv_plant import LPVPlantData, LPVStepper
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import InputError
+from morphsim.records import value_equality
 
 __all__ = ["AffineSteps", "LPResult", "affine_steps", "solve_lp"]
 
@@ -46,6 +47,7 @@ _DEBUG = False
 _SETTINGS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 2000}
 
 
+@value_equality
 @dataclass(frozen=True)
 class AffineSteps:
     """``n`` communication steps of the plant from ``t0_s`` as affine maps about the base
@@ -109,6 +111,7 @@ def affine_steps(
     return AffineSteps(float(t0_s), float(step_s), x_b, u_b, c, Phi, Gamma)
 
 
+@value_equality
 @dataclass(frozen=True)
 class LPResult:
     """A solved LP: ``s``, the states (n + 1, 5) and the held controls (n, 2), Clarabel's

@@ -12,6 +12,7 @@ published values are impossible on that plant.
 
 from __future__ import annotations
 
+from morphsim.control.registry import AISMC
 from morphsim.paper.published import PAPER_CASE1_AISMC, PAPER_CASE2
 from morphsim.paper.tables import cell, completed_metrics
 from morphsim.paper.verdicts import Verdict
@@ -31,7 +32,7 @@ __all__ = [
 CERTIFIED = ("max_abs_dV_mps", "max_abs_dH_m", "max_abs_dalpha_deg", "max_abs_dq_degps")
 #: The published values per (case, law): case 1 AISMC's "<", case 2's "about".
 PUBLISHED_RUNS = {
-    ("case1", "aismc"): dict(PAPER_CASE1_AISMC),
+    ("case1", AISMC.key): dict(PAPER_CASE1_AISMC),
     **{("case2", law): {k: v[k] for k in CERTIFIED} for law, v in PAPER_CASE2.items()},
 }
 _PAIRS = {key: (v["max_abs_dV_mps"], v["max_abs_dH_m"]) for key, v in PUBLISHED_RUNS.items()}
