@@ -37,9 +37,15 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.errors import ComputationError, InputError
-from morphsim.optimal.bound import BoundProblem, Tolerances, coarse, guesses, solve_bound
+from morphsim.optimal.bound import (
+    BoundProblem,
+    Tolerances,
+    coarse,
+    guesses,
+    input_limits,
+    solve_bound,
+)
 from morphsim.util import atomic_write
 
 __all__ = ["TARGET_METRICS", "BoundJob", "RunBound", "bound_jobs", "bound_scenario", "solve_job"]
@@ -143,13 +149,6 @@ def job_key(job: BoundJob) -> str:
     return h.hexdigest()[:24]
 
 
-def _limits(params: AircraftParameters):
-    return (
-        np.array([math.radians(params.elevator_min_deg), params.throttle_min_pct]),
-        np.array([math.radians(params.elevator_max_deg), params.throttle_max_pct]),
-    )
-
-
 def _replay_nonlinear(problem: BoundProblem, result) -> tuple:
     from morphsim.aircraft.stepper import AircraftStepper
     from morphsim.optimal.tracking import replay, tv_lqr
@@ -163,7 +162,7 @@ def _replay_nonlinear(problem: BoundProblem, result) -> tuple:
     _, last = problem.ends()
     stepper = AircraftStepper(problem.params, result.x[0], problem.perturbation,
                               problem.max_substep_s)  # fmt: skip
-    low, high = _limits(problem.params)
+    low, high = input_limits(problem.params)
     flown = replay(stepper, problem.schedule, result.t, result.x, result.u, gains, low, high,
                    (last.elevator_rad, last.throttle_pct), problem.stop_time_s,
                    problem.V_ref_mps, problem.h_ref_m)  # fmt: skip
@@ -254,7 +253,7 @@ def _solve_lpv(job: BoundJob) -> tuple[RunBound, dict]:
     k0 = round(t0 / problem.step_s)
     span = slice(k0, k0 + K * per)
     window = replace(steps, t0_s=t0, c=steps.c[span], Phi=steps.Phi[span], Gamma=steps.Gamma[span])
-    low, high = _limits(problem.params)
+    low, high = input_limits(problem.params)
     deviations = [(0, problem.V_ref_mps, 1.0), (4, problem.h_ref_m, 1.0)]
     pinned = solve_lp(window, x_start, low, high, deviations, per=per, x_end=x_end)
     free = solve_lp(steps, x_start, low, high, deviations)

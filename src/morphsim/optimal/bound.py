@@ -43,6 +43,7 @@ __all__ = [
     "blend_guess",
     "coarse",
     "guesses",
+    "input_limits",
     "path_trim_guess",
     "resampled_guess",
     "solve_bound",
@@ -186,7 +187,8 @@ def _trim_vectors(point: TrimPoint) -> tuple[np.ndarray, np.ndarray]:
     return np.array(point.state), np.array([point.elevator_rad, point.throttle_pct])
 
 
-def _limits(params: AircraftParameters) -> tuple[np.ndarray, np.ndarray]:
+def input_limits(params: AircraftParameters) -> tuple[np.ndarray, np.ndarray]:
+    """The inputs' lower and upper limits: ``[elevator (rad), throttle (%)]`` each."""
     low = [math.radians(params.elevator_min_deg), params.throttle_min_pct]
     high = [math.radians(params.elevator_max_deg), params.throttle_max_pct]
     return np.array(low), np.array(high)
@@ -248,7 +250,7 @@ def path_trim_guess(problem: BoundProblem) -> Guess:
         )
         X[:, k], U[:, k] = _trim_vectors(point)
     X[:, 0], X[:, K] = (_trim_vectors(p)[0] for p in problem.ends())
-    low, high = _limits(problem.params)
+    low, high = input_limits(problem.params)
     return Guess("path_trim", X, np.clip(U[:, :K], low[:, None], high[:, None]), 1.0)
 
 
@@ -307,7 +309,7 @@ def solve_bound(
     opti = ca.Opti()
     X, U, s = opti.variable(5, K + 1), opti.variable(2, K), opti.variable()
     states = interval.map(K, "serial")(X[:, :K], U, ca.DM(W))[:, sub - 1 :: sub]
-    low, high = _limits(p)
+    low, high = input_limits(p)
     dV, dh = states[0, :] - problem.V_ref_mps, states[4, :] - problem.h_ref_m
     groups = {  # in the order of opti.g (_GROUPS)
         "start": X[:, 0] == _trim_vectors(first)[0],
