@@ -107,7 +107,7 @@ def _code_digest() -> str:
         atmosphere,
         differentiation,
         dynamics,
-        lpv_plant,  # fmt: skip
+        lpv_plant,
         parameters,
         stepper,
         trim,
@@ -119,8 +119,8 @@ def _code_digest() -> str:
     modules = (aerodynamics, atmosphere, differentiation, dynamics, lpv_plant, parameters,
                stepper, trim, schedule, numerics, bound, lpv_bound, symbolic, tracking,
                transcription)  # fmt: skip
-    for module in (*modules, __import__(__name__, fromlist=["_"])):
-        h.update(Path(module.__file__).read_bytes())
+    for path in (*(m.__file__ for m in modules), __file__):
+        h.update(Path(path).read_bytes())
     return h.hexdigest()
 
 
@@ -149,7 +149,19 @@ def job_key(job: BoundJob) -> str:
     return h.hexdigest()[:24]
 
 
-def _replay_nonlinear(problem: BoundProblem, result) -> tuple:
+def _arrays(t, u, x, s: float | None, status: str) -> dict[str, np.ndarray]:
+    """A run's ``DIR/<variation>.npz``: ``t``, ``u``, ``x``, ``s`` (NaN: none) and ``status``."""
+    return {"t": t, "u": u, "x": x, "s": np.array(np.nan if s is None else s),
+            "status": np.array(status)}  # fmt: skip
+
+
+def _failed(name: str, plant: str, e: BaseException) -> tuple[RunBound, dict]:
+    """A run that raised: its error, no bound and no arrays."""
+    return RunBound(name, plant, None, False, "error", None, None, None, {}, "", 0, 0.0,
+                    error=_one_line(e)), {}  # fmt: skip
+
+
+def _replay_nonlinear(problem: BoundProblem, result):
     from morphsim.aircraft.stepper import AircraftStepper
     from morphsim.optimal.tracking import replay, tv_lqr
     from morphsim.optimal.transcription import plant_terms, step_jacobians
@@ -163,10 +175,9 @@ def _replay_nonlinear(problem: BoundProblem, result) -> tuple:
     stepper = AircraftStepper(problem.params, result.x[0], problem.perturbation,
                               problem.max_substep_s)  # fmt: skip
     low, high = input_limits(problem.params)
-    flown = replay(stepper, problem.schedule, result.t, result.x, result.u, gains, low, high,
-                   (last.elevator_rad, last.throttle_pct), problem.stop_time_s,
-                   problem.V_ref_mps, problem.h_ref_m)  # fmt: skip
-    return flown
+    return replay(stepper, problem.schedule, result.t, result.x, result.u, gains, low, high,
+                  (last.elevator_rad, last.throttle_pct), problem.stop_time_s,
+                  problem.V_ref_mps, problem.h_ref_m)  # fmt: skip
 
 
 def _solve_nonlinear(job: BoundJob) -> tuple[RunBound, dict]:
@@ -205,10 +216,7 @@ def _solve_nonlinear(job: BoundJob) -> tuple[RunBound, dict]:
     summary = RunBound(job.name, job.plant, result.s, result.converged, result.status, ratio,
                        dV, dH, found, result.guess, iterations,
                        time.perf_counter() - wall)  # fmt: skip
-    arrays = {"t": result.t, "u": result.u, "x": result.x,
-              "s": np.array(np.nan if result.s is None else result.s),
-              "status": np.array(result.status)}  # fmt: skip
-    return summary, arrays
+    return summary, _arrays(result.t, result.u, result.x, result.s, result.status)
 
 
 #: The metrics a certificate target may bound: the state (index) and its unit in SI.
@@ -228,9 +236,7 @@ def _target_limits(job: BoundJob, times: np.ndarray, values: dict[str, float]) -
                            for m in map(p.schedule, times)])  # fmt: skip
     refs = {0: p.V_ref_mps, 4: p.h_ref_m, 1: alpha_trim, 2: 0.0}
     out = []
-    for metric, value in values.items():
-        if metric not in TARGET_METRICS:
-            raise InputError(f"target metric {metric!r} is not one of {sorted(TARGET_METRICS)}")
+    for metric, value in values.items():  # names checked by bound_jobs
         i, unit = TARGET_METRICS[metric]
         out.append((i, refs[i], float(value) * unit))
     return out
@@ -277,10 +283,7 @@ def _solve_lpv(job: BoundJob) -> tuple[RunBound, dict]:
                        time.perf_counter() - wall,
                        certificate=free.dual_s if free.converged else None,
                        certificates=certificates)  # fmt: skip
-    arrays = {"t": times, "u": pinned.u, "x": pinned.x,
-              "s": np.array(np.nan if pinned.s is None else pinned.s),
-              "status": np.array(pinned.status)}  # fmt: skip
-    return summary, arrays
+    return summary, _arrays(times, pinned.u, pinned.x, pinned.s, pinned.status)
 
 
 def solve_job(job: BoundJob) -> tuple[RunBound, dict]:
@@ -288,9 +291,7 @@ def solve_job(job: BoundJob) -> tuple[RunBound, dict]:
     try:
         return (_solve_lpv if job.plant == "lpv" else _solve_nonlinear)(job)
     except (InputError, ComputationError, RuntimeError, ValueError) as e:
-        error = _one_line(e)
-        return RunBound(job.name, job.plant, None, False, "error", None, None, None, {}, "",
-                        0, 0.0, error=error), {}  # fmt: skip
+        return _failed(job.name, job.plant, e)
 
 
 def _one_line(e: BaseException) -> str:
@@ -449,5 +450,4 @@ def _collect(name: str, future, plant: str) -> tuple[RunBound, dict]:
     try:
         return future.result()
     except Exception as e:  # a worker that died: this run's failure, not the others'
-        return RunBound(name, plant, None, False, "error", None, None, None, {}, "", 0, 0.0,
-                        error=_one_line(e)), {}  # fmt: skip
+        return _failed(name, plant, e)

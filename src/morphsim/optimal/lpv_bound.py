@@ -42,7 +42,6 @@ __all__ = ["AffineSteps", "LPResult", "affine_steps", "solve_lp"]
 #: rad, %): large against the rounding of the state, small against the model's domain.
 _DIRECTIONS_X = (1.0, 0.01, 0.01, 0.01, 1.0)
 _DIRECTIONS_U = (0.01, 1.0)
-_DEBUG = False
 #: Clarabel's settings: tolerances well below the bounds (1e-4 m/s and m at the least).
 _SETTINGS = {"tol_gap_abs": 1e-10, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 2000}
 
@@ -212,8 +211,6 @@ def solve_lp(
                                     settings)  # fmt: skip
     sol = solver.solve()
     status = str(sol.status).split(".")[-1]
-    if _DEBUG:
-        print(f"solve_lp: {status} after {sol.iterations} iterations")
     converged = status in ("Solved", "AlmostSolved")
     z = np.array(sol.x) * scale
     d = z[:nx].reshape(n + 1, 5)
