@@ -341,6 +341,7 @@ class ControlLaw(ABC):
         span_ratio,
         V_ref=None,
         h_ref=None,
+        reference=None,
     ) -> Sample:
         """One sample from the measurements and the current state, which it leaves unchanged.
 
@@ -357,6 +358,12 @@ class ControlLaw(ABC):
             Current shape (lambda, xi), inside the envelope.
         V_ref, h_ref
             References; default ``data.V0_mps``, ``data.h0_m``.
+        reference
+            None (the paper's law: about the trim of the current shape), or ``(x_ref, u_ref)``
+            for one run: a planned state ``(V (m/s), alpha (rad), q (rad/s), theta (rad),
+            h (m))`` and the planned inputs ``(elevator (rad), throttle (%))``, which replace
+            the trim state and the trim inputs (the preview mode's two degrees of freedom:
+            ``u = u_ref + du(x - x_ref)``). The gains stay the shape's.
 
         Returns
         -------
@@ -380,11 +387,15 @@ class ControlLaw(ABC):
             h_ref = d.h0_m if h_ref is None else h_ref
         ns = self.ns
         sched = self.schedule(lam, xi)
-        a = sched.alpha_trim
         ints = self._integrals
-        x = (y[0] - V_ref, y[1] - a, y[2], y[3] - a, y[4] - h_ref, ints[0], ints[1])
+        if reference is None:
+            a = sched.alpha_trim
+            x = (y[0] - V_ref, y[1] - a, y[2], y[3] - a, y[4] - h_ref, ints[0], ints[1])
+            u_trim = sched.rows["u_trim"]
+        else:
+            r, u_trim = reference
+            x = (y[0] - r[0], y[1] - r[1], y[2] - r[2], y[3] - r[3], y[4] - r[4], ints[0], ints[1])
         du, work = self._control(x, dt, sched)
-        u_trim = sched.rows["u_trim"]
         u_cmd = (u_trim[0] + du[0], u_trim[1] + du[1])
         (e_lo, t_lo), (e_hi, t_hi) = self._limits
         hi = (u_cmd[0] > e_hi, u_cmd[1] > t_hi)

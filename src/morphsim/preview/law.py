@@ -1,0 +1,238 @@
+"""The preview mode of a law: a plan through the commanded morph as the feedforward, the
+paper's law as the feedback about it.
+
+Two degrees of freedom. The feedforward is a plan ``(x_plan(t), u_plan(t))`` of the
+controller's own model at its current estimate of the plant weights
+(:class:`~morphsim.preview.estimator.PlantEstimator`):
+
+* before the morph's window, the trim of the first shape;
+* in the window (the morph's start to ``settle_s`` after its end), the minimax plan of the
+  bound's problem, made at the window's start from the nominal plan (the bound solver's, on
+  the nominal model, carried as a resource) by sequential linear programming
+  (:func:`~morphsim.preview.replan.converge`), and re-planned every ``replan_blocks`` blocks
+  from the measured state at the estimate of the moment;
+* after it, the trim of the last shape.
+
+The feedback is one of the paper's laws, unchanged (gains, surface, adaptation,
+anti-windup), acting on ``x - x_plan(t)``, with ``u = u_plan(t) + du`` saturated as in the
+paper's mode (:meth:`~morphsim.control.base.ControlLaw.evaluate`'s ``reference``).
+
+The preview law knows the schedule and the nominal model; it learns the plant only from the
+measurements and its own commands.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.aircraft.trim import operating_point
+from morphsim.control.base import ControlLaw, Sample
+from morphsim.control.schedule import MorphingSchedule
+from morphsim.errors import ComputationError, InputError
+from morphsim.preview.blocks import BlockPlant
+from morphsim.preview.estimator import PlantEstimator
+from morphsim.preview.replan import Plan, converge
+from morphsim.preview.weights import perturbation_of
+
+__all__ = ["NominalPlan", "PreviewLaw"]
+
+
+@dataclass(frozen=True)
+class NominalPlan:
+    """The nominal model's plan through one schedule's window: ``t0_s`` its start, ``step_s``
+    the communication step, ``per`` steps per block, ``x`` (K + 1, 5) the nodes and ``u``
+    (K, 2) the held inputs (SI)."""
+
+    t0_s: float
+    step_s: float
+    per: int
+    x: np.ndarray
+    u: np.ndarray
+    schedule: MorphingSchedule = field(default_factory=MorphingSchedule)
+
+    @property
+    def blocks(self) -> int:
+        return len(self.u)
+
+    @property
+    def end_s(self) -> float:
+        return self.t0_s + self.blocks * self.per * self.step_s
+
+    def save(self, path) -> None:
+        s = self.schedule
+        np.savez(path, t0_s=self.t0_s, step_s=self.step_s, per=self.per, x=self.x, u=self.u,
+                 schedule=np.array([s.start_s, s.duration_s, *s.start, *s.end]),
+                 profile=np.array(s.profile))  # fmt: skip
+
+    @classmethod
+    def load(cls, path) -> NominalPlan:
+        with np.load(path) as z:
+            start_s, duration_s, l0, x0, l1, x1 = (float(v) for v in z["schedule"])
+            schedule = MorphingSchedule(start_s, duration_s, (l0, x0), (l1, x1),
+                                        str(z["profile"]))  # fmt: skip
+            return cls(float(z["t0_s"]), float(z["step_s"]), int(z["per"]), np.array(z["x"]),
+                       np.array(z["u"]), schedule)  # fmt: skip
+
+
+class PreviewLaw:
+    """A paper law (``feedback``) flown about a plan through the schedule (module docstring).
+
+    Parameters
+    ----------
+    feedback
+        One run's paper law (floats, no lanes).
+    params
+        The controller's aircraft model (nominal).
+    plan
+        The nominal plan of the schedule the run flies.
+    replan_blocks
+        Blocks between re-plans from the measured state (5: every 0.5 s).
+    """
+
+    def __init__(
+        self,
+        feedback: ControlLaw,
+        params: AircraftParameters,
+        plan: NominalPlan,
+        replan_blocks: int = 5,
+        first_programs: int = 8,
+        programs: int = 2,
+    ) -> None:
+        if feedback.lanes is not None:
+            raise InputError("the preview mode flies one run: its feedback law has no lanes")
+        if not (isinstance(replan_blocks, int) and replan_blocks >= 1):
+            raise InputError(f"replan_blocks = {replan_blocks!r} must be an integer >= 1")
+        self.feedback, self.params, self.nominal = feedback, params, plan
+        self.replan_blocks, self.first_programs, self.programs = (
+            replan_blocks, first_programs, programs)  # fmt: skip
+        d = feedback.data
+        self._low = np.array([d.elevator_limits_rad[0], d.throttle_limits_pct[0]])
+        self._high = np.array([d.elevator_limits_rad[1], d.throttle_limits_pct[1]])
+        self.estimator = PlantEstimator(params)
+        self.reset()
+
+    # State -------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        self.feedback.reset()
+        self.estimator.reset()
+        self._plan: Plan | None = None
+        self._last: tuple | None = None  # (t, y, u) of the last committed sample
+        self._trims: dict = {}
+        self.replans: list[dict] = []
+
+    def get_state(self) -> dict:
+        return {"feedback": self.feedback.get_state(), "estimator": self.estimator.get_state(),
+                "plan": self._plan, "last": self._last, "replans": list(self.replans)}  # fmt: skip
+
+    def set_state(self, state: dict) -> None:
+        self.feedback.set_state(state["feedback"])
+        self.estimator.set_state(state["estimator"])
+        self._plan, self._last = state["plan"], state["last"]
+        self.replans = list(state["replans"])
+
+    # The plan ----------------------------------------------------------------------------------
+    def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float):
+        """The state and inputs of the estimated plant's trim at ``shape`` (cached per
+        estimate)."""
+        key = (shape, V_ref, h_ref, tuple(self.estimator.weights))
+        hit = self._trims.get(key)
+        if hit is None:
+            p = operating_point(self.params, *shape, V_ref, h_ref,
+                                perturbation_of(self.estimator.weights))  # fmt: skip
+            hit = (tuple(p.state), (p.elevator_rad, p.throttle_pct))
+            if len(self._trims) > 64:
+                self._trims.clear()
+            self._trims[key] = hit
+        return hit
+
+    def _replan(self, block: int, y, V_ref: float, h_ref: float) -> Plan:
+        nominal = self.nominal
+        first = self._plan is None
+        if first:
+            x_nodes, u_nodes = nominal.x[block:], nominal.u[block:]
+        else:
+            k = block - self._plan.first
+            x_nodes, u_nodes = self._plan.x[k:], self._plan.u[k:]
+        plant = BlockPlant(self.params, nominal.schedule, nominal.t0_s, nominal.step_s,
+                           nominal.per, nominal.blocks,
+                           perturbation_of(self.estimator.weights))  # fmt: skip
+        x_end, _ = self._trim(nominal.schedule.end, V_ref, h_ref)
+        return converge(plant, x_nodes, u_nodes, np.asarray(y, float), np.asarray(x_end),
+                        (V_ref, h_ref), self._low, self._high, first=block,
+                        programs=self.first_programs if first else self.programs)  # fmt: skip
+
+    def reference(self, t: float, y, V_ref: float, h_ref: float) -> tuple[tuple, tuple, Plan]:
+        """The plan's state and inputs at the sample ``t`` (and the plan, re-planned when a
+        re-plan is due)."""
+        n = self.nominal
+        block_s = n.per * n.step_s
+        position = (t - n.t0_s) / n.step_s
+        if position < -1e-6:
+            return (*self._trim(n.schedule.start, V_ref, h_ref), self._plan)
+        k = round(position)
+        if abs(position - k) > 1e-6 or k >= n.blocks * n.per:
+            if t >= n.end_s - 1e-9 * block_s:
+                return (*self._trim(n.schedule.end, V_ref, h_ref), self._plan)
+            raise InputError(
+                f"the preview mode samples at the plan's steps of {n.step_s:g} s from "
+                f"{n.t0_s:g} s; t = {t!r} s is between two"
+            )
+        block, i = divmod(k, n.per)
+        plan = self._plan
+        if i == 0 and (plan is None or (block - plan.first) % self.replan_blocks == 0):
+            try:
+                plan = self._replan(block, y, V_ref, h_ref)
+            except ComputationError as exc:
+                if plan is None:
+                    raise
+                self.replans.append({"t_s": t, "error": str(exc)})
+        j = block - plan.first
+        x_ref = plan.x[j] if i == 0 else plan.path[j, i - 1]
+        return tuple(map(float, x_ref)), tuple(map(float, plan.u[j])), plan
+
+    # The sample --------------------------------------------------------------------------------
+    def evaluate(self, t: float, dt: float, y, sweep_ratio: float, span_ratio: float,
+                 V_ref: float | None = None, h_ref: float | None = None) -> Sample:  # fmt: skip
+        """One sample (:meth:`ControlLaw.evaluate`), the law's state left unchanged."""
+        d = self.feedback.data
+        V_ref = d.V0_mps if V_ref is None else float(V_ref)
+        h_ref = d.h0_m if h_ref is None else float(h_ref)
+        y = [float(v) for v in y]
+        saved = self.estimator.get_state()
+        if self._last is not None:  # learn from the step just flown
+            t0, y0, u0 = self._last
+            self.estimator.update(y0, u0, self.nominal.schedule(t0), t - t0, y)
+        elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
+            self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
+        learnt = self.estimator.get_state()
+        plan_before = self._plan
+        x_ref, u_ref, plan = self.reference(t, y, V_ref, h_ref)
+        self.estimator.set_state(saved)
+        sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref,
+                                        reference=(x_ref, u_ref))  # fmt: skip
+        u = (float(sample.elevator_rad), float(sample.throttle_pct))
+        state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
+                 "last": (t, y, u), "new_plan": plan is not plan_before}  # fmt: skip
+        sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
+        sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
+        return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
+
+    def commit(self, sample: Sample) -> None:
+        st = sample.state
+        self.feedback.commit(Sample(None, None, {}, st["feedback"]))
+        self.estimator.set_state(st["estimator"])
+        if st["new_plan"]:
+            p = st["plan"]
+            self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
+                                 "wall_time_s": p.wall_time_s})  # fmt: skip
+        self._plan, self._last = st["plan"], st["last"]
+
+    def step(self, t, dt, y, sweep_ratio, span_ratio, V_ref=None, h_ref=None):
+        sample = self.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref)
+        self.commit(sample)
+        return sample
+
