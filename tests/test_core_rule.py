@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import morphsim
-from morphsim.util import FMU_CORE
+from morphsim.util import FMU_CORE, PREVIEW_REQUIREMENTS
 
 PACKAGE = Path(morphsim.__file__).parent
 CORE = {p for p in FMU_CORE if p.endswith(".py")}
@@ -20,8 +20,11 @@ def _module_of(rel: str) -> str:
     return ".".join(["morphsim", *parts[:-1]] if parts[-1] == "__init__" else ["morphsim", *parts])
 
 
-def _imports(path: Path):
-    for node in ast.walk(ast.parse(path.read_text())):
+def _imports(path: Path, lazy: bool = True):
+    """The modules ``path`` imports; ``lazy`` False: those at module level only."""
+    tree = ast.parse(path.read_text())
+    nodes = ast.walk(tree) if lazy else tree.body
+    for node in nodes:
         if isinstance(node, ast.Import):
             yield from (a.name for a in node.names)
         elif isinstance(node, ast.ImportFrom) and node.level == 0 and node.module:
@@ -31,9 +34,13 @@ def _imports(path: Path):
 @pytest.mark.parametrize("rel", sorted(CORE))
 def test_core_module_imports_only_stdlib_numpy_and_core(rel):
     core_modules = {_module_of(r) for r in CORE}
+    top_level = {n.split(".")[0] for n in _imports(PACKAGE / rel, lazy=False)}
     for name in _imports(PACKAGE / rel):
         top = name.split(".")[0]
-        if top == "morphsim":
+        if rel.startswith("preview/") and top in PREVIEW_REQUIREMENTS:
+            # the preview mode's host requirements, imported where it re-plans, never at load
+            assert top not in top_level, f"{rel} imports {name} at module level"
+        elif top == "morphsim":
             # a package's own __init__ is fine; anything else must be core too
             assert name in core_modules, f"{rel} imports {name}, which the FMUs do not carry"
         else:

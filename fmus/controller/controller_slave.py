@@ -22,11 +22,14 @@ import numpy as np
 from pythonfmu import DefaultExperiment
 from pythonfmu.enums import Fmi2Status
 
+from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
 from morphsim.control import laws
 from morphsim.control.data import ControllerData
 from morphsim.control.registry import LawSpec, law_spec
+from morphsim.control.schedule import PROFILES, MorphingSchedule
 from morphsim.errors import InputError
 from morphsim.fmu_common import FmuInputError, MorphsimSlave
+from morphsim.preview.law import MODES, NominalPlan, PreviewLaw, plan_key
 from morphsim.util import DEG
 
 __all__ = ["ControllerSlave"]
@@ -40,6 +43,20 @@ MEASUREMENTS = (
     ("h_m", "m", "Altitude h", 1.0),
 )
 
+
+#: The commanded morph (preview mode): the schedule FMU's parameters, prefixed ``morph_``.
+_MORPH = (
+    ("morph_start_time_s", 10.0, "s", "Commanded morph's start (preview mode)", -1e9, 1e9),
+    ("morph_duration_s", 10.0, "s", "Commanded morph's duration (preview mode)", 1e-3, 1e6),
+    ("morph_from_sweep_ratio", 0.0, "1", "Commanded morph's first sweep ratio (preview mode)",
+     *SWEEP_RATIO_RANGE),
+    ("morph_from_span_ratio", 0.8, "1", "Commanded morph's first span ratio (preview mode)",
+     *SPAN_RATIO_RANGE),
+    ("morph_to_sweep_ratio", 1.0, "1", "Commanded morph's last sweep ratio (preview mode)",
+     *SWEEP_RATIO_RANGE),
+    ("morph_to_span_ratio", 0.0, "1", "Commanded morph's last span ratio (preview mode)",
+     *SPAN_RATIO_RANGE),
+)  # fmt: skip
 
 #: The measurements' factors to the law's SI units.
 _TO_SI = tuple(m[3] for m in MEASUREMENTS)
@@ -150,6 +167,15 @@ class ControllerSlave(MorphsimSlave):
                         1e6,
                         on_set=invalidate,
                     )
+        # The preview mode (docs/controller_design.md): the commanded morph, bound to this FMU
+        # as to the schedule's, and the nominal plan of it in resources/plans.
+        self.choice("mode", MODES, "Control mode (the paper's law about the trim of the "
+                    "current shape, or the plan through the commanded morph)", invalidate)
+        for name, start, unit, text, low, high in _MORPH:
+            par(name, "parameter", start, unit, text, low, high, on_set=invalidate)
+        self.choice("morph_profile", PROFILES, "Commanded morph's progress profile "
+                    "(preview mode)", invalidate)
+
         for g in self.spec.gains:
             par(
                 g.name,
@@ -225,9 +251,37 @@ class ControllerSlave(MorphsimSlave):
                 raise FmuInputError(f"F = {F.tolist()} must be nonsingular")
             changes["F"] = F
         # The parameters were range-checked when set: build directly, without make_law's checks.
-        return self.spec.build(
+        law = self.spec.build(
             replace(self._data, **changes), {name: v[name] for name in self.spec.gain_names}
         )
+        if self.mode == "paper":
+            return law
+        return PreviewLaw(law, load_parameters(), self._nominal_plan())
+
+    def _morph(self) -> MorphingSchedule:
+        v = self.values
+        try:
+            return MorphingSchedule(v["morph_start_time_s"], v["morph_duration_s"],
+                                    (v["morph_from_sweep_ratio"], v["morph_from_span_ratio"]),
+                                    (v["morph_to_sweep_ratio"], v["morph_to_span_ratio"]),
+                                    self.morph_profile)  # fmt: skip
+        except InputError as exc:
+            raise FmuInputError(f"the commanded morph: {exc}") from exc
+
+    def _nominal_plan(self) -> NominalPlan:
+        """The plan of the commanded morph at the sample period, from resources/plans."""
+        schedule, T = self._morph(), self.values["sample_period_s"]
+        path = Path(self.resources or ".") / "plans" / f"{plan_key(schedule, T)}.npz"
+        if not path.is_file():
+            raise FmuInputError(
+                f"mode = preview: no plan of the commanded morph {schedule} at "
+                f"sample_period_s = {T!r} s in resources/plans ({path.name}); a scenario's "
+                "export (morphsim export-ssp --mode preview) adds the plans of its morphs"
+            )
+        plan = NominalPlan.load(path)
+        if plan.step_s != T:
+            raise FmuInputError(f"{path.name} is a plan at steps of {plan.step_s!r} s, not {T!r}")
+        return plan
 
     @property
     def control_law(self) -> laws.ControlLaw:
@@ -256,7 +310,7 @@ class ControllerSlave(MorphsimSlave):
         y = list(map(mul, inputs[:5], _TO_SI))
         law = self._law or self.control_law
         sample = law.evaluate(self.time_s, self.values["sample_period_s"], y, *inputs[5:9])
-        diag = sample.diagnostics
+        diag = sample.diagnostics  # the feedback law's, in the preview mode too
         out = {"elevator_deg": sample.elevator_rad / DEG, "throttle_pct": sample.throttle_pct}
         for name, key in self._diagnostics:
             out[name] = float(diag[key])

@@ -63,6 +63,7 @@ from morphsim.cosim.ssp import (
     write_ssp,
 )
 from morphsim.errors import InputError
+from morphsim.preview.law import MODES
 
 __all__ = [
     "COMMANDS",
@@ -102,7 +103,10 @@ COMPONENT_FMUS = {"schedule": "MorphingSchedule", "aircraft": "MorphingAircraft"
 PLANT_FMUS = {"nonlinear": "MorphingAircraft", "lpv": "MorphingAircraftLPV"}
 #: The FMUs' parameters that choose, and their choices: a scenario names a choice, the FMUs
 #: take its Integer code (:func:`fmu_parameters`; 1 for the first choice, docs/fmus.md).
-CHOICES = {"lpv_source": LPV_SOURCES, "profile": PROFILES}
+CHOICES = {"lpv_source": LPV_SOURCES, "profile": PROFILES, "mode": MODES, "morph_profile": PROFILES}
+#: The schedule's parameters a preview controller takes too: schedule key -> controller key.
+MORPH_PARAMETERS = {k: f"morph_{k}" for k in ("start_time_s", "duration_s", "from_sweep_ratio",
+                    "from_span_ratio", "to_sweep_ratio", "to_span_ratio", "profile")}  # fmt: skip
 #: table -> the keys it may hold
 KEYS = {
     "the top level": {"name", "description", "system", "experiment", "variations"},
@@ -125,6 +129,11 @@ class Run:
     controller: str
     variation: str
     parameters: dict[str, dict[str, float | str]]  # component -> name -> value
+
+    @property
+    def mode(self) -> str:
+        """The controller's mode: ``"paper"`` (default) or ``"preview"``."""
+        return str(self.parameters["controller"].get("mode", "paper"))
 
     def perturbation(self):
         """The aircraft's model perturbation (eq. 72) as a core :class:`Perturbation`."""
@@ -174,13 +183,26 @@ class Scenario:
         return PLANT_FMUS[self.plant]
 
     def overridden(
-        self, plant: str | None = None, controllers: Sequence[str] | None = None
+        self,
+        plant: str | None = None,
+        controllers: Sequence[str] | None = None,
+        mode: str | None = None,
     ) -> Scenario:
-        """This scenario on another plant or with other controllers, checked as the file's
-        keys are. The name gains what changed (``case2`` on the LPV plant with ISMC only is
-        ``case2_lpv_ismc``), so that its default results folder is not the file's."""
+        """This scenario on another plant, with other controllers or in another controller
+        mode (for every run: the command line wins over a variation's ``controller`` and
+        ``[system.controller]``), checked as the file's keys are. The name gains what
+        changed (``case2`` on the LPV plant with ISMC only is ``case2_lpv_ismc``), so that
+        its default results folder is not the file's."""
         changes: dict = {}
         name = self.name
+        if mode is not None:
+            choice_code("--mode", MODES, mode)
+            if mode != "paper" or any(r.mode != "paper" for r in self.runs()):
+                changes["controller"] = {**self.controller, "mode": mode}
+                changes["variations"] = tuple(
+                    {**v, "controller": {**v["controller"], "mode": mode}} if "mode" in
+                    v.get("controller", {}) else v for v in self.variations)  # fmt: skip
+                name += f"_{mode}"
         if plant is not None and plant != self.plant:
             changes["plant"] = _plant(plant)
             name += f"_{plant}"
@@ -458,14 +480,45 @@ def ssd_names(scenario: Scenario, runs: Sequence[Run]) -> list[str]:
     return names
 
 
+def _preview_fmus(scenario: Scenario, runs: Sequence[Run], fmu_dir: Path, out: Path,
+                  step: float, cache_dir) -> tuple[dict[str, Path], float]:  # fmt: skip
+    """Per law of the preview runs, a copy of its controller FMU with the plans of every
+    morph the scenario's preview runs fly (so the controller is one across the variations),
+    and the planning time (s)."""
+    from morphsim.plans import fmu_with_plans, nominal_plan
+
+    preview = [r for r in runs if r.mode == "preview"]
+    if not preview:
+        return {}, 0.0
+    plans, wall = {}, 0.0
+    for run in preview:
+        schedule = run.schedule()
+        if schedule not in plans:
+            sub = float(run.parameters["aircraft"].get("max_substep_s", 0.002))
+            plans[schedule], took = nominal_plan(schedule, step, sub, cache_dir)
+            wall += took
+    fmus = {}
+    for law in sorted({r.controller for r in preview}):
+        fmu = fmu_dir / f"{CONTROLLER_FMUS[law]}.fmu"
+        fmus[law] = fmu_with_plans(fmu, list(plans.values()), out / "preview-fmus")
+    return fmus, wall
+
+
 def export_ssp(
-    scenario: Scenario, fmu_dir: str | Path, out: str | Path, step_s: float | None = None
+    scenario: Scenario,
+    fmu_dir: str | Path,
+    out: str | Path,
+    step_s: float | None = None,
+    cache_dir: str | Path | None = None,
 ) -> list[tuple[Run, Path]]:
     """Write one SSP archive per run into ``out``; returns (run, archive) pairs.
 
     ``step_s`` (default the scenario's) is the communication step each SSD records, so that a
     host given no step (``morphsim cosim``) runs the archive as the scenario does. The FMU
-    parameter names are checked first (:func:`check_parameters`).
+    parameter names are checked first (:func:`check_parameters`). A preview run's
+    controller takes the schedule's parameters too (``morph_*``), and its FMU is a copy with
+    the plans of the scenario's morphs in its resources (:mod:`morphsim.plans`; planned once
+    per morph and cached in ``cache_dir``, default the package cache).
     """
     fmu_dir, out = Path(fmu_dir), Path(out)
     needed = [
@@ -482,15 +535,21 @@ def export_ssp(
     step = step_s or scenario.step_s
     pairs = []
     runs = scenario.runs()
+    previews, _ = _preview_fmus(scenario, runs, fmu_dir, out, step, cache_dir)
     for run, ssd_name in zip(runs, ssd_names(scenario, runs), strict=True):
-        params = fmu_parameters(run.parameters)
+        parameters = run.parameters
+        if run.mode == "preview":  # the commanded morph, bound to the controller too
+            morph = {MORPH_PARAMETERS[k]: v for k, v in parameters["schedule"].items()}
+            parameters = {**parameters, "controller": {**morph, **parameters["controller"]}}
+        params = fmu_parameters(parameters)
         params["controller"].setdefault("sample_period_s", step)
+        controller_fmu = previews.get(run.controller) if run.mode == "preview" else None
         comps = [
             Component("schedule", fmu_dir / "MorphingSchedule.fmu", params["schedule"]),
             Component("aircraft", fmu_dir / f"{scenario.aircraft_fmu}.fmu", params["aircraft"]),
             Component(
                 "controller",
-                fmu_dir / f"{CONTROLLER_FMUS[run.controller]}.fmu",
+                controller_fmu or fmu_dir / f"{CONTROLLER_FMUS[run.controller]}.fmu",
                 params["controller"],
             ),
         ]

@@ -20,6 +20,7 @@ import numpy as np
 __all__ = [
     "DEG",
     "FMU_CORE",
+    "PREVIEW_REQUIREMENTS",
     "atomic_write",
     "bilinear",
     "bilinear_weights",
@@ -61,7 +62,17 @@ FMU_CORE = (
     "control/smc.py",
     "data/__init__.py",
     "data/aircraft_parameters.json",
+    # the preview mode; its re-plan imports scipy and Clarabel when it first runs (the
+    # preview mode's host requirements, docs/fmus.md)
+    "preview/__init__.py",
+    "preview/blocks.py",
+    "preview/estimator.py",
+    "preview/law.py",
+    "preview/replan.py",
+    "preview/weights.py",
 )
+#: What the preview mode needs besides numpy, imported only when it re-plans.
+PREVIEW_REQUIREMENTS = ("scipy", "clarabel")
 
 
 # Grid interpolation ------------------------------------------------------------------------------

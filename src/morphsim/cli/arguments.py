@@ -214,6 +214,14 @@ def add_scenario_arguments(p: argparse.ArgumentParser) -> None:
         help=f"comma-separated, of {', '.join(CONTROLLER_FMUS)}: these instead of the "
         "scenario's (the name gains _LIST)",
     )
+    p.add_argument(
+        "--mode",
+        choices=("paper", "preview"),
+        default=None,
+        help="the controllers' mode for every run, over a variation's and [system.controller]'s:"
+        " paper (the paper's laws about the trim) or preview (a plan through the commanded "
+        "morph, re-planned in flight; the name gains _MODE unless nothing changes)",
+    )
     add_fmus_option(p)
 
 
@@ -234,10 +242,12 @@ def _names(choices: tuple[str, ...]):
 
 
 def scenario_of(args: argparse.Namespace):
-    """The scenario file of ``args`` with its ``--plant`` and ``--controllers``."""
+    """The scenario file of ``args`` with its ``--plant``, ``--controllers`` and ``--mode``."""
     from morphsim.scenario import load_scenario
 
-    return load_scenario(args.scenario).overridden(args.plant, args.controllers)
+    return load_scenario(args.scenario).overridden(
+        args.plant, args.controllers, getattr(args, "mode", None)
+    )
 
 
 def add_run_options(p: argparse.ArgumentParser, out: str, step_help: str) -> None:

@@ -23,8 +23,9 @@ measurements and its own commands.
 
 from __future__ import annotations
 
+import hashlib
 import math
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
@@ -38,7 +39,22 @@ from morphsim.preview.estimator import PlantEstimator
 from morphsim.preview.replan import Plan, converge
 from morphsim.preview.weights import perturbation_of
 
-__all__ = ["NominalPlan", "PreviewLaw"]
+__all__ = ["MODES", "NominalPlan", "PreviewLaw", "plan_key"]
+
+#: The controller modes: the paper's laws about the trim, and the morph preview.
+MODES = ("paper", "preview")
+#: The plan's input holds (s) and its window past the morph's end (s): the bound's.
+HOLD_S, SETTLE_S = 0.1, 10.0
+
+
+def plan_key(schedule: MorphingSchedule, step_s: float) -> str:
+    """The name of the nominal plan of ``schedule`` at communication steps of ``step_s``
+    (what a controller FMU looks for in its resources/plans): a digest of the numbers."""
+    s = schedule
+    text = repr((s.start_s, s.duration_s, *s.start, *s.end, s.profile, float(step_s), HOLD_S,
+                 SETTLE_S))  # fmt: skip
+    return hashlib.sha1(text.encode()).hexdigest()[:20]
+
 
 
 @dataclass(frozen=True)
@@ -125,14 +141,23 @@ class PreviewLaw:
         self.replans: list[dict] = []
 
     def get_state(self) -> dict:
+        """Everything :meth:`commit` changes, as numbers, arrays, lists and dicts."""
         return {"feedback": self.feedback.get_state(), "estimator": self.estimator.get_state(),
-                "plan": self._plan, "last": self._last, "replans": list(self.replans)}  # fmt: skip
+                "plan": None if self._plan is None else asdict(self._plan),
+                "last": None if self._last is None else [self._last[0], list(self._last[1]),
+                                                         list(self._last[2])],
+                "replans": [dict(r) for r in self.replans]}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
         self.feedback.set_state(state["feedback"])
         self.estimator.set_state(state["estimator"])
-        self._plan, self._last = state["plan"], state["last"]
-        self.replans = list(state["replans"])
+        p = state["plan"]
+        self._plan = None if p is None else Plan(int(p["first"]), np.asarray(p["x"], float),
+            np.asarray(p["u"], float), np.asarray(p["path"], float), float(p["s"]),
+            int(p["programs"]), float(p["wall_time_s"]))  # fmt: skip
+        last = state["last"]
+        self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
+        self.replans = [dict(r) for r in state["replans"]]
 
     # The plan ----------------------------------------------------------------------------------
     def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float):

@@ -1,0 +1,89 @@
+"""The preview mode's plans: one per distinct commanded morph, made once and cached, and
+carried in the controller FMUs' resources.
+
+A preview controller starts from the nominal model's plan through the morph (the bound's
+problem on the nominal plant, :mod:`morphsim.optimal.bound`, solved as ``morphsim bound``
+solves it) and corrects it in flight. The plan depends on the schedule and the sample
+period alone, so a scenario's variations (other plants, other gains) share it, and a sweep
+over schedules plans each one once. :func:`nominal_plan` solves or reads it
+(``$MORPHSIM_CACHE_DIR/bounds``, the bound cache); :func:`fmu_with_plans` writes a copy of
+a controller FMU with plans added to its ``resources/plans``, named by
+:func:`morphsim.preview.law.plan_key`, where the FMU looks for them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import tempfile
+import time
+import zipfile
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+
+from morphsim.control.schedule import MorphingSchedule
+from morphsim.errors import ComputationError
+from morphsim.preview.law import HOLD_S, SETTLE_S, NominalPlan, plan_key
+
+__all__ = ["fmu_with_plans", "nominal_plan"]
+
+
+def nominal_plan(
+    schedule: MorphingSchedule,
+    step_s: float,
+    max_substep_s: float = 0.002,
+    cache_dir: str | Path | None = None,
+) -> tuple[NominalPlan, float]:
+    """The nominal plan of ``schedule`` at communication steps of ``step_s`` (s), and the
+    time it took (s; about 0 from the cache). Raises :class:`ComputationError` where the
+    solve does not converge."""
+    from morphsim.aircraft.parameters import load_parameters
+    from morphsim.bounds import BoundJob, _cached_or_solved
+    from morphsim.design.lpv import default_cache_dir
+    from morphsim.optimal.bound import BoundProblem
+
+    wall = time.perf_counter()
+    end = schedule.start_s + schedule.duration_s + SETTLE_S
+    problem = BoundProblem(load_parameters(), schedule, stop_time_s=end, step_s=step_s,
+                           max_substep_s=max_substep_s, hold_s=HOLD_S, settle_s=SETTLE_S)  # fmt: skip
+    job = BoundJob(f"plan {plan_key(schedule, step_s)}", "nonlinear", problem)
+    summary, arrays = _cached_or_solved(job, Path(cache_dir or default_cache_dir()) / "bounds")
+    if not summary.converged:
+        raise ComputationError(
+            f"the nominal plan of {schedule} did not converge: {summary.error or summary.status}"
+        )
+    per = round(HOLD_S / step_s)
+    x, u = np.asarray(arrays["x"]), np.asarray(arrays["u"])
+    plan = NominalPlan(float(arrays["t"][0]), float(step_s), per, x[::per].copy(),
+                       u[::per].copy(), schedule)  # fmt: skip
+    return plan, time.perf_counter() - wall
+
+
+def fmu_with_plans(fmu: str | Path, plans: Sequence[NominalPlan], out_dir: str | Path) -> Path:
+    """A copy of the controller FMU ``fmu`` with ``plans`` in its resources/plans, in
+    ``out_dir``; named by the FMU's and the plans' digest, so that it is written once."""
+    fmu, out_dir = Path(fmu), Path(out_dir)
+    keys = sorted({plan_key(p.schedule, p.step_s) for p in plans})
+    h = hashlib.sha1(fmu.read_bytes())
+    h.update(" ".join(keys).encode())
+    path = out_dir / f"{fmu.stem}-preview-{h.hexdigest()[:12]}.fmu"
+    if path.is_file():
+        return path
+    out_dir.mkdir(parents=True, exist_ok=True)
+    with tempfile.TemporaryDirectory(dir=out_dir) as tmp:
+        staged = Path(tmp) / path.name
+        shutil.copy2(fmu, staged)
+        with zipfile.ZipFile(staged, "a", zipfile.ZIP_DEFLATED) as z:
+            present = set(z.namelist())
+            for plan in plans:
+                name = f"resources/plans/{plan_key(plan.schedule, plan.step_s)}.npz"
+                if name in present:
+                    continue
+                local = Path(tmp) / "plan.npz"
+                plan.save(local)
+                z.write(local, name)
+                present.add(name)
+        staged.replace(path)  # whole or not at all
+    return path
