@@ -44,7 +44,6 @@ class BlockModel:
     PU: np.ndarray
 
 
-
 def _take(terms, index: np.ndarray):
     """Shape terms of lanes ``index`` (the arrays among them indexed, the numbers kept)."""
 
@@ -100,7 +99,9 @@ class BlockPlant:
         x0, u = np.asarray(x0, float), np.asarray(u, float)
         blocks = np.asarray(blocks, dtype=int)
         if blocks.min() < 0 or blocks.max() >= self.n_blocks:
-            raise InputError(f"blocks {blocks.min()}..{blocks.max()} outside 0..{self.n_blocks - 1}")
+            raise InputError(
+                f"blocks {blocks.min()}..{blocks.max()} outside 0..{self.n_blocks - 1}"
+            )
         x = [x0[:, c].copy() for c in range(5)]
         e, t = u[:, 0].copy(), u[:, 1].copy()
         out = np.empty((len(x0), self.per, 5))

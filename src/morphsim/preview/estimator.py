@@ -193,4 +193,3 @@ class PlantEstimator:
         self._z = np.array(state["z"], float)
         self._mean_square = np.array(state["mean_square"], float)
         self._count = int(state["count"])
-

@@ -56,7 +56,6 @@ def plan_key(schedule: MorphingSchedule, step_s: float) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:20]
 
 
-
 @dataclass(frozen=True)
 class NominalPlan:
     """The nominal model's plan through one schedule's window: ``t0_s`` its start, ``step_s``
@@ -260,4 +259,3 @@ class PreviewLaw:
         sample = self.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref)
         self.commit(sample)
         return sample
-

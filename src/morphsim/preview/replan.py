@@ -171,7 +171,7 @@ def converge(
     xn, un = np.array(x_nodes, float), np.array(u_nodes, float)
     low, high = np.asarray(u_low, float), np.asarray(u_high, float)
     solved = 0
-    for solved in range(1, programs + 1):  # noqa: B007 - the count is reported
+    for solved in range(1, programs + 1):
         model = plant.linearize(xn[:-1], un, first)
         v, d, _ = minimax_lp(model, xn, un, x_start, x_end, references, low, high)
         xn, un = xn + d, np.clip(un + v, low, high)

@@ -43,4 +43,3 @@ def perturbation_of(weights) -> Perturbation:
         )
     d, lift, m, t = (float(v) for v in w)
     return Perturbation(CL=lift / t - 1.0, CD=d / t - 1.0, CM=m / t - 1.0, mass=1.0 / t - 1.0)
-

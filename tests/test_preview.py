@@ -1,0 +1,123 @@
+"""The preview mode's core: plant weights, the block model, the re-plan, the estimator and
+the law's sample semantics (the closed loops through the FMUs: test_preview_fmus.py)."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from morphsim.aircraft.dynamics import MorphingState, Perturbation, derivative, shape_terms
+from morphsim.aircraft.parameters import load_parameters
+from morphsim.aircraft.stepper import AircraftStepper
+from morphsim.aircraft.trim import operating_point
+from morphsim.control.schedule import MorphingSchedule
+from morphsim.errors import InputError
+from morphsim.numerics import FLOAT
+from morphsim.optimal.bound import input_limits
+from morphsim.preview.blocks import BlockPlant
+from morphsim.preview.estimator import PlantEstimator
+from morphsim.preview.replan import converge, minimax_lp
+from morphsim.preview.weights import perturbation_of, weights_of
+
+P = load_parameters()
+SCHEDULE = MorphingSchedule(1.0, 2.0)
+LOW, HIGH = input_limits(P)
+
+
+@pytest.mark.parametrize(
+    "p",
+    [
+        Perturbation(Q=0.15),
+        Perturbation(mass=0.05),
+        Perturbation(CL=0.2, CD=-0.1, CM=-0.3, Q=0.1, mass=-0.04),
+    ],
+)
+def test_the_weights_act_as_the_perturbation_does(p):
+    """Divided by the mass factor, the equations are the nominal ones with four loads weighted:
+    the state derivative of the perturbation and of its weights' perturbation agree."""
+    q = perturbation_of(weights_of(p))
+    np.testing.assert_allclose(weights_of(q), weights_of(p), rtol=1e-14)
+    morph = MorphingState(0.4, 0.3, 0.05, -0.04, 0.01, 0.0)
+    x = (171.0, 0.02, 0.03, 0.01, 9150.0)
+    a = derivative(FLOAT, shape_terms(P, morph, p), *x, 0.05, 20.0)
+    b = derivative(FLOAT, shape_terms(P, morph, q), *x, 0.05, 20.0)
+    np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-15)
+
+
+def test_bad_weights_are_named():
+    with pytest.raises(InputError, match=r"plant weights \[1.0, -0.5, 1.0, 1.0\] must be four"):
+        perturbation_of([1.0, -0.5, 1.0, 1.0])
+
+
+def _trajectory(n_blocks=6, per=50, p=Perturbation()):
+    start = operating_point(P, *SCHEDULE.start, perturbation=p)
+    u = np.tile([start.elevator_rad, start.throttle_pct], (n_blocks, 1))
+    u[:, 0] += 0.01 * np.sin(np.arange(n_blocks))
+    st = AircraftStepper(P, start.state, p)
+    x = [np.array(start.state)]
+    states = []
+    for j in range(n_blocks):
+        for i in range(per):
+            t = SCHEDULE.start_s + (j * per + i) * 0.002
+            states.append(np.array(st.advance(0.002, *u[j], SCHEDULE(t))))
+        x.append(states[-1])
+    return np.array(x), u, np.array(states).reshape(n_blocks, per, 5)
+
+
+def test_the_block_plant_flies_as_the_aircraft_fmu_steps():
+    x, u, states = _trajectory()
+    plant = BlockPlant(P, SCHEDULE, SCHEDULE.start_s, 0.002, 50, len(u), Perturbation())
+    flown = plant.fly(x[:-1], u, np.arange(len(u)))
+    np.testing.assert_allclose(flown, states, rtol=1e-13, atol=1e-9)
+
+
+def test_the_linearization_predicts_a_small_change():
+    x, u, _ = _trajectory()
+    plant = BlockPlant(P, SCHEDULE, SCHEDULE.start_s, 0.002, 50, len(u), Perturbation())
+    model = plant.linearize(x[:-1], u)
+    dx, du = np.array([0.01, 1e-4, 1e-4, 1e-4, 0.02]), np.array([1e-4, 0.05])
+    moved = plant.fly(x[:-1] + dx, u + du, np.arange(len(u)))
+    predicted = model.R + model.PX @ dx + model.PU @ du
+    assert np.max(np.abs(moved - predicted)[..., 0]) < 1e-6
+
+
+def test_converge_reaches_the_plan_of_another_plant():
+    """From a plan of the nominal model, the sequential LPs end on a joined-up plan of the
+    perturbed one, within 5 % of what its own linear program promises (the program bounds
+    every fifth step; the plan's s is the largest over every step)."""
+    p = Perturbation(CL=-0.05, CD=-0.05, CM=-0.05)
+    x, u, _ = _trajectory()
+    plant = BlockPlant(P, SCHEDULE, SCHEDULE.start_s, 0.002, 50, len(u), p)
+    start = operating_point(P, *SCHEDULE.start, perturbation=p)
+    refs = (start.V_mps, start.h_m)
+    plan = converge(plant, x, u, np.array(start.state), None, refs, LOW, HIGH)
+    gaps = np.abs(plan.path[:-1, -1] - plan.x[1:-1])
+    assert np.max(gaps[:, [0, 4]]) < 1e-6
+    model = plant.linearize(plan.x[:-1], plan.u)
+    _, _, s = minimax_lp(model, plan.x, plan.u, np.array(start.state), None, refs, LOW, HIGH)
+    assert s <= plan.s <= s * 1.05 and math.isfinite(plan.s)
+
+
+def test_the_estimator_learns_the_weights_from_a_manoeuvre():
+    p = Perturbation(CL=0.1, CD=-0.05, CM=-0.2, mass=0.03)
+    x, u, states = _trajectory(n_blocks=10, p=p)
+    est = PlantEstimator(P)
+    est.start_trimmed(x[0], SCHEDULE(0.0), 0.002)
+    flat = np.concatenate([[x[0]], states.reshape(-1, 5)])
+    for k in range(len(flat) - 1):
+        t = SCHEDULE.start_s + k * 0.002
+        est.update(flat[k], u[k // 50], SCHEDULE(t), 0.002, flat[k + 1])
+    np.testing.assert_allclose(est.weights, weights_of(p), rtol=2e-3)
+
+
+def test_the_estimator_starts_at_a_trim_of_the_measured_state():
+    p = Perturbation(CL=-0.1, CD=-0.1, CM=-0.1)
+    point = operating_point(P, *SCHEDULE.start, perturbation=p)
+    est = PlantEstimator(P)
+    elevator, throttle = est.start_trimmed(point.state, SCHEDULE(0.0), 0.002)
+    terms = shape_terms(P, SCHEDULE(0.0), perturbation_of(est.weights))
+    rates = derivative(FLOAT, terms, *point.state, elevator, throttle)
+    assert max(abs(r) for r in rates[:3]) < 1e-9
+    assert abs(est.weights[1] - 0.9) < 1e-3  # the lift weight: the trim's alpha shows it

@@ -1,0 +1,107 @@
+"""The preview mode through the real FMUs and SSP archives: a short morph planned, packed
+into the controller FMU and flown on a perturbed plant near its physical limit."""
+
+from __future__ import annotations
+
+import zipfile
+
+import pytest
+
+from morphsim.runner import run_scenario
+from morphsim.scenario import export_ssp, parse_scenario
+
+# A short morph (2 s), so that its plan (the window: 12 s) solves in about half a minute.
+SCENARIO = {
+    "name": "preview_short",
+    "system": {
+        "controllers": ["aismc", "hinf"],
+        "schedule": {"start_time_s": 1.0, "duration_s": 2.0, "from": [0.0, 0.8],
+                     "to": [1.0, 0.0]},
+        "controller": {"mode": "preview"},
+    },
+    "experiment": {"stop_time_s": 14.0, "step_s": 0.002},
+    "variations": [
+        {"name": "nominal"},
+        {"name": "mixed", "aircraft": {"delta_CL": 0.08, "delta_CD": -0.03, "delta_CM": -0.06}},
+        {"name": "paper", "aircraft": {"delta_CL": 0.08, "delta_CD": -0.03, "delta_CM": -0.06},
+         "controller": {"mode": "paper"}},
+    ],
+}  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def flown(fmu_dir, tmp_path_factory):
+    scenario = parse_scenario(SCENARIO)
+    out = tmp_path_factory.mktemp("preview")
+    return scenario, run_scenario(scenario, fmu_dir, out, workers=2, figures=False), out
+
+
+def _worst(record) -> float:
+    m = record["metrics"]
+    return max(m["max_abs_dV_mps"], m["max_abs_dH_m"])
+
+
+def _plan_s(scenario) -> float:
+    """The nominal plan's own largest deviation (m/s and m): the nominal plant's limit as
+    the bound's solver found it."""
+    import numpy as np
+
+    from morphsim.aircraft.dynamics import NOMINAL
+    from morphsim.aircraft.parameters import load_parameters
+    from morphsim.plans import nominal_plan
+    from morphsim.preview.blocks import BlockPlant
+
+    schedule = scenario.runs()[0].schedule()
+    plan, _ = nominal_plan(schedule, 0.002)  # from the cache the run filled
+    plant = BlockPlant(load_parameters(), schedule, plan.t0_s, plan.step_s, plan.per,
+                       plan.blocks, NOMINAL)  # fmt: skip
+    path = plant.fly(plan.x[:-1], plan.u, np.arange(plan.blocks))
+    return float(max(np.max(np.abs(path[..., 0] - 170.15)), np.max(np.abs(path[..., 4] - 9144.0))))
+
+
+def test_preview_runs_complete_fly_the_plan_and_beat_the_paper_mode(flown):
+    scenario, records, _ = flown
+    by = {r["name"]: r for r in records}
+    assert all(r["status"] == "ok" for r in records), [r["error"] for r in records]
+    # the nominal plant flown as planned (AISMC's feedback about the plan)
+    assert _worst(by["aismc-nominal"]) < 1.2 * _plan_s(scenario)
+    for law in ("aismc", "hinf"):
+        # a plant the controller was never told of, learnt in flight: flown closer
+        assert _worst(by[f"{law}-mixed"]) < 0.6 * _worst(by[f"{law}-paper"])
+
+
+def test_the_controller_is_one_across_the_variations(flown):
+    """Every preview run's archive carries the same controller FMU (with the plan) and the
+    same controller parameters: the plant enters only the aircraft's."""
+    scenario, _, out = flown
+    seen = set()
+    for ssp in sorted((out / "ssp").glob("*.ssp")):
+        if "paper" in ssp.name:
+            continue
+        with zipfile.ZipFile(ssp) as z:
+            fmus = [n for n in z.namelist() if n.endswith(".fmu") and "preview" in n]
+            assert len(fmus) == 1
+            law = ssp.name.split("-")[1]
+            params = [n for n in z.namelist() if "controller" in n and n.endswith(".ssv")]
+            seen.add((law, z.read(fmus[0]).__len__(), *(z.read(p) for p in params)))
+    assert len(seen) == 2  # one per law
+
+
+def test_a_preview_run_without_its_plan_is_refused_in_one_line(fmu_dir, tmp_path):
+    """The plain controller FMU carries no plan: its initialization names the morph and the
+    way to add one."""
+    from morphsim.cosim.execution import run as cosim_run
+
+    scenario = parse_scenario({**SCENARIO, "variations": [{"name": "nominal"}]})
+    (_, ssp), *_ = export_ssp(scenario, fmu_dir, tmp_path / "ssp")
+    # rewrite the archive with the plain FMU in place of the one with the plan
+    plain = tmp_path / "plain.ssp"
+    with zipfile.ZipFile(ssp) as src, zipfile.ZipFile(plain, "w") as dst:
+        for info in src.infolist():
+            data = src.read(info.filename)
+            if info.filename.endswith(".fmu") and "preview" in info.filename:
+                data = (fmu_dir / "AISMC.fmu").read_bytes()
+            dst.writestr(info, data)
+    result = cosim_run(str(plain))
+    assert result.status != "ok"
+    assert "no plan of the commanded morph" in str(result.error)
