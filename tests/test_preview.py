@@ -51,7 +51,8 @@ def test_bad_weights_are_named():
         perturbation_of([1.0, -0.5, 1.0, 1.0])
 
 
-def _trajectory(n_blocks=6, per=50, p=Perturbation()):
+def _trajectory(n_blocks=6, per=50, p=None):
+    p = p or Perturbation()
     start = operating_point(P, *SCHEDULE.start, perturbation=p)
     u = np.tile([start.elevator_rad, start.throttle_pct], (n_blocks, 1))
     u[:, 0] += 0.01 * np.sin(np.arange(n_blocks))

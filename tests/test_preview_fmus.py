@@ -73,7 +73,7 @@ def test_preview_runs_complete_fly_the_plan_and_beat_the_paper_mode(flown):
 def test_the_controller_is_one_across_the_variations(flown):
     """Every preview run's archive carries the same controller FMU (with the plan) and the
     same controller parameters: the plant enters only the aircraft's."""
-    scenario, _, out = flown
+    _, _, out = flown
     seen = set()
     for ssp in sorted((out / "ssp").glob("*.ssp")):
         if "paper" in ssp.name:

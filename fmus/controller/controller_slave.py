@@ -169,12 +169,21 @@ class ControllerSlave(MorphsimSlave):
                     )
         # The preview mode (docs/controller_design.md): the commanded morph, bound to this FMU
         # as to the schedule's, and the nominal plan of it in resources/plans.
-        self.choice("mode", MODES, "Control mode (the paper's law about the trim of the "
-                    "current shape, or the plan through the commanded morph)", invalidate)
+        self.choice(
+            "mode",
+            MODES,
+            "Control mode (the paper's law about the trim of the "
+            "current shape, or the plan through the commanded morph)",
+            invalidate,
+        )
         for name, start, unit, text, low, high in _MORPH:
             par(name, "parameter", start, unit, text, low, high, on_set=invalidate)
-        self.choice("morph_profile", PROFILES, "Commanded morph's progress profile "
-                    "(preview mode)", invalidate)
+        self.choice(
+            "morph_profile",
+            PROFILES,
+            "Commanded morph's progress profile (preview mode)",
+            invalidate,
+        )
 
         for g in self.spec.gains:
             par(

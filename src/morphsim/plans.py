@@ -47,7 +47,8 @@ def nominal_plan(
     wall = time.perf_counter()
     end = schedule.start_s + schedule.duration_s + SETTLE_S
     problem = BoundProblem(load_parameters(), schedule, stop_time_s=end, step_s=step_s,
-                           max_substep_s=max_substep_s, hold_s=HOLD_S, settle_s=SETTLE_S)  # fmt: skip
+                           max_substep_s=max_substep_s, hold_s=HOLD_S,
+                           settle_s=SETTLE_S)  # fmt: skip
     job = BoundJob(f"plan {plan_key(schedule, step_s)}", "nonlinear", problem)
     summary, arrays = _cached_or_solved(job, Path(cache_dir or default_cache_dir()) / "bounds")
     if not summary.converged:

@@ -95,9 +95,9 @@ def minimax_lp(
     # equalities: d_0 = x_start - x_0; d_{j+1} - PX d_j - PU v_j = R_j,end - x_{j+1}
     add(np.arange(5), i_d(0, np.arange(5)), np.ones(5))
     rhs.append(np.asarray(x_start, float) - xn[0])
-    J, I = np.meshgrid(np.arange(n), np.arange(5), indexing="ij")  # (n, 5): row (j, i)
-    r = 5 + 5 * J + I
-    add(r, i_d(J + 1, I), np.ones((n, 5)))
+    J, C = np.meshgrid(np.arange(n), np.arange(5), indexing="ij")  # (n, 5): row (j, c)
+    r = 5 + 5 * J + C
+    add(r, i_d(J + 1, C), np.ones((n, 5)))
     for m in range(5):
         add(r, i_d(J, m), -PX[:, -1, :, m])
     for m in range(2):
