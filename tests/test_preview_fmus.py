@@ -10,13 +10,14 @@ import pytest
 from morphsim.runner import run_scenario
 from morphsim.scenario import export_ssp, parse_scenario
 
-# A short morph (2 s), so that its plan (the window: 12 s) solves in about half a minute.
+# A short morph (2 s) from a shape of its own (the aircraft starts trimmed there), so that its
+# plan (the window: 12 s) solves in about half a minute.
 SCENARIO = {
     "name": "preview_short",
     "system": {
         "controllers": ["aismc", "hinf"],
-        "schedule": {"start_time_s": 1.0, "duration_s": 2.0, "from": [0.0, 0.8],
-                     "to": [1.0, 0.0]},
+        "schedule": {"start_time_s": 1.0, "duration_s": 2.0, "from": [0.2, 0.6],
+                     "to": [0.9, 0.1]},
         "controller": {"mode": "preview"},
     },
     "experiment": {"stop_time_s": 14.0, "step_s": 0.002},
@@ -105,3 +106,12 @@ def test_a_preview_run_without_its_plan_is_refused_in_one_line(fmu_dir, tmp_path
     result = cosim_run(str(plain))
     assert result.status != "ok"
     assert "no plan of the commanded morph" in str(result.error)
+
+
+def test_a_morph_from_another_shape_starts_the_aircraft_trimmed_there():
+    """The aircraft FMU trims at its initial shape: a scenario whose morph starts elsewhere
+    binds that shape to it; one from the default shape leaves the archive as it was."""
+    elsewhere = parse_scenario(SCENARIO).runs()[0].parameters["aircraft"]
+    assert (elsewhere["initial_sweep_ratio"], elsewhere["initial_span_ratio"]) == (0.2, 0.6)
+    default = {**SCENARIO, "system": {**SCENARIO["system"], "schedule": {"from": [0.0, 0.8]}}}
+    assert "initial_sweep_ratio" not in parse_scenario(default).runs()[0].parameters["aircraft"]

@@ -215,13 +215,27 @@ class Scenario:
     def morph_start_s(self) -> float:
         return float(self.schedule.get("start_time_s", 10.0))
 
+    def _starts_trimmed(self) -> dict[str, float]:
+        """The aircraft's initial shape where the morph starts elsewhere than the aircraft
+        FMU's default (0, 0.8), so that the aircraft starts trimmed where the schedule has it
+        (only then: the archives of morphs from the default shape stay as they were)."""
+        s = self.schedule
+        start = (float(s.get("from_sweep_ratio", 0.0)), float(s.get("from_span_ratio", 0.8)))
+        if start == (0.0, 0.8):
+            return {}
+        return {"initial_sweep_ratio": start[0], "initial_span_ratio": start[1]}
+
     def runs(self) -> list[Run]:
         out = []
         for law in self.controllers:
             for var in self.variations:
                 params = {
                     "schedule": dict(self.schedule),
-                    "aircraft": {**self.aircraft, **var.get("aircraft", {})},
+                    "aircraft": {
+                        **self._starts_trimmed(),
+                        **self.aircraft,
+                        **var.get("aircraft", {}),
+                    },  # fmt: skip
                     "controller": {**self.controller, **var.get("controller", {})},
                 }
                 out.append(Run(f"{law}-{var['name']}", law, var["name"], params))

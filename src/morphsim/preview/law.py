@@ -116,6 +116,7 @@ class PreviewLaw:
         replan_blocks: int = 5,
         first_programs: int = 8,
         programs: int = 2,
+        reset_feedback: bool = False,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("the preview mode flies one run: its feedback law has no lanes")
@@ -124,6 +125,7 @@ class PreviewLaw:
         self.feedback, self.params, self.nominal = feedback, params, plan
         self.replan_blocks, self.first_programs, self.programs = (
             replan_blocks, first_programs, programs)  # fmt: skip
+        self.reset_feedback = reset_feedback
         d = feedback.data
         self._low = np.array([d.elevator_limits_rad[0], d.throttle_limits_pct[0]])
         self._high = np.array([d.elevator_limits_rad[1], d.throttle_limits_pct[1]])
@@ -250,6 +252,10 @@ class PreviewLaw:
         self.feedback.commit(Sample(None, None, {}, st["feedback"]))
         self.estimator.set_state(st["estimator"])
         if st["new_plan"]:
+            # A re-plan starts from the measured state: the feedback's integrals, surface and
+            # adaptation belong to the plan before, so they start again with this one.
+            if self.reset_feedback:
+                self.feedback.reset()
             p = st["plan"]
             self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
