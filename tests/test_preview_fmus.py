@@ -113,5 +113,6 @@ def test_a_morph_from_another_shape_starts_the_aircraft_trimmed_there():
     binds that shape to it; one from the default shape leaves the archive as it was."""
     elsewhere = parse_scenario(SCENARIO).runs()[0].parameters["aircraft"]
     assert (elsewhere["initial_sweep_ratio"], elsewhere["initial_span_ratio"]) == (0.2, 0.6)
-    default = {**SCENARIO, "system": {**SCENARIO["system"], "schedule": {"from": [0.0, 0.8]}}}
+    schedule = {**SCENARIO["system"]["schedule"], "from": [0.0, 0.8]}
+    default = {**SCENARIO, "system": {**SCENARIO["system"], "schedule": schedule}}
     assert "initial_sweep_ratio" not in parse_scenario(default).runs()[0].parameters["aircraft"]

@@ -235,7 +235,7 @@ class Scenario:
                         **self._starts_trimmed(),
                         **self.aircraft,
                         **var.get("aircraft", {}),
-                    },  # fmt: skip
+                    },
                     "controller": {**self.controller, **var.get("controller", {})},
                 }
                 out.append(Run(f"{law}-{var['name']}", law, var["name"], params))
