@@ -117,6 +117,9 @@ class PreviewLaw:
         first_programs: int = 8,
         programs: int = 2,
         reset_feedback: bool = False,
+        replan_weights: float = 1e-6,
+        replan_fraction: float = 0.05,
+        replan_floor: float = 1e-6,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("the preview mode flies one run: its feedback law has no lanes")
@@ -126,6 +129,8 @@ class PreviewLaw:
         self.replan_blocks, self.first_programs, self.programs = (
             replan_blocks, first_programs, programs)  # fmt: skip
         self.reset_feedback = reset_feedback
+        self.replan_weights, self.replan_fraction, self.replan_floor = (
+            replan_weights, replan_fraction, replan_floor)  # fmt: skip
         d = feedback.data
         self._low = np.array([d.elevator_limits_rad[0], d.throttle_limits_pct[0]])
         self._high = np.array([d.elevator_limits_rad[1], d.throttle_limits_pct[1]])
@@ -137,6 +142,7 @@ class PreviewLaw:
         self.feedback.reset()
         self.estimator.reset()
         self._plan: Plan | None = None
+        self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
         self._trims: dict = {}
         self.replans: list[dict] = []
@@ -147,6 +153,7 @@ class PreviewLaw:
                 "plan": None if self._plan is None else asdict(self._plan),
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
+                "plan_weights": self._plan_weights.copy(),
                 "replans": [dict(r) for r in self.replans]}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
@@ -158,13 +165,16 @@ class PreviewLaw:
             int(p["programs"]), float(p["wall_time_s"]))  # fmt: skip
         last = state["last"]
         self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
+        self._plan_weights = np.asarray(state["plan_weights"], float)
         self.replans = [dict(r) for r in state["replans"]]
 
     # The plan ----------------------------------------------------------------------------------
     def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float):
         """The state and inputs of the estimated plant's trim at ``shape`` (cached per
         estimate)."""
-        key = (shape, V_ref, h_ref, tuple(self.estimator.weights))
+        # to 1e-9 of the weights: a trim that moves by less is the same (the estimate creeps
+        # by rounding once converged, and a trim costs a millisecond)
+        key = (shape, V_ref, h_ref, tuple(np.round(self.estimator.weights, 9)))
         hit = self._trims.get(key)
         if hit is None:
             p = operating_point(self.params, *shape, V_ref, h_ref,
@@ -191,6 +201,21 @@ class PreviewLaw:
                         (V_ref, h_ref), self._low, self._high, first=block,
                         programs=self.first_programs if first else self.programs)  # fmt: skip
 
+    def _due(self, plan: Plan | None, block: int, y) -> bool:
+        """A re-plan is due at the window's start and then, every ``replan_blocks`` blocks,
+        where the estimate has moved since the plan was made (by more than
+        ``replan_weights``) or the measured V or h has left the plan by more than
+        ``replan_fraction`` of the plan's own s (at least ``replan_floor``, m/s and m)."""
+        if plan is None:
+            return True
+        if (block - plan.first) % self.replan_blocks:
+            return False
+        moved = np.max(np.abs(self.estimator.weights - self._plan_weights))
+        x_plan = plan.x[block - plan.first]
+        off = max(abs(y[0] - x_plan[0]), abs(y[4] - x_plan[4]))
+        return bool(moved > self.replan_weights
+                    or off > max(self.replan_fraction * plan.s, self.replan_floor))  # fmt: skip
+
     def reference(self, t: float, y, V_ref: float, h_ref: float) -> tuple[tuple, tuple, Plan]:
         """The plan's state and inputs at the sample ``t`` (and the plan, re-planned when a
         re-plan is due)."""
@@ -209,7 +234,7 @@ class PreviewLaw:
             )
         block, i = divmod(k, n.per)
         plan = self._plan
-        if i == 0 and (plan is None or (block - plan.first) % self.replan_blocks == 0):
+        if i == 0 and self._due(plan, block, y):
             try:
                 plan = self._replan(block, y, V_ref, h_ref)
             except ComputationError as exc:
@@ -242,7 +267,8 @@ class PreviewLaw:
                                         reference=(x_ref, u_ref))  # fmt: skip
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
-                 "last": (t, y, u), "new_plan": plan is not plan_before}  # fmt: skip
+                 "last": (t, y, u), "new_plan": plan is not plan_before,
+                 "weights": learnt["weights"]}  # fmt: skip
         sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
         sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
@@ -257,6 +283,7 @@ class PreviewLaw:
             if self.reset_feedback:
                 self.feedback.reset()
             p = st["plan"]
+            self._plan_weights = np.array(st["weights"], float)
             self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
         self._plan, self._last = st["plan"], st["last"]

@@ -161,12 +161,13 @@ def converge(
     u_high: np.ndarray,
     first: int = 0,
     programs: int = 8,
-    tolerance: float = 1e-9,
+    tolerance: float = 1e-7,
 ) -> Plan:
     """The plan of ``plant`` from block ``first`` on, from ``x_start``: linear programs
     (:func:`minimax_lp`) along the plan ``x_nodes`` (n + 1, 5), ``u_nodes`` (n, 2), each
     along the one before corrected, until the largest gap between a block's end and the next
-    node is below ``tolerance`` (m/s and m, rad in the angles) or ``programs`` were solved."""
+    node moved by less than ``tolerance`` in the last step (in units of 1 m/s, 1 m, 0.01 rad
+    and 0.01 rad/s) or ``programs`` were solved."""
     wall = time.perf_counter()
     xn, un = np.array(x_nodes, float), np.array(u_nodes, float)
     low, high = np.asarray(u_low, float), np.asarray(u_high, float)
@@ -176,7 +177,7 @@ def converge(
         v, d, _ = minimax_lp(model, xn, un, x_start, x_end, references, low, high)
         xn, un = xn + d, np.clip(un + v, low, high)
         gap = np.max(np.abs(model.R[:, -1] - xn[1:]) / _SCALE_D)
-        if gap <= tolerance * 1e2 and solved > 1:
+        if gap <= tolerance and solved > 1:
             break
     path = plant.fly(xn[:-1], un, np.arange(first, first + len(un)))
     refs = np.array(references)
