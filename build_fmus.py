@@ -120,6 +120,7 @@ UNITS = (
         generated=("lpv_parts.npz",),
     ),
     Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
+    Unit("sensors", "Sensors", "sensors/sensors_slave.py", "SensorsSlave", feedthrough=True),
     *(
         Unit(
             law.key,

@@ -1,4 +1,4 @@
-"""The seven FMUs of build_fmus.py: FMI hygiene, isolation, state, bad input, co-simulation."""
+"""The eight FMUs of build_fmus.py: FMI hygiene, isolation, state, bad input, co-simulation."""
 
 from __future__ import annotations
 
@@ -24,7 +24,13 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.scenario import CONTROLLER_FMUS as CONTROLLERS
 from morphsim.scenario import MEASUREMENTS, SHAPE
 
-MODELS = ("MorphingAircraft", "MorphingAircraftLPV", "MorphingSchedule", *CONTROLLERS.values())
+MODELS = (
+    "MorphingAircraft",
+    "MorphingAircraftLPV",
+    "MorphingSchedule",
+    "Sensors",
+    *CONTROLLERS.values(),
+)
 
 
 @pytest.mark.parametrize("model", MODELS)
@@ -149,7 +155,7 @@ def test_all_seven_in_one_process_with_two_instances_of_one_controller(fmu_dir, 
     try:
         modules = {(Path(u.dir) / "resources" / "slavemodule.txt").read_text() for u in
                    units.values()}  # fmt: skip
-        assert len(modules) == 7
+        assert len(modules) == len(MODELS)
         a, b = units["AISMC"], twin
         for u in (a, b):
             u.start()

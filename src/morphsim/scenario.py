@@ -48,7 +48,7 @@ import difflib
 import math
 import tomllib
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 from morphsim.aircraft.lpv_plant import LPV_SOURCES
@@ -110,11 +110,15 @@ MORPH_PARAMETERS = {k: f"morph_{k}" for k in ("start_time_s", "duration_s", "fro
 #: table -> the keys it may hold
 KEYS = {
     "the top level": {"name", "description", "system", "experiment", "variations"},
-    "[system]": {"controllers", "plant", "schedule", "aircraft", "controller"},
+    "[system]": {"controllers", "plant", "schedule", "aircraft", "controller", "sensors"},
     "[system.schedule]": {"start_time_s", "duration_s", "from", "to", "profile"},
     "[experiment]": {"stop_time_s", "step_s"},
-    "[[variations]]": {"name", "aircraft", "controller"},
+    "[[variations]]": {"name", "aircraft", "controller", "sensors"},
 }
+#: The Sensors FMU's parameters a scenario may set: a standard deviation and a bias per
+#: measured state (in its unit), and the noise's seed.
+_SENSED = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
+SENSOR_KEYS = (*(f"noise_{n}" for n in _SENSED), *(f"bias_{n}" for n in _SENSED), "seed")
 
 
 class ScenarioError(InputError):
@@ -176,6 +180,9 @@ class Scenario:
     variations: tuple[dict, ...]
     source: Path | None = None
     plant: str = "nonlinear"
+    #: ``[system.sensors]``: the Sensors FMU enters a run only where this or its variation's
+    #: ``sensors`` sets something
+    sensors: dict = field(default_factory=dict)
 
     @property
     def aircraft_fmu(self) -> str:
@@ -238,6 +245,9 @@ class Scenario:
                     },
                     "controller": {**self.controller, **var.get("controller", {})},
                 }
+                sensors = {**self.sensors, **var.get("sensors", {})}
+                if sensors:
+                    params["sensors"] = sensors
                 out.append(Run(f"{law}-{var['name']}", law, var["name"], params))
         return out
 
@@ -340,8 +350,29 @@ def _variations(value) -> tuple[dict, ...]:
             for comp in ("aircraft", "controller")
             if comp in var
         }
+        if "sensors" in var:
+            changes["sensors"] = _sensors(f"variations[{i}].sensors", var["sensors"])
         out.append({"name": name, **changes})
     return tuple(out)
+
+
+def _sensors(where: str, table) -> dict[str, float | int]:
+    """The Sensors FMU's parameters: standard deviations >= 0, biases, an integer seed."""
+    if not isinstance(table, dict):
+        raise ScenarioError(f"{where} must be a table of {', '.join(SENSOR_KEYS)}")
+    out: dict[str, float | int] = {}
+    for k, v in table.items():
+        if k not in SENSOR_KEYS:
+            raise ScenarioError(f"{where}.{k} is not one of {', '.join(SENSOR_KEYS)}")
+        if k == "seed":
+            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**31:
+                raise ScenarioError(f"{where}.seed = {v!r} must be an integer in [0, 2^31)")
+            out[k] = v
+            continue
+        out[k] = _number(f"{where}.{k}", v)
+        if k.startswith("noise_") and out[k] < 0:
+            raise ScenarioError(f"{where}.{k} = {v!r} must be >= 0 (a standard deviation)")
+    return out
 
 
 def _controllers(value) -> tuple[str, ...]:
@@ -400,6 +431,7 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
         variations=_variations(data.get("variations", [{"name": "nominal"}])),
         source=source,
         plant=_plant(system.get("plant", "nonlinear")),
+        sensors=_sensors("system.sensors", system.get("sensors", {})),
     )
     try:  # the core schedule checks the shapes' ranges, the duration and the profile
         morph = scenario.runs()[0].schedule()
@@ -455,13 +487,24 @@ def check_parameters(scenario: Scenario, fmu_dir: str | Path) -> None:
                 )
 
 
-def connections() -> list[Connection]:
-    """The closed loop: schedule -> aircraft and controller; aircraft <-> controller."""
+def connections(sensors: bool = False) -> list[Connection]:
+    """The closed loop: schedule -> aircraft and controller; aircraft <-> controller, the
+    measurements through the sensors where a run has them."""
     conns = [Connection("schedule", n, "aircraft", n) for n in SHAPE]
     conns += [Connection("schedule", n, "controller", n) for n in ("sweep_ratio", "span_ratio")]
-    conns += [Connection("aircraft", n, "controller", n) for n in MEASUREMENTS]
+    if sensors:
+        conns += [Connection("aircraft", n, "sensors", n) for n in MEASUREMENTS]
+        conns += [Connection("sensors", _measured(n), "controller", n) for n in MEASUREMENTS]
+    else:
+        conns += [Connection("aircraft", n, "controller", n) for n in MEASUREMENTS]
     conns += [Connection("controller", n, "aircraft", n) for n in COMMANDS]
     return conns
+
+
+def _measured(name: str) -> str:
+    """The Sensors FMU's output for a measurement input: ``V_mps`` -> ``V_measured_mps``."""
+    stem, unit = name.split("_", 1)
+    return f"{stem}_measured_{unit}"
 
 
 def fmu_parameters(parameters: dict[str, dict]) -> dict[str, dict]:
@@ -540,6 +583,8 @@ def export_ssp(
         scenario.aircraft_fmu,
         *(CONTROLLER_FMUS[c] for c in scenario.controllers),
     ]
+    if scenario.sensors or any("sensors" in v for v in scenario.variations):
+        needed.append("Sensors")
     missing = [m for m in needed if not (fmu_dir / f"{m}.fmu").is_file()]
     if missing:
         raise ScenarioError(
@@ -567,11 +612,14 @@ def export_ssp(
                 params["controller"],
             ),
         ]
+        sensed = "sensors" in params
+        if sensed:
+            comps.append(Component("sensors", fmu_dir / "Sensors.fmu", params["sensors"]))
         path = write_ssp(
             out / f"{scenario.name}-{run.name}.ssp",
             ssd_name,
             comps,
-            connections(),
+            connections(sensed),
             0.0,
             scenario.stop_time_s,
             step,

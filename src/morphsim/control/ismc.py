@@ -155,6 +155,9 @@ class ISMCLaw(ControlLaw):
         reaching: Reaching = "exponential",
     ) -> None:
         self.reseat_when_saturated = bool(reseat_when_saturated)
+        #: None (the paper's law), or the ||E|| above which the surface is re-seated through
+        #: the current state at every sample, as while saturated (the preview mode's setting)
+        self.max_surface_norm: float | None = None
         self.gains = AISMCGains(mu, delta, 0.0, 0.0)
         if surface not in ("incremental", "absolute"):
             raise InputError(f"surface = {surface!r} is not 'incremental' or 'absolute'")
@@ -248,9 +251,12 @@ class ISMCLaw(ControlLaw):
         # drive the actuator further into the limit. Re-seat the surface through the current
         # state instead (s = 0), as at t = 0.
         J = self._J
-        if self._reseat is not False:  # a bool False (one run, not re-seating) or lane masks
+        reseat = self._reseat
+        if self.max_surface_norm is not None:  # the surface ill-defined: re-seated there too
+            reseat = reseat | (ex["E_norm"] > self.max_surface_norm)
+        if reseat is not False:  # a bool False (one run, not re-seating) or lane masks
             seated = matvec(self._F_inv, P)
-            J = (ns.where(self._reseat, seated[0], J[0]), ns.where(self._reseat, seated[1], J[1]))
+            J = (ns.where(reseat, seated[0], J[0]), ns.where(reseat, seated[1], J[1]))
         FJ = matvec(self._F, J)
         s = (FJ[0] - P[0], FJ[1] - P[1])
         diag = {}

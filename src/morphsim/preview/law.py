@@ -120,12 +120,19 @@ class PreviewLaw:
         replan_weights: float = 1e-6,
         replan_fraction: float = 0.05,
         replan_floor: float = 1e-6,
+        max_surface_norm: float = 1e3,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("the preview mode flies one run: its feedback law has no lanes")
         if not (isinstance(replan_blocks, int) and replan_blocks >= 1):
             raise InputError(f"replan_blocks = {replan_blocks!r} must be an integer >= 1")
         self.feedback, self.params, self.nominal = feedback, params, plan
+        if hasattr(feedback, "max_surface_norm"):
+            # An integral sliding surface, E = F C (A + B K)^-1 of the trim model: where a
+            # closed-loop eigenvalue of that model nears zero (the singular curve), ||E|| rises
+            # from 20-80 to 4e4 within 0.2 s and the surface stops describing the flight about
+            # the plan; it is re-seated there, as while saturated (docs/controller_design.md).
+            feedback.max_surface_norm = max_surface_norm
         self.replan_blocks, self.first_programs, self.programs = (
             replan_blocks, first_programs, programs)  # fmt: skip
         self.reset_feedback = reset_feedback
