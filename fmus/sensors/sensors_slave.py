@@ -40,7 +40,7 @@ class SensorsSlave(MorphsimSlave):
         self._seed = 0
         self._rng = np.random.Generator(np.random.PCG64(0))
         self._draw = np.zeros(len(CHANNELS))
-        for name, out, unit, text, largest in CHANNELS:
+        for name, _, unit, text, largest in CHANNELS:
             tail = name.split("_", 1)[1]  # the unit suffix: mps, deg, degps, m
             stem = name.split("_", 1)[0]
             self.real(f"noise_{stem}_{tail}", "parameter", 0.0, unit,
