@@ -14,6 +14,7 @@ import argparse
 import json
 import sys
 from collections.abc import Callable
+from dataclasses import replace
 from pathlib import Path
 
 from morphsim.cli.arguments import (
@@ -221,7 +222,15 @@ def add_sweep(sub: Subcommands) -> None:
         default="fmu",
         help="fmu: every sample through the FMU co-simulation (default); batch: the samples as "
         "vectorized lanes of the same kernels, a random 2 %% (at least 3) re-run through the "
-        "FMUs and compared (exit status 1 if they disagree)",
+        "FMUs and compared (exit status 1 if they disagree); a sweep with preview samples "
+        "runs on the FMU engine, and says so",
+    )
+    p.add_argument(
+        "--mode",
+        choices=("paper", "preview"),
+        default=None,
+        help="the controllers' mode, over the spec's mode key (a mode axis still varies it); "
+        "the default folder gains _MODE",
     )
     add_json_option(p)
 
@@ -234,6 +243,8 @@ def _sweep(args: argparse.Namespace) -> int:
     from morphsim.sweep.summary import robustness_maps, summarize
 
     spec = load_sweep(args.spec)
+    if args.mode is not None and args.mode != spec.mode:
+        spec = replace(spec, mode=args.mode, name=f"{spec.name}_{args.mode}")
     out = Path(args.out or f"results/sweeps/{spec.name}")
     # The cluster's options before the FMUs are built: a bad one fails at once.
     security = cluster_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)

@@ -137,7 +137,18 @@ def limit_lines(results: dict[str, list[dict]], bounds: dict[str, dict]) -> list
         b = bounds[case]
         if case not in results:
             continue
-        lines += [f"### {case}", "", limit_table(results[case], b), "", "Published values:", ""]
+        lines += [f"### {case}", "", limit_table(results[case], b), ""]
+        preview = results.get(f"{case}_preview")
+        if preview:
+            lines += [
+                f"The same runs in the preview mode (`morphsim run scenarios/{case}.toml --mode "
+                "preview`: a plan through the commanded morph, re-planned in flight on the plant "
+                "the controller learns; docs/controller_design.md):",
+                "",
+                limit_table(preview, b),
+                "",
+            ]
+        lines += ["Published values:", ""]
         lines += [*published_against_limits(case, b), ""]
         lines += _grid_limited(bounds.get(case if case.endswith("_lpv") else f"{case}_lpv"))
     return lines

@@ -12,12 +12,14 @@ from pathlib import Path
 from morphsim.paper.report import write_report
 from morphsim.util import atomic_write
 
-__all__ = ["BOUND_CASES", "ROOT", "load_build_fmus", "paper_bounds", "run_paper",
+__all__ = ["BOUND_CASES", "PREVIEW_CASES", "ROOT", "load_build_fmus", "paper_bounds", "run_paper",
            "trim_feasibility"]  # fmt: skip
 
 #: The cases whose runs the report sets against their physical limit (``morphsim bound``), in
 #: the order they are solved: case 1's one run is case 2's nominal one, read from the cache.
 BOUND_CASES = ("case2", "case1", "case2_lpv", "case1_lpv")
+#: The cases the report also flies in the preview mode (docs/controller_design.md).
+PREVIEW_CASES = ("case1", "case2")
 
 #: The source checkout: this file is src/morphsim/paper/pipeline.py.
 ROOT = Path(__file__).resolve().parents[3]
@@ -158,6 +160,15 @@ def run_paper(
                 result_format=result_format,
             )
         timings[f"{case} ({workers} workers)"] = time.perf_counter() - t
+    for case in PREVIEW_CASES:  # the preview mode beside the paper's, against the same bounds
+        t = time.perf_counter()
+        scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml").overridden(mode="preview")
+        with say.stage(f"{scenario.name}: {len(scenario.runs())} runs on {workers} workers"):
+            results[scenario.name] = run_scenario(
+                scenario, out / "fmus", out / scenario.name, workers=workers, progress=say,
+                result_format=result_format,
+            )  # fmt: skip
+        timings[f"{scenario.name} ({workers} workers, its plan included)"] = time.perf_counter() - t
     bounds = paper_bounds(out, workers, say, timings)
     t = time.perf_counter()
     with say.stage("trim along the 17 case-2 morphs"):

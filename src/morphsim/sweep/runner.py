@@ -137,6 +137,7 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
         "step_s": spec.step_s,
         "schedule": spec.schedule,
         "plant": spec.plant,
+        "mode": spec.mode,
     }
     path, table = out_dir / "experiment.json", out_dir / "results.csv"
     if table.is_file() and table.stat().st_size:
@@ -151,6 +152,7 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
         held = json.loads(path.read_text())
         held_fmus = held.pop("fmus", {})
         held.setdefault("plant", "nonlinear")  # a folder from before sweeps had a plant
+        held.setdefault("mode", "paper")  # ... or a mode
         if held != json.loads(json.dumps(experiment)):
             raise SweepError(
                 f"{out_dir} holds the results of another experiment ({held}); this "
@@ -166,16 +168,46 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
     atomic_write(path, json.dumps({**experiment, "fmus": fmus}, indent=1))
 
 
-def _blobs(spec: SweepSpec, fmu_dir: Path) -> tuple[dict[str, bytes], dict[str, str]]:
-    """The FMUs the sweep needs, as bytes, and a digest of each."""
+def _preview_fmus(spec: SweepSpec, fmu_dir: Path, out_dir: Path) -> dict[str, Path]:
+    """Where samples fly the preview mode: per controller, a copy of its FMU with the plans
+    of every distinct morph of those samples (planned once each, cached)."""
+    from morphsim.control.schedule import MorphingSchedule
+    from morphsim.plans import fmu_with_plans, nominal_plan
+
+    previews = [s for s in spec.draw() if spec.preview(s)]
+    plans: dict = {}
+    for sample in previews:
+        c = spec.run_parameters(sample)["controller"]
+        schedule = MorphingSchedule(
+            c["morph_start_time_s"], c["morph_duration_s"],
+            (c["morph_from_sweep_ratio"], c["morph_from_span_ratio"]),
+            (c["morph_to_sweep_ratio"], c["morph_to_span_ratio"]), c["morph_profile"],
+        )  # fmt: skip
+        if schedule not in plans:
+            plans[schedule] = nominal_plan(schedule, spec.step_s)[0]
+    return {
+        f"{CONTROLLER_FMUS[law]}.fmu": fmu_with_plans(
+            fmu_dir / f"{CONTROLLER_FMUS[law]}.fmu", list(plans.values()), out_dir / "preview-fmus"
+        )
+        for law in sorted({s.controller for s in previews})
+    }
+
+
+def _blobs(
+    spec: SweepSpec, fmu_dir: Path, out_dir: Path | None = None
+) -> tuple[dict[str, bytes], dict[str, str]]:
+    """The FMUs the sweep needs, as bytes, and a digest of each (a preview sample's
+    controller: its copy with the plans, :func:`_preview_fmus`, written under ``out_dir``)."""
     names = [
         "MorphingSchedule.fmu",
         f"{spec.aircraft_fmu}.fmu",
         *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers),
     ]
+    previews = _preview_fmus(spec, fmu_dir, out_dir or fmu_dir) if (
+        spec.mode == "preview" or any(a.name == "mode" for a in spec.axes)) else {}  # fmt: skip
     blobs = {}
     for name in names:
-        path = fmu_dir / name
+        path = previews.get(name, fmu_dir / name)
         if not path.is_file():
             raise FileNotFoundError(f"{path} not found; run build_fmus.py --out {fmu_dir}")
         blobs[name] = path.read_bytes()
@@ -313,7 +345,16 @@ def run_sweep(
         security = cluster_security(scheduler)  # a tls:// scheduler's files from the config
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
-    blobs, fmus = _blobs(spec, fmu_dir)
+    if engine == "batch" and (spec.mode == "preview" or any(a.name == "mode" for a in spec.axes)):
+        report_function(progress)(
+            f"{spec.name}: the batch engine flies the paper mode only; this sweep's preview "
+            "samples re-plan in flight, so the FMU engine runs them all"
+        )
+        engine = "fmu"
+        summary_engine_note = "preview samples: the FMU engine"
+    else:
+        summary_engine_note = None
+    blobs, fmus = _blobs(spec, fmu_dir, out_dir)
     _check_experiment(spec, out_dir, fmus)
     digest = hashlib.sha1("".join(fmus[n] for n in sorted(fmus)).encode()).hexdigest()[:16]
     samples = spec.draw()
@@ -329,7 +370,10 @@ def run_sweep(
         "table": str(table),
         "engine": engine,
         "plant": spec.plant,
+        "mode": spec.mode,
     }
+    if summary_engine_note:
+        summary["engine_note"] = summary_engine_note
     t0 = time.perf_counter()
     if todo or engine == "batch":
         _repair(table)

@@ -52,6 +52,7 @@ import numpy as np
 
 from morphsim.control.registry import AISMC, LAWS
 from morphsim.errors import InputError
+from morphsim.preview.law import MODES
 from morphsim.scenario import PLANT_FMUS, read_toml
 
 __all__ = [
@@ -79,6 +80,7 @@ AXES: dict[str, tuple[str, tuple]] = {
     "delta": ("controller", (1e-6, 1e4)),
     "eta": ("controller", (0.0, 1e4)),
     "epsilon": ("controller", (0.0, 1e4)),
+    "mode": ("controller", MODES),
 }
 METHODS = ("grid", "random", "lhs")
 
@@ -134,6 +136,8 @@ class SweepSpec:
     source: Path | None = None
     #: The aircraft the runs fly: a key of :data:`morphsim.scenario.PLANT_FMUS`.
     plant: str = "nonlinear"
+    #: The controllers' mode where no ``mode`` axis sets it: ``"paper"`` or ``"preview"``.
+    mode: str = "paper"
 
     @property
     def aircraft_fmu(self) -> str:
@@ -207,7 +211,16 @@ class SweepSpec:
         # The aircraft starts trimmed where the schedule starts (a reverse morph starts swept).
         params["aircraft"].update(initial_sweep_ratio=start[0], initial_span_ratio=start[1])
         params["controller"].setdefault("sample_period_s", self.step_s)
+        if params["controller"].setdefault("mode", self.mode) == "preview":
+            # the commanded morph, bound to the controller as to the schedule
+            params["controller"].update({f"morph_{k}": v for k, v in s.items()})
+        elif "mode" not in sample.values:
+            del params["controller"]["mode"]  # the paper mode: the runs as they were
         return params
+
+    def preview(self, sample: Sample) -> bool:
+        """Whether ``sample`` flies the preview mode."""
+        return sample.values.get("mode", self.mode) == "preview"
 
 
 def _range(where: str, value, valid: tuple) -> tuple[float, float]:
@@ -308,7 +321,8 @@ def _schedule(table) -> dict:
 
 def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     """Check a sweep spec (the TOML as a dict); raises :class:`SweepError` naming the bad key."""
-    known = {"name", "controllers", "seed", "plant", "experiment", "schedule", "sampling", "axes"}
+    known = {"name", "controllers", "seed", "plant", "mode", "experiment", "schedule", "sampling",
+             "axes"}  # fmt: skip
     if set(data) - known:
         raise SweepError(f"unknown keys {sorted(set(data) - known)}; known: {sorted(known)}")
     controllers = data.get("controllers", [AISMC.key])
@@ -322,6 +336,9 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     plant = data.get("plant", "nonlinear")
     if plant not in PLANT_FMUS:
         raise SweepError(f"plant = {plant!r} is not one of {', '.join(map(repr, PLANT_FMUS))}")
+    mode = data.get("mode", "paper")
+    if mode not in MODES:
+        raise SweepError(f"mode = {mode!r} is not one of {', '.join(map(repr, MODES))}")
     seed = data.get("seed", 0)
     if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
         raise SweepError(f"seed = {seed!r} must be an integer >= 0")
@@ -370,4 +387,5 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
         axes,
         source,
         plant,
+        mode,
     )
