@@ -116,3 +116,52 @@ def test_a_morph_from_another_shape_starts_the_aircraft_trimmed_there():
     schedule = {**SCENARIO["system"]["schedule"], "from": [0.0, 0.8]}
     default = {**SCENARIO, "system": {**SCENARIO["system"], "schedule": schedule}}
     assert "initial_sweep_ratio" not in parse_scenario(default).runs()[0].parameters["aircraft"]
+
+
+def test_the_mode_follows_the_command_line_then_the_variation_then_the_system():
+    s = parse_scenario(SCENARIO)
+    assert [r.mode for r in s.runs()] == ["preview", "preview", "paper"] * 2
+    assert {r.mode for r in s.overridden(mode="preview").runs()} == {"preview"}
+    assert {r.mode for r in s.overridden(mode="paper").runs()} == {"paper"}
+    assert s.overridden(mode="preview").name == "preview_short_preview"
+    plain = parse_scenario(
+        {
+            **SCENARIO,
+            "system": {"controllers": ["aismc"], "schedule": SCENARIO["system"]["schedule"]},
+        }
+    )
+    assert plain.overridden(mode="paper") is plain  # nothing changes: the same scenario
+
+
+@pytest.mark.parametrize(
+    ("table", "message"),
+    [
+        ({"controller": {"mode": "previw"}}, r"system.controller.mode = 'previw' is not one of"),
+        ({"sensors": {"noise_V": 0.1}}, r"system.sensors.noise_V is not one of noise_V_mps"),
+        ({"sensors": {"noise_h_m": -0.2}}, r"system.sensors.noise_h_m = -0.2 must be >= 0"),
+        ({"sensors": {"seed": 1.5}}, r"system.sensors.seed = 1.5 must be an integer"),
+    ],
+)
+def test_bad_modes_and_sensors_are_refused_in_one_line(table, message):
+    from morphsim.scenario import ScenarioError
+
+    data = {**SCENARIO, "system": {**SCENARIO["system"], **table}}
+    with pytest.raises(ScenarioError, match=message) as info:
+        parse_scenario(data)
+    assert "\n" not in str(info.value)
+
+
+def test_a_sweep_takes_a_mode_and_a_mode_axis():
+    from morphsim.sweep.spec import SweepError, parse_sweep
+
+    base = {"controllers": ["aismc"], "sampling": {"method": "grid"},
+            "axes": {"delta_CL": {"values": [0.1]}}}  # fmt: skip
+    spec = parse_sweep({**base, "mode": "preview"})
+    (sample,) = spec.draw()
+    c = spec.run_parameters(sample)["controller"]
+    assert c["mode"] == "preview" and c["morph_duration_s"] == 10.0
+    assert "mode" not in parse_sweep(base).run_parameters(sample)["controller"]
+    axis = parse_sweep({**base, "axes": {**base["axes"], "mode": {"values": ["paper", "preview"]}}})
+    assert sorted(axis.preview(s) for s in axis.draw()) == [False, True]
+    with pytest.raises(SweepError, match="mode = 'fast' is not one of"):
+        parse_sweep({**base, "mode": "fast"})

@@ -358,7 +358,7 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
         raise SweepError(f"axes = {axes_table!r} must be a table of axis = {{ ... }}")
     axes = tuple(_axis(k, v) for k, v in axes_table.items())
     for a in axes:
-        if AXES[a.name][0] == "controller":
+        if AXES[a.name][0] == "controller" and a.name != "mode":
             # A gain axis needs the gain in every law swept (the registry's gains).
             having = [key for key, law in LAWS.items() if a.name in law.gain_names]
             for law in controllers:
