@@ -121,6 +121,7 @@ class PreviewLaw:
         replan_fraction: float = 0.05,
         replan_floor: float = 1e-6,
         max_surface_norm: float = 1e3,
+        learn_every: int = 1,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("the preview mode flies one run: its feedback law has no lanes")
@@ -136,6 +137,10 @@ class PreviewLaw:
         self.replan_blocks, self.first_programs, self.programs = (
             replan_blocks, first_programs, programs)  # fmt: skip
         self.reset_feedback = reset_feedback
+        #: The estimator learns from every ``learn_every``-th step (a step's update costs about
+        #: as much as the rest of a sample; every 5th made the start and the re-plans worse,
+        #: measured on case 2, so every step is the default).
+        self.learn_every = int(learn_every)
         self.replan_weights, self.replan_fraction, self.replan_floor = (
             replan_weights, replan_fraction, replan_floor)  # fmt: skip
         d = feedback.data
@@ -151,6 +156,7 @@ class PreviewLaw:
         self._plan: Plan | None = None
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
+        self._count = 0  # samples committed
         self._trims: dict = {}
         self.replans: list[dict] = []
 
@@ -160,7 +166,7 @@ class PreviewLaw:
                 "plan": None if self._plan is None else asdict(self._plan),
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
-                "plan_weights": self._plan_weights.copy(),
+                "plan_weights": self._plan_weights.copy(), "count": self._count,
                 "replans": [dict(r) for r in self.replans]}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
@@ -173,24 +179,28 @@ class PreviewLaw:
         last = state["last"]
         self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
         self._plan_weights = np.asarray(state["plan_weights"], float)
+        self._count = int(state["count"])
         self.replans = [dict(r) for r in state["replans"]]
 
     # The plan ----------------------------------------------------------------------------------
     def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float):
         """The state and inputs of the estimated plant's trim at ``shape`` (cached per
         estimate)."""
-        # to 1e-9 of the weights: a trim that moves by less is the same (the estimate creeps
-        # by rounding once converged, and a trim costs a millisecond)
-        key = (shape, V_ref, h_ref, tuple(np.round(self.estimator.weights, 9)))
+        # A trim costs a millisecond, and the estimate creeps by rounding once converged:
+        # the trim of weights within 1e-7 of the estimate (a trim then within about 1e-8 rad).
+        w = self.estimator.weights
+        key = (shape, V_ref, h_ref)
         hit = self._trims.get(key)
+        if hit is not None and np.max(np.abs(hit[2] - w)) > 1e-7:
+            hit = None
         if hit is None:
             p = operating_point(self.params, *shape, V_ref, h_ref,
                                 perturbation_of(self.estimator.weights))  # fmt: skip
-            hit = (tuple(p.state), (p.elevator_rad, p.throttle_pct))
+            hit = (tuple(p.state), (p.elevator_rad, p.throttle_pct), w.copy())
             if len(self._trims) > 64:
                 self._trims.clear()
             self._trims[key] = hit
-        return hit
+        return hit[:2]
 
     def _replan(self, block: int, y, V_ref: float, h_ref: float) -> Plan:
         nominal = self.nominal
@@ -261,9 +271,11 @@ class PreviewLaw:
         h_ref = d.h0_m if h_ref is None else float(h_ref)
         y = [float(v) for v in y]
         saved = self.estimator.get_state()
-        if self._last is not None:  # learn from the step just flown
-            t0, y0, u0 = self._last
-            self.estimator.update(y0, u0, self.nominal.schedule(t0), t - t0, y)
+        count = self._count + 1
+        if self._last is not None:
+            if count % self.learn_every == 0:  # learn from the step just flown
+                t0, y0, u0 = self._last
+                self.estimator.update(y0, u0, self.nominal.schedule(t0), t - t0, y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.get_state()
@@ -275,7 +287,7 @@ class PreviewLaw:
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
-                 "weights": learnt["weights"]}  # fmt: skip
+                 "weights": learnt["weights"], "count": count}  # fmt: skip
         sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
         sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
@@ -293,7 +305,7 @@ class PreviewLaw:
             self._plan_weights = np.array(st["weights"], float)
             self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
-        self._plan, self._last = st["plan"], st["last"]
+        self._plan, self._last, self._count = st["plan"], st["last"], st["count"]
 
     def step(self, t, dt, y, sweep_ratio, span_ratio, V_ref=None, h_ref=None):
         sample = self.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref)
