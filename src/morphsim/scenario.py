@@ -549,10 +549,12 @@ def _preview_fmus(scenario: Scenario, runs: Sequence[Run], fmu_dir: Path, out: P
         return {}, 0.0
     plans, wall = {}, 0.0
     for run in preview:
-        schedule = run.schedule()
-        if schedule not in plans:
+        # the plan's steps are the controller's samples (what its FMU looks the plan up by)
+        period = float(run.parameters["controller"].get("sample_period_s", step))
+        key = (run.schedule(), period)
+        if key not in plans:
             sub = float(run.parameters["aircraft"].get("max_substep_s", 0.002))
-            plans[schedule], took = nominal_plan(schedule, step, sub, cache_dir)
+            plans[key], took = nominal_plan(key[0], period, sub, cache_dir)
             wall += took
     fmus = {}
     for law in sorted({r.controller for r in preview}):
