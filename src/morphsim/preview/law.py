@@ -122,6 +122,7 @@ class PreviewLaw:
         replan_floor: float = 1e-6,
         max_surface_norm: float = 1e3,
         learn_every: int = 1,
+        offset_time_s: float = 0.05,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("the preview mode flies one run: its feedback law has no lanes")
@@ -141,6 +142,7 @@ class PreviewLaw:
         #: as much as the rest of a sample; every 5th made the start and the re-plans worse,
         #: measured on case 2, so every step is the default).
         self.learn_every = int(learn_every)
+        self.offset_time_s = float(offset_time_s)
         self.replan_weights, self.replan_fraction, self.replan_floor = (
             replan_weights, replan_fraction, replan_floor)  # fmt: skip
         d = feedback.data
@@ -157,6 +159,7 @@ class PreviewLaw:
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
         self._count = 0  # samples committed
+        self._offset = np.zeros(5)  # the measured deviation from the plan, averaged
         self._trims: dict = {}
         self.replans: list[dict] = []
 
@@ -167,6 +170,7 @@ class PreviewLaw:
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
                 "plan_weights": self._plan_weights.copy(), "count": self._count,
+                "offset": self._offset.copy(),
                 "replans": [dict(r) for r in self.replans]}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
@@ -180,6 +184,7 @@ class PreviewLaw:
         self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
         self._plan_weights = np.asarray(state["plan_weights"], float)
         self._count = int(state["count"])
+        self._offset = np.asarray(state["offset"], float)
         self.replans = [dict(r) for r in state["replans"]]
 
     # The plan ----------------------------------------------------------------------------------
@@ -214,9 +219,23 @@ class PreviewLaw:
                            nominal.per, nominal.blocks,
                            perturbation_of(self.estimator.weights))  # fmt: skip
         x_end, _ = self._trim(nominal.schedule.end, V_ref, h_ref)
-        return converge(plant, x_nodes, u_nodes, np.asarray(y, float), np.asarray(x_end),
+        start = self._start(block, V_ref, h_ref)
+        return converge(plant, x_nodes, u_nodes, start, np.asarray(x_end),
                         (V_ref, h_ref), self._low, self._high, first=block,
                         programs=self.first_programs if first else self.programs)  # fmt: skip
+
+    def _planned(self, block: int, V_ref: float, h_ref: float) -> np.ndarray:
+        """The state the current plan has at the start of ``block`` (before the first plan:
+        the trim of the first shape)."""
+        if self._plan is None:
+            return np.asarray(self._trim(self.nominal.schedule.start, V_ref, h_ref)[0])
+        return self._plan.x[block - self._plan.first]
+
+    def _start(self, block: int, V_ref: float, h_ref: float) -> np.ndarray:
+        """Where a re-plan starts: the plan's state plus the measured deviation from it,
+        averaged over the last ``offset_time_s`` (a noisy measurement is no state to plan a
+        minimax manoeuvre from; a noise-free one is averaged to within its lag)."""
+        return self._planned(block, V_ref, h_ref) + self._offset
 
     def _due(self, plan: Plan | None, block: int, y) -> bool:
         """A re-plan is due at the window's start and then, every ``replan_blocks`` blocks,
@@ -228,8 +247,7 @@ class PreviewLaw:
         if (block - plan.first) % self.replan_blocks:
             return False
         moved = np.max(np.abs(self.estimator.weights - self._plan_weights))
-        x_plan = plan.x[block - plan.first]
-        off = max(abs(y[0] - x_plan[0]), abs(y[4] - x_plan[4]))
+        off = max(abs(self._offset[0]), abs(self._offset[4]))
         return bool(moved > self.replan_weights
                     or off > max(self.replan_fraction * plan.s, self.replan_floor))  # fmt: skip
 
@@ -285,9 +303,11 @@ class PreviewLaw:
         sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref,
                                         reference=(x_ref, u_ref))  # fmt: skip
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
+        a = -math.expm1(-dt / self.offset_time_s)
+        offset = self._offset + a * (np.subtract(y, x_ref) - self._offset)
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
-                 "weights": learnt["weights"], "count": count}  # fmt: skip
+                 "weights": learnt["weights"], "count": count, "offset": offset}  # fmt: skip
         sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
         sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
@@ -306,6 +326,7 @@ class PreviewLaw:
             self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
         self._plan, self._last, self._count = st["plan"], st["last"], st["count"]
+        self._offset = st["offset"]
 
     def step(self, t, dt, y, sweep_ratio, span_ratio, V_ref=None, h_ref=None):
         sample = self.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref)
