@@ -27,13 +27,13 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-import clarabel
 import numpy as np
 import scipy.sparse as sp
 
 from morphsim.aircraft.lpv_plant import LPVPlantData, LPVStepper
 from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import InputError
+from morphsim.preview.replan import minimize_last
 from morphsim.records import value_equality
 
 __all__ = ["AffineSteps", "LPResult", "affine_steps", "solve_lp"]
@@ -197,25 +197,12 @@ def solve_lp(
     for i, _, w in limits:
         scale_x[i] = min(scale_x[i], w)
     scale = np.concatenate([np.tile(scale_x, n + 1), np.tile(_DIRECTIONS_U, K), [1.0]])
-    A = sp.csc_matrix((vals, (rows, cols)), shape=(len(b), size)) @ sp.diags(scale)
-    A = sp.csc_matrix(A)
-    q = np.zeros(size)
-    q[i_s] = 1.0
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    for name, value in _SETTINGS.items():
-        setattr(settings, name, value)
-    cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(len(b) - n_eq)]
+    A = sp.csc_matrix((vals, (rows, cols)), shape=(len(b), size))
     wall = time.perf_counter()
-    solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), q, A, np.array(b), cones,
-                                    settings)  # fmt: skip
-    sol = solver.solve()
-    status = str(sol.status).split(".")[-1]
+    z, status, iterations, dual = minimize_last(A, np.array(b), n_eq, scale, _SETTINGS)
     converged = status in ("Solved", "AlmostSolved")
-    z = np.array(sol.x) * scale
     d = z[:nx].reshape(n + 1, 5)
     v = z[nx:i_s].reshape(K, 2)
-    dual = getattr(sol, "obj_val_dual", None)
     return LPResult(
         float(z[i_s]) if converged else None,
         float(dual) if converged and dual is not None else None,
@@ -223,6 +210,6 @@ def solve_lp(
         converged,
         d + steps.x_base,
         np.repeat(v + steps.u_base, per, axis=0),
-        int(sol.iterations),
+        iterations,
         time.perf_counter() - wall,
     )

@@ -21,7 +21,7 @@ import numpy as np
 from morphsim.errors import ComputationError, InputError
 from morphsim.preview.blocks import BlockModel, BlockPlant
 
-__all__ = ["Plan", "converge", "minimax_lp"]
+__all__ = ["Plan", "converge", "minimax_lp", "minimize_last"]
 
 #: Clarabel's tolerances: well below the smallest bound (1e-4 m/s and m).
 _SETTINGS = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
@@ -54,6 +54,31 @@ def _sparse(rows, cols, vals, shape):
                          shape=shape)  # fmt: skip
 
 
+def minimize_last(A, b: np.ndarray, n_eq: int, scale: np.ndarray, settings: dict):
+    """``min z[-1]`` subject to ``A z = b`` (the first ``n_eq`` rows) and ``A z <= b`` (the
+    others), with Clarabel, the variables solved in units of ``scale`` (``A``'s columns are
+    multiplied by it; the solution is returned in the original units). Returns ``(z, status,
+    iterations, dual objective)``; ``status`` is Clarabel's ("Solved", "AlmostSolved", ...)."""
+    import clarabel
+    import scipy.sparse as sp
+
+    size = A.shape[1]
+    q = np.zeros(size)
+    q[-1] = 1.0
+    options = clarabel.DefaultSettings()
+    options.verbose = False
+    for name, value in settings.items():
+        setattr(options, name, value)
+    cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(A.shape[0] - n_eq)]
+    solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), q,
+                                    sp.csc_matrix(A @ sp.diags(scale)), np.asarray(b, float),
+                                    cones, options)  # fmt: skip
+    sol = solver.solve()
+    status = str(sol.status).split(".")[-1]
+    return (np.asarray(sol.x) * scale, status, int(sol.iterations),
+            getattr(sol, "obj_val_dual", None))  # fmt: skip
+
+
 def minimax_lp(
     model: BlockModel,
     x_nodes: np.ndarray,
@@ -74,8 +99,6 @@ def minimax_lp(
     h_ref (m)); the deviations are bounded at every ``every``-th step of each block and at
     its end. Raises :class:`ComputationError` where Clarabel finds no solution.
     """
-    import clarabel
-
     R, PX, PU = model.R, model.PX, model.PU
     n, per = R.shape[:2]
     xn, un = np.asarray(x_nodes, float), np.asarray(u_nodes, float)
@@ -130,23 +153,10 @@ def minimax_lp(
             rhs.append(limit)
             row += n
     scale = np.concatenate([np.tile(_SCALE_V, n), np.tile(_SCALE_D, n + 1), [1.0]])
-    import scipy.sparse as sp
-
-    A = _sparse(rows, cols, vals, (row, size)) @ sp.diags(scale)
-    q = np.zeros(size)
-    q[i_s] = 1.0
-    settings = clarabel.DefaultSettings()
-    settings.verbose = False
-    for name, value in _SETTINGS.items():
-        setattr(settings, name, value)
-    cones = [clarabel.ZeroConeT(n_eq), clarabel.NonnegativeConeT(row - n_eq)]
-    solver = clarabel.DefaultSolver(sp.csc_matrix((size, size)), q, sp.csc_matrix(A),
-                                    np.concatenate(rhs), cones, settings)  # fmt: skip
-    sol = solver.solve()
-    status = str(sol.status).split(".")[-1]
+    A = _sparse(rows, cols, vals, (row, size))
+    z, status, _, _ = minimize_last(A, np.concatenate(rhs), n_eq, scale, _SETTINGS)
     if status not in ("Solved", "AlmostSolved"):
         raise ComputationError(f"the re-plan's linear program ended {status}")
-    z = np.asarray(sol.x) * scale
     return z[: 2 * n].reshape(n, 2), z[2 * n : i_s].reshape(n + 1, 5), float(z[i_s])
 
 
