@@ -47,8 +47,8 @@ def test_fmu_passes_fmpy_validation_with_units_and_descriptions(fmu_dir, model):
         if v.causality == "output":
             assert v.initial == "exact" and v.start is not None, v.name
     outputs = md.outputs
-    if model in CONTROLLERS.values():
-        # Direct feedthrough: each command depends on every input.
+    if model in (*CONTROLLERS.values(), "Sensors"):
+        # Direct feedthrough: each command (each measurement) depends on every input.
         inputs = [v for v in md.modelVariables if v.causality == "input"]
         assert all(len(o.dependencies) == len(inputs) for o in outputs)
     else:

@@ -117,7 +117,7 @@ def test_the_readers_use_the_registry():
     assert [st.name for st in LAW_STYLES.values()] == [s.display_name for s in LAWS.values()]
     assert LAW_STYLES["hinf"].label == r"LFR-H$_\infty$"
     assert set(PAPER_CASE2) == {"aismc", "hinf"}
-    units = [u for u in load_build_fmus().UNITS if u.feedthrough]  # the controllers
+    units = [u for u in load_build_fmus().UNITS if u.adapter == "controller/controller_slave.py"]
     assert [(u.key, u.model, u.body) for u in units] == [
         (s.key, s.fmu_model, f'law = "{s.key}"') for s in LAWS.values()
     ]

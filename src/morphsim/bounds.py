@@ -353,7 +353,7 @@ def bound_jobs(
                 raise InputError(f"target {name!r}: {metric} = {value!r} must be a number > 0")
     lpv = None
     if scenario.plant == "lpv":
-        from morphsim.runner import lpv_plant_of
+        from morphsim.fmu_resources import lpv_plant_of
 
         fmu = Path(fmu_dir or "results/fmus") / f"{scenario.aircraft_fmu}.fmu"
         if not fmu.is_file():

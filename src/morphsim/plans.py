@@ -27,7 +27,7 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError
 from morphsim.preview.law import HOLD_S, SETTLE_S, NominalPlan, plan_key
 
-__all__ = ["fmu_with_plans", "nominal_plan"]
+__all__ = ["fmu_with_plans", "nominal_plan", "preview_fmus"]
 
 
 def nominal_plan(
@@ -88,3 +88,26 @@ def fmu_with_plans(fmu: str | Path, plans: Sequence[NominalPlan], out_dir: str |
                 present.add(name)
         staged.replace(path)  # whole or not at all
     return path
+
+
+def preview_fmus(
+    laws, morphs, fmu_dir: str | Path, out_dir: str | Path, cache_dir=None
+) -> tuple[dict[str, Path], float]:
+    """Per law of ``laws`` (registry keys), a copy of its controller FMU in ``fmu_dir`` with the
+    plans of every distinct morph of ``morphs`` (``(schedule, sample period (s), max sub-step
+    (s))`` triples), in ``out_dir``; and the planning time (s)."""
+    from morphsim.control.registry import LAWS
+
+    plans: dict = {}
+    wall = 0.0
+    for schedule, period, substep in morphs:
+        if (schedule, period) not in plans:
+            plans[schedule, period], took = nominal_plan(schedule, period, substep, cache_dir)
+            wall += took
+    fmus = {
+        law: fmu_with_plans(
+            Path(fmu_dir) / f"{LAWS[law].fmu_model}.fmu", list(plans.values()), out_dir
+        )
+        for law in sorted(set(laws))
+    }
+    return fmus, wall

@@ -11,8 +11,6 @@ from __future__ import annotations
 
 import json
 import multiprocessing
-import tempfile
-import zipfile
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 
@@ -20,6 +18,7 @@ import numpy as np
 
 from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metrics
 from morphsim.errors import InputError
+from morphsim.fmu_resources import design_of  # re-exported
 from morphsim.run_tables import RESULT_FORMATS, RunTable, write_run  # the last two re-exported
 from morphsim.scenario import CONTROLLER_FMUS, Scenario, export_ssp
 from morphsim.util import atomic_write
@@ -35,30 +34,6 @@ __all__ = [
     "with_deviations",
     "write_run",
 ]
-
-
-def _from_resources(fmu: Path, names: tuple[str, ...], read):
-    """``read(folder)`` of a folder holding the FMU's resources ``names`` (a temporary one)."""
-    with tempfile.TemporaryDirectory() as tmp, zipfile.ZipFile(fmu) as z:
-        for name in names:
-            z.extract(f"resources/{name}", tmp)
-        return read(Path(tmp) / "resources")
-
-
-def design_of(controller_fmu: Path):
-    """The controller design the FMU carries (its resources/controller_design.npz)."""
-    from morphsim.control.data import ControllerData
-
-    names = ("controller_design.npz",)
-    return _from_resources(controller_fmu, names, ControllerData.from_controller_artefact)
-
-
-def lpv_plant_of(lpv_fmu: Path, source: str = "samples"):
-    """The LPV plant the FMU carries (its resources' design and perturbation parts)."""
-    from morphsim.aircraft.lpv_plant import PARTS_FILE, LPVPlantData
-
-    names = ("design_model.npz", "controller_design.npz", PARTS_FILE)
-    return _from_resources(lpv_fmu, names, lambda folder: LPVPlantData.from_design(folder, source))
 
 
 #: Columns the runner adds to every table: the deviations the metrics are about.

@@ -537,30 +537,21 @@ def ssd_names(scenario: Scenario, runs: Sequence[Run]) -> list[str]:
     return names
 
 
-def _preview_fmus(scenario: Scenario, runs: Sequence[Run], fmu_dir: Path, out: Path,
-                  step: float, cache_dir) -> tuple[dict[str, Path], float]:  # fmt: skip
-    """Per law of the preview runs, a copy of its controller FMU with the plans of every
-    morph the scenario's preview runs fly (so the controller is one across the variations),
-    and the planning time (s)."""
-    from morphsim.plans import fmu_with_plans, nominal_plan
+def _preview_fmus(runs: Sequence[Run], fmu_dir: Path, out: Path, step: float,
+                  cache_dir) -> tuple[dict[str, Path], float]:  # fmt: skip
+    """Per law of the preview runs, its controller FMU with the plans of every morph those
+    runs fly (so the controller is one across the variations), and the planning time (s). A
+    plan's steps are the controller's samples (what its FMU looks the plan up by)."""
+    from morphsim.plans import preview_fmus
 
     preview = [r for r in runs if r.mode == "preview"]
-    if not preview:
-        return {}, 0.0
-    plans, wall = {}, 0.0
-    for run in preview:
-        # the plan's steps are the controller's samples (what its FMU looks the plan up by)
-        period = float(run.parameters["controller"].get("sample_period_s", step))
-        key = (run.schedule(), period)
-        if key not in plans:
-            sub = float(run.parameters["aircraft"].get("max_substep_s", 0.002))
-            plans[key], took = nominal_plan(key[0], period, sub, cache_dir)
-            wall += took
-    fmus = {}
-    for law in sorted({r.controller for r in preview}):
-        fmu = fmu_dir / f"{CONTROLLER_FMUS[law]}.fmu"
-        fmus[law] = fmu_with_plans(fmu, list(plans.values()), out / "preview-fmus")
-    return fmus, wall
+    morphs = [
+        (r.schedule(), float(r.parameters["controller"].get("sample_period_s", step)),
+         float(r.parameters["aircraft"].get("max_substep_s", 0.002)))
+        for r in preview
+    ]  # fmt: skip
+    return preview_fmus([r.controller for r in preview], morphs, fmu_dir, out / "preview-fmus",
+                        cache_dir)  # fmt: skip
 
 
 def export_ssp(
@@ -596,7 +587,7 @@ def export_ssp(
     step = step_s or scenario.step_s
     pairs = []
     runs = scenario.runs()
-    previews, _ = _preview_fmus(scenario, runs, fmu_dir, out, step, cache_dir)
+    previews, _ = _preview_fmus(runs, fmu_dir, out, step, cache_dir)
     for run, ssd_name in zip(runs, ssd_names(scenario, runs), strict=True):
         parameters = run.parameters
         if run.mode == "preview":  # the commanded morph, bound to the controller too

@@ -25,6 +25,7 @@ from morphsim.aircraft.stepper import rk4_held, shape_ahead, substeps
 from morphsim.control.schedule import MorphingSchedule, morph_at
 from morphsim.errors import ComputationError, InputError
 from morphsim.numerics import ARRAY
+from morphsim.records import value_equality
 
 __all__ = ["BlockModel", "BlockPlant"]
 
@@ -34,6 +35,7 @@ STEPS_X = np.array((1e-3, 1e-5, 1e-5, 1e-5, 1e-3))
 STEPS_U = np.array((1e-5, 1e-3))
 
 
+@value_equality
 @dataclass(frozen=True)
 class BlockModel:
     """A trajectory's blocks linearized: ``R`` (n, per, 5), ``PX`` (n, per, 5, 5) and ``PU``

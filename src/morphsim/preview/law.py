@@ -38,6 +38,7 @@ from morphsim.preview.blocks import BlockPlant
 from morphsim.preview.estimator import PlantEstimator
 from morphsim.preview.replan import Plan, converge
 from morphsim.preview.weights import perturbation_of
+from morphsim.records import value_equality
 
 __all__ = ["MODES", "NominalPlan", "PreviewLaw", "plan_key"]
 
@@ -56,6 +57,7 @@ def plan_key(schedule: MorphingSchedule, step_s: float) -> str:
     return hashlib.sha1(text.encode()).hexdigest()[:20]
 
 
+@value_equality
 @dataclass(frozen=True)
 class NominalPlan:
     """The nominal model's plan through one schedule's window: ``t0_s`` its start, ``step_s``

@@ -20,6 +20,7 @@ import numpy as np
 
 from morphsim.errors import ComputationError, InputError
 from morphsim.preview.blocks import BlockModel, BlockPlant
+from morphsim.records import value_equality
 
 __all__ = ["Plan", "converge", "minimax_lp", "minimize_last"]
 
@@ -32,6 +33,7 @@ _SCALE_D = np.array((1.0, 0.01, 0.01, 0.01, 1.0))
 OUTPUTS = (0, 4)
 
 
+@value_equality
 @dataclass(frozen=True)
 class Plan:
     """A plan from block ``first`` on: the nodes ``x`` (n + 1, 5) at the block starts, the

@@ -169,28 +169,19 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
 
 
 def _preview_fmus(spec: SweepSpec, fmu_dir: Path, out_dir: Path) -> dict[str, Path]:
-    """Where samples fly the preview mode: per controller, a copy of its FMU with the plans
-    of every distinct morph of those samples (planned once each, cached)."""
-    from morphsim.control.schedule import MorphingSchedule
-    from morphsim.plans import fmu_with_plans, nominal_plan
+    """The controller FMUs of the preview samples, with the plans of their morphs."""
+    from morphsim.plans import preview_fmus
+    from morphsim.scenario import Run
 
-    previews = [s for s in spec.draw() if spec.preview(s)]
-    plans: dict = {}
-    for sample in previews:
-        c = spec.run_parameters(sample)["controller"]
-        schedule = MorphingSchedule(
-            c["morph_start_time_s"], c["morph_duration_s"],
-            (c["morph_from_sweep_ratio"], c["morph_from_span_ratio"]),
-            (c["morph_to_sweep_ratio"], c["morph_to_span_ratio"]), c["morph_profile"],
-        )  # fmt: skip
-        if schedule not in plans:
-            plans[schedule] = nominal_plan(schedule, spec.step_s)[0]
-    return {
-        f"{CONTROLLER_FMUS[law]}.fmu": fmu_with_plans(
-            fmu_dir / f"{CONTROLLER_FMUS[law]}.fmu", list(plans.values()), out_dir / "preview-fmus"
-        )
-        for law in sorted({s.controller for s in previews})
-    }
+    runs = [Run(s.id, s.controller, s.id, spec.run_parameters(s)) for s in spec.draw()
+            if spec.preview(s)]  # fmt: skip
+    morphs = [(r.schedule(), spec.step_s, 0.002) for r in runs]
+    fmus, _ = preview_fmus([r.controller for r in runs], morphs, fmu_dir, out_dir / "preview-fmus")
+    return {f"{CONTROLLER_FMUS[law]}.fmu": path for law, path in fmus.items()}
+
+
+def _previews(spec: SweepSpec) -> bool:
+    return spec.mode == "preview" or any(a.name == "mode" for a in spec.axes)
 
 
 def _blobs(
@@ -203,8 +194,7 @@ def _blobs(
         f"{spec.aircraft_fmu}.fmu",
         *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers),
     ]
-    previews = _preview_fmus(spec, fmu_dir, out_dir or fmu_dir) if (
-        spec.mode == "preview" or any(a.name == "mode" for a in spec.axes)) else {}  # fmt: skip
+    previews = _preview_fmus(spec, fmu_dir, out_dir or fmu_dir) if _previews(spec) else {}
     blobs = {}
     for name in names:
         path = previews.get(name, fmu_dir / name)
@@ -345,7 +335,7 @@ def run_sweep(
         security = cluster_security(scheduler)  # a tls:// scheduler's files from the config
     out_dir.mkdir(parents=True, exist_ok=True)
     table = out_dir / "results.csv"
-    if engine == "batch" and (spec.mode == "preview" or any(a.name == "mode" for a in spec.axes)):
+    if engine == "batch" and _previews(spec):
         report_function(progress)(
             f"{spec.name}: the batch engine flies the paper mode only; this sweep's preview "
             "samples re-plan in flight, so the FMU engine runs them all"
