@@ -117,7 +117,7 @@ def _system(state: dict, controller: str, plant: str = "nonlinear"):
 
 
 def _design(state: dict, controller: str):
-    from morphsim.runner import design_of
+    from morphsim.fmu_resources import design_of
     from morphsim.scenario import CONTROLLER_FMUS
 
     if controller not in state["data"]:
@@ -189,7 +189,7 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
 
 
 def _lpv_plant(state: dict):
-    from morphsim.runner import lpv_plant_of
+    from morphsim.fmu_resources import lpv_plant_of
     from morphsim.scenario import PLANT_FMUS
 
     if "lpv" not in state["data"]:
