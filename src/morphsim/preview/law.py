@@ -118,12 +118,10 @@ class PreviewLaw:
         replan_blocks: int = 5,
         first_programs: int = 8,
         programs: int = 2,
-        reset_feedback: bool = False,
         replan_weights: float = 1e-6,
         replan_fraction: float = 0.05,
         replan_floor: float = 1e-6,
         max_surface_norm: float = 1e3,
-        learn_every: int = 1,
         offset_time_s: float = 0.05,
     ) -> None:
         if feedback.lanes is not None:
@@ -139,11 +137,6 @@ class PreviewLaw:
             feedback.max_surface_norm = max_surface_norm
         self.replan_blocks, self.first_programs, self.programs = (
             replan_blocks, first_programs, programs)  # fmt: skip
-        self.reset_feedback = reset_feedback
-        #: The estimator learns from every ``learn_every``-th step (a step's update costs about
-        #: as much as the rest of a sample; every 5th made the start and the re-plans worse,
-        #: measured on case 2, so every step is the default).
-        self.learn_every = int(learn_every)
         self.offset_time_s = float(offset_time_s)
         self.replan_weights, self.replan_fraction, self.replan_floor = (
             replan_weights, replan_fraction, replan_floor)  # fmt: skip
@@ -160,7 +153,6 @@ class PreviewLaw:
         self._plan: Plan | None = None
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
-        self._count = 0  # samples committed
         self._offset = np.zeros(5)  # the measured deviation from the plan, averaged
         self._trims: dict = {}
         self.replans: list[dict] = []
@@ -171,7 +163,7 @@ class PreviewLaw:
                 "plan": None if self._plan is None else asdict(self._plan),
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
-                "plan_weights": self._plan_weights.copy(), "count": self._count,
+                "plan_weights": self._plan_weights.copy(),
                 "offset": self._offset.copy(),
                 "replans": [dict(r) for r in self.replans]}  # fmt: skip
 
@@ -185,7 +177,6 @@ class PreviewLaw:
         last = state["last"]
         self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
         self._plan_weights = np.asarray(state["plan_weights"], float)
-        self._count = int(state["count"])
         self._offset = np.asarray(state["offset"], float)
         self.replans = [dict(r) for r in state["replans"]]
 
@@ -209,7 +200,7 @@ class PreviewLaw:
             self._trims[key] = hit
         return hit[:2]
 
-    def _replan(self, block: int, y, V_ref: float, h_ref: float) -> Plan:
+    def _replan(self, block: int, V_ref: float, h_ref: float) -> Plan:
         nominal = self.nominal
         first = self._plan is None
         if first:
@@ -239,7 +230,7 @@ class PreviewLaw:
         minimax manoeuvre from; a noise-free one is averaged to within its lag)."""
         return self._planned(block, V_ref, h_ref) + self._offset
 
-    def _due(self, plan: Plan | None, block: int, y) -> bool:
+    def _due(self, plan: Plan | None, block: int) -> bool:
         """A re-plan is due at the window's start and then, every ``replan_blocks`` blocks,
         where the estimate has moved since the plan was made (by more than
         ``replan_weights``) or the measured V or h has left the plan by more than
@@ -253,7 +244,7 @@ class PreviewLaw:
         return bool(moved > self.replan_weights
                     or off > max(self.replan_fraction * plan.s, self.replan_floor))  # fmt: skip
 
-    def reference(self, t: float, y, V_ref: float, h_ref: float) -> tuple[tuple, tuple, Plan]:
+    def reference(self, t: float, V_ref: float, h_ref: float) -> tuple[tuple, tuple, Plan]:
         """The plan's state and inputs at the sample ``t`` (and the plan, re-planned when a
         re-plan is due)."""
         n = self.nominal
@@ -271,9 +262,9 @@ class PreviewLaw:
             )
         block, i = divmod(k, n.per)
         plan = self._plan
-        if i == 0 and self._due(plan, block, y):
+        if i == 0 and self._due(plan, block):
             try:
-                plan = self._replan(block, y, V_ref, h_ref)
+                plan = self._replan(block, V_ref, h_ref)
             except ComputationError as exc:
                 if plan is None:
                     raise
@@ -291,16 +282,14 @@ class PreviewLaw:
         h_ref = d.h0_m if h_ref is None else float(h_ref)
         y = [float(v) for v in y]
         saved = self.estimator.get_state()
-        count = self._count + 1
-        if self._last is not None:
-            if count % self.learn_every == 0:  # learn from the step just flown
-                t0, y0, u0 = self._last
-                self.estimator.update(y0, u0, self.nominal.schedule(t0), t - t0, y)
+        if self._last is not None:  # learn from the step just flown
+            t0, y0, u0 = self._last
+            self.estimator.update(y0, u0, self.nominal.schedule(t0), t - t0, y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.get_state()
         plan_before = self._plan
-        x_ref, u_ref, plan = self.reference(t, y, V_ref, h_ref)
+        x_ref, u_ref, plan = self.reference(t, V_ref, h_ref)
         self.estimator.set_state(saved)
         sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref,
                                         reference=(x_ref, u_ref))  # fmt: skip
@@ -309,7 +298,7 @@ class PreviewLaw:
         offset = self._offset + a * (np.subtract(y, x_ref) - self._offset)
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
-                 "weights": learnt["weights"], "count": count, "offset": offset}  # fmt: skip
+                 "weights": learnt["weights"], "offset": offset}  # fmt: skip
         sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
         sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
@@ -319,15 +308,11 @@ class PreviewLaw:
         self.feedback.commit(Sample(None, None, {}, st["feedback"]))
         self.estimator.set_state(st["estimator"])
         if st["new_plan"]:
-            # A re-plan starts from the measured state: the feedback's integrals, surface and
-            # adaptation belong to the plan before, so they start again with this one.
-            if self.reset_feedback:
-                self.feedback.reset()
             p = st["plan"]
             self._plan_weights = np.array(st["weights"], float)
             self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
-        self._plan, self._last, self._count = st["plan"], st["last"], st["count"]
+        self._plan, self._last = st["plan"], st["last"]
         self._offset = st["offset"]
 
     def step(self, t, dt, y, sweep_ratio, span_ratio, V_ref=None, h_ref=None):
