@@ -154,6 +154,7 @@ class PreviewLaw:
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
         self._offset = np.zeros(5)  # the measured deviation from the plan, averaged
+        self._failed: dict | None = None  # a failed re-plan of the sample being evaluated
         self._trims: dict = {}
         self.replans: list[dict] = []
 
@@ -268,7 +269,7 @@ class PreviewLaw:
             except ComputationError as exc:
                 if plan is None:
                     raise
-                self.replans.append({"t_s": t, "error": str(exc)})
+                self._failed = {"t_s": t, "error": str(exc)}  # recorded when committed
         j = block - plan.first
         x_ref = plan.x[j] if i == 0 else plan.path[j, i - 1]
         return tuple(map(float, x_ref)), tuple(map(float, plan.u[j])), plan
@@ -288,7 +289,7 @@ class PreviewLaw:
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.get_state()
-        plan_before = self._plan
+        plan_before, self._failed = self._plan, None
         x_ref, u_ref, plan = self.reference(t, V_ref, h_ref)
         self.estimator.set_state(saved)
         sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref,
@@ -298,7 +299,8 @@ class PreviewLaw:
         offset = self._offset + a * (np.subtract(y, x_ref) - self._offset)
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
-                 "weights": learnt["weights"], "offset": offset}  # fmt: skip
+                 "weights": learnt["weights"], "offset": offset,
+                 "failed": self._failed}  # fmt: skip
         sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
         sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
@@ -312,6 +314,8 @@ class PreviewLaw:
             self._plan_weights = np.array(st["weights"], float)
             self.replans.append({"t_s": st["last"][0], "s": p.s, "programs": p.programs,
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
+        if st["failed"] is not None:  # a re-plan that failed: the plan before flies on
+            self.replans.append(st["failed"])
         self._plan, self._last = st["plan"], st["last"]
         self._offset = st["offset"]
 
