@@ -62,12 +62,13 @@ FMU_CORE = (
     "control/smc.py",
     "data/__init__.py",
     "data/aircraft_parameters.json",
-    # the preview mode; its re-plan imports scipy and Clarabel when it first runs (the
+    # the preview mode; its re-plan and its filter import scipy and Clarabel when they first run (the
     # preview mode's host requirements, docs/fmus.md)
     "preview/__init__.py",
     "preview/blocks.py",
     "preview/estimator.py",
     "preview/law.py",
+    "preview/observer.py",
     "preview/replan.py",
     "preview/weights.py",
 )

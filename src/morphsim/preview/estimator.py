@@ -1,39 +1,54 @@
 """The plant weights learnt from the measurements: recursive least squares on the model's
-one-step predictions.
+predictions over windows of samples.
 
 The equations of motion are linear in the four weights (:mod:`morphsim.preview.weights`):
-``x' = f_0(x, u, p) + sum_i theta_i f_i(x, u, p)``, ``f_i`` the acceleration the thrust,
-the drag, the lift or the aerodynamic moment alone gives (the kernel's loads enter its
-right-hand side linearly). Each sample compares the measured state with the model's RK4 step
-from the last one, at the current estimate, under the command the controller sent (after
-saturation): the residual ``r`` of the V, alpha and q rows is ``J (theta - theta_hat)`` to
-first order, ``J = dt [f_D, f_L, f_M, f_T]``. The normal equations gather every sample
-since the start, with a weak prior at the nominal weights, so the estimate is exact on
-noise-free measurements once the samples span the four directions. Level flight spans three
-(the trim balances three equations); the morph brings the fourth (the aerodynamic moment,
-nearly zero in trimmed flight, is not).
+the model at weights ``theta`` is the nominal one with its drag, lift, aerodynamic moment
+and thrust scaled by them. Each sample's step is compared with the model's RK4 step from
+the measured state before it, at the current estimate, under the command the controller
+sent (after saturation). The residuals of a *window* of ``window_s`` are summed: the
+measured state's change over the window minus the model's steps from each measured state
+along it. For the V, alpha and q rows, that sum is ``J (theta - theta_hat)`` to first order,
+``J`` the sum of the steps' sensitivities to the weights (central differences in the
+weights, all the window's steps and weights as lanes of one vectorized RK4 step).
 
+Why windows and not one-step rows: measurement noise enters a one-step residual as the
+difference of two samples' noise (sigma sqrt 2) against a signal of one 2 ms step, and
+correlates with the step's own sensitivity (both depend on the noisy state before it): on
+case 2's sensor noise the one-step rows drifted the weights by 30 to 40 %. Summed over a
+window, the noise telescopes to its two ends, the signal grows with the window, and that
+correlation shrinks with the square of the steps in it. On noise-free measurements the sum
+is as exact as each step.
+
+The normal equations gather every window since the start, with a weak prior at the
+nominal weights. Level flight spans three directions (the trim balances three equations);
+the morph brings the fourth (the aerodynamic moment, nearly zero in trimmed flight, is not).
 Each row is weighted by the inverse of its residual's running mean square, so noisy
 measurements count for what they are worth.
 """
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
-from morphsim.aircraft.dynamics import MorphingState, derivative, shape_terms
+from morphsim.aircraft.dynamics import NOMINAL, MorphingState, derivative, shape_terms
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.stepper import rk4_held
-from morphsim.numerics import FLOAT
+from morphsim.errors import InputError
+from morphsim.numerics import ARRAY, FLOAT
 from morphsim.preview.weights import NOMINAL_WEIGHTS, perturbation_of
 
 __all__ = ["PlantEstimator"]
 
 #: The rows the weights act on directly: V (m/s^2), alpha (rad/s), q (rad/s^2).
 _ROWS = 3
-#: The residual floor of each row over one step (m/s, rad, rad/s): what noise-free data are
-#: trusted to (the step's rounding is a thousandth of it).
-_FLOOR = np.array((1e-10, 1e-12, 1e-11))
+#: The noise floor of each state (m/s, rad, rad/s, rad, m): what noise-free data are trusted
+#: to (the step's rounding is a thousandth of it).
+_FLOOR = np.array((1e-10, 1e-12, 1e-11, 1e-12, 1e-10))
+#: The weights' step of the sensitivities' central differences: the model's step is a
+#: polynomial of degree four in them, so the difference is exact to rounding.
+_STEP = 1e-4
 #: The prior about the nominal weights: the three aerodynamic weights share a common factor
 #: (one standard deviation 0.5: a dynamic pressure, a wing area or a density off alike), each
 #: also varies alone (0.2), and the thrust weight (the engine and the mass, the best-known
@@ -42,6 +57,46 @@ _PRIOR_COVARIANCE = np.diag([0.2**2, 0.2**2, 0.2**2, 0.05**2])
 _PRIOR_COVARIANCE[:3, :3] += 0.5**2
 #: The estimate stays within these (a weight of 0 would be no aircraft at all).
 _RANGE = (0.05, 20.0)
+
+
+def _tiled(terms, copies: int):
+    """Shape terms of lanes repeated ``copies`` times (the arrays tiled, the numbers kept)."""
+
+    def tile(v):
+        return np.tile(v, copies) if isinstance(v, np.ndarray) and v.ndim else v
+
+    values = {f: tile(getattr(terms, f)) for f in terms._fields if f != "aero"}
+    return type(terms)(aero=type(terms.aero)(*(tile(v) for v in terms.aero)), **values)
+
+
+def _weighted(terms, weights: np.ndarray):
+    """Nominal shape terms with the drag, lift, moment and thrust scaled by the lanes'
+    weights ``weights`` (L, 4): the model at those weights (:mod:`morphsim.preview.weights`)."""
+    d, lift, m, t = weights.T
+    a = terms.aero
+    aero = a._replace(CD_0=d * a.CD_0, CD_alpha=d * a.CD_alpha, CL_0=lift * a.CL_0,
+                      CL_alpha=lift * a.CL_alpha, CL_elevator=lift * a.CL_elevator,
+                      CM_0=m * a.CM_0, CM_alpha=m * a.CM_alpha,
+                      CM_elevator=m * a.CM_elevator)  # fmt: skip
+    return terms._replace(aero=aero, thrust_per_pct=t * terms.thrust_per_pct)
+
+
+def _noise_variance(cumulative: np.ndarray) -> np.ndarray:
+    """The variance of each row's measurement noise from a window's cumulative residuals
+    (steps, rows): their second differences are ``n[k+1] - 2 n[k] + n[k-1]`` of white noise
+    (variance 6 sigma^2) plus a model error that is smooth in time and nearly cancels, so
+    a wrong estimate does not pass for noise."""
+    steps = np.diff(cumulative, axis=0, prepend=0.0)  # the one-step residuals
+    if len(steps) >= 3:
+        return np.mean(np.diff(steps, axis=0) ** 2, axis=0) / 6.0
+    return np.mean(steps**2, axis=0) / 2.0
+
+
+def white_apply(rows: np.ndarray, n: int) -> np.ndarray:
+    """``(I - c 1 1') rows``, ``c = (1 - 1 / sqrt(1 + n)) / n``: rows whose noise has the
+    covariance ``I + 1 1'`` (a common term, the noise at the window's start) made white."""
+    c = (1.0 - 1.0 / math.sqrt(1.0 + n)) / n
+    return rows - c * np.sum(rows, axis=0)
 
 
 def _components(terms):
@@ -66,10 +121,14 @@ class PlantEstimator:
     ----------
     params
         The controller's aircraft model (nominal parameters).
+    window_s
+        The window the steps' residuals are summed over, s (0.1: 50 steps of 2 ms).
     """
 
-    def __init__(self, params: AircraftParameters) -> None:
-        self.params = params
+    def __init__(self, params: AircraftParameters, window_s: float = 0.1) -> None:
+        if not (math.isfinite(window_s) and window_s > 0.0):
+            raise InputError(f"window_s = {window_s!r} s must be a finite number > 0")
+        self.params, self.window_s = params, float(window_s)
         self.reset()
 
     def reset(self) -> None:
@@ -78,8 +137,11 @@ class PlantEstimator:
         # the information spans 1e2 to 1e20, which the normal equations would not solve.
         self._R = np.linalg.cholesky(np.linalg.inv(_PRIOR_COVARIANCE)).T
         self._z = self._R @ NOMINAL_WEIGHTS
-        self._mean_square = np.full(_ROWS, np.nan)
+        self._mean_square = np.full(5, np.nan)
         self._count = 0
+        self._step_J = np.zeros((_ROWS, 4))
+        self._window: list[tuple] = []  # the steps of the window under way
+        self._window_s = 0.0
         self._terms_key = None
 
     def _absorb(self, J: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
@@ -147,35 +209,88 @@ class PlantEstimator:
         self._z = self._R @ self.weights
         return float(z[4]), float(z[5])
 
-    def predict(self, x, u, morph: MorphingState, dt_s: float) -> list[float]:
-        """The model's RK4 step of ``dt_s`` from ``x`` under ``u`` at the current estimate."""
-        terms = shape_terms(self.params, morph, perturbation_of(self.weights))
-        return rk4_held(FLOAT, terms, list(x), dt_s, float(u[0]), float(u[1]))
-
     def update(self, x_before, u, morph: MorphingState, dt_s: float, x_after) -> np.ndarray:
-        """Learn from one step: ``x_before`` and ``x_after`` the measured states (5) at its
-        ends, ``u`` the command held over it (elevator rad, throttle %), ``morph`` the shape
-        at its start. Returns the new estimate."""
-        _, (none, parts) = self._terms(morph)
-        x = [float(v) for v in x_before]
-        e, t = float(u[0]), float(u[1])
-        base = derivative(FLOAT, none, *x, e, t)
-        J = np.empty((_ROWS, 4))
-        for i, part in enumerate(parts):
-            d = derivative(FLOAT, part, *x, e, t)
-            for r in range(_ROWS):
-                J[r, i] = dt_s * (d[r] - base[r])
-        residual = np.asarray(x_after, float)[:_ROWS] - np.asarray(
-            self.predict(x, u, morph, dt_s)[:_ROWS])  # fmt: skip
-        if not (np.all(np.isfinite(residual)) and np.all(np.isfinite(J))):
-            return self.weights  # a step the model cannot explain teaches nothing
-        self._count += 1
-        sq = residual**2
-        ms = self._mean_square
-        self._mean_square = np.where(np.isnan(ms), sq, ms + (sq - ms) / min(self._count, 1000))
-        w = 1.0 / (self._mean_square + _FLOOR**2)
-        self._absorb(J, residual + J @ self.weights, w)
+        """Take in one step: ``x_before`` and ``x_after`` the measured states (5) at its ends,
+        ``u`` the command held over it (elevator rad, throttle %), ``morph`` the shape at its
+        start. The estimate moves when a window of ``window_s`` is complete. Returns the
+        estimate."""
+        row = (*map(float, x_before), float(u[0]), float(u[1]), *map(float, morph),
+               float(dt_s), *map(float, x_after))  # fmt: skip
+        self._window = [*self._window, row]
+        self._window_s += float(dt_s)
+        if self._window_s >= self.window_s * (1.0 - 1e-9):
+            steps = np.array(self._window)
+            self._window, self._window_s = [], 0.0
+            self._learn(steps)
         return self.weights
+
+    def _learn(self, steps: np.ndarray) -> None:
+        """Learn from a window's steps (rows of :meth:`update`'s numbers)."""
+        n = len(steps)
+        x0, u, morph, dt, x1 = (steps[:, :5], steps[:, 5:7], steps[:, 7:13], steps[:, 13],
+                                steps[:, 14:])  # fmt: skip
+        terms = shape_terms(self.params, MorphingState(*morph.T), NOMINAL, "derived", ARRAY)
+        # lanes: the estimate, then the estimate moved by +- _STEP along each weight
+        moves = np.vstack([np.zeros(4), *(s * _STEP * np.eye(4)[i] for i in range(4)
+                                          for s in (1.0, -1.0))])  # fmt: skip
+        W = np.repeat(self.weights + moves, n, axis=0)
+        c = len(moves)
+        with np.errstate(all="ignore"):
+            x = [np.tile(x0[:, k], c) for k in range(5)]
+            stepped = rk4_held(ARRAY, _weighted(_tiled(terms, c), W), x, np.tile(dt, c),
+                               np.tile(u[:, 0], c), np.tile(u[:, 1], c))  # fmt: skip
+            g = (np.stack(stepped, axis=1) - np.stack(x, axis=1)).reshape(c, n, 5)
+            moved = np.cumsum(g, axis=1)  # (lanes, steps, states): the model's change so far
+            J = np.stack([(moved[1 + 2 * i] - moved[2 + 2 * i])[:, :_ROWS] / (2.0 * _STEP)
+                          for i in range(4)], axis=-1)  # fmt: skip
+            every = np.cumsum(x1 - x0, axis=0) - moved[0]
+            residual = every[:, :_ROWS]
+        if not (np.all(np.isfinite(every)) and np.all(np.isfinite(J))):
+            return  # a window the model cannot explain teaches nothing
+        self._count += 1
+        self._step_J = J[-1] / n
+        sq = _noise_variance(every)
+        ms = self._mean_square
+        self._mean_square = np.where(np.isnan(ms), sq, ms + (sq - ms) / min(self._count, 100))
+        # Each row's noise is the noise at its sample less the one at the window's start,
+        # shared by all: covariance sigma^2 (I + 1 1'), whitened by I - c 1 1'.
+        y = residual + np.einsum("nrk,k->nr", J, self.weights)
+        rows_J, rows_y, rows_w = [], [], []
+        for r in range(_ROWS):
+            rows_J.append(white_apply(J[:, r, :], n))
+            rows_y.append(white_apply(y[:, r], n))
+            rows_w.append(np.full(n, 1.0 / (self._mean_square[r] + _FLOOR[r] ** 2)))
+        self._absorb(np.vstack(rows_J), np.concatenate(rows_y), np.concatenate(rows_w))
+
+    @property
+    def noise_variance(self) -> np.ndarray:
+        """The measurement noise's variance of each state (V m/s, alpha rad, q rad/s, theta
+        rad, h m; squared), from the model's residuals (:func:`_noise_variance`), at least
+        its floor's square; the floors' squares before the first window."""
+        ms = np.where(np.isnan(self._mean_square), 0.0, self._mean_square)
+        return ms + _FLOOR**2
+
+    @property
+    def windows(self) -> int:
+        """The windows learnt from."""
+        return self._count
+
+    @property
+    def step_sensitivity(self) -> np.ndarray:
+        """The V, alpha and q rows' mean change over one step per unit of each weight, over
+        the last window (3, 4; zeros before the first)."""
+        return self._step_J
+
+    @property
+    def noise_floor(self) -> np.ndarray:
+        """The noise floor of each state (:data:`_FLOOR`)."""
+        return _FLOOR
+
+    @property
+    def covariance(self) -> np.ndarray:
+        """The estimate's covariance (the inverse information)."""
+        Ri = np.linalg.inv(self._R)
+        return Ri @ Ri.T
 
     @property
     def standard_deviations(self) -> np.ndarray:
@@ -185,7 +300,9 @@ class PlantEstimator:
 
     def get_state(self) -> dict:
         return {"weights": self.weights.copy(), "R": self._R.copy(), "z": self._z.copy(),
-                "mean_square": self._mean_square.copy(), "count": self._count}  # fmt: skip
+                "mean_square": self._mean_square.copy(), "count": self._count,
+                "window": list(self._window), "window_s": self._window_s,
+                "step_J": self._step_J.copy()}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
         self.weights = np.array(state["weights"], float)
@@ -193,3 +310,6 @@ class PlantEstimator:
         self._z = np.array(state["z"], float)
         self._mean_square = np.array(state["mean_square"], float)
         self._count = int(state["count"])
+        self._window = [tuple(map(float, r)) for r in state["window"]]
+        self._window_s = float(state["window_s"])
+        self._step_J = np.array(state["step_J"], float)

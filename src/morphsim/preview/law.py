@@ -36,6 +36,7 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError, InputError
 from morphsim.preview.blocks import BlockPlant
 from morphsim.preview.estimator import PlantEstimator
+from morphsim.preview.observer import StateFilter
 from morphsim.preview.replan import Plan, converge
 from morphsim.preview.weights import perturbation_of
 from morphsim.records import value_equality
@@ -46,6 +47,9 @@ __all__ = ["MODES", "NominalPlan", "PreviewLaw", "plan_key"]
 MODES = ("paper", "preview")
 #: The plan's input holds (s) and its window past the morph's end (s): the bound's.
 HOLD_S, SETTLE_S = 0.1, 10.0
+#: Standard deviations beyond which a change stands out of the noise (a re-plan's start, its
+#: trigger).
+SIGNIFICANT = 3.0
 
 
 def plan_key(schedule: MorphingSchedule, step_s: float) -> str:
@@ -144,12 +148,14 @@ class PreviewLaw:
         self._low = np.array([d.elevator_limits_rad[0], d.throttle_limits_pct[0]])
         self._high = np.array([d.elevator_limits_rad[1], d.throttle_limits_pct[1]])
         self.estimator = PlantEstimator(params)
+        self.filter = StateFilter(params)
         self.reset()
 
     # State -------------------------------------------------------------------------------------
     def reset(self) -> None:
         self.feedback.reset()
         self.estimator.reset()
+        self.filter.reset()
         self._plan: Plan | None = None
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
@@ -161,6 +167,7 @@ class PreviewLaw:
     def get_state(self) -> dict:
         """Everything :meth:`commit` changes, as numbers, arrays, lists and dicts."""
         return {"feedback": self.feedback.get_state(), "estimator": self.estimator.get_state(),
+                "filter": self.filter.get_state(),
                 "plan": None if self._plan is None else asdict(self._plan),
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
@@ -171,6 +178,7 @@ class PreviewLaw:
     def set_state(self, state: dict) -> None:
         self.feedback.set_state(state["feedback"])
         self.estimator.set_state(state["estimator"])
+        self.filter.set_state(state["filter"])
         p = state["plan"]
         self._plan = None if p is None else Plan(int(p["first"]), np.asarray(p["x"], float),
             np.asarray(p["u"], float), np.asarray(p["path"], float), float(p["s"]),
@@ -225,25 +233,42 @@ class PreviewLaw:
             return np.asarray(self._trim(self.nominal.schedule.start, V_ref, h_ref)[0])
         return self._plan.x[block - self._plan.first]
 
+    def _offset_noise(self) -> np.ndarray:
+        """The standard deviation of the averaged offset that the measurement noise alone
+        gives (per state; the noise from the estimator's residuals)."""
+        a = -math.expm1(-self.nominal.step_s / self.offset_time_s)
+        return np.sqrt(self.estimator.noise_variance * a / (2.0 - a))
+
     def _start(self, block: int, V_ref: float, h_ref: float) -> np.ndarray:
         """Where a re-plan starts: the plan's state plus the measured deviation from it,
         averaged over the last ``offset_time_s`` (a noisy measurement is no state to plan a
-        minimax manoeuvre from; a noise-free one is averaged to within its lag)."""
-        return self._planned(block, V_ref, h_ref) + self._offset
+        minimax manoeuvre from; a noise-free one is averaged to within its lag), each state's
+        deviation taken only where it stands out of what noise averages to
+        (``SIGNIFICANT`` standard deviations): a minimax plan from a start the noise moved
+        swings the inputs to undo the noise, and the feedback flies those swings."""
+        offset = np.where(np.abs(self._offset) > SIGNIFICANT * self._offset_noise(),
+                          self._offset, 0.0)  # fmt: skip
+        return self._planned(block, V_ref, h_ref) + offset
 
     def _due(self, plan: Plan | None, block: int) -> bool:
         """A re-plan is due at the window's start and then, every ``replan_blocks`` blocks,
-        where the estimate has moved since the plan was made (by more than
-        ``replan_weights``) or the measured V or h has left the plan by more than
-        ``replan_fraction`` of the plan's own s (at least ``replan_floor``, m/s and m)."""
+        where a weight of the estimate has moved since the plan was made by more than
+        ``replan_weights`` and ``SIGNIFICANT`` of its standard deviations, or the measured V
+        or h has left the plan by more than ``replan_fraction`` of the plan's own s (at
+        least ``replan_floor``, m/s and m, and ``SIGNIFICANT`` standard deviations of the
+        noise on the averaged offset)."""
         if plan is None:
             return True
         if (block - plan.first) % self.replan_blocks:
             return False
-        moved = np.max(np.abs(self.estimator.weights - self._plan_weights))
-        off = max(abs(self._offset[0]), abs(self._offset[4]))
-        return bool(moved > self.replan_weights
-                    or off > max(self.replan_fraction * plan.s, self.replan_floor))  # fmt: skip
+        sd = self.estimator.standard_deviations
+        moved = np.abs(self.estimator.weights - self._plan_weights)
+        if np.any(moved > np.maximum(self.replan_weights, SIGNIFICANT * sd)):
+            return True
+        noise = SIGNIFICANT * self._offset_noise()
+        limit = max(self.replan_fraction * plan.s, self.replan_floor)
+        return bool(abs(self._offset[0]) > max(limit, noise[0])
+                    or abs(self._offset[4]) > max(limit, noise[4]))  # fmt: skip
 
     def reference(self, t: float, V_ref: float, h_ref: float) -> tuple[tuple, tuple, Plan]:
         """The plan's state and inputs at the sample ``t`` (and the plan, re-planned when a
@@ -289,17 +314,24 @@ class PreviewLaw:
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.get_state()
+        filter_saved = self.filter.get_state()
+        x = self.filter.update(y, self._last[2], self.nominal.schedule(self._last[0]),
+                               t - self._last[0], self.estimator) if self._last else (
+            self.filter.update(y, None, None, dt, self.estimator))  # fmt: skip
+        x = [float(v) for v in x]
+        filtered = self.filter.get_state()
+        self.filter.set_state(filter_saved)
         plan_before, self._failed = self._plan, None
         x_ref, u_ref, plan = self.reference(t, V_ref, h_ref)
         self.estimator.set_state(saved)
-        sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, V_ref, h_ref,
+        sample = self.feedback.evaluate(t, dt, x, sweep_ratio, span_ratio, V_ref, h_ref,
                                         reference=(x_ref, u_ref))  # fmt: skip
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
         a = -math.expm1(-dt / self.offset_time_s)
-        offset = self._offset + a * (np.subtract(y, x_ref) - self._offset)
+        offset = self._offset + a * (np.subtract(x, x_ref) - self._offset)
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
-                 "weights": learnt["weights"], "offset": offset,
+                 "weights": learnt["weights"], "offset": offset, "filter": filtered,
                  "failed": self._failed}  # fmt: skip
         sample.diagnostics["plant_weights"] = tuple(learnt["weights"])
         sample.diagnostics["plan_s"] = plan.s if plan is not None else math.nan
@@ -309,6 +341,7 @@ class PreviewLaw:
         st = sample.state
         self.feedback.commit(Sample(None, None, {}, st["feedback"]))
         self.estimator.set_state(st["estimator"])
+        self.filter.set_state(st["filter"])
         if st["new_plan"]:
             p = st["plan"]
             self._plan_weights = np.array(st["weights"], float)

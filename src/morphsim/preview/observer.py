@@ -1,0 +1,126 @@
+"""The state the preview law feeds back: a Kalman filter of the measurements on the
+controller's model at its estimated weights.
+
+A noisy measurement fed straight to a sliding-mode law is chattered through to the
+actuators: with case 2's sensor noise, paper-mode AISMC already bangs the elevator between
+its stops. The preview law has what a filter needs: the model, its estimate of the plant
+weights with their covariance (:class:`~morphsim.preview.estimator.PlantEstimator`), the
+measurement noise's variance (from the same residuals) and the commands it sent. Each
+sample predicts the state with the model's step from the last estimate under the last
+command, and corrects it towards the measurement with the steady-state Kalman gain of the
+step's linearization, refreshed every ``refresh_s``:
+
+* process noise: what the weights' uncertainty makes of one step (``J Sigma J'``, ``J`` the
+  step's sensitivity to the weights), at least the noise floor;
+* measurement noise: the estimator's, per state.
+
+On noise-free measurements the measurement noise sits at its floor, below any process
+noise, so the gain is the identity to within that ratio and the filter passes the
+measurement through; with noise it averages over as long as the model is trusted to.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from morphsim.aircraft.dynamics import MorphingState, shape_terms
+from morphsim.aircraft.parameters import AircraftParameters
+from morphsim.aircraft.stepper import rk4_held
+from morphsim.numerics import FLOAT
+from morphsim.preview.weights import perturbation_of
+
+__all__ = ["StateFilter"]
+
+#: Central-difference steps of the step's linearization (m/s, rad, rad/s, rad, m).
+_STEPS = np.array((1e-3, 1e-5, 1e-5, 1e-5, 1e-3))
+
+
+def _step(params, weights, morph: MorphingState, x, u, dt_s: float) -> np.ndarray:
+    terms = shape_terms(params, morph, perturbation_of(weights))
+    return np.array(rk4_held(FLOAT, terms, [float(v) for v in x], dt_s, float(u[0]),
+                             float(u[1])))  # fmt: skip
+
+
+def steady_gain(A: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
+    """The steady-state Kalman gain of ``x' = A x + w``, ``y = x + v`` (``w ~ Q``,
+    ``v ~ R``): ``L = P (P + R)^-1``, ``P`` the predicted covariance of the discrete Riccati
+    equation. Scaled by R's diagonal first, as the states' units span 1e-12 to 1."""
+    from scipy.linalg import solve_discrete_are
+
+    d = np.sqrt(np.diag(R))
+    S = np.diag(1.0 / d)
+    As, Qs, Rs = S @ A @ np.diag(d), S @ Q @ S, S @ R @ S
+    P = solve_discrete_are(As.T, np.eye(len(A)), Qs, Rs)
+    Ls = P @ np.linalg.inv(P + Rs)
+    return np.diag(d) @ Ls @ S
+
+
+class StateFilter:
+    """The Kalman filter of the measured state (module docstring).
+
+    Parameters
+    ----------
+    params
+        The controller's aircraft model (nominal).
+    refresh_s
+        Time between refreshes of the gain, s.
+    """
+
+    def __init__(self, params: AircraftParameters, refresh_s: float = 0.1) -> None:
+        self.params, self.refresh_s = params, float(refresh_s)
+        self.reset()
+
+    def reset(self) -> None:
+        self.x: np.ndarray | None = None
+        self.gain: np.ndarray | None = None
+        self._since_s = 0.0
+
+    def get_state(self) -> dict:
+        return {"x": None if self.x is None else self.x.copy(),
+                "gain": None if self.gain is None else self.gain.copy(),
+                "since_s": self._since_s}  # fmt: skip
+
+    def set_state(self, state: dict) -> None:
+        self.x = None if state["x"] is None else np.array(state["x"], float)
+        self.gain = None if state["gain"] is None else np.array(state["gain"], float)
+        self._since_s = float(state["since_s"])
+
+    def update(self, y, u, morph: MorphingState, dt_s: float, estimator) -> np.ndarray:
+        """The filtered state at a sample whose measurement is ``y``, ``u`` the command held
+        over the step before it (from the shape ``morph``), ``estimator`` the
+        :class:`~morphsim.preview.estimator.PlantEstimator` of the moment. The first call
+        returns the measurement."""
+        y = np.asarray(y, float)
+        if self.x is None:
+            self.x = y.copy()
+            return self.x
+        w = estimator.weights
+        predicted = _step(self.params, w, morph, self.x, u, dt_s)
+        if self.gain is None or self._since_s >= self.refresh_s * (1.0 - 1e-9):
+            self.gain = self._gain(w, morph, u, dt_s, estimator)
+            self._since_s = 0.0
+        self._since_s += dt_s
+        self.x = predicted + self.gain @ (y - predicted)
+        if not np.all(np.isfinite(self.x)):
+            self.x, self.gain = y.copy(), None  # start again from the measurement
+        return self.x
+
+    def _gain(self, w, morph, u, dt_s, estimator) -> np.ndarray:
+        if estimator.windows == 0:
+            return np.eye(5)  # no noise measured yet: the measurement as it is
+        A = np.empty((5, 5))
+        for c in range(5):
+            d = np.zeros(5)
+            d[c] = _STEPS[c]
+            ahead = _step(self.params, w, morph, self.x + d, u, dt_s)
+            A[:, c] = (ahead - _step(self.params, w, morph, self.x - d, u, dt_s)) / (2 * d[c])
+        J = np.zeros((5, 4))
+        J[: estimator.step_sensitivity.shape[0]] = estimator.step_sensitivity
+        floor = estimator.noise_floor**2
+        Q = J @ estimator.covariance @ J.T + np.diag(floor)
+        R = np.diag(estimator.noise_variance)
+        try:
+            L = steady_gain(A, Q, R)
+        except (np.linalg.LinAlgError, ValueError):
+            return np.eye(5)
+        return L if np.all(np.isfinite(L)) else np.eye(5)
