@@ -62,8 +62,8 @@ FMU_CORE = (
     "control/smc.py",
     "data/__init__.py",
     "data/aircraft_parameters.json",
-    # the preview mode; its re-plan and its filter import scipy and Clarabel when they first run (the
-    # preview mode's host requirements, docs/fmus.md)
+    # the preview mode; its re-plan and its filter import scipy and Clarabel when they first
+    # run (the preview mode's host requirements, docs/fmus.md)
     "preview/__init__.py",
     "preview/blocks.py",
     "preview/estimator.py",

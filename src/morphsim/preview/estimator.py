@@ -310,6 +310,6 @@ class PlantEstimator:
         self._z = np.array(state["z"], float)
         self._mean_square = np.array(state["mean_square"], float)
         self._count = int(state["count"])
-        self._window = [tuple(map(float, r)) for r in state["window"]]
+        self._window = list(state["window"])  # rows of floats, never changed in place
         self._window_s = float(state["window_s"])
         self._step_J = np.array(state["step_J"], float)

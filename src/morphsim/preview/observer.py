@@ -14,9 +14,9 @@ step's linearization, refreshed every ``refresh_s``:
   step's sensitivity to the weights), at least the noise floor;
 * measurement noise: the estimator's, per state.
 
-On noise-free measurements the measurement noise sits at its floor, below any process
-noise, so the gain is the identity to within that ratio and the filter passes the
-measurement through; with noise it averages over as long as the model is trusted to.
+On noise-free measurements (noise below ``NEGLIGIBLE`` times its floor on every state) the
+filter passes the measurement through; with noise it averages over as long as the model is
+trusted to.
 """
 
 from __future__ import annotations
@@ -29,7 +29,12 @@ from morphsim.aircraft.stepper import rk4_held
 from morphsim.numerics import FLOAT
 from morphsim.preview.weights import perturbation_of
 
-__all__ = ["StateFilter"]
+__all__ = ["NEGLIGIBLE", "StateFilter"]
+
+#: Below this many times its floor on every state, the measurement noise is negligible and the
+#: filter passes the measurement through (1e-6 m/s, 1e-8 rad, 1e-6 m: noise-free
+#: measurements; a sensor this good needs no filter).
+NEGLIGIBLE = 1e4
 
 #: Central-difference steps of the step's linearization (m/s, rad, rad/s, rad, m).
 _STEPS = np.array((1e-3, 1e-5, 1e-5, 1e-5, 1e-3))
@@ -71,6 +76,7 @@ class StateFilter:
         self.reset()
 
     def reset(self) -> None:
+        self._terms_key = None
         self.x: np.ndarray | None = None
         self.gain: np.ndarray | None = None
         self._since_s = 0.0
@@ -91,11 +97,17 @@ class StateFilter:
         :class:`~morphsim.preview.estimator.PlantEstimator` of the moment. The first call
         returns the measurement."""
         y = np.asarray(y, float)
-        if self.x is None:
-            self.x = y.copy()
+        negligible = np.all(estimator.noise_variance < (NEGLIGIBLE * estimator.noise_floor) ** 2)
+        if self.x is None or negligible:
+            self.x, self.gain = y.copy(), None
             return self.x
         w = estimator.weights
-        predicted = _step(self.params, w, morph, self.x, u, dt_s)
+        key = (tuple(morph), tuple(w))
+        if key != self._terms_key:  # constant before and after the morph
+            self._terms = shape_terms(self.params, morph, perturbation_of(w))
+            self._terms_key = key
+        predicted = np.array(rk4_held(FLOAT, self._terms, self.x.tolist(), dt_s, float(u[0]),
+                                      float(u[1])))  # fmt: skip
         if self.gain is None or self._since_s >= self.refresh_s * (1.0 - 1e-9):
             self.gain = self._gain(w, morph, u, dt_s, estimator)
             self._since_s = 0.0
