@@ -27,7 +27,7 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError
 from morphsim.preview.law import HOLD_S, SETTLE_S, NominalPlan, plan_key
 
-__all__ = ["fmu_with_plans", "nominal_plan", "preview_fmus"]
+__all__ = ["fmu_with_plans", "nominal_plan", "preview_failures", "preview_fmus", "verify_preview"]
 
 
 def nominal_plan(
@@ -111,3 +111,83 @@ def preview_fmus(
         for law in sorted(set(laws))
     }
     return fmus, wall
+
+
+# The preview loop's check (morphsim design) ------------------------------------------------------
+#: The design's settings the check follows: every 5th controller sample (10 ms).
+PREVIEW_CHECK_STRIDE = 5
+
+
+def _preview_chunk(args) -> dict:
+    from morphsim.design.preview_loops import preview_loops
+
+    params, tables, plan, plants, stride, zeta = args
+    checks = preview_loops(params, *tables, plan, plants, stride)
+    return {name: c.summary(zeta, float("inf")) for name, c in checks.items()}
+
+
+def verify_preview(
+    params,
+    tables: tuple[np.ndarray, np.ndarray, np.ndarray],
+    schedule: MorphingSchedule,
+    step_s: float,
+    perturbations: dict,
+    zeta: float,
+    workers: int = 1,
+    stride: int = PREVIEW_CHECK_STRIDE,
+    progress=None,
+) -> dict:
+    """The preview mode's loop checked along its plans for each plant of ``perturbations``
+    (:func:`morphsim.design.preview_loops.preview_loops`) of the aircraft ``params`` (the
+    nominal plan is the bundled model's), ``tables`` the gain schedule
+    (sweep grid, span grid, gain table), against the damping ``zeta``: per plant the
+    counts, the failures (unstable where a gain could stabilize, stable below ``zeta``) and
+    the plan's figures; the nominal plan's time and the check's (s)."""
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    say = progress or (lambda _msg: None)
+    plan, plan_s = nominal_plan(schedule, step_s)
+    say(f"preview check: nominal plan in {plan_s:.1f} s; {len(perturbations)} plants")
+    wall = time.perf_counter()
+    names = list(perturbations)
+    chunks = [names[i :: max(1, workers)] for i in range(max(1, workers))]
+    jobs = [(params, tables, plan, {n: perturbations[n] for n in c}, stride, zeta)
+            for c in chunks if c]  # fmt: skip
+    if workers > 1:
+        context = multiprocessing.get_context("spawn")
+        with ProcessPoolExecutor(workers, mp_context=context) as pool:
+            parts = list(pool.map(_preview_chunk, jobs))
+    else:
+        parts = [_preview_chunk(job) for job in jobs]
+    merged = {k: v for part in parts for k, v in part.items()}
+    plants = {n: merged[n] for n in names}
+    return {
+        "damping_required": zeta,
+        "stride_samples": stride,
+        "plan_key": plan_key(schedule, step_s),
+        "plants": plants,
+        "failures": preview_failures(plants, zeta),
+        "plan_seconds": plan_s,
+        "seconds": time.perf_counter() - wall,
+    }
+
+
+def preview_failures(plants: dict[str, dict], zeta: float) -> list[str]:
+    """The preview check's failures: samples unstable where a gain scheduled on the shape
+    could stabilize the loop, and stable samples damped below ``zeta``."""
+    failures = []
+    for name, s in plants.items():
+        if s["unstable_avoidable"]:
+            failures.append(
+                f"preview loop, plant {name}: {s['unstable_avoidable']} of {s['points']} "
+                f"samples unstable where the plant allows stability (max Re "
+                f"{s['max_real_eig_outside_forced']:.4f} 1/s), at {s['unstable_avoidable_at']}"
+            )
+        if s["below_damping"]:
+            failures.append(
+                f"preview loop, plant {name}: {s['below_damping']} of {s['points']} samples "
+                f"damped below {zeta} (least {s['min_damping_stable']:.3f}), at "
+                f"{s['below_damping_at']}"
+            )
+    return failures

@@ -180,6 +180,9 @@ def _design(args: argparse.Namespace) -> int:
     if comparison is not None:
         summary["route_comparison"] = comparison
     failures = summary.get("acceptance_failures", [])
+    if summary.get("verification"):
+        summary["preview_check"] = _preview_check(npz, out, key, config, args)
+    preview = (summary.get("preview_check") or {}).get("failures", [])
     if args.json:
         print(json.dumps(summary, default=float))
     else:
@@ -189,7 +192,50 @@ def _design(args: argparse.Namespace) -> int:
         print(f"{verb} {npz}, {js}")
     for failure in failures:
         print(f"morphsim design: acceptance not met: {failure}", file=sys.stderr)
-    return 1 if failures else 0
+    for failure in preview:
+        print(f"morphsim design: preview check failed: {failure}", file=sys.stderr)
+    return 1 if failures or preview else 0
+
+
+#: The preview check's file in the design folder, reused while its key holds.
+PREVIEW_CHECK = "preview_check.json"
+
+
+def _preview_check(npz: Path, out: Path, key: str, config, args) -> dict:
+    """The preview loop along its plans for the case-2 plants (:func:`verify_preview`), read
+    from ``out/preview_check.json`` where made for the same design, plan and settings."""
+    import hashlib
+
+    import numpy as np
+
+    from morphsim.aircraft.dynamics import PAPER_CASE2
+    from morphsim.control.schedule import MorphingSchedule
+    from morphsim.design.controllers import SAMPLE_PERIOD_S
+    from morphsim.design.flown import default_workers
+    from morphsim.plans import PREVIEW_CHECK_STRIDE, verify_preview
+    from morphsim.preview.law import plan_key
+    from morphsim.progress import Reporter
+    from morphsim.util import atomic_write
+
+    schedule = MorphingSchedule()
+    text = repr((key, plan_key(schedule, SAMPLE_PERIOD_S), PREVIEW_CHECK_STRIDE,
+                 config.verify_damping, sorted(PAPER_CASE2)))  # fmt: skip
+    check_key = hashlib.sha256(text.encode()).hexdigest()[:20]
+    path = out / PREVIEW_CHECK
+    try:
+        saved = json.loads(path.read_text())
+        if saved.get("key") == check_key:
+            return saved
+    except (OSError, ValueError):
+        pass  # missing or damaged: checked again
+    with np.load(npz) as z:
+        tables = (z["sweep_grid"], z["span_grid"], z["gain_table"])
+    check = verify_preview(params(args), tables, schedule, SAMPLE_PERIOD_S, PAPER_CASE2,
+                           config.verify_damping, config.workers or default_workers(),
+                           progress=Reporter("design"))  # fmt: skip
+    check["key"] = check_key
+    atomic_write(path, json.dumps(check, default=float))
+    return check
 
 
 def _num(value, digits: int = 3) -> str:
@@ -204,6 +250,40 @@ def _print_design(summary: dict) -> None:
         print("  flown-loop verification            skipped (stride > 1)")
         return
     _print_verification(ver)
+    _print_known_limit(ver)
+    if summary.get("preview_check"):
+        _print_preview(summary["preview_check"])
+
+
+def _print_known_limit(ver: dict) -> None:
+    """The paper mode's loop along the morph where the singular curve forces instability:
+    the limit the preview mode exists to pass."""
+    forced = {n: p["unstable_forced_by_the_curve"] for n, p in ver["paths"].items()}
+    hit = {n: k for n, k in forced.items() if k}
+    total = sum(p["points"] for p in ver["paths"].values())
+    print(
+        f"  paper mode, known limit: along the morph its loop is unstable at "
+        f"{sum(hit.values())} of {total} samples where the singular curve forces it, on "
+        f"{len(hit)} of {len(forced)} plants (most: "
+        f"{max(hit, key=hit.get) if hit else 'none'}, {max(hit.values()) if hit else 0}); "
+        f"no gain scheduled on the shape passes there (docs/controller_design.md)"
+    )
+
+
+def _print_preview(check: dict) -> None:
+    """The preview loop along its plans, per plant."""
+    print(
+        f"  preview loop along its plans (every {check['stride_samples']} samples; nominal "
+        f"plan {check['plan_seconds']:.1f} s, check {check['seconds']:.1f} s; damping "
+        f"required {check['damping_required']}):"
+    )
+    for name, p in check["plants"].items():
+        print(
+            f"    plant {name:8s}: {p['unstable_avoidable']} unstable where avoidable, "
+            f"{p['unstable_forced_by_the_curve']} forced, {p['below_damping']} below the "
+            f"damping, of {p['points']}; max Re {p['max_real_eig_outside_forced']:.4f} 1/s, "
+            f"min damping {_num(p['min_damping_stable'])}, plan s {p['plan_s']:.3g}"
+        )
 
 
 def _print_verification(ver: dict) -> None:

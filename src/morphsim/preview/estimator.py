@@ -122,7 +122,8 @@ class PlantEstimator:
     params
         The controller's aircraft model (nominal parameters).
     window_s
-        The window the steps' residuals are summed over, s (0.1: 50 steps of 2 ms).
+        The window the steps' residuals are summed over, s (0.1: 50 steps of 2 ms); the
+        first windows are shorter (3, 6, 12, ... steps).
     """
 
     def __init__(self, params: AircraftParameters, window_s: float = 0.1) -> None:
@@ -218,7 +219,13 @@ class PlantEstimator:
                float(dt_s), *map(float, x_after))  # fmt: skip
         self._window = [*self._window, row]
         self._window_s += float(dt_s)
-        if self._window_s >= self.window_s * (1.0 - 1e-9):
+        # The first windows are 3, 6, 12, ... steps: the estimate starts moving at once (the
+        # trim it sets the reference to should), each window still shows its noise (three
+        # steps, two second differences), and the windows reach their length within about
+        # twice it.
+        if len(self._window) >= 3 * 2**self._count or self._window_s >= self.window_s * (
+            1.0 - 1e-9
+        ):
             steps = np.array(self._window)
             self._window, self._window_s = [], 0.0
             self._learn(steps)
