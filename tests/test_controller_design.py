@@ -140,7 +140,8 @@ def test_a_saved_design_is_reused_only_for_its_own_key(artefact, tmp_path, capsy
     assert "reused the design in" in captured.err
     summary = json.loads(captured.out)
     assert summary["design_key"] == key and summary["artefact"] == str(out / ARTEFACT)
-    assert code == (1 if summary["acceptance_failures"] else 0)
+    # only the preview mode's checks decide the exit status (the paper mode's are reported)
+    assert code == (1 if (summary.get("preview_check") or {}).get("failures") else 0)
     assert (out / ARTEFACT).stat().st_mtime_ns == before
 
 

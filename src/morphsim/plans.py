@@ -27,7 +27,14 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError
 from morphsim.preview.law import HOLD_S, SETTLE_S, NominalPlan, plan_key
 
-__all__ = ["fmu_with_plans", "nominal_plan", "preview_failures", "preview_fmus", "verify_preview"]
+__all__ = [
+    "fmu_with_plans",
+    "nominal_plan",
+    "preview_check",
+    "preview_failures",
+    "preview_fmus",
+    "verify_preview",
+]
 
 
 def nominal_plan(
@@ -191,3 +198,37 @@ def preview_failures(plants: dict[str, dict], zeta: float) -> list[str]:
                 f"{s['below_damping_at']}"
             )
     return failures
+
+
+#: The preview check's file in a design folder, reused while its key holds.
+PREVIEW_CHECK = "preview_check.json"
+
+
+def preview_check(params, artefact, out_dir, design_key: str, zeta: float, workers: int = 1,
+                  progress=None) -> dict:  # fmt: skip
+    """:func:`verify_preview` of a controller artefact's gains for the case-2 plants along
+    the paper's morph at 2 ms, read from ``out_dir/preview_check.json`` where made for the
+    same design (``design_key``), plan and settings, else checked and written there."""
+    import json
+
+    from morphsim.aircraft.dynamics import PAPER_CASE2
+    from morphsim.util import atomic_write
+
+    schedule, step_s = MorphingSchedule(), 0.002
+    text = repr((design_key, plan_key(schedule, step_s), PREVIEW_CHECK_STRIDE, zeta,
+                 sorted(PAPER_CASE2)))  # fmt: skip
+    check_key = hashlib.sha256(text.encode()).hexdigest()[:20]
+    path = Path(out_dir) / PREVIEW_CHECK
+    try:
+        saved = json.loads(path.read_text())
+        if saved.get("key") == check_key:
+            return saved
+    except (OSError, ValueError):
+        pass  # missing or damaged: checked again
+    with np.load(artefact) as z:
+        tables = (z["sweep_grid"], z["span_grid"], z["gain_table"])
+    check = verify_preview(params, tables, schedule, step_s, PAPER_CASE2, zeta, workers,
+                           progress=progress)  # fmt: skip
+    check["key"] = check_key
+    atomic_write(path, json.dumps(check, default=float))
+    return check

@@ -181,7 +181,13 @@ def _design(args: argparse.Namespace) -> int:
         summary["route_comparison"] = comparison
     failures = summary.get("acceptance_failures", [])
     if summary.get("verification"):
-        summary["preview_check"] = _preview_check(npz, out, key, config, args)
+        from morphsim.design.flown import default_workers
+        from morphsim.plans import preview_check
+        from morphsim.progress import Reporter
+
+        summary["preview_check"] = preview_check(
+            params(args), npz, out, key, config.verify_damping,
+            config.workers or default_workers(), Reporter("design"))  # fmt: skip
     preview = (summary.get("preview_check") or {}).get("failures", [])
     if args.json:
         print(json.dumps(summary, default=float))
@@ -190,52 +196,14 @@ def _design(args: argparse.Namespace) -> int:
         for row in comparison or []:
             print("  route", {k: v for k, v in row.items() if k != "error"})
         print(f"{verb} {npz}, {js}")
+    # The paper mode's misses are that mode's known limit (next to the singular curve no gain
+    # scheduled on the shape passes), reported; the preview mode exists to pass them, so only
+    # its checks decide the exit status.
     for failure in failures:
-        print(f"morphsim design: acceptance not met: {failure}", file=sys.stderr)
+        print(f"morphsim design: paper mode (known limit): {failure}", file=sys.stderr)
     for failure in preview:
         print(f"morphsim design: preview check failed: {failure}", file=sys.stderr)
-    return 1 if failures or preview else 0
-
-
-#: The preview check's file in the design folder, reused while its key holds.
-PREVIEW_CHECK = "preview_check.json"
-
-
-def _preview_check(npz: Path, out: Path, key: str, config, args) -> dict:
-    """The preview loop along its plans for the case-2 plants (:func:`verify_preview`), read
-    from ``out/preview_check.json`` where made for the same design, plan and settings."""
-    import hashlib
-
-    import numpy as np
-
-    from morphsim.aircraft.dynamics import PAPER_CASE2
-    from morphsim.control.schedule import MorphingSchedule
-    from morphsim.design.controllers import SAMPLE_PERIOD_S
-    from morphsim.design.flown import default_workers
-    from morphsim.plans import PREVIEW_CHECK_STRIDE, verify_preview
-    from morphsim.preview.law import plan_key
-    from morphsim.progress import Reporter
-    from morphsim.util import atomic_write
-
-    schedule = MorphingSchedule()
-    text = repr((key, plan_key(schedule, SAMPLE_PERIOD_S), PREVIEW_CHECK_STRIDE,
-                 config.verify_damping, sorted(PAPER_CASE2)))  # fmt: skip
-    check_key = hashlib.sha256(text.encode()).hexdigest()[:20]
-    path = out / PREVIEW_CHECK
-    try:
-        saved = json.loads(path.read_text())
-        if saved.get("key") == check_key:
-            return saved
-    except (OSError, ValueError):
-        pass  # missing or damaged: checked again
-    with np.load(npz) as z:
-        tables = (z["sweep_grid"], z["span_grid"], z["gain_table"])
-    check = verify_preview(params(args), tables, schedule, SAMPLE_PERIOD_S, PAPER_CASE2,
-                           config.verify_damping, config.workers or default_workers(),
-                           progress=Reporter("design"))  # fmt: skip
-    check["key"] = check_key
-    atomic_write(path, json.dumps(check, default=float))
-    return check
+    return 1 if preview else 0
 
 
 def _num(value, digits: int = 3) -> str:

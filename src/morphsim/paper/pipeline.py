@@ -139,6 +139,16 @@ def run_paper(
             made = design_controllers(parameters, progress=say)
             save_controller_design(made, design, key=key)
         timings["design"] = time.perf_counter() - t
+    summary = saved_design(design, key) or {}
+    if summary.get("verification"):  # the preview loop along its plans (morphsim design's)
+        from morphsim.design.controllers import ControllerConfig
+        from morphsim.plans import preview_check
+
+        t = time.perf_counter()
+        with say.stage("the preview loop along its plans for the 17 case-2 plants"):
+            preview_check(parameters, design / ARTEFACT, design, key,
+                          ControllerConfig().verify_damping, workers, say)  # fmt: skip
+        timings["preview loop check"] = time.perf_counter() - t
     t = time.perf_counter()
     with say.stage(f"FMUs in {out / 'fmus'}"):
         built = load_build_fmus().build_all(out / "fmus", design)

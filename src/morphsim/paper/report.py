@@ -95,6 +95,13 @@ def _design_summary(out: Path) -> dict | None:
         return None
 
 
+def _preview_check(out: Path) -> dict | None:
+    try:
+        return json.loads((out / "design" / "preview_check.json").read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def _held_section(
     results: dict[str, list[dict]], crossings: list[tuple[float, float, float]] | None
 ) -> list[str]:
@@ -138,7 +145,9 @@ def write_report(
     when given, and the design's L2 gain from ``out/design/controller_design.json`` when
     there is one."""
     case1, case2 = results["case1"], results["case2"]
-    judged = verdicts(results, _design_summary(out)) + limit_verdicts(bounds or {})
+    judged = verdicts(results, _design_summary(out), _preview_check(out)) + limit_verdicts(
+        bounds or {}
+    )
     failing = sum(v.passed is False for v in judged)
     note = sampling_note(results)
     failed = [r for r in case2 if r["status"] != "ok"]

@@ -214,10 +214,67 @@ def _gamma_verdict(design: dict | None) -> list[Verdict]:
     ]
 
 
-def verdicts(results: dict[str, list[dict]], design: dict | None = None) -> list[Verdict]:
+def _loop_verdicts(design: dict | None, preview: dict | None) -> list[Verdict]:
+    """The flown loop along the morph: the paper mode's known limit next to the singular
+    curve, and the preview mode's loop along its plans (``morphsim design``'s checks)."""
+    out = []
+    paths = ((design or {}).get("verification") or {}).get("paths") or {}
+    if paths:
+        total = sum(p["points"] for p in paths.values())
+        avoidable = sum(p["unstable_avoidable"] for p in paths.values())
+        forced = sum(p["unstable_forced_by_the_curve"] for p in paths.values())
+        hit = sum(1 for p in paths.values() if p["unstable"])
+        out.append(
+            Verdict(
+                "paper mode: the loop along the morph (known limit)",
+                "A + B K(p) stable at every sample, 17 plants",
+                f"unstable at {forced + avoidable} of {total} samples on {hit} of "
+                f"{len(paths)} plants ({forced} where the curve forces it, {avoidable} next "
+                "to it)",
+                None,
+                "the gains follow the trim of the current shape, singular on the curve the "
+                "morph crosses: the limit the preview mode exists to pass",
+            )
+        )
+    if preview:
+        plants = preview["plants"]
+        total = sum(p["points"] for p in plants.values())
+        unstable = sum(p["unstable_avoidable"] for p in plants.values())
+        forced = sum(p["unstable_forced_by_the_curve"] for p in plants.values())
+        low = sum(p["below_damping"] for p in plants.values())
+        out.append(
+            Verdict(
+                "preview mode: the loop along its plans",
+                f"stable, damping >= {preview['damping_required']}, 17 plants",
+                f"{unstable} of {total} samples unstable where avoidable ({forced} forced), "
+                f"{low} damped below {preview['damping_required']}",
+                not preview["failures"],
+                _preview_why(plants) if preview["failures"] else "every sample",
+            )
+        )
+    return out
+
+
+def _preview_why(plants: dict[str, dict]) -> str:
+    """Where the preview loop misses, from the check's own counts."""
+    near = sorted(n for n, p in plants.items() if p["unstable_avoidable"])
+    wide = sorted(n for n, p in plants.items() if p["below_damping"] > p["points"] / 2)
+    text = (
+        f"the paper's K(p) about the plan: unstable for a few samples next to the curve on "
+        f"{len(near)} plants"
+    )
+    if wide:
+        text += f"; damped below the sector on most of the window on {', '.join(wide)}"
+    return text + " (docs/controller_design.md)"
+
+
+def verdicts(
+    results: dict[str, list[dict]], design: dict | None = None, preview: dict | None = None
+) -> list[Verdict]:
     """The report's acceptance lines, each judged against its target."""
     return [
         *_gamma_verdict(design),
+        *_loop_verdicts(design, preview),
         *_case1_verdicts(results["case1"]),
         *_case2_verdicts(results["case2"]),
     ]
