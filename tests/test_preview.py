@@ -122,3 +122,89 @@ def test_the_estimator_starts_at_a_trim_of_the_measured_state():
     rates = derivative(FLOAT, terms, *point.state, elevator, throttle)
     assert max(abs(r) for r in rates[:3]) < 1e-9
     assert abs(est.weights[1] - 0.9) < 1e-3  # the lift weight: the trim's alpha shows it
+
+
+NOISE_SD = np.array([0.05, math.radians(0.02), math.radians(0.05), math.radians(0.02), 0.2])
+
+
+def _measured(n_blocks, p, seed=3):
+    """A manoeuvre's 2 ms states from its start, with case 2's sensor noise added."""
+    x, u, states = _trajectory(n_blocks=n_blocks, p=p)
+    flat = np.concatenate([[x[0]], states.reshape(-1, 5)])
+    noisy = flat + NOISE_SD * np.random.default_rng(seed).standard_normal(flat.shape)
+    return flat, noisy, u
+
+
+def test_the_estimator_is_not_biased_by_sensor_noise():
+    """The one-step form drifted the weights by 30-40 % on case 2's noise (the noise of the
+    state before a step correlates with the step's sensitivity); the windows' cumulative
+    rows keep the weights the manoeuvre shows to within a percent, and measure the noise."""
+    p = Perturbation(CL=0.1, CD=-0.05, CM=-0.2, mass=0.03)
+    _, noisy, u = _measured(100, p)
+    est = PlantEstimator(P)
+    est.start_trimmed(noisy[0], SCHEDULE(0.0), 0.002)
+    for k in range(len(noisy) - 1):
+        t = SCHEDULE.start_s + k * 0.002
+        est.update(noisy[k], u[k // 50], SCHEDULE(t), 0.002, noisy[k + 1])
+    truth = weights_of(p)
+    # lift and moment: what the manoeuvre excites; drag and thrust as their difference
+    np.testing.assert_allclose(est.weights[1:3], truth[1:3], rtol=1e-2)
+    assert abs((est.weights[3] - est.weights[0]) - (truth[3] - truth[0])) < 0.02
+    np.testing.assert_allclose(np.sqrt(est.noise_variance), NOISE_SD, rtol=0.1)
+
+
+def test_the_filter_passes_noise_free_measurements_and_averages_noisy_ones():
+    from morphsim.preview.observer import StateFilter
+
+    p = Perturbation(CL=0.1, CD=-0.05, CM=-0.2, mass=0.03)
+    flat, noisy, u = _measured(40, p)
+    for measured, passes in ((flat, True), (noisy, False)):
+        est, filt = PlantEstimator(P), StateFilter(P)
+        est.start_trimmed(measured[0], SCHEDULE(0.0), 0.002)
+        x = [filt.update(measured[0], None, None, 0.002, est)]
+        for k in range(len(measured) - 1):
+            t = SCHEDULE.start_s + k * 0.002
+            est.update(measured[k], u[k // 50], SCHEDULE(t), 0.002, measured[k + 1])
+            x.append(filt.update(measured[k + 1], u[k // 50], SCHEDULE(t), 0.002, est).copy())
+        x = np.array(x)
+        if passes:
+            np.testing.assert_array_equal(x, measured)
+        else:  # after the first second, the filtered error is a fraction of the noise
+            error = np.sqrt(np.mean((x[500:] - flat[500:]) ** 2, axis=0))
+            assert np.all(error < 0.5 * NOISE_SD), error / NOISE_SD
+
+
+def test_the_plan_jacobians_at_a_trim_are_the_trim_linearization():
+    """The preview check linearizes the plant at the plan's states and inputs; held at a trim
+    of a fixed shape, that is the paper's linearization about the trim."""
+    from types import SimpleNamespace
+
+    from morphsim.aircraft.linearize import linearize
+    from morphsim.design.preview_loops import plan_jacobians
+
+    fixed = MorphingSchedule(100.0, 2.0, (0.3, 0.5), (0.3, 0.5))
+    point = operating_point(P, 0.3, 0.5)
+    plan = SimpleNamespace(t0_s=0.0, step_s=0.002, per=50, schedule=fixed)
+    flown = SimpleNamespace(x=np.array([point.state] * 3), u=np.tile(
+        [point.elevator_rad, point.throttle_pct], (2, 1)), path=np.tile(point.state, (2, 50, 1)))  # fmt: skip
+    times, shapes, A, B = plan_jacobians(P, plan, flown, Perturbation(), stride=25)
+    model = linearize(P, 0.3, 0.5)
+    assert len(times) == 4 and np.allclose(shapes, [0.3, 0.5])
+    np.testing.assert_allclose(A, np.broadcast_to(model.A, A.shape), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(B, np.broadcast_to(model.B, B.shape), rtol=1e-9, atol=1e-12)
+
+
+def test_the_preview_failures_name_the_plant_and_the_samples():
+    from morphsim.plans import preview_failures
+
+    ok = {"points": 10, "unstable_avoidable": 0, "below_damping": 0}
+    bad = {"points": 10, "unstable_avoidable": 2, "unstable_avoidable_at": [[0.65, 0.28]],
+           "max_real_eig_outside_forced": 0.02, "below_damping": 3, "min_damping_stable": 0.1,
+           "below_damping_at": [[0.6, 0.3]]}  # fmt: skip
+    lines = preview_failures({"nominal": ok, "C-10": bad}, 0.3)
+    assert lines == [
+        "preview loop, plant C-10: 2 of 10 samples unstable where the plant allows stability "
+        "(max Re 0.0200 1/s), at [[0.65, 0.28]]",
+        "preview loop, plant C-10: 3 of 10 samples damped below 0.3 (least 0.100), at "
+        "[[0.6, 0.3]]",
+    ]

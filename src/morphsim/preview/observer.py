@@ -11,7 +11,9 @@ command, and corrects it towards the measurement with the steady-state Kalman ga
 step's linearization, refreshed every ``refresh_s``:
 
 * process noise: what the weights' uncertainty makes of one step (``J Sigma J'``, ``J`` the
-  step's sensitivity to the weights), at least the noise floor;
+  step's sensitivity to the weights), plus what the innovations show beyond it (their mean
+  square over ``INNOVATION_S`` less the measurement noise: the estimate's covariance is
+  optimistic where the noisy states it learns from bias it), at least the noise floor;
 * measurement noise: the estimator's, per state.
 
 On noise-free measurements (noise below ``NEGLIGIBLE`` times its floor on every state) the
@@ -36,6 +38,8 @@ __all__ = ["NEGLIGIBLE", "StateFilter"]
 #: measurements; a sensor this good needs no filter).
 NEGLIGIBLE = 1e4
 
+#: The time over which the innovations' mean square is averaged, s.
+INNOVATION_S = 1.0
 #: Central-difference steps of the step's linearization (m/s, rad, rad/s, rad, m).
 _STEPS = np.array((1e-3, 1e-5, 1e-5, 1e-5, 1e-3))
 
@@ -80,16 +84,18 @@ class StateFilter:
         self.x: np.ndarray | None = None
         self.gain: np.ndarray | None = None
         self._since_s = 0.0
+        self._innovation = np.zeros(5)  # the innovations' mean square, per state
 
     def get_state(self) -> dict:
         return {"x": None if self.x is None else self.x.copy(),
                 "gain": None if self.gain is None else self.gain.copy(),
-                "since_s": self._since_s}  # fmt: skip
+                "since_s": self._since_s, "innovation": self._innovation.copy()}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
         self.x = None if state["x"] is None else np.array(state["x"], float)
         self.gain = None if state["gain"] is None else np.array(state["gain"], float)
         self._since_s = float(state["since_s"])
+        self._innovation = np.array(state["innovation"], float)
 
     def update(self, y, u, morph: MorphingState, dt_s: float, estimator) -> np.ndarray:
         """The filtered state at a sample whose measurement is ``y``, ``u`` the command held
@@ -112,7 +118,10 @@ class StateFilter:
             self.gain = self._gain(w, morph, u, dt_s, estimator)
             self._since_s = 0.0
         self._since_s += dt_s
-        self.x = predicted + self.gain @ (y - predicted)
+        innovation = y - predicted
+        a = min(1.0, dt_s / INNOVATION_S)
+        self._innovation = self._innovation + a * (innovation**2 - self._innovation)
+        self.x = predicted + self.gain @ innovation
         if not np.all(np.isfinite(self.x)):
             self.x, self.gain = y.copy(), None  # start again from the measurement
         return self.x
@@ -129,8 +138,13 @@ class StateFilter:
         J = np.zeros((5, 4))
         J[: estimator.step_sensitivity.shape[0]] = estimator.step_sensitivity
         floor = estimator.noise_floor**2
-        Q = J @ estimator.covariance @ J.T + np.diag(floor)
-        R = np.diag(estimator.noise_variance)
+        r = estimator.noise_variance
+        # What the innovations show beyond the noise is model error the estimate's covariance
+        # does not own up to: the process noise whose steady-state prediction error, P ~
+        # sqrt(Q R) for Q << R, it would take.
+        shown = np.maximum(self._innovation - r, 0.0) ** 2 / r
+        Q = J @ estimator.covariance @ J.T + np.diag(floor + shown)
+        R = np.diag(r)
         try:
             L = steady_gain(A, Q, R)
         except (np.linalg.LinAlgError, ValueError):
