@@ -165,3 +165,31 @@ def test_a_sweep_takes_a_mode_and_a_mode_axis():
     assert sorted(axis.preview(s) for s in axis.draw()) == [False, True]
     with pytest.raises(SweepError, match="mode = 'fast' is not one of"):
         parse_sweep({**base, "mode": "fast"})
+
+
+def test_a_sweep_in_both_modes_prints_them_side_by_side(fmu_dir, tmp_path, capsys, flown):
+    """`morphsim sweep --mode both`: the sweep in each mode (its own folder) and one table
+    of the two; the short morph's plan is the one the module's runs cached."""
+    import json
+
+    from morphsim.cli import main
+
+    spec = tmp_path / "short.toml"
+    spec.write_text(
+        'name = "short"\ncontrollers = ["hinf"]\n[experiment]\nstop_time_s = 14.0\n'
+        'step_s = 0.002\n[schedule]\nstart_time_s = 1.0\nduration_s = 2.0\n'
+        'from = [0.2, 0.6]\nto = [0.9, 0.1]\n[sampling]\nmethod = "grid"\n'
+        '[axes]\ndelta_CL = { values = [0.05] }\n'
+    )
+    out = tmp_path / "sweep"
+    code = main(["sweep", str(spec), "--mode", "both", "--fmus", str(fmu_dir), "--out",
+                 str(out), "--workers", "1"])  # fmt: skip
+    text = capsys.readouterr().out
+    assert code == 0
+    assert "the two modes side by side:" in text
+    rows = [line.split() for line in text.splitlines() if line.startswith("  hinf ")]
+    assert [r[1] for r in rows] == ["paper", "preview"]
+    summaries = {m: json.loads((tmp_path / f"sweep_{m}" / "summary.json").read_text())
+                 for m in ("paper", "preview")}  # fmt: skip
+    paper, preview = (summaries[m]["controllers"]["hinf"]["worst"][0] for m in summaries)
+    assert preview["max_abs_dH_m"] < paper["max_abs_dH_m"]

@@ -227,15 +227,50 @@ def add_sweep(sub: Subcommands) -> None:
     )
     p.add_argument(
         "--mode",
-        choices=("paper", "preview"),
+        choices=("paper", "preview", "both"),
         default=None,
         help="the controllers' mode, over the spec's mode key (a mode axis still varies it); "
-        "the default folder gains _MODE",
+        "the default folder gains _MODE; both: the sweep in each mode, one after the other, "
+        "and their summaries side by side",
     )
     add_json_option(p)
 
 
 def _sweep(args: argparse.Namespace) -> int:
+    if args.mode != "both":
+        return _sweep_mode(args, args.mode)
+    summaries, status = {}, 0
+    for mode in ("paper", "preview"):
+        code = _sweep_mode(args, mode, summaries)
+        status = status or code
+        if code == 130:
+            return code
+    if args.json:
+        print(json.dumps(summaries))
+    else:
+        _print_modes(summaries)
+    return status
+
+
+def _print_modes(summaries: dict[str, dict]) -> None:
+    """The two modes' summaries side by side, law by law."""
+    print("the two modes side by side:")
+    print(f"  {'law':8s} {'mode':8s} {'held':>9s} {'failed':>7s} {'worst |dV|':>11s} "
+          f"{'worst |dH|':>11s} {'wall':>8s}")  # fmt: skip
+    laws = summaries["paper"]["controllers"]
+    for law in laws:
+        for mode, summary in summaries.items():
+            c = summary["controllers"][law]
+            worst = c["worst"][0] if c["worst"] else {}
+            print(
+                f"  {law:8s} {mode:8s} {c['held']:>4d} of {c['runs']:<2d} {c['failed']:>7d} "
+                f"{worst.get('max_abs_dV_mps', float('nan')):>11.4g} "
+                f"{worst.get('max_abs_dH_m', float('nan')):>11.4g} "
+                f"{summary['wall_time_s']:>7.1f}s"
+            )
+
+
+def _sweep_mode(args: argparse.Namespace, mode: str | None, summaries: dict | None = None) -> int:
     from morphsim.progress import Reporter
     from morphsim.sweep.runner import read_table, run_sweep
     from morphsim.sweep.security import cluster_security, unencrypted_warning
@@ -243,9 +278,10 @@ def _sweep(args: argparse.Namespace) -> int:
     from morphsim.sweep.summary import robustness_maps, summarize
 
     spec = load_sweep(args.spec)
-    if args.mode is not None and args.mode != spec.mode:
-        spec = replace(spec, mode=args.mode, name=f"{spec.name}_{args.mode}")
-    out = Path(args.out or f"results/sweeps/{spec.name}")
+    if mode is not None and (mode != spec.mode or summaries is not None):
+        spec = replace(spec, mode=mode, name=f"{spec.name}_{mode}")
+    out = Path(f"{args.out}_{mode}" if args.out and summaries is not None else
+               args.out or f"results/sweeps/{spec.name}")  # fmt: skip
     # The cluster's options before the FMUs are built: a bad one fails at once.
     security = cluster_security(args.scheduler, args.tls_ca_file, args.tls_cert, args.tls_key)
     warning = unencrypted_warning(args.scheduler)
@@ -261,7 +297,11 @@ def _sweep(args: argparse.Namespace) -> int:
     figure = robustness_maps(spec, rows, out / "robustness_maps.png")
     summary["figure"] = None if figure is None else str(figure)
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
-    if args.json:
+    if summaries is not None:
+        summaries[mode] = summary
+        if not args.json:
+            _print_sweep(spec.name, summary)
+    elif args.json:
         print(json.dumps(summary))
     else:
         _print_sweep(spec.name, summary)

@@ -269,6 +269,12 @@ class PlantEstimator:
             rows_w.append(np.full(n, 1.0 / (self._mean_square[r] + _FLOOR[r] ** 2)))
         self._absorb(np.vstack(rows_J), np.concatenate(rows_y), np.concatenate(rows_w))
 
+    def noise_below(self, factor: float) -> bool:
+        """Whether the measurement noise is below ``factor`` times its floor on every state
+        (before the first window: it is at its floor)."""
+        ms = self._mean_square
+        return not np.any(ms >= (factor * _FLOOR) ** 2)  # NaN (no window yet) compares False
+
     @property
     def noise_variance(self) -> np.ndarray:
         """The measurement noise's variance of each state (V m/s, alpha rad, q rad/s, theta

@@ -310,13 +310,14 @@ class PreviewLaw:
         saved = self.estimator.get_state()
         if self._last is not None:  # learn from the step just flown
             t0, y0, u0 = self._last
-            self.estimator.update(y0, u0, self.nominal.schedule(t0), t - t0, y)
+            morph0 = self.nominal.schedule(t0)
+            self.estimator.update(y0, u0, morph0, t - t0, y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.get_state()
         filter_saved = self.filter.get_state()
-        x = self.filter.update(y, self._last[2], self.nominal.schedule(self._last[0]),
-                               t - self._last[0], self.estimator) if self._last else (
+        x = self.filter.update(y, self._last[2], morph0, t - self._last[0],
+                               self.estimator) if self._last else (
             self.filter.update(y, None, None, dt, self.estimator))  # fmt: skip
         x = [float(v) for v in x]
         filtered = self.filter.get_state()

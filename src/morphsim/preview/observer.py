@@ -103,7 +103,7 @@ class StateFilter:
         :class:`~morphsim.preview.estimator.PlantEstimator` of the moment. The first call
         returns the measurement."""
         y = np.asarray(y, float)
-        negligible = np.all(estimator.noise_variance < (NEGLIGIBLE * estimator.noise_floor) ** 2)
+        negligible = estimator.noise_below(NEGLIGIBLE)
         if self.x is None or negligible:
             self.x, self.gain = y.copy(), None
             return self.x
