@@ -46,8 +46,7 @@ _ROWS = 3
 #: The noise floor of each state (m/s, rad, rad/s, rad, m): what noise-free data are trusted
 #: to (the step's rounding is a thousandth of it).
 _FLOOR = np.array((1e-10, 1e-12, 1e-11, 1e-12, 1e-10))
-#: The weights' step of the sensitivities' central differences: the model's step is a
-#: polynomial of degree four in them, so the difference is exact to rounding.
+#: The weights' step of the sensitivities' forward differences.
 _STEP = 1e-4
 #: The prior about the nominal weights: the three aerodynamic weights share a common factor
 #: (one standard deviation 0.5: a dynamic pressure, a wing area or a density off alike), each
@@ -139,6 +138,7 @@ class PlantEstimator:
         self._R = np.linalg.cholesky(np.linalg.inv(_PRIOR_COVARIANCE)).T
         self._z = self._R @ NOMINAL_WEIGHTS
         self._mean_square = np.full(5, np.nan)
+        self._noise_over_floor = 0.0  # the largest noise in floors: none measured yet
         self._count = 0
         self._step_J = np.zeros((_ROWS, 4))
         self._window: list[tuple] = []  # the steps of the window under way
@@ -237,9 +237,10 @@ class PlantEstimator:
         x0, u, morph, dt, x1 = (steps[:, :5], steps[:, 5:7], steps[:, 7:13], steps[:, 13],
                                 steps[:, 14:])  # fmt: skip
         terms = shape_terms(self.params, MorphingState(*morph.T), NOMINAL, "derived", ARRAY)
-        # lanes: the estimate, then the estimate moved by +- _STEP along each weight
-        moves = np.vstack([np.zeros(4), *(s * _STEP * np.eye(4)[i] for i in range(4)
-                                          for s in (1.0, -1.0))])  # fmt: skip
+        # lanes: the estimate, then the estimate moved by _STEP along each weight (the step is
+        # a polynomial of degree four in them; a forward difference is right to 1e-4, and the
+        # rows' fixed point, the noise-free truth, does not depend on it)
+        moves = np.vstack([np.zeros(4), _STEP * np.eye(4)])
         W = np.repeat(self.weights + moves, n, axis=0)
         c = len(moves)
         with np.errstate(all="ignore"):
@@ -248,8 +249,8 @@ class PlantEstimator:
                                np.tile(u[:, 0], c), np.tile(u[:, 1], c))  # fmt: skip
             g = (np.stack(stepped, axis=1) - np.stack(x, axis=1)).reshape(c, n, 5)
             moved = np.cumsum(g, axis=1)  # (lanes, steps, states): the model's change so far
-            J = np.stack([(moved[1 + 2 * i] - moved[2 + 2 * i])[:, :_ROWS] / (2.0 * _STEP)
-                          for i in range(4)], axis=-1)  # fmt: skip
+            J = np.stack([(moved[1 + i] - moved[0])[:, :_ROWS] / _STEP for i in range(4)],
+                         axis=-1)  # fmt: skip
             every = np.cumsum(x1 - x0, axis=0) - moved[0]
             residual = every[:, :_ROWS]
         if not (np.all(np.isfinite(every)) and np.all(np.isfinite(J))):
@@ -259,6 +260,7 @@ class PlantEstimator:
         sq = _noise_variance(every)
         ms = self._mean_square
         self._mean_square = np.where(np.isnan(ms), sq, ms + (sq - ms) / min(self._count, 100))
+        self._noise_over_floor = float(np.sqrt(np.max(self._mean_square / _FLOOR**2)))
         # Each row's noise is the noise at its sample less the one at the window's start,
         # shared by all: covariance sigma^2 (I + 1 1'), whitened by I - c 1 1'.
         y = residual + np.einsum("nrk,k->nr", J, self.weights)
@@ -272,8 +274,7 @@ class PlantEstimator:
     def noise_below(self, factor: float) -> bool:
         """Whether the measurement noise is below ``factor`` times its floor on every state
         (before the first window: it is at its floor)."""
-        ms = self._mean_square
-        return not np.any(ms >= (factor * _FLOOR) ** 2)  # NaN (no window yet) compares False
+        return self._noise_over_floor < factor
 
     @property
     def noise_variance(self) -> np.ndarray:
@@ -315,7 +316,8 @@ class PlantEstimator:
         return {"weights": self.weights.copy(), "R": self._R.copy(), "z": self._z.copy(),
                 "mean_square": self._mean_square.copy(), "count": self._count,
                 "window": list(self._window), "window_s": self._window_s,
-                "step_J": self._step_J.copy()}  # fmt: skip
+                "step_J": self._step_J.copy(),
+                "noise_over_floor": self._noise_over_floor}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
         self.weights = np.array(state["weights"], float)
@@ -326,3 +328,4 @@ class PlantEstimator:
         self._window = list(state["window"])  # rows of floats, never changed in place
         self._window_s = float(state["window_s"])
         self._step_J = np.array(state["step_J"], float)
+        self._noise_over_floor = float(state["noise_over_floor"])

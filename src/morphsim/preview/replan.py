@@ -13,6 +13,7 @@ a plan of a plant 50 % off in 4 to 8 linear programs.
 
 from __future__ import annotations
 
+import math
 import time
 from dataclasses import dataclass
 
@@ -174,24 +175,34 @@ def converge(
     first: int = 0,
     programs: int = 8,
     tolerance: float = 1e-7,
+    defect_fraction: float = 1e-3,
 ) -> Plan:
     """The plan of ``plant`` from block ``first`` on, from ``x_start``: linear programs
     (:func:`minimax_lp`) along the plan ``x_nodes`` (n + 1, 5), ``u_nodes`` (n, 2), each
-    along the one before corrected, until the largest gap between a block's end and the next
-    node moved by less than ``tolerance`` in the last step (in units of 1 m/s, 1 m, 0.01 rad
-    and 0.01 rad/s) or ``programs`` were solved."""
+    along the one before corrected, until the plan is consistent (every block flown from its
+    node ends within ``tolerance``, or ``defect_fraction`` of the last program's s, of the
+    next node, in units of 1 m/s, 1 m, 0.01 rad and 0.01 rad/s) after at least one program,
+    or ``programs`` were solved.
+
+    The programs' s settles within two or three (the minimax is degenerate: many plans reach
+    it, and a program may move the nodes among them without changing s), so the stopping
+    test is the plan's own consistency, which the flight sees (a defect is a jump of the
+    reference), not the size of the last correction."""
     wall = time.perf_counter()
     xn, un = np.array(x_nodes, float), np.array(u_nodes, float)
     low, high = np.asarray(u_low, float), np.asarray(u_high, float)
-    solved = 0
-    for solved in range(1, programs + 1):
+    solved, s_lp = 0, math.inf
+    while True:
         model = plant.linearize(xn[:-1], un, first)
-        v, d, _ = minimax_lp(model, xn, un, x_start, x_end, references, low, high)
-        xn, un = xn + d, np.clip(un + v, low, high)
-        gap = np.max(np.abs(model.R[:, -1] - xn[1:]) / _SCALE_D)
-        if gap <= tolerance and solved > 1:
+        defect = np.max(np.abs(model.R[:, -1] - xn[1:]) / _SCALE_D)
+        if solved >= 1 and defect <= max(tolerance, defect_fraction * s_lp):
             break
-    path = plant.fly(xn[:-1], un, np.arange(first, first + len(un)))
+        if solved == programs:
+            break
+        v, d, s_lp = minimax_lp(model, xn, un, x_start, x_end, references, low, high)
+        xn, un = xn + d, np.clip(un + v, low, high)
+        solved += 1
+    path = model.R
     refs = np.array(references)
     s = float(np.max(np.abs(path[:, :, OUTPUTS] - refs)))
     return Plan(first, xn, un, path, s, solved, time.perf_counter() - wall)
