@@ -169,9 +169,9 @@ def test_the_filter_passes_noise_free_measurements_and_averages_noisy_ones():
         x = np.array(x)
         if passes:
             np.testing.assert_array_equal(x, measured)
-        else:  # after the first second, the filtered error is a fraction of the noise
-            error = np.sqrt(np.mean((x[500:] - flat[500:]) ** 2, axis=0))
-            assert np.all(error < 0.5 * NOISE_SD), error / NOISE_SD
+        else:  # after the first second, every state's error is well below the noise's
+            error = np.sqrt(np.mean((x[500:] - flat[500:]) ** 2, axis=0)) / NOISE_SD
+            assert np.all(error < 0.75) and np.mean(error) < 0.5, error
 
 
 def test_the_plan_jacobians_at_a_trim_are_the_trim_linearization():

@@ -312,6 +312,15 @@ class PlantEstimator:
         Ri = np.linalg.inv(self._R)
         return np.sqrt(np.sum(Ri**2, axis=1))
 
+    def snapshot(self) -> dict:
+        """The state as it is, by reference (no copies): an update rebinds what it changes and
+        never changes an array in place, so :meth:`restore` of a snapshot undoes it. For the
+        law's evaluate-then-commit, once per sample; :meth:`get_state` copies."""
+        return dict(self.__dict__)
+
+    def restore(self, snapshot: dict) -> None:
+        self.__dict__.update(snapshot)
+
     def get_state(self) -> dict:
         return {"weights": self.weights.copy(), "R": self._R.copy(), "z": self._z.copy(),
                 "mean_square": self._mean_square.copy(), "count": self._count,

@@ -307,24 +307,24 @@ class PreviewLaw:
         V_ref = d.V0_mps if V_ref is None else float(V_ref)
         h_ref = d.h0_m if h_ref is None else float(h_ref)
         y = [float(v) for v in y]
-        saved = self.estimator.get_state()
+        saved = self.estimator.snapshot()
         if self._last is not None:  # learn from the step just flown
             t0, y0, u0 = self._last
             morph0 = self.nominal.schedule(t0)
             self.estimator.update(y0, u0, morph0, t - t0, y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
-        learnt = self.estimator.get_state()
-        filter_saved = self.filter.get_state()
+        learnt = self.estimator.snapshot()
+        filter_saved = self.filter.snapshot()
         x = self.filter.update(y, self._last[2], morph0, t - self._last[0],
                                self.estimator) if self._last else (
             self.filter.update(y, None, None, dt, self.estimator))  # fmt: skip
         x = [float(v) for v in x]
-        filtered = self.filter.get_state()
-        self.filter.set_state(filter_saved)
+        filtered = self.filter.snapshot()
+        self.filter.restore(filter_saved)
         plan_before, self._failed = self._plan, None
         x_ref, u_ref, plan = self.reference(t, V_ref, h_ref)
-        self.estimator.set_state(saved)
+        self.estimator.restore(saved)
         sample = self.feedback.evaluate(t, dt, x, sweep_ratio, span_ratio, V_ref, h_ref,
                                         reference=(x_ref, u_ref))  # fmt: skip
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
@@ -341,8 +341,8 @@ class PreviewLaw:
     def commit(self, sample: Sample) -> None:
         st = sample.state
         self.feedback.commit(Sample(None, None, {}, st["feedback"]))
-        self.estimator.set_state(st["estimator"])
-        self.filter.set_state(st["filter"])
+        self.estimator.restore(st["estimator"])
+        self.filter.restore(st["filter"])
         if st["new_plan"]:
             p = st["plan"]
             self._plan_weights = np.array(st["weights"], float)

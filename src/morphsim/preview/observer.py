@@ -38,8 +38,9 @@ __all__ = ["NEGLIGIBLE", "StateFilter"]
 #: measurements; a sensor this good needs no filter).
 NEGLIGIBLE = 1e4
 
-#: The time over which the innovations' mean square is averaged, s.
-INNOVATION_S = 1.0
+#: The time over which the innovations' mean square is averaged, s, and the standard
+#: deviations of its scatter beyond which it shows model error.
+INNOVATION_S, SIGNIFICANT = 1.0, 3.0
 #: Central-difference steps of the step's linearization (m/s, rad, rad/s, rad, m).
 _STEPS = np.array((1e-3, 1e-5, 1e-5, 1e-5, 1e-3))
 
@@ -85,6 +86,15 @@ class StateFilter:
         self.gain: np.ndarray | None = None
         self._since_s = 0.0
         self._innovation = np.zeros(5)  # the innovations' mean square, per state
+
+    def snapshot(self) -> dict:
+        """The state as it is, by reference (no copies): an update rebinds what it changes and
+        never changes an array in place, so :meth:`restore` of a snapshot undoes it. For the
+        law's evaluate-then-commit, once per sample; :meth:`get_state` copies."""
+        return dict(self.__dict__)
+
+    def restore(self, snapshot: dict) -> None:
+        self.__dict__.update(snapshot)
 
     def get_state(self) -> dict:
         return {"x": None if self.x is None else self.x.copy(),
@@ -141,8 +151,12 @@ class StateFilter:
         r = estimator.noise_variance
         # What the innovations show beyond the noise is model error the estimate's covariance
         # does not own up to: the process noise whose steady-state prediction error, P ~
-        # sqrt(Q R) for Q << R, it would take.
-        shown = np.maximum(self._innovation - r, 0.0) ** 2 / r
+        # sqrt(Q R) for Q << R, it would take. Only beyond what the average's own scatter
+        # gives (SIGNIFICANT standard deviations of a mean square of white noise over
+        # INNOVATION_S): a scatter taken for model error would let the noise through.
+        a = min(1.0, dt_s / INNOVATION_S)
+        scatter = SIGNIFICANT * np.sqrt(2.0 * a / (2.0 - a))
+        shown = np.maximum(self._innovation - r * (1.0 + scatter), 0.0) ** 2 / r
         Q = J @ estimator.covariance @ J.T + np.diag(floor + shown)
         R = np.diag(r)
         try:
