@@ -150,8 +150,7 @@ def verify_preview(
     (sweep grid, span grid, gain table), against the damping ``zeta``: per plant the
     counts, the failures (unstable where a gain could stabilize, stable below ``zeta``) and
     the plan's figures; the nominal plan's time and the check's (s)."""
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor
+    from morphsim.design.flown import spawned_map
 
     say = progress or (lambda _msg: None)
     plan, plan_s = nominal_plan(schedule, step_s)
@@ -161,12 +160,7 @@ def verify_preview(
     chunks = [names[i :: max(1, workers)] for i in range(max(1, workers))]
     jobs = [(params, tables, plan, {n: perturbations[n] for n in c}, stride, zeta)
             for c in chunks if c]  # fmt: skip
-    if workers > 1:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            parts = list(pool.map(_preview_chunk, jobs))
-    else:
-        parts = [_preview_chunk(job) for job in jobs]
+    parts = spawned_map(_preview_chunk, jobs, workers)
     merged = {k: v for part in parts for k, v in part.items()}
     plants = {n: merged[n] for n in names}
     return {

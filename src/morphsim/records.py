@@ -15,7 +15,7 @@ from typing import TypeVar
 
 import numpy as np
 
-__all__ = ["value_equality", "values_equal"]
+__all__ = ["Snapshots", "value_equality", "values_equal"]
 
 T = TypeVar("T", bound=type)
 
@@ -52,3 +52,15 @@ def value_equality(cls: T) -> T:
 
     cls.__eq__ = __eq__
     return cls
+
+
+class Snapshots:
+    """:meth:`snapshot` and :meth:`restore` of an object whose updates rebind the attributes
+    they change and never change a value in place: the state as it is, by reference, for an
+    evaluate-then-commit sample without copying arrays."""
+
+    def snapshot(self) -> dict:
+        return dict(self.__dict__)
+
+    def restore(self, snapshot: dict) -> None:
+        self.__dict__.update(snapshot)

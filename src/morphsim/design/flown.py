@@ -55,6 +55,7 @@ __all__ = [
     "path_shapes",
     "phi",
     "plant_samples",
+    "spawned_map",
 ]
 
 
@@ -113,17 +114,22 @@ def plant_samples(
     return A, B
 
 
-def _plant_samples(params, points, perturbations, workers):
+def spawned_map(function: Callable, jobs: Sequence, workers: int) -> list:
+    """``[function(job) for job in jobs]``, over ``workers`` spawned processes when more than
+    one (spawned: no state of this process leaks into them)."""
     import multiprocessing
 
+    if workers <= 1:
+        return [function(job) for job in jobs]
+    context = multiprocessing.get_context("spawn")
+    with ProcessPoolExecutor(workers, mp_context=context) as pool:
+        return list(pool.map(function, jobs))
+
+
+def _plant_samples(params, points, perturbations, workers):
     chunks = np.array_split(np.arange(len(points)), max(1, 4 * workers))
     jobs = [(params, points[c], p) for p in perturbations for c in chunks if c.size]
-    if workers > 1:
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(workers, mp_context=context) as pool:
-            parts = list(pool.map(_sample_chunk, jobs))
-    else:
-        parts = [_sample_chunk(job) for job in jobs]
+    parts = spawned_map(_sample_chunk, jobs, workers)
     per = len(jobs) // len(perturbations)
     A = np.stack(
         [

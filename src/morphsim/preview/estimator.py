@@ -38,6 +38,7 @@ from morphsim.aircraft.stepper import rk4_held
 from morphsim.errors import InputError
 from morphsim.numerics import ARRAY, FLOAT
 from morphsim.preview.weights import NOMINAL_WEIGHTS, perturbation_of
+from morphsim.records import Snapshots
 
 __all__ = ["PlantEstimator"]
 
@@ -113,7 +114,7 @@ def _components(terms):
     return none, (drag, lift, moment, thrust)
 
 
-class PlantEstimator:
+class PlantEstimator(Snapshots):
     """Recursive least squares of the four plant weights (module docstring).
 
     Parameters
@@ -311,15 +312,6 @@ class PlantEstimator:
         """The estimate's standard deviations (the inverse information's diagonal)."""
         Ri = np.linalg.inv(self._R)
         return np.sqrt(np.sum(Ri**2, axis=1))
-
-    def snapshot(self) -> dict:
-        """The state as it is, by reference (no copies): an update rebinds what it changes and
-        never changes an array in place, so :meth:`restore` of a snapshot undoes it. For the
-        law's evaluate-then-commit, once per sample; :meth:`get_state` copies."""
-        return dict(self.__dict__)
-
-    def restore(self, snapshot: dict) -> None:
-        self.__dict__.update(snapshot)
 
     def get_state(self) -> dict:
         return {"weights": self.weights.copy(), "R": self._R.copy(), "z": self._z.copy(),

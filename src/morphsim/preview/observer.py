@@ -30,6 +30,7 @@ from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.stepper import rk4_held
 from morphsim.numerics import FLOAT
 from morphsim.preview.weights import perturbation_of
+from morphsim.records import Snapshots
 
 __all__ = ["NEGLIGIBLE", "StateFilter"]
 
@@ -65,7 +66,7 @@ def steady_gain(A: np.ndarray, Q: np.ndarray, R: np.ndarray) -> np.ndarray:
     return np.diag(d) @ Ls @ S
 
 
-class StateFilter:
+class StateFilter(Snapshots):
     """The Kalman filter of the measured state (module docstring).
 
     Parameters
@@ -86,15 +87,6 @@ class StateFilter:
         self.gain: np.ndarray | None = None
         self._since_s = 0.0
         self._innovation = np.zeros(5)  # the innovations' mean square, per state
-
-    def snapshot(self) -> dict:
-        """The state as it is, by reference (no copies): an update rebinds what it changes and
-        never changes an array in place, so :meth:`restore` of a snapshot undoes it. For the
-        law's evaluate-then-commit, once per sample; :meth:`get_state` copies."""
-        return dict(self.__dict__)
-
-    def restore(self, snapshot: dict) -> None:
-        self.__dict__.update(snapshot)
 
     def get_state(self) -> dict:
         return {"x": None if self.x is None else self.x.copy(),
