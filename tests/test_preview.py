@@ -185,8 +185,9 @@ def test_the_plan_jacobians_at_a_trim_are_the_trim_linearization():
     fixed = MorphingSchedule(100.0, 2.0, (0.3, 0.5), (0.3, 0.5))
     point = operating_point(P, 0.3, 0.5)
     plan = SimpleNamespace(t0_s=0.0, step_s=0.002, per=50, schedule=fixed)
-    flown = SimpleNamespace(x=np.array([point.state] * 3), u=np.tile(
-        [point.elevator_rad, point.throttle_pct], (2, 1)), path=np.tile(point.state, (2, 50, 1)))  # fmt: skip
+    held = np.tile([point.elevator_rad, point.throttle_pct], (2, 1))
+    flown = SimpleNamespace(x=np.array([point.state] * 3), u=held,
+                            path=np.tile(point.state, (2, 50, 1)))  # fmt: skip
     times, shapes, A, B = plan_jacobians(P, plan, flown, Perturbation(), stride=25)
     model = linearize(P, 0.3, 0.5)
     assert len(times) == 4 and np.allclose(shapes, [0.3, 0.5])
@@ -205,6 +206,5 @@ def test_the_preview_failures_name_the_plant_and_the_samples():
     assert lines == [
         "preview loop, plant C-10: 2 of 10 samples unstable where the plant allows stability "
         "(max Re 0.0200 1/s), at [[0.65, 0.28]]",
-        "preview loop, plant C-10: 3 of 10 samples damped below 0.3 (least 0.100), at "
-        "[[0.6, 0.3]]",
+        "preview loop, plant C-10: 3 of 10 samples damped below 0.3 (least 0.100), at [[0.6, 0.3]]",
     ]

@@ -177,9 +177,9 @@ def test_a_sweep_in_both_modes_prints_them_side_by_side(fmu_dir, tmp_path, capsy
     spec = tmp_path / "short.toml"
     spec.write_text(
         'name = "short"\ncontrollers = ["hinf"]\n[experiment]\nstop_time_s = 14.0\n'
-        'step_s = 0.002\n[schedule]\nstart_time_s = 1.0\nduration_s = 2.0\n'
+        "step_s = 0.002\n[schedule]\nstart_time_s = 1.0\nduration_s = 2.0\n"
         'from = [0.2, 0.6]\nto = [0.9, 0.1]\n[sampling]\nmethod = "grid"\n'
-        '[axes]\ndelta_CL = { values = [0.05] }\n'
+        "[axes]\ndelta_CL = { values = [0.05] }\n"
     )
     out = tmp_path / "sweep"
     code = main(["sweep", str(spec), "--mode", "both", "--fmus", str(fmu_dir), "--out",

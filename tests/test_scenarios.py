@@ -373,3 +373,32 @@ def test_paper_report_sets_each_law_against_the_physical_limit(tmp_path):
         "within 1.5x their values (certificate)"
     ) in text
     assert "below the best achievable value found (a local optimum, so not a proof) |" in text
+
+
+def test_paper_report_sets_the_noisy_runs_of_both_modes_side_by_side(tmp_path):
+    from morphsim.paper import write_report
+
+    metrics = {k: 0.1 for k in METRIC_KEYS} | {"settled": True}
+
+    def record(law, variation, worst, status="ok"):
+        m = {**metrics, "max_abs_dV_mps": worst, "max_abs_dH_m": worst / 2}
+        return {"name": f"{law}-{variation}", "controller": law, "variation": variation,
+                "status": status, "error": None if status == "ok" else "diverged",
+                "metrics": m if status == "ok" else None}  # fmt: skip
+
+    case = [record("aismc", "nominal", 0.09), record("hinf", "nominal", 0.1)]
+    noisy = [record("aismc", v, w) for v, w in (("nominal", 1.7), ("C-50", 11.9))]
+    noisy += [record("hinf", "nominal", 0.16), record("hinf", "C-50", 11.3)]
+    preview = [record("aismc", "nominal", 0.1), record("aismc", "C-50", 12.5)]
+    preview += [record("hinf", "nominal", 0.08), record("hinf", "C-50", 0.0, "failed")]
+    results = {"case1": case, "case2": case, "case2_noise": noisy,
+               "case2_noise_preview": preview}  # fmt: skip
+    text = write_report(tmp_path, results, {"design": 1.0}).read_text()
+    assert "## Case 2 with noisy sensors, both modes" in text
+    assert "| run | aismc paper | aismc preview | hinf paper | hinf preview |" in text
+    assert "| C-50 | 11.9 | 12.5 | 11.3 | failed |" in text
+    assert "| noisy sensors: the preview mode completes | 4 of 4 runs | 3 of 4 |" in text
+    assert (
+        "| no worse in every run | worse in 1 of 2 (C-50); preview/paper 0.05882 to 0.05882 |"
+        in (text)
+    )

@@ -179,6 +179,17 @@ def run_paper(
                 result_format=result_format,
             )  # fmt: skip
         timings[f"{scenario.name} ({workers} workers, its plan included)"] = time.perf_counter() - t
+    from morphsim.paper.noise import NOISE_CASE
+
+    noisy = load_scenario(ROOT / "scenarios" / f"{NOISE_CASE}.toml")
+    for scenario in (noisy, noisy.overridden(mode="preview")):  # noisy sensors, both modes
+        t = time.perf_counter()
+        with say.stage(f"{scenario.name}: {len(scenario.runs())} runs on {workers} workers"):
+            results[scenario.name] = run_scenario(
+                scenario, out / "fmus", out / scenario.name, workers=workers, progress=say,
+                result_format=result_format,
+            )  # fmt: skip
+        timings[f"{scenario.name} ({workers} workers)"] = time.perf_counter() - t
     bounds = paper_bounds(out, workers, say, timings)
     t = time.perf_counter()
     with say.stage("trim along the 17 case-2 morphs"):

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from morphsim.control.registry import AISMC, HINF
 from morphsim.paper.limits import limit_lines, limit_verdicts
+from morphsim.paper.noise import noise_lines, noise_verdicts
 from morphsim.paper.published import FITS_WITHIN
 from morphsim.paper.tables import (
     case1_table,
@@ -145,8 +146,10 @@ def write_report(
     when given, and the design's L2 gain from ``out/design/controller_design.json`` when
     there is one."""
     case1, case2 = results["case1"], results["case2"]
-    judged = verdicts(results, _design_summary(out), _preview_check(out)) + limit_verdicts(
-        bounds or {}
+    judged = (
+        verdicts(results, _design_summary(out), _preview_check(out))
+        + limit_verdicts(bounds or {})
+        + noise_verdicts(results)
     )
     failing = sum(v.passed is False for v in judged)
     note = sampling_note(results)
@@ -246,6 +249,7 @@ def write_report(
         *_figures(out, "case2"),
         *plants,
         *limit_lines(results, bounds or {}),
+        *noise_lines(results),
         "## Timings",
         "",
         *(f"- {k}: {v:.1f} s" for k, v in timings.items()),
