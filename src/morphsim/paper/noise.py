@@ -3,6 +3,7 @@ flown in the paper mode and in the preview mode, run by run, and its verdicts.""
 
 from __future__ import annotations
 
+from morphsim.control.registry import AISMC
 from morphsim.paper.tables import cell
 from morphsim.paper.verdicts import Verdict
 from morphsim.reports import table
@@ -76,21 +77,23 @@ def noise_verdicts(results: dict[str, list[dict]]) -> list[Verdict]:
             "the law is fed a Kalman filter of the measurements on its estimated model",
         )
     ]
-    if "aismc" in laws:
+    law = AISMC.key
+    if law in laws:
         worse = []
         for v in variations:
-            a, b = runs.get(("paper", "aismc", v)), runs.get(("preview", "aismc", v))
+            a, b = runs.get(("paper", law, v)), runs.get(("preview", law, v))
             wa, wb = (None if a is None else _worst(a)), (None if b is None else _worst(b))
             if wb is None or (wa is not None and wb > wa):
                 worse.append(v)
         ratios = [
-            _worst(runs[("preview", "aismc", v)]) / _worst(runs[("paper", "aismc", v)])
+            _worst(runs[("preview", law, v)]) / _worst(runs[("paper", law, v)])
             for v in variations
-            if v not in worse and _worst(runs.get(("paper", "aismc", v)) or {"status": ""})
+            if v not in worse and _worst(runs.get(("paper", law, v)) or {"status": ""})
         ]
         out.append(
             Verdict(
-                "noisy sensors: AISMC-preview against paper-mode AISMC",
+                f"noisy sensors: {AISMC.display_name}-preview against paper-mode "
+                f"{AISMC.display_name}",
                 "no worse in every run",
                 f"worse in {len(worse)} of {len(variations)}"
                 + (f" ({', '.join(worse)})" if worse else "")
