@@ -186,7 +186,7 @@ def test_a_sweep_in_both_modes_prints_them_side_by_side(fmu_dir, tmp_path, capsy
                  str(out), "--workers", "1"])  # fmt: skip
     text = capsys.readouterr().out
     assert code == 0
-    assert "the two modes side by side:" in text
+    assert "the two modes side by side (the worst run by |dH|" in text
     rows = [line.split() for line in text.splitlines() if line.startswith("  hinf ")]
     assert [r[1] for r in rows] == ["paper", "preview"]
     summaries = {m: json.loads((tmp_path / f"sweep_{m}" / "summary.json").read_text())

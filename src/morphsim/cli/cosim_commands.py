@@ -254,9 +254,9 @@ def _sweep(args: argparse.Namespace) -> int:
 
 def _print_modes(summaries: dict[str, dict]) -> None:
     """The two modes' summaries side by side, law by law."""
-    print("the two modes side by side:")
-    print(f"  {'law':8s} {'mode':8s} {'held':>9s} {'failed':>7s} {'worst |dV|':>11s} "
-          f"{'worst |dH|':>11s} {'wall':>8s}")  # fmt: skip
+    print("the two modes side by side (the worst run by |dH|: its |dV| m/s and |dH| m):")
+    print(f"  {'law':8s} {'mode':8s} {'held':>9s} {'failed':>7s} {'|dV|':>11s} "
+          f"{'|dH|':>11s} {'wall':>8s}")  # fmt: skip
     laws = summaries["paper"]["controllers"]
     for law in laws:
         for mode, summary in summaries.items():
