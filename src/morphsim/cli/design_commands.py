@@ -224,17 +224,19 @@ def _print_design(summary: dict) -> None:
 
 
 def _print_known_limit(ver: dict) -> None:
-    """The paper mode's loop along the morph where the singular curve forces instability:
-    the limit the preview mode exists to pass."""
-    forced = {n: p["unstable_forced_by_the_curve"] for n, p in ver["paths"].items()}
-    hit = {n: k for n, k in forced.items() if k}
-    total = sum(p["points"] for p in ver["paths"].values())
+    """The paper mode's loop along the morph, unstable next to the singular curve: the limit
+    the preview mode exists to pass."""
+    paths = ver["paths"]
+    forced = sum(p["unstable_forced_by_the_curve"] for p in paths.values())
+    near = sum(p["unstable_avoidable"] for p in paths.values())
+    total = sum(p["points"] for p in paths.values())
+    hit = sum(1 for p in paths.values() if p["unstable"])
     print(
-        f"  paper mode, known limit: along the morph its loop is unstable at "
-        f"{sum(hit.values())} of {total} samples where the singular curve forces it, on "
-        f"{len(hit)} of {len(forced)} plants (most: "
-        f"{max(hit, key=hit.get) if hit else 'none'}, {max(hit.values()) if hit else 0}); "
-        f"no gain scheduled on the shape passes there (docs/controller_design.md)"
+        f"  paper mode, known limit: along the morph its loop is unstable at {forced + near} of "
+        f"{total} samples on {hit} of {len(paths)} plants ({forced} where the singular curve "
+        f"forces it, {near} where a gain could stabilize it: next to the curve the "
+        "interpolated K_I changes the sign of its determinant elsewhere than phi does; "
+        "docs/controller_design.md)"
     )
 
 
