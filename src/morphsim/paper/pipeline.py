@@ -157,39 +157,27 @@ def run_paper(
     say.log(f"FMUs: {notes['FMUs']}")
     timings["FMUs"] = time.perf_counter() - t
     results = {}
-    for case in ("case1", "case1_1ms", "case2", "case1_lpv", "case2_lpv"):
+
+    def fly(scenario, note: str = "") -> None:
+        """The scenario's runs into ``results`` and ``out/<name>``, timed."""
         t = time.perf_counter()
-        scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
-        with say.stage(f"{case}: {len(scenario.runs())} runs on {workers} workers"):
-            results[case] = run_scenario(
-                scenario,
-                out / "fmus",
-                out / case,
-                workers=workers,
-                progress=say,
-                result_format=result_format,
-            )
-        timings[f"{case} ({workers} workers)"] = time.perf_counter() - t
-    for case in PREVIEW_CASES:  # the preview mode beside the paper's, against the same bounds
-        t = time.perf_counter()
-        scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml").overridden(mode="preview")
         with say.stage(f"{scenario.name}: {len(scenario.runs())} runs on {workers} workers"):
             results[scenario.name] = run_scenario(
                 scenario, out / "fmus", out / scenario.name, workers=workers, progress=say,
                 result_format=result_format,
             )  # fmt: skip
-        timings[f"{scenario.name} ({workers} workers, its plan included)"] = time.perf_counter() - t
+        timings[f"{scenario.name} ({workers} workers{note})"] = time.perf_counter() - t
+
+    for case in ("case1", "case1_1ms", "case2", "case1_lpv", "case2_lpv"):
+        fly(load_scenario(ROOT / "scenarios" / f"{case}.toml"))
+    for case in PREVIEW_CASES:  # the preview mode beside the paper's, against the same bounds
+        scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")
+        fly(scenario.overridden(mode="preview"), ", its plan included")
     from morphsim.paper.noise import NOISE_CASE
 
     noisy = load_scenario(ROOT / "scenarios" / f"{NOISE_CASE}.toml")
     for scenario in (noisy, noisy.overridden(mode="preview")):  # noisy sensors, both modes
-        t = time.perf_counter()
-        with say.stage(f"{scenario.name}: {len(scenario.runs())} runs on {workers} workers"):
-            results[scenario.name] = run_scenario(
-                scenario, out / "fmus", out / scenario.name, workers=workers, progress=say,
-                result_format=result_format,
-            )  # fmt: skip
-        timings[f"{scenario.name} ({workers} workers)"] = time.perf_counter() - t
+        fly(scenario)
     bounds = paper_bounds(out, workers, say, timings)
     t = time.perf_counter()
     with say.stage("trim along the 17 case-2 morphs"):

@@ -8,7 +8,7 @@ the measured state before it, at the current estimate, under the command the con
 sent (after saturation). The residuals of a *window* of ``window_s`` are summed: the
 measured state's change over the window minus the model's steps from each measured state
 along it. For the V, alpha and q rows, that sum is ``J (theta - theta_hat)`` to first order,
-``J`` the sum of the steps' sensitivities to the weights (central differences in the
+``J`` the sum of the steps' sensitivities to the weights (forward differences in the
 weights, all the window's steps and weights as lanes of one vectorized RK4 step).
 
 Why windows and not one-step rows: measurement noise enters a one-step residual as the
@@ -92,9 +92,11 @@ def _noise_variance(cumulative: np.ndarray) -> np.ndarray:
     return np.mean(steps**2, axis=0) / 2.0
 
 
-def white_apply(rows: np.ndarray, n: int) -> np.ndarray:
-    """``(I - c 1 1') rows``, ``c = (1 - 1 / sqrt(1 + n)) / n``: rows whose noise has the
-    covariance ``I + 1 1'`` (a common term, the noise at the window's start) made white."""
+def _whitened(rows: np.ndarray) -> np.ndarray:
+    """``(I - c 1 1') rows``, ``c = (1 - 1 / sqrt(1 + n)) / n`` for ``n`` rows: rows whose
+    noise has the covariance ``I + 1 1'`` (a common term, the noise at the window's start)
+    made white."""
+    n = len(rows)
     c = (1.0 - 1.0 / math.sqrt(1.0 + n)) / n
     return rows - c * np.sum(rows, axis=0)
 
@@ -267,8 +269,8 @@ class PlantEstimator(Snapshots):
         y = residual + np.einsum("nrk,k->nr", J, self.weights)
         rows_J, rows_y, rows_w = [], [], []
         for r in range(_ROWS):
-            rows_J.append(white_apply(J[:, r, :], n))
-            rows_y.append(white_apply(y[:, r], n))
+            rows_J.append(_whitened(J[:, r, :]))
+            rows_y.append(_whitened(y[:, r]))
             rows_w.append(np.full(n, 1.0 / (self._mean_square[r] + _FLOOR[r] ** 2)))
         self._absorb(np.vstack(rows_J), np.concatenate(rows_y), np.concatenate(rows_w))
 

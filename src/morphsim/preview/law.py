@@ -308,18 +308,16 @@ class PreviewLaw:
         h_ref = d.h0_m if h_ref is None else float(h_ref)
         y = [float(v) for v in y]
         saved = self.estimator.snapshot()
-        if self._last is not None:  # learn from the step just flown
+        before = (None, None, dt)  # the step just flown: command, shape at its start, length
+        if self._last is not None:  # learn from it
             t0, y0, u0 = self._last
-            morph0 = self.nominal.schedule(t0)
-            self.estimator.update(y0, u0, morph0, t - t0, y)
+            before = (u0, self.nominal.schedule(t0), t - t0)
+            self.estimator.update(y0, *before[:2], before[2], y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.snapshot()
         filter_saved = self.filter.snapshot()
-        x = self.filter.update(y, self._last[2], morph0, t - self._last[0],
-                               self.estimator) if self._last else (
-            self.filter.update(y, None, None, dt, self.estimator))  # fmt: skip
-        x = [float(v) for v in x]
+        x = [float(v) for v in self.filter.update(y, *before, self.estimator)]
         filtered = self.filter.snapshot()
         self.filter.restore(filter_saved)
         plan_before, self._failed = self._plan, None

@@ -46,8 +46,8 @@ INNOVATION_S, SIGNIFICANT = 1.0, 3.0
 _STEPS = np.array((1e-3, 1e-5, 1e-5, 1e-5, 1e-3))
 
 
-def _step(params, weights, morph: MorphingState, x, u, dt_s: float) -> np.ndarray:
-    terms = shape_terms(params, morph, perturbation_of(weights))
+def _step(terms, x, u, dt_s: float) -> np.ndarray:
+    """The model's RK4 step of ``dt_s`` from ``x`` under ``u`` held, on ``terms``."""
     return np.array(rk4_held(FLOAT, terms, [float(v) for v in x], dt_s, float(u[0]),
                              float(u[1])))  # fmt: skip
 
@@ -114,10 +114,9 @@ class StateFilter(Snapshots):
         if key != self._terms_key:  # constant before and after the morph
             self._terms = shape_terms(self.params, morph, perturbation_of(w))
             self._terms_key = key
-        predicted = np.array(rk4_held(FLOAT, self._terms, self.x.tolist(), dt_s, float(u[0]),
-                                      float(u[1])))  # fmt: skip
+        predicted = _step(self._terms, self.x, u, dt_s)
         if self.gain is None or self._since_s >= self.refresh_s * (1.0 - 1e-9):
-            self.gain = self._gain(w, morph, u, dt_s, estimator)
+            self.gain = self._gain(u, dt_s, estimator)
             self._since_s = 0.0
         self._since_s += dt_s
         innovation = y - predicted
@@ -128,15 +127,17 @@ class StateFilter(Snapshots):
             self.x, self.gain = y.copy(), None  # start again from the measurement
         return self.x
 
-    def _gain(self, w, morph, u, dt_s, estimator) -> np.ndarray:
+    def _gain(self, u, dt_s, estimator) -> np.ndarray:
+        """The steady-state gain of the step from the current estimate under ``u`` (on the
+        shape terms :meth:`update` holds)."""
         if estimator.windows == 0:
             return np.eye(5)  # no noise measured yet: the measurement as it is
         A = np.empty((5, 5))
         for c in range(5):
             d = np.zeros(5)
             d[c] = _STEPS[c]
-            ahead = _step(self.params, w, morph, self.x + d, u, dt_s)
-            A[:, c] = (ahead - _step(self.params, w, morph, self.x - d, u, dt_s)) / (2 * d[c])
+            ahead = _step(self._terms, self.x + d, u, dt_s)
+            A[:, c] = (ahead - _step(self._terms, self.x - d, u, dt_s)) / (2 * d[c])
         J = np.zeros((5, 4))
         J[: estimator.step_sensitivity.shape[0]] = estimator.step_sensitivity
         floor = estimator.noise_floor**2

@@ -8,7 +8,7 @@ the model linearized along the current plan (:class:`~morphsim.preview.blocks.Bl
 it is a linear program in the node and input corrections, which Clarabel solves to its
 optimum. :func:`converge` repeats it along the corrected plan, each step a Newton step of the
 nonlinear problem's optimality conditions, until the nodes join up: from the nominal plan to
-a plan of a plant 50 % off in 4 to 8 linear programs.
+a plan of a plant 50 % off in 2 to 6 linear programs.
 """
 
 from __future__ import annotations
