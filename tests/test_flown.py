@@ -52,14 +52,14 @@ def test_check_finds_an_unstable_schedule_and_tells_forced_from_avoidable(params
     nominal_phi = flown.phi(A[0], B[0])
     # The nominal phi changes sign once along the morph, at the singular trim curve.
     assert np.count_nonzero(np.diff(np.sign(nominal_phi))) == 1
-    check = flown.check_loops("c-50", shapes, A[1], B[1], K, phi_nominal=nominal_phi,
+    check = flown.check_loops("c-50", shapes, A[1], B[1], K, phi_followed=nominal_phi,
                               norms=False)  # fmt: skip
     assert np.all(check.forced == (np.sign(flown.phi(A[1], B[1])) != np.sign(nominal_phi)))
     # Flipping the sign of one integral gain column makes the loop unstable wherever the
     # schedule was right: avoidable instability, found.
     bad = K.copy()
     bad[:, :, 6] *= -1.0
-    wrong = flown.check_loops("bad", shapes, A[0], B[0], bad, phi_nominal=nominal_phi,
+    wrong = flown.check_loops("bad", shapes, A[0], B[0], bad, phi_followed=nominal_phi,
                               norms=False)  # fmt: skip
     summary = wrong.summary(0.3, 10.0)
     assert summary["unstable_avoidable"] > 0.9 * len(shapes)

@@ -128,14 +128,13 @@ PREVIEW_CHECK_STRIDE = 5
 def _preview_chunk(args) -> dict:
     from morphsim.design.preview_loops import preview_loops
 
-    params, tables, plan, plants, stride, zeta = args
-    checks = preview_loops(params, *tables, plan, plants, stride)
+    params, plan, plants, stride, zeta = args
+    checks = preview_loops(params, plan, plants, stride)
     return {name: c.summary(zeta, float("inf")) for name, c in checks.items()}
 
 
 def verify_preview(
     params,
-    tables: tuple[np.ndarray, np.ndarray, np.ndarray],
     schedule: MorphingSchedule,
     step_s: float,
     perturbations: dict,
@@ -146,10 +145,10 @@ def verify_preview(
 ) -> dict:
     """The preview mode's loop checked along its plans for each plant of ``perturbations``
     (:func:`morphsim.design.preview_loops.preview_loops`) of the aircraft ``params`` (the
-    nominal plan is the bundled model's), ``tables`` the gain schedule
-    (sweep grid, span grid, gain table), against the damping ``zeta``: per plant the
-    counts, the failures (unstable where a gain could stabilize, stable below ``zeta``) and
-    the plan's figures; the nominal plan's time and the check's (s)."""
+    nominal plan is the bundled model's), with the gains the law designs along each plan,
+    against the damping ``zeta``: per plant the counts, the failures (unstable where a gain
+    could stabilize, stable below ``zeta``) and the plan's and the gains' figures; the
+    nominal plan's time and the check's (s)."""
     from morphsim.design.flown import spawned_map
 
     say = progress or (lambda _msg: None)
@@ -158,7 +157,7 @@ def verify_preview(
     wall = time.perf_counter()
     names = list(perturbations)
     chunks = [names[i :: max(1, workers)] for i in range(max(1, workers))]
-    jobs = [(params, tables, plan, {n: perturbations[n] for n in c}, stride, zeta)
+    jobs = [(params, plan, {n: perturbations[n] for n in c}, stride, zeta)
             for c in chunks if c]  # fmt: skip
     parts = spawned_map(_preview_chunk, jobs, workers)
     merged = {k: v for part in parts for k, v in part.items()}
@@ -198,11 +197,24 @@ def preview_failures(plants: dict[str, dict], zeta: float) -> list[str]:
 PREVIEW_CHECK = "preview_check.json"
 
 
-def preview_check(params, artefact, out_dir, design_key: str, zeta: float, workers: int = 1,
+def _preview_code() -> str:
+    """A digest of the source the preview check's figures follow: the preview core and the
+    check itself (a cached check of other code is made again)."""
+    from morphsim import preview
+    from morphsim.design import preview_loops
+
+    folder = Path(preview.__file__).parent
+    h = hashlib.sha256()
+    for path in (*sorted(folder.glob("*.py")), Path(preview_loops.__file__)):
+        h.update(path.read_bytes())
+    return h.hexdigest()[:20]
+
+
+def preview_check(params, out_dir, design_key: str, zeta: float, workers: int = 1,
                   progress=None) -> dict:  # fmt: skip
-    """:func:`verify_preview` of a controller artefact's gains for the case-2 plants along
-    the paper's morph at 2 ms, read from ``out_dir/preview_check.json`` where made for the
-    same design (``design_key``), plan and settings, else checked and written there."""
+    """:func:`verify_preview` for the case-2 plants along the paper's morph at 2 ms, read from
+    ``out_dir/preview_check.json`` where made for the same design (``design_key``), plan,
+    code and settings, else checked and written there."""
     import json
 
     from morphsim.aircraft.dynamics import PAPER_CASE2
@@ -210,7 +222,7 @@ def preview_check(params, artefact, out_dir, design_key: str, zeta: float, worke
 
     schedule, step_s = MorphingSchedule(), 0.002
     text = repr((design_key, plan_key(schedule, step_s), PREVIEW_CHECK_STRIDE, zeta,
-                 sorted(PAPER_CASE2)))  # fmt: skip
+                 sorted(PAPER_CASE2), _preview_code()))  # fmt: skip
     check_key = hashlib.sha256(text.encode()).hexdigest()[:20]
     path = Path(out_dir) / PREVIEW_CHECK
     try:
@@ -219,9 +231,7 @@ def preview_check(params, artefact, out_dir, design_key: str, zeta: float, worke
             return saved
     except (OSError, ValueError):
         pass  # missing or damaged: checked again
-    with np.load(artefact) as z:
-        tables = (z["sweep_grid"], z["span_grid"], z["gain_table"])
-    check = verify_preview(params, tables, schedule, step_s, PAPER_CASE2, zeta, workers,
+    check = verify_preview(params, schedule, step_s, PAPER_CASE2, zeta, workers,
                            progress=progress)  # fmt: skip
     check["key"] = check_key
     atomic_write(path, json.dumps(check, default=float))

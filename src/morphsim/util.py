@@ -67,6 +67,7 @@ FMU_CORE = (
     "preview/__init__.py",
     "preview/blocks.py",
     "preview/estimator.py",
+    "preview/gains.py",
     "preview/law.py",
     "preview/observer.py",
     "preview/replan.py",

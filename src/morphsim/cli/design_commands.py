@@ -186,7 +186,7 @@ def _design(args: argparse.Namespace) -> int:
         from morphsim.progress import Reporter
 
         summary["preview_check"] = preview_check(
-            params(args), npz, out, key, config.verify_damping,
+            params(args), out, key, config.verify_damping,
             config.workers or default_workers(), Reporter("design"))  # fmt: skip
     preview = (summary.get("preview_check") or {}).get("failures", [])
     if args.json:

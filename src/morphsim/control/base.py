@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import copy
 import hashlib
+import math
 import sys
 from abc import ABC, abstractmethod
 from pathlib import Path
@@ -241,7 +242,23 @@ class ControlLaw(ABC):
 
     def _scheduled(self, sweep_ratio, span_ratio) -> Scheduled:
         """:meth:`schedule` computed: the design's model and trim, then the law's rows."""
-        sched = self.data.schedule(sweep_ratio, span_ratio)
+        return self._completed(self.data.schedule(sweep_ratio, span_ratio))
+
+    def designed(self, A: np.ndarray, B: np.ndarray, K: np.ndarray, sweep_ratio: float,
+                 span_ratio: float) -> Scheduled:  # fmt: skip
+        """A schedule of one run from a model ``A`` (7, 7), ``B`` (7, 2) and a gain ``K``
+        (2, 7) designed elsewhere (the preview mode's gains along its plan), with the law's
+        own matrices made from them as at a trim; for :meth:`evaluate`'s ``scheduled``. No
+        trim in it: it flies with a ``reference``."""
+        if self.lanes is not None:
+            raise InputError("a designed schedule is one run's: the law has lanes")
+        sched = Scheduled(float(sweep_ratio), float(span_ratio), np.asarray(A, float),
+                          np.asarray(B, float), np.asarray(K, float), math.nan,
+                          np.full(2, math.nan), {})  # fmt: skip
+        return self._completed(sched)
+
+    def _completed(self, sched: Scheduled) -> Scheduled:
+        """``sched`` with the law's rows and its own per-shape matrices."""
         lanes = self.lanes is not None
         u = sched.u_trim
         sched.rows.update(
@@ -342,6 +359,7 @@ class ControlLaw(ABC):
         V_ref=None,
         h_ref=None,
         reference=None,
+        scheduled: Scheduled | None = None,
     ) -> Sample:
         """One sample from the measurements and the current state, which it leaves unchanged.
 
@@ -363,7 +381,11 @@ class ControlLaw(ABC):
             for one run: a planned state ``(V (m/s), alpha (rad), q (rad/s), theta (rad),
             h (m))`` and the planned inputs ``(elevator (rad), throttle (%))``, which replace
             the trim state and the trim inputs (the preview mode's two degrees of freedom:
-            ``u = u_ref + du(x - x_ref)``). The gains stay the shape's.
+            ``u = u_ref + du(x - x_ref)``). The gains stay the shape's unless ``scheduled``
+            is given.
+        scheduled
+            None (the schedule of the shape), or a :meth:`designed` one to fly instead: its
+            model, gain and the law's matrices made from them.
 
         Returns
         -------
@@ -386,7 +408,7 @@ class ControlLaw(ABC):
             V_ref = d.V0_mps if V_ref is None else V_ref
             h_ref = d.h0_m if h_ref is None else h_ref
         ns = self.ns
-        sched = self.schedule(lam, xi)
+        sched = self.schedule(lam, xi) if scheduled is None else scheduled
         ints = self._integrals
         if reference is None:
             a = sched.alpha_trim

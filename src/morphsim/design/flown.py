@@ -245,10 +245,11 @@ def check_loops(
     C: np.ndarray | None = None,
     norms: bool | np.ndarray = True,
     extra: dict | None = None,
-    phi_nominal: np.ndarray | None = None,
+    phi_followed: np.ndarray | None = None,
 ) -> LoopCheck:
     """Poles, damping, H-inf norms and the curve-forced flags of ``A + B K`` at each point
-    (``phi_nominal``: the nominal plant's phi at the points; none forced when omitted)."""
+    (``phi_followed``: the phi whose sign each point's gain follows, the nominal trim's for
+    the scheduled ``K(p)``; none forced when omitted)."""
     from morphsim.design.verify import hinf_norm, min_damping
 
     Acl = A + B @ K
@@ -260,8 +261,8 @@ def check_loops(
         hinf[k] = hinf_norm(Acl[k], B2, C)[0]
     hinf[where & ~(max_real < 0.0)] = math.inf
     forced = np.zeros(len(points), bool)
-    if phi_nominal is not None:
-        forced = np.sign(phi(A, B)) != np.sign(phi_nominal)
+    if phi_followed is not None:
+        forced = np.sign(phi(A, B)) != np.sign(phi_followed)
     return LoopCheck(
         name,
         np.asarray(points),
@@ -333,7 +334,7 @@ def flown_loops(
     nominal = phi(A[names.index("nominal")], B[names.index("nominal")])
     for k, name in enumerate(names):
         out[f"path:{name}"] = check_loops(
-            f"path:{name}", shapes, A[k], B[k], K, B2, C, norms=False, phi_nominal=nominal
+            f"path:{name}", shapes, A[k], B[k], K, B2, C, norms=False, phi_followed=nominal
         )
     return out
 

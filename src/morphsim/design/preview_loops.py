@@ -1,18 +1,19 @@
 """Verification of the preview mode's loop along its plans.
 
-The preview law (:mod:`morphsim.preview.law`) flies the paper's gains ``K(p)`` about a plan
-through the morph rather than about the trim of the current shape. Its loop, frozen at a
-sample ``t`` of the window, is ``A(t) + B(t) K(p(t))``, with ``A(t)``, ``B(t)`` the plant's
-Jacobians at the plan's state and inputs there (not at a trim: along the plan the aircraft is
-manoeuvring). This module makes, for each plant, the plan the law converges to when its
-estimate is exact (its first re-plan at the morph's start: sequential linear programs from
-the nominal plan, :func:`~morphsim.preview.replan.converge`) and checks that loop at every
-``stride``-th controller sample, with :func:`~morphsim.design.flown.check_loops`.
+The preview law (:mod:`morphsim.preview.law`) flies its feedback about a plan through the
+morph, with gains designed along that plan (:mod:`morphsim.preview.gains`): LQR gains of its
+model at nodes of the plan, each held until the next. Its loop, frozen at a sample ``t`` of
+the window, is ``A(t) + B(t) K(t)``, with ``A(t)``, ``B(t)`` the plant's Jacobians at the
+plan's state and inputs there (by complex step, not the gains' own central differences) and
+``K(t)`` the gain the law holds at that sample. This module makes, for each plant, the plan
+the law converges to when its estimate is exact (its first re-plan at the morph's start:
+sequential linear programs from the nominal plan, :func:`~morphsim.preview.replan.converge`),
+the gains the law makes with it, and checks that loop at every ``stride``-th controller
+sample, with :func:`~morphsim.design.flown.check_loops`.
 
-``det(A + B K) = phi det(K_I)`` holds about any point, so the argument of
-:mod:`morphsim.design.flown` carries over: where the plan's own ``phi`` has the other sign
-than the nominal trim's (whose sign ``K_I`` follows), no gain scheduled on ``p`` can make the
-frozen loop stable, and those samples are counted apart (``forced``).
+``det(A + B K) = phi det(K_I)`` holds about any point, so a gain designed where ``phi`` has
+one sign cannot hold the loop stable where it has the other: such samples (the plant's
+``phi`` of the other sign than at the gain's node) are counted apart (``forced``).
 """
 
 from __future__ import annotations
@@ -21,20 +22,21 @@ from collections.abc import Callable
 
 import numpy as np
 
-from morphsim.aircraft.dynamics import NOMINAL, Perturbation
+from morphsim.aircraft.dynamics import Perturbation
 from morphsim.aircraft.parameters import AircraftParameters
-from morphsim.design.flown import LoopCheck, check_loops, path_plants, phi
-from morphsim.util import interpolate_table
+from morphsim.design.flown import LoopCheck, check_loops, phi
 
 __all__ = ["plan_jacobians", "preview_loops", "preview_plan"]
 
 
 def preview_plan(params: AircraftParameters, plan, perturbation: Perturbation):
-    """The plan the preview law flies on ``perturbation``'s plant when its estimate is exact:
-    its first re-plan at the window's start (:class:`~morphsim.preview.replan.Plan`)."""
+    """The plan the preview law flies on ``perturbation``'s plant when its estimate is exact
+    (its first re-plan at the window's start, :class:`~morphsim.preview.replan.Plan`), and
+    the gains it makes along it (:class:`~morphsim.preview.gains.PlanGains`)."""
     from morphsim.aircraft.trim import operating_point
     from morphsim.optimal.bound import input_limits
     from morphsim.preview.blocks import BlockPlant
+    from morphsim.preview.gains import plan_gains
     from morphsim.preview.replan import converge
     from morphsim.preview.weights import perturbation_of, weights_of
 
@@ -45,8 +47,9 @@ def preview_plan(params: AircraftParameters, plan, perturbation: Perturbation):
     plant = BlockPlant(params, s, plan.t0_s, plan.step_s, plan.per, plan.blocks, p)
     low, high = input_limits(params)
     refs = (start.V_mps, start.h_m)
-    return converge(plant, plan.x, plan.u, np.asarray(start.state), np.asarray(end.state),
-                    refs, low, high)  # fmt: skip
+    flown = converge(plant, plan.x, plan.u, np.asarray(start.state), np.asarray(end.state),
+                     refs, low, high)  # fmt: skip
+    return flown, plan_gains(plant, flown)
 
 
 def plan_jacobians(params, plan, flown, perturbation: Perturbation, stride: int):
@@ -78,33 +81,29 @@ def plan_jacobians(params, plan, flown, perturbation: Perturbation, stride: int)
 
 def preview_loops(
     params: AircraftParameters,
-    sweep_grid: np.ndarray,
-    span_grid: np.ndarray,
-    gain_table: np.ndarray,
     plan,
     perturbations: dict[str, Perturbation],
     stride: int = 5,
-    path_knots: int = 1001,
-    workers: int = 1,
     progress: Callable[[str], None] | None = None,
 ) -> dict[str, LoopCheck]:
     """One :class:`~morphsim.design.flown.LoopCheck` per plant of ``perturbations`` along the
     preview plan of ``plan`` (a :class:`~morphsim.preview.law.NominalPlan`): the loop the
     preview law flies, frozen at every ``stride``-th sample (module docstring). Each check's
-    ``extra`` has the plan's own figures (its s, the programs, its time span)."""
+    ``extra`` has the plan's own figures (its s, the programs, its time span) and the gains'
+    (nodes, refined blocks, the largest gain)."""
     say = progress or (lambda _msg: None)
     out = {}
-    nominal_phi = None
     for name, p in perturbations.items():
-        flown = preview_plan(params, plan, p)
+        flown, gains = preview_plan(params, plan, p)
         times, shapes, A, B = plan_jacobians(params, plan, flown, p, stride)
-        if nominal_phi is None:  # the trim's phi at the same samples: what K_I's sign follows
-            A0, B0 = path_plants(params, plan.schedule, shapes, [NOMINAL], path_knots, workers)
-            nominal_phi = phi(A0[0], B0[0])
-        K = interpolate_table(sweep_grid, span_grid, gain_table, shapes[:, 0], shapes[:, 1])
+        samples = np.arange(len(times)) * stride
+        nodes = np.array([gains.node(int(k)) for k in samples])
         extra = {"plan_s": flown.s, "plan_programs": flown.programs,
-                 "time_range_s": [float(times[0]), float(times[-1])]}  # fmt: skip
-        out[name] = check_loops(f"preview:{name}", shapes, A, B, K, norms=False, extra=extra,
-                                phi_nominal=nominal_phi)  # fmt: skip
+                 "time_range_s": [float(times[0]), float(times[-1])],
+                 "gain_nodes": len(gains.samples), "refined_blocks": list(gains.refined),
+                 "max_gain_abs": float(np.abs(gains.K).max())}  # fmt: skip
+        held = phi(gains.A[nodes], gains.B[nodes])  # the sign each held gain follows
+        out[name] = check_loops(f"preview:{name}", shapes, A, B, gains.K[nodes], norms=False,
+                                extra=extra, phi_followed=held)  # fmt: skip
         say(f"preview loop, plant {name}: {out[name].unstable.sum()} of {len(times)} unstable")
     return out

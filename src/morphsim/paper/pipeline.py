@@ -146,7 +146,7 @@ def run_paper(
 
         t = time.perf_counter()
         with say.stage("the preview loop along its plans for the 17 case-2 plants"):
-            preview_check(parameters, design / ARTEFACT, design, key,
+            preview_check(parameters, design, key,
                           ControllerConfig().verify_damping, workers, say)  # fmt: skip
         timings["preview loop check"] = time.perf_counter() - t
     t = time.perf_counter()

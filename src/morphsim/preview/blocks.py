@@ -94,6 +94,11 @@ class BlockPlant:
                 row.append(shape_terms(params, at, perturbation, "derived", ARRAY))
             self._terms.append(row)
 
+    def shape_terms(self, step: int):
+        """The shape terms at the start of communication step ``step`` of a block, lanes
+        over all the blocks."""
+        return self._terms[step][0]
+
     def fly(self, x0: np.ndarray, u: np.ndarray, blocks: np.ndarray) -> np.ndarray:
         """The states (L, per, 5) after each step of lanes flying block ``blocks[l]`` from
         ``x0[l]`` (L, 5) with ``u[l]`` (L, 2) held. A state that leaves the model's domain

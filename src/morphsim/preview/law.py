@@ -13,9 +13,13 @@ controller's own model at its current estimate of the plant weights
   from the measured state at the estimate of the moment;
 * after it, the trim of the last shape.
 
-The feedback is one of the paper's laws, unchanged (gains, surface, adaptation,
-anti-windup), acting on ``x - x_plan(t)``, with ``u = u_plan(t) + du`` saturated as in the
-paper's mode (:meth:`~morphsim.control.base.ControlLaw.evaluate`'s ``reference``).
+The feedback is one of the paper's laws (surface, adaptation, anti-windup unchanged), acting
+on ``x - x_plan(t)``, with ``u = u_plan(t) + du`` saturated as in the paper's mode
+(:meth:`~morphsim.control.base.ControlLaw.evaluate`'s ``reference``). Its model and gain are
+not the trim schedule's ``A(p), B(p), K(p)`` but designed where it flies
+(:mod:`morphsim.preview.gains`): LQR gains on the estimated model linearized along the plan
+(made with each plan), and at the estimated trims before and after the window; the law's own
+matrices (E, S A, ...) follow from them as at a trim.
 
 The preview law knows the schedule and the nominal model; it learns the plant only from the
 measurements and its own commands.
@@ -36,6 +40,7 @@ from morphsim.control.schedule import MorphingSchedule
 from morphsim.errors import ComputationError, InputError
 from morphsim.preview.blocks import BlockPlant
 from morphsim.preview.estimator import PlantEstimator
+from morphsim.preview.gains import PlanGains, jacobians, lqr, plan_gains
 from morphsim.preview.observer import StateFilter
 from morphsim.preview.replan import Plan, converge
 from morphsim.preview.weights import perturbation_of
@@ -157,6 +162,8 @@ class PreviewLaw:
         self.estimator.reset()
         self.filter.reset()
         self._plan: Plan | None = None
+        self._gains: PlanGains | None = None  # the plan's gains
+        self._nodes: tuple = (None, {})  # (gains, node -> their designed schedule)
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
         self._offset = np.zeros(5)  # the measured deviation from the plan, averaged
@@ -169,6 +176,7 @@ class PreviewLaw:
         return {"feedback": self.feedback.get_state(), "estimator": self.estimator.get_state(),
                 "filter": self.filter.get_state(),
                 "plan": None if self._plan is None else asdict(self._plan),
+                "gains": None if self._gains is None else asdict(self._gains),
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
                 "plan_weights": self._plan_weights.copy(),
@@ -183,6 +191,10 @@ class PreviewLaw:
         self._plan = None if p is None else Plan(int(p["first"]), np.asarray(p["x"], float),
             np.asarray(p["u"], float), np.asarray(p["path"], float), float(p["s"]),
             int(p["programs"]), float(p["wall_time_s"]))  # fmt: skip
+        g = state["gains"]
+        self._gains = None if g is None else PlanGains(
+            np.asarray(g["samples"], int), np.asarray(g["K"], float), np.asarray(g["A"], float),
+            np.asarray(g["B"], float), tuple(int(b) for b in g["refined"]))  # fmt: skip
         last = state["last"]
         self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
         self._plan_weights = np.asarray(state["plan_weights"], float)
@@ -203,11 +215,41 @@ class PreviewLaw:
         if hit is None:
             p = operating_point(self.params, *shape, V_ref, h_ref,
                                 perturbation_of(self.estimator.weights))  # fmt: skip
-            hit = (tuple(p.state), (p.elevator_rad, p.throttle_pct), w.copy())
+            hit = [tuple(p.state), (p.elevator_rad, p.throttle_pct), w.copy(), None]
             if len(self._trims) > 64:
                 self._trims.clear()
             self._trims[key] = hit
-        return hit[:2]
+        return hit
+
+    def _trim_reference(self, shape: tuple[float, float], V_ref: float, h_ref: float):
+        """The estimated trim at ``shape`` (state, inputs) and the schedule the feedback flies
+        there: the LQR gain of the estimated model at that trim (cached with the trim)."""
+        hit = self._trim(shape, V_ref, h_ref)
+        if hit[3] is None:
+            from morphsim.aircraft.dynamics import MorphingState, shape_terms
+
+            morph = MorphingState(*shape, 0.0, 0.0, 0.0, 0.0)
+            terms = shape_terms(self.params, morph, perturbation_of(self.estimator.weights),
+                                "derived")  # fmt: skip
+            A, B = jacobians(terms, np.array([hit[0]]), np.array([hit[1]]))
+            hit[3] = self.feedback.designed(A[0], B[0], lqr(A, B)[0], *shape)
+        return hit[0], hit[1], hit[3]
+
+    def _node_schedule(self, gains: PlanGains, sample: int):
+        """The schedule the feedback flies at ``sample`` (steps from the window's start): the
+        designed one of the gains' node there (cached per node of the current gains)."""
+        if self._nodes[0] is not gains:
+            self._nodes = (gains, {})
+        node = gains.node(sample)
+        cache = self._nodes[1]
+        sched = cache.get(node)
+        if sched is None:
+            n = self.nominal
+            morph = n.schedule(n.t0_s + n.step_s * float(gains.samples[node]))
+            sched = self.feedback.designed(gains.A[node], gains.B[node], gains.K[node],
+                                           morph.sweep_ratio, morph.span_ratio)  # fmt: skip
+            cache[node] = sched
+        return sched
 
     def _replan(self, block: int, V_ref: float, h_ref: float) -> Plan:
         nominal = self.nominal
@@ -220,11 +262,12 @@ class PreviewLaw:
         plant = BlockPlant(self.params, nominal.schedule, nominal.t0_s, nominal.step_s,
                            nominal.per, nominal.blocks,
                            perturbation_of(self.estimator.weights))  # fmt: skip
-        x_end, _ = self._trim(nominal.schedule.end, V_ref, h_ref)
+        x_end = self._trim(nominal.schedule.end, V_ref, h_ref)[0]
         start = self._start(block, V_ref, h_ref)
-        return converge(plant, x_nodes, u_nodes, start, np.asarray(x_end),
+        plan = converge(plant, x_nodes, u_nodes, start, np.asarray(x_end),
                         (V_ref, h_ref), self._low, self._high, first=block,
                         programs=self.first_programs if first else self.programs)  # fmt: skip
+        return plan, plan_gains(plant, plan)
 
     def _planned(self, block: int, V_ref: float, h_ref: float) -> np.ndarray:
         """The state the current plan has at the start of ``block`` (before the first plan:
@@ -270,34 +313,37 @@ class PreviewLaw:
         return bool(abs(self._offset[0]) > max(limit, noise[0])
                     or abs(self._offset[4]) > max(limit, noise[4]))  # fmt: skip
 
-    def reference(self, t: float, V_ref: float, h_ref: float) -> tuple[tuple, tuple, Plan]:
-        """The plan's state and inputs at the sample ``t`` (and the plan, re-planned when a
-        re-plan is due)."""
+    def reference(self, t: float, V_ref: float, h_ref: float) -> tuple:
+        """The plan's state and inputs at the sample ``t``, the plan and its gains (re-planned
+        when a re-plan is due) and the schedule the feedback flies there."""
         n = self.nominal
         block_s = n.per * n.step_s
         position = (t - n.t0_s) / n.step_s
         if position < -1e-6:
-            return (*self._trim(n.schedule.start, V_ref, h_ref), self._plan)
+            return (*self._trim_reference(n.schedule.start, V_ref, h_ref), self._plan,
+                    self._gains)  # fmt: skip
         k = round(position)
         if abs(position - k) > 1e-6 or k >= n.blocks * n.per:
             if t >= n.end_s - 1e-9 * block_s:
-                return (*self._trim(n.schedule.end, V_ref, h_ref), self._plan)
+                return (*self._trim_reference(n.schedule.end, V_ref, h_ref), self._plan,
+                        self._gains)  # fmt: skip
             raise InputError(
                 f"the preview mode samples at the plan's steps of {n.step_s:g} s from "
                 f"{n.t0_s:g} s; t = {t!r} s is between two"
             )
         block, i = divmod(k, n.per)
-        plan = self._plan
+        plan, gains = self._plan, self._gains
         if i == 0 and self._due(plan, block):
             try:
-                plan = self._replan(block, V_ref, h_ref)
+                plan, gains = self._replan(block, V_ref, h_ref)
             except ComputationError as exc:
                 if plan is None:
                     raise
                 self._failed = {"t_s": t, "error": str(exc)}  # recorded when committed
         j = block - plan.first
         x_ref = plan.x[j] if i == 0 else plan.path[j, i - 1]
-        return tuple(map(float, x_ref)), tuple(map(float, plan.u[j])), plan
+        return (tuple(map(float, x_ref)), tuple(map(float, plan.u[j])),
+                self._node_schedule(gains, k), plan, gains)  # fmt: skip
 
     # The sample --------------------------------------------------------------------------------
     def evaluate(self, t: float, dt: float, y, sweep_ratio: float, span_ratio: float,
@@ -321,14 +367,14 @@ class PreviewLaw:
         filtered = self.filter.snapshot()
         self.filter.restore(filter_saved)
         plan_before, self._failed = self._plan, None
-        x_ref, u_ref, plan = self.reference(t, V_ref, h_ref)
+        x_ref, u_ref, sched, plan, gains = self.reference(t, V_ref, h_ref)
         self.estimator.restore(saved)
         sample = self.feedback.evaluate(t, dt, x, sweep_ratio, span_ratio, V_ref, h_ref,
-                                        reference=(x_ref, u_ref))  # fmt: skip
+                                        reference=(x_ref, u_ref), scheduled=sched)  # fmt: skip
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
         a = -math.expm1(-dt / self.offset_time_s)
         offset = self._offset + a * (np.subtract(x, x_ref) - self._offset)
-        state = {"feedback": sample.state, "estimator": learnt, "plan": plan,
+        state = {"feedback": sample.state, "estimator": learnt, "plan": plan, "gains": gains,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
                  "weights": learnt["weights"], "offset": offset, "filter": filtered,
                  "failed": self._failed}  # fmt: skip
@@ -348,7 +394,7 @@ class PreviewLaw:
                                  "wall_time_s": p.wall_time_s})  # fmt: skip
         if st["failed"] is not None:  # a re-plan that failed: the plan before flies on
             self.replans.append(st["failed"])
-        self._plan, self._last = st["plan"], st["last"]
+        self._plan, self._gains, self._last = st["plan"], st["gains"], st["last"]
         self._offset = st["offset"]
 
     def step(self, t, dt, y, sweep_ratio, span_ratio, V_ref=None, h_ref=None):
