@@ -59,20 +59,11 @@ _PRIOR_COVARIANCE[:3, :3] += 0.5**2
 _RANGE = (0.05, 20.0)
 
 
-def _tiled(terms, copies: int):
-    """Shape terms of lanes repeated ``copies`` times (the arrays tiled, the numbers kept)."""
-
-    def tile(v):
-        return np.tile(v, copies) if isinstance(v, np.ndarray) and v.ndim else v
-
-    values = {f: tile(getattr(terms, f)) for f in terms._fields if f != "aero"}
-    return type(terms)(aero=type(terms.aero)(*(tile(v) for v in terms.aero)), **values)
-
-
 def _weighted(terms, weights: np.ndarray):
     """Nominal shape terms with the drag, lift, moment and thrust scaled by the lanes'
-    weights ``weights`` (L, 4): the model at those weights (:mod:`morphsim.preview.weights`)."""
-    d, lift, m, t = weights.T
+    weights ``weights`` (..., 4, the last axis the weights; the others broadcast against
+    the terms' lanes): the model at those weights (:mod:`morphsim.preview.weights`)."""
+    d, lift, m, t = np.moveaxis(weights, -1, 0)
     a = terms.aero
     aero = a._replace(CD_0=d * a.CD_0, CD_alpha=d * a.CD_alpha, CL_0=lift * a.CL_0,
                       CL_alpha=lift * a.CL_alpha, CL_elevator=lift * a.CL_elevator,
@@ -240,17 +231,17 @@ class PlantEstimator(Snapshots):
         x0, u, morph, dt, x1 = (steps[:, :5], steps[:, 5:7], steps[:, 7:13], steps[:, 13],
                                 steps[:, 14:])  # fmt: skip
         terms = shape_terms(self.params, MorphingState(*morph.T), NOMINAL, "derived", ARRAY)
-        # lanes: the estimate, then the estimate moved by _STEP along each weight (the step is
-        # a polynomial of degree four in them; a forward difference is right to 1e-4, and the
-        # rows' fixed point, the noise-free truth, does not depend on it)
+        # Lanes (c, n): the estimate, then the estimate moved by _STEP along each weight (the
+        # step is a polynomial of degree four in them; a forward difference is right to 1e-4,
+        # and the rows' fixed point, the noise-free truth, does not depend on it), each
+        # weight (c, 1) broadcast over the steps, the terms, inputs and steps (n,) over them.
         moves = np.vstack([np.zeros(4), _STEP * np.eye(4)])
-        W = np.repeat(self.weights + moves, n, axis=0)
+        W = (self.weights + moves)[:, None, :]
         c = len(moves)
         with np.errstate(all="ignore"):
-            x = [np.tile(x0[:, k], c) for k in range(5)]
-            stepped = rk4_held(ARRAY, _weighted(_tiled(terms, c), W), x, np.tile(dt, c),
-                               np.tile(u[:, 0], c), np.tile(u[:, 1], c))  # fmt: skip
-            g = (np.stack(stepped, axis=1) - np.stack(x, axis=1)).reshape(c, n, 5)
+            x = [np.broadcast_to(x0[:, k], (c, n)) for k in range(5)]
+            stepped = rk4_held(ARRAY, _weighted(terms, W), x, dt, u[:, 0], u[:, 1])
+            g = np.stack(stepped, axis=-1) - np.stack(x, axis=-1)
             moved = np.cumsum(g, axis=1)  # (lanes, steps, states): the model's change so far
             J = np.stack([(moved[1 + i] - moved[0])[:, :_ROWS] / _STEP for i in range(4)],
                          axis=-1)  # fmt: skip
