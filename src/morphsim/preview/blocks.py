@@ -126,9 +126,11 @@ class BlockPlant:
             )
         return out
 
-    def linearize(self, x_nodes: np.ndarray, u_nodes: np.ndarray, first: int = 0) -> BlockModel:
+    def linearize(self, x_nodes: np.ndarray, u_nodes: np.ndarray, first: int = 0,
+                  central: bool = True) -> BlockModel:  # fmt: skip
         """The :class:`BlockModel` of blocks ``first, first + 1, ...`` from the nodes
-        ``x_nodes`` (n, 5) under ``u_nodes`` (n, 2), by central differences."""
+        ``x_nodes`` (n, 5) under ``u_nodes`` (n, 2), by central differences, or by forward
+        ones (``central`` false: 8 lanes per block, not 15)."""
         xn, un = np.asarray(x_nodes, float), np.asarray(u_nodes, float)
         n = len(un)
         if xn.shape != (n, 5) or un.shape != (n, 2) or first + n > self.n_blocks:
@@ -136,18 +138,19 @@ class BlockPlant:
                 f"nodes {xn.shape} and inputs {un.shape} from block {first} do not fit "
                 f"{self.n_blocks} blocks of 5 states and 2 inputs"
             )
+        signs = (1.0, -1.0) if central else (1.0,)
         dirs = [(np.zeros(5), np.zeros(2))]
         for c in range(5):
-            for sign in (1.0, -1.0):
+            for sign in signs:
                 d = np.zeros(5)
                 d[c] = sign * STEPS_X[c]
                 dirs.append((d, np.zeros(2)))
         for c in range(2):
-            for sign in (1.0, -1.0):
+            for sign in signs:
                 d = np.zeros(2)
                 d[c] = sign * STEPS_U[c]
                 dirs.append((np.zeros(5), d))
-        m = len(dirs)  # 15 lanes per block: the node, then +- each direction
+        m = len(dirs)  # per block: the node, then each direction (both ways where central)
         X0 = np.concatenate([xn + dx for dx, _ in dirs])
         U0 = np.concatenate([un + du for _, du in dirs])
         blocks = np.tile(np.arange(first, first + n), m)
@@ -155,8 +158,11 @@ class BlockPlant:
         R = out[0]
         PX = np.empty((n, self.per, 5, 5))
         PU = np.empty((n, self.per, 5, 2))
+        w = len(signs)
         for c in range(5):
-            PX[..., c] = (out[1 + 2 * c] - out[2 + 2 * c]) / (2.0 * STEPS_X[c])
+            back = out[2 + w * c] if central else R
+            PX[..., c] = (out[1 + w * c] - back) / (w * STEPS_X[c])
         for c in range(2):
-            PU[..., c] = (out[11 + 2 * c] - out[12 + 2 * c]) / (2.0 * STEPS_U[c])
+            back = out[2 + w * (5 + c)] if central else R
+            PU[..., c] = (out[1 + w * (5 + c)] - back) / (w * STEPS_U[c])
         return BlockModel(R, PX, PU)

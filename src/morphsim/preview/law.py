@@ -163,10 +163,10 @@ class PreviewLaw:
         self.filter.reset()
         self._plan: Plan | None = None
         self._gains: PlanGains | None = None  # the plan's gains
-        self._nodes: tuple = (None, {})  # (gains, node -> their designed schedule)
+        self._nodes: tuple = (None, None)  # the plan and gains flown (_flown) and their lists
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
-        self._offset = np.zeros(5)  # the measured deviation from the plan, averaged
+        self._offset = [0.0] * 5  # the measured deviation from the plan, averaged (floats)
         self._failed: dict | None = None  # a failed re-plan of the sample being evaluated
         self._trims: dict = {}
         self.replans: list[dict] = []
@@ -180,7 +180,7 @@ class PreviewLaw:
                 "last": None if self._last is None else [self._last[0], list(self._last[1]),
                                                          list(self._last[2])],
                 "plan_weights": self._plan_weights.copy(),
-                "offset": self._offset.copy(),
+                "offset": list(self._offset),
                 "replans": [dict(r) for r in self.replans]}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
@@ -198,7 +198,7 @@ class PreviewLaw:
         last = state["last"]
         self._last = None if last is None else (float(last[0]), list(last[1]), tuple(last[2]))
         self._plan_weights = np.asarray(state["plan_weights"], float)
-        self._offset = np.asarray(state["offset"], float)
+        self._offset = [float(v) for v in state["offset"]]
         self.replans = [dict(r) for r in state["replans"]]
 
     # The plan ----------------------------------------------------------------------------------
@@ -215,7 +215,8 @@ class PreviewLaw:
         if hit is None:
             p = operating_point(self.params, *shape, V_ref, h_ref,
                                 perturbation_of(self.estimator.weights))  # fmt: skip
-            hit = [tuple(p.state), (p.elevator_rad, p.throttle_pct), w.copy(), None]
+            hit = [tuple(map(float, p.state)), (float(p.elevator_rad), float(p.throttle_pct)),
+                   w.copy(), None]  # floats: a numpy scalar in the law state slows every sample
             if len(self._trims) > 64:
                 self._trims.clear()
             self._trims[key] = hit
@@ -235,13 +236,22 @@ class PreviewLaw:
             hit[3] = self.feedback.designed(A[0], B[0], lqr(A, B)[0], *shape)
         return hit[0], hit[1], hit[3]
 
-    def _node_schedule(self, gains: PlanGains, sample: int):
-        """The schedule the feedback flies at ``sample`` (steps from the window's start): the
-        designed one of the gains' node there (cached per node of the current gains)."""
-        if self._nodes[0] is not gains:
-            self._nodes = (gains, {})
-        node = gains.node(sample)
-        cache = self._nodes[1]
+    def _flown(self, plan: Plan, gains: PlanGains) -> tuple:
+        """The plan's states and inputs at its samples and each sample's gain node, as
+        Python lists (a sample's lookups without numpy), and the designed schedules of the
+        nodes, made as first flown; kept for the plan and gains of the moment."""
+        if self._nodes[0] is not plan or self._nodes[1] is not gains:
+            per = self.nominal.per
+            states = np.concatenate([plan.x[:-1, None], plan.path[:, :-1]], axis=1)
+            samples = plan.first * per + np.arange(states.shape[0] * per)
+            nodes = np.searchsorted(gains.samples, samples, side="right") - 1
+            self._nodes = (plan, gains, states.reshape(-1, 5).tolist(), plan.u.tolist(),
+                           np.maximum(nodes, 0).tolist(), {})  # fmt: skip
+        return self._nodes[2:]
+
+    def _node_schedule(self, gains: PlanGains, node: int, cache: dict):
+        """The schedule the feedback flies at the gains' ``node``: designed from its model
+        and gain (kept in ``cache``)."""
         sched = cache.get(node)
         if sched is None:
             n = self.nominal
@@ -289,8 +299,8 @@ class PreviewLaw:
         deviation taken only where it stands out of what noise averages to
         (``SIGNIFICANT`` standard deviations): a minimax plan from a start the noise moved
         swings the inputs to undo the noise, and the feedback flies those swings."""
-        offset = np.where(np.abs(self._offset) > SIGNIFICANT * self._offset_noise(),
-                          self._offset, 0.0)  # fmt: skip
+        measured = np.array(self._offset)
+        offset = np.where(np.abs(measured) > SIGNIFICANT * self._offset_noise(), measured, 0.0)
         return self._planned(block, V_ref, h_ref) + offset
 
     def _due(self, plan: Plan | None, block: int) -> bool:
@@ -340,10 +350,10 @@ class PreviewLaw:
                 if plan is None:
                     raise
                 self._failed = {"t_s": t, "error": str(exc)}  # recorded when committed
-        j = block - plan.first
-        x_ref = plan.x[j] if i == 0 else plan.path[j, i - 1]
-        return (tuple(map(float, x_ref)), tuple(map(float, plan.u[j])),
-                self._node_schedule(gains, k), plan, gains)  # fmt: skip
+        states, inputs, nodes, cache = self._flown(plan, gains)
+        at = k - plan.first * n.per
+        return (states[at], inputs[block - plan.first],
+                self._node_schedule(gains, nodes[at], cache), plan, gains)  # fmt: skip
 
     # The sample --------------------------------------------------------------------------------
     def evaluate(self, t: float, dt: float, y, sweep_ratio: float, span_ratio: float,
@@ -373,7 +383,7 @@ class PreviewLaw:
                                         reference=(x_ref, u_ref), scheduled=sched)  # fmt: skip
         u = (float(sample.elevator_rad), float(sample.throttle_pct))
         a = -math.expm1(-dt / self.offset_time_s)
-        offset = self._offset + a * (np.subtract(x, x_ref) - self._offset)
+        offset = [o + a * (v - r - o) for o, v, r in zip(self._offset, x, x_ref, strict=True)]
         state = {"feedback": sample.state, "estimator": learnt, "plan": plan, "gains": gains,
                  "last": (t, y, u), "new_plan": plan is not plan_before,
                  "weights": learnt["weights"], "offset": offset, "filter": filtered,

@@ -175,7 +175,7 @@ def converge(
     first: int = 0,
     programs: int = 8,
     tolerance: float = 1e-7,
-    defect_fraction: float = 1e-3,
+    defect_fraction: float = 1e-2,
 ) -> Plan:
     """The plan of ``plant`` from block ``first`` on, from ``x_start``: linear programs
     (:func:`minimax_lp`) along the plan ``x_nodes`` (n + 1, 5), ``u_nodes`` (n, 2), each
@@ -187,13 +187,17 @@ def converge(
     The programs' s settles within two or three (the minimax is degenerate: many plans reach
     it, and a program may move the nodes among them without changing s), so the stopping
     test is the plan's own consistency, which the flight sees (a defect is a jump of the
-    reference), not the size of the last correction."""
+    reference), not the size of the last correction. A defect of 1 % of s is a jump of the
+    reference the feedback absorbs within the flight's own deviation; 0.1 % took a third
+    more programs for the same s to five digits. The model is linearized by forward
+    differences (:meth:`~morphsim.preview.blocks.BlockPlant.linearize`; within 1e-6 of the
+    central ones, half the lanes)."""
     wall = time.perf_counter()
     xn, un = np.array(x_nodes, float), np.array(u_nodes, float)
     low, high = np.asarray(u_low, float), np.asarray(u_high, float)
     solved, s_lp = 0, math.inf
     while True:
-        model = plant.linearize(xn[:-1], un, first)
+        model = plant.linearize(xn[:-1], un, first, central=False)
         defect = np.max(np.abs(model.R[:, -1] - xn[1:]) / _SCALE_D)
         if solved >= 1 and defect <= max(tolerance, defect_fraction * s_lp):
             break
