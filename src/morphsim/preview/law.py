@@ -215,8 +215,12 @@ class PreviewLaw:
         if hit is None:
             p = operating_point(self.params, *shape, V_ref, h_ref,
                                 perturbation_of(self.estimator.weights))  # fmt: skip
-            hit = [tuple(map(float, p.state)), (float(p.elevator_rad), float(p.throttle_pct)),
-                   w.copy(), None]  # floats: a numpy scalar in the law state slows every sample
+            hit = [
+                tuple(map(float, p.state)),
+                (float(p.elevator_rad), float(p.throttle_pct)),
+                w.copy(),
+                None,
+            ]  # floats: a numpy scalar in the law state slows every sample
             if len(self._trims) > 64:
                 self._trims.clear()
             self._trims[key] = hit
