@@ -8,7 +8,8 @@ Bounds every run first (morphsim.bounds.bound_scenario; from its cache where sol
 then plans the scenario's morph (morphsim.plans.nominal_plan; the planning time is printed on
 its own, about 0 from the cache), then runs the scenario in each mode
 (morphsim.runner.run_scenario, the same workers) and prints per run: each mode's
-max(max |dV|, max |dH|) and its ratio to the bound. Then the wall time of each mode's runs and
+max(max |dV|, max |dH|) and its ratio to the bound, and each run's wall time (s). Then the
+wall time of each mode's runs and
 their ratio (planning excluded). Exits 1 where a preview run fails or does not settle, where an
 AISMC or LFR-H-infinity preview run is above 3x its bound, or where the preview mode takes more
 than 2x the paper mode's time.
@@ -57,15 +58,18 @@ def main() -> int:
             walls[mode] = time.perf_counter() - wall
             records[mode] = {r["name"]: r for r in out}
     bad = []
-    print(f"{'run':<14} {'bound':>10} {'paper':>10} {'ratio':>8} {'preview':>10} {'ratio':>7}")
+    print(f"{'run':<14} {'bound':>10} {'paper':>10} {'ratio':>8} {'preview':>10} {'ratio':>7} "
+          f"{'paper s':>8} {'preview s':>9}")  # fmt: skip
     for name, paper in records["paper"].items():
         preview = records["preview"][name]
         s = bounds.get(paper["variation"])
         a, b = _worst(paper), _worst(preview)
         ra = a / s if a is not None and s else float("nan")
         rb = b / s if b is not None and s else float("nan")
+        times = [r.get("wall_time_s") or float("nan") for r in (paper, preview)]
         print(f"{name:<14} {s or float('nan'):>10.4g} {a or float('nan'):>10.4g} {ra:>8.1f} "
-              f"{b or float('nan'):>10.4g} {rb:>7.3f}")  # fmt: skip
+              f"{b or float('nan'):>10.4g} {rb:>7.3f} {times[0]:>8.2f} "
+              f"{times[1]:>9.2f}")  # fmt: skip
         if preview["status"] != "ok":
             bad.append(f"{name}: preview {preview['status']}: {preview['error']}")
         elif preview["controller"] in ("aismc", "hinf") and not rb <= RATIO_LIMIT:

@@ -138,6 +138,7 @@ class PlantEstimator(Snapshots):
         self._window: list[tuple] = []  # the steps of the window under way
         self._window_s = 0.0
         self._terms_key = None
+        self._still_key, self._still = None, None  # a still shape's terms (_window_terms)
 
     def _absorb(self, J: np.ndarray, y: np.ndarray, w: np.ndarray) -> None:
         """Take in the rows ``y = J theta`` with weights ``w`` (QR of the stacked square-root
@@ -225,12 +226,24 @@ class PlantEstimator(Snapshots):
             self._learn(steps)
         return self.weights
 
+    def _window_terms(self, morph: np.ndarray):
+        """The nominal shape terms of a window's steps (lanes), or of its one shape (floats,
+        kept for the next window) where the shape stands still: before and after a morph,
+        two thirds of a flight's windows."""
+        if not np.all(morph == morph[0]):
+            return shape_terms(self.params, MorphingState(*morph.T), NOMINAL, "derived", ARRAY)
+        key = tuple(morph[0].tolist())
+        if key != self._still_key:
+            self._still = shape_terms(self.params, MorphingState(*key), NOMINAL, "derived")
+            self._still_key = key
+        return self._still
+
     def _learn(self, steps: np.ndarray) -> None:
         """Learn from a window's steps (rows of :meth:`update`'s numbers)."""
         n = len(steps)
         x0, u, morph, dt, x1 = (steps[:, :5], steps[:, 5:7], steps[:, 7:13], steps[:, 13],
                                 steps[:, 14:])  # fmt: skip
-        terms = shape_terms(self.params, MorphingState(*morph.T), NOMINAL, "derived", ARRAY)
+        terms = self._window_terms(morph)
         # Lanes (c, n): the estimate, then the estimate moved by _STEP along each weight (the
         # step is a polynomial of degree four in them; a forward difference is right to 1e-4,
         # and the rows' fixed point, the noise-free truth, does not depend on it), each

@@ -203,15 +203,19 @@ class PreviewLaw:
 
     # The plan ----------------------------------------------------------------------------------
     def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float):
-        """The state and inputs of the estimated plant's trim at ``shape`` (cached per
-        estimate)."""
+        """The estimated plant's trim at ``shape``: ``[state, inputs, the weights it was made
+        at, the feedback's schedule there (made by _trim_reference), the estimate it was last
+        taken for]`` (cached per estimate)."""
         # A trim costs a millisecond, and the estimate creeps by rounding once converged:
         # the trim of weights within 1e-7 of the estimate (a trim then within about 1e-8 rad).
         w = self.estimator.weights
         key = (shape, V_ref, h_ref)
         hit = self._trims.get(key)
-        if hit is not None and np.max(np.abs(hit[2] - w)) > 1e-7:
-            hit = None
+        if hit is not None and hit[4] is not w:  # the estimate rebound since: compared
+            if np.max(np.abs(hit[2] - w)) > 1e-7:
+                hit = None
+            else:
+                hit[4] = w
         if hit is None:
             p = operating_point(self.params, *shape, V_ref, h_ref,
                                 perturbation_of(self.estimator.weights))  # fmt: skip
@@ -220,6 +224,7 @@ class PreviewLaw:
                 (float(p.elevator_rad), float(p.throttle_pct)),
                 w.copy(),
                 None,
+                w,  # the estimate (by reference: it is rebound, never changed in place)
             ]  # floats: a numpy scalar in the law state slows every sample
             if len(self._trims) > 64:
                 self._trims.clear()
