@@ -208,3 +208,69 @@ def test_the_preview_failures_name_the_plant_and_the_samples():
         "(max Re 0.0200 1/s), at [[0.65, 0.28]]",
         "preview loop, plant C-10: 3 of 10 samples damped below 0.3 (least 0.100), at [[0.6, 0.3]]",
     ]
+
+
+def test_the_riccati_solutions_are_scipys_and_the_gains_stabilize():
+    """The gains' Riccati solver (numpy, all nodes at once) agrees with scipy's, and on a
+    model that cannot be stabilized it says so rather than returning a gain."""
+    from scipy.linalg import solve_continuous_are
+
+    from morphsim.aircraft.linearize import linearize
+    from morphsim.preview.gains import Q_WEIGHTS, R_WEIGHTS, care, lqr
+
+    models = [linearize(P, lam, xi) for lam, xi in ((0.0, 0.8), (0.4, 0.4), (1.0, 0.0))]
+    A = np.array([m.A for m in models])
+    B = np.array([m.B for m in models])
+    X = care(A, B, Q_WEIGHTS, R_WEIGHTS)
+    for k in range(3):
+        ref = solve_continuous_are(A[k], B[k], Q_WEIGHTS, R_WEIGHTS)
+        np.testing.assert_allclose(X[k], ref, rtol=1e-7, atol=1e-9 * np.abs(ref).max())
+    poles = np.linalg.eigvals(A + B @ lqr(A, B))
+    assert poles.real.max() < 0.0
+    from morphsim.errors import ComputationError
+
+    blind = B.copy()
+    blind[:, :, :] = 0.0  # no input reaches the unstable integrators
+    with pytest.raises(ComputationError, match="not stabilizable"):
+        lqr(A[:1], blind[:1])
+
+
+def test_the_gains_along_a_plan_hold_every_probed_loop():
+    """Along a plan of another plant, the gains designed on that plant's model hold the frozen
+    loop stable and damped at samples between their nodes, and a block whose held gain fails
+    a probe is refined to a node at every sample."""
+    from morphsim.preview.gains import DAMPING, _at_samples, _held_fails, plan_gains
+
+    p = Perturbation(CL=-0.2, CD=-0.2, CM=-0.2)
+    x, u, _ = _trajectory(p=p)
+    plant = BlockPlant(P, SCHEDULE, SCHEDULE.start_s, 0.002, 50, len(u), p)
+    start = operating_point(P, *SCHEDULE.start, perturbation=p)
+    refs = (start.V_mps, start.h_m)
+    plan = converge(plant, x, u, np.array(start.state), None, refs, LOW, HIGH)
+    gains = plan_gains(plant, plan)
+    samples = np.arange(2, len(u) * 50, 7)  # none of them a block's start
+    A, B = _at_samples(plant, plan, samples)
+    K = gains.K[[gains.node(int(k)) for k in samples]]
+    assert not _held_fails(A, B, K, DAMPING).any()
+    coarse = plan_gains(plant, plan, damping=0.9999)  # no held gain is damped that well
+    assert len(coarse.refined) == len(u) and len(coarse.samples) == len(u) * 50
+
+
+def test_a_designed_schedule_at_the_trim_flies_as_the_trims_own(design_dir):
+    """``ControlLaw.designed`` makes the law's own matrices from a model and gain given to
+    it: handed the design's own A, B and K at a shape, the law gives the trim schedule's
+    command bit for bit."""
+    from morphsim.control.data import ControllerData
+    from morphsim.control.registry import make_law
+
+    data = ControllerData.from_controller_artefact(design_dir[1])
+    for name in ("hinf", "ismc", "aismc", "smc"):
+        law = make_law(name, data)
+        sched = law.schedule(0.3, 0.5)
+        designed = law.designed(sched.A, sched.B, sched.K, 0.3, 0.5)
+        x_ref = (data.V0_mps, float(sched.alpha_trim), 0.0, float(sched.alpha_trim), data.h0_m)
+        y = [x_ref[0] + 0.3, x_ref[1] + 0.002, 0.01, x_ref[3] - 0.001, x_ref[4] - 2.0]
+        ref = (x_ref, tuple(float(v) for v in sched.u_trim))
+        a = law.evaluate(0.0, 0.002, y, 0.3, 0.5, reference=ref)
+        b = law.evaluate(0.0, 0.002, y, 0.3, 0.5, reference=ref, scheduled=designed)
+        assert (a.elevator_rad, a.throttle_pct) == (b.elevator_rad, b.throttle_pct), name
