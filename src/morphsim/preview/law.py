@@ -33,11 +33,13 @@ from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
+from morphsim.aircraft.dynamics import MorphingState, shape_terms
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import operating_point
 from morphsim.control.base import ControlLaw, Sample
-from morphsim.control.schedule import MorphingSchedule
+from morphsim.control.schedule import MorphingSchedule, morph_at
 from morphsim.errors import ComputationError, InputError
+from morphsim.numerics import FLOAT
 from morphsim.preview.blocks import BlockPlant
 from morphsim.preview.estimator import PlantEstimator
 from morphsim.preview.gains import PlanGains, jacobians, lqr, plan_gains
@@ -236,8 +238,6 @@ class PreviewLaw:
         there: the LQR gain of the estimated model at that trim (cached with the trim)."""
         hit = self._trim(shape, V_ref, h_ref)
         if hit[3] is None:
-            from morphsim.aircraft.dynamics import MorphingState, shape_terms
-
             morph = MorphingState(*shape, 0.0, 0.0, 0.0, 0.0)
             terms = shape_terms(self.params, morph, perturbation_of(self.estimator.weights),
                                 "derived")  # fmt: skip
@@ -365,6 +365,13 @@ class PreviewLaw:
                 self._node_schedule(gains, nodes[at], cache), plan, gains)  # fmt: skip
 
     # The sample --------------------------------------------------------------------------------
+    def _morph(self, t: float) -> MorphingState:
+        """The commanded shape and its rates at a sample time ``t`` already checked (the
+        schedule's call without its check of ``t``)."""
+        s = self.nominal.schedule
+        return MorphingState(*morph_at(FLOAT, t, s.start_s, s.duration_s, *s.start, *s.end,
+                                       s.profile))  # fmt: skip
+
     def evaluate(self, t: float, dt: float, y, sweep_ratio: float, span_ratio: float,
                  V_ref: float | None = None, h_ref: float | None = None) -> Sample:  # fmt: skip
         """One sample (:meth:`ControlLaw.evaluate`), the law's state left unchanged."""
@@ -376,7 +383,7 @@ class PreviewLaw:
         before = (None, None, dt)  # the step just flown: command, shape at its start, length
         if self._last is not None:  # learn from it
             t0, y0, u0 = self._last
-            before = (u0, self.nominal.schedule(t0), t - t0)
+            before = (u0, self._morph(t0), t - t0)
             self.estimator.update(y0, *before[:2], before[2], y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
