@@ -389,7 +389,9 @@ class PreviewLaw:
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.snapshot()
         filter_saved = self.filter.snapshot()
-        x = [float(v) for v in self.filter.update(y, *before, self.estimator)]
+        x = self.filter.update(y, *before, self.estimator)
+        if type(x) is not list:  # filtered: an array
+            x = x.tolist()
         filtered = self.filter.snapshot()
         self.filter.restore(filter_saved)
         plan_before, self._failed = self._plan, None

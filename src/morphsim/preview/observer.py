@@ -89,7 +89,7 @@ class StateFilter(Snapshots):
         self._innovation = np.zeros(5)  # the innovations' mean square, per state
 
     def get_state(self) -> dict:
-        return {"x": None if self.x is None else self.x.copy(),
+        return {"x": None if self.x is None else np.array(self.x, float),
                 "gain": None if self.gain is None else self.gain.copy(),
                 "since_s": self._since_s, "innovation": self._innovation.copy()}  # fmt: skip
 
@@ -104,11 +104,12 @@ class StateFilter(Snapshots):
         over the step before it (from the shape ``morph``), ``estimator`` the
         :class:`~morphsim.preview.estimator.PlantEstimator` of the moment. The first call
         returns the measurement."""
+        if self.x is None or estimator.noise_below(NEGLIGIBLE):
+            # The measurement as it is (the caller's sequence, never changed in place).
+            self.x, self.gain = y, None
+            return y
         y = np.asarray(y, float)
-        negligible = estimator.noise_below(NEGLIGIBLE)
-        if self.x is None or negligible:
-            self.x, self.gain = y.copy(), None
-            return self.x
+        self.x = np.asarray(self.x, float)
         w = estimator.weights
         key = (tuple(morph), tuple(w))
         if key != self._terms_key:  # constant before and after the morph
