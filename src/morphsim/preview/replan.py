@@ -25,8 +25,10 @@ from morphsim.records import value_equality
 
 __all__ = ["Plan", "converge", "minimax_lp", "minimize_last"]
 
-#: Clarabel's tolerances: well below the smallest bound (1e-4 m/s and m).
-_SETTINGS = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500}
+#: Clarabel's tolerances: well below the smallest bound (1e-4 m/s and m). Without iterative
+#: refinement of its linear solves: half the time, the same s to 2e-9 on the case-2 programs.
+_SETTINGS = {"tol_gap_abs": 1e-11, "tol_gap_rel": 1e-10, "tol_feas": 1e-10, "max_iter": 500,
+             "iterative_refinement_enable": False}  # fmt: skip
 #: Each variable in units of a typical size (v: rad, %; d: m/s, rad, rad/s, rad, m).
 _SCALE_V = np.array((0.01, 1.0))
 _SCALE_D = np.array((1.0, 0.01, 0.01, 0.01, 1.0))
