@@ -72,6 +72,8 @@ def main() -> int:
               f"{times[1]:>9.2f}")  # fmt: skip
         if preview["status"] != "ok":
             bad.append(f"{name}: preview {preview['status']}: {preview['error']}")
+        elif not (preview.get("metrics") or {}).get("settled", False):
+            bad.append(f"{name}: the preview run did not settle")
         elif preview["controller"] in ("aismc", "hinf") and not rb <= RATIO_LIMIT:
             bad.append(f"{name}: preview {rb:.2f}x its bound, above {RATIO_LIMIT:g}x")
     ratio = walls["preview"] / walls["paper"]

@@ -190,8 +190,8 @@ def converge(
     it, and a program may move the nodes among them without changing s), so the stopping
     test is the plan's own consistency, which the flight sees (a defect is a jump of the
     reference), not the size of the last correction. A defect of 1 % of s is a jump of the
-    reference the feedback absorbs within the flight's own deviation; 0.1 % took a third
-    more programs for the same s to five digits. The model is linearized by forward
+    reference the feedback absorbs within the flight's own deviation; 0.1 % took about a
+    quarter more programs for the same s to five digits. The model is linearized by forward
     differences (:meth:`~morphsim.preview.blocks.BlockPlant.linearize`; within 1e-6 of the
     central ones, half the lanes)."""
     wall = time.perf_counter()
