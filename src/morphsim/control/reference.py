@@ -1,0 +1,111 @@
+"""Reference commands: what a scenario asks V_ref (m/s) or h_ref (m) to do over time.
+
+A channel is one of four kinds, as a scenario writes it (``[system.reference]``):
+
+* ``{ kind = "constant", value = v }``;
+* ``{ kind = "step", time_s = t, from = a, to = b }``: ``a`` before ``t``, ``b`` from ``t`` on;
+* ``{ kind = "ramp", start_time_s = t0, end_time_s = t1, from = a, to = b }``: linear between;
+* ``{ kind = "table", times_s = [...], values = [...] }``: piecewise linear, held outside.
+
+Every kind is kept as breakpoints of one piecewise-linear signal, right-continuous where two
+breakpoints share a time (a step), so one evaluation serves all four.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from morphsim.errors import InputError
+
+__all__ = ["KINDS", "ReferenceChannel", "channel_from_table"]
+
+#: The kinds of channel, in the order their Integer code numbers them (1-based).
+KINDS = ("constant", "step", "ramp", "table")
+_KEYS = {
+    "constant": ("value",),
+    "step": ("time_s", "from", "to"),
+    "ramp": ("start_time_s", "end_time_s", "from", "to"),
+    "table": ("times_s", "values"),
+}
+
+
+@dataclass(frozen=True)
+class ReferenceChannel:
+    """One commanded channel: its ``kind`` and breakpoints ``times_s`` (non-decreasing; two
+    equal times make a step) and ``values`` (same length, at least one)."""
+
+    kind: str
+    times_s: tuple[float, ...]
+    values: tuple[float, ...]
+
+    def __call__(self, t):
+        """The commanded value at time ``t`` (s; a float or an array)."""
+        times, values = np.asarray(self.times_s), np.asarray(self.values)
+        t_arr = np.asarray(t, dtype=float)
+        # The last breakpoint at or before t (right-continuous at a step), then linear to the
+        # next one; held before the first and after the last.
+        k = np.clip(np.searchsorted(times, t_arr, side="right") - 1, 0, len(times) - 1)
+        nxt = np.minimum(k + 1, len(times) - 1)
+        span = times[nxt] - times[k]
+        with np.errstate(invalid="ignore", divide="ignore"):
+            w = np.where(span > 0.0, (t_arr - times[k]) / np.where(span > 0, span, 1.0), 0.0)
+        w = np.clip(np.where(t_arr < times[0], 0.0, w), 0.0, 1.0)
+        out = values[k] + w * (values[nxt] - values[k])
+        return float(out) if out.ndim == 0 else out
+
+    @property
+    def initial(self) -> float:
+        """The value before the first command."""
+        return self.values[0]
+
+
+def _number(where: str, key: str, value) -> float:
+    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        raise InputError(f"{where}: {key} = {value!r} must be a finite number")
+    return float(value)
+
+
+def channel_from_table(where: str, table) -> ReferenceChannel:
+    """The channel a scenario's inline table describes, or :class:`InputError` naming the bad
+    key or value in one line (``where``: the place, e.g. ``"[system.reference] h_ref_m"``)."""
+    if not isinstance(table, dict):
+        raise InputError(f"{where} = {table!r} must be a table with a kind, e.g. "
+                         '{ kind = "step", time_s = 5.0, from = 9144.0, to = 9194.0 }')  # fmt: skip
+    kind = table.get("kind")
+    if kind not in KINDS:
+        raise InputError(f"{where}: kind = {kind!r} is not one of {', '.join(KINDS)}")
+    keys = _KEYS[kind]
+    unknown = sorted(set(table) - {"kind", *keys})
+    missing = [k for k in keys if k not in table]
+    if unknown or missing:
+        raise InputError(
+            f"{where}: a {kind} takes {', '.join(keys)}"
+            + (f"; unknown {', '.join(unknown)}" if unknown else "")
+            + (f"; missing {', '.join(missing)}" if missing else "")
+        )
+    if kind == "constant":
+        return ReferenceChannel(kind, (0.0,), (_number(where, "value", table["value"]),))
+    if kind == "step":
+        t = _number(where, "time_s", table["time_s"])
+        a, b = (_number(where, k, table[k]) for k in ("from", "to"))
+        return ReferenceChannel(kind, (t, t), (a, b))
+    if kind == "ramp":
+        t0, t1, a, b = (_number(where, k, table[k]) for k in keys)
+        if not t1 > t0:
+            raise InputError(f"{where}: end_time_s = {t1!r} must be after start_time_s = {t0!r}")
+        return ReferenceChannel(kind, (t0, t1), (a, b))
+    times, values = table["times_s"], table["values"]
+    if not (isinstance(times, list) and isinstance(values, list)) or len(times) != len(values):
+        raise InputError(f"{where}: times_s and values must be two lists of one length")
+    if len(times) < 2:
+        raise InputError(f"{where}: a table takes at least 2 points, not {len(times)}")
+    ts = [_number(where, f"times_s[{i}]", v) for i, v in enumerate(times)]
+    vs = [_number(where, f"values[{i}]", v) for i, v in enumerate(values)]
+    for i in range(1, len(ts)):
+        if not ts[i] > ts[i - 1]:
+            raise InputError(f"{where}: times_s must increase; times_s[{i}] = {ts[i]!r} is not "
+                             f"after {ts[i - 1]!r}")  # fmt: skip
+    return ReferenceChannel(kind, tuple(ts), tuple(vs))
