@@ -57,3 +57,40 @@ def test_bad_tables_are_named_in_one_line(table, message):
     with pytest.raises(InputError, match="^" + re.escape(WHERE)) as info:
         channel_from_table(WHERE, table)
     assert message in str(info.value) and "\n" not in str(info.value)
+
+
+@pytest.mark.parametrize(("zeta", "step"), [(0.3, 50.0), (0.7, 5.0), (1.2, -20.0)])
+def test_the_step_figures_are_python_controls_step_info(zeta, step):
+    """Rise time, overshoot and settling time agree with ``control.step_info`` on the response
+    relative to the command's start, for under- and overdamped second-order responses and a
+    step down; the settling band's floor enters as step_info's threshold."""
+    import control
+
+    wn, start, initial = 0.8, 5.0, 9144.0
+    sys = control.tf([wn**2], [1.0, 2.0 * zeta * wn, wn**2])
+    T = np.linspace(0.0, 40.0, 20001)
+    _, unit = control.step_response(sys, T)
+    t = np.concatenate([np.linspace(0.0, start, 50, endpoint=False), start + T])
+    y = initial + np.concatenate([np.zeros(50), step * unit])
+    from morphsim.control.reference import step_response
+
+    floor = 0.05
+    ours = step_response(t, y, start, start, initial, initial + step, floor)
+    ref = control.step_info(step * unit, T, yfinal=step,
+                            SettlingTimeThreshold=max(0.02, floor / abs(step)))  # fmt: skip
+    assert ours["rise_time_s"] == pytest.approx(ref["RiseTime"], abs=1e-12)
+    assert ours["overshoot_pct"] == pytest.approx(ref["Overshoot"], abs=1e-9)
+    assert ours["settling_time_s"] == pytest.approx(ref["SettlingTime"], abs=1e-12)
+    assert ours["steady_state_error"] == pytest.approx(abs(y[-1] - initial - step), abs=1e-9)
+
+
+def test_a_ramp_settles_from_its_end_and_no_step_is_refused():
+    from morphsim.control.reference import step_response
+
+    t = np.linspace(0.0, 30.0, 3001)
+    y = np.clip((t - 5.0) / 10.0, 0.0, 1.0) * 50.0  # follows a ramp from 5 s to 15 s exactly
+    figures = step_response(t, y, 5.0, 15.0, 0.0, 50.0, 0.05)
+    assert figures["settling_time_s"] == pytest.approx(0.0, abs=0.02)
+    assert figures["overshoot_pct"] == 0.0 and figures["steady_state_error"] == 0.0
+    with pytest.raises(InputError, match="is no step"):
+        step_response(t, y, 5.0, 15.0, 1.0, 1.0, 0.05)

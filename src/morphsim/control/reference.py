@@ -20,7 +20,7 @@ import numpy as np
 
 from morphsim.errors import InputError
 
-__all__ = ["KINDS", "ReferenceChannel", "channel_from_table"]
+__all__ = ["KINDS", "ReferenceChannel", "channel_from_table", "step_response"]
 
 #: The kinds of channel, in the order their Integer code numbers them (1-based).
 KINDS = ("constant", "step", "ramp", "table")
@@ -109,3 +109,47 @@ def channel_from_table(where: str, table) -> ReferenceChannel:
             raise InputError(f"{where}: times_s must increase; times_s[{i}] = {ts[i]!r} is not "
                              f"after {ts[i - 1]!r}")  # fmt: skip
     return ReferenceChannel(kind, tuple(ts), tuple(vs))
+
+
+def step_response(
+    t: np.ndarray,
+    y: np.ndarray,
+    start_s: float,
+    end_s: float,
+    initial: float,
+    final: float,
+    band_floor: float,
+) -> dict[str, float]:
+    """The step-response figures of ``y`` (at times ``t``, s) to a command from ``initial``
+    to ``final`` that starts at ``start_s`` and reaches ``final`` at ``end_s`` (a step: the
+    same time; a ramp: its end), over the samples from ``start_s`` to the end of ``t``.
+
+    The definitions are python-control's ``step_info`` on the response relative to the
+    command's start (``y - initial``, its final value ``final - initial``): ``rise_time_s``
+    from 10 % to 90 %, ``overshoot_pct`` of the step, ``settling_time_s`` when ``y`` last
+    enters the band of 2 % of the step or ``band_floor``, whichever is larger (counted from
+    ``end_s``: a ramp settles from its end), and ``steady_state_error``, ``|y - final|`` at
+    the last sample. :class:`InputError` for a step of zero or an empty window."""
+    t, y = np.asarray(t, float), np.asarray(y, float)
+    step = float(final) - float(initial)
+    if step == 0.0:
+        raise InputError(f"a command from {initial!r} to {final!r} is no step")
+    inside = t >= start_s - 1e-9
+    if inside.sum() < 2:
+        raise InputError(f"no samples from the command's start at {start_s!r} s")
+    T, rel = t[inside] - start_s, y[inside] - initial
+    sign = math.copysign(1.0, step)
+    lower = np.nonzero(sign * (rel - 0.1 * step) >= 0.0)[0]
+    upper = np.nonzero(sign * (rel - 0.9 * step) >= 0.0)[0]
+    rise = float(T[upper[0]] - T[lower[0]]) if len(upper) and len(lower) else math.inf
+    threshold = max(0.02, band_floor / abs(step))
+    outside = np.nonzero(np.abs(rel / step - 1.0) >= threshold)[0]
+    settled = 0 if outside.size == 0 else outside[-1] + 1
+    settling = float(T[settled]) - (end_s - start_s) if settled < len(T) else math.inf
+    peak = float((sign * rel).max()) - abs(step)
+    return {
+        "rise_time_s": rise,
+        "overshoot_pct": max(0.0, 100.0 * peak / abs(step)),
+        "settling_time_s": max(0.0, settling),
+        "steady_state_error": abs(float(y[inside][-1]) - float(final)),
+    }
