@@ -23,6 +23,7 @@ __all__ = [
     "IllConditionedError",
     "checked_inverse",
     "matvec",
+    "min_damping",
     "singular_values_2",
     "unit_rows",
 ]
@@ -101,3 +102,10 @@ def unit_rows(M: np.ndarray):
             return None
         picks.append(int(ones[0]))
     return operator.itemgetter(*picks) if len(picks) > 1 else None  # one row: a bare value
+
+
+def min_damping(poles: np.ndarray) -> np.ndarray:
+    """Smallest damping ratio ``-Re(s) / |s|`` over the last axis (1 for a pole at 0)."""
+    mag = np.abs(poles)
+    zeta = np.where(mag > 0, -poles.real / np.where(mag > 0, mag, 1.0), 1.0)
+    return zeta.min(axis=-1)

@@ -58,8 +58,9 @@ def plan_jacobians(params, plan, flown, perturbation: Perturbation, stride: int)
     :class:`~morphsim.preview.replan.Plan` over ``plan``'s blocks), by complex step."""
     from morphsim.aircraft.dynamics import state_derivative
     from morphsim.aircraft.linearize import augment, complex_step_jacobian
+    from morphsim.preview.replan import sample_states
 
-    states = np.concatenate([flown.x[:1], flown.path.reshape(-1, 5)[:-1]])
+    states = sample_states(flown)  # the reference the law flies at each sample
     inputs = np.repeat(flown.u, plan.per, axis=0)
     k = np.arange(0, len(inputs), stride)
     times = plan.t0_s + plan.step_s * k
@@ -96,8 +97,7 @@ def preview_loops(
     for name, p in perturbations.items():
         flown, gains = preview_plan(params, plan, p)
         times, shapes, A, B = plan_jacobians(params, plan, flown, p, stride)
-        samples = np.arange(len(times)) * stride
-        nodes = np.array([gains.node(int(k)) for k in samples])
+        nodes = gains.nodes(np.arange(len(times)) * stride)
         extra = {"plan_s": flown.s, "plan_programs": flown.programs,
                  "time_range_s": [float(times[0]), float(times[-1])],
                  "gain_nodes": len(gains.samples), "refined_blocks": list(gains.refined),

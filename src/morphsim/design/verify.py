@@ -31,6 +31,7 @@ from numpy.typing import ArrayLike
 from scipy.linalg import matrix_balance
 from scipy.optimize import minimize_scalar
 
+from morphsim.control.linalg import min_damping
 from morphsim.errors import ComputationError, InputError
 
 __all__ = [
@@ -271,13 +272,6 @@ def hinf_norm_sweep(
 
 
 # Closed-loop verification over a grid ------------------------------------------------------------
-def min_damping(poles: np.ndarray) -> np.ndarray:
-    """Smallest damping ratio ``-Re(s) / |s|`` over the last axis (1 for a pole at 0)."""
-    mag = np.abs(poles)
-    zeta = np.where(mag > 0, -poles.real / np.where(mag > 0, mag, 1.0), 1.0)
-    return zeta.min(axis=-1)
-
-
 def pole_region_flags(poles: np.ndarray, region: Mapping[str, float] | None) -> np.ndarray | None:
     """Per point: all poles in the region ``Re <= -decay``, ``|s| <= radius``, damping >= ...."""
     if region is None:

@@ -25,9 +25,11 @@ from dataclasses import dataclass
 import numpy as np
 
 from morphsim.aircraft.dynamics import derivative
+from morphsim.control.linalg import min_damping
 from morphsim.errors import ComputationError
 from morphsim.numerics import ARRAY
 from morphsim.preview.blocks import STEPS_U, STEPS_X, BlockPlant, _take
+from morphsim.preview.replan import sample_states
 from morphsim.records import value_equality
 
 __all__ = ["PlanGains", "care", "jacobians", "lqr", "plan_gains"]
@@ -113,20 +115,21 @@ class PlanGains:
     B: np.ndarray
     refined: tuple[int, ...]
 
+    def nodes(self, samples) -> np.ndarray:
+        """The node whose gain flies at each of ``samples`` (the last at or before it)."""
+        return np.maximum(np.searchsorted(self.samples, samples, side="right") - 1, 0)
+
     def node(self, sample: int) -> int:
-        """The node whose gain flies at ``sample`` (the last at or before it)."""
-        return max(0, int(np.searchsorted(self.samples, sample, side="right")) - 1)
+        """The node whose gain flies at ``sample``."""
+        return int(self.nodes(sample))
 
 
 def _at_samples(plant: BlockPlant, plan, samples: np.ndarray):
     """The plan's states (n, 5), inputs (n, 2) and the model's Jacobians at ``samples``
     (communication steps from the window's start, within the plan's blocks)."""
-    per = plant.per
-    block, step = np.divmod(samples, per)
-    j = block - plan.first
-    states = np.where((step == 0)[:, None], plan.x[j],
-                      plan.path[j, np.maximum(step - 1, 0)])  # fmt: skip
-    inputs = plan.u[j]
+    block, step = np.divmod(samples, plant.per)
+    states = sample_states(plan)[samples - plan.first * plant.per]
+    inputs = plan.u[block - plan.first]
     A = np.empty((len(samples), 7, 7))
     B = np.empty((len(samples), 7, 2))
     for i in np.unique(step):  # the shape terms of step i, lanes over the blocks
@@ -139,9 +142,7 @@ def _at_samples(plant: BlockPlant, plan, samples: np.ndarray):
 def _held_fails(A: np.ndarray, B: np.ndarray, K: np.ndarray, damping: float) -> np.ndarray:
     """Where the frozen loops ``A + B K`` are unstable or damped below ``damping``."""
     poles = np.linalg.eigvals(A + B @ K)
-    mag = np.abs(poles)
-    zeta = np.where(mag > 0.0, -poles.real / np.where(mag > 0.0, mag, 1.0), 1.0).min(axis=-1)
-    return (poles.real.max(axis=-1) >= 0.0) | (zeta < damping)
+    return (poles.real.max(axis=-1) >= 0.0) | (min_damping(poles) < damping)
 
 
 def plan_gains(plant: BlockPlant, plan, damping: float = DAMPING, probe: int = PROBE) -> PlanGains:

@@ -44,7 +44,7 @@ from morphsim.preview.blocks import BlockPlant
 from morphsim.preview.estimator import PlantEstimator
 from morphsim.preview.gains import PlanGains, jacobians, lqr, plan_gains
 from morphsim.preview.observer import StateFilter
-from morphsim.preview.replan import Plan, converge
+from morphsim.preview.replan import Plan, converge, sample_states
 from morphsim.preview.weights import perturbation_of
 from morphsim.records import value_equality
 
@@ -106,6 +106,20 @@ class NominalPlan:
                        np.array(z["u"]), schedule)  # fmt: skip
 
 
+@dataclass(eq=False)
+class _Trim:
+    """A cached trim of the estimated plant: its ``state`` and ``inputs`` as floats (a numpy
+    scalar in the law's state would slow every later sample), the weights ``made_at``, the
+    estimate last ``seen`` to match (by reference: the estimate is rebound, never changed in
+    place) and the feedback's ``schedule`` there, made when first flown."""
+
+    state: tuple
+    inputs: tuple
+    made_at: np.ndarray
+    seen: np.ndarray
+    schedule: object = None
+
+
 class PreviewLaw:
     """A paper law (``feedback``) flown about a plan through the schedule (module docstring).
 
@@ -165,7 +179,7 @@ class PreviewLaw:
         self.filter.reset()
         self._plan: Plan | None = None
         self._gains: PlanGains | None = None  # the plan's gains
-        self._nodes: tuple = (None, None)  # the plan and gains flown (_flown) and their lists
+        self._flying: tuple = (None, None)  # the plan and gains flown and their lists (_flown)
         self._plan_weights = self.estimator.weights.copy()  # the estimate the plan was made at
         self._last: tuple | None = None  # (t, y, u) of the last committed sample
         self._offset = [0.0] * 5  # the measured deviation from the plan, averaged (floats)
@@ -204,30 +218,22 @@ class PreviewLaw:
         self.replans = [dict(r) for r in state["replans"]]
 
     # The plan ----------------------------------------------------------------------------------
-    def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float):
-        """The estimated plant's trim at ``shape``: ``[state, inputs, the weights it was made
-        at, the feedback's schedule there (made by _trim_reference), the estimate it was last
-        taken for]`` (cached per estimate)."""
+    def _trim(self, shape: tuple[float, float], V_ref: float, h_ref: float) -> _Trim:
+        """The estimated plant's trim at ``shape`` (cached per estimate)."""
         # A trim costs a millisecond, and the estimate creeps by rounding once converged:
         # the trim of weights within 1e-7 of the estimate (a trim then within about 1e-8 rad).
         w = self.estimator.weights
         key = (shape, V_ref, h_ref)
         hit = self._trims.get(key)
-        if hit is not None and hit[4] is not w:  # the estimate rebound since: compared
-            if np.max(np.abs(hit[2] - w)) > 1e-7:
+        if hit is not None and hit.seen is not w:  # the estimate rebound since: compared
+            if np.max(np.abs(hit.made_at - w)) > 1e-7:
                 hit = None
             else:
-                hit[4] = w
+                hit.seen = w
         if hit is None:
-            p = operating_point(self.params, *shape, V_ref, h_ref,
-                                perturbation_of(self.estimator.weights))  # fmt: skip
-            hit = [
-                tuple(map(float, p.state)),
-                (float(p.elevator_rad), float(p.throttle_pct)),
-                w.copy(),
-                None,
-                w,  # the estimate (by reference: it is rebound, never changed in place)
-            ]  # floats: a numpy scalar in the law state slows every sample
+            p = operating_point(self.params, *shape, V_ref, h_ref, perturbation_of(w))
+            hit = _Trim(tuple(map(float, p.state)), (float(p.elevator_rad), float(p.throttle_pct)),
+                        w.copy(), w)  # fmt: skip
             if len(self._trims) > 64:
                 self._trims.clear()
             self._trims[key] = hit
@@ -237,26 +243,24 @@ class PreviewLaw:
         """The estimated trim at ``shape`` (state, inputs) and the schedule the feedback flies
         there: the LQR gain of the estimated model at that trim (cached with the trim)."""
         hit = self._trim(shape, V_ref, h_ref)
-        if hit[3] is None:
+        if hit.schedule is None:
             morph = MorphingState(*shape, 0.0, 0.0, 0.0, 0.0)
             terms = shape_terms(self.params, morph, perturbation_of(self.estimator.weights),
                                 "derived")  # fmt: skip
-            A, B = jacobians(terms, np.array([hit[0]]), np.array([hit[1]]))
-            hit[3] = self.feedback.designed(A[0], B[0], lqr(A, B)[0], *shape)
-        return hit[0], hit[1], hit[3]
+            A, B = jacobians(terms, np.array([hit.state]), np.array([hit.inputs]))
+            hit.schedule = self.feedback.designed(A[0], B[0], lqr(A, B)[0], *shape)
+        return hit.state, hit.inputs, hit.schedule
 
     def _flown(self, plan: Plan, gains: PlanGains) -> tuple:
         """The plan's states and inputs at its samples and each sample's gain node, as
         Python lists (a sample's lookups without numpy), and the designed schedules of the
         nodes, made as first flown; kept for the plan and gains of the moment."""
-        if self._nodes[0] is not plan or self._nodes[1] is not gains:
-            per = self.nominal.per
-            states = np.concatenate([plan.x[:-1, None], plan.path[:, :-1]], axis=1)
-            samples = plan.first * per + np.arange(states.shape[0] * per)
-            nodes = np.searchsorted(gains.samples, samples, side="right") - 1
-            self._nodes = (plan, gains, states.reshape(-1, 5).tolist(), plan.u.tolist(),
-                           np.maximum(nodes, 0).tolist(), {})  # fmt: skip
-        return self._nodes[2:]
+        if self._flying[0] is not plan or self._flying[1] is not gains:
+            states = sample_states(plan)
+            samples = plan.first * self.nominal.per + np.arange(len(states))
+            self._flying = (plan, gains, states.tolist(), plan.u.tolist(),
+                            gains.nodes(samples).tolist(), {})  # fmt: skip
+        return self._flying[2:]
 
     def _node_schedule(self, gains: PlanGains, node: int, cache: dict):
         """The schedule the feedback flies at the gains' ``node``: designed from its model
@@ -281,7 +285,7 @@ class PreviewLaw:
         plant = BlockPlant(self.params, nominal.schedule, nominal.t0_s, nominal.step_s,
                            nominal.per, nominal.blocks,
                            perturbation_of(self.estimator.weights))  # fmt: skip
-        x_end = self._trim(nominal.schedule.end, V_ref, h_ref)[0]
+        x_end = self._trim(nominal.schedule.end, V_ref, h_ref).state
         start = self._start(block, V_ref, h_ref)
         plan = converge(plant, x_nodes, u_nodes, start, np.asarray(x_end),
                         (V_ref, h_ref), self._low, self._high, first=block,
@@ -292,7 +296,7 @@ class PreviewLaw:
         """The state the current plan has at the start of ``block`` (before the first plan:
         the trim of the first shape)."""
         if self._plan is None:
-            return np.asarray(self._trim(self.nominal.schedule.start, V_ref, h_ref)[0])
+            return np.asarray(self._trim(self.nominal.schedule.start, V_ref, h_ref).state)
         return self._plan.x[block - self._plan.first]
 
     def _offset_noise(self) -> np.ndarray:
@@ -384,7 +388,7 @@ class PreviewLaw:
         if self._last is not None:  # learn from it
             t0, y0, u0 = self._last
             before = (u0, self._morph(t0), t - t0)
-            self.estimator.update(y0, *before[:2], before[2], y)
+            self.estimator.update(y0, *before, y)
         elif t < self.nominal.t0_s:  # the first sample, in the level flight before the morph
             self.estimator.start_trimmed(y, self.nominal.schedule(t), dt)
         learnt = self.estimator.snapshot()

@@ -23,7 +23,7 @@ from morphsim.errors import ComputationError, InputError
 from morphsim.preview.blocks import BlockModel, BlockPlant
 from morphsim.records import value_equality
 
-__all__ = ["Plan", "converge", "minimax_lp", "minimize_last"]
+__all__ = ["Plan", "converge", "minimax_lp", "minimize_last", "sample_states"]
 
 #: Clarabel's tolerances: well below the smallest bound (1e-4 m/s and m). Without iterative
 #: refinement of its linear solves: half the time, the same s to 2e-9 on the case-2 programs.
@@ -50,6 +50,13 @@ class Plan:
     s: float
     programs: int
     wall_time_s: float
+
+
+def sample_states(plan) -> np.ndarray:
+    """The state a plan (``x`` (n + 1, 5) nodes, ``path`` (n, per, 5)) holds at each of its
+    n * per communication steps: its node at a block's start, its path after each step within
+    the block (the reference the preview law flies)."""
+    return np.concatenate([plan.x[:-1, None], plan.path[:, :-1]], axis=1).reshape(-1, 5)
 
 
 def _sparse(rows, cols, vals, shape):
