@@ -1,4 +1,4 @@
-"""Build the project's seven FMI 2.0 co-simulation FMUs (pythonfmu's builder, our FMI binary).
+"""Build the project's nine FMI 2.0 co-simulation FMUs (pythonfmu's builder, our FMI binary).
 
 ``python build_fmus.py [--out DIR] [--design DIR] [--force]`` builds
 
@@ -8,6 +8,8 @@ FMU (model identifier)    adapter                                bundled package
 MorphingAircraft          fmus/aircraft/aircraft_slave.py         _morphsim_fmu_aircraft
 MorphingAircraftLPV       fmus/aircraft/aircraft_slave.py         _morphsim_fmu_aircraft_lpv
 MorphingSchedule          fmus/schedule/schedule_slave.py         _morphsim_fmu_schedule
+Sensors                   fmus/sensors/sensors_slave.py           _morphsim_fmu_sensors
+ReferenceCommand          fmus/reference/reference_slave.py       _morphsim_fmu_reference
 AISMC, ISMC, SMC,         fmus/controller/controller_slave.py     _morphsim_fmu_<law>
 LFRHinf
 ========================  =====================================  ==========================
@@ -121,6 +123,7 @@ UNITS = (
     ),
     Unit("schedule", "MorphingSchedule", "schedule/schedule_slave.py", "MorphingScheduleSlave"),
     Unit("sensors", "Sensors", "sensors/sensors_slave.py", "SensorsSlave", feedthrough=True),
+    Unit("reference", "ReferenceCommand", "reference/reference_slave.py", "ReferenceCommandSlave"),
     *(
         Unit(
             law.key,

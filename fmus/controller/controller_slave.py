@@ -24,6 +24,12 @@ from pythonfmu.enums import Fmi2Status
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
 from morphsim.control import laws
+from morphsim.control.command import (
+    BANDWIDTH_RANGE_RADPS,
+    DEFAULT_BANDWIDTH_H_RADPS,
+    DEFAULT_BANDWIDTH_V_RADPS,
+    ShapedLaw,
+)
 from morphsim.control.data import ControllerData
 from morphsim.control.registry import LawSpec, law_spec
 from morphsim.control.schedule import PROFILES, MorphingSchedule
@@ -97,6 +103,7 @@ class ControllerSlave(MorphsimSlave):
         # more than the 1e-9 T tolerance within 8,000 samples and would skip one.
         self._start_s = 0.0
         self._samples = 0
+        self._first_command: tuple | None = None  # the preview mode's (V_ref, h_ref)
 
         def invalidate():
             self._law = None
@@ -185,6 +192,16 @@ class ControllerSlave(MorphsimSlave):
             invalidate,
         )
 
+        # Command shaping (paper mode): the reference model's bandwidths (the law flies exactly
+        # as without it until V_ref or h_ref leaves its first value).
+        for name, start, text in (
+            ("command_bandwidth_V_radps", DEFAULT_BANDWIDTH_V_RADPS, "airspeed"),
+            ("command_bandwidth_h_radps", DEFAULT_BANDWIDTH_H_RADPS, "altitude"),
+        ):
+            par(name, "parameter", start, "rad/s",
+                f"Bandwidth of the reference model of the commanded {text} (paper mode)",
+                *BANDWIDTH_RANGE_RADPS, on_set=invalidate)  # fmt: skip
+
         for g in self.spec.gains:
             par(
                 g.name,
@@ -264,7 +281,8 @@ class ControllerSlave(MorphsimSlave):
             replace(self._data, **changes), {name: v[name] for name in self.spec.gain_names}
         )
         if self.mode == "paper":
-            return law
+            return ShapedLaw(law, v["command_bandwidth_V_radps"], v["command_bandwidth_h_radps"],
+                             load_parameters())  # fmt: skip
         return PreviewLaw(law, load_parameters(), self._nominal_plan())
 
     def _morph(self) -> MorphingSchedule:
@@ -318,6 +336,8 @@ class ControllerSlave(MorphsimSlave):
         # re-evaluation (an input set again) starts from the same state: no snapshot needed.
         y = list(map(mul, inputs[:5], _TO_SI))
         law = self._law or self.control_law
+        if self.mode != "paper":
+            self._fixed_command(inputs[7:9])
         sample = law.evaluate(self.time_s, self.values["sample_period_s"], y, *inputs[5:9])
         diag = sample.diagnostics  # the feedback law's, in the preview mode too
         out = {"elevator_deg": sample.elevator_rad / DEG, "throttle_pct": sample.throttle_pct}
@@ -325,6 +345,17 @@ class ControllerSlave(MorphsimSlave):
             out[name] = float(diag[key])
         self._pending = (inputs, out, sample)
         return out
+
+    def _fixed_command(self, command: tuple) -> None:
+        """The preview mode's plan is made at the command it starts with: a command that
+        moves from it is refused (fly it in the paper mode, which shapes it)."""
+        if self._first_command is None:
+            self._first_command = command
+        elif command != self._first_command:
+            raise FmuInputError(
+                f"mode = preview flies its plan at (V_ref_mps, h_ref_m) = {self._first_command}"
+                f"; the command {command} is refused: a moving command flies in mode = paper"
+            )
 
     def _output(self, name: str) -> float:
         return self._evaluate()[name] if self._due() else self._held[name]
@@ -346,6 +377,7 @@ class ControllerSlave(MorphsimSlave):
     def setup_experiment(self, start_time, stop_time, tolerance):
         self.time_s = self._next_sample = self._start_s = float(start_time)
         self._samples = 0
+        self._first_command = None
 
     def exit_initialization_mode(self):
         try:
@@ -390,6 +422,7 @@ class ControllerSlave(MorphsimSlave):
             "next_sample": self._next_sample,
             "start": self._start_s,
             "samples": self._samples,
+            "first_command": self._first_command,
         }
 
     def restore_state(self, state: dict) -> None:
@@ -399,3 +432,5 @@ class ControllerSlave(MorphsimSlave):
         self._held = dict(state["held"])
         self.time_s, self._next_sample = float(state["t"]), float(state["next_sample"])
         self._start_s, self._samples = float(state["start"]), int(state["samples"])
+        first = state.get("first_command")
+        self._first_command = None if first is None else tuple(first)

@@ -16,7 +16,14 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.analysis.metrics import BAND_H_M, BAND_V_MPS, departure, run_metrics
+from morphsim.analysis.metrics import (
+    BAND_H_M,
+    BAND_V_MPS,
+    command_metrics,
+    departure,
+    run_metrics,
+    unsettled_commands,
+)
 from morphsim.errors import InputError
 from morphsim.fmu_resources import design_of  # re-exported
 from morphsim.run_tables import RESULT_FORMATS, RunTable, write_run  # the last two re-exported
@@ -40,8 +47,9 @@ __all__ = [
 DEVIATION_COLUMNS = ("dV_mps", "dH_m")
 
 
-def with_deviations(result, V_ref_mps: float, h_ref_m: float):
-    """``result`` with ``dV_mps = V - V_ref`` and ``dH_m = h - h_ref`` appended (a new result)."""
+def with_deviations(result, V_ref_mps, h_ref_m):
+    """``result`` with ``dV_mps = V - V_ref`` and ``dH_m = h - h_ref`` appended (a new result;
+    the commands constants, or arrays at the result's times)."""
     from dataclasses import replace
 
     if not {"aircraft.V_mps", "aircraft.h_m"} <= set(result.columns):
@@ -82,6 +90,9 @@ def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None
     :data:`MEASURED_COLUMNS`. ``trims``: ``data.trims`` at the run's recorded shapes, when the
     caller has them already (runs of one morph share them)."""
     c = result.column
+    commanded = "reference" in run.parameters
+    V_ref, h_ref = run.commands(data.V0_mps, data.h0_m)(result.times) if commanded else (
+        data.V0_mps, data.h0_m)  # fmt: skip
     if trims is None:
         trims = data.trims(c("schedule.sweep_ratio"), c("schedule.span_ratio"))
     deg = 180.0 / np.pi
@@ -89,7 +100,7 @@ def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None
     start = float(sched.get("start_time_s", 10.0))
     end = start + float(sched.get("duration_s", 10.0))
     ctl = run.parameters["controller"]
-    return run_metrics(
+    metrics = run_metrics(
         result.times,
         c("aircraft.V_mps"),
         c("aircraft.h_m"),
@@ -100,8 +111,8 @@ def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None
         trims[:, 0] * deg,
         trims[:, 1] * deg,
         trims[:, 2],
-        V_ref_mps=data.V0_mps,
-        h_ref_m=data.h0_m,
+        V_ref_mps=V_ref,
+        h_ref_m=h_ref,
         morph_start_s=start,
         morph_end_s=end,
         elevator_limits_deg=(ctl.get("elevator_min_deg", -25.0), ctl.get("elevator_max_deg", 25.0)),
@@ -109,6 +120,11 @@ def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None
         band_V_mps=BAND_V_MPS * band_scale,
         band_h_m=BAND_H_M * band_scale,
     )
+    if commanded:
+        commands = run.commands(data.V0_mps, data.h0_m)
+        metrics.update(command_metrics(result.times, c("aircraft.V_mps"), c("aircraft.h_m"),
+                                       commands))  # fmt: skip
+    return metrics
 
 
 def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: str = "csv"):
@@ -119,7 +135,10 @@ def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: s
     try:
         result = cosim_run(ssp, step=step)
         data = design_of(Path(controller_fmu))
-        result = with_deviations(result, data.V0_mps, data.h0_m)
+        refs = (data.V0_mps, data.h0_m)
+        if "reference" in run.parameters:  # the command at each recorded time
+            refs = run.commands(*refs)(result.times)
+        result = with_deviations(result, *refs)
         path = str(write_run(result, table, fmt))
     except Exception as exc:
         return {"status": "failed", "error": f"{type(exc).__name__}: {exc}", "metrics": None}
@@ -138,7 +157,7 @@ def _execute(ssp: str, table: str, step: float, run, controller_fmu: str, fmt: s
             record.update(status="failed", error=f"metrics: {exc}")
         else:
             # Completed but out of control: failed, with the metrics kept for inspection.
-            departed = departure(record["metrics"])
+            departed = departure(record["metrics"]) or unsettled_commands(record["metrics"])
             if departed:
                 record.update(status="failed", error=departed)
     return record

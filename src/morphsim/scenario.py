@@ -35,6 +35,14 @@ the DefaultExperiment. The schema (docs/scenarios.md)::
     name = "CL+10"
     aircraft = { delta_CL = 0.10, delta_CD = 0.10, delta_CM = 0.10 }
 
+    [system.reference]         # commanded V_ref_mps and h_ref_m (ReferenceCommand FMU)
+    h_ref_m = { kind = "step", time_s = 5.0, from = 9144.0, to = 9194.0 }
+
+A ``[system.reference]`` channel (and a variation's ``reference``, which replaces the base's
+channel whole) is a constant, step, ramp or table (:mod:`morphsim.control.reference`); the
+ReferenceCommand FMU enters only the runs that command something, so the others' archives are
+as without it.
+
 Every table (and the top level) refuses keys it does not know, and the stop time must not end
 before the morph does: a typo fails with the file, the table and the valid keys named, never a
 run on the defaults. The FMU parameter names are checked against the FMUs' modelDescription.xml
@@ -44,17 +52,19 @@ anything).
 
 from __future__ import annotations
 
-import difflib
-import math
-import tomllib
 from collections.abc import Sequence
 from dataclasses import dataclass, field, replace
 from pathlib import Path
 
-from morphsim.aircraft.lpv_plant import LPV_SOURCES
 from morphsim.checks import choice_code
-from morphsim.control.registry import AISMC, LAWS
-from morphsim.control.schedule import PROFILES
+from morphsim.control.reference import (
+    CHANNELS,
+    Commands,
+    channel_from_parameters,
+    channel_parameters,
+    parameter_names,
+)
+from morphsim.control.registry import AISMC
 from morphsim.cosim.ssp import (
     Component,
     Connection,
@@ -62,16 +72,41 @@ from morphsim.cosim.ssp import (
     read_fmu_description,
     write_ssp,
 )
-from morphsim.errors import InputError
 from morphsim.preview.law import MODES
+from morphsim.scenario_schema import (
+    CHOICES,
+    COMMANDS,
+    COMPONENT_FMUS,
+    CONTROLLER_FMUS,
+    KEYS,
+    MEASUREMENTS,
+    MORPH_PARAMETERS,
+    PLANT_FMUS,
+    SENSOR_KEYS,
+    SHAPE,
+    ScenarioError,
+    _controllers,
+    _number,
+    _parameters,
+    _plant,
+    _reference,
+    _schedule,
+    _sensors,
+    _table,
+    _text,
+    _variations,
+    read_toml,
+)
 
 __all__ = [
+    "CHOICES",
     "COMMANDS",
     "COMPONENT_FMUS",
     "CONTROLLER_FMUS",
     "KEYS",
     "MEASUREMENTS",
     "PLANT_FMUS",
+    "SENSOR_KEYS",
     "SHAPE",
     "Run",
     "Scenario",
@@ -84,45 +119,6 @@ __all__ = [
     "parse_scenario",
     "read_toml",
 ]
-
-#: law key -> its controller FMU's model (from the registry, :data:`morphsim.control.LAWS`)
-CONTROLLER_FMUS = {key: law.fmu_model for key, law in LAWS.items()}
-SHAPE = (
-    "sweep_ratio",
-    "sweep_rate_per_s",
-    "sweep_accel_per_s2",
-    "span_ratio",
-    "span_rate_per_s",
-    "span_accel_per_s2",
-)
-MEASUREMENTS = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
-COMMANDS = ("elevator_deg", "throttle_pct")
-#: component -> its FMU (the controller's is the run's law, CONTROLLER_FMUS)
-COMPONENT_FMUS = {"schedule": "MorphingSchedule", "aircraft": "MorphingAircraft"}
-#: ``[system] plant`` -> the aircraft's FMU: the nonlinear model, or the design's LPV model
-PLANT_FMUS = {"nonlinear": "MorphingAircraft", "lpv": "MorphingAircraftLPV"}
-#: The FMUs' parameters that choose, and their choices: a scenario names a choice, the FMUs
-#: take its Integer code (:func:`fmu_parameters`; 1 for the first choice, docs/fmus.md).
-CHOICES = {"lpv_source": LPV_SOURCES, "profile": PROFILES, "mode": MODES, "morph_profile": PROFILES}
-#: The schedule's parameters a preview controller takes too: schedule key -> controller key.
-MORPH_PARAMETERS = {k: f"morph_{k}" for k in ("start_time_s", "duration_s", "from_sweep_ratio",
-                    "from_span_ratio", "to_sweep_ratio", "to_span_ratio", "profile")}  # fmt: skip
-#: table -> the keys it may hold
-KEYS = {
-    "the top level": {"name", "description", "system", "experiment", "variations"},
-    "[system]": {"controllers", "plant", "schedule", "aircraft", "controller", "sensors"},
-    "[system.schedule]": {"start_time_s", "duration_s", "from", "to", "profile"},
-    "[experiment]": {"stop_time_s", "step_s"},
-    "[[variations]]": {"name", "aircraft", "controller", "sensors"},
-}
-#: The Sensors FMU's parameters a scenario may set: a standard deviation and a bias per
-#: measured state (in its unit), and the noise's seed.
-_SENSED = ("V_mps", "alpha_deg", "q_degps", "theta_deg", "h_m")
-SENSOR_KEYS = (*(f"noise_{n}" for n in _SENSED), *(f"bias_{n}" for n in _SENSED), "seed")
-
-
-class ScenarioError(InputError):
-    """A scenario file that does not follow the schema; the message names the key."""
 
 
 @dataclass(frozen=True)
@@ -148,6 +144,17 @@ class Run:
             *(float(a.get(f"delta_{k}", 0.0)) for k in ("CL", "CD", "CM", "Q")),
             mass=float(a.get("delta_mass", 0.0)),
         )
+
+    def commands(self, V0_mps: float, h0_m: float) -> Commands:
+        """The run's commanded ``(V_ref, h_ref)`` (the ReferenceCommand FMU's parameters read
+        back); a channel the run does not command is the constant ``V0_mps`` or ``h0_m``."""
+        ref = self.parameters.get("reference", {})
+        channels = {}
+        for name in CHANNELS:
+            kind = ref.get(parameter_names(name)["kind"][0])
+            if kind is not None:
+                channels[name] = channel_from_parameters(name, kind, ref)
+        return Commands(V0_mps, h0_m, **channels)
 
     def schedule(self):
         """The morph as a core :class:`MorphingSchedule` (the schedule FMU's defaults filled)."""
@@ -183,6 +190,9 @@ class Scenario:
     #: ``[system.sensors]``: the Sensors FMU enters a run only where this or its variation's
     #: ``sensors`` sets something
     sensors: dict = field(default_factory=dict)
+    #: ``[system.reference]``: channel -> ReferenceChannel; the ReferenceCommand FMU enters a
+    #: run only where this or its variation's ``reference`` commands a channel
+    reference: dict = field(default_factory=dict)
 
     @property
     def aircraft_fmu(self) -> str:
@@ -216,7 +226,11 @@ class Scenario:
         if controllers is not None and tuple(controllers) != self.controllers:
             changes["controllers"] = _controllers(list(controllers))
             name += "_" + "-".join(controllers)
-        return replace(self, name=name, **changes) if changes else self
+        if not changes:
+            return self
+        out = replace(self, name=name, **changes)
+        _commanded_previews(out)
+        return out
 
     @property
     def morph_start_s(self) -> float:
@@ -248,147 +262,26 @@ class Scenario:
                 sensors = {**self.sensors, **var.get("sensors", {})}
                 if sensors:
                     params["sensors"] = sensors
+                reference = {**self.reference, **var.get("reference", {})}
+                if reference:  # each channel whole: the variation's replaces the base's
+                    params["reference"] = {
+                        k: v
+                        for c, ch in sorted(reference.items())
+                        for k, v in channel_parameters(c, ch).items()
+                    }
                 out.append(Run(f"{law}-{var['name']}", law, var["name"], params))
         return out
 
 
-def _number(where: str, value) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
-        raise ScenarioError(f"{where} = {value!r} must be a finite number")
-    return float(value)
-
-
-def _table(where: str, value, kind: str | None = None) -> dict:
-    """``value`` checked to be a table holding only the keys of ``KEYS[kind or where]``."""
-    known = KEYS[kind or where]
-    if not isinstance(value, dict):
-        raise ScenarioError(f"{where} = {value!r} must be a table")
-    unknown = sorted(set(value) - known)
-    if unknown:
-        hints = [
-            f"{m[0]!r}" + (f" for {k!r}" if len(unknown) > 1 else "")
-            for k in unknown
-            if (m := difflib.get_close_matches(k, known, n=1))
-        ]
-        hint = f" (did you mean {', '.join(hints)}?)" if hints else ""
-        raise ScenarioError(
-            f"{where} has unknown keys {unknown}{hint}; valid keys: {sorted(known)}"
-        )
-    return value
-
-
-def _schedule(table) -> dict[str, float | str]:
-    table = _table("[system.schedule]", table)
-    out: dict[str, float | str] = {}
-    for key in ("start_time_s", "duration_s"):
-        if key in table:
-            out[key] = _number(f"system.schedule.{key}", table[key])
-    for key, prefix in (("from", "from"), ("to", "to")):
-        if key in table:
-            pair = table[key]
-            if not isinstance(pair, list) or len(pair) != 2:
-                raise ScenarioError(f"system.schedule.{key} = {pair!r} must be [lambda, xi]")
-            out[f"{prefix}_sweep_ratio"] = _number(f"system.schedule.{key}[0]", pair[0])
-            out[f"{prefix}_span_ratio"] = _number(f"system.schedule.{key}[1]", pair[1])
-    if "profile" in table:
-        out["profile"] = _choice("system.schedule", "profile", table["profile"])
-    return out
-
-
-def _choice(where: str, key: str, value) -> str:
-    if value not in CHOICES[key]:
-        raise ScenarioError(
-            f"{where}.{key} = {value!r} is not one of {', '.join(map(repr, CHOICES[key]))}"
-        )
-    return value
-
-
-def _parameters(where: str, table) -> dict[str, float | str]:
-    """A table of FMU parameters: numbers, and the few text parameters of :data:`CHOICES`,
-    each one of its choices."""
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{where} must be a table of parameter = number")
-    out: dict[str, float | str] = {}
-    for k, v in table.items():
-        if k in CHOICES:
-            out[k] = _choice(where, k, v)
-        else:
-            out[k] = _number(f"{where}.{k}", v)
-    return out
-
-
-def read_toml(path: Path, error: type[ValueError], what: str) -> dict:
-    """The TOML table in ``path``; ``error`` names the file when it is missing or not TOML."""
-    try:
-        return tomllib.loads(path.read_text())
-    except FileNotFoundError:
-        raise error(f"{what} {path} does not exist") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise error(f"{path}: not valid TOML: {exc}") from None
-
-
-def _text(where: str, value) -> str:
-    if not isinstance(value, str) or not value.strip():
-        raise ScenarioError(f"{where} = {value!r} must be a non-empty string")
-    return value
-
-
-def _variations(value) -> tuple[dict, ...]:
-    if not isinstance(value, list) or not value:
-        raise ScenarioError(f"variations = {value!r} must be one or more [[variations]] tables")
-    out, names = [], set()
-    for i, var in enumerate(value):
-        var = _table(f"variations[{i}]", var, "[[variations]]")
-        if "name" not in var:
-            raise ScenarioError(f"variations[{i}] has no name")
-        name = _text(f"variations[{i}].name", var["name"])
-        if name in names:
-            raise ScenarioError(f"variations: the name {name!r} appears twice")
-        names.add(name)
-        changes = {
-            comp: _parameters(f"variations[{i}].{comp}", var[comp])
-            for comp in ("aircraft", "controller")
-            if comp in var
-        }
-        if "sensors" in var:
-            changes["sensors"] = _sensors(f"variations[{i}].sensors", var["sensors"])
-        out.append({"name": name, **changes})
-    return tuple(out)
-
-
-def _sensors(where: str, table) -> dict[str, float | int]:
-    """The Sensors FMU's parameters: standard deviations >= 0, biases, an integer seed."""
-    if not isinstance(table, dict):
-        raise ScenarioError(f"{where} must be a table of {', '.join(SENSOR_KEYS)}")
-    out: dict[str, float | int] = {}
-    for k, v in table.items():
-        if k not in SENSOR_KEYS:
-            raise ScenarioError(f"{where}.{k} is not one of {', '.join(SENSOR_KEYS)}")
-        if k == "seed":
-            if isinstance(v, bool) or not isinstance(v, int) or not 0 <= v < 2**31:
-                raise ScenarioError(f"{where}.seed = {v!r} must be an integer in [0, 2^31)")
-            out[k] = v
-            continue
-        out[k] = _number(f"{where}.{k}", v)
-        if k.startswith("noise_") and out[k] < 0:
-            raise ScenarioError(f"{where}.{k} = {v!r} must be >= 0 (a standard deviation)")
-    return out
-
-
-def _controllers(value) -> tuple[str, ...]:
-    if not isinstance(value, list) or not value:
-        raise ScenarioError(
-            f"system.controllers = {value!r} must be a non-empty list of "
-            f"{', '.join(CONTROLLER_FMUS)}"
-        )
-    for c in value:
-        if c not in CONTROLLER_FMUS:
+def _commanded_previews(scenario: Scenario) -> None:
+    """A reference command in a preview run is refused: its plan is made at the operating
+    point's command (the paper mode shapes commands, :mod:`morphsim.control.command`)."""
+    for run in scenario.runs():
+        if run.mode == "preview" and "reference" in run.parameters:
             raise ScenarioError(
-                f"system.controllers: {c!r} is not one of {', '.join(CONTROLLER_FMUS)}"
+                f"run {run.name}: mode = preview does not follow a reference command (its "
+                "plan is made at the operating point); fly the command in mode = paper"
             )
-    if len(set(value)) != len(value):
-        raise ScenarioError(f"system.controllers = {value!r} names a controller twice")
-    return tuple(value)
 
 
 def load_scenario(path: str | Path) -> Scenario:
@@ -399,14 +292,6 @@ def load_scenario(path: str | Path) -> Scenario:
         return parse_scenario(data, path)
     except ScenarioError as exc:
         raise ScenarioError(f"scenario file {path}: {exc}") from None
-
-
-def _plant(value) -> str:
-    if value not in PLANT_FMUS:
-        raise ScenarioError(
-            f"system.plant = {value!r} is not one of {', '.join(map(repr, PLANT_FMUS))}"
-        )
-    return value
 
 
 def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
@@ -432,7 +317,9 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
         source=source,
         plant=_plant(system.get("plant", "nonlinear")),
         sensors=_sensors("system.sensors", system.get("sensors", {})),
+        reference=_reference("system.reference", system.get("reference", {})),
     )
+    _commanded_previews(scenario)
     try:  # the core schedule checks the shapes' ranges, the duration and the profile
         morph = scenario.runs()[0].schedule()
     except ValueError as exc:
@@ -476,6 +363,10 @@ def check_parameters(scenario: Scenario, fmu_dir: str | Path) -> None:
         checks.append((f"{where}.aircraft", scenario.aircraft_fmu, var.get("aircraft", {})))
         for law in scenario.controllers:
             checks.append((f"{where}.controller", CONTROLLER_FMUS[law], var.get("controller", {})))
+    for run in scenario.runs():
+        if "reference" in run.parameters:
+            checks.append((f"run {run.name} reference", COMPONENT_FMUS["reference"],
+                           run.parameters["reference"]))  # fmt: skip
     for where, model, values in checks:
         valid = parameters_of(model)
         for name in values:
@@ -487,9 +378,10 @@ def check_parameters(scenario: Scenario, fmu_dir: str | Path) -> None:
                 )
 
 
-def connections(sensors: bool = False) -> list[Connection]:
+def connections(sensors: bool = False, commanded: Sequence[str] = ()) -> list[Connection]:
     """The closed loop: schedule -> aircraft and controller; aircraft <-> controller, the
-    measurements through the sensors where a run has them."""
+    measurements through the sensors where a run has them; the reference's ``commanded``
+    channels (of :data:`~morphsim.control.reference.CHANNELS`) -> the controller."""
     conns = [Connection("schedule", n, "aircraft", n) for n in SHAPE]
     conns += [Connection("schedule", n, "controller", n) for n in ("sweep_ratio", "span_ratio")]
     if sensors:
@@ -498,6 +390,7 @@ def connections(sensors: bool = False) -> list[Connection]:
     else:
         conns += [Connection("aircraft", n, "controller", n) for n in MEASUREMENTS]
     conns += [Connection("controller", n, "aircraft", n) for n in COMMANDS]
+    conns += [Connection("reference", n, "controller", n) for n in commanded]
     return conns
 
 
@@ -578,6 +471,8 @@ def export_ssp(
     ]
     if scenario.sensors or any("sensors" in v for v in scenario.variations):
         needed.append("Sensors")
+    if scenario.reference or any("reference" in v for v in scenario.variations):
+        needed.append(COMPONENT_FMUS["reference"])
     missing = [m for m in needed if not (fmu_dir / f"{m}.fmu").is_file()]
     if missing:
         raise ScenarioError(
@@ -608,11 +503,16 @@ def export_ssp(
         sensed = "sensors" in params
         if sensed:
             comps.append(Component("sensors", fmu_dir / "Sensors.fmu", params["sensors"]))
+        commanded = [c for c in CHANNELS
+                     if parameter_names(c)["kind"][0] in params.get("reference", {})]  # fmt: skip
+        if commanded:
+            comps.append(Component("reference", fmu_dir / "ReferenceCommand.fmu",
+                                   params["reference"]))  # fmt: skip
         path = write_ssp(
             out / f"{scenario.name}-{run.name}.ssp",
             ssd_name,
             comps,
-            connections(sensed),
+            connections(sensed, commanded),
             0.0,
             scenario.stop_time_s,
             step,

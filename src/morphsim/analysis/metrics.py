@@ -16,6 +16,18 @@ Definitions, with samples ``t_k`` at the communication points:
 * ``chattering_index``: total variation of the elevator command, ``sum |de_{k+1} - de_k|`` (deg);
 * ``saturation_time_s``: time with either command at a limit (within 1e-9).
 
+For each commanded channel (``V_ref_mps``, ``h_ref_m``; :func:`command_metrics`), the
+step-response figures of its largest step or ramp, from its start to the channel's next command
+or the run's end, with python-control's ``step_info`` definitions
+(:func:`morphsim.control.reference.step_response`; a ramp settles from its end; the band 2 % of
+the step or 0.05 m and 0.01 m/s, whichever is larger): ``h_rise_time_s``,
+``h_overshoot_pct``, ``h_settling_time_s``, ``h_steady_state_error_m``, ``h_settled``, and
+``V_...`` alike (``V_steady_state_error_mps``), with the step itself (``h_step_m``,
+``V_step_mps``) and the cross-coupling: the largest ``|dV|`` during the h command
+(``h_cross_max_abs_dV_mps``) and ``|dH|`` during the V command (``V_cross_max_abs_dH_m``). A
+channel with no command has none of these keys. A response that never settles has its window's
+remaining time as settling time and ``*_settled`` false.
+
 A run that completes but leaves the flight envelope, ``max_abs_dV_mps`` above 50 m/s or
 ``max_abs_dalpha_deg`` above 30 deg (:data:`DEPARTURE_LIMITS`), has *departed*: loss of control,
 not a result to rank (:func:`departure`).
@@ -23,11 +35,24 @@ not a result to rank (:func:`departure`).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
+from morphsim.control.reference import CHANNELS, Commands, step_response
 from morphsim.errors import InputError
 
-__all__ = ["DEPARTURE_LIMITS", "METRIC_KEYS", "departure", "run_metrics"]
+__all__ = [
+    "COMMAND_BAND_FLOORS",
+    "COMMAND_LIMITS",
+    "DEPARTURE_LIMITS",
+    "METRIC_KEYS",
+    "command_metrics",
+    "command_verdicts",
+    "departure",
+    "run_metrics",
+    "unsettled_commands",
+]
 
 METRIC_KEYS = (
     "max_abs_dV_mps",
@@ -46,6 +71,79 @@ BAND_V_MPS, BAND_H_M = 0.01, 0.01
 #: Bounds beyond which a completed run counts as a departure (loss of control): 30 % of V0 and
 #: an angle-of-attack excursion past any stall angle of the vehicle.
 DEPARTURE_LIMITS = {"max_abs_dV_mps": 50.0, "max_abs_dalpha_deg": 30.0}
+
+
+#: Per commanded channel: the prefix of its metric keys, its unit suffix, its band's floor.
+_COMMANDED = {"V_ref_mps": ("V", "mps"), "h_ref_m": ("h", "m")}
+COMMAND_BAND_FLOORS = {"V_ref_mps": 0.01, "h_ref_m": 0.05}
+#: What a law with integral action must meet on a commanded step: overshoot (% of the step),
+#: steady-state error (fraction of the step) and, for the altitude, settling time (s).
+COMMAND_LIMITS = {"overshoot_pct": 10.0, "steady_state_error_fraction": 0.01,
+                  "h_settling_time_s": 20.0}  # fmt: skip
+
+
+def command_metrics(times, V_mps, h_m, commands: Commands) -> dict:
+    """The step-response figures of each channel ``commands`` commands (module docstring)."""
+    t = np.asarray(times, float)
+    flown = {"V_ref_mps": np.asarray(V_mps, float), "h_ref_m": np.asarray(h_m, float)}
+    refs = dict(zip(CHANNELS, commands(t), strict=True))
+    out: dict = {}
+    for name in CHANNELS:
+        channel = commands.channel(name)
+        largest = None if channel is None else channel.largest_command()
+        if largest is None:
+            continue
+        (start, end, a, b), nxt = largest
+        p, unit = _COMMANDED[name]
+        window = (t >= start - 1e-9) & (t <= nxt + 1e-9)
+        f = step_response(t[window], flown[name][window], start, end, a, b,
+                          COMMAND_BAND_FLOORS[name])  # fmt: skip
+        last = float(t[window][-1])
+        settled = math.isfinite(f["settling_time_s"])
+        out[f"{p}_step_{unit}"] = b - a
+        out[f"{p}_rise_time_s"] = f["rise_time_s"] if math.isfinite(f["rise_time_s"]) else (
+            last - start)  # fmt: skip
+        out[f"{p}_overshoot_pct"] = f["overshoot_pct"]
+        out[f"{p}_settling_time_s"] = f["settling_time_s"] if settled else last - end
+        out[f"{p}_steady_state_error_{unit}"] = f["steady_state_error"]
+        out[f"{p}_settled"] = settled
+        other = CHANNELS[1 - CHANNELS.index(name)]
+        q, other_unit = _COMMANDED[other]
+        cross = np.abs(flown[other][window] - np.broadcast_to(refs[other], t.shape)[window])
+        out[f"{p}_cross_max_abs_d{q.upper()}_{other_unit}"] = float(cross.max())
+    return out
+
+
+def unsettled_commands(metrics: dict) -> str | None:
+    """Why a commanded run did not settle to its command by the end of its window, or None."""
+    late = [
+        f"{name}: its step of {metrics[f'{p}_step_{u}']:+.4g} {'m/s' if u == 'mps' else u} "
+        "is still outside its band at the window's end"
+        for name, (p, u) in _COMMANDED.items()
+        if metrics.get(f"{p}_settled") is False
+    ]
+    return f"did not settle to the command: {', '.join(late)}" if late else None
+
+
+def command_verdicts(metrics: dict) -> list[str]:
+    """What a law with integral action misses of :data:`COMMAND_LIMITS` on a commanded run's
+    channels (empty: all met; a channel not commanded is not judged)."""
+    misses = []
+    for p, unit in _COMMANDED.values():
+        if f"{p}_step_{unit}" not in metrics:
+            continue
+        step = abs(metrics[f"{p}_step_{unit}"])
+        over, sse = metrics[f"{p}_overshoot_pct"], metrics[f"{p}_steady_state_error_{unit}"]
+        if over > COMMAND_LIMITS["overshoot_pct"]:
+            misses.append(f"{p}_overshoot_pct = {over:.3g} > {COMMAND_LIMITS['overshoot_pct']:g}")
+        if sse > COMMAND_LIMITS["steady_state_error_fraction"] * step:
+            misses.append(f"{p}_steady_state_error_{unit} = {sse:.3g} > 1 % of the step")
+        if not metrics[f"{p}_settled"]:
+            misses.append(f"{p} did not settle")
+        if p == "h" and metrics["h_settling_time_s"] > COMMAND_LIMITS["h_settling_time_s"]:
+            misses.append(f"h_settling_time_s = {metrics['h_settling_time_s']:.3g} > "
+                          f"{COMMAND_LIMITS['h_settling_time_s']:g}")  # fmt: skip
+    return misses
 
 
 def departure(metrics: dict) -> str | None:
@@ -70,8 +168,8 @@ def run_metrics(
     elevator_trim_deg,
     throttle_trim_pct,
     *,
-    V_ref_mps: float,
-    h_ref_m: float,
+    V_ref_mps,
+    h_ref_m,
     morph_start_s: float,
     morph_end_s: float,
     elevator_limits_deg=(-25.0, 25.0),
@@ -79,7 +177,8 @@ def run_metrics(
     band_V_mps: float = BAND_V_MPS,
     band_h_m: float = BAND_H_M,
 ) -> dict:
-    """The metrics of one run (all arrays of the same length, sampled at ``times``)."""
+    """The metrics of one run (all arrays of the same length, sampled at ``times``; the
+    commands ``V_ref_mps`` and ``h_ref_m`` are such arrays or constants)."""
     t = np.asarray(times, float)
     if t.size < 2:
         raise InputError(f"a run needs at least 2 samples to be measured; got {t.size}")

@@ -95,6 +95,8 @@ class ClosedLoopResult:
     diagnostics: dict = field(repr=False)
     metrics: dict
     lpv_states: np.ndarray | None = field(default=None, repr=False)
+    #: (n, 2) the commanded ``[V_ref (m/s), h_ref (m)]`` at each sample
+    references: np.ndarray | None = field(default=None, repr=False)
     wall_time_s: float = 0.0
 
 
@@ -140,6 +142,7 @@ def run_closed_loop(
     initial_deviation=None,
     disturbance=None,
     lpv_method: Literal["rk4", "euler"] = "rk4",
+    commands: Callable[[float], tuple[float, float]] | None = None,
 ) -> ClosedLoopResult:
     """Simulate ``law`` in closed loop with the morphing ``schedule``.
 
@@ -169,6 +172,10 @@ def run_closed_loop(
         LPV plant only: ``d`` added to ``x'``, 7 numbers or a callable ``t -> (7,)``.
     lpv_method
         Integrator of the LPV plant: ``"rk4"`` (default) or ``"euler"``.
+    commands
+        ``t -> (V_ref (m/s), h_ref (m))``, the commanded airspeed and altitude the law is given
+        at each sample (a :class:`morphsim.control.reference.Commands`, say); default the
+        design's ``(V0, h0)`` throughout. The metrics measure from the command.
 
     Returns
     -------
@@ -204,6 +211,8 @@ def run_closed_loop(
     trim_alpha = np.empty(n + 1)
     diagnostics: list[dict] = []
     lpv_states = None
+    refs = np.empty((n + 1, 2))
+    command = (lambda t: (V0, h0)) if commands is None else commands
 
     if plant == "nonlinear":
         if disturbance is not None:
@@ -266,7 +275,8 @@ def run_closed_loop(
         try:
             morph = schedule(t)
             y = measure(t, morph)
-            sample = law.evaluate(t, dt, y, morph.sweep_ratio, morph.span_ratio, V0, h0)
+            refs[k] = V_ref, h_ref = command(t)
+            sample = law.evaluate(t, dt, y, morph.sweep_ratio, morph.span_ratio, V_ref, h_ref)
             law.commit(sample)
             u = (sample.elevator_rad, sample.throttle_pct)
             if k < n:
@@ -290,12 +300,12 @@ def run_closed_loop(
     diag_arrays = {key: np.array([d[key] for d in diagnostics]) for key in diagnostics[0]}
     sat = diag_arrays["saturated"][:-1]  # the last command is not applied
     metrics = {
-        "max_abs_dV_mps": float(np.max(np.abs(states[:, 0] - V0))),
-        "max_abs_dH_m": float(np.max(np.abs(states[:, 4] - h0))),
+        "max_abs_dV_mps": float(np.max(np.abs(states[:, 0] - refs[:, 0]))),
+        "max_abs_dH_m": float(np.max(np.abs(states[:, 4] - refs[:, 1]))),
         "max_abs_dalpha_deg": float(np.max(np.abs(states[:, 1] - trim_alpha)) / DEG),
         "max_abs_dq_degps": float(np.max(np.abs(states[:, 2])) / DEG),
-        "final_abs_dV_mps": float(abs(states[-1, 0] - V0)),
-        "final_abs_dH_m": float(abs(states[-1, 4] - h0)),
+        "final_abs_dV_mps": float(abs(states[-1, 0] - refs[-1, 0])),
+        "final_abs_dH_m": float(abs(states[-1, 4] - refs[-1, 1])),
         "saturation_time_s": float(np.count_nonzero(sat.any(axis=1)) * dt),
         "elevator_saturation_time_s": float(np.count_nonzero(sat[:, 0]) * dt),
         "throttle_saturation_time_s": float(np.count_nonzero(sat[:, 1]) * dt),
@@ -311,5 +321,6 @@ def run_closed_loop(
         diagnostics=diag_arrays,
         metrics=metrics,
         lpv_states=lpv_states,
+        references=refs,
         wall_time_s=time.perf_counter() - wall,
     )

@@ -9,6 +9,11 @@ A channel is one of four kinds, as a scenario writes it (``[system.reference]``)
 
 Every kind is kept as breakpoints of one piecewise-linear signal, right-continuous where two
 breakpoints share a time (a step), so one evaluation serves all four.
+
+The ReferenceCommand FMU takes a channel as scalar parameters (FMI 2.0 has no arrays): its
+kind as an Integer (:data:`KINDS`, 1-based), then the kind's own values, a table's as
+:data:`TABLE_POINTS` slots of which ``*_table_points`` count (:func:`channel_parameters`,
+:func:`channel_from_parameters`, :func:`parameter_names`).
 """
 
 from __future__ import annotations
@@ -20,7 +25,21 @@ import numpy as np
 
 from morphsim.errors import InputError
 
-__all__ = ["KINDS", "ReferenceChannel", "channel_from_table", "step_response"]
+__all__ = [
+    "CHANNELS",
+    "KINDS",
+    "TABLE_POINTS",
+    "Commands",
+    "ReferenceChannel",
+    "channel_from_parameters",
+    "channel_from_table",
+    "channel_parameters",
+    "parameter_names",
+    "step_response",
+]
+
+#: The commanded channels: the controller's inputs, in the order ``(V_ref, h_ref)``.
+CHANNELS = ("V_ref_mps", "h_ref_m")
 
 #: The kinds of channel, in the order their Integer code numbers them (1-based).
 KINDS = ("constant", "step", "ramp", "table")
@@ -60,6 +79,133 @@ class ReferenceChannel:
     def initial(self) -> float:
         """The value before the first command."""
         return self.values[0]
+
+    def commands(self) -> list[tuple[float, float, float, float]]:
+        """The channel's commands, ``(start_s, end_s, from, to)`` each: a step (start = end)
+        or a ramp. A table's adjacent pieces that move the same way without a hold between
+        them are one ramp; a piece that does not move is a hold, no command."""
+        out: list[list[float]] = []
+        t, v = self.times_s, self.values
+        for i in range(1, len(t)):
+            if v[i] == v[i - 1]:
+                continue
+            piece = [t[i - 1], t[i], v[i - 1], v[i]]
+            last = out[-1] if out else None
+            if (last is not None and last[1] == piece[0] and last[0] != last[1]
+                    and piece[0] != piece[1] and (last[3] - last[2]) * (v[i] - v[i - 1]) > 0):
+                last[1], last[3] = piece[1], piece[3]  # the ramp goes on
+            else:
+                out.append(piece)
+        return [tuple(c) for c in out]
+
+    def largest_command(self) -> tuple[tuple[float, float, float, float], float] | None:
+        """The command of the largest amplitude (the first of equals) and the time the next
+        command starts (inf: none follows); None for a channel that commands nothing."""
+        commands = self.commands()
+        if not commands:
+            return None
+        i = max(range(len(commands)), key=lambda k: (abs(commands[k][3] - commands[k][2]), -k))
+        nxt = commands[i + 1][0] if i + 1 < len(commands) else math.inf
+        return commands[i], nxt
+
+
+@dataclass(frozen=True)
+class Commands:
+    """The commanded ``(V_ref (m/s), h_ref (m))`` over time: a channel of each that a scenario
+    commands, the constant ``V0_mps`` or ``h0_m`` (the design's trim) for one it does not."""
+
+    V0_mps: float
+    h0_m: float
+    V_ref_mps: ReferenceChannel | None = None
+    h_ref_m: ReferenceChannel | None = None
+
+    def __call__(self, t: float) -> tuple[float, float]:
+        V, h = self.V_ref_mps, self.h_ref_m
+        return (self.V0_mps if V is None else V(t), self.h0_m if h is None else h(t))
+
+    def channel(self, name: str) -> ReferenceChannel | None:
+        """The channel ``name`` (one of :data:`CHANNELS`), None where not commanded."""
+        if name not in CHANNELS:
+            raise InputError(f"{name!r} is not one of {', '.join(CHANNELS)}")
+        return getattr(self, name)
+
+
+#: The table slots per channel of the ReferenceCommand FMU.
+TABLE_POINTS = 16
+
+
+def _stem_unit(name: str) -> tuple[str, str]:
+    """``"h_ref_m"`` -> ``("h_ref", "m")``: the channel's parameter stem and unit suffix."""
+    if name not in CHANNELS:
+        raise InputError(f"{name!r} is not one of {', '.join(CHANNELS)}")
+    stem, unit = name.rsplit("_", 1)
+    return stem, unit
+
+
+def parameter_names(name: str) -> dict[str, tuple[str, ...]]:
+    """The FMU parameters of channel ``name``, by the kind that reads them (``"kind"``: the
+    Integer that chooses; ``"table"``: the count, then the slots' times and values)."""
+    p, u = _stem_unit(name)
+    slots = range(1, TABLE_POINTS + 1)
+    return {
+        "kind": (f"{p}_kind",),
+        "constant": (f"{p}_value_{u}",),
+        "step": (f"{p}_step_time_s", f"{p}_from_{u}", f"{p}_to_{u}"),
+        "ramp": (f"{p}_ramp_start_time_s", f"{p}_ramp_end_time_s", f"{p}_from_{u}", f"{p}_to_{u}"),
+        "table": (f"{p}_table_points", *(f"{p}_table_time_{k}_s" for k in slots),
+                  *(f"{p}_table_value_{k}_{u}" for k in slots)),
+    }  # fmt: skip
+
+
+def channel_parameters(name: str, channel: ReferenceChannel) -> dict[str, float | int | str]:
+    """The FMU parameters that command ``channel`` on ``name`` (the kind by its name; a
+    table's unused slots left at their defaults)."""
+    names = parameter_names(name)
+    out: dict[str, float | int | str] = {names["kind"][0]: channel.kind}
+    t, v = channel.times_s, channel.values
+    if channel.kind == "constant":
+        out[names["constant"][0]] = v[0]
+    elif channel.kind == "step":
+        out.update(zip(names["step"], (t[0], v[0], v[1]), strict=True))
+    elif channel.kind == "ramp":
+        out.update(zip(names["ramp"], (t[0], t[1], v[0], v[1]), strict=True))
+    else:
+        if len(t) > TABLE_POINTS:
+            raise InputError(f"{name}: a table of {len(t)} points exceeds the FMU's "
+                             f"{TABLE_POINTS} slots")  # fmt: skip
+        slots = names["table"]
+        out[slots[0]] = len(t)
+        out.update(zip(slots[1 : 1 + len(t)], t, strict=True))
+        out.update(zip(slots[1 + TABLE_POINTS : 1 + TABLE_POINTS + len(v)], v, strict=True))
+    return out
+
+
+def channel_from_parameters(name: str, kind: str, values) -> ReferenceChannel:
+    """The channel the FMU parameters ``values`` (a mapping by name) command on ``name``,
+    checked as a scenario's table is (:class:`InputError` naming the parameter)."""
+    names = parameter_names(name)
+    where = f"ReferenceCommand {name}"
+    if kind in KINDS:  # the parameters the kind reads, named for the one-line errors
+        read = names[kind] if kind != "table" else (f"{names['table'][0]} and its slots",)
+        where += f" ({kind}: {', '.join(read)})"
+    if kind not in KINDS:
+        raise InputError(f"{where}: kind = {kind!r} is not one of {', '.join(KINDS)}")
+    if kind == "constant":
+        return channel_from_table(where, {"kind": kind, "value": values[names["constant"][0]]})
+    if kind == "step":
+        t, a, b = (values[n] for n in names["step"])
+        return channel_from_table(where, {"kind": kind, "time_s": t, "from": a, "to": b})
+    if kind == "ramp":
+        t0, t1, a, b = (values[n] for n in names["ramp"])
+        return channel_from_table(where, {"kind": kind, "start_time_s": t0, "end_time_s": t1,
+                                          "from": a, "to": b})  # fmt: skip
+    slots = names["table"]
+    n = values[slots[0]]
+    if isinstance(n, bool) or not isinstance(n, int) or not 2 <= n <= TABLE_POINTS:
+        raise InputError(f"{where}: {slots[0]} = {n!r} must be an integer in [2, {TABLE_POINTS}]")
+    times = [values[s] for s in slots[1 : 1 + n]]
+    vals = [values[s] for s in slots[1 + TABLE_POINTS : 1 + TABLE_POINTS + n]]
+    return channel_from_table(where, {"kind": kind, "times_s": times, "values": vals})
 
 
 def _number(where: str, key: str, value) -> float:

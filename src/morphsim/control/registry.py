@@ -93,6 +93,10 @@ class LawSpec:
     factory
         ``factory(data, **gains)`` builds the law when its constructor does not take the gains
         as keywords; None: ``law_class(data, **gains)``.
+    integral_action
+        Whether the law acts on the error integrals, and so holds a commanded step without a
+        steady offset (the conventional SMC does not): a commanded run's limits apply then
+        (:data:`morphsim.analysis.metrics.COMMAND_LIMITS`).
     """
 
     key: str
@@ -103,6 +107,7 @@ class LawSpec:
     diagnostics: tuple[Diagnostic, ...] = ()
     surface_weights: bool = False
     factory: Callable[..., laws.ControlLaw] | None = None
+    integral_action: bool = True
 
     @property
     def gain_names(self) -> tuple[str, ...]:
@@ -174,6 +179,7 @@ SMC = LawSpec(
     diagnostics=(
         Diagnostic("sigma_norm", "1", "Norm of the sliding variable sigma = S x", "sigma_norm"),
     ),
+    integral_action=False,
 )
 HINF = LawSpec(key="hinf", display_name="LFR-H∞", fmu_model="LFRHinf", law_class=laws.HInfLaw)
 
@@ -191,7 +197,10 @@ def law_spec(key: str) -> LawSpec:
 
 
 def spec_of(law: laws.ControlLaw) -> LawSpec:
-    """The :class:`LawSpec` of a built law (by its exact class: AISMC subclasses ISMC)."""
+    """The :class:`LawSpec` of a built law (by its exact class: AISMC subclasses ISMC); a law
+    wrapped by another (command shaping, the preview mode) is its ``feedback``'s."""
+    while not isinstance(law, laws.ControlLaw) and hasattr(law, "feedback"):
+        law = law.feedback
     spec = next((s for s in LAWS.values() if type(law) is s.law_class), None)
     if spec is None:
         raise InputError(f"{type(law).__name__} is not a registered control law")
