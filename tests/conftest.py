@@ -50,12 +50,12 @@ def design_dir(params, tmp_path_factory):
 
 @pytest.fixture(scope="session")
 def fmu_dir(design_dir, tmp_path_factory):
-    """The eight FMUs, built once per session by build_fmus.py from the coarse design."""
+    """The nine FMUs, built once per session by build_fmus.py from the coarse design."""
     from morphsim.paper import load_build_fmus
 
     out = tmp_path_factory.mktemp("fmus")
     records = load_build_fmus().build_all(out, design_dir[1])
-    assert [r["status"] for r in records] == ["built"] * 8
+    assert [r["status"] for r in records] == ["built"] * 9
     return out
 
 

@@ -1,4 +1,4 @@
-"""The eight FMUs of build_fmus.py: FMI hygiene, isolation, state, bad input, co-simulation."""
+"""The nine FMUs of build_fmus.py: FMI hygiene, isolation, state, bad input, co-simulation."""
 
 from __future__ import annotations
 
@@ -29,6 +29,7 @@ MODELS = (
     "MorphingAircraftLPV",
     "MorphingSchedule",
     "Sensors",
+    "ReferenceCommand",
     *CONTROLLERS.values(),
 )
 

@@ -210,4 +210,4 @@ def test_build_fmus_command_keeps_what_is_up_to_date(fmu_dir, design_dir, tmp_pa
     assert main(["build-fmus", "--out", str(fmus), "--design", str(design_dir[1]),
                  "--json"]) == 0  # fmt: skip
     records = json.loads(capsys.readouterr().out)["fmus"]
-    assert [r["status"] for r in records] == ["up to date"] * 8
+    assert [r["status"] for r in records] == ["up to date"] * 9

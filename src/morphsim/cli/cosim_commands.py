@@ -84,8 +84,8 @@ def _paper(args: argparse.Namespace) -> int:
 
 
 def add_build_fmus(sub: Subcommands) -> None:
-    """``build-fmus``: build the seven FMUs that are missing or out of date."""
-    p = command(sub, "build-fmus", "build the seven FMUs (only those out of date)", _build_fmus)
+    """``build-fmus``: build the nine FMUs that are missing or out of date."""
+    p = command(sub, "build-fmus", "build the nine FMUs (only those out of date)", _build_fmus)
     p.add_argument("--out", default="results/fmus", help="folder for the FMUs (results/fmus)")
     p.add_argument(
         "--design",

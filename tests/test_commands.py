@@ -1,0 +1,301 @@
+"""Reference commands end to end: the shaper and its feedforward, the laws flying each kind of
+command, the scenario schema, the metrics relative to the command, the ReferenceCommand FMU
+and a command reaching the controller through an exported SSP."""
+
+from __future__ import annotations
+
+import copy
+import json
+import math
+import re
+import zipfile
+
+import numpy as np
+import pytest
+
+from morphsim.analysis.metrics import command_metrics, command_verdicts
+from morphsim.control.closed_loop import run_closed_loop
+from morphsim.control.command import ShapedLaw, feedforward, reference_model
+from morphsim.control.data import ControllerData
+from morphsim.control.reference import (
+    Commands,
+    channel_from_parameters,
+    channel_from_table,
+    channel_parameters,
+    parameter_names,
+)
+from morphsim.control.registry import make_law
+from morphsim.control.schedule import MorphingSchedule
+from morphsim.errors import InputError
+from morphsim.scenario import ScenarioError, export_ssp, parse_scenario
+
+V0, H0 = 170.15, 9144.0
+LEVEL = MorphingSchedule(100.0, 10.0, (0.0, 0.8), (1.0, 0.0))  # no morph within the runs
+
+
+@pytest.fixture(scope="module")
+def data(design_dir) -> ControllerData:
+    return ControllerData.from_controller_artefact(design_dir[1])
+
+
+def _channel(**table):
+    return channel_from_table("test", table)
+
+
+# The shaper -------------------------------------------------------------------------------------
+def test_the_reference_model_is_the_exact_discretization_of_its_triple_pole():
+    from scipy.linalg import expm
+
+    w, dt = 0.8, 0.002
+    Phi, G = reference_model(w, dt)
+    M = np.zeros((4, 4))
+    M[0, 1] = M[1, 2] = 1.0
+    M[2, :] = (-(w**3), -3 * w**2, -3 * w, w**3)
+    E = expm(M * dt)
+    np.testing.assert_allclose(Phi, E[:3, :3], rtol=0, atol=1e-14)
+    np.testing.assert_allclose(G, E[:3, 3], rtol=0, atol=1e-14)
+    z = np.zeros(3)
+    for _ in range(int(30.0 / dt)):  # unit DC gain: the filtered step reaches its command
+        z = Phi @ z + G * 1.0
+    assert z[0] == pytest.approx(1.0, abs=1e-6) and abs(z[1]) < 1e-6
+    with pytest.raises(InputError, match=r"bandwidth 20.0 rad/s is outside \[0.01, 10\]"):
+        reference_model(20.0, dt)
+
+
+def test_the_feedforward_solves_the_model_rows_it_names(data):
+    sched = make_law("hinf", data).schedule(0.4, 0.5)
+    A, B = sched.A, sched.B
+    V, h = (V0 + 2.0, 0.3, 0.01, 0.0), (H0 + 20.0, 4.0, 0.5, -0.1)
+    x, u = feedforward(A, B, V, h, V0, H0)
+    xdot = A[:5, :5] @ np.array(x) + B[:5] @ np.array(u)
+    q_rate = (h[3] * V[0] - h[1] * V[2]) / V[0] ** 2 - 2 * x[2] * V[1] / V[0]
+    np.testing.assert_allclose(xdot[[0, 1, 2, 4]], [V[1], 0.0, q_rate, h[1]], atol=1e-9)
+    assert x[2] == pytest.approx((h[2] * V[0] - h[1] * V[1]) / V[0] ** 2)
+    assert feedforward(A, B, (V0, 0, 0, 0), (H0, 0, 0, 0), V0, H0) == ((0.0,) * 5, (0.0, 0.0))
+
+
+@pytest.mark.parametrize("law", ["aismc", "smc", "hinf"])
+def test_a_law_at_rest_flies_bit_for_bit_as_without_shaping(params, data, law):
+    morph = MorphingSchedule(0.5, 1.0, (0.0, 0.8), (0.3, 0.6))
+    plain = run_closed_loop(params, make_law(law, data), morph, 2.0, 0.002, data=data)
+    shaped = run_closed_loop(params, ShapedLaw(make_law(law, data), params=params), morph, 2.0,
+                             0.002, data=data)  # fmt: skip
+    assert np.array_equal(plain.states, shaped.states)
+    assert np.array_equal(plain.controls, shaped.controls)
+
+
+STEP_H = {"kind": "step", "time_s": 1.0, "from": H0, "to": H0 + 20.0}
+KINDS = {
+    "step": (None, STEP_H),
+    "ramp": (None, {"kind": "ramp", "start_time_s": 1.0, "end_time_s": 5.0, "from": H0,
+                    "to": H0 + 20.0}),
+    "table": (None, {"kind": "table", "times_s": [0.0, 1.0, 3.0, 6.0],
+                     "values": [H0, H0, H0 + 8.0, H0 + 20.0]}),
+    "speed": ({"kind": "step", "time_s": 1.0, "from": V0, "to": V0 + 3.0}, None),
+    "constant": ({"kind": "constant", "value": V0 + 1.0},
+                 {"kind": "constant", "value": H0 + 5.0}),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", list(KINDS))
+@pytest.mark.parametrize("law", ["aismc", "hinf"])
+def test_each_kind_of_command_is_followed_without_overshoot(params, data, law, kind):
+    """The shaped laws follow every kind of command to within 1 % without a 10 % overshoot. A
+    constant away from the aircraft is its first value: flown as given (no step to shape)."""
+    V, h = (None if t is None else _channel(**t) for t in KINDS[kind])
+    commands = Commands(data.V0_mps, data.h0_m, V, h)
+    law_ = ShapedLaw(make_law(law, data), params=params)
+    run = run_closed_loop(params, law_, LEVEL, 30.0, 0.002, data=data, commands=commands)
+    refs = run.references
+    np.testing.assert_array_equal(refs, np.array([commands(t) for t in run.times]))
+    if kind == "constant":
+        assert not law_.moving
+        return
+    m = command_metrics(run.times, run.states[:, 0], run.states[:, 4], commands)
+    assert law_.moving and command_verdicts(m) == [], m
+    p = "V" if V is not None else "h"
+    assert m[f"{p}_settled"] and m[f"{p}_overshoot_pct"] < 10.0
+    absent = "h" if p == "V" else "V"
+    assert not [k for k in m if k.startswith(f"{absent}_")]  # no command, no keys
+
+
+def test_the_shaped_law_rolls_back_to_a_saved_state(params, data):
+    law = ShapedLaw(make_law("aismc", data), params=params)
+    commands = Commands(V0, H0, None, _channel(**STEP_H))
+    y = [V0, 0.05, 0.0, 0.05, H0]
+    for k in range(800):
+        law.step(k * 0.002, 0.002, y, 0.0, 0.8, *commands(k * 0.002))
+    saved = copy.deepcopy(law.get_state())
+    first = law.evaluate(1.6, 0.002, y, 0.0, 0.8, *commands(1.6))
+    law.commit(first)
+    law.step(1.602, 0.002, y, 0.0, 0.8, *commands(1.602))
+    law.set_state(saved)
+    again = law.evaluate(1.6, 0.002, y, 0.0, 0.8, *commands(1.6))
+    assert (again.elevator_rad, again.throttle_pct) == (first.elevator_rad, first.throttle_pct)
+
+
+def test_a_command_that_turns_non_finite_is_named(params, data):
+    law = ShapedLaw(make_law("hinf", data))
+    law.step(0.0, 0.002, [V0, 0.05, 0.0, 0.05, H0], 0.0, 0.8, V0, H0)
+    with pytest.raises(InputError, match="command h_ref = nan is not finite"):
+        law.evaluate(0.002, 0.002, [V0, 0.05, 0.0, 0.05, H0], 0.0, 0.8, V0, math.nan)
+
+
+# Metrics ----------------------------------------------------------------------------------------
+def test_the_channel_metrics_describe_its_largest_command_until_the_next():
+    """Two steps: the figures are the larger one's, over its window up to the next command;
+    the cross-coupling is the other channel's largest deviation in that window."""
+    import control
+
+    h = _channel(kind="table", times_s=[0.0, 5.0, 5.001, 30.0, 30.001, 40.0],
+                 values=[H0, H0, H0 + 50.0, H0 + 50.0, H0 + 60.0, H0 + 60.0])  # fmt: skip
+    commands = Commands(V0, H0, None, h)
+    assert h.largest_command() == ((5.0, 5.001, H0, H0 + 50.0), 30.0)
+    t = np.linspace(0.0, 40.0, 8001)
+    sys = control.tf([0.64], [1.0, 0.8 * 0.6, 0.64])
+    after = t >= 5.0
+    _, unit_after = control.step_response(sys, t[after] - 5.0)
+    unit = np.zeros_like(t)
+    unit[after] = unit_after
+    y = H0 + 50.0 * unit
+    V = V0 + 0.3 * np.sin(t)
+    m = command_metrics(t, V, y, commands)
+    inside = (t >= 5.0) & (t <= 30.0)
+    ref = control.step_info(50.0 * unit[inside], t[inside] - 5.0, yfinal=50.0)
+    assert m["h_overshoot_pct"] == pytest.approx(ref["Overshoot"], rel=1e-9)
+    assert m["h_rise_time_s"] == pytest.approx(ref["RiseTime"], abs=1e-9)
+    assert m["h_cross_max_abs_dV_mps"] == pytest.approx(0.3 * np.abs(np.sin(t[inside])).max())
+    assert m["h_step_m"] == 50.0 and "V_step_mps" not in m
+
+
+# The scenario schema ----------------------------------------------------------------------------
+BASE = {"system": {"controllers": ["aismc"]}, "experiment": {"stop_time_s": 30.0}}
+
+
+def _scenario(**extra):
+    data = json.loads(json.dumps(BASE))
+    for key, value in extra.items():
+        if key == "variations":
+            data["variations"] = value
+        else:
+            data["system"][key] = value
+    return parse_scenario(data)
+
+
+def test_a_variations_channel_replaces_the_bases_whole():
+    s = _scenario(
+        reference={"h_ref_m": STEP_H, "V_ref_mps": {"kind": "constant", "value": V0}},
+        variations=[{"name": "base"},
+                    {"name": "ramp", "reference": {"h_ref_m": KINDS["ramp"][1]}}],
+    )  # fmt: skip
+    base, ramp = (r.parameters["reference"] for r in s.runs())
+    assert base["h_ref_kind"] == "step" and ramp["h_ref_kind"] == "ramp"
+    assert "h_ref_step_time_s" not in ramp  # whole: nothing of the base's step is left
+    assert ramp["V_ref_kind"] == "constant"
+    cmd = s.runs()[1].commands(V0, H0)
+    assert cmd(3.0) == (V0, H0 + 10.0)
+    assert _scenario().runs()[0].parameters.keys() == {"schedule", "aircraft", "controller"}
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"reference": {"h_ref": STEP_H}}, "system.reference.h_ref is not a commanded channel "
+         "(did you mean 'h_ref_m'?)"),
+        ({"reference": {"h_ref_m": {"kind": "sine"}}}, "kind = 'sine' is not one of"),
+        ({"reference": {"h_ref_m": {"kind": "table", "times_s": [0.0, 2.0, 1.0],
+                                    "values": [1.0, 2.0, 3.0]}}},
+         "times_s[2] = 1.0 is not after 2.0"),
+        ({"reference": {"h_ref_m": {"kind": "step", "time_s": math.nan, "from": H0, "to": H0}}},
+         "time_s = nan must be a finite number"),
+        ({"reference": {"h_ref_m": {"kind": "table", "times_s": list(range(17)),
+                                    "values": [H0] * 17}}}, "exceeds the FMU's 16 slots"),
+        ({"controller": {"h_ref_m": 9154.0}}, "system.controller.h_ref_m is a command, not a "
+         "controller parameter: set it in [system.reference]"),
+        ({"variations": [{"name": "v", "controller": {"V_ref_mps": 175.0}}]},
+         "variations[0].controller.V_ref_mps is a command"),
+        ({"reference": {"h_ref_m": STEP_H}, "controller": {"mode": "preview"}},
+         "mode = preview does not follow a reference command"),
+    ],
+)  # fmt: skip
+def test_bad_commands_give_one_line_errors(extra, message):
+    with pytest.raises(ScenarioError) as info:
+        _scenario(**extra)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_the_fmu_parameters_carry_every_kind_back():
+    for t in (STEP_H, KINDS["ramp"][1], KINDS["table"][1], {"kind": "constant", "value": H0}):
+        c = _channel(**t)
+        p = channel_parameters("h_ref_m", c)
+        assert set(p) <= {n for names in parameter_names("h_ref_m").values() for n in names}
+        assert channel_from_parameters("h_ref_m", c.kind, p) == c
+
+
+# The FMU ----------------------------------------------------------------------------------------
+def test_the_reference_fmu_outputs_each_kind(fmu_dir):
+    from fmpy import simulate_fmu
+
+    fmu = str(fmu_dir / "ReferenceCommand.fmu")
+    start = {"h_ref_kind": 2, "h_ref_step_time_s": 1.0, "h_ref_to_m": H0 + 50.0,
+             "V_ref_kind": 4, "V_ref_table_points": 3, "V_ref_table_time_2_s": 2.0,
+             "V_ref_table_time_3_s": 4.0, "V_ref_table_value_2_mps": V0 + 4.0}  # fmt: skip
+    out = simulate_fmu(fmu, stop_time=5.0, output_interval=0.5, start_values=start)
+    t = out["time"]
+    np.testing.assert_allclose(out["h_ref_m"], np.where(t >= 1.0, H0 + 50.0, H0))
+    np.testing.assert_allclose(out["V_ref_mps"], V0 + np.interp(t, [0, 2, 4], [0, 4, 0]))
+    ramp = simulate_fmu(fmu, stop_time=4.0, output_interval=1.0, start_values={
+        "h_ref_kind_name": "ramp", "h_ref_ramp_start_time_s": 1.0, "h_ref_ramp_end_time_s": 3.0,
+        "h_ref_to_m": H0 + 10.0})  # fmt: skip
+    np.testing.assert_allclose(ramp["h_ref_m"], [H0, H0, H0 + 5, H0 + 10, H0 + 10])
+
+
+def test_the_reference_fmu_refuses_a_bad_table_naming_it(fmu_dir):
+    """Its doStep is discarded from the first (the run ends there), and the log names the
+    table's parameter and the time that does not increase, in one line."""
+    from fmpy import simulate_fmu
+
+    logged = []
+
+    def logger(*args):
+        message = args[-1]
+        logged.append(message.decode() if isinstance(message, bytes) else str(message))
+
+    try:
+        out = simulate_fmu(str(fmu_dir / "ReferenceCommand.fmu"), stop_time=1.0, logger=logger,
+                           start_values={"h_ref_kind": 4, "h_ref_table_points": 3,
+                                         "h_ref_table_time_3_s": 0.5})  # fmt: skip
+    except Exception:  # noqa: BLE001 (fmpy raises on the discarded step, or ends the run)
+        out = None
+    assert out is None or out["time"][-1] < 1.0
+    hits = [m for m in logged if "h_ref_table_points and its slots" in m]
+    assert hits and "times_s[2] = 0.5 is not after 1.0" in hits[0] and "\n" not in hits[0]
+
+
+# Through an exported SSP ------------------------------------------------------------------------
+def test_a_command_reaches_the_controller_through_an_exported_ssp(fmu_dir, tmp_path):
+    """The ReferenceCommand FMU is in the archive only where a run commands something, wired
+    to the controller's input; co-simulated by the master, the aircraft climbs to it."""
+    from morphsim.cosim.execution import run as cosim_run
+
+    data = {"system": {"controllers": ["hinf"],
+                       "schedule": {"start_time_s": 20.0, "duration_s": 1.0, "to": [0.1, 0.8]}},
+            "experiment": {"stop_time_s": 21.0},
+            "variations": [{"name": "level"},
+                           {"name": "climb", "reference": {"h_ref_m": STEP_H}}]}  # fmt: skip
+    pairs = export_ssp(parse_scenario(data), fmu_dir, tmp_path)
+    ssd = {}
+    for run, path in pairs:
+        with zipfile.ZipFile(path) as z:
+            ssd[run.variation] = z.read("SystemStructure.ssd").decode()
+            names = z.namelist()
+        assert ("resources/ReferenceCommand.fmu" in names) == (run.variation == "climb")
+    assert "reference" not in ssd["level"]
+    assert re.search(r'startElement="reference" startConnector="h_ref_m"\s+'
+                     r'endElement="controller" endConnector="h_ref_m"', ssd["climb"])
+    assert "V_ref_mps" not in ssd["climb"].split("<ssd:Connections>")[1]  # not commanded
+    result = cosim_run(str(pairs[1][1]))
+    assert result.status == "ok", result.error
+    h, ref = result.column("aircraft.h_m"), result.column("reference.h_ref_m")
+    assert ref[0] == H0 and ref[-1] == H0 + 20.0
+    assert abs(h[-1] - (H0 + 20.0)) < 0.4 and h.max() < H0 + 22.0
