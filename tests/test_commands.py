@@ -15,7 +15,14 @@ import pytest
 
 from morphsim.analysis.metrics import command_metrics, command_verdicts
 from morphsim.control.closed_loop import run_closed_loop
-from morphsim.control.command import ShapedLaw, feedforward, reference_model
+from morphsim.control.command import ShapedLaw, feedforward
+from morphsim.control.transition import (
+    LONGEST_S,
+    PEAK_ACCELERATION,
+    PEAK_RATE,
+    transition,
+    transition_time,
+)
 from morphsim.control.data import ControllerData
 from morphsim.control.reference import (
     Commands,
@@ -43,23 +50,52 @@ def _channel(**table):
 
 
 # The shaper -------------------------------------------------------------------------------------
-def test_the_reference_model_is_the_exact_discretization_of_its_triple_pole():
-    from scipy.linalg import expm
+def test_a_transition_leaves_the_current_state_and_arrives_at_rest():
+    plan = transition(3.0, 10.0, 2.0, -0.5, 60.0, 8.0)
+    assert plan.at(3.0) == pytest.approx((10.0, 2.0, -0.5, plan.at(3.0)[3]))
+    assert plan.at(11.0) == (60.0, 0.0, 0.0, 0.0) and plan.at(100.0) == (60.0, 0.0, 0.0, 0.0)
+    end = plan.at(11.0 - 1e-9)
+    assert end[0] == pytest.approx(60.0) and abs(end[1]) < 1e-7 and abs(end[2]) < 1e-6
+    t = np.linspace(3.0, 11.0, 2001)  # the derivatives are the position's
+    p = np.array([plan.at(x) for x in t])
+    for k in range(3):  # central differences, inside
+        np.testing.assert_allclose(np.gradient(p[:, k], t)[1:-1], p[1:-1, k + 1], atol=1e-3)
+    rest = transition(0.0, 0.0, 0.0, 0.0, 1.0, 1.0)  # the normalized quintic's peaks
+    q = np.array([rest.at(x) for x in np.linspace(0.0, 1.0, 100001)])
+    assert np.abs(q[:, 2]).max() == pytest.approx(PEAK_ACCELERATION, rel=1e-6)
+    assert q[:, 1].max() == pytest.approx(PEAK_RATE, rel=1e-6)
+    with pytest.raises(ValueError, match="duration_s = 0.0 must be > 0"):
+        transition(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
-    w, dt = 0.8, 0.002
-    Phi, G = reference_model(w, dt)
-    M = np.zeros((4, 4))
-    M[0, 1] = M[1, 2] = 1.0
-    M[2, :] = (-(w**3), -3 * w**2, -3 * w, w**3)
-    E = expm(M * dt)
-    np.testing.assert_allclose(Phi, E[:3, :3], rtol=0, atol=1e-14)
-    np.testing.assert_allclose(G, E[:3, 3], rtol=0, atol=1e-14)
-    z = np.zeros(3)
-    for _ in range(int(30.0 / dt)):  # unit DC gain: the filtered step reaches its command
-        z = Phi @ z + G * 1.0
-    assert z[0] == pytest.approx(1.0, abs=1e-6) and abs(z[1]) < 1e-6
-    with pytest.raises(InputError, match=r"bandwidth 20.0 rad/s is outside \[0.01, 10\]"):
-        reference_model(20.0, dt)
+
+def test_a_transition_takes_longer_only_where_the_margins_need_it():
+    free = ((0.01, (0.4, 0.4)),)
+    assert transition_time(50.0, 10.0, 0.5, free) == 10.0
+    # 0.2 rad of elevator per m/s^2 with 0.1 rad of room: 0.25 m/s^2 allowed at half of it.
+    T = transition_time(50.0, 10.0, 0.5, ((0.2, (0.1, 0.3)),))
+    assert PEAK_ACCELERATION * 50.0 / T**2 == pytest.approx(0.25)
+    T = transition_time(-5.0, 15.0, 0.5, ((40.0, (12.0, 88.0)),), acceleration_power=1)
+    assert T > 15.0 and PEAK_RATE * 5.0 / T == pytest.approx(0.5 * 12.0 / 40.0)
+    assert transition_time(50.0, 10.0, 0.5, ((0.2, (0.0, 0.3)),)) == LONGEST_S  # no room
+
+
+def test_the_shaped_laws_feedforward_keeps_to_its_share_of_the_margins(params, data):
+    """Where the elevator moves the flight path little, a 50 m climb takes longer, and its
+    feedforward asks for no more than half the elevator's room at the trim."""
+    law = ShapedLaw(make_law("hinf", data), params=params)
+    for shape in ((1.0, 0.0), (0.7, 0.2)):
+        sched = law.schedule(*shape)
+        T = law._duration(1, 50.0, sched)
+        plan = transition(0.0, H0, 0.0, 0.0, H0 + 50.0, T)
+        worst = max(
+            abs(feedforward(sched.A, sched.B, (V0, 0, 0, 0), (H0, 0.0, plan.at(t)[2], 0.0),
+                            V0, H0)[1][0])
+            for t in np.linspace(0.0, T, 401)
+        )  # fmt: skip
+        e = sched.rows["u_trim"][0]
+        room = min(e - data.elevator_limits_rad[0], data.elevator_limits_rad[1] - e)
+        assert worst <= 0.5 * room * (1 + 1e-6)
+        assert T == 10.0 or worst == pytest.approx(0.5 * room, rel=1e-2)
 
 
 def test_the_feedforward_solves_the_model_rows_it_names(data):

@@ -25,9 +25,10 @@ from pythonfmu.enums import Fmi2Status
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
 from morphsim.control import laws
 from morphsim.control.command import (
-    BANDWIDTH_RANGE_RADPS,
-    DEFAULT_BANDWIDTH_H_RADPS,
-    DEFAULT_BANDWIDTH_V_RADPS,
+    AUTHORITY_FRACTION,
+    SHORTEST_H_S,
+    SHORTEST_RANGE_S,
+    SHORTEST_V_S,
     ShapedLaw,
 )
 from morphsim.control.data import ControllerData
@@ -192,15 +193,19 @@ class ControllerSlave(MorphsimSlave):
             invalidate,
         )
 
-        # Command shaping (paper mode): the reference model's bandwidths (the law flies exactly
-        # as without it until V_ref or h_ref leaves its first value).
+        # Command shaping (paper mode; the law flies exactly as without it until V_ref or
+        # h_ref leaves its first value): the shortest transitions to a new command, and the
+        # fraction of the actuators' margins a transition may use.
         for name, start, text in (
-            ("command_bandwidth_V_radps", DEFAULT_BANDWIDTH_V_RADPS, "airspeed"),
-            ("command_bandwidth_h_radps", DEFAULT_BANDWIDTH_H_RADPS, "altitude"),
+            ("command_shortest_V_s", SHORTEST_V_S, "airspeed"),
+            ("command_shortest_h_s", SHORTEST_H_S, "altitude"),
         ):
-            par(name, "parameter", start, "rad/s",
-                f"Bandwidth of the reference model of the commanded {text} (paper mode)",
-                *BANDWIDTH_RANGE_RADPS, on_set=invalidate)  # fmt: skip
+            par(name, "parameter", start, "s",
+                f"Shortest transition to a new commanded {text} (paper mode)",
+                *SHORTEST_RANGE_S, on_set=invalidate)  # fmt: skip
+        par("command_authority_fraction", "parameter", AUTHORITY_FRACTION, "1",
+            "Fraction of the actuators' margins a commanded transition may use (paper mode)",
+            0.01, 1.0, on_set=invalidate)  # fmt: skip
 
         for g in self.spec.gains:
             par(
@@ -281,8 +286,8 @@ class ControllerSlave(MorphsimSlave):
             replace(self._data, **changes), {name: v[name] for name in self.spec.gain_names}
         )
         if self.mode == "paper":
-            return ShapedLaw(law, v["command_bandwidth_V_radps"], v["command_bandwidth_h_radps"],
-                             load_parameters())  # fmt: skip
+            return ShapedLaw(law, v["command_shortest_V_s"], v["command_shortest_h_s"],
+                             load_parameters(), v["command_authority_fraction"])  # fmt: skip
         return PreviewLaw(law, load_parameters(), self._nominal_plan())
 
     def _morph(self) -> MorphingSchedule:

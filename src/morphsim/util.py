@@ -62,6 +62,7 @@ FMU_CORE = (
     "control/registry.py",
     "control/schedule.py",
     "control/smc.py",
+    "control/transition.py",
     "data/__init__.py",
     "data/aircraft_parameters.json",
     # the preview mode; its re-plan and its filter import scipy and Clarabel when they first

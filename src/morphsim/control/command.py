@@ -7,11 +7,11 @@ reference to be the trim of the current shape at the commanded ``(V_ref, h_ref)`
 aircraft climbs, and the climb overshoots. :class:`ShapedLaw` puts a reference model and a
 model-following feedforward before the feedback, the standard 2-DOF structure:
 
-* **Reference model.** Each commanded channel passes through a critically damped third-order
-  filter, ``r / c = w^3 / (s + w)^3`` (``w`` the channel's bandwidth, rad/s), discretized
-  exactly over the sample with the command held (:func:`reference_model`). Its output and its
-  first three derivatives are smooth where the command steps: the climb's acceleration starts
-  at zero.
+* **Reference.** Each commanded channel moves to each new command value along a quintic
+  transition from its current value, rate and acceleration (:mod:`morphsim.control.transition`):
+  smooth where the command steps, there exactly at its end, and as long as the actuators'
+  margins at the current shape need (a climb near the singular curve takes longer). A command
+  that moves on (a ramp, a table) is re-planned at each sample it changes.
 * **Feedforward.** From the filtered airspeed and altitude and their derivatives, the state
   and inputs that fly them, quasi-statically on the law's own linear model ``A(p), B(p)`` at
   the current shape (:func:`feedforward`): the pitch rate that turns the flight path, then the
@@ -41,52 +41,30 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.control.base import ControlLaw, Sample
+from morphsim.control.transition import Transition, transition, transition_time
 from morphsim.errors import InputError
 
 __all__ = [
-    "BANDWIDTH_RANGE_RADPS",
-    "DEFAULT_BANDWIDTH_H_RADPS",
-    "DEFAULT_BANDWIDTH_V_RADPS",
+    "AUTHORITY_FRACTION",
+    "SHORTEST_H_S",
+    "SHORTEST_RANGE_S",
+    "SHORTEST_V_S",
     "ShapedLaw",
     "feedforward",
-    "reference_model",
 ]
 
-#: The reference model's bandwidths, rad/s: altitude, whose 2 % settling takes 8.4 / w (10.5 s)
-#: and whose steepest climb for a 50 m step is 6.8 m/s (2.3 deg); airspeed, slower, because
-#: thrust accelerates the aircraft by less than 1 m/s^2.
-DEFAULT_BANDWIDTH_H_RADPS = 0.8
-DEFAULT_BANDWIDTH_V_RADPS = 0.5
-#: The bandwidths accepted, rad/s.
-BANDWIDTH_RANGE_RADPS = (0.01, 10.0)
+#: The shortest transitions, s: an altitude change (a 50 m climb then peaks at 2.9 m/s^2 and
+#: 9.4 m/s, 3.2 deg of flight path) and an airspeed change (5 m/s then peaks at 0.6 m/s^2).
+SHORTEST_H_S = 10.0
+SHORTEST_V_S = 15.0
+#: The shortest transitions accepted, s.
+SHORTEST_RANGE_S = (0.5, 600.0)
+#: The fraction of each actuator's margin at the current trim a transition's feedforward may
+#: use; the rest is the feedback's.
+AUTHORITY_FRACTION = 0.5
 #: Above this condition number the feedforward's model is not inverted (the quasi-static
 #: problem is singular at the shape): the reference then feeds forward the state alone.
 _MAX_CONDITION = 1e8
-
-
-def reference_model(bandwidth_radps: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(Phi (3, 3), Gamma (3,))`` of ``w^3 / (s + w)^3`` over ``dt_s`` with the command held:
-    the state ``(r, r', r'')`` advances as ``Phi z + Gamma c``, exactly (the matrix exponential
-    by scaling and squaring of its Taylor series; numpy only, as the FMUs carry it)."""
-    w = float(bandwidth_radps)
-    lo, hi = BANDWIDTH_RANGE_RADPS
-    if not lo <= w <= hi:
-        raise InputError(f"bandwidth {bandwidth_radps!r} rad/s is outside [{lo:g}, {hi:g}]")
-    if not (math.isfinite(dt_s) and dt_s > 0.0):
-        raise InputError(f"sample period {dt_s!r} s must be > 0")
-    M = np.zeros((4, 4))
-    M[0, 1] = M[1, 2] = 1.0
-    M[2, :] = (-(w**3), -3.0 * w**2, -3.0 * w, w**3)
-    M *= dt_s
-    squarings = max(0, math.ceil(math.log2(max(np.abs(M).sum(axis=1).max(), 1e-300) / 0.25)))
-    M /= 2.0**squarings
-    E, term = np.eye(4), np.eye(4)
-    for k in range(1, 14):
-        term = term @ M / k
-        E = E + term
-    for _ in range(squarings):
-        E = E @ E
-    return E[:3, :3].copy(), E[:3, 3].copy()
 
 
 def feedforward(
@@ -131,39 +109,44 @@ class ShapedLaw:
     ----------
     feedback
         The paper law, one run on floats (no lanes).
-    bandwidth_V_radps, bandwidth_h_radps
-        The reference model's bandwidths (:data:`BANDWIDTH_RANGE_RADPS`).
+    shortest_V_s, shortest_h_s
+        The shortest transitions to a new commanded airspeed and altitude, s
+        (:data:`SHORTEST_RANGE_S`).
     params
         The aircraft model whose trim corrects the feedforward's steady part (None: the
         linear prediction alone).
+    authority_fraction
+        The fraction of each actuator's margin a transition may use (0, 1].
     trim_period_s
-        How often that correction is made again while the command moves, s.
+        How often the trim's correction is made again while the command moves, s.
 
     It samples as a :class:`ControlLaw` does (:meth:`evaluate`, :meth:`commit`,
     :meth:`get_state`, :meth:`set_state`); its diagnostics gain ``command_reference``, the
-    filtered ``(V_ref (m/s), h_ref (m))`` the feedback flew about.
+    ``(V_ref (m/s), h_ref (m))`` the feedback flew about.
     """
 
     def __init__(
         self,
         feedback: ControlLaw,
-        bandwidth_V_radps: float = DEFAULT_BANDWIDTH_V_RADPS,
-        bandwidth_h_radps: float = DEFAULT_BANDWIDTH_H_RADPS,
+        shortest_V_s: float = SHORTEST_V_S,
+        shortest_h_s: float = SHORTEST_H_S,
         params: AircraftParameters | None = None,
+        authority_fraction: float = AUTHORITY_FRACTION,
         trim_period_s: float = 0.1,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("command shaping flies one run: its feedback law has no lanes")
-        lo, hi = BANDWIDTH_RANGE_RADPS
-        for name, w in (("bandwidth_V_radps", bandwidth_V_radps),
-                        ("bandwidth_h_radps", bandwidth_h_radps)):  # fmt: skip
-            if isinstance(w, bool) or not isinstance(w, (int, float)) or not lo <= w <= hi:
-                raise InputError(f"{name} = {w!r} rad/s is outside [{lo:g}, {hi:g}]")
+        lo, hi = SHORTEST_RANGE_S
+        for name, T in (("shortest_V_s", shortest_V_s), ("shortest_h_s", shortest_h_s)):
+            if isinstance(T, bool) or not isinstance(T, (int, float)) or not lo <= T <= hi:
+                raise InputError(f"{name} = {T!r} s is outside [{lo:g}, {hi:g}]")
+        if not (isinstance(authority_fraction, (int, float)) and 0 < authority_fraction <= 1):
+            raise InputError(f"authority_fraction = {authority_fraction!r} is outside (0, 1]")
         self.feedback = feedback
         self.data = feedback.data
-        self.bandwidths_radps = (float(bandwidth_V_radps), float(bandwidth_h_radps))
+        self.shortest_s = (float(shortest_V_s), float(shortest_h_s))
         self.params, self.trim_period_s = params, float(trim_period_s)
-        self._models: dict[float, tuple] = {}
+        self.authority_fraction = float(authority_fraction)
         self._trims: dict[tuple, tuple] = {}  # (lambda, xi, V, h) -> trim state and inputs
         self.reset()
 
@@ -174,23 +157,29 @@ class ShapedLaw:
     def reset(self) -> None:
         self.feedback.reset()
         self._initial: tuple[float, float] | None = None  # the first command (V_ref, h_ref)
-        self._state: list[list[float]] | None = None  # (r, r', r'') per channel once moving
+        #: each channel's transition once the command has moved (None: at rest)
+        self._plans: tuple[Transition | None, Transition | None] | None = None
         #: (time made, (dalpha, dtheta, de, dT)): the trim's correction of the feedforward
         self._correction: tuple[float, tuple] | None = None
 
     def get_state(self) -> dict:
-        z = None if self._state is None else [list(c) for c in self._state]
+        plans = None if self._plans is None else [
+            None if p is None else [p.start_s, p.duration_s, p.target, list(p.coefficients)]
+            for p in self._plans]  # fmt: skip
         initial = None if self._initial is None else list(self._initial)
         fix = None if self._correction is None else [self._correction[0],
                                                      list(self._correction[1])]  # fmt: skip
-        return {"feedback": self.feedback.get_state(), "initial": initial, "shaper": z,
+        return {"feedback": self.feedback.get_state(), "initial": initial, "plans": plans,
                 "correction": fix}  # fmt: skip
 
     def set_state(self, state: dict) -> None:
         self.feedback.set_state(state["feedback"])
-        i, z = state["initial"], state["shaper"]
+        i, plans = state["initial"], state["plans"]
         self._initial = None if i is None else (float(i[0]), float(i[1]))
-        self._state = None if z is None else [[float(v) for v in c] for c in z]
+        self._plans = None if plans is None else tuple(
+            None if p is None else Transition(float(p[0]), float(p[1]), float(p[2]),
+                                              tuple(map(float, p[3])))
+            for p in plans)  # fmt: skip
         fix = state.get("correction")
         self._correction = None if fix is None else (float(fix[0]), tuple(map(float, fix[1])))
 
@@ -200,14 +189,7 @@ class ShapedLaw:
     @property
     def moving(self) -> bool:
         """Whether the command has left its first value (the shaper is no longer at rest)."""
-        return self._state is not None
-
-    def _model(self, dt: float) -> tuple:
-        """Both channels' ``(Phi, Gamma)`` at the sample period, cached."""
-        hit = self._models.get(dt)
-        if hit is None:
-            hit = self._models[dt] = tuple(reference_model(w, dt) for w in self.bandwidths_radps)
-        return hit
+        return self._plans is not None
 
     def evaluate(self, t: float, dt: float, y, sweep_ratio: float, span_ratio: float,
                  V_ref: float | None = None, h_ref: float | None = None) -> Sample:  # fmt: skip
@@ -216,39 +198,75 @@ class ShapedLaw:
         command = (d.V0_mps if V_ref is None else V_ref, d.h0_m if h_ref is None else h_ref)
         if self._initial is None:
             self._initial = (float(command[0]), float(command[1]))
-        if self._state is None and command == self._initial:  # at rest: the law as it is
+        if self._plans is None and command == self._initial:  # at rest: the law as it is
             sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, *command)
             sample.diagnostics["command_reference"] = command
             return sample
-        c = [_command("V_ref", command[0]), _command("h_ref", command[1])]
-        z = self._state or [[self._initial[0], 0.0, 0.0], [self._initial[1], 0.0, 0.0]]
-        derivs = []
-        for zi, ci, w in zip(z, c, self.bandwidths_radps, strict=True):
-            jerk = w**3 * (ci - zi[0]) - 3.0 * w * w * zi[1] - 3.0 * w * zi[2]
-            derivs.append((zi[0], zi[1], zi[2], jerk))
+        c = (_command("V_ref", command[0]), _command("h_ref", command[1]))
         sched = self.feedback.schedule(sweep_ratio, span_ratio)
-        dx, du = feedforward(sched.A, sched.B, derivs[0], derivs[1], d.V0_mps, d.h0_m)
-        correction = self._corrected(t, sweep_ratio, span_ratio, sched, derivs)
+        plans = self._planned(t, c, sched)
+        V, h = (p.at(t) for p in plans)
+        dx, du = feedforward(sched.A, sched.B, V, h, d.V0_mps, d.h0_m)
+        correction = self._corrected(t, sweep_ratio, span_ratio, sched, (V, h))
         fix = correction[1]
         a = sched.alpha_trim
-        x_ref = (derivs[0][0], a + dx[1] + fix[0], dx[2], a + dx[3] + fix[1], derivs[1][0])
+        x_ref = (V[0], a + dx[1] + fix[0], dx[2], a + dx[3] + fix[1], h[0])
         u_trim = sched.rows["u_trim"]
         u_ref = (u_trim[0] + du[0] + fix[2], u_trim[1] + du[1] + fix[3])
         sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, *c,
                                         reference=(x_ref, u_ref))  # fmt: skip
-        nxt = [(Phi @ zi + G * ci).tolist()
-               for (Phi, G), zi, ci in zip(self._model(dt), z, c, strict=True)]  # fmt: skip
         sample.diagnostics["command_reference"] = (x_ref[0], x_ref[4])
-        state = {"_feedback": sample.state, "_shaper": nxt, "_correction": correction}
+        state = {"_feedback": sample.state, "_plans": plans, "_correction": correction}
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
+
+    def _planned(self, t: float, command: tuple, sched) -> tuple[Transition, Transition]:
+        """Each channel's transition: the one in force while its command holds, a new one
+        from the current reference where the command has changed."""
+        old = self._plans or (None, None)
+        out = []
+        for i, (plan, c) in enumerate(zip(old, command, strict=True)):
+            if plan is not None and plan.target == c:
+                out.append(plan)
+                continue
+            now = plan.at(t) if plan is not None else (self._initial[i], 0.0, 0.0, 0.0)
+            T = self._duration(i, c - now[0], sched)
+            out.append(transition(t, now[0], now[1], now[2], c, T))
+        return out[0], out[1]
+
+    def _duration(self, channel: int, change: float, sched) -> float:
+        """How long channel ``channel`` (0 airspeed, 1 altitude) takes to change by ``change``
+        at the shape of ``sched``: :func:`~morphsim.control.transition.transition_time` with
+        the feedforward's cost of its acceleration and rate and the inputs' margins."""
+        d = self.data
+        V0, h0 = d.V0_mps, d.h0_m
+        u = sched.rows["u_trim"]
+        limits = ((d.elevator_limits_rad[0], d.elevator_limits_rad[1]), d.throttle_limits_pct)
+        room = [(u[j] - limits[j][0], limits[j][1] - u[j]) for j in range(2)]
+
+        def cost(V, h) -> tuple[float, float]:
+            return feedforward(sched.A, sched.B, V, h, V0, h0)[1]
+
+        still_V, still_h = (V0, 0.0, 0.0, 0.0), (h0, 0.0, 0.0, 0.0)
+        if channel == 0:
+            per = cost((V0, 1.0, 0.0, 0.0), still_h)
+            return transition_time(change, self.shortest_s[0], self.authority_fraction,
+                                   tuple((per[j], room[j]) for j in range(2)),
+                                   acceleration_power=1)  # fmt: skip
+        acc = cost(still_V, (h0, 0.0, 1.0, 0.0))
+        rate = cost(still_V, (h0, 1.0, 0.0, 0.0))
+        way = math.copysign(1.0, change)
+        rates = tuple((rate[j], (room[j][1],) * 2 if rate[j] * way > 0 else (room[j][0],) * 2)
+                      for j in range(2))  # fmt: skip
+        return transition_time(change, self.shortest_s[1], self.authority_fraction,
+                               tuple((acc[j], room[j]) for j in range(2)), rates)  # fmt: skip
 
     def commit(self, sample: Sample) -> None:
         st = sample.state
-        if "_shaper" not in st:  # at rest
+        if "_plans" not in st:  # at rest
             self.feedback.commit(sample)
             return
         self.feedback.commit(Sample(None, None, {}, st["_feedback"]))
-        self._state, self._correction = st["_shaper"], st["_correction"]
+        self._plans, self._correction = st["_plans"], st["_correction"]
 
     def _corrected(self, t: float, lam: float, xi: float, sched, derivs) -> tuple:
         """The trim's correction of the feedforward's steady part (module docstring): the one

@@ -91,8 +91,13 @@ class ReferenceChannel:
                 continue
             piece = [t[i - 1], t[i], v[i - 1], v[i]]
             last = out[-1] if out else None
-            if (last is not None and last[1] == piece[0] and last[0] != last[1]
-                    and piece[0] != piece[1] and (last[3] - last[2]) * (v[i] - v[i - 1]) > 0):
+            if (
+                last is not None
+                and last[1] == piece[0]
+                and last[0] != last[1]
+                and piece[0] != piece[1]
+                and (last[3] - last[2]) * (v[i] - v[i - 1]) > 0
+            ):
                 last[1], last[3] = piece[1], piece[3]  # the ramp goes on
             else:
                 out.append(piece)
