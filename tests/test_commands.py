@@ -16,13 +16,6 @@ import pytest
 from morphsim.analysis.metrics import command_metrics, command_verdicts
 from morphsim.control.closed_loop import run_closed_loop
 from morphsim.control.command import ShapedLaw, feedforward
-from morphsim.control.transition import (
-    LONGEST_S,
-    PEAK_ACCELERATION,
-    PEAK_RATE,
-    transition,
-    transition_time,
-)
 from morphsim.control.data import ControllerData
 from morphsim.control.reference import (
     Commands,
@@ -33,6 +26,13 @@ from morphsim.control.reference import (
 )
 from morphsim.control.registry import make_law
 from morphsim.control.schedule import MorphingSchedule
+from morphsim.control.transition import (
+    LONGEST_S,
+    PEAK_ACCELERATION,
+    PEAK_RATE,
+    transition,
+    transition_time,
+)
 from morphsim.errors import InputError
 from morphsim.scenario import ScenarioError, export_ssp, parse_scenario
 
@@ -64,7 +64,7 @@ def test_a_transition_leaves_the_current_state_and_arrives_at_rest():
     q = np.array([rest.at(x) for x in np.linspace(0.0, 1.0, 100001)])
     assert np.abs(q[:, 2]).max() == pytest.approx(PEAK_ACCELERATION, rel=1e-6)
     assert q[:, 1].max() == pytest.approx(PEAK_RATE, rel=1e-6)
-    with pytest.raises(ValueError, match="duration_s = 0.0 must be > 0"):
+    with pytest.raises(ValueError, match=r"duration_s = 0\.0 must be > 0"):
         transition(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
 
@@ -301,7 +301,7 @@ def test_the_reference_fmu_refuses_a_bad_table_naming_it(fmu_dir):
         out = simulate_fmu(str(fmu_dir / "ReferenceCommand.fmu"), stop_time=1.0, logger=logger,
                            start_values={"h_ref_kind": 4, "h_ref_table_points": 3,
                                          "h_ref_table_time_3_s": 0.5})  # fmt: skip
-    except Exception:  # noqa: BLE001 (fmpy raises on the discarded step, or ends the run)
+    except Exception:  # fmpy raises on the discarded step, or ends the run
         out = None
     assert out is None or out["time"][-1] < 1.0
     hits = [m for m in logged if "h_ref_table_points and its slots" in m]
@@ -327,8 +327,11 @@ def test_a_command_reaches_the_controller_through_an_exported_ssp(fmu_dir, tmp_p
             names = z.namelist()
         assert ("resources/ReferenceCommand.fmu" in names) == (run.variation == "climb")
     assert "reference" not in ssd["level"]
-    assert re.search(r'startElement="reference" startConnector="h_ref_m"\s+'
-                     r'endElement="controller" endConnector="h_ref_m"', ssd["climb"])
+    assert re.search(
+        r'startElement="reference" startConnector="h_ref_m"\s+'
+        r'endElement="controller" endConnector="h_ref_m"',
+        ssd["climb"],
+    )
     assert "V_ref_mps" not in ssd["climb"].split("<ssd:Connections>")[1]  # not commanded
     result = cosim_run(str(pairs[1][1]))
     assert result.status == "ok", result.error
