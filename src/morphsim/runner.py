@@ -194,7 +194,9 @@ def run_scenario(
     (``result_format``, :data:`RESULT_FORMATS`; every FMU output plus ``dV_mps`` and ``dH_m``)
     with a ``.json`` of metadata beside each, and
     ``out_dir/results.json`` (all records), each atomically, then (``figures``) the states,
-    controls and envelope figures into ``out_dir/figures``.
+    controls and envelope figures into ``out_dir/figures``. A scenario that commands a
+    reference adds ``out_dir/step_responses.md``, the step-response figures of each run
+    (:mod:`morphsim.analysis.step_responses`), and its figure.
     """
     if result_format not in RESULT_FORMATS:
         raise InputError(
@@ -253,4 +255,33 @@ def run_scenario(
         morph = scenario.runs()[0].schedule() if out else None
         window = (morph.start_s, morph.start_s + morph.duration_s) if morph else None
         scenario_figures(out, out_dir / "figures", scenario=scenario.name, window=window)
+    if any("reference" in run.parameters for run, _ in pairs):
+        _step_responses(scenario, pairs, out, out_dir, fmu_dir, figures)
     return out
+
+
+def _step_responses(scenario, pairs, records, out_dir: Path, fmu_dir, figures: bool) -> Path:
+    """``out_dir/step_responses.md`` (and with ``figures`` the figure of the commanded
+    channels, ``figures/step_responses.png``) of a commanded scenario's completed runs."""
+    from morphsim.analysis.step_responses import (
+        FIGURE,
+        step_response_figure,
+        step_response_lines,
+    )
+
+    drawn = None
+    if figures:
+        entries = []
+        for (run, _), record in zip(pairs, records, strict=True):
+            if record["status"] != "ok" or not record.get("csv"):
+                continue
+            data = design_of(Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu")
+            t = RunTable(record["csv"])
+            entries.append((record, t.times, t.column("aircraft.V_mps"), t.column("aircraft.h_m"),
+                            run.commands(data.V0_mps, data.h0_m)))  # fmt: skip
+        if step_response_figure(entries, out_dir / "figures" / FIGURE) is not None:
+            drawn = f"figures/{FIGURE}"
+    lines = [f"# {scenario.name}: step responses", "", *step_response_lines(records, drawn)]
+    path = out_dir / "step_responses.md"
+    atomic_write(path, "\n".join(lines))
+    return path

@@ -185,6 +185,17 @@ def _run(args: argparse.Namespace) -> int:
                 f"{r['name']:<16} {r['status']:<7} |dV| {dV:.4g} m/s  |dH| {dH:.4g} m  "
                 f"t_s {ts:.3g} s  {r['error'] or ''}"
             )
+            for p, unit, suffix in (("h", "m", "m"), ("V", "m/s", "mps")):
+                if f"{p}_settled" in m:  # a commanded channel: its step-response figures
+                    print(
+                        f"    {p} {m[f'{p}_step_{suffix}']:+g} {unit}: rise "
+                        f"{m[f'{p}_rise_time_s']:.3g} s, overshoot "
+                        f"{m[f'{p}_overshoot_pct']:.3g} %, "
+                        f"settling {m[f'{p}_settling_time_s']:.3g} s, steady-state error "
+                        f"{m[f'{p}_steady_state_error_{suffix}']:.3g} {unit}"
+                    )
+        if any("reference" in run.parameters for run in scenario.runs()):
+            print(f"step responses: {Path(out) / 'step_responses.md'}")
     return 0 if all(r["status"] == "ok" for r in runs) else 1
 
 

@@ -168,7 +168,9 @@ def run_paper(
             )  # fmt: skip
         timings[f"{scenario.name} ({workers} workers{note})"] = time.perf_counter() - t
 
-    for case in ("case1", "case1_1ms", "case2", "case1_lpv", "case2_lpv"):
+    from morphsim.paper.commands import COMMANDS_CASE
+
+    for case in ("case1", "case1_1ms", "case2", "case1_lpv", "case2_lpv", COMMANDS_CASE):
         fly(load_scenario(ROOT / "scenarios" / f"{case}.toml"))
     for case in PREVIEW_CASES:  # the preview mode beside the paper's, against the same bounds
         scenario = load_scenario(ROOT / "scenarios" / f"{case}.toml")

@@ -8,6 +8,7 @@ import json
 from pathlib import Path
 
 from morphsim.control.registry import AISMC, HINF
+from morphsim.paper.commands import command_lines, command_report_verdicts
 from morphsim.paper.limits import limit_lines, limit_verdicts
 from morphsim.paper.noise import noise_lines, noise_verdicts
 from morphsim.paper.published import FITS_WITHIN
@@ -150,6 +151,7 @@ def write_report(
         verdicts(results, _design_summary(out), _preview_check(out))
         + limit_verdicts(bounds or {})
         + noise_verdicts(results)
+        + command_report_verdicts(results)
     )
     failing = sum(v.passed is False for v in judged)
     note = sampling_note(results)
@@ -250,6 +252,7 @@ def write_report(
         *plants,
         *limit_lines(results, bounds or {}),
         *noise_lines(results),
+        *command_lines(results),
         "## Timings",
         "",
         *(f"- {k}: {v:.1f} s" for k, v in timings.items()),
