@@ -45,6 +45,7 @@ from morphsim.errors import InputError
 __all__ = [
     "COMMAND_BAND_FLOORS",
     "COMMAND_LIMITS",
+    "COMMAND_METRIC_KEYS",
     "DEPARTURE_LIMITS",
     "METRIC_KEYS",
     "command_metrics",
@@ -76,6 +77,13 @@ DEPARTURE_LIMITS = {"max_abs_dV_mps": 50.0, "max_abs_dalpha_deg": 30.0}
 #: Per commanded channel: the prefix of its metric keys, its unit suffix, its band's floor.
 _COMMANDED = {"V_ref_mps": ("V", "mps"), "h_ref_m": ("h", "m")}
 COMMAND_BAND_FLOORS = {"V_ref_mps": 0.01, "h_ref_m": 0.05}
+#: Every key :func:`command_metrics` may give (a channel's only where it is commanded).
+COMMAND_METRIC_KEYS = tuple(
+    f"{p}_{k}"
+    for p, u, other in (("h", "m", "dV_mps"), ("V", "mps", "dH_m"))
+    for k in (f"step_{u}", "rise_time_s", "overshoot_pct", "settling_time_s",
+              f"steady_state_error_{u}", "settled", f"cross_max_abs_{other}")
+)  # fmt: skip
 #: What a law with integral action must meet on a commanded step: overshoot (% of the step),
 #: steady-state error (fraction of the step) and, for the altitude, settling time (s).
 COMMAND_LIMITS = {"overshoot_pct": 10.0, "steady_state_error_fraction": 0.01,

@@ -332,6 +332,10 @@ def _sweep_mode(args: argparse.Namespace, mode: str | None, summaries: dict | No
     return 0
 
 
+#: The sweep's hold test, as its summary line says it (a commanded sweep's is its own).
+HOLD_TEST = "|dV| < 1 m/s, |dH| < 1 m"
+
+
 def _print_sweep(name: str, summary: dict) -> None:
     print(
         f"{name} ({summary['plant']} plant): {summary['total']} samples, "
@@ -351,7 +355,7 @@ def _print_sweep(name: str, summary: dict) -> None:
             if not k.endswith("_failure") and v is not None
         )
         print(
-            f"  {law}: {c['held']} of {c['runs']} hold (|dV| < 1 m/s, |dH| < 1 m), "
+            f"  {law}: {c['held']} of {c['runs']} hold ({summary.get('hold_test', HOLD_TEST)}), "
             f"{c['failed']} failed; margins {margins or '-'}"
         )
         box = c["box_margin"]

@@ -29,7 +29,7 @@ from pathlib import Path
 
 import numpy as np
 
-from morphsim.analysis.metrics import METRIC_KEYS
+from morphsim.analysis.metrics import COMMAND_METRIC_KEYS, METRIC_KEYS
 from morphsim.errors import ComputationError, InputError
 from morphsim.scenario import CONTROLLER_FMUS
 from morphsim.sweep.spec import AXES, SweepError, SweepSpec
@@ -87,6 +87,7 @@ COLUMNS = (
     "error",
     *METRIC_KEYS,
     *DIAGNOSTICS,
+    *COMMAND_METRIC_KEYS,
     "wall_time_s",
     "worker",
 )
@@ -116,7 +117,7 @@ def _row(sample: dict, record: dict) -> str:
         **sample,
         "status": record["status"],
         "error": record.get("error") or "",
-        **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS)},
+        **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS, *COMMAND_METRIC_KEYS)},
         "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
         "worker": record.get("worker", ""),
     }
@@ -193,6 +194,7 @@ def _blobs(
         "MorphingSchedule.fmu",
         f"{spec.aircraft_fmu}.fmu",
         *(f"{CONTROLLER_FMUS[c]}.fmu" for c in spec.controllers),
+        *(["ReferenceCommand.fmu"] if spec.commanded else []),
     ]
     previews = _preview_fmus(spec, fmu_dir, out_dir or fmu_dir) if _previews(spec) else {}
     blobs = {}
@@ -342,6 +344,13 @@ def run_sweep(
         )
         engine = "fmu"
         summary_engine_note = "preview samples: the FMU engine"
+    elif engine == "batch" and spec.commanded:
+        report_function(progress)(
+            f"{spec.name}: the batch engine flies no reference command; this sweep's commanded "
+            "samples (the ReferenceCommand FMU and command shaping) run on the FMU engine"
+        )
+        engine = "fmu"
+        summary_engine_note = "commanded samples: the FMU engine"
     else:
         summary_engine_note = None
     blobs, fmus = _blobs(spec, fmu_dir, out_dir)
@@ -358,6 +367,14 @@ def run_sweep(
         "failed": 0,
         "interrupted": False,
         "table": str(table),
+        **(
+            {
+                "hold_test": "a command within its step-response limits, the other channel's "
+                "|dV| < 1 m/s or |dH| < 1 m"
+            }
+            if spec.commanded
+            else {}
+        ),
         "engine": engine,
         "plant": spec.plant,
         "mode": spec.mode,

@@ -29,6 +29,13 @@ of perturbations, manoeuvres and controller gains::
     direction = { values = ["forward", "reverse"] }
     mu = { values = [1.0, 2.5] }
 
+A spec may command the controller's ``V_ref_mps`` and ``h_ref_m`` as a scenario does, in a base
+``[reference]`` table (``h_ref_m = { kind = "step", time_s = 5.0, from = 9144.0, to = 9194.0 }``),
+and sweep the command with the axes ``h_step_m`` and ``V_step_mps`` (a step's or ramp's
+amplitude; without a base channel, a step from the operating point) and ``command_time_s``
+(its time; a ramp keeps its length; default 5 s). Those samples are judged relative to the
+command (:func:`morphsim.sweep.summary.holds`).
+
 Axes (:data:`AXES`): the aircraft's ``delta_CL``, ``delta_CD``, ``delta_CM``, ``delta_Q``,
 ``delta_mass`` (fractions); the schedule's ``duration_s`` (2-20 s), ``direction``
 (``forward`` from -> to, ``reverse`` to -> from) and ``extent`` (the fraction of the way from
@@ -45,15 +52,18 @@ import hashlib
 import itertools
 import json
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
+from morphsim.aircraft.parameters import H0_M, V0_MPS
+from morphsim.control.reference import ReferenceChannel, channel_from_table, channel_parameters
 from morphsim.control.registry import AISMC, LAWS
 from morphsim.errors import InputError
 from morphsim.preview.law import MODES
-from morphsim.scenario import PLANT_FMUS, read_toml
+from morphsim.scenario import PLANT_FMUS, ScenarioError, read_toml
+from morphsim.scenario_schema import _reference
 
 __all__ = [
     "AXES",
@@ -81,8 +91,17 @@ AXES: dict[str, tuple[str, tuple]] = {
     "eta": ("controller", (0.0, 1e4)),
     "epsilon": ("controller", (0.0, 1e4)),
     "mode": ("controller", MODES),
+    "h_step_m": ("reference", (-500.0, 500.0)),
+    "V_step_mps": ("reference", (-30.0, 30.0)),
+    "command_time_s": ("reference", (0.0, 1e5)),
 }
+#: A swept command's time where no base channel gives one, s.
+DEFAULT_COMMAND_TIME_S = 5.0
+#: The command axes: axis -> (the channel it steps, the channel's value before the step).
+_COMMAND_AXES = {"h_step_m": ("h_ref_m", H0_M), "V_step_mps": ("V_ref_mps", V0_MPS)}
 METHODS = ("grid", "random", "lhs")
+#: The axes that command a reference.
+AXES_OF_REFERENCE = tuple(k for k, (component, _) in AXES.items() if component == "reference")
 
 
 class SweepError(InputError):
@@ -138,6 +157,36 @@ class SweepSpec:
     plant: str = "nonlinear"
     #: The controllers' mode where no ``mode`` axis sets it: ``"paper"`` or ``"preview"``.
     mode: str = "paper"
+    #: ``[reference]``: channel -> :class:`~morphsim.control.reference.ReferenceChannel`
+    reference: dict = field(default_factory=dict)
+
+    @property
+    def commanded(self) -> bool:
+        """Whether the runs command a reference (a base channel or a command axis)."""
+        return bool(self.reference) or any(AXES[a.name][0] == "reference" for a in self.axes)
+
+    def channels(self, values: dict) -> dict[str, ReferenceChannel]:
+        """The commanded channels of a sample's axis ``values`` (module docstring)."""
+        out = dict(self.reference)
+        time = values.get("command_time_s")
+        for axis, (name, initial) in _COMMAND_AXES.items():
+            base = out.get(name)
+            if axis not in values and (time is None or base is None):
+                continue
+            if base is None:
+                out[name] = _step(time if time is not None else DEFAULT_COMMAND_TIME_S,
+                                  initial, initial + values[axis])  # fmt: skip
+                continue
+            t, v = base.times_s, base.values
+            start = t[0] if time is None else time
+            to = v[-1] if axis not in values else v[0] + values[axis]
+            if base.kind == "step":
+                out[name] = _step(start, v[0], to)
+            else:  # a ramp: its length kept
+                ramp = {"kind": "ramp", "start_time_s": start, "end_time_s": start + t[1] - t[0],
+                        "from": v[0], "to": to}  # fmt: skip
+                out[name] = channel_from_table(f"[reference] {name}", ramp)
+        return out
 
     @property
     def aircraft_fmu(self) -> str:
@@ -193,6 +242,8 @@ class SweepSpec:
         extent, direction = 1.0, "forward"
         for name, value in sample.values.items():
             component = AXES[name][0]
+            if component == "reference":
+                continue  # the commanded channels, below
             if name == "extent":
                 extent = value
             elif name == "direction":
@@ -211,6 +262,10 @@ class SweepSpec:
         # The aircraft starts trimmed where the schedule starts (a reverse morph starts swept).
         params["aircraft"].update(initial_sweep_ratio=start[0], initial_span_ratio=start[1])
         params["controller"].setdefault("sample_period_s", self.step_s)
+        channels = self.channels(sample.values)
+        if channels:
+            params["reference"] = {k: v for c, ch in sorted(channels.items())
+                                   for k, v in channel_parameters(c, ch).items()}  # fmt: skip
         if params["controller"].setdefault("mode", self.mode) == "preview":
             # the commanded morph, bound to the controller as to the schedule
             params["controller"].update({f"morph_{k}": v for k, v in s.items()})
@@ -221,6 +276,33 @@ class SweepSpec:
     def preview(self, sample: Sample) -> bool:
         """Whether ``sample`` flies the preview mode."""
         return sample.values.get("mode", self.mode) == "preview"
+
+
+def _step(time_s: float, before: float, after: float) -> ReferenceChannel:
+    return channel_from_table("[reference]", {"kind": "step", "time_s": time_s, "from": before,
+                                              "to": after})  # fmt: skip
+
+
+def _check_commands(reference: dict, axes: tuple[Axis, ...], mode: str) -> None:
+    """A command axis steps a step, a ramp or nothing; a command time needs a command; the
+    preview mode refuses a command (its plan is made at the operating point)."""
+    names = {a.name for a in axes}
+    for axis, (name, _) in _COMMAND_AXES.items():
+        base = reference.get(name)
+        if axis in names and base is not None and base.kind not in ("step", "ramp"):
+            raise SweepError(f"axes.{axis} steps [reference] {name}, which must then be a step "
+                             f"or a ramp, not a {base.kind}")  # fmt: skip
+    timed = [n for n, _ in _COMMAND_AXES.values()
+             if reference.get(n) is not None and reference[n].kind in ("step", "ramp")]  # fmt: skip
+    if "command_time_s" in names and not timed and not names & set(_COMMAND_AXES):
+        raise SweepError("axes.command_time_s times a command: add an h_step_m or V_step_mps "
+                         "axis, or a step or ramp in [reference]")  # fmt: skip
+    previews = mode == "preview" or any(a.name == "mode" and "preview" in a.values for a in axes)
+    if (reference or names & set(AXES_OF_REFERENCE)) and previews:
+        raise SweepError(
+            "the preview mode does not follow a reference command (its plan is made at the "
+            "operating point): sweep commands in mode = paper"
+        )
 
 
 def _range(where: str, value, valid: tuple) -> tuple[float, float]:
@@ -322,7 +404,7 @@ def _schedule(table) -> dict:
 def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     """Check a sweep spec (the TOML as a dict); raises :class:`SweepError` naming the bad key."""
     known = {"name", "controllers", "seed", "plant", "mode", "experiment", "schedule", "sampling",
-             "axes"}  # fmt: skip
+             "axes", "reference"}  # fmt: skip
     if set(data) - known:
         raise SweepError(f"unknown keys {sorted(set(data) - known)}; known: {sorted(known)}")
     controllers = data.get("controllers", [AISMC.key])
@@ -357,6 +439,11 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
     if not isinstance(axes_table, dict):
         raise SweepError(f"axes = {axes_table!r} must be a table of axis = {{ ... }}")
     axes = tuple(_axis(k, v) for k, v in axes_table.items())
+    try:
+        reference = _reference("reference", data.get("reference", {}))
+    except ScenarioError as exc:
+        raise SweepError(str(exc)) from None
+    _check_commands(reference, axes, mode)
     for a in axes:
         if AXES[a.name][0] == "controller" and a.name != "mode":
             # A gain axis needs the gain in every law swept (the registry's gains).
@@ -388,4 +475,5 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
         source,
         plant,
         mode,
+        reference,
     )

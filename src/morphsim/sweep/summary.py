@@ -1,7 +1,10 @@
 """Per-controller robustness summary of a sweep table, and robustness maps.
 
 A run *holds* when it completes (status ``ok``) with ``max_abs_dV_mps < 1`` and
-``max_abs_dH_m < 1`` (:data:`BOUNDS`). For each perturbation axis of the sweep, the margin is the
+``max_abs_dH_m < 1`` (:data:`BOUNDS`). A commanded channel is judged relative to its command
+instead: its largest step settles, within 10 % overshoot and 1 % steady-state error
+(:data:`~morphsim.analysis.metrics.COMMAND_LIMITS`; an altitude step within 20 s), and the
+other channel keeps to its bound. For each perturbation axis of the sweep, the margin is the
 largest magnitude r such that every sampled run with ``|Delta| <= r`` on that axis holds: just
 below the smallest magnitude at which a run does not hold (whatever the other axes were), or the
 largest sampled magnitude if every run holds. Margins are therefore conservative and as fine as
@@ -18,6 +21,7 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
+from morphsim.analysis.metrics import command_verdicts
 from morphsim.sweep.spec import AXES, SweepSpec
 
 __all__ = ["BOUNDS", "PERTURBATIONS", "holds", "robustness_maps", "summarize"]
@@ -34,9 +38,24 @@ def _number(value) -> float:
 
 
 def holds(row: dict) -> bool:
+    """Whether a sweep table's row holds (module docstring)."""
     if row["status"] != "ok":
         return False
-    return all(_number(row[k]) < bound for k, bound in BOUNDS.items())
+    commanded = {p for p in ("h", "V") if str(row.get(f"{p}_settled", "")) not in ("", "nan")}
+    for key, bound in BOUNDS.items():
+        p = "V" if "dV" in key else "h"
+        if p not in commanded and not _number(row[key]) < bound:
+            return False
+    if not commanded:
+        return True
+    metrics = {k: _flag(v) if k.endswith("_settled") else _number(v)
+               for k, v in row.items() if k[:2] in {f"{p}_" for p in commanded}}  # fmt: skip
+    return not command_verdicts(metrics)
+
+
+def _flag(value) -> bool:
+    """A table's boolean cell (``True``/``False`` as the CSV writes them)."""
+    return value is True or str(value).strip().lower() in ("true", "1", "yes")
 
 
 def _value(text: str):

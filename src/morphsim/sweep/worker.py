@@ -96,12 +96,23 @@ def _prepared(blobs: dict[str, bytes], digest: str) -> dict:
     return state
 
 
-def _system(state: dict, controller: str, plant: str = "nonlinear"):
+def _commanded(parameters: dict) -> tuple[str, ...]:
+    """The channels a sample's parameters command (the ReferenceCommand FMU's kinds set)."""
+    from morphsim.control.reference import CHANNELS, parameter_names
+
+    ref = parameters.get("reference", {})
+    return tuple(c for c in CHANNELS if parameter_names(c)["kind"][0] in ref)
+
+
+def _system(state: dict, controller: str, plant: str = "nonlinear", commanded: tuple = ()):
+    """The loaded system of ``controller`` on ``plant``, with the ReferenceCommand FMU driving
+    the ``commanded`` channels (one system per combination, reset between samples)."""
     from morphsim.cosim.ssp import Component, write_ssp
     from morphsim.cosim.system import load
     from morphsim.scenario import CONTROLLER_FMUS, PLANT_FMUS, connections
 
-    system = state["systems"].get(controller)
+    key = (controller, commanded)
+    system = state["systems"].get(key)
     if system is None:
         folder = state["dir"]
         comps = [
@@ -109,10 +120,12 @@ def _system(state: dict, controller: str, plant: str = "nonlinear"):
             Component("aircraft", folder / f"{PLANT_FMUS[plant]}.fmu"),
             Component("controller", folder / f"{CONTROLLER_FMUS[controller]}.fmu"),
         ]
-        ssp = write_ssp(
-            folder / f"{controller}.ssp", f"sweep_{controller}", comps, connections(), 0.0, 40.0
-        )
-        system = state["systems"][controller] = load(ssp)
+        if commanded:
+            comps.append(Component("reference", folder / "ReferenceCommand.fmu"))
+        name = "_".join((controller, *commanded))
+        ssp = write_ssp(folder / f"{name}.ssp", f"sweep_{name}", comps,
+                        connections(commanded=commanded), 0.0, 40.0)  # fmt: skip
+        system = state["systems"][key] = load(ssp)
     return system
 
 
@@ -147,7 +160,7 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
     """:func:`run_sample`'s body, the lock held by the caller."""
     import time
 
-    from morphsim.analysis.metrics import departure
+    from morphsim.analysis.metrics import departure, unsettled_commands
     from morphsim.cosim.execution import simulate
     from morphsim.cosim.observers import Recorder
     from morphsim.runner import MEASURED_COLUMNS, measure
@@ -158,15 +171,16 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
     controller = sample["controller"]
     try:
         state = _prepared(blobs, digest)
-        system = _system(state, controller, plant)
+        commanded = _commanded(parameters)
+        system = _system(state, controller, plant, commanded)
         values = fmu_parameters(parameters)
         try:
             system.reset(values)
         except Exception:
             # A system left broken by an earlier run: load it again once.
             system.close()
-            state["systems"].pop(controller, None)
-            system = _system(state, controller, plant)
+            state["systems"].pop((controller, commanded), None)
+            system = _system(state, controller, plant, commanded)
             system.reset(values)
         # Only the columns the metrics read: the outputs nothing reads are not computed.
         result = simulate(system, stop_time_s, step_s, observers=[Recorder(MEASURED_COLUMNS)])
@@ -174,7 +188,7 @@ def _run_one(sample, parameters, blobs, digest, stop_time_s, step_s, plant="nonl
         if result.status == "ok":
             run = Run(sample["id"], controller, sample["id"], parameters)
             record["metrics"] = measure(result, run, _design(state, controller))
-            departed = departure(record["metrics"])
+            departed = departure(record["metrics"]) or unsettled_commands(record["metrics"])
             if departed:
                 record.update(status="failed", error=departed)
     except Exception as exc:  # a metric that cannot be measured fails the run too
