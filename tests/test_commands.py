@@ -30,6 +30,7 @@ from morphsim.control.transition import (
     LONGEST_S,
     PEAK_ACCELERATION,
     PEAK_RATE,
+    SHORTEST_S,
     transition,
     transition_time,
 )
@@ -64,19 +65,22 @@ def test_a_transition_leaves_the_current_state_and_arrives_at_rest():
     q = np.array([rest.at(x) for x in np.linspace(0.0, 1.0, 100001)])
     assert np.abs(q[:, 2]).max() == pytest.approx(PEAK_ACCELERATION, rel=1e-6)
     assert q[:, 1].max() == pytest.approx(PEAK_RATE, rel=1e-6)
-    with pytest.raises(ValueError, match=r"duration_s = 0\.0 must be > 0"):
+    with pytest.raises(InputError, match=r"duration_s = 0\.0 must be > 0"):
         transition(0.0, 0.0, 0.0, 0.0, 1.0, 0.0)
 
 
-def test_a_transition_takes_longer_only_where_the_margins_need_it():
+def test_a_transition_takes_longer_only_where_the_limit_or_the_margins_need_it():
     free = ((0.01, (0.4, 0.4)),)
-    assert transition_time(50.0, 10.0, 0.5, free) == 10.0
+    T = transition_time(50.0, 2.9, 0.5, free)  # the acceleration limit alone
+    assert PEAK_ACCELERATION * 50.0 / T**2 == pytest.approx(2.9)
     # 0.2 rad of elevator per m/s^2 with 0.1 rad of room: 0.25 m/s^2 allowed at half of it.
-    T = transition_time(50.0, 10.0, 0.5, ((0.2, (0.1, 0.3)),))
+    T = transition_time(50.0, 2.9, 0.5, ((0.2, (0.1, 0.3)),))
     assert PEAK_ACCELERATION * 50.0 / T**2 == pytest.approx(0.25)
-    T = transition_time(-5.0, 15.0, 0.5, ((40.0, (12.0, 88.0)),), acceleration_power=1)
-    assert T > 15.0 and PEAK_RATE * 5.0 / T == pytest.approx(0.5 * 12.0 / 40.0)
-    assert transition_time(50.0, 10.0, 0.5, ((0.2, (0.0, 0.3)),)) == LONGEST_S  # no room
+    # A speed change: the quintic's rate is its acceleration, one way (12 % of throttle down).
+    T = transition_time(-5.0, 1.0, 0.5, ((40.0, (12.0, 12.0)),), acceleration_power=1)
+    assert PEAK_RATE * 5.0 / T == pytest.approx(0.5 * 12.0 / 40.0)
+    assert transition_time(50.0, 2.9, 0.5, ((0.2, (0.0, 0.3)),)) == LONGEST_S  # no room
+    assert transition_time(1e-3, 2.9, 0.5, free) == SHORTEST_S
 
 
 def test_the_shaped_laws_feedforward_keeps_to_its_share_of_the_margins(params, data):
@@ -95,7 +99,9 @@ def test_the_shaped_laws_feedforward_keeps_to_its_share_of_the_margins(params, d
         e = sched.rows["u_trim"][0]
         room = min(e - data.elevator_limits_rad[0], data.elevator_limits_rad[1] - e)
         assert worst <= 0.5 * room * (1 + 1e-6)
-        assert T == 10.0 or worst == pytest.approx(0.5 * room, rel=1e-2)
+        limited = math.sqrt(PEAK_ACCELERATION * 50.0 / law.limits_mps2[1])
+        assert T == pytest.approx(limited) or worst == pytest.approx(0.5 * room, rel=1e-2)
+        assert (T > 1.2 * limited) == (shape == (0.7, 0.2))
 
 
 def test_the_feedforward_solves_the_model_rows_it_names(data):

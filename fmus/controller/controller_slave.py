@@ -25,10 +25,10 @@ from pythonfmu.enums import Fmi2Status
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE, load_parameters
 from morphsim.control import laws
 from morphsim.control.command import (
+    ACCELERATION_RANGE_MPS2,
     AUTHORITY_FRACTION,
-    SHORTEST_H_S,
-    SHORTEST_RANGE_S,
-    SHORTEST_V_S,
+    MAX_ACCELERATION_H_MPS2,
+    MAX_ACCELERATION_V_MPS2,
     ShapedLaw,
 )
 from morphsim.control.data import ControllerData
@@ -194,15 +194,16 @@ class ControllerSlave(MorphsimSlave):
         )
 
         # Command shaping (paper mode; the law flies exactly as without it until V_ref or
-        # h_ref leaves its first value): the shortest transitions to a new command, and the
+        # h_ref leaves its first value): the transitions' acceleration limits, and the
         # fraction of the actuators' margins a transition may use.
         for name, start, text in (
-            ("command_shortest_V_s", SHORTEST_V_S, "airspeed"),
-            ("command_shortest_h_s", SHORTEST_H_S, "altitude"),
-        ):
-            par(name, "parameter", start, "s",
-                f"Shortest transition to a new commanded {text} (paper mode)",
-                *SHORTEST_RANGE_S, on_set=invalidate)  # fmt: skip
+            ("command_max_acceleration_V_mps2", MAX_ACCELERATION_V_MPS2,
+             "acceleration along the path to a new commanded airspeed"),
+            ("command_max_acceleration_h_mps2", MAX_ACCELERATION_H_MPS2,
+             "vertical acceleration to a new commanded altitude"),
+        ):  # fmt: skip
+            par(name, "parameter", start, "m/s2", f"Largest {text} (paper mode)",
+                *ACCELERATION_RANGE_MPS2, on_set=invalidate)  # fmt: skip
         par("command_authority_fraction", "parameter", AUTHORITY_FRACTION, "1",
             "Fraction of the actuators' margins a commanded transition may use (paper mode)",
             0.01, 1.0, on_set=invalidate)  # fmt: skip
@@ -286,7 +287,8 @@ class ControllerSlave(MorphsimSlave):
             replace(self._data, **changes), {name: v[name] for name in self.spec.gain_names}
         )
         if self.mode == "paper":
-            return ShapedLaw(law, v["command_shortest_V_s"], v["command_shortest_h_s"],
+            return ShapedLaw(law, v["command_max_acceleration_V_mps2"],
+                             v["command_max_acceleration_h_mps2"],
                              load_parameters(), v["command_authority_fraction"])  # fmt: skip
         return PreviewLaw(law, load_parameters(), self._nominal_plan())
 

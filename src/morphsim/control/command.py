@@ -45,20 +45,21 @@ from morphsim.control.transition import Transition, transition, transition_time
 from morphsim.errors import InputError
 
 __all__ = [
+    "ACCELERATION_RANGE_MPS2",
     "AUTHORITY_FRACTION",
-    "SHORTEST_H_S",
-    "SHORTEST_RANGE_S",
-    "SHORTEST_V_S",
+    "MAX_ACCELERATION_H_MPS2",
+    "MAX_ACCELERATION_V_MPS2",
     "ShapedLaw",
     "feedforward",
 ]
 
-#: The shortest transitions, s: an altitude change (a 50 m climb then peaks at 2.9 m/s^2 and
-#: 9.4 m/s, 3.2 deg of flight path) and an airspeed change (5 m/s then peaks at 0.6 m/s^2).
-SHORTEST_H_S = 10.0
-SHORTEST_V_S = 15.0
-#: The shortest transitions accepted, s.
-SHORTEST_RANGE_S = (0.5, 600.0)
+#: The transitions' acceleration limits, m/s^2: a climb's vertical acceleration (a 50 m step
+#: then takes 10 s and peaks at 9.4 m/s, 3.2 deg of flight path), a speed change's acceleration
+#: along the path (a 5 m/s step then takes 9.4 s).
+MAX_ACCELERATION_H_MPS2 = 2.9
+MAX_ACCELERATION_V_MPS2 = 1.0
+#: The limits accepted, m/s^2.
+ACCELERATION_RANGE_MPS2 = (0.01, 50.0)
 #: The fraction of each actuator's margin at the current trim a transition's feedforward may
 #: use; the rest is the feedback's.
 AUTHORITY_FRACTION = 0.5
@@ -109,9 +110,9 @@ class ShapedLaw:
     ----------
     feedback
         The paper law, one run on floats (no lanes).
-    shortest_V_s, shortest_h_s
-        The shortest transitions to a new commanded airspeed and altitude, s
-        (:data:`SHORTEST_RANGE_S`).
+    max_acceleration_V_mps2, max_acceleration_h_mps2
+        The transitions' limits on the acceleration along the path (a speed change) and the
+        vertical acceleration (a climb), m/s^2 (:data:`ACCELERATION_RANGE_MPS2`).
     params
         The aircraft model whose trim corrects the feedforward's steady part (None: the
         linear prediction alone).
@@ -128,23 +129,24 @@ class ShapedLaw:
     def __init__(
         self,
         feedback: ControlLaw,
-        shortest_V_s: float = SHORTEST_V_S,
-        shortest_h_s: float = SHORTEST_H_S,
+        max_acceleration_V_mps2: float = MAX_ACCELERATION_V_MPS2,
+        max_acceleration_h_mps2: float = MAX_ACCELERATION_H_MPS2,
         params: AircraftParameters | None = None,
         authority_fraction: float = AUTHORITY_FRACTION,
         trim_period_s: float = 0.1,
     ) -> None:
         if feedback.lanes is not None:
             raise InputError("command shaping flies one run: its feedback law has no lanes")
-        lo, hi = SHORTEST_RANGE_S
-        for name, T in (("shortest_V_s", shortest_V_s), ("shortest_h_s", shortest_h_s)):
-            if isinstance(T, bool) or not isinstance(T, (int, float)) or not lo <= T <= hi:
-                raise InputError(f"{name} = {T!r} s is outside [{lo:g}, {hi:g}]")
+        lo, hi = ACCELERATION_RANGE_MPS2
+        for name, a in (("max_acceleration_V_mps2", max_acceleration_V_mps2),
+                        ("max_acceleration_h_mps2", max_acceleration_h_mps2)):  # fmt: skip
+            if isinstance(a, bool) or not isinstance(a, (int, float)) or not lo <= a <= hi:
+                raise InputError(f"{name} = {a!r} m/s^2 is outside [{lo:g}, {hi:g}]")
         if not (isinstance(authority_fraction, (int, float)) and 0 < authority_fraction <= 1):
             raise InputError(f"authority_fraction = {authority_fraction!r} is outside (0, 1]")
         self.feedback = feedback
         self.data = feedback.data
-        self.shortest_s = (float(shortest_V_s), float(shortest_h_s))
+        self.limits_mps2 = (float(max_acceleration_V_mps2), float(max_acceleration_h_mps2))
         self.params, self.trim_period_s = params, float(trim_period_s)
         self.authority_fraction = float(authority_fraction)
         self._trims: dict[tuple, tuple] = {}  # (lambda, xi, V, h) -> trim state and inputs
@@ -246,19 +248,22 @@ class ShapedLaw:
         def cost(V, h) -> tuple[float, float]:
             return feedforward(sched.A, sched.B, V, h, V0, h0)[1]
 
+        def one_way(per: tuple[float, float]) -> tuple:
+            """Each input's cost with its room in the direction the move pushes it."""
+            way = math.copysign(1.0, change)
+            return tuple((per[j], (room[j][1],) * 2 if per[j] * way > 0 else (room[j][0],) * 2)
+                         for j in range(2))  # fmt: skip
+
         still_V, still_h = (V0, 0.0, 0.0, 0.0), (h0, 0.0, 0.0, 0.0)
-        if channel == 0:
+        if channel == 0:  # the speed quintic's acceleration is its rate: one way
             per = cost((V0, 1.0, 0.0, 0.0), still_h)
-            return transition_time(change, self.shortest_s[0], self.authority_fraction,
-                                   tuple((per[j], room[j]) for j in range(2)),
-                                   acceleration_power=1)  # fmt: skip
+            return transition_time(change, self.limits_mps2[0], self.authority_fraction,
+                                   one_way(per), acceleration_power=1)  # fmt: skip
         acc = cost(still_V, (h0, 0.0, 1.0, 0.0))
         rate = cost(still_V, (h0, 1.0, 0.0, 0.0))
-        way = math.copysign(1.0, change)
-        rates = tuple((rate[j], (room[j][1],) * 2 if rate[j] * way > 0 else (room[j][0],) * 2)
-                      for j in range(2))  # fmt: skip
-        return transition_time(change, self.shortest_s[1], self.authority_fraction,
-                               tuple((acc[j], room[j]) for j in range(2)), rates)  # fmt: skip
+        both = tuple((acc[j], room[j]) for j in range(2))  # the climb's acceleration, both ways
+        return transition_time(change, self.limits_mps2[1], self.authority_fraction, both,
+                               one_way(rate))  # fmt: skip
 
     def commit(self, sample: Sample) -> None:
         st = sample.state

@@ -4,13 +4,19 @@ actuators' margins at the current shape need.
 A commanded channel (airspeed or altitude) moves to each new command value along the quintic
 from its current value, rate and acceleration to the command with zero rate and acceleration
 (:func:`transition`): smooth in position, rate and acceleration, and there exactly at its end,
-with no tail to settle. Its duration (:func:`transition_time`) is the channel's shortest
-(``shortest_s``) or longer, so that the inputs its feedforward asks for stay within a fraction
-of the margins between the current trim and the actuator limits:
+with no tail to settle. Its duration (:func:`transition_time`) is the shortest that keeps the
+channel's acceleration within its limit (``limit``: the vertical acceleration of a climb, peak
+``5.774 |dh| / T^2``; the acceleration along the path of a speed change, peak
+``1.875 |dV| / T``) and the inputs its feedforward asks for within a fraction of the margins
+between the current trim and the actuator limits:
 
-* a climb's vertical acceleration, both ways (peak ``5.774 |dh| / T^2``), against the elevator
-  and throttle per m/s^2; its climb rate, one way (peak ``1.875 |dh| / T``), per m/s;
-* a speed change's acceleration, both ways (peak ``1.875 |dV| / T``), per m/s^2.
+* a climb's vertical acceleration, both ways, against the elevator and throttle per m/s^2;
+  its climb rate, one way (peak ``1.875 |dh| / T``), per m/s;
+* a speed change's acceleration, one way, per m/s^2.
+
+A duration that follows from a limit, rather than a fixed one, lets a command that moves on (a
+ramp, re-planned at each sample) be followed closely where it is slow, and as fast as the limit
+allows where it is not.
 
 Near the singular curve of the shape envelope the elevator moves the flight path little (10 deg
 per m/s^2 at (0.7, 0.2) against 0.6 at (1, 0)), so a climb there takes longer rather than
@@ -21,6 +27,8 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+
+from morphsim.errors import InputError
 
 __all__ = [
     "PEAK_ACCELERATION",
@@ -37,6 +45,8 @@ PEAK_RATE = 1.875
 #: The longest transition, s: a channel whose margins vanish (on the singular curve) moves no
 #: slower than this.
 LONGEST_S = 3600.0
+#: The shortest transition, s: the pitch rate's rate follows the reference's third derivative.
+SHORTEST_S = 1.0
 
 
 @dataclass(frozen=True)
@@ -69,7 +79,7 @@ def transition(start_s: float, value: float, rate: float, acceleration: float, t
     after ``duration_s`` (> 0)."""
     T = float(duration_s)
     if not (math.isfinite(T) and T > 0.0):
-        raise ValueError(f"duration_s = {duration_s!r} must be > 0")
+        raise InputError(f"duration_s = {duration_s!r} must be > 0")
     d = target - value
     v0, a0 = rate, acceleration
     c3 = (20.0 * d - 12.0 * v0 * T - 3.0 * a0 * T * T) / (2.0 * T**3)
@@ -88,28 +98,34 @@ def _allowed(fraction: float, margins: tuple[float, float], per_unit: float) -> 
 
 def transition_time(
     change: float,
-    shortest_s: float,
+    limit: float,
     fraction: float,
     accelerations: tuple[tuple[float, tuple[float, float]], ...] = (),
     rates: tuple[tuple[float, tuple[float, float]], ...] = (),
     acceleration_power: int = 2,
 ) -> float:
-    """The duration of a transition by ``change``: ``shortest_s``, or longer where an input's
-    margin needs it (module docstring).
+    """The duration of a transition by ``change`` (module docstring): the shortest that keeps
+    its peak acceleration within ``limit`` and the inputs within ``fraction`` of their
+    margins, at least :data:`SHORTEST_S` and at most :data:`LONGEST_S`.
 
     ``accelerations`` and ``rates`` pair each input's cost per unit of the channel's
-    acceleration or rate (its feedforward) with the margins it may use (both directions for an
-    acceleration, which the quintic asks for both ways; the move's direction for a rate).
-    ``acceleration_power``: 2 where the acceleration is the channel's second derivative (the
-    altitude's), 1 where it is the first (the airspeed's)."""
+    acceleration or rate (its feedforward) with the margins it may use (both directions for
+    an acceleration the quintic asks for both ways, the move's direction for one it asks for
+    one way). ``acceleration_power``: 2 where the acceleration is the channel's second
+    derivative (the altitude's: the quintic's acceleration, both ways), 1 where it is the
+    first (the airspeed's: the quintic's rate, one way)."""
     size = abs(change)
-    T = float(shortest_s)
-    for per_unit, margins in accelerations:
-        a = _allowed(fraction, margins, per_unit)
+
+    def needed(a: float) -> float:
+        if not a > 0:
+            return LONGEST_S
         if acceleration_power == 2:
-            T = max(T, math.sqrt(PEAK_ACCELERATION * size / a) if a > 0 else LONGEST_S)
-        else:
-            T = max(T, PEAK_RATE * size / a if a > 0 else LONGEST_S)
+            return math.sqrt(PEAK_ACCELERATION * size / a)
+        return PEAK_RATE * size / a
+
+    T = max(SHORTEST_S, needed(limit))
+    for per_unit, margins in accelerations:
+        T = max(T, needed(_allowed(fraction, margins, per_unit)))
     for per_unit, margins in rates:
         v = _allowed(fraction, margins, per_unit)
         T = max(T, PEAK_RATE * size / v if v > 0 else LONGEST_S)
