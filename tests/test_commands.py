@@ -344,3 +344,78 @@ def test_a_command_reaches_the_controller_through_an_exported_ssp(fmu_dir, tmp_p
     h, ref = result.column("aircraft.h_m"), result.column("reference.h_ref_m")
     assert ref[0] == H0 and ref[-1] == H0 + 20.0
     assert abs(h[-1] - (H0 + 20.0)) < 0.4 and h.max() < H0 + 22.0
+
+
+# Sweeps -----------------------------------------------------------------------------------------
+def _sweep(**extra):
+    from morphsim.sweep.spec import parse_sweep
+
+    data = {"controllers": ["hinf"], "experiment": {"stop_time_s": 14.0},
+            "schedule": {"start_time_s": 12.0, "duration_s": 2.0, "to": [0.1, 0.8]},
+            "sampling": {"method": "grid"}, **extra}  # fmt: skip
+    return parse_sweep(data)
+
+
+def test_a_sweeps_command_axes_become_the_reference_fmus_parameters():
+    spec = _sweep(axes={"h_step_m": {"values": [10.0, -20.0]},
+                        "command_time_s": {"values": [1.0]}})  # fmt: skip
+    assert spec.commanded
+    first, second = (spec.run_parameters(s)["reference"] for s in spec.draw())
+    assert first == {"h_ref_kind": "step", "h_ref_step_time_s": 1.0, "h_ref_from_m": H0,
+                     "h_ref_to_m": H0 + 10.0}  # fmt: skip
+    assert second["h_ref_to_m"] == H0 - 20.0
+    ramp = _sweep(reference={"h_ref_m": KINDS["ramp"][1]}, axes={"h_step_m": {"values": [30.0]},
+                  "command_time_s": {"values": [2.0]}})  # fmt: skip
+    p = ramp.run_parameters(ramp.draw()[0])["reference"]
+    assert (p["h_ref_ramp_start_time_s"], p["h_ref_ramp_end_time_s"]) == (2.0, 6.0)
+    assert p["h_ref_to_m"] == H0 + 30.0
+    assert "reference" not in _sweep(axes={"delta_CL": {"values": [0.1]}}).run_parameters(
+        _sweep(axes={"delta_CL": {"values": [0.1]}}).draw()[0])  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"axes": {"command_time_s": {"values": [1.0]}}}, "axes.command_time_s times a command"),
+        ({"reference": {"h_ref_m": {"kind": "constant", "value": H0}},
+          "axes": {"h_step_m": {"values": [5.0]}}}, "must then be a step or a ramp, not a"),
+        ({"mode": "preview", "axes": {"h_step_m": {"values": [5.0]}}},
+         "the preview mode does not follow a reference command"),
+        ({"axes": {"h_step_m": {"values": [900.0]}}}, "must lie in [-500, 500]"),
+        ({"reference": {"h_ref": STEP_H}}, "reference.h_ref is not a commanded channel"),
+    ],
+)  # fmt: skip
+def test_bad_command_sweeps_give_one_line_errors(extra, message):
+    from morphsim.sweep.spec import SweepError
+
+    with pytest.raises(SweepError) as info:
+        _sweep(**extra)
+    assert message in str(info.value) and "\n" not in str(info.value)
+
+
+def test_a_commanded_sample_holds_relative_to_its_command():
+    from morphsim.sweep.summary import holds
+
+    row = {"status": "ok", "max_abs_dV_mps": "0.2", "max_abs_dH_m": "50.0", "h_step_m": "50.0",
+           "h_rise_time_s": "5.0", "h_overshoot_pct": "0.5", "h_settling_time_s": "9.0",
+           "h_steady_state_error_m": "0.01", "h_settled": "True",
+           "h_cross_max_abs_dV_mps": "0.2", "V_settled": ""}  # fmt: skip
+    assert holds(row)  # |dH| 50 m is the step itself, not a deviation
+    assert not holds({**row, "h_overshoot_pct": "12.0"})
+    assert not holds({**row, "h_settled": "False"})
+    assert not holds({**row, "max_abs_dV_mps": "1.5"})  # the other channel keeps its bound
+    assert not holds({**row, "h_settled": "", "max_abs_dH_m": "50.0"})  # uncommanded: |dH|
+
+
+def test_a_commanded_sweep_runs_on_the_fmu_engine_and_says_so(fmu_dir, tmp_path):
+    from morphsim.sweep.runner import read_table, run_sweep
+
+    said = []
+    spec = _sweep(axes={"h_step_m": {"values": [10.0]}, "command_time_s": {"values": [1.0]}})
+    summary = run_sweep(spec, fmu_dir, tmp_path / "out", workers=1, engine="batch",
+                        progress=lambda label, *rest: said.append(label))  # fmt: skip
+    assert summary["engine"] == "fmu" and summary["ran"] == 1 and summary["failed"] == 0
+    assert any("the batch engine flies no reference command" in s for s in said)
+    (row,) = read_table(tmp_path / "out" / "results.csv")
+    assert row["status"] == "ok" and row["h_settled"] == "True", row
+    assert float(row["h_step_m"]) == 10.0 and float(row["h_overshoot_pct"]) < 10.0
