@@ -17,22 +17,30 @@ from __future__ import annotations
 
 import csv
 import hashlib
-import io
 import json
 import math
 import os
 import re
 import time
 from collections.abc import Callable
-from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
 
-from morphsim.analysis.metrics import COMMAND_METRIC_KEYS, METRIC_KEYS
+from morphsim.analysis.metrics import METRIC_KEYS
 from morphsim.errors import ComputationError, InputError
 from morphsim.scenario import CONTROLLER_FMUS
-from morphsim.sweep.spec import AXES, SweepError, SweepSpec
+from morphsim.sweep.spec import SweepError, SweepSpec
+from morphsim.sweep.table import (  # re-exported: the table's names where they were
+    COLUMNS,
+    DIAGNOSTICS,
+    WORKER_ERROR,
+    _appended,
+    _lost_to_a_worker,
+    _repair,
+    _row,
+    read_table,
+)
 from morphsim.util import atomic_write
 
 __all__ = [
@@ -72,60 +80,6 @@ VALIDATION_TOLERANCE = {"rtol": 1e-6, "atol": 1e-9}
 NUDGE_MPS, CONDITIONING_FACTOR = 1e-12, 10.0
 #: Samples each batch sweep re-runs through the FMUs: at least 3, or 2 % of the sweep.
 VALIDATION_MIN_RUNS, VALIDATION_FRACTION = 3, 0.02
-
-#: Per-run values beside the metrics: whether the run ended inside the settling bands, and its
-#: final deviations (a steady offset or a loop still moving).
-DIAGNOSTICS = ("settled", "final_abs_dV_mps", "final_abs_dH_m")
-#: The error of a run lost with its worker (it died, or the task was lost or cancelled).
-WORKER_ERROR = "worker: "
-COLUMNS = (
-    "id",
-    "index",
-    "controller",
-    *AXES,
-    "status",
-    "error",
-    *METRIC_KEYS,
-    *DIAGNOSTICS,
-    *COMMAND_METRIC_KEYS,
-    "wall_time_s",
-    "worker",
-)
-
-
-def read_table(path: str | Path) -> list[dict]:
-    """The rows of a sweep table; a trailing partial line (an interrupted write) is dropped."""
-    path = Path(path)
-    if not path.is_file():
-        return []
-    text = path.read_text()
-    if text and not text.endswith("\n"):
-        text = text[: text.rfind("\n") + 1]
-    rows = [r for r in csv.DictReader(io.StringIO(text)) if r.get("worker") is not None]
-    latest = {r["id"]: r for r in rows}  # a retried run's newer row replaces the older
-    return list(latest.values())
-
-
-def _lost_to_a_worker(row: dict) -> bool:
-    """A run whose worker died or whose task was lost: retried when the sweep is resumed."""
-    return row["status"] != "ok" and row["error"].startswith(WORKER_ERROR)
-
-
-def _row(sample: dict, record: dict) -> str:
-    metrics = record.get("metrics") or {}
-    values = {
-        **sample,
-        "status": record["status"],
-        "error": record.get("error") or "",
-        **{k: metrics.get(k, "") for k in (*METRIC_KEYS, *DIAGNOSTICS, *COMMAND_METRIC_KEYS)},
-        "wall_time_s": f"{record.get('wall_time_s', math.nan):.3f}",
-        "worker": record.get("worker", ""),
-    }
-    # One physical line per row, so that an interrupted write is a partial last line.
-    cells = [" | ".join(str(values.get(c, "")).splitlines()) for c in COLUMNS]
-    buffer = io.StringIO()
-    csv.writer(buffer, lineterminator="\n").writerow(cells)
-    return buffer.getvalue()
 
 
 def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> None:
@@ -546,16 +500,6 @@ def _chunks(spec: SweepSpec, todo: list, workers: int) -> list[list]:
     return [g[i : i + size] for g in groups.values() for i in range(0, len(g), size)]
 
 
-@contextmanager
-def _appended(table: Path):
-    """The table opened for appending, its header written first if it is new."""
-    new_file = not table.is_file() or table.stat().st_size == 0
-    with open(table, "a", newline="") as f:
-        if new_file:
-            f.write(",".join(COLUMNS) + "\n")
-        yield f
-
-
 _NUMBER = re.compile(r"[-+]?(?:\d+\.\d*|\.\d+|\d+)(?:[eE][-+]?\d+)?")
 
 
@@ -700,12 +644,3 @@ def _own_change(nudged: list[dict] | None, fmu: dict, key: str) -> float | None:
             return None
         changes.append(abs(float(value) - reference))
     return max(changes, default=None)
-
-
-def _repair(table: Path) -> None:
-    """Drop a trailing partial line left by an interrupted write, so appends stay aligned."""
-    if not table.is_file():
-        return
-    data = table.read_bytes()
-    if data and not data.endswith(b"\n"):
-        atomic_write(table, data[: data.rfind(b"\n") + 1])
