@@ -19,7 +19,14 @@ from pythonfmu.enums import Fmi2Initial, Fmi2Status
 from morphsim.checks import choice_legend, finite_number
 from morphsim.errors import InputError
 
-__all__ = ["FmuInputError", "MorphsimSlave", "checked", "decode_state", "encode_state"]
+__all__ = [
+    "ClockedSlave",
+    "FmuInputError",
+    "MorphsimSlave",
+    "checked",
+    "decode_state",
+    "encode_state",
+]
 
 
 class FmuInputError(InputError):
@@ -512,3 +519,39 @@ class MorphsimSlave(Fmi2Slave):
         self.restore_state(decode_state(state))
 
     # Serialization is pythonfmu's (JSON): encode_state keeps the state JSON-able.
+
+
+class ClockedSlave(MorphsimSlave):
+    """A slave whose outputs depend on time and its parameters only (the schedule, the
+    reference command): it keeps the time of the current communication point, checks its
+    parameters together when initialization ends (:meth:`check_parameters`), and saves the
+    time with its state."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__(**kwargs)
+        self.time_s = 0.0
+
+    def check_parameters(self) -> None:
+        """Raise where the parameters, taken together, are invalid (a subclass's)."""
+
+    def setup_experiment(self, start_time, stop_time, tolerance):
+        self.time_s = float(start_time)
+
+    def exit_initialization_mode(self):
+        try:
+            self.check_parameters()
+        except Exception as exc:
+            self.fail(exc, "parameters rejected")
+
+    def do_step(self, current_time, step_size):
+        if self.discard(current_time):
+            return False
+        self.time_s = float(current_time) + float(step_size)
+        return True
+
+    def whole_state(self) -> dict:
+        return {**super().whole_state(), "t": self.time_s}
+
+    def restore_state(self, state: dict) -> None:
+        super().restore_state(state)
+        self.time_s = float(state["t"])

@@ -22,7 +22,7 @@ from morphsim.control.reference import (
     channel_from_parameters,
     parameter_names,
 )
-from morphsim.fmu_common import FmuInputError, MorphsimSlave, _BoundedInteger
+from morphsim.fmu_common import ClockedSlave, FmuInputError, _BoundedInteger
 
 __all__ = ["ReferenceCommandSlave"]
 
@@ -34,7 +34,7 @@ _CHANNELS = {
 _TIMES = (-1e9, 1e9)
 
 
-class ReferenceCommandSlave(MorphsimSlave):
+class ReferenceCommandSlave(ClockedSlave):
     """Commanded airspeed and altitude: constants, steps, ramps or tables."""
 
     default_experiment = DefaultExperiment(start_time=0.0, stop_time=40.0, step_size=0.01)
@@ -43,7 +43,6 @@ class ReferenceCommandSlave(MorphsimSlave):
 
     def __init__(self, **kwargs) -> None:
         super().__init__(**kwargs)
-        self.time_s = 0.0
         self._channels: dict[str, ReferenceChannel] | None = None
         self._points = {name: 2 for name in CHANNELS}
 
@@ -113,25 +112,13 @@ class ReferenceCommandSlave(MorphsimSlave):
                 raise FmuInputError(str(exc)) from exc
         return self._channels
 
-    def setup_experiment(self, start_time, stop_time, tolerance):
-        self.time_s = float(start_time)
-
-    def exit_initialization_mode(self):
-        try:
-            self.channels  # noqa: B018 (checks the parameters together now)
-        except Exception as exc:
-            self.fail(exc, "parameters rejected")
-
-    def do_step(self, current_time, step_size):
-        if self.discard(current_time):
-            return False
-        self.time_s = float(current_time) + float(step_size)
-        return True
+    def check_parameters(self) -> None:
+        self.channels  # noqa: B018 (both channels, checked together)
 
     def whole_state(self) -> dict:
-        return {**super().whole_state(), "t": self.time_s, "points": dict(self._points)}
+        return {**super().whole_state(), "points": dict(self._points)}
 
     def restore_state(self, state: dict) -> None:
         super().restore_state(state)
-        self.time_s, self._channels = float(state["t"]), None
+        self._channels = None
         self._points = {k: int(v) for k, v in state["points"].items()}

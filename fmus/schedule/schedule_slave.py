@@ -14,7 +14,7 @@ from pythonfmu import DefaultExperiment
 
 from morphsim.aircraft.parameters import SPAN_RATIO_RANGE, SWEEP_RATIO_RANGE
 from morphsim.control.schedule import PROFILES, MorphingSchedule
-from morphsim.fmu_common import MorphsimSlave
+from morphsim.fmu_common import ClockedSlave
 
 __all__ = ["MorphingScheduleSlave"]
 
@@ -31,7 +31,7 @@ _OUTPUTS = (
 _FIELDS = {name: attr for name, _, _, attr in _OUTPUTS}
 
 
-class MorphingScheduleSlave(MorphsimSlave):
+class MorphingScheduleSlave(ClockedSlave):
     """A smooth transition between two wing shapes."""
 
     #: The default morph (10 s from t = 10 s) and 10 s at its end shape; 10 ms resolves the
@@ -46,7 +46,6 @@ class MorphingScheduleSlave(MorphsimSlave):
         # (time, schedule, its state there): the six outputs are read together at each
         # communication point, so the schedule is evaluated once per point, not once per output.
         self._at: tuple | None = None
-        self.time_s = 0.0
 
         def invalidate():
             self._schedule = None
@@ -134,24 +133,9 @@ class MorphingScheduleSlave(MorphsimSlave):
             )
         return self._schedule
 
-    def setup_experiment(self, start_time, stop_time, tolerance):
-        self.time_s = float(start_time)
-
-    def exit_initialization_mode(self):
-        try:
-            self.schedule  # noqa: B018 (checks the parameters together now)
-        except Exception as exc:
-            self.fail(exc, "parameters rejected")
-
-    def do_step(self, current_time, step_size):
-        if self.discard(current_time):
-            return False
-        self.time_s = float(current_time) + float(step_size)
-        return True
-
-    def whole_state(self) -> dict:
-        return {**super().whole_state(), "t": self.time_s}
+    def check_parameters(self) -> None:
+        self.schedule  # noqa: B018 (the schedule checks them together)
 
     def restore_state(self, state: dict) -> None:
         super().restore_state(state)
-        self.time_s, self._schedule = float(state["t"]), None
+        self._schedule = None
