@@ -419,3 +419,26 @@ def test_a_commanded_sweep_runs_on_the_fmu_engine_and_says_so(fmu_dir, tmp_path)
     (row,) = read_table(tmp_path / "out" / "results.csv")
     assert row["status"] == "ok" and row["h_settled"] == "True", row
     assert float(row["h_step_m"]) == 10.0 and float(row["h_overshoot_pct"]) < 10.0
+
+
+@pytest.mark.parametrize("law", ["aismc", "hinf"])
+def test_shaping_leaves_the_laws_response_to_a_disturbance_its_own(params, data, law):
+    """A disturbance (a 1 m/s gust at the start) flown during a commanded climb moves the
+    aircraft as it moves the law at rest: the two loops' differences agree, the feedback being
+    the law's own about the moving reference."""
+    commands = Commands(
+        V0, H0, None, _channel(kind="step", time_s=0.5, **{"from": H0, "to": H0 + 20.0})
+    )
+    gust = [1.0, 0.0, 0.0, 0.0, 0.0]
+
+    def run(shaped: bool, deviation):
+        flown = ShapedLaw(make_law(law, data), params=params) if shaped else make_law(law, data)
+        return run_closed_loop(params, flown, LEVEL, 12.0, 0.002, data=data,
+                               initial_deviation=deviation,
+                               commands=commands if shaped else None).states  # fmt: skip
+
+    at_rest = run(False, gust) - run(False, None)
+    climbing = run(True, gust) - run(True, None)
+    peak = np.abs(at_rest[:, 0]).max()
+    assert peak > 0.5
+    np.testing.assert_allclose(climbing[:, 0], at_rest[:, 0], atol=0.05 * peak)
