@@ -442,3 +442,12 @@ def test_shaping_leaves_the_laws_response_to_a_disturbance_its_own(params, data,
     peak = np.abs(at_rest[:, 0]).max()
     assert peak > 0.5
     np.testing.assert_allclose(climbing[:, 0], at_rest[:, 0], atol=0.05 * peak)
+
+
+def test_the_physical_limit_refuses_a_commanded_run_in_one_line():
+    from morphsim.bounds import bound_jobs
+
+    scenario = _scenario(reference={"h_ref_m": STEP_H})
+    with pytest.raises(InputError, match=r"1 runs \(aismc-nominal\) command a reference") as info:
+        bound_jobs(scenario)
+    assert "\n" not in str(info.value)

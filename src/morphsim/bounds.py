@@ -343,6 +343,14 @@ def bound_jobs(
     from morphsim.aircraft.parameters import load_parameters
 
     params = params or load_parameters()
+    commanded = [r.name for r in scenario.runs() if "reference" in r.parameters]
+    if commanded:  # the limit is of holding the operating point through the morph
+        raise InputError(
+            f"scenario {scenario.name}: {len(commanded)} runs ({', '.join(commanded[:3])}"
+            f"{', ...' if len(commanded) > 3 else ''}) command a reference; the "
+            "physical limit is that of holding the operating point through the morph, so a "
+            "commanded run has none (bound the scenario without its [system.reference])"
+        )
     for name, values in (targets or {}).items():
         for metric, value in values.items():
             if metric not in TARGET_METRICS:
