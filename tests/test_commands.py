@@ -143,15 +143,19 @@ KINDS = {
 @pytest.mark.parametrize("law", ["aismc", "hinf"])
 def test_each_kind_of_command_is_followed_without_overshoot(params, data, law, kind):
     """The shaped laws follow every kind of command to within 1 % without a 10 % overshoot. A
-    constant away from the aircraft is its first value: flown as given (no step to shape)."""
+    constant away from the operating point is shaped from where the aircraft starts, as a
+    step at the first sample would be."""
     V, h = (None if t is None else _channel(**t) for t in KINDS[kind])
     commands = Commands(data.V0_mps, data.h0_m, V, h)
     law_ = ShapedLaw(make_law(law, data), params=params)
     run = run_closed_loop(params, law_, LEVEL, 30.0, 0.002, data=data, commands=commands)
     refs = run.references
     np.testing.assert_array_equal(refs, np.array([commands(t) for t in run.times]))
-    if kind == "constant":
-        assert not law_.moving
+    if kind == "constant":  # no step to measure: the approach to the constants
+        assert law_.moving
+        dV, dh = run.states[:, 0] - (V0 + 1.0), run.states[:, 4] - (H0 + 5.0)
+        assert abs(dV[-1]) < 0.01 and abs(dh[-1]) < 0.05
+        assert dV.max() < 0.1 * 1.0 and dh.max() < 0.1 * 5.0  # no overshoot beyond 10 %
         return
     m = command_metrics(run.times, run.states[:, 0], run.states[:, 4], commands)
     assert law_.moving and command_verdicts(m) == [], m
@@ -179,7 +183,7 @@ def test_the_shaped_law_rolls_back_to_a_saved_state(params, data):
 def test_a_command_that_turns_non_finite_is_named(params, data):
     law = ShapedLaw(make_law("hinf", data))
     law.step(0.0, 0.002, [V0, 0.05, 0.0, 0.05, H0], 0.0, 0.8, V0, H0)
-    with pytest.raises(InputError, match="command h_ref = nan is not finite"):
+    with pytest.raises(InputError, match=r"command h_ref_m = nan is outside \[-1000, 30000\]"):
         law.evaluate(0.002, 0.002, [V0, 0.05, 0.0, 0.05, H0], 0.0, 0.8, V0, math.nan)
 
 
@@ -207,7 +211,7 @@ def test_the_channel_metrics_describe_its_largest_command_until_the_next():
     assert m["h_overshoot_pct"] == pytest.approx(ref["Overshoot"], rel=1e-9)
     assert m["h_rise_time_s"] == pytest.approx(ref["RiseTime"], abs=1e-9)
     assert m["h_cross_max_abs_dV_mps"] == pytest.approx(0.3 * np.abs(np.sin(t[inside])).max())
-    assert m["h_step_m"] == 50.0 and "V_step_mps" not in m
+    assert m["h_command_step_m"] == 50.0 and "V_command_step_mps" not in m
 
 
 # The scenario schema ----------------------------------------------------------------------------
@@ -396,8 +400,9 @@ def test_bad_command_sweeps_give_one_line_errors(extra, message):
 def test_a_commanded_sample_holds_relative_to_its_command():
     from morphsim.sweep.summary import holds
 
-    row = {"status": "ok", "max_abs_dV_mps": "0.2", "max_abs_dH_m": "50.0", "h_step_m": "50.0",
-           "h_rise_time_s": "5.0", "h_overshoot_pct": "0.5", "h_settling_time_s": "9.0",
+    row = {"status": "ok", "max_abs_dV_mps": "0.2", "max_abs_dH_m": "50.0",
+           "h_command_step_m": "50.0", "h_rise_time_s": "5.0", "h_overshoot_pct": "0.5",
+           "h_settling_time_s": "9.0",
            "h_steady_state_error_m": "0.01", "h_settled": "True",
            "h_cross_max_abs_dV_mps": "0.2", "V_settled": ""}  # fmt: skip
     assert holds(row)  # |dH| 50 m is the step itself, not a deviation
@@ -418,7 +423,8 @@ def test_a_commanded_sweep_runs_on_the_fmu_engine_and_says_so(fmu_dir, tmp_path)
     assert any("the batch engine flies no reference command" in s for s in said)
     (row,) = read_table(tmp_path / "out" / "results.csv")
     assert row["status"] == "ok" and row["h_settled"] == "True", row
-    assert float(row["h_step_m"]) == 10.0 and float(row["h_overshoot_pct"]) < 10.0
+    assert float(row["h_step_m"]) == 10.0 == float(row["h_command_step_m"])
+    assert float(row["h_overshoot_pct"]) < 10.0
 
 
 @pytest.mark.parametrize("law", ["aismc", "hinf"])
@@ -451,3 +457,53 @@ def test_the_physical_limit_refuses_a_commanded_run_in_one_line():
     with pytest.raises(InputError, match=r"1 runs \(aismc-nominal\) command a reference") as info:
         bound_jobs(scenario)
     assert "\n" not in str(info.value)
+
+
+def test_a_step_at_the_first_sample_is_shaped_from_where_the_aircraft_is(params, data):
+    """A command that already differs from the operating point at the first sample (a step
+    at t = 0) is a transition from the measured state, not a 50 m error at once."""
+    commands = Commands(
+        V0, H0, None, _channel(kind="step", time_s=0.0, **{"from": H0, "to": H0 + 50.0})
+    )
+    run = run_closed_loop(params, ShapedLaw(make_law("aismc", data), params=params), LEVEL,
+                          20.0, 0.002, data=data, commands=commands)  # fmt: skip
+    m = command_metrics(run.times, run.states[:, 0], run.states[:, 4], commands)
+    assert m["h_settled"] and m["h_overshoot_pct"] < 1.0 and command_verdicts(m) == []
+
+
+def test_the_transition_is_longest_on_the_singular_curve(data):
+    """Where the feedforward's model is singular, the climb is not costed as free."""
+    law = ShapedLaw(make_law("hinf", data))
+    sched = law.schedule(0.5, 0.4)
+    singular = copy.copy(sched)
+    singular.B = sched.B.copy()
+    singular.B[:, 0] = 0.0  # no elevator: the quasi-static problem is singular
+    assert law._duration(1, 50.0, singular) == LONGEST_S
+
+
+@pytest.mark.parametrize(
+    ("extra", "message"),
+    [
+        ({"reference": {"h_ref_m": {"kind": "step", "time_s": 31.0, "from": H0, "to": H0 + 9}}},
+         "system.reference.h_ref_m: a command at 31 s starts after the run's end"),
+        ({"reference": {"V_ref_mps": {"kind": "constant", "value": 0.0}}},
+         "system.reference.V_ref_mps: the value 0.0 is outside [1, 1000]"),
+    ],
+)  # fmt: skip
+def test_a_command_outside_the_run_or_the_range_is_refused(extra, message):
+    with pytest.raises(ScenarioError) as info:
+        _scenario(**extra)
+    assert message in str(info.value)
+
+
+def test_a_sweep_timing_a_table_leaves_it_and_times_the_step():
+    table = {"kind": "table", "times_s": [0.0, 4.0, 8.0], "values": [V0, V0 + 4.0, V0]}
+    axes = {"h_step_m": {"values": [10.0]}, "command_time_s": {"values": [3.0]}}
+    spec = _sweep(reference={"V_ref_mps": table}, axes=axes)
+    p = spec.run_parameters(spec.draw()[0])["reference"]
+    assert p["V_ref_kind"] == "table" and p["V_ref_table_value_2_mps"] == V0 + 4.0
+    assert p["h_ref_step_time_s"] == 3.0
+    from morphsim.sweep.spec import SweepError
+
+    with pytest.raises(SweepError, match="reaches 40 s, not before the run's end"):
+        _sweep(axes={"h_step_m": {"values": [10.0]}, "command_time_s": {"values": [40.0]}})

@@ -90,9 +90,8 @@ def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None
     :data:`MEASURED_COLUMNS`. ``trims``: ``data.trims`` at the run's recorded shapes, when the
     caller has them already (runs of one morph share them)."""
     c = result.column
-    commanded = "reference" in run.parameters
-    V_ref, h_ref = run.commands(data.V0_mps, data.h0_m)(result.times) if commanded else (
-        data.V0_mps, data.h0_m)  # fmt: skip
+    commands = run.commands(data.V0_mps, data.h0_m) if "reference" in run.parameters else None
+    V_ref, h_ref = commands(result.times) if commands else (data.V0_mps, data.h0_m)
     if trims is None:
         trims = data.trims(c("schedule.sweep_ratio"), c("schedule.span_ratio"))
     deg = 180.0 / np.pi
@@ -120,8 +119,7 @@ def measure(result, run, data, band_scale: float = 1.0, trims: np.ndarray | None
         band_V_mps=BAND_V_MPS * band_scale,
         band_h_m=BAND_H_M * band_scale,
     )
-    if commanded:
-        commands = run.commands(data.V0_mps, data.h0_m)
+    if commands:
         metrics.update(command_metrics(result.times, c("aircraft.V_mps"), c("aircraft.h_m"),
                                        commands))  # fmt: skip
     return metrics

@@ -273,6 +273,22 @@ class Scenario:
         return out
 
 
+def _commands_within(scenario: Scenario) -> None:
+    """Every command starts before the run ends (its figures need a response to measure)."""
+    tables = [("system.reference", scenario.reference)] + [
+        (f"variations[{i}].reference", v["reference"])
+        for i, v in enumerate(scenario.variations) if "reference" in v
+    ]  # fmt: skip
+    for where, channels in tables:
+        for name, channel in channels.items():
+            commands = channel.commands()
+            if commands and commands[-1][0] >= scenario.stop_time_s:
+                raise ScenarioError(
+                    f"{where}.{name}: a command at {commands[-1][0]:g} s starts after the "
+                    f"run's end (experiment.stop_time_s = {scenario.stop_time_s:g} s)"
+                )
+
+
 def _commanded_previews(scenario: Scenario) -> None:
     """A reference command in a preview run is refused: its plan is made at the operating
     point's command (the paper mode shapes commands, :mod:`morphsim.control.command`)."""
@@ -320,6 +336,7 @@ def parse_scenario(data: dict, source: Path | None = None) -> Scenario:
         reference=_reference("system.reference", system.get("reference", {})),
     )
     _commanded_previews(scenario)
+    _commands_within(scenario)
     try:  # the core schedule checks the shapes' ranges, the duration and the profile
         morph = scenario.runs()[0].schedule()
     except ValueError as exc:

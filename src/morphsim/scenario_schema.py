@@ -13,6 +13,7 @@ from pathlib import Path
 
 from morphsim.aircraft.lpv_plant import LPV_SOURCES
 from morphsim.control.reference import (
+    CHANNEL_RANGES,
     CHANNELS,
     KINDS,
     channel_from_table,
@@ -238,6 +239,11 @@ def _reference(where: str, table) -> dict:
             channel_parameters(k, out[k])  # fits the FMU's table slots
         except InputError as exc:
             raise ScenarioError(str(exc)) from None
+        low, high = CHANNEL_RANGES[k]
+        outside = [x for x in out[k].values if not low <= x <= high]
+        if outside:
+            raise ScenarioError(f"{where}.{k}: the value {outside[0]!r} is outside "
+                                f"[{low:g}, {high:g}]")  # fmt: skip
     return out
 
 

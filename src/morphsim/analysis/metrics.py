@@ -22,8 +22,8 @@ or the run's end, with python-control's ``step_info`` definitions
 (:func:`morphsim.control.reference.step_response`; a ramp settles from its end; the band 2 % of
 the step or 0.05 m and 0.01 m/s, whichever is larger): ``h_rise_time_s``,
 ``h_overshoot_pct``, ``h_settling_time_s``, ``h_steady_state_error_m``, ``h_settled``, and
-``V_...`` alike (``V_steady_state_error_mps``), with the step itself (``h_step_m``,
-``V_step_mps``) and the cross-coupling: the largest ``|dV|`` during the h command
+``V_...`` alike (``V_steady_state_error_mps``), with the step itself (``h_command_step_m``,
+``V_command_step_mps``) and the cross-coupling: the largest ``|dV|`` during the h command
 (``h_cross_max_abs_dV_mps``) and ``|dH|`` during the V command (``V_cross_max_abs_dH_m``). A
 channel with no command has none of these keys. A response that never settles has its window's
 remaining time as settling time and ``*_settled`` false.
@@ -81,7 +81,7 @@ COMMAND_BAND_FLOORS = {"V_ref_mps": 0.01, "h_ref_m": 0.05}
 COMMAND_METRIC_KEYS = tuple(
     f"{p}_{k}"
     for p, u, other in (("h", "m", "dV_mps"), ("V", "mps", "dH_m"))
-    for k in (f"step_{u}", "rise_time_s", "overshoot_pct", "settling_time_s",
+    for k in (f"command_step_{u}", "rise_time_s", "overshoot_pct", "settling_time_s",
               f"steady_state_error_{u}", "settled", f"cross_max_abs_{other}")
 )  # fmt: skip
 #: What a law with integral action must meet on a commanded step: overshoot (% of the step),
@@ -108,7 +108,7 @@ def command_metrics(times, V_mps, h_m, commands: Commands) -> dict:
                           COMMAND_BAND_FLOORS[name])  # fmt: skip
         last = float(t[window][-1])
         settled = math.isfinite(f["settling_time_s"])
-        out[f"{p}_step_{unit}"] = b - a
+        out[f"{p}_command_step_{unit}"] = b - a
         out[f"{p}_rise_time_s"] = f["rise_time_s"] if math.isfinite(f["rise_time_s"]) else (
             last - start)  # fmt: skip
         out[f"{p}_overshoot_pct"] = f["overshoot_pct"]
@@ -125,7 +125,7 @@ def command_metrics(times, V_mps, h_m, commands: Commands) -> dict:
 def unsettled_commands(metrics: dict) -> str | None:
     """Why a commanded run did not settle to its command by the end of its window, or None."""
     late = [
-        f"{name}: its step of {metrics[f'{p}_step_{u}']:+.4g} {'m/s' if u == 'mps' else u} "
+        f"{name}: its step of {metrics[f'{p}_command_step_{u}']:+.4g} {'m/s' if u == 'mps' else u} "
         "is still outside its band at the window's end"
         for name, (p, u) in _COMMANDED.items()
         if metrics.get(f"{p}_settled") is False
@@ -138,9 +138,9 @@ def command_verdicts(metrics: dict) -> list[str]:
     channels (empty: all met; a channel not commanded is not judged)."""
     misses = []
     for p, unit in _COMMANDED.values():
-        if f"{p}_step_{unit}" not in metrics:
+        if f"{p}_command_step_{unit}" not in metrics:
             continue
-        step = abs(metrics[f"{p}_step_{unit}"])
+        step = abs(metrics[f"{p}_command_step_{unit}"])
         over, sse = metrics[f"{p}_overshoot_pct"], metrics[f"{p}_steady_state_error_{unit}"]
         if over > COMMAND_LIMITS["overshoot_pct"]:
             misses.append(f"{p}_overshoot_pct = {over:.3g} > {COMMAND_LIMITS['overshoot_pct']:g}")

@@ -56,7 +56,7 @@ def step_response_table(records: Sequence[dict]) -> str:
             else:
                 verdict = "settles" if m[f"{p}_settled"] else "does not settle"
             rows.append([
-                r["name"], r["status"], f"{p} {m[f'{p}_step_{suffix}']:+g} {unit}",
+                r["name"], r["status"], f"{p} {m[f'{p}_command_step_{suffix}']:+g} {unit}",
                 f"{m[f'{p}_rise_time_s']:.2f}", f"{m[f'{p}_overshoot_pct']:.2f}",
                 f"{m[f'{p}_settling_time_s']:.2f}",
                 f"{m[f'{p}_steady_state_error_{suffix}']:.3g} {unit}",

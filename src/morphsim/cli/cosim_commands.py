@@ -188,7 +188,7 @@ def _run(args: argparse.Namespace) -> int:
             for p, unit, suffix in (("h", "m", "m"), ("V", "m/s", "mps")):
                 if f"{p}_settled" in m:  # a commanded channel: its step-response figures
                     print(
-                        f"    {p} {m[f'{p}_step_{suffix}']:+g} {unit}: rise "
+                        f"    {p} {m[f'{p}_command_step_{suffix}']:+g} {unit}: rise "
                         f"{m[f'{p}_rise_time_s']:.3g} s, overshoot "
                         f"{m[f'{p}_overshoot_pct']:.3g} %, "
                         f"settling {m[f'{p}_settling_time_s']:.3g} s, steady-state error "

@@ -41,7 +41,8 @@ import numpy as np
 from morphsim.aircraft.parameters import AircraftParameters
 from morphsim.aircraft.trim import TrimError, trim
 from morphsim.control.base import ControlLaw, Sample
-from morphsim.control.transition import Transition, transition, transition_time
+from morphsim.control.reference import CHANNEL_RANGES, CHANNELS
+from morphsim.control.transition import LONGEST_S, Transition, transition, transition_time
 from morphsim.errors import InputError
 
 __all__ = [
@@ -66,6 +67,15 @@ AUTHORITY_FRACTION = 0.5
 #: Above this condition number the feedforward's model is not inverted (the quasi-static
 #: problem is singular at the shape): the reference then feeds forward the state alone.
 _MAX_CONDITION = 1e8
+
+
+#: The model's rows the feedforward solves: airspeed, angle of attack, pitch rate, altitude.
+_ROWS = (0, 1, 2, 4)
+
+
+def _quasi_static(A: np.ndarray, B: np.ndarray) -> np.ndarray:
+    """The 4 x 4 matrix of :func:`feedforward`'s rows in (dalpha, dtheta, de, dT)."""
+    return np.array([[A[i, 1], A[i, 3], B[i, 0], B[i, 1]] for i in _ROWS])
 
 
 def feedforward(
@@ -93,10 +103,9 @@ def feedforward(
     dV, dh = Vr - V0_mps, h[0] - h0_m
     q = (hdd * Vr - hd * Vd) / (Vr * Vr)
     q_rate = (hddd * Vr - hd * Vdd) / (Vr * Vr) - 2.0 * q * Vd / Vr
-    rows = (0, 1, 2, 4)
-    M = np.array([[A[i, 1], A[i, 3], B[i, 0], B[i, 1]] for i in rows])
+    M = _quasi_static(A, B)
     target = np.array([Vd, 0.0, q_rate, hd])
-    rhs = target - np.array([A[i, 0] * dV + A[i, 2] * q + A[i, 4] * dh for i in rows])
+    rhs = target - np.array([A[i, 0] * dV + A[i, 2] * q + A[i, 4] * dh for i in _ROWS])
     if np.linalg.cond(M) < _MAX_CONDITION:
         da, dth, de, dT = np.linalg.solve(M, rhs).tolist()
         return (dV, da, q, dth, dh), (de, dT)
@@ -142,8 +151,12 @@ class ShapedLaw:
                         ("max_acceleration_h_mps2", max_acceleration_h_mps2)):  # fmt: skip
             if isinstance(a, bool) or not isinstance(a, (int, float)) or not lo <= a <= hi:
                 raise InputError(f"{name} = {a!r} m/s^2 is outside [{lo:g}, {hi:g}]")
-        if not (isinstance(authority_fraction, (int, float)) and 0 < authority_fraction <= 1):
+        if (isinstance(authority_fraction, bool) or not isinstance(authority_fraction, (int, float))
+                or not 0 < authority_fraction <= 1):  # fmt: skip
             raise InputError(f"authority_fraction = {authority_fraction!r} is outside (0, 1]")
+        if (isinstance(trim_period_s, bool) or not isinstance(trim_period_s, (int, float))
+                or not 0 < trim_period_s <= 1e3):  # fmt: skip
+            raise InputError(f"trim_period_s = {trim_period_s!r} s is outside (0, 1000]")
         self.feedback = feedback
         self.data = feedback.data
         self.limits_mps2 = (float(max_acceleration_V_mps2), float(max_acceleration_h_mps2))
@@ -198,15 +211,20 @@ class ShapedLaw:
         """One sample (:meth:`ControlLaw.evaluate`), the law's state left unchanged."""
         d = self.data
         command = (d.V0_mps if V_ref is None else V_ref, d.h0_m if h_ref is None else h_ref)
-        if self._initial is None:
-            self._initial = (float(command[0]), float(command[1]))
-        if self._plans is None and command == self._initial:  # at rest: the law as it is
+        initial, first = self._initial, self._initial is None
+        if first:  # the operating point's command, or where the aircraft is
+            at_trim = command == (d.V0_mps, d.h0_m)
+            initial = command if at_trim else (_command(0, y[0]), _command(1, y[4]))
+        if self._plans is None and command == initial:  # at rest: the law as it is
             sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, *command)
             sample.diagnostics["command_reference"] = command
+            if first:
+                state = {**sample.state, "_initial": initial}
+                return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
             return sample
-        c = (_command("V_ref", command[0]), _command("h_ref", command[1]))
+        c = (_command(0, command[0]), _command(1, command[1]))
         sched = self.feedback.schedule(sweep_ratio, span_ratio)
-        plans = self._planned(t, c, sched)
+        plans = self._planned(t, c, sched, initial)
         V, h = (p.at(t) for p in plans)
         dx, du = feedforward(sched.A, sched.B, V, h, d.V0_mps, d.h0_m)
         correction = self._corrected(t, sweep_ratio, span_ratio, sched, (V, h))
@@ -218,19 +236,22 @@ class ShapedLaw:
         sample = self.feedback.evaluate(t, dt, y, sweep_ratio, span_ratio, *c,
                                         reference=(x_ref, u_ref))  # fmt: skip
         sample.diagnostics["command_reference"] = (x_ref[0], x_ref[4])
-        state = {"_feedback": sample.state, "_plans": plans, "_correction": correction}
+        state = {"_feedback": sample.state, "_plans": plans, "_correction": correction,
+                 "_initial": initial}  # fmt: skip
         return Sample(sample.elevator_rad, sample.throttle_pct, sample.diagnostics, state)
 
-    def _planned(self, t: float, command: tuple, sched) -> tuple[Transition, Transition]:
+    def _planned(self, t: float, command: tuple, sched,
+                 initial: tuple) -> tuple[Transition, Transition]:  # fmt: skip
         """Each channel's transition: the one in force while its command holds, a new one
-        from the current reference where the command has changed."""
+        from the current reference (before the first, ``initial``) where the command has
+        changed."""
         old = self._plans or (None, None)
         out = []
         for i, (plan, c) in enumerate(zip(old, command, strict=True)):
             if plan is not None and plan.target == c:
                 out.append(plan)
                 continue
-            now = plan.at(t) if plan is not None else (self._initial[i], 0.0, 0.0, 0.0)
+            now = plan.at(t) if plan is not None else (initial[i], 0.0, 0.0, 0.0)
             T = self._duration(i, c - now[0], sched)
             out.append(transition(t, now[0], now[1], now[2], c, T))
         return out[0], out[1]
@@ -240,6 +261,8 @@ class ShapedLaw:
         at the shape of ``sched``: :func:`~morphsim.control.transition.transition_time` with
         the feedforward's cost of its acceleration and rate and the inputs' margins."""
         d = self.data
+        if np.linalg.cond(_quasi_static(sched.A, sched.B)) >= _MAX_CONDITION:
+            return LONGEST_S  # on the singular curve: the model has no feedforward to cost
         V0, h0 = d.V0_mps, d.h0_m
         u = sched.rows["u_trim"]
         limits = ((d.elevator_limits_rad[0], d.elevator_limits_rad[1]), d.throttle_limits_pct)
@@ -268,10 +291,15 @@ class ShapedLaw:
     def commit(self, sample: Sample) -> None:
         st = sample.state
         if "_plans" not in st:  # at rest
+            if "_initial" in st:  # the first sample
+                st = dict(st)
+                self._initial = st.pop("_initial")
+                sample = Sample(None, None, {}, st)
             self.feedback.commit(sample)
             return
         self.feedback.commit(Sample(None, None, {}, st["_feedback"]))
         self._plans, self._correction = st["_plans"], st["_correction"]
+        self._initial = st["_initial"]
 
     def _corrected(self, t: float, lam: float, xi: float, sched, derivs) -> tuple:
         """The trim's correction of the feedforward's steady part (module docstring): the one
@@ -312,8 +340,12 @@ class ShapedLaw:
         return sample
 
 
-def _command(name: str, value) -> float:
+def _command(channel: int, value) -> float:
+    """A commanded (or measured) value of channel ``channel`` (0 airspeed, 1 altitude),
+    checked finite and within :data:`~morphsim.control.reference.CHANNEL_RANGES`."""
+    name = CHANNELS[channel]
+    low, high = CHANNEL_RANGES[name]
     v = float(value)
-    if not math.isfinite(v):
-        raise InputError(f"command {name} = {value!r} is not finite")
+    if not (math.isfinite(v) and low <= v <= high):
+        raise InputError(f"command {name} = {value!r} is outside [{low:g}, {high:g}]")
     return v

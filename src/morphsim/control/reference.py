@@ -27,6 +27,7 @@ from morphsim.errors import InputError
 
 __all__ = [
     "CHANNELS",
+    "CHANNEL_RANGES",
     "KINDS",
     "TABLE_POINTS",
     "Commands",
@@ -40,6 +41,8 @@ __all__ = [
 
 #: The commanded channels: the controller's inputs, in the order ``(V_ref, h_ref)``.
 CHANNELS = ("V_ref_mps", "h_ref_m")
+#: The values each channel may command (the controller FMU's input ranges): m/s and m.
+CHANNEL_RANGES = {"V_ref_mps": (1.0, 1e3), "h_ref_m": (-1e3, 3e4)}
 
 #: The kinds of channel, in the order their Integer code numbers them (1-based).
 KINDS = ("constant", "step", "ramp", "table")

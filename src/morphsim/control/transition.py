@@ -8,7 +8,8 @@ with no tail to settle. Its duration (:func:`transition_time`) is the shortest t
 channel's acceleration within its limit (``limit``: the vertical acceleration of a climb, peak
 ``5.774 |dh| / T^2``; the acceleration along the path of a speed change, peak
 ``1.875 |dV| / T``) and the inputs its feedforward asks for within a fraction of the margins
-between the current trim and the actuator limits:
+between the current trim and the actuator limits (each term alone; together they may use
+more):
 
 * a climb's vertical acceleration, both ways, against the elevator and throttle per m/s^2;
   its climb rate, one way (peak ``1.875 |dh| / T``), per m/s;

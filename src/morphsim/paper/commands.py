@@ -40,13 +40,14 @@ def command_report_verdicts(results: dict[str, list[dict]]) -> list[Verdict]:
     records = results.get(COMMANDS_CASE) or []
     if not records:
         return []
+    # A commanded run that does not settle fails (runner), so "ok" and commanded is settled.
     settled = [r for r in records if r["status"] == "ok"
                and commanded_channel(r.get("metrics")) is not None]  # fmt: skip
     judged = [r for r in settled if LAWS[r["controller"]].integral_action]
     misses = [f"{r['name']}: {'; '.join(command_verdicts(r['metrics']))}" for r in judged
               if command_verdicts(r["metrics"])]  # fmt: skip
     laws = ", ".join(law.display_name for law in LAWS.values() if law.integral_action)
-    held = sum(LAWS[r["controller"]].integral_action for r in records)
+    integral = sum(LAWS[r["controller"]].integral_action for r in records)
     return [
         Verdict(
             "reference commands: every run settles to its command",
@@ -58,8 +59,8 @@ def command_report_verdicts(results: dict[str, list[dict]]) -> list[Verdict]:
         Verdict(
             f"reference commands: {laws} within the step-response limits",
             "overshoot <= 10 %, steady-state error <= 1 %, altitude settling <= 20 s",
-            f"{len(judged) - len(misses)} of {held} runs",
-            not misses and len(judged) == held,
-            "; ".join(misses) or "the transitions keep half of each actuator's margin",
+            f"{len(judged) - len(misses)} of {integral} runs",
+            not misses and len(judged) == integral,
+            "; ".join(misses) or "the transitions keep to a share of each actuator's margin",
         ),
     ]

@@ -93,6 +93,10 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
         "schedule": spec.schedule,
         "plant": spec.plant,
         "mode": spec.mode,
+        "reference": {
+            name: [c.kind, list(c.times_s), list(c.values)]
+            for name, c in sorted(spec.reference.items())
+        },
     }
     path, table = out_dir / "experiment.json", out_dir / "results.csv"
     if table.is_file() and table.stat().st_size:
@@ -108,6 +112,7 @@ def _check_experiment(spec: SweepSpec, out_dir: Path, fmus: dict[str, str]) -> N
         held_fmus = held.pop("fmus", {})
         held.setdefault("plant", "nonlinear")  # a folder from before sweeps had a plant
         held.setdefault("mode", "paper")  # ... or a mode
+        held.setdefault("reference", {})  # ... or a base reference
         if held != json.loads(json.dumps(experiment)):
             raise SweepError(
                 f"{out_dir} holds the results of another experiment ({held}); this "

@@ -171,8 +171,9 @@ class SweepSpec:
         time = values.get("command_time_s")
         for axis, (name, initial) in _COMMAND_AXES.items():
             base = out.get(name)
-            if axis not in values and (time is None or base is None):
-                continue
+            if axis not in values and (time is None or base is None or base.kind not in
+                                       ("step", "ramp")):  # fmt: skip
+                continue  # nothing to step, or a constant or table, which no time moves
             if base is None:
                 out[name] = _step(time if time is not None else DEFAULT_COMMAND_TIME_S,
                                   initial, initial + values[axis])  # fmt: skip
@@ -283,10 +284,22 @@ def _step(time_s: float, before: float, after: float) -> ReferenceChannel:
                                               "to": after})  # fmt: skip
 
 
-def _check_commands(reference: dict, axes: tuple[Axis, ...], mode: str) -> None:
-    """A command axis steps a step, a ramp or nothing; a command time needs a command; the
-    preview mode refuses a command (its plan is made at the operating point)."""
+def _check_commands(reference: dict, axes: tuple[Axis, ...], mode: str, stop_s: float) -> None:
+    """A command axis steps a step, a ramp or nothing; a command time needs a step or ramp to
+    time and falls within the run; the preview mode refuses a command (its plan is made at
+    the operating point)."""
     names = {a.name for a in axes}
+    for a in axes:
+        if a.name == "command_time_s" and max(a.grid()) >= stop_s:
+            raise SweepError(f"axes.command_time_s reaches {max(a.grid()):g} s, not before the "
+                             f"run's end (experiment.stop_time_s = {stop_s:g} s)")  # fmt: skip
+    for name, channel in reference.items():
+        commands = channel.commands()
+        if commands and commands[-1][0] >= stop_s:
+            raise SweepError(
+                f"[reference] {name}: a command at {commands[-1][0]:g} s starts after the "
+                f"run's end (experiment.stop_time_s = {stop_s:g} s)"
+            )
     for axis, (name, _) in _COMMAND_AXES.items():
         base = reference.get(name)
         if axis in names and base is not None and base.kind not in ("step", "ramp"):
@@ -443,7 +456,7 @@ def parse_sweep(data: dict, source: Path | None = None) -> SweepSpec:
         reference = _reference("reference", data.get("reference", {}))
     except ScenarioError as exc:
         raise SweepError(str(exc)) from None
-    _check_commands(reference, axes, mode)
+    _check_commands(reference, axes, mode, stop)
     for a in axes:
         if AXES[a.name][0] == "controller" and a.name != "mode":
             # A gain axis needs the gain in every law swept (the registry's gains).
