@@ -195,7 +195,17 @@ SHORT_LPV = SHORT_RUNS.replace("[system]\n", '[system]\nplant = "lpv"\n', 1).rep
 )
 
 
-@pytest.mark.parametrize("scenario", [SHORT_RUNS, SHORT_LPV], ids=["nonlinear", "lpv"])
+#: The same runs climbing 10 m from t = 0.5 s: the ReferenceCommand FMU in the archive.
+SHORT_COMMANDED = SHORT_RUNS.replace(
+    "[experiment]",
+    '[system.reference]\nh_ref_m = { kind = "step", time_s = 0.5, from = 9144.0, to = 9154.0 }'
+    "\n[experiment]",
+)
+
+
+@pytest.mark.parametrize(
+    "scenario", [SHORT_RUNS, SHORT_LPV, SHORT_COMMANDED], ids=["nonlinear", "lpv", "commanded"]
+)
 def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, tmp_path, scenario):
     """An archive from `morphsim export-ssp`, unchanged, in libcosim and in our master.
 
@@ -216,7 +226,8 @@ def test_libcosim_runs_the_exported_archive_as_our_jacobi_master_does(fmu_dir, t
     for _, ssp in export_ssp(load_scenario(path), fmu_dir, tmp_path / "ssp"):
         with zipfile.ZipFile(ssp) as z:
             lpv = "resources/MorphingAircraftLPV.fmu" in z.namelist()
-        assert lpv == (scenario is SHORT_LPV)
+            commanded = "resources/ReferenceCommand.fmu" in z.namelist()
+        assert lpv == (scenario is SHORT_LPV) and commanded == (scenario is SHORT_COMMANDED)
         theirs = _libcosim_run(ssp, names, 6.0, 0.002)
         jacobi = run(ssp, step=0.002, algorithm="jacobi")
         assert jacobi.status == "ok"

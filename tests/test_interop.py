@@ -26,7 +26,7 @@ from morphsim.scenario import ScenarioError, export_ssp, load_scenario, parse_sc
 
 ROOT = Path(__file__).resolve().parents[1]
 SCHEMAS = ("SystemStructureDescription.xsd", "SystemStructureParameterValues.xsd")
-CASES = ("case1", "case2", "case1_lpv", "case2_lpv")
+CASES = ("case1", "case2", "case1_lpv", "case2_lpv", "commands")
 
 
 @pytest.fixture(scope="module")
