@@ -269,11 +269,14 @@ def _step_responses(scenario, pairs, records, out_dir: Path, fmu_dir, figures: b
 
     drawn = None
     if figures:
-        entries = []
+        entries, designs = [], {}  # one read of each controller FMU's design
         for (run, _), record in zip(pairs, records, strict=True):
             if record["status"] != "ok" or not record.get("csv"):
                 continue
-            data = design_of(Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu")
+            if run.controller not in designs:
+                fmu = Path(fmu_dir) / f"{CONTROLLER_FMUS[run.controller]}.fmu"
+                designs[run.controller] = design_of(fmu)
+            data = designs[run.controller]
             t = RunTable(record["csv"])
             entries.append((record, t.times, t.column("aircraft.V_mps"), t.column("aircraft.h_m"),
                             run.commands(data.V0_mps, data.h0_m)))  # fmt: skip

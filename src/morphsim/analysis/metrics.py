@@ -43,6 +43,7 @@ from morphsim.control.reference import CHANNELS, Commands, step_response
 from morphsim.errors import InputError
 
 __all__ = [
+    "COMMANDED",
     "COMMAND_BAND_FLOORS",
     "COMMAND_LIMITS",
     "COMMAND_METRIC_KEYS",
@@ -50,6 +51,7 @@ __all__ = [
     "METRIC_KEYS",
     "command_metrics",
     "command_verdicts",
+    "cross_key",
     "departure",
     "run_metrics",
     "unsettled_commands",
@@ -74,8 +76,9 @@ BAND_V_MPS, BAND_H_M = 0.01, 0.01
 DEPARTURE_LIMITS = {"max_abs_dV_mps": 50.0, "max_abs_dalpha_deg": 30.0}
 
 
-#: Per commanded channel: the prefix of its metric keys, its unit suffix, its band's floor.
-_COMMANDED = {"V_ref_mps": ("V", "mps"), "h_ref_m": ("h", "m")}
+#: Each commanded channel's metric keys: channel -> (their prefix, the unit as the keys spell
+#: it, the unit as text writes it).
+COMMANDED = {"V_ref_mps": ("V", "mps", "m/s"), "h_ref_m": ("h", "m", "m")}
 COMMAND_BAND_FLOORS = {"V_ref_mps": 0.01, "h_ref_m": 0.05}
 #: Every key :func:`command_metrics` may give (a channel's only where it is commanded).
 COMMAND_METRIC_KEYS = tuple(
@@ -102,7 +105,7 @@ def command_metrics(times, V_mps, h_m, commands: Commands) -> dict:
         if largest is None:
             continue
         (start, end, a, b), nxt = largest
-        p, unit = _COMMANDED[name]
+        p, unit, _ = COMMANDED[name]
         window = (t >= start - 1e-9) & (t <= nxt + 1e-9)
         f = step_response(t[window], flown[name][window], start, end, a, b,
                           COMMAND_BAND_FLOORS[name])  # fmt: skip
@@ -115,19 +118,30 @@ def command_metrics(times, V_mps, h_m, commands: Commands) -> dict:
         out[f"{p}_settling_time_s"] = f["settling_time_s"] if settled else last - end
         out[f"{p}_steady_state_error_{unit}"] = f["steady_state_error"]
         out[f"{p}_settled"] = settled
-        other = CHANNELS[1 - CHANNELS.index(name)]
-        q, other_unit = _COMMANDED[other]
+        other = _other(name)
         cross = np.abs(flown[other][window] - np.broadcast_to(refs[other], t.shape)[window])
-        out[f"{p}_cross_max_abs_d{q.upper()}_{other_unit}"] = float(cross.max())
+        out[cross_key(name)] = float(cross.max())
     return out
+
+
+def _other(name: str) -> str:
+    """The other commanded channel."""
+    return CHANNELS[1 - CHANNELS.index(name)]
+
+
+def cross_key(name: str) -> str:
+    """The cross-coupling key of channel ``name``: the other channel's largest deviation
+    during its command (``h_cross_max_abs_dV_mps``)."""
+    q, other_unit, _ = COMMANDED[_other(name)]
+    return f"{COMMANDED[name][0]}_cross_max_abs_d{q.upper()}_{other_unit}"
 
 
 def unsettled_commands(metrics: dict) -> str | None:
     """Why a commanded run did not settle to its command by the end of its window, or None."""
     late = [
-        f"{name}: its step of {metrics[f'{p}_command_step_{u}']:+.4g} {'m/s' if u == 'mps' else u} "
+        f"{name}: its step of {metrics[f'{p}_command_step_{u}']:+.4g} {text} "
         "is still outside its band at the window's end"
-        for name, (p, u) in _COMMANDED.items()
+        for name, (p, u, text) in COMMANDED.items()
         if metrics.get(f"{p}_settled") is False
     ]
     return f"did not settle to the command: {', '.join(late)}" if late else None
@@ -137,7 +151,7 @@ def command_verdicts(metrics: dict) -> list[str]:
     """What a law with integral action misses of :data:`COMMAND_LIMITS` on a commanded run's
     channels (empty: all met; a channel not commanded is not judged)."""
     misses = []
-    for p, unit in _COMMANDED.values():
+    for p, unit, _ in COMMANDED.values():
         if f"{p}_command_step_{unit}" not in metrics:
             continue
         step = abs(metrics[f"{p}_command_step_{unit}"])

@@ -10,7 +10,13 @@ from pathlib import Path
 import numpy as np
 
 from morphsim.analysis.figures import save_png, subplots
-from morphsim.analysis.metrics import COMMAND_LIMITS, command_verdicts
+from morphsim.analysis.metrics import (
+    COMMAND_BAND_FLOORS,
+    COMMAND_LIMITS,
+    COMMANDED,
+    command_verdicts,
+    cross_key,
+)
 from morphsim.control.registry import LAWS
 from morphsim.reports import table
 
@@ -19,17 +25,16 @@ __all__ = ["FIGURE", "commanded_channel", "step_response_figure", "step_response
 
 #: The figure's file in a scenario's figures folder.
 FIGURE = "step_responses.png"
-#: channel prefix -> (its column, its unit, the other's column and unit, the cross key)
-_CHANNELS = {
-    "h": ("aircraft.h_m", "m", "aircraft.V_mps", "m/s", "h_cross_max_abs_dV_mps"),
-    "V": ("aircraft.V_mps", "m/s", "aircraft.h_m", "m", "V_cross_max_abs_dH_m"),
-}
+#: The channels in the order the tables list them: the altitude first.
+_ORDER = ("h_ref_m", "V_ref_mps")
+#: key prefix -> its channel
+_BY_PREFIX = {COMMANDED[name][0]: name for name in _ORDER}
 
 
 def commanded_channel(metrics: dict | None) -> str | None:
     """``"h"`` or ``"V"``: the channel whose figures a run's metrics hold (the altitude's where
     both are commanded), or None."""
-    for p in ("h", "V"):
+    for p in _BY_PREFIX:
         if metrics and f"{p}_settled" in metrics:
             return p
     return None
@@ -46,10 +51,11 @@ def step_response_table(records: Sequence[dict]) -> str:
     rows = []
     for r in records:
         m = r.get("metrics") or {}
-        for p in ("h", "V"):
+        for p, name in _BY_PREFIX.items():
             if f"{p}_settled" not in m:
                 continue
-            suffix, unit = ("m", "m") if p == "h" else ("mps", "m/s")
+            _, suffix, unit = COMMANDED[name]
+            other_unit = COMMANDED[_BY_PREFIX["V" if p == "h" else "h"]][2]
             if _judged(r["controller"]):
                 misses = command_verdicts({k: v for k, v in m.items() if k.startswith(p + "_")})
                 verdict = "; ".join(misses) or "meets the limits"
@@ -60,7 +66,7 @@ def step_response_table(records: Sequence[dict]) -> str:
                 f"{m[f'{p}_rise_time_s']:.2f}", f"{m[f'{p}_overshoot_pct']:.2f}",
                 f"{m[f'{p}_settling_time_s']:.2f}",
                 f"{m[f'{p}_steady_state_error_{suffix}']:.3g} {unit}",
-                f"{m[_CHANNELS[p][4]]:.3g} {_CHANNELS[p][3]}", verdict,
+                f"{m[cross_key(name)]:.3g} {other_unit}", verdict,
             ])  # fmt: skip
     headers = ["run", "status", "command", "rise (s)", "overshoot (%)", "settling (s)",
                "steady-state error", "other channel's largest deviation", "limits"]  # fmt: skip
@@ -106,7 +112,8 @@ def step_response_figure(entries: Sequence[tuple], path: str | Path) -> Path | N
     for col, (variation, runs) in enumerate(columns.items()):
         top, bottom = axes[0, col], axes[1, col]
         p = runs[0][0]
-        unit, other_unit = _CHANNELS[p][1], _CHANNELS[p][3]
+        name = _BY_PREFIX[p]
+        unit, other_unit = COMMANDED[name][2], COMMANDED[_BY_PREFIX["V" if p == "h" else "h"]][2]
         for k, (_, record, t, V, h, commands) in enumerate(runs):
             V_ref, h_ref = (np.broadcast_to(x, t.shape) for x in commands(t))
             y, ref, other, other_ref = (h, h_ref, V, V_ref) if p == "h" else (V, V_ref, h, h_ref)
@@ -115,7 +122,7 @@ def step_response_figure(entries: Sequence[tuple], path: str | Path) -> Path | N
             bottom.plot(t, other - other_ref, lw=1.0, color=f"C{k}")
             if k == 0:
                 step = float(ref[-1] - ref[0]) or 1.0
-                band = max(0.02 * abs(step), 0.05 if p == "h" else 0.01)
+                band = max(0.02 * abs(step), COMMAND_BAND_FLOORS[name])
                 top.plot(t, ref - ref[0], "k--", lw=1.0, label="command")
                 top.fill_between(t, ref - ref[0] - band, ref - ref[0] + band, color="0.85",
                                  lw=0, zorder=0)  # fmt: skip

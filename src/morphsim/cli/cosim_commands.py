@@ -158,6 +158,7 @@ def add_run(sub: Subcommands) -> None:
 
 
 def _run(args: argparse.Namespace) -> int:
+    from morphsim.analysis.metrics import COMMANDED
     from morphsim.progress import Reporter
     from morphsim.runner import run_scenario
 
@@ -185,7 +186,7 @@ def _run(args: argparse.Namespace) -> int:
                 f"{r['name']:<16} {r['status']:<7} |dV| {dV:.4g} m/s  |dH| {dH:.4g} m  "
                 f"t_s {ts:.3g} s  {r['error'] or ''}"
             )
-            for p, unit, suffix in (("h", "m", "m"), ("V", "m/s", "mps")):
+            for p, suffix, unit in (COMMANDED[c] for c in ("h_ref_m", "V_ref_mps")):
                 if f"{p}_settled" in m:  # a commanded channel: its step-response figures
                     print(
                         f"    {p} {m[f'{p}_command_step_{suffix}']:+g} {unit}: rise "

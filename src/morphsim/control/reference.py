@@ -18,6 +18,7 @@ kind as an Integer (:data:`KINDS`, 1-based), then the kind's own values, a table
 
 from __future__ import annotations
 
+import bisect
 import math
 from dataclasses import dataclass
 
@@ -65,6 +66,8 @@ class ReferenceChannel:
 
     def __call__(self, t):
         """The commanded value at time ``t`` (s; a float or an array)."""
+        if type(t) is float:  # one time (the FMU's, at every communication point): no numpy
+            return self._at(t)
         times, values = np.asarray(self.times_s), np.asarray(self.values)
         t_arr = np.asarray(t, dtype=float)
         # The last breakpoint at or before t (right-continuous at a step), then linear to the
@@ -77,6 +80,16 @@ class ReferenceChannel:
         w = np.clip(np.where(t_arr < times[0], 0.0, w), 0.0, 1.0)
         out = values[k] + w * (values[nxt] - values[k])
         return float(out) if out.ndim == 0 else out
+
+    def _at(self, t: float) -> float:
+        """:meth:`__call__` at one time, the same arithmetic on floats."""
+        times, values = self.times_s, self.values
+        last = len(times) - 1
+        k = min(max(bisect.bisect_right(times, t) - 1, 0), last)
+        nxt = min(k + 1, last)
+        span = times[nxt] - times[k]
+        w = 0.0 if t < times[0] or not span > 0.0 else min(max((t - times[k]) / span, 0.0), 1.0)
+        return values[k] + w * (values[nxt] - values[k])
 
     @property
     def initial(self) -> float:

@@ -117,17 +117,17 @@ def transition_time(
     first (the airspeed's: the quintic's rate, one way)."""
     size = abs(change)
 
-    def needed(a: float) -> float:
+    def needed(a: float, power: int) -> float:
+        """The duration whose peak ``power``-th derivative is ``a``."""
         if not a > 0:
             return LONGEST_S
-        if acceleration_power == 2:
+        if power == 2:
             return math.sqrt(PEAK_ACCELERATION * size / a)
         return PEAK_RATE * size / a
 
-    T = max(SHORTEST_S, needed(limit))
+    T = max(SHORTEST_S, needed(limit, acceleration_power))
     for per_unit, margins in accelerations:
-        T = max(T, needed(_allowed(fraction, margins, per_unit)))
+        T = max(T, needed(_allowed(fraction, margins, per_unit), acceleration_power))
     for per_unit, margins in rates:
-        v = _allowed(fraction, margins, per_unit)
-        T = max(T, PEAK_RATE * size / v if v > 0 else LONGEST_S)
+        T = max(T, needed(_allowed(fraction, margins, per_unit), 1))
     return min(T, LONGEST_S)
